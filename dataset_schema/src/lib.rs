@@ -1,0 +1,36 @@
+//! The salsa dataset format: the record types, their ros1msg encoding, and the metadata.
+//! `SPEC.md` beside this crate is the normative description; this crate implements it.
+
+pub mod codec;
+pub mod frame;
+pub mod image;
+pub mod metadata;
+
+pub use codec::{Ros1Reader, Ros1Writer};
+pub use frame::{FrameRecord, Tier, Waypoint, WAYPOINTS};
+pub use image::CompressedImage;
+pub use metadata::{BagRecord, DatasetMetadata, FailedBag, FORMAT_VERSION};
+
+/// Version of the dataset layout and message schemas. Bump the major on any change a
+/// reader of the previous version would misread.
+pub const METADATA_NAME: &str = "salsa.dataset";
+
+/// Channel topics inside `frames.mcap`.
+pub const TOPIC_CAMERA: &str = "/salsa/camera/compressed";
+pub const TOPIC_FRAMES: &str = "/salsa/frames";
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum SchemaError {
+    #[error("{context}: field `{field}` at byte {offset} needs {needed} bytes, {available} left")]
+    Truncated { context: &'static str, field: &'static str, offset: usize, needed: usize, available: usize },
+    #[error("{context}: field `{field}` at byte {offset} is not UTF-8")]
+    BadUtf8 { context: &'static str, field: &'static str, offset: usize },
+    #[error("{context}: {extra} bytes left over after the last field")]
+    TrailingBytes { context: &'static str, extra: usize },
+    #[error("{context}: field `{field}` has {found} elements, expected {expected}")]
+    BadLength { context: &'static str, field: &'static str, expected: usize, found: usize },
+    #[error("{context}: field `{field}` has value {value}, expected {expected}")]
+    BadValue { context: &'static str, field: &'static str, value: String, expected: &'static str },
+}
+
+pub type SchemaResult<T> = Result<T, SchemaError>;

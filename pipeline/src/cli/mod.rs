@@ -1,0 +1,41 @@
+//! Verbs of the `salsa` command, one file each.
+
+mod inspect;
+mod label;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// salsa: counterfactual datasets for socially aware robot navigation.
+#[derive(Debug, Parser)]
+#[command(name = "salsa", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    Label(label::LabelArgs),
+    Inspect(inspect::InspectArgs),
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Command::Label(a) => label::run(a),
+        Command::Inspect(a) => inspect::run(a),
+    }
+}
+
+/// Loads `--config FILE` over the defaults.
+pub fn load_config(path: Option<&std::path::Path>) -> anyhow::Result<salsa::config::Config> {
+    use anyhow::Context;
+    Ok(match path {
+        None => salsa::config::Config::default(),
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))?;
+            salsa::config::Config::from_toml(&text).with_context(|| format!("config {}", p.display()))?
+        }
+    })
+}

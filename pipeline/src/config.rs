@@ -1,0 +1,249 @@
+//! Every constant of the semantics, with the defaults of `dataset_schema/SPEC.md`, and the
+//! robot profiles. A TOML file given with `--config` overrides any of them.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{SalsaError, SalsaResult};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LabelConfig {
+    /// Frames (and waypoints) per second.
+    pub rate_hz: f64,
+    /// A scan further than this from the frame's time counts as none.
+    pub scan_tolerance_ms: f64,
+    /// Points kept between these heights above the ground plane.
+    pub min_height_m: f64,
+    pub max_height_m: f64,
+    /// Points kept within this horizontal range of base_link; also the clearance reported
+    /// for a scan that keeps no point at all.
+    pub max_range_m: f64,
+    pub near_collision_m: f64,
+    /// `future_min_clearance` looks at this many following frames.
+    pub future_frames: usize,
+    pub stop_m: f64,
+    pub slow_avoid_m: f64,
+    /// Rotated oracle candidates, spread over -90..+90 degrees.
+    pub oracle_candidates: usize,
+    /// SLOW_AVOID targets are the oracle scaled by this in x and y.
+    pub slow_avoid_scale: f64,
+    pub normal_weight: f64,
+    /// Weight of SLOW_AVOID and STOP frames (5 to 10).
+    pub danger_weight: f64,
+}
+
+impl Default for LabelConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 3.0,
+            scan_tolerance_ms: 100.0,
+            min_height_m: 0.05,
+            max_height_m: 2.0,
+            max_range_m: 30.0,
+            near_collision_m: 0.6,
+            future_frames: 3,
+            stop_m: 0.15,
+            slow_avoid_m: 0.3,
+            oracle_candidates: 24,
+            slow_avoid_scale: 0.3,
+            normal_weight: 1.0,
+            danger_weight: 5.0,
+        }
+    }
+}
+
+impl LabelConfig {
+    pub fn frame_period_ns(&self) -> i64 {
+        (1e9 / self.rate_hz).round() as i64
+    }
+    /// Offset of waypoint i (1-based) from the frame's time.
+    pub fn waypoint_offset_ns(&self, i: usize) -> i64 {
+        (i as f64 * 1e9 / self.rate_hz).round() as i64
+    }
+    pub fn scan_tolerance_ns(&self) -> i64 {
+        (self.scan_tolerance_ms * 1e6).round() as i64
+    }
+}
+
+/// A pose of a sensor on the robot: translation (m) and roll, pitch, yaw (rad), in base_link.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Mount {
+    pub xyz: [f64; 3],
+    #[serde(default)]
+    pub rpy: [f64; 3],
+}
+
+impl Mount {
+    pub fn rigid(&self) -> crate::geometry::Rigid3 {
+        let [r, p, y] = self.rpy;
+        let (sr, cr) = (r / 2.0).sin_cos();
+        let (sp, cp) = (p / 2.0).sin_cos();
+        let (sy, cy) = (y / 2.0).sin_cos();
+        let q = crate::geometry::Quat {
+            w: cr * cp * cy + sr * sp * sy,
+            x: sr * cp * cy - cr * sp * sy,
+            y: cr * sp * cy + sr * cp * sy,
+            z: cr * cp * sy - sr * sp * cy,
+        };
+        crate::geometry::Rigid3 { rotation: q, translation: self.xyz }
+    }
+}
+
+/// A pinhole camera: intrinsics in pixels, mount of the camera body (x forward, y left, z up;
+/// the optical axis along x) in base_link.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraModel {
+    pub width: u32,
+    pub height: u32,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub mount: Mount,
+}
+
+/// The robot's footprint in base_link (m); LiDAR returns inside it are the robot itself.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Footprint {
+    pub x_min: f64,
+    pub x_max: f64,
+    pub y_min: f64,
+    pub y_max: f64,
+}
+
+impl Footprint {
+    pub fn contains(&self, x: f64, y: f64) -> bool {
+        x >= self.x_min && x <= self.x_max && y >= self.y_min && y <= self.y_max
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotProfile {
+    pub name: String,
+    /// Tried in order; the first present in the bag is used.
+    pub camera_topics: Vec<String>,
+    pub odometry_topics: Vec<String>,
+    pub lidar_topics: Vec<String>,
+    pub base_frame: String,
+    /// base_link -> LiDAR, used when the bag's tf does not give it.
+    pub lidar_mount: Mount,
+    /// Height of base_link above the ground plane (m).
+    pub base_height_m: f64,
+    pub footprint: Footprint,
+    pub camera: CameraModel,
+}
+
+impl RobotProfile {
+    /// Clearpath Jackal as recorded in SCAND. The LiDAR mount, base height and chassis come
+    /// from the robot's published dimensions; the camera (Azure Kinect colour, 1280x720, ~90
+    /// degrees horizontal field of view) mount is an assumption: SCAND publishes none.
+    pub fn jackal() -> Self {
+        Self {
+            name: "jackal".into(),
+            camera_topics: vec!["/camera/rgb/image_raw/compressed".into(), "/left/image_color/compressed".into()],
+            odometry_topics: vec!["/jackal_velocity_controller/odom".into()],
+            lidar_topics: vec!["/velodyne_points".into(), "/velodyne_packets".into()],
+            base_frame: "base_link".into(),
+            lidar_mount: Mount { xyz: [0.22, 0.0, 0.38], rpy: [0.0; 3] },
+            base_height_m: 0.0635,
+            footprint: Footprint { x_min: -0.21, x_max: 0.21, y_min: -0.155, y_max: 0.155 },
+            camera: CameraModel {
+                width: 1280,
+                height: 720,
+                fx: 640.0,
+                fy: 640.0,
+                cx: 640.0,
+                cy: 360.0,
+                mount: Mount { xyz: [0.25, 0.0, 0.45], rpy: [0.0; 3] },
+            },
+        }
+    }
+
+    /// Boston Dynamics Spot as recorded in SCAND. LiDAR mount from the bags' tf; base height
+    /// (standing body) and camera mount are assumptions.
+    pub fn spot() -> Self {
+        Self {
+            name: "spot".into(),
+            camera_topics: vec!["/image_raw/compressed".into()],
+            odometry_topics: vec!["/odom".into()],
+            lidar_topics: vec!["/velodyne_points".into(), "/velodyne_packets".into()],
+            base_frame: "base_link".into(),
+            lidar_mount: Mount { xyz: [0.0, 0.0, 0.86], rpy: [0.0; 3] },
+            base_height_m: 0.48,
+            footprint: Footprint { x_min: -0.55, x_max: 0.55, y_min: -0.25, y_max: 0.25 },
+            camera: CameraModel {
+                width: 1280,
+                height: 720,
+                fx: 640.0,
+                fy: 640.0,
+                cx: 640.0,
+                cy: 360.0,
+                mount: Mount { xyz: [0.35, 0.0, 0.30], rpy: [0.0; 3] },
+            },
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Robots {
+    pub jackal: RobotProfile,
+    pub spot: RobotProfile,
+}
+
+impl Default for Robots {
+    fn default() -> Self {
+        Self { jackal: RobotProfile::jackal(), spot: RobotProfile::spot() }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    pub label: LabelConfig,
+    pub robot: Robots,
+}
+
+impl Config {
+    pub fn from_toml(text: &str) -> SalsaResult<Self> {
+        let c: Config = toml::from_str(text).map_err(|e| SalsaError::Config(e.to_string()))?;
+        c.validate()?;
+        Ok(c)
+    }
+
+    pub fn validate(&self) -> SalsaResult<()> {
+        let l = &self.label;
+        let err = |s: String| Err(SalsaError::Config(s));
+        if !(l.rate_hz > 0.0 && l.rate_hz.is_finite()) {
+            return err(format!("label.rate_hz = {} must be positive", l.rate_hz));
+        }
+        if !(5.0..=10.0).contains(&l.danger_weight) {
+            return err(format!("label.danger_weight = {} must be between 5 and 10", l.danger_weight));
+        }
+        if l.oracle_candidates < 2 {
+            return err(format!("label.oracle_candidates = {} must be at least 2", l.oracle_candidates));
+        }
+        if l.future_frames == 0 {
+            return err("label.future_frames must be at least 1".into());
+        }
+        if l.min_height_m >= l.max_height_m {
+            return err("label.min_height_m must be below label.max_height_m".into());
+        }
+        if l.stop_m > l.slow_avoid_m {
+            return err("label.stop_m must not exceed label.slow_avoid_m".into());
+        }
+        Ok(())
+    }
+
+    pub fn profile(&self, name: &str) -> Option<&RobotProfile> {
+        match name {
+            "jackal" => Some(&self.robot.jackal),
+            "spot" => Some(&self.robot.spot),
+            _ => None,
+        }
+    }
+}

@@ -1,0 +1,614 @@
+//! Frames, trajectories and hindsight safety labels of one bag, as `dataset_schema/SPEC.md`
+//! ("Semantics") defines them. One streaming pass over the bag in time order: poses, tf and
+//! the selected scans and images are kept only while a pending frame needs them.
+
+use std::collections::{BTreeMap, VecDeque};
+
+use dataset_schema::{FrameRecord, Tier, Waypoint, WAYPOINTS};
+
+use crate::bag::{Bag, IndexEntry};
+use crate::config::{Config, LabelConfig, RobotProfile};
+use crate::error::{SalsaError, SalsaResult};
+use crate::geometry::{clearance, oracle_candidate, PlanePoints, Pose2, Rigid3};
+use crate::msgs;
+
+/// A frame ready for the dataset: its record and the camera bytes as the bag holds them.
+#[derive(Debug, Clone)]
+pub struct LabelledFrame {
+    pub record: FrameRecord,
+    pub image_format: String,
+    pub image: Vec<u8>,
+}
+
+/// What labelling one bag found, for the summary and the metadata.
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct BagSummary {
+    pub robot: String,
+    pub frames: u64,
+    pub tiers: BTreeMap<String, u64>,
+    pub near_collisions: u64,
+    /// reason -> count: camera messages that did not become frames, frames without labels,
+    /// points that were not kept.
+    pub skipped: BTreeMap<String, u64>,
+    pub warnings: Vec<String>,
+}
+
+/// Picks the profile from the bag's topics: Jackal's odometry topic is unique to it.
+pub fn detect_robot<'c>(bag: &Bag, config: &'c Config) -> SalsaResult<&'c RobotProfile> {
+    let topics = bag.topics();
+    for p in [&config.robot.jackal, &config.robot.spot] {
+        if p.odometry_topics.iter().any(|t| topics.contains_key(t)) {
+            return Ok(p);
+        }
+    }
+    Err(SalsaError::UnknownRobot { bag: bag.path.clone(), present: topics.into_keys().collect() })
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Debug)]
+enum Kind {
+    // Order matters: at equal record times tf and odometry are applied before a scan or an
+    // image of the same instant is used.
+    Tf,
+    Odometry,
+    Lidar,
+    Camera,
+}
+
+struct Stream {
+    topic: String,
+    msg_type: String,
+    conns: Vec<u32>,
+}
+
+fn find_stream(bag: &Bag, candidates: &[String], types: &[&str], what: &'static str) -> SalsaResult<Option<Stream>> {
+    for topic in candidates {
+        let conns: Vec<_> = bag.connections.iter().filter(|c| &c.topic == topic).collect();
+        if let Some(first) = conns.first() {
+            if !types.contains(&first.msg_type.as_str()) {
+                return Err(SalsaError::WrongType {
+                    bag: bag.path.clone(),
+                    topic: topic.clone(),
+                    expected: types.join(" or "),
+                    found: first.msg_type.clone(),
+                });
+            }
+            let _ = what;
+            return Ok(Some(Stream { topic: topic.clone(), msg_type: first.msg_type.clone(), conns: conns.iter().map(|c| c.id).collect() }));
+        }
+    }
+    Ok(None)
+}
+
+fn entries_of(bag: &Bag, conns: &[u32]) -> Vec<IndexEntry> {
+    bag.index.iter().filter(|e| conns.contains(&e.conn)).copied().collect()
+}
+
+/// A selected frame, known from the index before any message is decoded.
+#[derive(Debug, Clone, Copy)]
+struct PlannedFrame {
+    camera: IndexEntry,
+    scan: Option<IndexEntry>,
+}
+
+/// Frame selection and scan association, from record times alone.
+fn plan_frames(
+    camera: &[IndexEntry],
+    lidar: &[IndexEntry],
+    first_odom: i64,
+    last_odom: i64,
+    cfg: &LabelConfig,
+    skipped: &mut BTreeMap<String, u64>,
+) -> Vec<PlannedFrame> {
+    let period = cfg.frame_period_ns();
+    let horizon = cfg.waypoint_offset_ns(WAYPOINTS);
+    let tol = cfg.scan_tolerance_ns();
+    let mut frames = Vec::new();
+    let mut prev: Option<i64> = None;
+    for e in camera {
+        if e.time_ns < first_odom {
+            *skipped.entry("image_before_first_odometry".into()).or_default() += 1;
+            continue;
+        }
+        if let Some(p) = prev {
+            if e.time_ns - p < period {
+                *skipped.entry("image_between_frames".into()).or_default() += 1;
+                continue;
+            }
+        }
+        prev = Some(e.time_ns);
+        frames.push(PlannedFrame { camera: *e, scan: None });
+    }
+    let kept = frames.iter().take_while(|f| f.camera.time_ns + horizon <= last_odom).count();
+    if kept < frames.len() {
+        *skipped.entry("frame_horizon_past_last_odometry".into()).or_default() += (frames.len() - kept) as u64;
+        frames.truncate(kept);
+    }
+    for f in frames.iter_mut() {
+        let t = f.camera.time_ns;
+        let i = lidar.partition_point(|e| e.time_ns < t);
+        let mut best: Option<IndexEntry> = None;
+        for c in [i.checked_sub(1), Some(i)].into_iter().flatten() {
+            if let Some(e) = lidar.get(c) {
+                let d = (e.time_ns - t).abs();
+                // Ties go to the earlier scan, which comes first here.
+                if d <= tol && best.is_none_or(|b| d < (b.time_ns - t).abs()) {
+                    best = Some(*e);
+                }
+            }
+        }
+        if best.is_some_and(|s| s.time_ns < first_odom) {
+            *skipped.entry("scan_before_first_odometry".into()).or_default() += 1;
+            best = None;
+        }
+        f.scan = best;
+    }
+    frames
+}
+
+/// Poses from odometry, pruned behind the oldest time still needed.
+#[derive(Default)]
+struct PoseTrack {
+    poses: VecDeque<(i64, Pose2)>,
+}
+
+impl PoseTrack {
+    fn latest_time(&self) -> Option<i64> {
+        self.poses.back().map(|p| p.0)
+    }
+
+    fn at(&self, t: i64) -> Option<Pose2> {
+        let j = self.poses.partition_point(|p| p.0 < t);
+        let b = self.poses.get(j)?;
+        if b.0 == t {
+            return Some(b.1);
+        }
+        let a = self.poses.get(j.checked_sub(1)?)?;
+        let s = (t - a.0) as f64 / (b.0 - a.0) as f64;
+        Some(Pose2::interpolate(&a.1, &b.1, s))
+    }
+
+    /// Drops poses before `t`, keeping the one that brackets it.
+    fn prune_before(&mut self, t: i64) {
+        while self.poses.len() >= 2 && self.poses[1].0 <= t {
+            self.poses.pop_front();
+        }
+    }
+}
+
+/// Latest transform of each child frame, as tf gives it.
+#[derive(Default)]
+struct TfTree {
+    parents: BTreeMap<String, (String, Rigid3)>,
+}
+
+impl TfTree {
+    /// base -> frame through the chain of parents, if tf connects them.
+    fn lookup(&self, base: &str, frame: &str) -> Option<Rigid3> {
+        let mut t = Rigid3::identity();
+        let mut cur = frame.to_owned();
+        for _ in 0..32 {
+            if cur == base {
+                return Some(t);
+            }
+            let (parent, tr) = self.parents.get(&cur)?;
+            t = tr.compose(&t);
+            cur = parent.clone();
+        }
+        None
+    }
+}
+
+/// Kept points of one scan, in base_link at the scan's time.
+struct ScanPoints {
+    time_ns: i64,
+    points: PlanePoints,
+}
+
+struct Pending {
+    index: u32,
+    plan: PlannedFrame,
+    image: Option<(String, Vec<u8>)>,
+}
+
+/// A frame whose clearance is known, waiting for the frames after it.
+struct Computed {
+    frame: LabelledFrame,
+    oracle: Option<[Waypoint; WAYPOINTS]>,
+}
+
+pub struct Labeller<'a> {
+    bag: &'a Bag,
+    profile: &'a RobotProfile,
+    cfg: &'a LabelConfig,
+}
+
+impl<'a> Labeller<'a> {
+    pub fn new(bag: &'a Bag, profile: &'a RobotProfile, cfg: &'a LabelConfig) -> Self {
+        Self { bag, profile, cfg }
+    }
+
+    /// Labels the bag, handing each frame to `sink` in time order.
+    pub fn run(&self, mut sink: impl FnMut(LabelledFrame) -> SalsaResult<()>) -> SalsaResult<BagSummary> {
+        let bag = self.bag;
+        let p = self.profile;
+        let present: Vec<String> = bag.topics().into_keys().collect();
+        let missing = |what, expected: &[String]| SalsaError::MissingTopic {
+            bag: bag.path.clone(),
+            what,
+            expected: expected.to_vec(),
+            present: present.clone(),
+        };
+        let camera = find_stream(bag, &p.camera_topics, &[msgs::COMPRESSED_IMAGE], "camera")?
+            .ok_or_else(|| missing("camera", &p.camera_topics))?;
+        let odom = find_stream(bag, &p.odometry_topics, &[msgs::ODOMETRY], "odometry")?
+            .ok_or_else(|| missing("odometry", &p.odometry_topics))?;
+        let lidar = find_stream(bag, &p.lidar_topics, &[msgs::POINT_CLOUD2, msgs::VELODYNE_SCAN], "lidar")?;
+        let tf_topics = ["/tf_static".to_owned(), "/tf".to_owned()];
+        let tf_conns: Vec<u32> = bag
+            .connections
+            .iter()
+            .filter(|c| tf_topics.contains(&c.topic) && c.msg_type == msgs::TF_MESSAGE)
+            .map(|c| c.id)
+            .collect();
+
+        let mut summary = BagSummary { robot: p.name.clone(), ..Default::default() };
+        if lidar.is_none() {
+            summary.warnings.push(format!("no LiDAR topic ({}): every frame is unlabelled", p.lidar_topics.join(", ")));
+        }
+        let odom_entries = entries_of(bag, &odom.conns);
+        let camera_entries = entries_of(bag, &camera.conns);
+        let lidar_entries = lidar.as_ref().map(|l| entries_of(bag, &l.conns)).unwrap_or_default();
+        let (Some(first_odom), Some(last_odom)) = (odom_entries.first(), odom_entries.last()) else {
+            return Err(SalsaError::EmptyBag { bag: bag.path.clone(), what: format!("no messages on {}", odom.topic) });
+        };
+        if camera_entries.is_empty() {
+            return Err(SalsaError::EmptyBag { bag: bag.path.clone(), what: format!("no messages on {}", camera.topic) });
+        }
+        let plan = plan_frames(&camera_entries, &lidar_entries, first_odom.time_ns, last_odom.time_ns, self.cfg, &mut summary.skipped);
+
+        // The messages to read, in time order, tf and odometry first at equal times.
+        let mut wanted: Vec<(Kind, IndexEntry)> = Vec::with_capacity(odom_entries.len() + plan.len() * 2);
+        wanted.extend(odom_entries.iter().map(|e| (Kind::Odometry, *e)));
+        wanted.extend(entries_of(bag, &tf_conns).into_iter().map(|e| (Kind::Tf, e)));
+        wanted.extend(plan.iter().map(|f| (Kind::Camera, f.camera)));
+        let mut scans: Vec<IndexEntry> = plan.iter().filter_map(|f| f.scan).collect();
+        scans.dedup();
+        wanted.extend(scans.iter().map(|e| (Kind::Lidar, *e)));
+        wanted.sort_by_key(|(k, e)| (e.time_ns, *k, e.chunk, e.offset));
+        let kinds: Vec<Kind> = wanted.iter().map(|w| w.0).collect();
+        let entries: Vec<IndexEntry> = wanted.iter().map(|w| w.1).collect();
+        drop(wanted);
+
+        let mut state = StreamState {
+            labeller: self,
+            plan: &plan,
+            poses: PoseTrack::default(),
+            tf: TfTree::default(),
+            scans: BTreeMap::new(),
+            pending: VecDeque::new(),
+            next_camera: 0,
+            finalized: 0,
+            computed: VecDeque::new(),
+            last_header_ns: None,
+            tf_fallback_warned: false,
+            summary,
+            lidar_topic: lidar.as_ref().map(|l| l.topic.clone()),
+            lidar_type: lidar.as_ref().map(|l| l.msg_type.clone()).unwrap_or_default(),
+            camera_topic: camera.topic.clone(),
+            odom_topic: odom.topic.clone(),
+        };
+        let mut i = 0usize;
+        bag.read_messages(&entries, |conn, e, data| {
+            let kind = kinds[i];
+            i += 1;
+            let chunk_offset = bag.chunks[e.chunk as usize].offset;
+            let bad = |what: String| SalsaError::BadMessage {
+                bag: bag.path.clone(),
+                topic: conn.topic.clone(),
+                msg_type: conn.msg_type.clone(),
+                stamp_ns: e.time_ns,
+                chunk_offset,
+                what,
+            };
+            state.on_message(kind, e, data, &bad)?;
+            state.flush_ready(&mut sink)
+        })?;
+        state.finish(&mut sink)?;
+        Ok(state.summary)
+    }
+}
+
+struct StreamState<'a, 'b> {
+    labeller: &'b Labeller<'a>,
+    plan: &'b [PlannedFrame],
+    poses: PoseTrack,
+    tf: TfTree,
+    scans: BTreeMap<(i64, u32, u32), ScanPoints>,
+    pending: VecDeque<Pending>,
+    next_camera: usize,
+    finalized: usize,
+    computed: VecDeque<Computed>,
+    last_header_ns: Option<i64>,
+    tf_fallback_warned: bool,
+    summary: BagSummary,
+    lidar_topic: Option<String>,
+    lidar_type: String,
+    camera_topic: String,
+    odom_topic: String,
+}
+
+fn scan_key(e: &IndexEntry) -> (i64, u32, u32) {
+    (e.time_ns, e.chunk, e.offset)
+}
+
+impl StreamState<'_, '_> {
+    fn on_message(&mut self, kind: Kind, e: &IndexEntry, data: &[u8], bad: &dyn Fn(String) -> SalsaError) -> SalsaResult<()> {
+        match kind {
+            Kind::Odometry => {
+                let o = msgs::decode_odometry(data).map_err(|x| bad(x.to_string()))?;
+                if !(o.x.is_finite() && o.y.is_finite() && o.yaw.is_finite()) {
+                    return Err(bad(format!("non-finite pose ({}, {}, yaw {})", o.x, o.y, o.yaw)));
+                }
+                if let Some(prev) = self.last_header_ns {
+                    if o.header_stamp_ns < prev {
+                        return Err(SalsaError::OdometryNotMonotonic {
+                            bag: self.labeller.bag.path.clone(),
+                            topic: self.odom_topic.clone(),
+                            stamp_ns: e.time_ns,
+                            header_ns: o.header_stamp_ns,
+                            previous_header_ns: prev,
+                        });
+                    }
+                }
+                self.last_header_ns = Some(o.header_stamp_ns);
+                self.poses.poses.push_back((e.time_ns, Pose2 { x: o.x, y: o.y, yaw: o.yaw }));
+            }
+            Kind::Tf => {
+                for t in msgs::decode_tf(data).map_err(|x| bad(x.to_string()))? {
+                    self.tf.parents.insert(t.child, (t.parent, t.transform));
+                }
+            }
+            Kind::Camera => {
+                let img = msgs::decode_compressed_image(data).map_err(|x| bad(x.to_string()))?;
+                let idx = self.next_camera;
+                self.next_camera += 1;
+                self.pending.push_back(Pending {
+                    index: idx as u32,
+                    plan: self.plan[idx],
+                    image: Some((img.format.to_owned(), img.data.to_vec())),
+                });
+            }
+            Kind::Lidar => {
+                let cloud = if self.lidar_type == msgs::VELODYNE_SCAN {
+                    msgs::decode_velodyne_scan(data)
+                } else {
+                    msgs::decode_pointcloud2(data)
+                }
+                .map_err(|x| bad(x.to_string()))?;
+                let pts = self.keep_points(&cloud);
+                self.scans.insert(scan_key(e), ScanPoints { time_ns: e.time_ns, points: pts });
+            }
+        }
+        Ok(())
+    }
+
+    /// Points of a cloud in base_link, kept by the spec's height, footprint and range rules.
+    fn keep_points(&mut self, cloud: &msgs::Cloud) -> PlanePoints {
+        let p = self.labeller.profile;
+        let cfg = self.labeller.cfg;
+        let mount = match self.tf.lookup(&p.base_frame, &cloud.frame_id) {
+            Some(t) => t,
+            None => {
+                if !self.tf_fallback_warned {
+                    self.tf_fallback_warned = true;
+                    self.summary.warnings.push(format!(
+                        "no tf from {} to {:?}: the profile's LiDAR mount {:?} is used",
+                        p.base_frame, cloud.frame_id, p.lidar_mount.xyz
+                    ));
+                }
+                p.lidar_mount.rigid()
+            }
+        };
+        let mut out = PlanePoints::default();
+        let (mut nonfinite, mut height, mut footprint, mut range) = (0u64, 0u64, 0u64, 0u64);
+        let max_r2 = cfg.max_range_m * cfg.max_range_m;
+        for q in &cloud.points {
+            if !(q[0].is_finite() && q[1].is_finite() && q[2].is_finite()) {
+                nonfinite += 1;
+                continue;
+            }
+            let b = mount.apply([q[0] as f64, q[1] as f64, q[2] as f64]);
+            let h = b[2] + p.base_height_m;
+            if h < cfg.min_height_m || h > cfg.max_height_m {
+                height += 1;
+            } else if p.footprint.contains(b[0], b[1]) {
+                footprint += 1;
+            } else if b[0] * b[0] + b[1] * b[1] > max_r2 {
+                range += 1;
+            } else {
+                out.push(b[0] as f32, b[1] as f32);
+            }
+        }
+        for (k, v) in [("point_non_finite", nonfinite), ("point_outside_height", height), ("point_inside_footprint", footprint), ("point_out_of_range", range)] {
+            if v > 0 {
+                *self.summary.skipped.entry(k.into()).or_default() += v;
+            }
+        }
+        out
+    }
+
+    /// Computes every pending frame whose image, scan and poses are all in.
+    fn flush_ready(&mut self, sink: &mut impl FnMut(LabelledFrame) -> SalsaResult<()>) -> SalsaResult<()> {
+        let cfg = self.labeller.cfg;
+        let horizon = cfg.waypoint_offset_ns(WAYPOINTS);
+        while let Some(front) = self.pending.front() {
+            let t = front.plan.camera.time_ns;
+            let need = front.plan.scan.map_or(t + horizon, |s| (t + horizon).max(s.time_ns));
+            if self.poses.latest_time().is_none_or(|l| l < need) {
+                break;
+            }
+            if let Some(s) = front.plan.scan {
+                if !self.scans.contains_key(&scan_key(&s)) {
+                    break;
+                }
+            }
+            let f = self.pending.pop_front().expect("front exists");
+            let c = self.compute(f)?;
+            self.finalized += 1;
+            self.computed.push_back(c);
+            self.release_unneeded();
+            while self.computed.len() > cfg.future_frames {
+                let c = self.label_front(true);
+                sink(c)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Drops poses and scans no frame still to come can need.
+    fn release_unneeded(&mut self) {
+        let tol = self.labeller.cfg.scan_tolerance_ns();
+        let oldest = match self.plan.get(self.finalized) {
+            Some(f) => f.scan.map_or(f.camera.time_ns, |s| s.time_ns.min(f.camera.time_ns)).min(f.camera.time_ns - tol),
+            None => i64::MAX,
+        };
+        self.poses.prune_before(oldest);
+        let keep_from = self.plan.get(self.finalized).and_then(|f| f.scan).map(|s| scan_key(&s));
+        match keep_from {
+            Some(k) => self.scans.retain(|key, _| *key >= k),
+            None if self.plan.len() == self.finalized => self.scans.clear(),
+            None => {
+                // The next frame has no scan; later ones may, and their scans are later.
+                let next_scan = self.plan[self.finalized..].iter().find_map(|f| f.scan).map(|s| scan_key(&s));
+                match next_scan {
+                    Some(k) => self.scans.retain(|key, _| *key >= k),
+                    None => self.scans.clear(),
+                }
+            }
+        }
+    }
+
+    fn compute(&mut self, f: Pending) -> SalsaResult<Computed> {
+        let cfg = self.labeller.cfg;
+        let bag = self.labeller.bag;
+        let t = f.plan.camera.time_ns;
+        let internal = |what: &str| SalsaError::BadMessage {
+            bag: bag.path.clone(),
+            topic: self.odom_topic.clone(),
+            msg_type: msgs::ODOMETRY.into(),
+            stamp_ns: t,
+            chunk_offset: bag.chunks[f.plan.camera.chunk as usize].offset,
+            what: what.into(),
+        };
+        let pose = self.poses.at(t).ok_or_else(|| internal("no odometry pose at the frame's time"))?;
+        let mut waypoints = [Waypoint::default(); WAYPOINTS];
+        for (i, w) in waypoints.iter_mut().enumerate() {
+            let q = self.poses.at(t + cfg.waypoint_offset_ns(i + 1)).ok_or_else(|| internal("no odometry pose at a waypoint's time"))?;
+            *w = pose.relative(&q);
+        }
+        let (image_format, image) = f.image.expect("set when the image was read");
+        let mut record = FrameRecord {
+            bag: bag.name.clone(),
+            index: f.index,
+            camera_topic: self.camera_topic.clone(),
+            stamp_ns: t,
+            scan_topic: None,
+            scan_stamp_ns: None,
+            pose: Waypoint::new(pose.x, pose.y, pose.yaw),
+            waypoints,
+            clearance: None,
+            future_min_clearance: None,
+            tier: None,
+            near_collision: None,
+            oracle_index: None,
+            target: None,
+            weight: None,
+        };
+        let mut oracle = None;
+        match f.plan.scan {
+            None => *self.summary.skipped.entry("frame_without_scan".into()).or_default() += 1,
+            Some(s) => {
+                let scan = &self.scans[&scan_key(&s)];
+                let scan_pose = self.poses.at(scan.time_ns).ok_or_else(|| internal("no odometry pose at the scan's time"))?;
+                let (c, sn, tx, ty) = pose.motion_from(&scan_pose);
+                let (c, sn, tx, ty) = (c as f32, sn as f32, tx as f32, ty as f32);
+                let mut pts = PlanePoints { xs: Vec::with_capacity(scan.points.len()), ys: Vec::with_capacity(scan.points.len()) };
+                for (x, y) in scan.points.xs.iter().zip(&scan.points.ys) {
+                    pts.push(c * x - sn * y + tx, sn * x + c * y + ty);
+                }
+                let clear = |traj: &[Waypoint; WAYPOINTS]| clearance(traj, &pts).unwrap_or(cfg.max_range_m);
+                let c0 = clear(&waypoints);
+                let mut best = (0usize, c0);
+                for k in 1..=cfg.oracle_candidates {
+                    let ck = clear(&oracle_candidate(&waypoints, k, cfg.oracle_candidates));
+                    if ck > best.1 {
+                        best = (k, ck);
+                    }
+                }
+                record.scan_topic = self.lidar_topic.clone();
+                record.scan_stamp_ns = Some(s.time_ns);
+                record.clearance = Some(c0);
+                record.near_collision = Some(c0 < cfg.near_collision_m);
+                record.oracle_index = Some(best.0 as u8);
+                oracle = Some(oracle_candidate(&waypoints, best.0, cfg.oracle_candidates));
+            }
+        }
+        Ok(Computed { frame: LabelledFrame { record, image_format, image }, oracle })
+    }
+
+    /// Labels the oldest computed frame from the clearances of the frames after it.
+    fn label_front(&mut self, enough_follow: bool) -> LabelledFrame {
+        let cfg = self.labeller.cfg;
+        let c = self.computed.pop_front().expect("non-empty");
+        let mut rec = c.frame.record;
+        let future = if enough_follow {
+            self.computed.iter().take(cfg.future_frames).map(|f| f.frame.record.clearance).try_fold(f64::INFINITY, |m, v| v.map(|v| m.min(v)))
+        } else {
+            None
+        };
+        if let (Some(fmin), Some(oracle)) = (future, c.oracle) {
+            let tier = if fmin < cfg.stop_m {
+                Tier::Stop
+            } else if fmin < cfg.slow_avoid_m {
+                Tier::SlowAvoid
+            } else {
+                Tier::Normal
+            };
+            rec.future_min_clearance = Some(fmin);
+            rec.tier = Some(tier);
+            rec.target = Some(match tier {
+                Tier::Normal => rec.waypoints,
+                Tier::SlowAvoid => oracle.map(|w| Waypoint::new(w.x * cfg.slow_avoid_scale, w.y * cfg.slow_avoid_scale, w.yaw)),
+                Tier::Stop => [Waypoint::default(); WAYPOINTS],
+            });
+            rec.weight = Some(if tier == Tier::Normal { cfg.normal_weight } else { cfg.danger_weight });
+            *self.summary.tiers.entry(tier.as_str().into()).or_default() += 1;
+        } else {
+            *self.summary.skipped.entry("frame_without_tier".into()).or_default() += 1;
+        }
+        if rec.near_collision == Some(true) {
+            self.summary.near_collisions += 1;
+        }
+        self.summary.frames += 1;
+        LabelledFrame { record: rec, image_format: c.frame.image_format, image: c.frame.image }
+    }
+
+    fn finish(&mut self, sink: &mut impl FnMut(LabelledFrame) -> SalsaResult<()>) -> SalsaResult<()> {
+        if self.finalized != self.plan.len() {
+            let bag = self.labeller.bag;
+            return Err(SalsaError::BadMessage {
+                bag: bag.path.clone(),
+                topic: self.odom_topic.clone(),
+                msg_type: msgs::ODOMETRY.into(),
+                stamp_ns: self.plan[self.finalized].camera.time_ns,
+                chunk_offset: bag.chunks[self.plan[self.finalized].camera.chunk as usize].offset,
+                what: format!("{} of {} frames could not be completed", self.plan.len() - self.finalized, self.plan.len()),
+            });
+        }
+        while !self.computed.is_empty() {
+            let c = self.label_front(false);
+            sink(c)?;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,13 @@
+//! salsa: SCAND bags to labelled MCAP datasets (see ARCHITECTURE.md).
+
+pub mod bag;
+pub mod config;
+pub mod dataset;
+pub mod error;
+pub mod geometry;
+pub mod label;
+pub mod msgs;
+
+pub use error::{SalsaError, SalsaResult};
+
+pub const TOOL_VERSION: &str = concat!("salsa ", env!("CARGO_PKG_VERSION"));

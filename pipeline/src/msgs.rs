@@ -1,0 +1,264 @@
+//! Decoders for the source messages a SCAND bag carries. Each reads the ROS1 serialization
+//! with bounds checks (a malformed message is an error, never a panic or a huge allocation).
+
+use dataset_schema::{Ros1Reader, SchemaResult};
+
+use crate::geometry::{Quat, Rigid3};
+
+pub const ODOMETRY: &str = "nav_msgs/Odometry";
+pub const TF_MESSAGE: &str = "tf2_msgs/TFMessage";
+pub const POINT_CLOUD2: &str = "sensor_msgs/PointCloud2";
+pub const COMPRESSED_IMAGE: &str = "sensor_msgs/CompressedImage";
+pub const VELODYNE_SCAN: &str = "velodyne_msgs/VelodyneScan";
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Header<'a> {
+    pub stamp_ns: i64,
+    pub frame_id: &'a str,
+}
+
+fn header<'a>(r: &mut Ros1Reader<'a>) -> SchemaResult<Header<'a>> {
+    r.u32("header.seq")?;
+    let stamp_ns = r.time("header.stamp")?;
+    let frame_id = r.string("header.frame_id")?;
+    Ok(Header { stamp_ns, frame_id })
+}
+
+fn quat(r: &mut Ros1Reader) -> SchemaResult<Quat> {
+    Ok(Quat { x: r.f64("orientation.x")?, y: r.f64("orientation.y")?, z: r.f64("orientation.z")?, w: r.f64("orientation.w")? })
+}
+
+fn vec3(r: &mut Ros1Reader, field: &'static str) -> SchemaResult<[f64; 3]> {
+    Ok([r.f64(field)?, r.f64(field)?, r.f64(field)?])
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Odometry {
+    pub header_stamp_ns: i64,
+    pub x: f64,
+    pub y: f64,
+    pub yaw: f64,
+}
+
+pub fn decode_odometry(data: &[u8]) -> SchemaResult<Odometry> {
+    let mut r = Ros1Reader::new(data, ODOMETRY);
+    let h = header(&mut r)?;
+    r.string("child_frame_id")?;
+    let p = vec3(&mut r, "pose.pose.position")?;
+    let q = quat(&mut r)?;
+    r.skip(36 * 8, "pose.covariance")?;
+    r.skip(6 * 8 + 36 * 8, "twist")?;
+    r.finish()?;
+    Ok(Odometry { header_stamp_ns: h.stamp_ns, x: p[0], y: p[1], yaw: q.yaw() })
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Transform {
+    pub parent: String,
+    pub child: String,
+    pub transform: Rigid3,
+}
+
+/// Frame ids with and without the leading slash of tf1 name the same frame.
+pub fn frame_name(id: &str) -> &str {
+    id.trim_start_matches('/')
+}
+
+pub fn decode_tf(data: &[u8]) -> SchemaResult<Vec<Transform>> {
+    let mut r = Ros1Reader::new(data, TF_MESSAGE);
+    // A TransformStamped is at least 16 (header) + 4 (child) + 56 (transform) bytes.
+    let n = r.array_len("transforms", 76)?;
+    let mut out = Vec::with_capacity(n);
+    for _ in 0..n {
+        let h = header(&mut r)?;
+        let child = r.string("child_frame_id")?;
+        let t = vec3(&mut r, "transform.translation")?;
+        let q = quat(&mut r)?;
+        out.push(Transform {
+            parent: frame_name(h.frame_id).to_owned(),
+            child: frame_name(child).to_owned(),
+            transform: Rigid3 { rotation: q.normalized(), translation: t },
+        });
+    }
+    r.finish()?;
+    Ok(out)
+}
+
+pub struct Image<'a> {
+    pub format: &'a str,
+    pub data: &'a [u8],
+}
+
+pub fn decode_compressed_image(data: &[u8]) -> SchemaResult<Image<'_>> {
+    let m = dataset_schema::CompressedImage::decode(data)?;
+    Ok(Image { format: m.format, data: m.data })
+}
+
+/// A decoded point cloud: points in the sensor frame, in f32 as they are recorded.
+#[derive(Debug, Default, Clone)]
+pub struct Cloud {
+    pub frame_id: String,
+    pub points: Vec<[f32; 3]>,
+}
+
+const PF_INT8: u8 = 1;
+const PF_UINT8: u8 = 2;
+const PF_INT16: u8 = 3;
+const PF_UINT16: u8 = 4;
+const PF_INT32: u8 = 5;
+const PF_UINT32: u8 = 6;
+const PF_FLOAT32: u8 = 7;
+const PF_FLOAT64: u8 = 8;
+
+fn datatype_size(t: u8) -> Option<usize> {
+    Some(match t {
+        PF_INT8 | PF_UINT8 => 1,
+        PF_INT16 | PF_UINT16 => 2,
+        PF_INT32 | PF_UINT32 | PF_FLOAT32 => 4,
+        PF_FLOAT64 => 8,
+        _ => return None,
+    })
+}
+
+fn bad(field: &'static str, value: String, expected: &'static str) -> dataset_schema::SchemaError {
+    dataset_schema::SchemaError::BadValue { context: POINT_CLOUD2, field, value, expected }
+}
+
+/// Decodes x, y, z of every point, whatever the field layout: the offsets and types come
+/// from the message's own field list.
+pub fn decode_pointcloud2(data: &[u8]) -> SchemaResult<Cloud> {
+    let mut r = Ros1Reader::new(data, POINT_CLOUD2);
+    let h = header(&mut r)?;
+    let height = r.u32("height")? as usize;
+    let width = r.u32("width")? as usize;
+    let nfields = r.array_len("fields", 13)?;
+    let mut xyz: [Option<(usize, u8)>; 3] = [None; 3];
+    for _ in 0..nfields {
+        let name = r.string("fields.name")?;
+        let offset = r.u32("fields.offset")? as usize;
+        let datatype = r.u8("fields.datatype")?;
+        let _count = r.u32("fields.count")?;
+        let slot = match name {
+            "x" => 0,
+            "y" => 1,
+            "z" => 2,
+            _ => continue,
+        };
+        xyz[slot] = Some((offset, datatype));
+    }
+    let big_endian = r.u8("is_bigendian")? != 0;
+    let point_step = r.u32("point_step")? as usize;
+    let row_step = r.u32("row_step")? as usize;
+    let payload = r.bytes("data")?;
+    r.u8("is_dense")?;
+    r.finish()?;
+
+    let mut fields = [(0usize, 0u8); 3];
+    for (i, f) in xyz.iter().enumerate() {
+        let (offset, t) = f.ok_or_else(|| bad("fields", format!("no `{}` field", ["x", "y", "z"][i]), "fields x, y and z"))?;
+        let size = datatype_size(t).ok_or_else(|| bad("fields.datatype", t.to_string(), "a PointField datatype 1..8"))?;
+        if offset + size > point_step {
+            return Err(bad("fields.offset", format!("{offset}+{size} > point_step {point_step}"), "fields inside point_step"));
+        }
+        fields[i] = (offset, t);
+    }
+    if point_step == 0 {
+        return Err(bad("point_step", "0".into(), "a positive point size"));
+    }
+    if row_step < width.saturating_mul(point_step) {
+        return Err(bad("row_step", row_step.to_string(), "at least width * point_step"));
+    }
+    let needed = height.saturating_mul(row_step);
+    if payload.len() < needed {
+        return Err(bad("data", format!("{} bytes", payload.len()), "height * row_step bytes"));
+    }
+    let read = |p: &[u8], (o, t): (usize, u8)| -> f32 {
+        macro_rules! num {
+            ($ty:ty, $n:expr) => {{
+                let b: [u8; $n] = p[o..o + $n].try_into().expect("checked");
+                if big_endian { <$ty>::from_be_bytes(b) } else { <$ty>::from_le_bytes(b) }
+            }};
+        }
+        match t {
+            PF_FLOAT32 => num!(f32, 4),
+            PF_FLOAT64 => num!(f64, 8) as f32,
+            PF_INT8 => p[o] as i8 as f32,
+            PF_UINT8 => p[o] as f32,
+            PF_INT16 => num!(i16, 2) as f32,
+            PF_UINT16 => num!(u16, 2) as f32,
+            PF_INT32 => num!(i32, 4) as f32,
+            _ => num!(u32, 4) as f32,
+        }
+    };
+    let mut points = Vec::with_capacity(height * width);
+    for row in 0..height {
+        let row_bytes = &payload[row * row_step..row * row_step + width * point_step];
+        for p in row_bytes.chunks_exact(point_step) {
+            points.push([read(p, fields[0]), read(p, fields[1]), read(p, fields[2])]);
+        }
+    }
+    Ok(Cloud { frame_id: frame_name(h.frame_id).to_owned(), points })
+}
+
+/// VLP-16 packet layout (Velodyne VLP-16 user manual, "Data Packet Format").
+pub const VLP16_PACKET_BYTES: usize = 1206;
+const VLP16_BLOCKS: usize = 12;
+const VLP16_BLOCK_BYTES: usize = 100;
+const VLP16_BLOCK_FLAG: [u8; 2] = [0xff, 0xee];
+/// Vertical angle of laser ids 0..15, degrees.
+pub const VLP16_ELEVATION_DEG: [f64; 16] = [-15., 1., -13., 3., -11., 5., -9., 7., -7., 9., -5., 11., -3., 13., -1., 15.];
+/// Distance unit of the packets, metres.
+pub const VLP16_DISTANCE_UNIT: f64 = 0.002;
+
+/// Turns raw VLP-16 packets (`velodyne_msgs/VelodyneScan`) into points in the sensor frame,
+/// in the ROS velodyne driver's convention (x forward, y left, z up). The second firing of
+/// each block takes the azimuth halfway to the next block's; per-laser timing offsets within
+/// a firing (2.3 us apart, under 0.01 degree) are ignored.
+pub fn decode_velodyne_scan(data: &[u8]) -> SchemaResult<Cloud> {
+    let mut r = Ros1Reader::new(data, VELODYNE_SCAN);
+    let h = header(&mut r)?;
+    let n = r.array_len("packets", 8 + VLP16_PACKET_BYTES)?;
+    let (sin_el, cos_el): (Vec<f64>, Vec<f64>) =
+        VLP16_ELEVATION_DEG.iter().map(|d| (d.to_radians().sin(), d.to_radians().cos())).unzip();
+    let mut points = Vec::with_capacity(n * VLP16_BLOCKS * 32);
+    for _ in 0..n {
+        r.time("packets.stamp")?;
+        let packet = r.take(VLP16_PACKET_BYTES, "packets.data")?;
+        let azimuth = |b: usize| {
+            let blk = &packet[b * VLP16_BLOCK_BYTES..];
+            u16::from_le_bytes([blk[2], blk[3]]) as f64 / 100.0
+        };
+        for b in 0..VLP16_BLOCKS {
+            let blk = &packet[b * VLP16_BLOCK_BYTES..(b + 1) * VLP16_BLOCK_BYTES];
+            if blk[..2] != VLP16_BLOCK_FLAG {
+                return Err(dataset_schema::SchemaError::BadValue {
+                    context: VELODYNE_SCAN,
+                    field: "packets.data",
+                    value: format!("block {b} flag {:02x}{:02x}", blk[0], blk[1]),
+                    expected: "block flag ffee",
+                });
+            }
+            let az0 = azimuth(b);
+            let gap = if b + 1 < VLP16_BLOCKS {
+                (azimuth(b + 1) - az0).rem_euclid(360.0)
+            } else {
+                (az0 - azimuth(b - 1)).rem_euclid(360.0)
+            };
+            for ch in 0..32 {
+                let o = 4 + ch * 3;
+                let raw = u16::from_le_bytes([blk[o], blk[o + 1]]);
+                if raw == 0 {
+                    continue; // no return
+                }
+                let d = raw as f64 * VLP16_DISTANCE_UNIT;
+                let laser = ch % 16;
+                let az = (az0 + if ch >= 16 { gap / 2.0 } else { 0.0 }).to_radians();
+                let xy = d * cos_el[laser];
+                points.push([(xy * az.cos()) as f32, (-xy * az.sin()) as f32, (d * sin_el[laser]) as f32]);
+            }
+        }
+    }
+    r.finish()?;
+    Ok(Cloud { frame_id: frame_name(h.frame_id).to_owned(), points })
+}
+

@@ -1,0 +1,168 @@
+"""The world a generated bag records: the robot's path, walls, static obstacles and walking
+pedestrians, with the LiDAR ray casting that turns it into returns. Units: metres, seconds,
+radians; the world frame is the odometry frame (z up, ground at z = 0)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+# VLP-16 vertical angles by laser id (degrees), as in the sensor's manual.
+VLP16_ELEVATION_DEG = np.array([-15, 1, -13, 3, -11, 5, -9, 7, -7, 9, -5, 11, -3, 13, -1, 15], dtype=np.float64)
+VLP16_AZIMUTH_STEP_DEG = 0.2  # 10 Hz rotation: 1800 firings a turn, 28,800 returns a scan
+VLP16_MAX_RANGE = 100.0
+
+
+@dataclass
+class Wall:
+    """A vertical wall over the segment (x0, y0)-(x1, y1)."""
+
+    x0: float
+    y0: float
+    x1: float
+    y1: float
+    height: float = 2.5
+    color: tuple = (150, 150, 160)  # BGR
+
+
+@dataclass
+class Cylinder:
+    """A static upright obstacle (bollard, bin, post)."""
+
+    x: float
+    y: float
+    radius: float
+    height: float
+    color: tuple = (40, 60, 200)
+
+
+@dataclass
+class Pedestrian:
+    """A person, an upright cylinder walking from (x, y) at (vx, vy) from t0 to t1 (seconds
+    from the bag's start), standing still before t0 and after t1."""
+
+    x: float
+    y: float
+    vx: float = 0.0
+    vy: float = 0.0
+    t0: float = 0.0
+    t1: float = 1e9
+    radius: float = 0.25
+    height: float = 1.7
+    person: int = 0  # which vtest cutout draws this person
+
+    def position(self, t: float) -> tuple[float, float]:
+        dt = min(max(t, self.t0), self.t1) - self.t0
+        return self.x + self.vx * dt, self.y + self.vy * dt
+
+
+@dataclass
+class World:
+    speed: float = 1.2  # robot speed along x, m/s
+    sway: float = 0.0  # amplitude of the path's sideways sine, m
+    sway_period: float = 16.0  # m
+    walls: list = field(default_factory=list)
+    cylinders: list = field(default_factory=list)
+    pedestrians: list = field(default_factory=list)
+
+    def pose(self, t: float) -> tuple[float, float, float]:
+        """The robot's pose (x, y, yaw) at t seconds from the start."""
+        x = self.speed * t
+        k = 2 * math.pi / self.sway_period
+        y = self.sway * math.sin(k * x)
+        yaw = math.atan2(self.sway * k * math.cos(k * x), 1.0)
+        return x, y, yaw
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    def obstacles_at(self, t: float) -> list[tuple[float, float, float, float]]:
+        """Upright cylinders (x, y, radius, height) at time t: obstacles and pedestrians."""
+        out = [(c.x, c.y, c.radius, c.height) for c in self.cylinders]
+        for p in self.pedestrians:
+            px, py = p.position(t)
+            out.append((px, py, p.radius, p.height))
+        return out
+
+    def cast(self, origin: np.ndarray, dirs: np.ndarray, t: float) -> np.ndarray:
+        """Distance along each unit ray (N x 3, world frame) from origin to the first surface,
+        NaN where nothing is hit within the sensor's range."""
+        n = dirs.shape[0]
+        best = np.full(n, np.inf)
+        ox, oy, oz = origin
+        dx, dy, dz = dirs[:, 0], dirs[:, 1], dirs[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            # Ground plane.
+            s = np.where(dz < -1e-9, -oz / dz, np.inf)
+            best = np.minimum(best, s)
+            # Walls: solve origin + s*d_xy = P0 + u*(P1 - P0).
+            for w in self.walls:
+                ex, ey = w.x1 - w.x0, w.y1 - w.y0
+                den = dx * (-ey) - dy * (-ex)
+                rx, ry = w.x0 - ox, w.y0 - oy
+                s = (rx * (-ey) - ry * (-ex)) / den
+                u = (dx * ry - dy * rx) / den
+                z = oz + s * dz
+                ok = (np.abs(den) > 1e-12) & (s > 1e-6) & (u >= 0) & (u <= 1) & (z >= 0) & (z <= w.height)
+                best = np.where(ok & (s < best), s, best)
+            # Upright cylinders: horizontal circle, then the height.
+            a = dx * dx + dy * dy
+            for cx, cy, r, h in self.obstacles_at(t):
+                fx, fy = ox - cx, oy - cy
+                b = 2 * (dx * fx + dy * fy)
+                c = fx * fx + fy * fy - r * r
+                disc = b * b - 4 * a * c
+                s = (-b - np.sqrt(disc)) / (2 * a)
+                z = oz + s * dz
+                ok = (disc >= 0) & (a > 1e-12) & (s > 1e-6) & (z >= 0) & (z <= h)
+                best = np.where(ok & (s < best), s, best)
+        best[~(best <= VLP16_MAX_RANGE)] = np.nan
+        return best
+
+
+def vlp16_directions() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unit ray directions of one VLP-16 turn in the sensor frame (ROS convention: x forward,
+    y left, z up; azimuth clockwise from x seen from above), ordered firing by firing, with the
+    azimuth (degrees) and laser id of each."""
+    az = np.arange(0.0, 360.0, VLP16_AZIMUTH_STEP_DEG)
+    azr = np.radians(az)[:, None]
+    el = np.radians(VLP16_ELEVATION_DEG)[None, :]
+    d = np.stack([np.cos(el) * np.cos(azr), -np.cos(el) * np.sin(azr), np.sin(el) + 0 * azr], axis=-1)
+    laser = np.broadcast_to(np.arange(16)[None, :], (az.size, 16))
+    azg = np.broadcast_to(az[:, None], (az.size, 16))
+    return d.reshape(-1, 3), azg.reshape(-1), laser.reshape(-1)
+
+
+def scenario(name: str, seconds: float) -> World:
+    """Named worlds. ``sidewalk``: a gently curving walk between a building and a fence with
+    a bollard, a bin and pedestrians who pass, stand near the path and cross it; ``corridor``:
+    a straight path 1.0 m from a wall and nothing else (the clearance is known: 1.0 m);
+    ``post``: a straight path with one post whose surface is 0.2 m from the path."""
+    length = seconds * 1.2 + 40
+    if name == "corridor":
+        return World(walls=[Wall(-20, 1.0, length, 1.0, 2.0)])
+    if name == "post":
+        return World(cylinders=[Cylinder(8.0, 0.35, 0.15, 1.2)])
+    if name != "sidewalk":
+        raise ValueError(f"unknown scenario {name!r}: sidewalk, corridor or post")
+    w = World(sway=0.6, walls=[Wall(-20, 3.2, length, 3.2, 3.0), Wall(-20, -2.9, length, -2.9, 1.1, (90, 120, 90))])
+    w.cylinders = [Cylinder(14.0, -1.3, 0.12, 1.0, (40, 200, 230)), Cylinder(27.0, 1.8, 0.3, 0.95, (60, 90, 60))]
+    peds = []
+    # Repeat a pattern every 30 m so a long bag keeps meeting people.
+    for k, x in enumerate(np.arange(8.0, seconds * 1.2 + 10, 30.0)):
+        x = float(x)
+        t_meet = x / 1.2
+        peds += [
+            # Walks towards the robot 1.3 m to its left.
+            Pedestrian(x + 12, 1.3, vx=-1.1, t0=0.0, t1=1e9, person=(5 * k) % 12),
+            # Stands 0.45 m right of the path (surface 0.2 m from it): SLOW_AVOID or STOP.
+            Pedestrian(x + 6, -0.45, person=(5 * k + 1) % 12),
+            # Crosses the path just ahead of the robot, right to left.
+            Pedestrian(x + 16, -2.4, vy=1.0, t0=t_meet + 8.0, t1=t_meet + 13.0, person=(5 * k + 2) % 12),
+            # Far away, outside any clearance of interest.
+            Pedestrian(x + 20, 2.6, vx=0.4, person=(5 * k + 3) % 12),
+        ]
+    w.pedestrians = peds
+    return w

@@ -209,8 +209,13 @@ pub struct Config {
 }
 
 impl Config {
+    /// The defaults with the file's values merged over them, key by key: a file may set one
+    /// field of one robot profile and leave the rest.
     pub fn from_toml(text: &str) -> SalsaResult<Self> {
-        let c: Config = toml::from_str(text).map_err(|e| SalsaError::Config(e.to_string()))?;
+        let user: toml::Table = toml::from_str(text).map_err(|e| SalsaError::Config(e.to_string()))?;
+        let mut base = toml::Table::try_from(Config::default()).map_err(|e| SalsaError::Config(e.to_string()))?;
+        merge(&mut base, user);
+        let c: Config = toml::Value::Table(base).try_into().map_err(|e: toml::de::Error| SalsaError::Config(e.to_string()))?;
         c.validate()?;
         Ok(c)
     }
@@ -245,5 +250,38 @@ impl Config {
             "spot" => Some(&self.robot.spot),
             _ => None,
         }
+    }
+}
+
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_file_overrides_single_fields() {
+        let c = Config::from_toml("[label]\nrate_hz = 5.0\n[robot.jackal]\nbase_height_m = 0.07\n").unwrap();
+        assert_eq!(c.label.rate_hz, 5.0);
+        assert_eq!(c.label.stop_m, 0.15);
+        assert_eq!(c.robot.jackal.base_height_m, 0.07);
+        assert_eq!(c.robot.jackal.lidar_mount, RobotProfile::jackal().lidar_mount);
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_are_refused() {
+        let e = Config::from_toml("[label]\nrate_hz_typo = 5.0\n").unwrap_err();
+        assert!(e.to_string().contains("rate_hz_typo"), "{e}");
+        let e = Config::from_toml("[label]\ndanger_weight = 12.0\n").unwrap_err();
+        assert!(e.to_string().contains("danger_weight"), "{e}");
     }
 }

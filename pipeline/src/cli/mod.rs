@@ -1,5 +1,6 @@
 //! Verbs of the `salsa` command, one file each.
 
+mod config;
 mod inspect;
 mod label;
 
@@ -19,12 +20,14 @@ pub struct Cli {
 pub enum Command {
     Label(label::LabelArgs),
     Inspect(inspect::InspectArgs),
+    Config(config::ConfigArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Label(a) => label::run(a),
         Command::Inspect(a) => inspect::run(a),
+        Command::Config(a) => config::run(a),
     }
 }
 

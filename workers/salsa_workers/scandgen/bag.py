@@ -138,9 +138,11 @@ def generate(
     seed: int = 0,
     chunk_threshold: int | None = None,
     video: str | None = None,
+    odom_stamp_jump_at: float | None = None,
 ) -> dict:
     """Writes the bag at ``out`` and its ground truth at ``out + '.world.json'``; returns the
-    ground truth (profile, topics, start time, world)."""
+    ground truth (profile, topics, start time, world). ``odom_stamp_jump_at`` (seconds) makes
+    the odometry's header stamps jump back one second from then on (a fault for tests)."""
     out = Path(out)
     profile = PROFILES[robot]
     world = make_scenario(scenario, seconds) if isinstance(scenario, str) else scenario
@@ -198,7 +200,8 @@ def generate(
             if kind == "odom":
                 x, y, yaw = world.pose(t)
                 x2, y2, yaw2 = world.pose(t + 0.01)
-                writer.write(conns["odom"], ns, M.odometry(ns, seq, x, y, yaw, math.hypot(x2 - x, y2 - y) / 0.01, (yaw2 - yaw) / 0.01))
+                stamp = ns - (1_000_000_000 if odom_stamp_jump_at is not None and t >= odom_stamp_jump_at else 0)
+                writer.write(conns["odom"], ns, M.odometry(stamp, seq, x, y, yaw, math.hypot(x2 - x, y2 - y) / 0.01, (yaw2 - yaw) / 0.01))
                 if tf and seq % 5 == 0:
                     writer.write(conns["tf"], ns, M.tf_message([M.tf(ns, "odom", "base_link", [x, y, 0.0], yaw)]))
             elif kind == "camera":

@@ -139,30 +139,31 @@ def scenario(name: str, seconds: float) -> World:
     """Named worlds. ``sidewalk``: a gently curving walk between a building and a fence with
     a bollard, a bin and pedestrians who pass, stand near the path and cross it; ``corridor``:
     a straight path 1.0 m from a wall and nothing else (the clearance is known: 1.0 m);
-    ``post``: a straight path with one post whose surface is 0.2 m from the path."""
+    ``panel``: a straight path passing a 1 m fence panel 0.2 m to its right (x = 7.5 to 8.5),
+    whose face the LiDAR sees, so the clearance near it is known: 0.2 m."""
     length = seconds * 1.2 + 40
     if name == "corridor":
         return World(walls=[Wall(-20, 1.0, length, 1.0, 2.0)])
-    if name == "post":
-        return World(cylinders=[Cylinder(8.0, 0.35, 0.15, 1.2)])
+    if name == "panel":
+        return World(walls=[Wall(7.5, -0.2, 8.5, -0.2, 1.2)])
     if name != "sidewalk":
-        raise ValueError(f"unknown scenario {name!r}: sidewalk, corridor or post")
+        raise ValueError(f"unknown scenario {name!r}: sidewalk, corridor or panel")
     w = World(sway=0.6, walls=[Wall(-20, 3.2, length, 3.2, 3.0), Wall(-20, -2.9, length, -2.9, 1.1, (90, 120, 90))])
     w.cylinders = [Cylinder(14.0, -1.3, 0.12, 1.0, (40, 200, 230)), Cylinder(27.0, 1.8, 0.3, 0.95, (60, 90, 60))]
     peds = []
     # Repeat a pattern every 30 m so a long bag keeps meeting people.
-    for k, x in enumerate(np.arange(8.0, seconds * 1.2 + 10, 30.0)):
+    for k, x in enumerate(np.arange(0.0, seconds * 1.2 + 10, 30.0)):
         x = float(x)
-        t_meet = x / 1.2
+        side = w.pose((x + 6) / w.speed)[1]
         peds += [
             # Walks towards the robot 1.3 m to its left.
-            Pedestrian(x + 12, 1.3, vx=-1.1, t0=0.0, t1=1e9, person=(5 * k) % 12),
+            Pedestrian(x + 14, 1.3, vx=-1.1, person=(5 * k) % 12),
             # Stands 0.45 m right of the path (surface 0.2 m from it): SLOW_AVOID or STOP.
-            Pedestrian(x + 6, -0.45, person=(5 * k + 1) % 12),
-            # Crosses the path just ahead of the robot, right to left.
-            Pedestrian(x + 16, -2.4, vy=1.0, t0=t_meet + 8.0, t1=t_meet + 13.0, person=(5 * k + 2) % 12),
+            Pedestrian(x + 6, side - 0.45, person=(5 * k + 1) % 12),
+            # Crosses the path right to left 3 m ahead of the robot.
+            Pedestrian(x + 16, -2.4, vy=1.0, t0=(x + 13) / w.speed - 2.4, t1=(x + 13) / w.speed + 2.6, person=(5 * k + 2) % 12),
             # Far away, outside any clearance of interest.
-            Pedestrian(x + 20, 2.6, vx=0.4, person=(5 * k + 3) % 12),
+            Pedestrian(x + 22, 2.6, vx=0.4, person=(5 * k + 3) % 12),
         ]
     w.pedestrians = peds
     return w

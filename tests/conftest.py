@@ -1,0 +1,65 @@
+"""Shared fixtures: the built `salsa` binary, generated bags (made once per session), and a
+helper to run the CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "workers"))
+sys.path.insert(0, str(ROOT / "tests"))
+
+from salsa_workers.scandgen import generate  # noqa: E402
+
+
+def salsa_bin() -> Path:
+    p = Path(os.environ.get("SALSA_BIN", ROOT / "target" / "release" / "salsa"))
+    if not p.exists():
+        pytest.exit(f"{p} not built: run `cargo build --release` (scripts/test.sh does)", 2)
+    return p
+
+
+def run_salsa(*args, check=True) -> subprocess.CompletedProcess:
+    r = subprocess.run([str(salsa_bin()), *map(str, args)], capture_output=True, text=True, timeout=600)
+    if check and r.returncode != 0:
+        raise AssertionError(f"salsa {' '.join(map(str, args))} exited {r.returncode}\nstdout:\n{r.stdout}\nstderr:\n{r.stderr}")
+    return r
+
+
+def inspect_frames(dataset) -> list[dict]:
+    out = run_salsa("inspect", "frames", dataset, "--json").stdout
+    return [json.loads(line) for line in out.splitlines()]
+
+
+@pytest.fixture(scope="session")
+def bag_dir(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("bags")
+
+
+class BagFactory:
+    """Generates each distinct bag once per test session."""
+
+    def __init__(self, root: Path):
+        self.root = root
+        self.cache: dict[str, Path] = {}
+
+    def __call__(self, name: str, **kw) -> Path:
+        key = name + json.dumps(kw, sort_keys=True)
+        if key not in self.cache:
+            kw.setdefault("seconds", 8.0)
+            kw.setdefault("camera_rate", 10.0)
+            path = self.root / f"{name}.bag"
+            generate(path, **kw)
+            self.cache[key] = path
+        return self.cache[key]
+
+
+@pytest.fixture(scope="session")
+def make_bag(bag_dir) -> BagFactory:
+    return BagFactory(bag_dir)

@@ -139,8 +139,10 @@ fn untouched_fixtures_label_without_error() {
         let bag = Bag::open(&dir.join(name)).unwrap();
         let config = Config::default();
         let summary = Labeller::new(&bag, &config.robot.spot, &config.label).run(|_| Ok(())).unwrap();
-        // 0.22 s of odometry is shorter than the 2.67 s horizon: every frame is dropped.
+        // 4 images 60 ms apart make one frame at 3 Hz, and 0.22 s of odometry is shorter than
+        // the 2.67 s horizon: it is dropped.
         assert_eq!(summary.frames, 0);
-        assert_eq!(summary.skipped["frame_horizon_past_last_odometry"], 4, "{name}: {summary:?}");
+        assert_eq!(summary.skipped["image_between_frames"], 3, "{name}: {summary:?}");
+        assert_eq!(summary.skipped["frame_horizon_past_last_odometry"], 1, "{name}: {summary:?}");
     }
 }

@@ -1,11 +1,15 @@
 //! A ROS1 bag 2.0 reader: the index (connections, chunk infos, per-chunk index data) is read
 //! first without decompressing anything, then messages are read in time order through a small
-//! cache of decompressed chunks, so memory stays bounded whatever the bag's length.
+//! cache of decompressed chunks, so memory stays bounded whatever the bag's length. The file
+//! is read with positioned reads, not mapped: mapped pages that have been touched count in
+//! the process's resident memory, which would then grow with the bag.
 
 pub mod format;
 
 use std::collections::BTreeMap;
+use std::fs::File;
 use std::io::Read;
+use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 
 use format::*;
@@ -50,8 +54,8 @@ pub struct Chunk {
     pub end_ns: i64,
     pub compression: Compression,
     pub uncompressed_size: u64,
-    /// The chunk's data in the file.
-    pub data: (usize, usize),
+    /// The chunk's data in the file: offset and length.
+    pub data: (u64, u64),
 }
 
 /// One message as the index places it: connection, record time, chunk and offset in it.
@@ -66,7 +70,8 @@ pub struct IndexEntry {
 pub struct Bag {
     pub path: PathBuf,
     pub name: String,
-    map: memmap2::Mmap,
+    file: File,
+    len: u64,
     /// Sorted by id.
     pub connections: Vec<Connection>,
     pub chunks: Vec<Chunk>,
@@ -83,23 +88,50 @@ impl std::fmt::Debug for Bag {
 impl Bag {
     pub fn open(path: &Path) -> SalsaResult<Bag> {
         let io = |source| SalsaError::Io { bag: path.to_owned(), source };
-        let file = std::fs::File::open(path).map_err(io)?;
-        // The map is read-only and the bag is not expected to change while it is labelled;
-        // memmap2's constructor is unsafe only for that reason.
-        #[allow(unsafe_code)]
-        let map = unsafe { memmap2::Mmap::map(&file) }.map_err(io)?;
+        let file = File::open(path).map_err(io)?;
+        let len = file.metadata().map_err(io)?.len();
         let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let mut bag = Bag { path: path.to_owned(), name, map, connections: vec![], chunks: vec![], index: vec![] };
+        let mut bag = Bag { path: path.to_owned(), name, file, len, connections: vec![], chunks: vec![], index: vec![] };
         bag.read_index()?;
         Ok(bag)
     }
 
-    pub fn bytes(&self) -> &[u8] {
-        &self.map
+    pub fn file_len(&self) -> u64 {
+        self.len
     }
 
-    pub fn file_len(&self) -> u64 {
-        self.map.len() as u64
+    /// BLAKE3 of the whole file, hex, read in 1 MiB pieces.
+    pub fn content_hash(&self) -> SalsaResult<String> {
+        let mut h = blake3::Hasher::new();
+        let mut buf = vec![0u8; 1 << 20];
+        let mut pos = 0u64;
+        while pos < self.len {
+            let n = ((self.len - pos) as usize).min(buf.len());
+            self.read_exact_at(&mut buf[..n], pos)?;
+            h.update(&buf[..n]);
+            pos += n as u64;
+        }
+        Ok(h.finalize().to_hex().to_string())
+    }
+
+    fn read_exact_at(&self, buf: &mut [u8], pos: u64) -> SalsaResult<()> {
+        self.file.read_exact_at(buf, pos).map_err(|source| SalsaError::Io { bag: self.path.clone(), source })
+    }
+
+    /// `len` bytes at `pos`, which the caller has checked lie inside the file.
+    fn read_vec(&self, pos: u64, len: u64) -> SalsaResult<Vec<u8>> {
+        let mut v = vec![0u8; len as usize];
+        self.read_exact_at(&mut v, pos)?;
+        Ok(v)
+    }
+
+    fn read_u32(&self, pos: u64, what: &str) -> SalsaResult<u32> {
+        if pos + 4 > self.len {
+            return Err(self.truncated(pos, format!("{what} length runs past the end")));
+        }
+        let mut b = [0u8; 4];
+        self.read_exact_at(&mut b, pos)?;
+        Ok(u32::from_le_bytes(b))
     }
 
     pub fn connection(&self, id: u32) -> Option<&Connection> {
@@ -119,68 +151,80 @@ impl Bag {
         SalsaError::BadRecord { bag: self.path.clone(), offset, record, what: what.into() }
     }
 
-    fn field<T>(&self, r: Result<T, String>, offset: usize, record: &'static str) -> SalsaResult<T> {
-        r.map_err(|w| self.bad(offset as u64, record, w))
+    fn field<T>(&self, r: Result<T, String>, offset: u64, record: &'static str) -> SalsaResult<T> {
+        r.map_err(|w| self.bad(offset, record, w))
     }
 
-    /// Parses the record at `pos` of the file, expecting opcode `op`.
-    fn record(&self, pos: usize, op: u8) -> SalsaResult<(Fields<'_>, &[u8], usize)> {
-        let buf: &[u8] = &self.map;
-        let span = record_at(buf, pos).map_err(|w| self.truncated(pos as u64, format!("{} record: {w}", op_name(op))))?;
-        let fields = Fields::parse(&buf[span.header.0..span.header.1]).map_err(|w| self.bad(pos as u64, op_name(op), w))?;
-        let found = fields.op().map_err(|w| self.bad(pos as u64, op_name(op), w))?;
-        if found != op {
-            return Err(self.bad(
-                pos as u64,
-                op_name(op),
-                format!("opcode 0x{found:02x} ({}), expected 0x{op:02x}", op_name(found)),
-            ));
+    /// Reads the header of the record at `pos`, expecting opcode `op`. Returns the header
+    /// bytes (parse them with `Fields::parse`) and the data's offset and length, checked to
+    /// lie inside the file; the data itself is not read.
+    fn record(&self, pos: u64, op: u8) -> SalsaResult<(Vec<u8>, (u64, u64))> {
+        let name = op_name(op);
+        let hlen = self.read_u32(pos, &format!("{name} record header"))? as u64;
+        if pos + 4 + hlen + 4 > self.len {
+            return Err(self.truncated(pos, format!("{name} record: header of {hlen} bytes runs past the end")));
         }
-        Ok((fields, &buf[span.data.0..span.data.1], span.end))
+        let header = self.read_vec(pos + 4, hlen)?;
+        let dlen = self.read_u32(pos + 4 + hlen, name)? as u64;
+        let dpos = pos + 8 + hlen;
+        if dpos + dlen > self.len {
+            return Err(self.truncated(pos, format!("{name} record: data of {dlen} bytes at byte {dpos} runs past the end")));
+        }
+        let fields = Fields::parse(&header).map_err(|w| self.bad(pos, name, w))?;
+        let found = fields.op().map_err(|w| self.bad(pos, name, w))?;
+        if found != op {
+            return Err(self.bad(pos, name, format!("opcode 0x{found:02x} ({}), expected 0x{op:02x}", op_name(found))));
+        }
+        Ok((header, (dpos, dlen)))
     }
 
     fn read_index(&mut self) -> SalsaResult<()> {
-        let len = self.map.len();
-        if len < MAGIC.len() || &self.map[..MAGIC.len()] != MAGIC {
-            let found = String::from_utf8_lossy(&self.map[..len.min(13)]).into_owned();
+        let len = self.len;
+        let mut magic = [0u8; 13];
+        let n = (len as usize).min(magic.len());
+        self.read_exact_at(&mut magic[..n], 0)?;
+        if &magic[..n] != MAGIC {
             if len == 0 {
                 return Err(SalsaError::EmptyBag { bag: self.path.clone(), what: "the file has 0 bytes".into() });
             }
-            return Err(SalsaError::NotABag { bag: self.path.clone(), found });
+            return Err(SalsaError::NotABag { bag: self.path.clone(), found: String::from_utf8_lossy(&magic[..n]).into_owned() });
         }
-        let pos = MAGIC.len();
-        let (h, _, _) = self.record(pos, OP_BAG_HEADER)?;
+        let pos = MAGIC.len() as u64;
+        let (hb, _) = self.record(pos, OP_BAG_HEADER)?;
+        let h = Fields::parse(&hb).expect("parsed by record()");
         let index_pos = self.field(h.u64("index_pos"), pos, "bag header")?;
         let conn_count = self.field(h.u32("conn_count"), pos, "bag header")?;
         let chunk_count = self.field(h.u32("chunk_count"), pos, "bag header")?;
-        if index_pos == 0 || conn_count == 0 && chunk_count == 0 {
-            if index_pos == 0 {
-                return Err(self.truncated(
-                    pos as u64,
-                    "the bag header has index_pos 0: the recording was not closed (reindex it with `rosbag reindex`)",
-                ));
-            }
+        if index_pos == 0 {
+            return Err(self.truncated(
+                pos,
+                "the bag header has index_pos 0: the recording was not closed (reindex it with `rosbag reindex`)",
+            ));
+        }
+        if conn_count == 0 && chunk_count == 0 {
             return Err(SalsaError::EmptyBag { bag: self.path.clone(), what: "no connections and no chunks".into() });
         }
-        if index_pos >= len as u64 {
+        if index_pos >= len {
             return Err(self.truncated(
                 index_pos,
                 format!("the bag header places the index at byte {index_pos}, past the end of the file"),
             ));
         }
 
-        let mut pos = index_pos as usize;
+        let mut pos = index_pos;
         let mut connections = Vec::with_capacity((conn_count as usize).min(4096));
         for _ in 0..conn_count {
             let at = pos;
-            let (h, data, end) = self.record(pos, OP_CONNECTION)?;
-            let conn = h.u32("conn").map_err(|w| self.bad(at as u64, "connection", w))?;
-            let topic = h.string("topic").map_err(|w| self.bad(at as u64, "connection", w))?;
-            let d = Fields::parse(data).map_err(|w| self.bad(at as u64, "connection", w))?;
+            let (hb, (dpos, dlen)) = self.record(pos, OP_CONNECTION)?;
+            let h = Fields::parse(&hb).expect("parsed by record()");
+            let conn = self.field(h.u32("conn"), at, "connection")?;
+            let topic = self.field(h.string("topic"), at, "connection")?;
+            let data = self.read_vec(dpos, dlen)?;
+            let d = Fields::parse(&data).map_err(|w| self.bad(at, "connection", w))?;
             let s = |k: &str| d.get(k).map(|v| String::from_utf8_lossy(v).into_owned()).unwrap_or_default();
-            let msg_type = d.string("type").map_err(|w| self.bad(at as u64, "connection", w))?;
+            let msg_type = self.field(d.string("type"), at, "connection")?;
             connections.push(Connection { id: conn, topic, msg_type, md5sum: s("md5sum"), definition: s("message_definition") });
-            pos = end;
+            pos = dpos + dlen;
         }
         connections.sort_by_key(|c| c.id);
         connections.dedup_by_key(|c| c.id);
@@ -189,20 +233,21 @@ impl Bag {
         let mut chunk_infos = Vec::with_capacity((chunk_count as usize).min(1 << 20));
         for _ in 0..chunk_count {
             let at = pos;
-            let (h, data, end) = self.record(pos, OP_CHUNK_INFO)?;
+            let (hb, (dpos, dlen)) = self.record(pos, OP_CHUNK_INFO)?;
+            let h = Fields::parse(&hb).expect("parsed by record()");
             let ver = self.field(h.u32("ver"), at, "chunk info")?;
             if ver != 1 {
-                return Err(self.bad(at as u64, "chunk info", format!("version {ver}, expected 1")));
+                return Err(self.bad(at, "chunk info", format!("version {ver}, expected 1")));
             }
             let chunk_pos = self.field(h.u64("chunk_pos"), at, "chunk info")?;
             let start_ns = self.field(h.time("start_time"), at, "chunk info")?;
             let end_ns = self.field(h.time("end_time"), at, "chunk info")?;
             let count = self.field(h.u32("count"), at, "chunk info")?;
-            if data.len() != count as usize * 8 {
-                return Err(self.bad(at as u64, "chunk info", format!("{} data bytes for {count} connections, expected {}", data.len(), count as usize * 8)));
+            if dlen != count as u64 * 8 {
+                return Err(self.bad(at, "chunk info", format!("{dlen} data bytes for {count} connections, expected {}", count as u64 * 8)));
             }
             chunk_infos.push((chunk_pos, start_ns, end_ns));
-            pos = end;
+            pos = dpos + dlen;
         }
         if chunk_infos.is_empty() {
             return Err(SalsaError::EmptyBag { bag: self.path.clone(), what: "no chunks (no messages were recorded)".into() });
@@ -211,59 +256,52 @@ impl Bag {
         let mut index = Vec::new();
         let mut chunks = Vec::with_capacity(chunk_infos.len());
         for (chunk_pos, start_ns, end_ns) in chunk_infos {
-            if chunk_pos >= len as u64 {
+            if chunk_pos >= len {
                 return Err(self.truncated(chunk_pos, "chunk info points past the end of the file"));
             }
-            let at = chunk_pos as usize;
-            let (h, _, end) = self.record(at, OP_CHUNK)?;
-            let compression = h.string("compression").map_err(|w| self.bad(chunk_pos, "chunk", w))?;
+            let (hb, data) = self.record(chunk_pos, OP_CHUNK)?;
+            let h = Fields::parse(&hb).expect("parsed by record()");
+            let compression = self.field(h.string("compression"), chunk_pos, "chunk")?;
             let compression = match compression.as_str() {
                 "none" => Compression::None,
                 "bz2" => Compression::Bz2,
                 "lz4" => Compression::Lz4,
                 _ => return Err(SalsaError::UnknownCompression { bag: self.path.clone(), offset: chunk_pos, compression }),
             };
-            let size = h.u32("size").map_err(|w| self.bad(chunk_pos, "chunk", w))? as u64;
+            let size = self.field(h.u32("size"), chunk_pos, "chunk")? as u64;
             if size > MAX_CHUNK_BYTES {
                 return Err(self.bad(chunk_pos, "chunk", format!("{size} bytes uncompressed, more than the limit of {MAX_CHUNK_BYTES}")));
             }
-            let span = record_at(&self.map, at).expect("checked by record()");
             let chunk_no = chunks.len() as u32;
-            chunks.push(Chunk { offset: chunk_pos, start_ns, end_ns, compression, uncompressed_size: size, data: span.data });
+            chunks.push(Chunk { offset: chunk_pos, start_ns, end_ns, compression, uncompressed_size: size, data });
 
             // The index data records of this chunk follow it, one per connection.
-            let mut ipos = end;
-            while ipos < index_pos as usize {
-                let span = match record_at(&self.map, ipos) {
-                    Ok(s) => s,
-                    Err(_) => break,
-                };
-                let Ok(fields) = Fields::parse(&self.map[span.header.0..span.header.1]) else { break };
-                if fields.op() != Ok(OP_INDEX_DATA) {
-                    break;
-                }
+            let mut ipos = data.0 + data.1;
+            while ipos < index_pos {
+                let Ok((hb, (dpos, dlen))) = self.record(ipos, OP_INDEX_DATA) else { break };
+                let fields = Fields::parse(&hb).expect("parsed by record()");
                 let ver = self.field(fields.u32("ver"), ipos, "index data")?;
                 let conn = self.field(fields.u32("conn"), ipos, "index data")?;
-                let count = self.field(fields.u32("count"), ipos, "index data")? as usize;
+                let count = self.field(fields.u32("count"), ipos, "index data")? as u64;
                 if ver != 1 {
-                    return Err(self.bad(ipos as u64, "index data", format!("version {ver}, expected 1")));
+                    return Err(self.bad(ipos, "index data", format!("version {ver}, expected 1")));
                 }
                 if self.connection(conn).is_none() {
-                    return Err(self.bad(ipos as u64, "index data", format!("connection {conn} is not declared in the index")));
+                    return Err(self.bad(ipos, "index data", format!("connection {conn} is not declared in the index")));
                 }
-                let data = &self.map[span.data.0..span.data.1];
-                if data.len() != count * 12 {
-                    return Err(self.bad(ipos as u64, "index data", format!("{} data bytes for {count} entries, expected {}", data.len(), count * 12)));
+                if dlen != count * 12 {
+                    return Err(self.bad(ipos, "index data", format!("{dlen} data bytes for {count} entries, expected {}", count * 12)));
                 }
+                let data = self.read_vec(dpos, dlen)?;
                 for e in data.chunks_exact(12) {
                     let time_ns = time_ns(&e[..8]);
                     let offset = u32::from_le_bytes(e[8..12].try_into().expect("4"));
                     if offset as u64 >= size {
-                        return Err(self.bad(ipos as u64, "index data", format!("message offset {offset} outside the chunk's {size} bytes")));
+                        return Err(self.bad(ipos, "index data", format!("message offset {offset} outside the chunk's {size} bytes")));
                     }
                     index.push(IndexEntry { time_ns, chunk: chunk_no, offset, conn });
                 }
-                ipos = span.end;
+                ipos = dpos + dlen;
             }
         }
         if index.is_empty() {
@@ -275,9 +313,23 @@ impl Bag {
         Ok(())
     }
 
-    /// Decompresses a chunk into `out` (unused for uncompressed chunks, which are borrowed).
-    fn decompress(&self, chunk: &Chunk, out: &mut Vec<u8>) -> SalsaResult<()> {
-        let src = &self.map[chunk.data.0..chunk.data.1];
+    /// Reads a chunk and decompresses it into `out`; `scratch` holds the compressed bytes.
+    fn load_chunk(&self, chunk: &Chunk, out: &mut Vec<u8>, scratch: &mut Vec<u8>) -> SalsaResult<()> {
+        if chunk.compression == Compression::None {
+            if chunk.data.1 != chunk.uncompressed_size {
+                return Err(SalsaError::CorruptChunk {
+                    bag: self.path.clone(),
+                    offset: chunk.offset,
+                    compression: "none".into(),
+                    what: format!("{} data bytes, the chunk header says {}", chunk.data.1, chunk.uncompressed_size),
+                });
+            }
+            out.resize(chunk.data.1 as usize, 0);
+            return self.read_exact_at(out, chunk.data.0);
+        }
+        scratch.resize(chunk.data.1 as usize, 0);
+        self.read_exact_at(scratch, chunk.data.0)?;
+        let src: &[u8] = scratch;
         let corrupt = |what: String| SalsaError::CorruptChunk {
             bag: self.path.clone(),
             offset: chunk.offset,
@@ -290,7 +342,7 @@ impl Bag {
         out.reserve((chunk.uncompressed_size as usize).min(src.len().saturating_mul(16) + (1 << 20)));
         let limit = chunk.uncompressed_size + 1;
         let res = match chunk.compression {
-            Compression::None => unreachable!("uncompressed chunks are borrowed"),
+            Compression::None => unreachable!("returned above"),
             Compression::Lz4 => lz4_flex::frame::FrameDecoder::new(src).take(limit).read_to_end(out),
             Compression::Bz2 => bzip2::read::BzDecoder::new(src).take(limit).read_to_end(out),
         };
@@ -312,22 +364,10 @@ impl Bag {
         F: FnMut(&Connection, &IndexEntry, &[u8]) -> SalsaResult<()>,
     {
         let mut cache = ChunkCache::new(4);
+        let mut scratch = Vec::new();
         for e in entries {
             let chunk = &self.chunks[e.chunk as usize];
-            let buf: &[u8] = if chunk.compression == Compression::None {
-                let d = &self.map[chunk.data.0..chunk.data.1];
-                if d.len() as u64 != chunk.uncompressed_size {
-                    return Err(SalsaError::CorruptChunk {
-                        bag: self.path.clone(),
-                        offset: chunk.offset,
-                        compression: "none".into(),
-                        what: format!("{} data bytes, the chunk header says {}", d.len(), chunk.uncompressed_size),
-                    });
-                }
-                d
-            } else {
-                cache.get(e.chunk, |out| self.decompress(chunk, out))?
-            };
+            let buf = cache.get(e.chunk, |out| self.load_chunk(chunk, out, &mut scratch))?;
             let conn = self.connection(e.conn).expect("validated when indexing");
             let at = e.offset as usize;
             let msg_err = |what: String| SalsaError::BadRecord {

@@ -115,7 +115,7 @@ fn label_one(
     let mut spool = writer.spool()?;
     // The content hash runs on the other core while this one labels.
     let (hash, result) = std::thread::scope(|s| {
-        let hasher = s.spawn(|| blake3::Hasher::new().update(bag.bytes()).finalize().to_hex().to_string());
+        let hasher = s.spawn(|| bag.content_hash());
         let result = Labeller::new(&bag, profile, &config.label).run(|f| {
             spool.push(&f)?;
             progress.set_message(format!("{} frame {}", bag.name, f.record.index));
@@ -123,8 +123,8 @@ fn label_one(
         });
         (hasher.join().expect("hash thread"), result)
     });
-    match result {
-        Ok(summary) => {
+    match result.map_err(anyhow::Error::from).and_then(|s| Ok((s, hash?))) {
+        Ok((summary, hash)) => {
             writer.commit(spool)?;
             let rec = BagRecord {
                 name: bag.name.clone(),
@@ -139,7 +139,7 @@ fn label_one(
         }
         Err(e) => {
             writer.discard(spool);
-            Err(e.into())
+            Err(e)
         }
     }
 }

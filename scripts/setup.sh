@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Everything the demo and the tests need, from a machine with only cargo and python3:
+# a virtual environment in .venv with the Python packages, and the release build of salsa.
+# Idempotent: a second run only checks.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PY=${PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+  echo "setup: creating .venv" >&2
+  "$PY" -m venv .venv 2>/dev/null || { "$PY" -m pip install --user -q virtualenv && "$PY" -m virtualenv -q .venv; }
+fi
+stamp=.venv/.salsa-installed
+if [ ! -f "$stamp" ] || [ workers/pyproject.toml -nt "$stamp" ]; then
+  echo "setup: installing Python packages" >&2
+  .venv/bin/python -m pip install -q --upgrade pip
+  .venv/bin/python -m pip install -q -e "workers[test]"
+  touch "$stamp"
+fi
+echo "setup: building salsa (release)" >&2
+cargo build --release --quiet --workspace

@@ -1,0 +1,73 @@
+"""The dataset reads with the stock Python `mcap` reader and `mcap-ros1-support` decoders
+alone (no salsa code), carries the camera's JPEG bytes untouched, and its metadata says what
+built it from which bags."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+
+from conftest import inspect_frames, run_salsa
+from mcap.reader import make_reader
+from mcap_ros1.decoder import DecoderFactory
+from rosbags.rosbag1 import Reader
+
+
+def test_stock_reader_decodes_every_channel(make_bag, tmp_path):
+    bag = make_bag("fmt-lz4", robot="jackal", compression="lz4", seconds=6.0)
+    run_salsa("label", bag, "--out", tmp_path / "ds")
+    path = tmp_path / "ds" / "frames.mcap"
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        topics = {c.topic: (c.message_encoding, summary.schemas[c.schema_id].name, summary.schemas[c.schema_id].encoding) for c in summary.channels.values()}
+        assert topics == {
+            "/salsa/camera/compressed": ("ros1", "sensor_msgs/CompressedImage", "ros1msg"),
+            "/salsa/frames": ("ros1", "salsa_msgs/Frame", "ros1msg"),
+        }
+        images, frames = {}, {}
+        for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
+            if channel.topic == "/salsa/camera/compressed":
+                assert decoded.format == "jpeg"
+                images[message.sequence] = (decoded.header.stamp.to_nsec(), bytes(decoded.data))
+            else:
+                frames[message.sequence] = decoded
+        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    assert set(images) == set(frames) and len(frames) >= 5
+
+    # The JPEG bytes are the source bag's, byte for byte.
+    with Reader(bag) as r:
+        conn = [c for c in r.connections if c.topic == "/camera/rgb/image_raw/compressed"]
+        source = {}
+        from salsa_workers.scandgen.bag import typestore
+
+        ts = typestore()
+        for c, t, raw in r.messages(connections=conn):
+            source[t] = hashlib.sha256(bytes(ts.deserialize_ros1(raw, c.msgtype).data)).hexdigest()
+    for seq, (stamp, jpeg) in images.items():
+        assert frames[seq].stamp_ns == stamp
+        assert hashlib.sha256(jpeg).hexdigest() == source[stamp]
+        assert jpeg[:2] == b"\xff\xd8"
+
+    # The decoded frames say what `salsa inspect` says.
+    by_index = {f["index"]: f for f in inspect_frames(tmp_path / "ds")}
+    for d in frames.values():
+        j = by_index[d.index]
+        assert j["stamp_ns"] == d.stamp_ns
+        assert [[w.x, w.y, w.yaw] for w in d.waypoints] == j["waypoints"]
+        if j["clearance"] is None:
+            assert math.isnan(d.clearance) and d.tier == -1 and d.oracle_index == -1 and len(d.target) == 0
+        else:
+            assert d.clearance == j["clearance"]
+            assert d.tier == {"NORMAL": 0, "SLOW_AVOID": 1, "STOP": 2, None: -1}[j["tier"]]
+
+    m = meta["salsa.dataset"]
+    assert m["format_version"] == "1.0" and m["status"] == "complete" and m["tool_version"].startswith("salsa ")
+    bags = json.loads(m["bags"])
+    assert bags[0]["name"] == bag.name and bags[0]["size"] == bag.stat().st_size
+    import blake3  # noqa: F401  (installed with the test extras)
+
+    assert bags[0]["blake3"] == blake3.blake3(bag.read_bytes()).hexdigest()
+    assert json.loads(m["config"])["label"]["rate_hz"] == 3.0
+    assert json.loads(m["failed_bags"]) == []

@@ -11,8 +11,7 @@ pub use frame::{FrameRecord, Tier, Waypoint, WAYPOINTS};
 pub use image::CompressedImage;
 pub use metadata::{BagRecord, DatasetMetadata, FailedBag, FORMAT_VERSION};
 
-/// Version of the dataset layout and message schemas. Bump the major on any change a
-/// reader of the previous version would misread.
+/// Name of the MCAP metadata record that describes the dataset (SPEC.md, "Metadata").
 pub const METADATA_NAME: &str = "salsa.dataset";
 
 /// Channel topics inside `frames.mcap`.

@@ -4,7 +4,8 @@
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
-/// Major.minor of the dataset format (see SPEC.md, "Versioning").
+/// Major.minor of the dataset format (SPEC.md, "Versioning"): bump the major on any change
+/// a reader of the previous version would misread.
 pub const FORMAT_VERSION: &str = "1.0";
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

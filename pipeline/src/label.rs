@@ -60,7 +60,7 @@ struct Stream {
     conns: Vec<u32>,
 }
 
-fn find_stream(bag: &Bag, candidates: &[String], types: &[&str], what: &'static str) -> SalsaResult<Option<Stream>> {
+fn find_stream(bag: &Bag, candidates: &[String], types: &[&str]) -> SalsaResult<Option<Stream>> {
     for topic in candidates {
         let conns: Vec<_> = bag.connections.iter().filter(|c| &c.topic == topic).collect();
         if let Some(first) = conns.first() {
@@ -72,7 +72,6 @@ fn find_stream(bag: &Bag, candidates: &[String], types: &[&str], what: &'static 
                     found: first.msg_type.clone(),
                 });
             }
-            let _ = what;
             return Ok(Some(Stream { topic: topic.clone(), msg_type: first.msg_type.clone(), conns: conns.iter().map(|c| c.id).collect() }));
         }
     }
@@ -238,11 +237,11 @@ impl<'a> Labeller<'a> {
             expected: expected.to_vec(),
             present: present.clone(),
         };
-        let camera = find_stream(bag, &p.camera_topics, &[msgs::COMPRESSED_IMAGE], "camera")?
+        let camera = find_stream(bag, &p.camera_topics, &[msgs::COMPRESSED_IMAGE])?
             .ok_or_else(|| missing("camera", &p.camera_topics))?;
-        let odom = find_stream(bag, &p.odometry_topics, &[msgs::ODOMETRY], "odometry")?
+        let odom = find_stream(bag, &p.odometry_topics, &[msgs::ODOMETRY])?
             .ok_or_else(|| missing("odometry", &p.odometry_topics))?;
-        let lidar = find_stream(bag, &p.lidar_topics, &[msgs::POINT_CLOUD2, msgs::VELODYNE_SCAN], "lidar")?;
+        let lidar = find_stream(bag, &p.lidar_topics, &[msgs::POINT_CLOUD2, msgs::VELODYNE_SCAN])?;
         let tf_topics = ["/tf_static".to_owned(), "/tf".to_owned()];
         let tf_conns: Vec<u32> = bag
             .connections

@@ -152,8 +152,7 @@ fn print_summary(summaries: &[(String, BagSummary)], failed: &[FailedBag], file:
         nc += s.near_collisions;
         let t = |k: &str| s.tiers.get(k).copied().unwrap_or(0);
         println!(
-            "{name}: {} ({}) frames {}: NORMAL {} SLOW_AVOID {} STOP {} unlabelled {}, near-collisions {}",
-            "labelled",
+            "{name}: labelled ({}) frames {}: NORMAL {} SLOW_AVOID {} STOP {} unlabelled {}, near-collisions {}",
             s.robot,
             s.frames,
             t("NORMAL"),

@@ -56,6 +56,14 @@ pub struct DatasetWriter {
 impl DatasetWriter {
     pub fn create(dir: &Path) -> SalsaResult<Self> {
         std::fs::create_dir_all(dir).map_err(|e| ds_err(dir, format!("cannot create the folder: {e}")))?;
+        // Spools of a run that was killed hold nothing that was committed.
+        if let Ok(entries) = std::fs::read_dir(dir) {
+            for e in entries.flatten() {
+                if e.file_name().to_string_lossy().starts_with(".spool-") {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
         let partial = dir.join(format!("{FRAMES_FILE}.partial"));
         let file = File::create(&partial).map_err(|e| ds_err(&partial, e))?;
         let mc = |e: mcap::McapError| ds_err(&partial, e);

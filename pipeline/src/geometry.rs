@@ -28,7 +28,8 @@ impl Quat {
         Quat { x: self.x / n, y: self.y / n, z: self.z / n, w: self.w / n }
     }
 
-    pub fn then(self, o: Quat) -> Quat {
+    /// The Hamilton product `self * o`: rotating by it is rotating by `o`, then by `self`.
+    pub fn hamilton(self, o: Quat) -> Quat {
         Quat {
             w: self.w * o.w - self.x * o.x - self.y * o.y - self.z * o.z,
             x: self.w * o.x + self.x * o.w + self.y * o.z - self.z * o.y,
@@ -67,7 +68,7 @@ impl Rigid3 {
     /// `self * child`: first `child`, then `self`.
     pub fn compose(&self, child: &Rigid3) -> Rigid3 {
         let t = self.apply(child.translation);
-        Rigid3 { rotation: self.rotation.then(child.rotation).normalized(), translation: t }
+        Rigid3 { rotation: self.rotation.hamilton(child.rotation).normalized(), translation: t }
     }
 
     pub fn apply(&self, p: [f64; 3]) -> [f64; 3] {

@@ -227,7 +227,17 @@ impl<'a> Labeller<'a> {
     }
 
     /// Labels the bag, handing each frame to `sink` in time order.
-    pub fn run(&self, mut sink: impl FnMut(LabelledFrame) -> SalsaResult<()>) -> SalsaResult<BagSummary> {
+    pub fn run(&self, sink: impl FnMut(LabelledFrame) -> SalsaResult<()>) -> SalsaResult<BagSummary> {
+        self.run_with_plan(|_| {}, sink)
+    }
+
+    /// As `run`, first telling `planned` how many frames the bag will give (known from the
+    /// index before any message is decoded).
+    pub fn run_with_plan(
+        &self,
+        planned: impl FnOnce(usize),
+        mut sink: impl FnMut(LabelledFrame) -> SalsaResult<()>,
+    ) -> SalsaResult<BagSummary> {
         let bag = self.bag;
         let p = self.profile;
         let present: Vec<String> = bag.topics().into_keys().collect();
@@ -264,6 +274,7 @@ impl<'a> Labeller<'a> {
             return Err(SalsaError::EmptyBag { bag: bag.path.clone(), what: format!("no messages on {}", camera.topic) });
         }
         let plan = plan_frames(&camera_entries, &lidar_entries, first_odom.time_ns, last_odom.time_ns, self.cfg, &mut summary.skipped);
+        planned(plan.len());
 
         // The messages to read, in time order, tf and odometry first at equal times.
         let mut wanted: Vec<(Kind, IndexEntry)> = Vec::with_capacity(odom_entries.len() + plan.len() * 2);

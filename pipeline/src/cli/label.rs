@@ -61,17 +61,19 @@ pub fn run(a: LabelArgs) -> anyhow::Result<ExitCode> {
         }
     }
 
-    let progress = ProgressBar::new(bags.len() as u64);
+    // Hidden by indicatif when stderr is not a terminal.
+    let progress = ProgressBar::new(0);
     progress.set_style(
-        ProgressStyle::with_template("{spinner} [{elapsed_precise}] bag {pos}/{len} {wide_msg}").expect("valid template"),
+        ProgressStyle::with_template("[{elapsed_precise}] {bar:30} frame {pos}/{len} {per_sec} {msg}")
+            .expect("valid template"),
     );
     let mut writer = DatasetWriter::create(&a.out)?;
     let mut records = Vec::new();
     let mut failed = Vec::new();
     let mut summaries = Vec::new();
-    for path in &bags {
+    for (i, path) in bags.iter().enumerate() {
         let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        progress.set_message(name.clone());
+        progress.set_message(format!("bag {}/{}: {name}", i + 1, bags.len()));
         match label_one(path, &config, a.robot, &mut writer, &progress) {
             Ok((rec, summary)) => {
                 records.push(rec);
@@ -82,7 +84,6 @@ pub fn run(a: LabelArgs) -> anyhow::Result<ExitCode> {
                 failed.push(FailedBag { name, size: std::fs::metadata(path).ok().map(|m| m.len()), error: format!("{e:#}") });
             }
         }
-        progress.inc(1);
     }
     progress.finish_and_clear();
 
@@ -116,9 +117,13 @@ fn label_one(
     // The content hash runs on the other core while this one labels.
     let (hash, result) = std::thread::scope(|s| {
         let hasher = s.spawn(|| bag.content_hash());
-        let result = Labeller::new(&bag, profile, &config.label).run(|f| {
+        let planned = |n: usize| {
+            progress.set_length(n as u64);
+            progress.set_position(0);
+        };
+        let result = Labeller::new(&bag, profile, &config.label).run_with_plan(planned, |f| {
             spool.push(&f)?;
-            progress.set_message(format!("{} frame {}", bag.name, f.record.index));
+            progress.inc(1);
             Ok(())
         });
         (hasher.join().expect("hash thread"), result)

@@ -1,0 +1,1 @@
+"""Model backends of the workers: detectors, segmenters, editors (one small interface each)."""

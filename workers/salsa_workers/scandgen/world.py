@@ -78,6 +78,15 @@ class World:
     def to_json(self) -> dict:
         return asdict(self)
 
+    @classmethod
+    def from_json(cls, d: dict) -> "World":
+        return cls(
+            speed=d["speed"], sway=d["sway"], sway_period=d["sway_period"],
+            walls=[Wall(**{**w, "color": tuple(w["color"])}) for w in d["walls"]],
+            cylinders=[Cylinder(**{**c, "color": tuple(c["color"])}) for c in d["cylinders"]],
+            pedestrians=[Pedestrian(**p) for p in d["pedestrians"]],
+        )
+
     def obstacles_at(self, t: float) -> list[tuple[float, float, float, float]]:
         """Upright cylinders (x, y, radius, height) at time t: obstacles and pedestrians."""
         out = [(c.x, c.y, c.radius, c.height) for c in self.cylinders]

@@ -1,0 +1,148 @@
+"""The relevance filter: camera geometry, and its decisions on generated bags where the
+pedestrians' true positions and the robot's path are known."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+from conftest import run_salsa
+from mcap.reader import make_reader
+from mcap_ros1.decoder import DecoderFactory
+from salsa_workers.relevance import CameraModel, RelevanceConfig, RelevanceFilter, distance_to_path
+from salsa_workers.scandgen.profiles import PROFILES
+
+
+@pytest.mark.parametrize("robot", ["jackal", "spot"])
+@pytest.mark.parametrize("pitch", [0.0, 0.15])
+def test_ground_points_round_trip_through_the_camera(robot, pitch):
+    cam = CameraModel.from_profile(PROFILES[robot])
+    cam = CameraModel(**{**cam.__dict__, "mount_rpy": (0.0, pitch, 0.0)})
+    for x, y in [(2.0, 0.0), (4.0, 1.5), (9.0, -2.0), (15.0, 0.5)]:
+        uv = cam.project(np.array([x, y, -cam.base_height_m]))
+        assert uv is not None
+        g = cam.ground_point(*uv)
+        assert g is not None and math.hypot(g[0] - x, g[1] - y) < 1e-6, (x, y, g)
+    # Above the horizon the ray never meets the ground.
+    assert cam.ground_point(cam.cx, 0.0) is None
+
+
+def test_distance_to_path_is_to_the_polyline_from_the_origin():
+    wps = [[1.0 * i, 0.0, 0.0] for i in range(1, 9)]
+    assert distance_to_path(4.0, 0.5, wps) == pytest.approx(0.5)
+    assert distance_to_path(-1.0, 0.0, wps) == pytest.approx(1.0)  # behind the origin
+    assert distance_to_path(10.0, 0.0, wps) == pytest.approx(2.0)  # past the last waypoint
+
+
+def test_rejections_keep_their_reason():
+    cam = CameraModel.from_profile(PROFILES["jackal"])
+    f = RelevanceFilter(cam, RelevanceConfig())
+    wps = [[0.4 * i, 0.0, 0.0] for i in range(1, 9)]
+    assert f.decide((600, 300, 602, 302), 0.9, wps).reason == "area_small"
+    assert f.decide((0, 0, 1280, 700), 0.9, wps).reason == "area_large"
+    assert f.decide((600, 300, 680, 720), 0.9, wps).reason == "cut_off"
+    assert f.decide((600, 200, 650, 340), 0.9, wps).reason == "above_horizon"
+    far_left = f.decide((100, 300, 160, 420), 0.9, wps)
+    assert far_left.reason == "off_path" and far_left.path_distance > 1.0
+    near = f.decide((610, 250, 670, 460), 0.9, wps)
+    assert near.relevant and near.reason is None and near.path_distance < 1.0
+
+
+def _frames_and_images(dataset):
+    images, frames = {}, {}
+    with open(dataset / "frames.mcap", "rb") as fh:
+        for _, ch, msg, dec in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            (images if ch.topic.endswith("compressed") else frames)[msg.sequence] = dec
+    return [(frames[k], images[k]) for k in sorted(frames)]
+
+
+def _people_in_view(truth, world, camera, fr):
+    """(true ground point in base_link, true box bottom v, box) of each pedestrian in view."""
+    t = (fr.stamp_ns - truth["start_ns"]) / 1e9
+    pose = camera.camera_pose(t)
+    c, s = math.cos(fr.pose.yaw), math.sin(fr.pose.yaw)
+    out = []
+    for p in world.pedestrians:
+        wx, wy = p.position(t)
+        box = camera.person_box(pose, wx, wy, p.height)
+        if box is None:
+            continue
+        depth, u, v_head, v_feet = box
+        half = 0.2 * (v_feet - v_head)
+        if not (0 <= u < camera.w) or v_feet >= camera.h:
+            continue
+        dx, dy = wx - fr.pose.x, wy - fr.pose.y
+        out.append(((c * dx + s * dy, -s * dx + c * dy), v_feet, (u - half, v_head, u + half, v_feet)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def labelled_sidewalk(make_bag, tmp_path_factory):
+    from salsa_workers.scandgen.camera import Camera
+    from salsa_workers.scandgen.people import person_bank
+    from salsa_workers.scandgen.world import World
+
+    bag = make_bag("relevance", robot="jackal", scenario="sidewalk", seconds=8.0, compression="lz4")
+    truth = json.loads((bag.parent / (bag.name + ".world.json")).read_text())
+    out = tmp_path_factory.mktemp("rel") / "ds"
+    run_salsa("label", bag, "--out", out)
+    world = World.from_json(truth["world"])
+    camera = Camera(truth["profile"], world, truth["seconds"], person_bank())
+    return truth, world, camera, _frames_and_images(out)
+
+
+def test_decisions_from_true_boxes_match_the_world(labelled_sidewalk):
+    """With the true box of each person, the back-projected contact is where the person
+    stands, and the decision follows the true distance to the recorded path."""
+    truth, world, camera, frames = labelled_sidewalk
+    filt = RelevanceFilter(CameraModel.from_profile(truth["profile"]))
+    kept = rejected = 0
+    for fr, _ in frames:
+        wps = [[w.x, w.y, w.yaw] for w in fr.waypoints]
+        for (gx, gy), _, box in _people_in_view(truth, world, camera, fr):
+            dec = filt.decide(box, 1.0, wps)
+            if dec.reason in ("area_small", "cut_off"):
+                continue
+            assert math.hypot(dec.ground[0] - gx, dec.ground[1] - gy) < 0.01, (fr.index, dec.to_json(), (gx, gy))
+            true_dist = distance_to_path(gx, gy, wps)
+            assert abs(dec.path_distance - true_dist) < 0.01 if dec.path_distance is not None else dec.reason == "out_of_range"
+            assert dec.relevant == (true_dist <= 1.0 and math.hypot(gx, gy) <= 30.0), (fr.index, dec.to_json(), true_dist)
+            kept += dec.relevant
+            rejected += dec.reason == "off_path"
+    assert kept >= 5 and rejected >= 5, (kept, rejected)
+
+
+def test_detected_people_back_project_near_the_true_ones(labelled_sidewalk):
+    """SSDLite on the generated images: each near person is found, with its box bottom close
+    to the true feet, so that the decision agrees with the world's where it is clear-cut."""
+    from salsa_workers.models.ssdlite import SSDLiteDetector
+
+    truth, world, camera, frames = labelled_sidewalk
+    filt = RelevanceFilter(CameraModel.from_profile(truth["profile"]))
+    det = SSDLiteDetector(score_threshold=0.4)
+    found = missed = agree = 0
+    for fr, im in frames:
+        img = cv2.imdecode(np.frombuffer(bytes(im.data), np.uint8), cv2.IMREAD_COLOR)
+        wps = [[w.x, w.y, w.yaw] for w in fr.waypoints]
+        boxes = [d.box for d in det.detect(img)]
+        for (gx, gy), v_feet, tbox in _people_in_view(truth, world, camera, fr):
+            if math.hypot(gx, gy) > 8.0:
+                continue
+            overlap = [b for b in boxes if min(b[2], tbox[2]) - max(b[0], tbox[0]) > 0.5 * (tbox[2] - tbox[0]) and b[1] < v_feet and b[3] > tbox[1]]
+            if not overlap:
+                missed += 1
+                continue
+            b = max(overlap, key=lambda b: b[3])
+            found += 1
+            # The feet, within a tenth of the person's height in the image.
+            assert abs(b[3] - v_feet) < 0.1 * (v_feet - tbox[1]) + 5, (fr.index, b, v_feet)
+            true_dist = distance_to_path(gx, gy, wps)
+            if abs(true_dist - 1.0) > 0.5:
+                dec = filt.decide(b, 1.0, wps)
+                assert dec.relevant == (true_dist <= 1.0), (fr.index, dec.to_json(), (gx, gy), true_dist)
+                agree += 1
+    # Some are hidden behind nearer people; the detector finds about two in three here, as on vtest.
+    assert found >= 10 and found >= 2 * missed and agree >= 5, (found, missed, agree)

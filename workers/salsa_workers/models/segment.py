@@ -18,7 +18,7 @@ import numpy as np
 @dataclass
 class PersonMask:
     mask: np.ndarray  # uint8 0/255, full image size
-    method: str  # "pose" or "grabcut"
+    method: str  # "pose", "grabcut", or "box" when neither separates the person
 
 
 def _crop(box, shape, margin: float):
@@ -44,16 +44,27 @@ class GrabCutSegmenter:
         cx0, cy0, cx1, cy1 = _crop(box, bgr.shape, 0.25)
         crop = np.ascontiguousarray(bgr[cy0:cy1, cx0:cx1])
         x0, y0, x1, y1 = box
-        rect = (int(x0 - cx0), int(y0 - cy0), max(1, int(x1 - x0)), max(1, int(y1 - y0)))
-        m = np.zeros(crop.shape[:2], np.uint8)
+        # Small people are segmented on an enlarged crop: GrabCut's colour models need pixels.
+        scale = max(1.0, 160.0 / max(1.0, y1 - y0))
+        big = cv2.resize(crop, (max(1, int(crop.shape[1] * scale)), max(1, int(crop.shape[0] * scale))), interpolation=cv2.INTER_CUBIC)
+        rect = (int((x0 - cx0) * scale), int((y0 - cy0) * scale), max(1, int((x1 - x0) * scale)), max(1, int((y1 - y0) * scale)))
+        m = np.zeros(big.shape[:2], np.uint8)
         bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
         # Fixed seed: grabCut's GMM initialisation draws from OpenCV's global RNG.
         cv2.setRNGSeed(0)
-        cv2.grabCut(crop, m, rect, bgd, fgd, self.iterations, cv2.GC_INIT_WITH_RECT)
+        cv2.grabCut(big, m, rect, bgd, fgd, self.iterations, cv2.GC_INIT_WITH_RECT)
         fg = np.where((m == cv2.GC_FGD) | (m == cv2.GC_PR_FGD), 255, 0).astype(np.uint8)
+        fg = cv2.resize(fg, (crop.shape[1], crop.shape[0]), interpolation=cv2.INTER_NEAREST)
         full = np.zeros(bgr.shape[:2], np.uint8)
         full[cy0:cy1, cx0:cx1] = fg
-        return PersonMask(_largest_component(full), "grabcut")
+        full = _largest_component(full)
+        if (full > 0).sum() < 0.2 * max(1.0, (x1 - x0) * (y1 - y0)):
+            # Nothing separable from the background: the box itself, so that a removal
+            # never leaves the person behind.
+            full[:] = 0
+            full[int(y0):int(np.ceil(y1)), int(x0):int(np.ceil(x1))] = 255
+            return PersonMask(full, "box")
+        return PersonMask(full, "grabcut")
 
 
 class PoseSegmenter:
@@ -81,10 +92,16 @@ class PoseSegmenter:
         fg = np.where(m > self.threshold, 255, 0).astype(np.uint8)
         full = np.zeros(bgr.shape[:2], np.uint8)
         full[cy0:cy1, cx0:cx1] = fg
-        full = _largest_component(full)
+        # In a group the model segments whichever body dominates the crop: keep only what
+        # lies in this person's own box (a little enlarged), and fall back when that is
+        # too little of it (the mask belonged to a neighbour).
         x0, y0, x1, y1 = box
+        keep = np.zeros_like(full)
+        bx0, by0, bx1, by1 = _crop(box, bgr.shape, 0.08)
+        keep[by0:by1, bx0:bx1] = 255
+        full = _largest_component(full & keep)
         box_area = max(1.0, (x1 - x0) * (y1 - y0))
-        if (full > 0).sum() < 0.08 * box_area:
+        if (full > 0).sum() < 0.25 * box_area:
             return self.fallback.segment(bgr, box)
         return PersonMask(full, "pose")
 

@@ -172,7 +172,7 @@ class SSDLiteDetector:
         except importlib.metadata.PackageNotFoundError:
             self.version = "local"
 
-    def detect(self, bgr: np.ndarray) -> list[Detection]:
+    def detect(self, bgr: np.ndarray, min_score: float | None = None) -> list[Detection]:
         h, w = bgr.shape[:2]
         # The graph's own preprocessing: RGB, scaled to [-1, 1].
         blob = cv2.dnn.blobFromImage(bgr, 1.0 / 127.5, (INPUT_SIZE, INPUT_SIZE), (127.5, 127.5, 127.5), swapRB=True, crop=False)
@@ -180,7 +180,7 @@ class SSDLiteDetector:
         out = self.net.forward()  # 1 x 1 x N x 7: image, class, score, x0, y0, x1, y1 (normalized)
         dets = []
         for _, cls, score, x0, y0, x1, y1 in out[0, 0]:
-            if int(cls) != 1 or score < self.score_threshold:
+            if int(cls) != 1 or score < (self.score_threshold if min_score is None else min_score):
                 continue
             box = (float(np.clip(x0, 0, 1) * w), float(np.clip(y0, 0, 1) * h), float(np.clip(x1, 0, 1) * w), float(np.clip(y1, 0, 1) * h))
             if box[2] - box[0] < 2 or box[3] - box[1] < 2:

@@ -1,0 +1,137 @@
+"""Pairs from the CPU defaults on real vtest frames: counts by the 1-2 / 3+ people rule,
+pixels outside the edit mask untouched, people gone from object pairs and still there in
+appearance variants, contrast variants ordered by saliency, and the same pixels from the
+same seed."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+WAYPOINTS = [[2.0 * i, 0.0, 0.0] for i in range(1, 9)]
+
+
+@pytest.fixture(scope="module")
+def generator():
+    from salsa_workers.models.editor import PatchMatchEditor, Prompts
+    from salsa_workers.models.segment import PoseSegmenter
+    from salsa_workers.models.ssdlite import SSDLiteDetector
+    from salsa_workers.pairs import PairGenerator
+    from salsa_workers.relevance import RelevanceConfig
+    from salsa_workers.scandgen.people import person_bank
+
+    # Every detection counts as relevant here (vtest has no robot path); relevance itself is
+    # tested in test_relevance.py.
+    return PairGenerator(SSDLiteDetector(0.3), PoseSegmenter(), PatchMatchEditor(), Prompts.load(),
+                         relevance=RelevanceConfig(max_path_distance_m=1e3, max_range_m=1e3), bank=list(person_bank()))
+
+
+@pytest.fixture(scope="module")
+def camera():
+    from salsa_workers.relevance import CameraModel
+
+    # vtest's camera, as an assumption good enough to back-project: ~7 m up, 0.5 rad down.
+    return CameraModel(640, 480, 600.0, 600.0, 320.0, 240.0, (0.0, 0.0, 7.0), (0.0, 0.5, 0.0), 0.0)
+
+
+@pytest.fixture(scope="module")
+def frames():
+    cap = cv2.VideoCapture(str(ROOT.parent / "shared" / "data" / "vtest.avi"))
+    out, i = {}, 0
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        if i in (0, 80, 640):
+            out[i] = cv2.resize(f, (640, 480))
+        i += 1
+    return out
+
+
+@pytest.fixture(scope="module")
+def results(generator, camera, frames):
+    return {k: generator.run(img, WAYPOINTS, camera, "vtest.avi", k, 1_000 + k, 7) for k, img in frames.items()}
+
+
+def test_pair_counts_follow_the_people_rule(results):
+    for k, r in results.items():
+        relevant = [d for d in r.people if d.relevant]
+        made = r.pairs + r.dropped
+        kinds = [p.kind for p in made]
+        assert kinds.count("object") == 7 and kinds.count("appearance") == 4 and kinds.count("contrast") == 3, (k, kinds)
+        objects = [p for p in made if p.kind == "object"]
+        if len(relevant) >= 3:
+            assert sorted(p.category for p in objects) == sorted(
+                ["trash_can", "traffic_cone", "fire_hydrant", "potted_plant", "stone_bollard", "yellow_parking_bollard", "recycling_bin"])
+            assert all(len(p.people) == len(relevant) for p in objects)
+        else:
+            assert all(len(p.people) == 1 for p in objects)
+            assert {p.people[0] for p in objects} == set(range(len(r.people))) & {i for i, d in enumerate(r.people) if d.relevant}
+        assert len({p.pair_id for p in made}) == 14
+    assert len([d for d in results[0].people if d.relevant]) == 2
+    assert len([d for d in results[80].people if d.relevant]) >= 3
+
+
+def test_outside_the_mask_nothing_changes(results, frames, generator):
+    for k, r in results.items():
+        for p in r.pairs:
+            grown = generator._dilate(p.mask, 3) if p.mask.any() else p.mask
+            assert np.array_equal(frames[k][grown == 0], p.edited[grown == 0]), (k, p.variant)
+            assert p.psnr_outside_mask >= 60
+            if p.kind != "contrast" or p.contrast != "original":
+                assert p.mask.any() and not np.array_equal(frames[k], p.edited), (k, p.variant)
+
+
+def test_people_are_gone_from_object_pairs_and_there_in_appearance_variants(results, generator):
+    from salsa_workers.pairs import VERIFY_SCORE, iou
+
+    objects = [p for r in results.values() for p in r.pairs + r.dropped if p.kind == "object"]
+    gone = [p for p in objects if p.verified]
+    assert len(gone) >= 0.85 * len(objects), [(p.variant, p.drop_reason) for p in objects if not p.verified]
+    for p in gone[:6]:
+        found = generator.detector.detect(p.edited, min_score=VERIFY_SCORE)
+        assert not any(iou(b, f.box) >= 0.3 for b in p.boxes for f in found)
+    appearance = [p for r in results.values() for p in r.pairs if p.kind == "appearance"]
+    assert len(appearance) >= 8
+    for p in appearance[:4]:
+        found = generator.detector.detect(p.edited, min_score=VERIFY_SCORE)
+        assert any(iou(p.boxes[0], f.box) >= 0.3 for f in found)
+        assert p.attributes and set(p.attributes) <= {"clothing", "pose", "identity"}
+
+
+def test_contrast_variants_are_ordered_by_saliency(results):
+    for r in results.values():
+        c = {p.contrast: p for p in r.pairs + r.dropped if p.kind == "contrast"}
+        assert set(c) == {"low", "original", "high"}
+        assert c["low"].saliency["edited"] < c["original"].saliency["edited"] < c["high"].saliency["edited"]
+        assert c["original"].saliency["edited"] == pytest.approx(c["original"].saliency["person"])
+
+
+def test_same_seed_same_pixels_other_seed_other_pixels(generator, camera, frames, results):
+    again = generator.run(frames[0], WAYPOINTS, camera, "vtest.avi", 0, 1_000, 7)
+    first = {p.pair_id: p for p in results[0].pairs}
+    assert set(first) == {p.pair_id for p in again.pairs}
+    for p in again.pairs:
+        assert np.array_equal(p.edited, first[p.pair_id].edited), p.variant
+        assert p.seed == first[p.pair_id].seed
+    other = generator.run(frames[0], WAYPOINTS, camera, "vtest.avi", 0, 1_000, 8)
+    assert {p.pair_id for p in other.pairs}.isdisjoint(first)
+    cats = lambda r: [p.category for p in r.pairs + r.dropped if p.kind == "object"]  # noqa: E731
+    assert cats(other) != cats(results[0]) or any(
+        not np.array_equal(a.edited, b.edited) for a, b in zip(other.pairs, results[0].pairs))
+
+
+def test_frames_without_relevant_people_say_why(generator, camera, frames):
+    from salsa_workers.pairs import PairGenerator
+    from salsa_workers.relevance import RelevanceConfig
+
+    strict = PairGenerator(generator.detector, generator.segmenter, generator.editor, generator.prompts,
+                           relevance=RelevanceConfig(max_path_distance_m=0.01))
+    r = strict.run(frames[0], WAYPOINTS, camera, "vtest.avi", 0, 1_000, 7)
+    assert r.reason == "no_relevant_people" and r.pairs == [] and {d.reason for d in r.people} <= {"off_path", "out_of_range"}
+    empty = np.full((480, 640, 3), 128, np.uint8)
+    assert generator.run(empty, WAYPOINTS, camera, "x", 0, 0, 7).reason == "no_people"

@@ -1,0 +1,349 @@
+"""Counterfactual pairs of one frame: person-object, appearance and contrast variants.
+
+For a frame's relevant people (see relevance.py): with 3 or more, one object pair per
+category with all of them replaced at once; with 1 or 2, 7 object pairs, each replacing one
+person (in turn) with a category drawn at random. Then 4 appearance variants and 3 contrast
+variants (low, original, high) of the most relevant person. Every random choice comes from
+a seed derived from (dataset seed, bag, frame, variant), so the same inputs give the same
+pixels. Each pair is verified before it is returned: pixels outside the dilated edit mask
+unchanged, the detector no longer firing at a replaced person's place in object pairs and
+still firing there in appearance variants; a failing pair is dropped with its reason.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from .models.editor import CATEGORIES, Prompts
+from .relevance import CameraModel, Decision, RelevanceConfig, RelevanceFilter
+
+PSNR_IDENTICAL = 100.0  # dB reported when the pixels outside the mask are identical
+MIN_PSNR_OUTSIDE = 60.0
+VERIFY_IOU = 0.3
+# "The detector fires" in verification: any person detection of at least this score with
+# IoU >= VERIFY_IOU. Low on purpose: strict for "the person is gone" (object pairs), lenient
+# for "a person is still there" (appearance variants).
+VERIFY_SCORE = 0.15
+
+
+def derive_seed(dataset_seed: int, bag: str, frame_index: int, variant: str) -> int:
+    h = hashlib.blake2b(f"{dataset_seed}\x1f{bag}\x1f{frame_index}\x1f{variant}".encode(), digest_size=8)
+    return int.from_bytes(h.digest(), "little") & 0x7FFF_FFFF_FFFF_FFFF
+
+
+def pair_id(bag: str, frame_index: int, stamp_ns: int, variant: str, backends: dict, dataset_seed: int) -> str:
+    ident = "\x1f".join([bag, str(frame_index), str(stamp_ns), variant, str(dataset_seed)] +
+                        [f"{k}={v['name']}@{v['version']}" for k, v in sorted(backends.items())])
+    return hashlib.blake2b(ident.encode(), digest_size=10).hexdigest()
+
+
+def iou(a, b) -> float:
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union if union > 0 else 0.0
+
+
+def psnr_outside(original: np.ndarray, edited: np.ndarray, mask: np.ndarray) -> float:
+    outside = mask == 0
+    if not outside.any():
+        return PSNR_IDENTICAL
+    d = original[outside].astype(np.float64) - edited[outside].astype(np.float64)
+    mse = float(np.mean(d * d))
+    return PSNR_IDENTICAL if mse == 0 else min(PSNR_IDENTICAL, 10 * math.log10(255.0 ** 2 / mse))
+
+
+def saliency(bgr: np.ndarray, mask: np.ndarray, ring_px: int = 12) -> float:
+    """Contrast of a region against its surroundings: CIELAB distance (delta E 1976) between
+    the mean colour of the region and of a ring `ring_px` wide around it."""
+    m = mask > 0
+    if not m.any():
+        return 0.0
+    ring = cv2.dilate(m.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1,) * 2)) > 0
+    ring &= ~m
+    if not ring.any():
+        return 0.0
+    lab = cv2.cvtColor(bgr, cv2.COLOR_BGR2LAB).astype(np.float64)
+    lab[..., 0] *= 100.0 / 255.0
+    lab[..., 1:] -= 128.0
+    return float(np.linalg.norm(lab[m].mean(axis=0) - lab[ring].mean(axis=0)))
+
+
+@dataclass
+class Pair:
+    pair_id: str
+    variant: str
+    kind: str  # object, appearance, contrast
+    category: str | None
+    attributes: list
+    contrast: str | None
+    people: list  # indices into the frame's detections
+    boxes: list
+    path_distance: list
+    saliency: dict
+    prompt_id: str | None
+    prompt_version: str | None
+    seed: int
+    edited: np.ndarray
+    mask: np.ndarray
+    psnr_outside_mask: float = 0.0
+    verified: bool = False
+    drop_reason: str | None = None
+
+    def meta(self) -> dict:
+        return {
+            "pair_id": self.pair_id, "variant": self.variant, "kind": self.kind, "category": self.category,
+            "attributes": self.attributes, "contrast": self.contrast,
+            "boxes": [[round(float(v), 2) for v in b] for b in self.boxes],
+            "path_distance": [round(float(d), 4) for d in self.path_distance],
+            "saliency": {k: round(float(v), 3) for k, v in self.saliency.items()},
+            "prompt_id": self.prompt_id, "prompt_version": self.prompt_version, "seed": self.seed,
+            "psnr_outside_mask": round(self.psnr_outside_mask, 3), "verified": self.verified, "drop_reason": self.drop_reason,
+        }
+
+
+@dataclass
+class FrameResult:
+    people: list  # Decision per detection
+    pairs: list  # verified Pair
+    dropped: list  # Pair, not verified, with its drop_reason
+    reason: str | None  # why no pair at all: no_people, no_relevant_people
+    timings: dict = field(default_factory=dict)
+
+
+class PairGenerator:
+    def __init__(self, detector, segmenter, editor, prompts: Prompts, relevance: RelevanceConfig | None = None,
+                 bank: list | None = None, dilate_px: int = 6):
+        self.detector, self.segmenter, self.editor, self.prompts = detector, segmenter, editor, prompts
+        self.relevance = relevance or RelevanceConfig()
+        self.bank = bank or []  # (crop BGR, mask) of other real people
+        self.dilate_px = dilate_px
+
+    def backends(self) -> dict:
+        out = {}
+        for role, b in (("detector", self.detector), ("segmenter", self.segmenter), ("editor", self.editor)):
+            out[role] = {"name": b.name, "version": str(b.version), "weights": b.weights_hash}
+        return out
+
+    def _dilate(self, m: np.ndarray, px: int | None = None) -> np.ndarray:
+        px = self.dilate_px if px is None else px
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1, 2 * px + 1))
+        return cv2.dilate(m, k)
+
+    def run(self, image: np.ndarray, waypoints, camera: CameraModel, bag: str, frame_index: int, stamp_ns: int, dataset_seed: int) -> FrameResult:
+        t0 = time.perf_counter()
+        timings = {}
+        dets = self.detector.detect(image)
+        timings["detect"] = time.perf_counter() - t0
+        filt = RelevanceFilter(camera, self.relevance)
+        decisions: list[Decision] = [filt.decide(d.box, d.score, waypoints) for d in dets]
+        if not dets:
+            return FrameResult([], [], [], "no_people", timings)
+        relevant = sorted((i for i, d in enumerate(decisions) if d.relevant), key=lambda i: (decisions[i].path_distance, decisions[i].box))
+        if not relevant:
+            return FrameResult(decisions, [], [], "no_relevant_people", timings)
+
+        t = time.perf_counter()
+        masks = {i: self.segmenter.segment(image, decisions[i].box).mask for i in relevant}
+        timings["segment"] = time.perf_counter() - t
+        backends = self.backends()
+
+        def seed(variant):
+            return derive_seed(dataset_seed, bag, frame_index, variant)
+
+        def new_pair(variant, kind, people, edited, mask, **kw):
+            return Pair(pair_id(bag, frame_index, stamp_ns, variant, backends, dataset_seed), variant, kind,
+                        kw.get("category"), kw.get("attributes", []), kw.get("contrast"), people,
+                        [decisions[i].box for i in people], [decisions[i].path_distance for i in people],
+                        kw.get("saliency", {}), kw.get("prompt_id"), kw.get("prompt_version"), seed(variant), edited, mask)
+
+        # Person removal, once per set of people: every object pair of that set reuses it.
+        t = time.perf_counter()
+        removed = {}
+
+        def remove(people: tuple):
+            if people not in removed:
+                hole = np.zeros(image.shape[:2], np.uint8)
+                for i in people:
+                    hole |= self._dilate(masks[i])
+                removed[people] = (self.editor.remove(image, hole, seed("remove/" + ",".join(map(str, people)))), hole)
+            return removed[people]
+
+        pairs = []
+        for k in range(7):
+            variant = f"object/{k}"
+            rng = np.random.default_rng(seed(variant))
+            if len(relevant) >= 3:
+                people, category = tuple(relevant), CATEGORIES[k]
+            else:
+                people, category = (relevant[k % len(relevant)],), CATEGORIES[int(rng.integers(len(CATEGORIES)))]
+            base, hole = remove(people)
+            edited, mask = base, hole.copy()
+            for i in people:
+                edited, om = self._place(edited, decisions[i], camera, category, rng)
+                mask |= om
+            pairs.append(new_pair(variant, "object", list(people), edited, mask, category=category, prompt_id=category,
+                                  prompt_version=self.prompts.objects_version,
+                                  saliency={"person": saliency(image, masks[people[0]]), "edited": saliency(edited, om)}))
+        timings["object"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        p = relevant[0]
+        pairs += self._appearance(image, p, decisions[p], masks[p], remove, seed, new_pair)
+        timings["appearance"] = time.perf_counter() - t
+        t = time.perf_counter()
+        pairs += self._contrast(image, p, masks[p], new_pair)
+        timings["contrast"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        verified, dropped = [], []
+        for pr in pairs:
+            self._verify(image, pr)
+            (verified if pr.verified else dropped).append(pr)
+        timings["verify"] = time.perf_counter() - t
+        timings["total"] = time.perf_counter() - t0
+        return FrameResult(decisions, verified, dropped, None, timings)
+
+    def _place(self, image, decision: Decision, camera: CameraModel, category: str, rng):
+        gx, gy = decision.ground
+        p = np.array([gx, gy, -camera.base_height_m])
+        pc = camera.rotation().T @ (p - np.asarray(camera.mount_xyz))
+        px_per_m = camera.fy / max(pc[0], 0.3)
+        x0, _, x1, y1 = decision.box
+        return self.editor.place_object(image, category, ((x0 + x1) / 2.0, y1), px_per_m, rng)
+
+    def _appearance(self, image, p, decision, mask, remove, seed, new_pair):
+        out = []
+        attrs = self.prompts.appearance
+        # Clothing: the jacket and trousers recoloured in CIELAB, shading (L) kept.
+        rng = np.random.default_rng(seed("appearance/clothing"))
+        colours = {"red": (200, 40, 40), "yellow": (225, 200, 40), "white": (225, 225, 225), "green": (40, 150, 60), "blue": (40, 80, 200), "orange": (235, 120, 30)}
+        trousers = {"black trousers": (30, 30, 30), "blue jeans": (60, 80, 130), "grey trousers": (120, 120, 125), "a dark skirt": (45, 35, 50)}
+        jacket = attrs["clothing"]["colours"][int(rng.integers(len(attrs["clothing"]["colours"])))]
+        legs = attrs["clothing"]["trousers"][int(rng.integers(len(attrs["clothing"]["trousers"])))]
+        x0, y0, x1, y1 = decision.box
+        h = y1 - y0
+        rows = np.arange(image.shape[0])[:, None]
+        upper = (mask > 0) & (rows >= y0 + 0.18 * h) & (rows < y0 + 0.55 * h)
+        lower = (mask > 0) & (rows >= y0 + 0.55 * h) & (rows < y0 + 0.93 * h)
+        edited = _recolour(image, upper, colours[jacket])
+        edited = _recolour(edited, lower, trousers[legs])
+        m = ((upper | lower) * 255).astype(np.uint8)
+        out.append(new_pair("appearance/clothing", "appearance", [p], edited, m, attributes=["clothing"], prompt_id="clothing",
+                            prompt_version=self.prompts.appearance_version,
+                            saliency={"person": saliency(image, mask), "edited": saliency(edited, mask)}))
+        # Pose: the same person mirrored (facing and stride reversed) over the filled background.
+        base, hole = remove((p,))
+        edited, pm = _paste_person(base, image, mask, decision.box, flip=True)
+        out.append(new_pair("appearance/pose", "appearance", [p], edited, hole | pm, attributes=["pose"], prompt_id="pose",
+                            prompt_version=self.prompts.appearance_version,
+                            saliency={"person": saliency(image, mask), "edited": saliency(edited, pm)}))
+        # Another real person at the same place and height (from the person bank): identity,
+        # and with it whatever age, gender and clothing that person has, which is not known.
+        for slot in ("a", "b"):
+            variant = f"appearance/identity-{slot}"
+            rng = np.random.default_rng(seed(variant))
+            if not self.bank:
+                dummy = image.copy()
+                pr = new_pair(variant, "appearance", [p], dummy, np.zeros_like(mask), attributes=["identity"], prompt_id="identity")
+                pr.drop_reason = "no_bank_person"
+                out.append(pr)
+                continue
+            crop, cmask = self.bank[int(rng.integers(len(self.bank)))]
+            edited, pm = _paste_person(base, crop, cmask, decision.box, flip=bool(rng.integers(2)), source_box=None)
+            out.append(new_pair(variant, "appearance", [p], edited, hole | pm, attributes=["identity"], prompt_id="identity",
+                                prompt_version=self.prompts.appearance_version,
+                                saliency={"person": saliency(image, mask), "edited": saliency(edited, pm)}))
+        return out
+
+    def _contrast(self, image, p, mask, new_pair):
+        out = []
+        m = mask > 0
+        ring = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (25, 25))) > 0
+        ring &= ~m
+        lab = cv2.cvtColor(image, cv2.COLOR_BGR2LAB).astype(np.float32)
+        ref = lab[ring].mean(axis=0) if ring.any() else lab[m].mean(axis=0)
+        for level, k in (("low", 0.45), ("original", 1.0), ("high", 1.7)):
+            if level == "original":
+                edited, em = image.copy(), np.zeros_like(mask)
+            else:
+                l2 = lab.copy()
+                l2[m] = ref + k * (lab[m] - ref)
+                edited = image.copy()
+                edited[m] = cv2.cvtColor(np.clip(l2, 0, 255).astype(np.uint8), cv2.COLOR_LAB2BGR)[m]
+                em = mask.copy()
+            out.append(new_pair(f"contrast/{level}", "contrast", [p], edited, em, contrast=level,
+                                saliency={"person": saliency(image, mask), "edited": saliency(edited, mask)}))
+        return out
+
+    def _verify(self, original, pr: Pair):
+        if pr.drop_reason:
+            return
+        check = self._dilate(pr.mask, 3) if pr.mask.any() else pr.mask
+        pr.psnr_outside_mask = psnr_outside(original, pr.edited, check)
+        if pr.psnr_outside_mask < MIN_PSNR_OUTSIDE:
+            pr.drop_reason = "outside_mask_changed"
+            return
+        if pr.kind in ("object", "appearance"):
+            found = [d.box for d in self.detector.detect(pr.edited, min_score=VERIFY_SCORE)]
+            for b in pr.boxes:
+                hit = any(iou(b, f) >= VERIFY_IOU for f in found)
+                if pr.kind == "object" and hit:
+                    pr.drop_reason = "person_still_detected"
+                    return
+                if pr.kind == "appearance" and not hit:
+                    pr.drop_reason = "person_not_detected"
+                    return
+        pr.verified = True
+
+
+def _recolour(bgr: np.ndarray, region: np.ndarray, rgb: tuple) -> np.ndarray:
+    if not region.any():
+        return bgr.copy()
+    lab = cv2.cvtColor(bgr, cv2.COLOR_BGR2LAB).astype(np.float32)
+    target = cv2.cvtColor(np.array([[rgb[::-1]]], np.uint8), cv2.COLOR_BGR2LAB).astype(np.float32)[0, 0]
+    sel = lab[region]
+    # Keep the shading: move L towards the target's mean, keep its variation.
+    l = sel[:, 0]
+    sel[:, 0] = np.clip(target[0] + 0.8 * (l - l.mean()), 0, 255)
+    sel[:, 1:] = target[1:]
+    lab[region] = sel
+    out = bgr.copy()
+    out[region] = cv2.cvtColor(np.clip(lab, 0, 255).astype(np.uint8), cv2.COLOR_LAB2BGR)[region]
+    return out
+
+
+def _paste_person(base, source, source_mask, box, flip: bool, source_box=None):
+    """Pastes the person of `source`/`source_mask` (a full frame, or a crop when source_box is
+    None and the mask spans it) so that it stands at `box`'s bottom centre with its height."""
+    ys, xs = np.nonzero(source_mask)
+    if len(xs) == 0:
+        return base.copy(), np.zeros(base.shape[:2], np.uint8)
+    sx0, sx1, sy0, sy1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+    crop = source[sy0:sy1, sx0:sx1]
+    cm = source_mask[sy0:sy1, sx0:sx1]
+    if flip:
+        crop, cm = crop[:, ::-1], cm[:, ::-1]
+    x0, y0, x1, y1 = box
+    th = max(2, int(round(y1 - y0)))
+    tw = max(2, int(round(crop.shape[1] * th / crop.shape[0])))
+    crop = cv2.resize(np.ascontiguousarray(crop), (tw, th), interpolation=cv2.INTER_LINEAR)
+    cm = cv2.resize(np.ascontiguousarray(cm), (tw, th), interpolation=cv2.INTER_NEAREST)
+    px0 = int(round((x0 + x1) / 2 - tw / 2))
+    py0 = int(round(y1 - th))
+    H, W = base.shape[:2]
+    ix0, iy0, ix1, iy1 = max(0, px0), max(0, py0), min(W, px0 + tw), min(H, py0 + th)
+    out = base.copy()
+    mask = np.zeros((H, W), np.uint8)
+    if ix1 > ix0 and iy1 > iy0:
+        sub = cm[iy0 - py0 : iy1 - py0, ix0 - px0 : ix1 - px0] > 0
+        out[iy0:iy1, ix0:ix1][sub] = crop[iy0 - py0 : iy1 - py0, ix0 - px0 : ix1 - px0][sub]
+        mask[iy0:iy1, ix0:ix1][sub] = 255
+    return out, mask

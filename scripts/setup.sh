@@ -11,7 +11,8 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv 2>/dev/null || { "$PY" -m pip install --user -q virtualenv && "$PY" -m virtualenv -q .venv; }
 fi
 stamp=.venv/.salsa-installed
-if [ ! -f "$stamp" ] || [ workers/pyproject.toml -nt "$stamp" ] || [ scripts/setup.sh -nt "$stamp" ]; then
+if [ ! -f "$stamp" ] || [ workers/pyproject.toml -nt "$stamp" ] || [ scripts/setup.sh -nt "$stamp" ] \
+   || [ -n "$(find workers/src dataset_schema/src -newer "$stamp" -name '*.rs' | head -n 1)" ]; then
   echo "setup: installing Python packages" >&2
   .venv/bin/python -m pip install -q --upgrade pip
   .venv/bin/python -m pip install -q -e "workers[test]"
@@ -22,4 +23,4 @@ if [ ! -f "$stamp" ] || [ workers/pyproject.toml -nt "$stamp" ] || [ scripts/set
   touch "$stamp"
 fi
 echo "setup: building salsa (release)" >&2
-cargo build --release --quiet --workspace
+cargo build --release --quiet

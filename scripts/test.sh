@@ -4,5 +4,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-cargo test --release --workspace
+cargo test --release
 .venv/bin/python -m pytest tests -q "$@"

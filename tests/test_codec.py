@@ -1,0 +1,82 @@
+"""The PyO3 codec: round trips, errors, the same bytes as the Rust side, and typed stubs
+that match the built module."""
+
+from __future__ import annotations
+
+import ast
+import inspect
+import json
+from pathlib import Path
+
+import pytest
+from conftest import inspect_frames, run_salsa
+from mcap.reader import make_reader
+
+from salsa_workers import _codec
+
+STUBS = Path(_codec.__file__).with_name("_codec.pyi") if Path(_codec.__file__).with_name("_codec.pyi").exists() else \
+    Path(__file__).resolve().parents[1] / "workers" / "salsa_workers" / "_codec.pyi"
+
+
+def item():
+    return {
+        "item_id": "a.bag/3", "bag": "a.bag", "frame_index": 3, "stamp_ns": 1_634_000_000_400_000_000, "dataset_seed": 2**64 - 5,
+        "waypoints": [[0.4 * i, 0.01, -0.2] for i in range(1, 9)],
+        "camera": {"width": 1280, "height": 720, "fx": 640.0, "fy": 640.0, "cx": 640.0, "cy": 360.0,
+                   "mount_xyz": [0.25, 0.0, 0.45], "mount_rpy": [0.0, 0.1, 0.0], "base_height_m": 0.0635},
+        "image_format": "jpeg", "image": b"\xff\xd8abc\xff\xd9", "options_json": "{}",
+    }
+
+
+def result():
+    pair = {"pair_id": "p1", "variant": "object/0", "kind": "object", "category": "trash_can", "attributes": [], "contrast": "",
+            "boxes": [[1.0, 2.0, 3.0, 4.0]], "path_distance": [0.5], "saliency_person": 30.0, "saliency_edited": 12.5,
+            "prompt_id": "trash_can", "prompt_version": "1", "seed": 2**63 + 1, "psnr_outside_mask": 100.0, "verified": True,
+            "drop_reason": "", "edited_png": b"\x89PNG...", "mask_png": b"\x89PNG.."}
+    return {"item_id": "a.bag/3", "worker_id": "w1", "status": 0, "reason": "", "people_json": "[]", "backends_json": "{}",
+            "timings_json": "{}", "pairs": [pair]}
+
+
+def test_round_trips():
+    assert _codec.decode_work_item(_codec.encode_work_item(item())) == item()
+    assert _codec.decode_work_result(_codec.encode_work_result(result())) == result()
+
+
+def test_bad_bytes_and_bad_dicts_give_clear_errors():
+    enc = _codec.encode_work_item(item())
+    with pytest.raises(_codec.SchemaError, match="salsa_msgs/WorkItem"):
+        _codec.decode_work_item(enc[:-3])
+    with pytest.raises(_codec.SchemaError, match="left over"):
+        _codec.decode_work_result(_codec.encode_work_result(result()) + b"\0")
+    bad = item()
+    del bad["image"]
+    with pytest.raises(KeyError, match="image"):
+        _codec.encode_work_item(bad)
+    bad = item()
+    bad["waypoints"] = bad["waypoints"][:3]
+    with pytest.raises(ValueError, match="waypoints"):
+        _codec.encode_work_item(bad)
+
+
+def test_frames_decode_as_inspect_prints_them(make_bag, tmp_path):
+    bag = make_bag("codec", robot="jackal", compression="lz4", seconds=6.0, camera_rate=6.0)
+    run_salsa("label", bag, "--out", tmp_path / "ds")
+    ours = []
+    with open(tmp_path / "ds" / "frames.mcap", "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(topics=["/salsa/frames"]):
+            ours.append(_codec.decode_frame(message.data))
+    assert sorted(ours, key=lambda f: f["stamp_ns"]) == inspect_frames(tmp_path / "ds")
+
+
+def test_stubs_match_the_module():
+    tree = ast.parse(STUBS.read_text())
+    names = {n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
+    names |= {n.target.id for n in tree.body if isinstance(n, ast.AnnAssign)}
+    public = {n for n in dir(_codec) if not n.startswith("_")}
+    assert names == public, (names ^ public)
+    for fn in (n for n in tree.body if isinstance(n, ast.FunctionDef)):
+        stub_args = [a.arg for a in fn.args.args]
+        real = inspect.signature(getattr(_codec, fn.name))
+        assert list(real.parameters) == stub_args, fn.name
+    assert _codec.FORMAT_VERSION == "1.0"
+    assert "salsa_msgs/Pair" in _codec.WORK_RESULT_SCHEMA and json.dumps(_codec.WORK_ITEM_SCHEMA)

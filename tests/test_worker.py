@@ -1,0 +1,165 @@
+"""The worker process over real zenoh sessions on loopback: readiness through its liveliness
+token, a real work item from a labelled bag in and pairs out, bad items answered with an error
+result (never a crash), and the token gone when the worker dies. Also the local mode."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import cv2
+import numpy as np
+import pytest
+import zenoh
+from conftest import ROOT, run_salsa
+from mcap.reader import make_reader
+
+from salsa_workers import _codec
+from salsa_workers.scandgen.profiles import PROFILES
+from salsa_workers.worker import zenoh_config
+
+JOB = "test"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture()
+def hub():
+    """The test's own zenoh session, listening on a loopback port the worker connects to."""
+    port = free_port()
+    session = zenoh.open(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    yield session, f"tcp/127.0.0.1:{port}"
+    session.close()
+
+
+def start_worker(endpoint: str, worker_id: str):
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "workers"))
+    return subprocess.Popen([sys.executable, "-m", "salsa_workers", "worker", "--connect", endpoint, "--job", JOB, "--id", worker_id],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env, text=True)
+
+
+def alive(session) -> set[str]:
+    return {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in session.liveliness().get(f"salsa/{JOB}/alive/*", timeout=2.0) if r.ok}
+
+
+def wait_alive(session, worker_id: str, proc, timeout=60.0):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        assert proc.poll() is None, "the worker exited"
+        if worker_id in alive(session):
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"{worker_id} never became ready")
+
+
+def ask(session, worker_id: str, payload: bytes, timeout=120.0) -> dict:
+    replies = list(session.get(f"salsa/{JOB}/worker/{worker_id}/work", payload=payload, timeout=timeout))
+    assert len(replies) == 1 and replies[0].ok, replies
+    return _codec.decode_work_result(replies[0].ok.payload.to_bytes())
+
+
+@pytest.fixture(scope="module")
+def work_items(make_bag, tmp_path_factory):
+    """Work items of a labelled generated bag, as the orchestrator makes them."""
+    bag = make_bag("worker", robot="jackal", scenario="sidewalk", seconds=8.0, compression="lz4")
+    out = tmp_path_factory.mktemp("w") / "ds"
+    run_salsa("label", bag, "--out", out)
+    cam = PROFILES["jackal"]["camera"]
+    camera = {"width": cam["width"], "height": cam["height"], "fx": cam["fx"], "fy": cam["fy"], "cx": cam["cx"], "cy": cam["cy"],
+              "mount_xyz": cam["mount"]["xyz"], "mount_rpy": cam["mount"]["rpy"], "base_height_m": PROFILES["jackal"]["base_height_m"]}
+    images, frames = {}, {}
+    with open(out / "frames.mcap", "rb") as f:
+        for _, ch, m in make_reader(f).iter_messages():
+            if ch.topic == "/salsa/frames":
+                frames[m.sequence] = _codec.decode_frame(m.data)
+            else:
+                images[m.sequence] = m.data
+    items = []
+    for seq, fr in sorted(frames.items()):
+        # The image message's data field is its last: a uint32 length and the JPEG bytes.
+        raw = images[seq]
+        jpeg = raw[raw.index(b"\xff\xd8"):]
+        items.append({"item_id": f"{fr['bag']}/{fr['index']}", "bag": fr["bag"], "frame_index": fr["index"], "stamp_ns": fr["stamp_ns"],
+                      "dataset_seed": 7, "waypoints": fr["waypoints"], "camera": camera, "image_format": "jpeg", "image": jpeg, "options_json": "{}"})
+    return items
+
+
+def test_worker_makes_pairs_survives_bad_items_and_its_token_dies_with_it(hub, work_items):
+    session, endpoint = hub
+    proc = start_worker(endpoint, "w1")
+    try:
+        wait_alive(session, "w1", proc)
+        # A frame with a relevant pedestrian (the standing person the path passes).
+        results = [ask(session, "w1", _codec.encode_work_item(it)) for it in work_items[4:10]]
+        with_pairs = [r for r in results if r["status"] == 0]
+        assert with_pairs, [(r["status"], r["reason"]) for r in results]
+        r = with_pairs[0]
+        assert r["worker_id"] == "w1" and r["item_id"] in {it["item_id"] for it in work_items}
+        assert len(r["pairs"]) == 14
+        verified = [p for p in r["pairs"] if p["verified"]]
+        assert len(verified) >= 7
+        for p in verified:
+            edited = cv2.imdecode(np.frombuffer(p["edited_png"], np.uint8), cv2.IMREAD_COLOR)
+            mask = cv2.imdecode(np.frombuffer(p["mask_png"], np.uint8), cv2.IMREAD_GRAYSCALE)
+            assert edited.shape == (720, 1280, 3) and mask.shape == (720, 1280) and set(np.unique(mask)) <= {0, 255}
+        for p in r["pairs"]:
+            assert p["verified"] or p["drop_reason"]
+        people = json.loads(r["people_json"])
+        assert any(d["relevant"] for d in people)
+        assert {"detector", "segmenter", "editor"} == set(json.loads(r["backends_json"]))
+        no = [x for x in results if x["status"] in (1, 2)]
+        assert all(x["reason"] in ("no_people", "no_relevant_people") and x["pairs"] == [] for x in no)
+
+        # Malformed bytes, then an undecodable image: error results, and the worker goes on.
+        bad = ask(session, "w1", b"\x00\x01garbage")
+        assert bad["status"] == 3 and "malformed work item" in bad["reason"]
+        broken = dict(work_items[5], image=b"\xff\xd8 not really a jpeg")
+        bad = ask(session, "w1", _codec.encode_work_item(broken))
+        assert bad["status"] == 3 and "does not decode" in bad["reason"] and bad["item_id"] == broken["item_id"]
+        again = ask(session, "w1", _codec.encode_work_item(work_items[4 + results.index(r)]))
+        assert again["status"] == 0 and [p["pair_id"] for p in again["pairs"]] == [p["pair_id"] for p in r["pairs"]]
+        # Same item, same pixels.
+        assert [p["edited_png"] for p in again["pairs"]] == [p["edited_png"] for p in r["pairs"]]
+        assert proc.poll() is None
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    deadline = time.time() + 20
+    while "w1" in alive(session) and time.time() < deadline:
+        time.sleep(0.2)
+    assert "w1" not in alive(session)
+
+
+def test_worker_needs_an_endpoint():
+    r = subprocess.run([sys.executable, "-m", "salsa_workers", "worker"], capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT / "workers")))
+    assert r.returncode != 0 and "--connect" in r.stderr
+
+
+def test_local_mode_writes_pairs_for_a_video_frame(tmp_path):
+    cam = {"width": 768, "height": 576, "fx": 700.0, "fy": 700.0, "cx": 384.0, "cy": 288.0, "mount_xyz": [0, 0, 7.0], "mount_rpy": [0, 0.5, 0],
+           "base_height_m": 0.0}
+    r = subprocess.run([sys.executable, "-m", "salsa_workers", "local", str(ROOT.parent / "shared" / "data" / "vtest.avi"), "--frame", "0",
+                        "--out", str(tmp_path), "--camera", json.dumps(cam), "--waypoints", json.dumps([[2.0 * i, 0, 0] for i in range(1, 9)]),
+                        "--config", str(ROOT / "tests" / "fixtures" / "worker_everyone_relevant.toml")],
+                       capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT / "workers")), timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    summary = json.loads(r.stdout.strip().splitlines()[-1])
+    assert summary["pairs"] >= 10
+    frame = json.loads((tmp_path / "frame.json").read_text())
+    dirs = [d for d in tmp_path.iterdir() if d.is_dir()]
+    assert len(dirs) == summary["pairs"] == len(frame["pairs"])
+    for d in dirs:
+        meta = json.loads((d / "pair.json").read_text())
+        assert meta["pair_id"] == d.name and meta["verified"]
+        for f in ("original.png", "edited.png", "mask.png"):
+            assert cv2.imread(str(d / f)) is not None

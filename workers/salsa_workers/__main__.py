@@ -1,0 +1,60 @@
+"""python -m salsa_workers {worker,local} ...
+
+worker: serve work items over zenoh (see salsa_workers/worker.py for the key expressions).
+local:  run the same pipeline on one image or video frame and write what it makes to a
+        folder, for tuning the backends.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tomllib
+from pathlib import Path
+
+
+def _config(path):
+    return tomllib.loads(Path(path).read_text()) if path else None
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m salsa_workers", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    w = sub.add_parser("worker", help="serve work items over zenoh")
+    w.add_argument("--connect", action="append", default=[], help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    w.add_argument("--listen", action="append", default=[], help="zenoh endpoint to listen on (repeatable)")
+    w.add_argument("--mode", choices=["peer", "client"], default="peer", help="client when joining through a zenohd router")
+    w.add_argument("--job", default="default", help="job name: the key space salsa/JOB/...")
+    w.add_argument("--id", default=None, help="worker id (default HOST-PID)")
+    w.add_argument("--config", help="TOML with [detector], [segmenter], [editor], [relevance], [bank]")
+    w.add_argument("--max-items", type=int, default=None, help="exit after this many items (tests)")
+    lo = sub.add_parser("local", help="run the pipeline on an image or a video frame, write outputs to a folder")
+    lo.add_argument("input", help="an image, or a video with --frame")
+    lo.add_argument("--frame", type=int, default=0, help="frame number of a video")
+    lo.add_argument("--out", required=True)
+    lo.add_argument("--robot", choices=["jackal", "spot"], default="jackal", help="camera model of this profile, scaled to the image")
+    lo.add_argument("--camera", help="JSON camera model instead: width height fx fy cx cy mount_xyz mount_rpy base_height_m")
+    lo.add_argument("--waypoints", help="JSON 8 x [x, y, yaw] (default: straight ahead, 0.4 m apart)")
+    lo.add_argument("--seed", type=int, default=0)
+    lo.add_argument("--config")
+    a = ap.parse_args(argv)
+    if a.cmd == "worker":
+        if not a.connect and not a.listen:
+            ap.error("worker: give --connect ENDPOINT (or --listen ENDPOINT)")
+        from .pipeline import build
+        from .worker import Worker, default_worker_id, serve
+
+        worker = Worker(build(_config(a.config)), a.id or default_worker_id())
+        serve(worker, job=a.job, connect=a.connect, listen=a.listen, mode=a.mode, max_items=a.max_items)
+        return 0
+    from .local import run_local
+
+    summary = run_local(a.input, frame=a.frame, out=Path(a.out), robot=a.robot, camera_json=a.camera, waypoints_json=a.waypoints,
+                        seed=a.seed, config=_config(a.config))
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,147 @@
+"""The worker process: takes work items over zenoh, returns results.
+
+Key expressions (dataset_schema/SPEC.md, "Work protocol"), for a job name J and worker id W:
+- `salsa/J/alive/W`: a liveliness token, declared once the models are loaded: the worker is
+  ready, and it disappears when the worker's session ends (exit, crash, lost link);
+- `salsa/J/worker/W/work`: a queryable; a query's payload is an encoded `WorkItem`, the reply
+  an encoded `WorkResult`. Items are processed one at a time, in arrival order.
+
+A bad item (bytes that do not decode, an image that does not decode, a failure in a model)
+gets a `WorkResult` with status ERROR and the reason; the worker goes on.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import sys
+import time
+import traceback
+
+import cv2
+import numpy as np
+
+from . import _codec
+from .relevance import CameraModel, RelevanceConfig
+
+STATUS = {"pairs": 0, "no_people": 1, "no_relevant_people": 2, "error": 3}
+
+
+def zenoh_config(connect=(), listen=(), mode: str = "peer"):
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    # Only the endpoints given: no multicast scouting (this network has none to offer).
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    return conf
+
+
+class Worker:
+    def __init__(self, generator, worker_id: str):
+        self.generator = generator
+        self.worker_id = worker_id
+
+    def _error(self, item_id: str, reason: str) -> bytes:
+        return _codec.encode_work_result({"item_id": item_id, "worker_id": self.worker_id, "status": STATUS["error"], "reason": reason,
+                                          "people_json": "[]", "backends_json": "{}", "timings_json": "{}", "pairs": []})
+
+    def process(self, payload: bytes) -> bytes:
+        """The encoded result of one encoded work item. Never raises."""
+        try:
+            item = _codec.decode_work_item(payload)
+        except Exception as e:  # noqa: BLE001  (any bad input becomes an error result)
+            return self._error("", f"malformed work item ({len(payload)} bytes): {e}")
+        item_id = item["item_id"]
+        try:
+            img = cv2.imdecode(np.frombuffer(item["image"], np.uint8), cv2.IMREAD_COLOR)
+            if img is None:
+                return self._error(item_id, f"{item['bag']} frame {item['frame_index']}: the {item['image_format']} image ({len(item['image'])} bytes) does not decode")
+            c = item["camera"]
+            camera = CameraModel(c["width"], c["height"], c["fx"], c["fy"], c["cx"], c["cy"], tuple(c["mount_xyz"]), tuple(c["mount_rpy"]), c["base_height_m"])
+            if (img.shape[1], img.shape[0]) != (camera.width, camera.height):
+                camera = scale_camera(camera, img.shape[1], img.shape[0])
+            options = json.loads(item["options_json"] or "{}")
+            gen = self.generator
+            if options.get("relevance"):
+                gen = _with_relevance(gen, RelevanceConfig(**options["relevance"]))
+            r = gen.run(img, item["waypoints"], camera, item["bag"], item["frame_index"], item["stamp_ns"], item["dataset_seed"])
+            return _codec.encode_work_result(result_dict(item_id, self.worker_id, r, gen.backends()))
+        except Exception as e:  # noqa: BLE001
+            return self._error(item_id, f"processing failed: {type(e).__name__}: {e}\n{traceback.format_exc(limit=3)}")
+
+
+def _with_relevance(gen, relevance):
+    from .pairs import PairGenerator
+
+    return PairGenerator(gen.detector, gen.segmenter, gen.editor, gen.prompts, relevance=relevance, bank=gen.bank, dilate_px=gen.dilate_px)
+
+
+def scale_camera(c: CameraModel, width: int, height: int) -> CameraModel:
+    """The same camera at another resolution (the image was resized)."""
+    sx, sy = width / c.width, height / c.height
+    return CameraModel(width, height, c.fx * sx, c.fy * sy, c.cx * sx, c.cy * sy, c.mount_xyz, c.mount_rpy, c.base_height_m)
+
+
+def png(img: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    assert ok
+    return buf.tobytes()
+
+
+def result_dict(item_id: str, worker_id: str, r, backends: dict) -> dict:
+    pairs = []
+    for p in r.pairs + r.dropped:
+        pairs.append({
+            "pair_id": p.pair_id, "variant": p.variant, "kind": p.kind, "category": p.category or "", "attributes": list(p.attributes),
+            "contrast": p.contrast or "", "boxes": [[float(v) for v in b] for b in p.boxes], "path_distance": [float(d) for d in p.path_distance],
+            "saliency_person": float(p.saliency.get("person", 0.0)), "saliency_edited": float(p.saliency.get("edited", 0.0)),
+            "prompt_id": p.prompt_id or "", "prompt_version": p.prompt_version or "", "seed": int(p.seed),
+            "psnr_outside_mask": float(p.psnr_outside_mask), "verified": bool(p.verified), "drop_reason": p.drop_reason or "",
+            "edited_png": png(p.edited) if p.verified else b"", "mask_png": png(p.mask) if p.verified else b"",
+        })
+    status = STATUS["pairs"] if r.reason is None else STATUS[r.reason]
+    return {"item_id": item_id, "worker_id": worker_id, "status": status, "reason": r.reason or "",
+            "people_json": json.dumps([d.to_json() for d in r.people]), "backends_json": json.dumps(backends, sort_keys=True),
+            "timings_json": json.dumps({k: round(v, 4) for k, v in r.timings.items()}, sort_keys=True), "pairs": pairs}
+
+
+def serve(worker: Worker, *, job: str, connect=(), listen=(), mode: str = "peer", poll_s: float = 0.005, max_items: int | None = None):
+    import zenoh
+
+    session = zenoh.open(zenoh_config(connect, listen, mode))
+    queryable = session.declare_queryable(f"salsa/{job}/worker/{worker.worker_id}/work")
+    token = session.liveliness().declare_token(f"salsa/{job}/alive/{worker.worker_id}")
+    print(json.dumps({"ready": worker.worker_id, "job": job, "zid": str(session.zid())}), flush=True)
+    done = 0
+    try:
+        while max_items is None or done < max_items:
+            q = queryable.try_recv()
+            if q is None:
+                time.sleep(poll_s)
+                continue
+            payload = q.payload.to_bytes() if q.payload is not None else b""
+            out = worker.process(payload)
+            q.reply(q.key_expr, out)
+            q.drop()
+            done += 1
+    except KeyboardInterrupt:
+        pass
+    finally:
+        token.undeclare()
+        queryable.undeclare()
+        session.close()
+
+
+def default_worker_id() -> str:
+    return f"{socket.gethostname()}-{os.getpid()}"
+
+
+def log(*a):
+    print(*a, file=sys.stderr, flush=True)

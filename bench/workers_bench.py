@@ -1,0 +1,61 @@
+"""Benchmark of the embedded CPU backends: frames/s per core for a 640x480 frame with two
+relevant people and all its pairs (7 object, 4 appearance, 3 contrast, each verified), with
+the time of each stage. The process is pinned to one core and OpenCV to one thread.
+
+    python bench/workers_bench.py [--repeat 5]
+
+The frame is vtest.avi frame 0 (two people walking) resized to 640x480, seen through an
+assumed camera 7 m up looking 0.5 rad down, with a path that makes both relevant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "workers"))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=5)
+    a = ap.parse_args()
+    os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    import cv2
+
+    cv2.setNumThreads(1)
+    from salsa_workers.pipeline import build
+    from salsa_workers.relevance import CameraModel
+
+    cap = cv2.VideoCapture(str(ROOT.parent / "shared" / "data" / "vtest.avi"))
+    ok, frame = cap.read()
+    assert ok
+    frame = cv2.resize(frame, (640, 480))
+    camera = CameraModel(640, 480, 600.0, 600.0, 320.0, 240.0, (0.0, 0.0, 7.0), (0.0, 0.5, 0.0), 0.0)
+    wps = [[2.0 * i, 0.0, 0.0] for i in range(1, 9)]
+    t = time.perf_counter()
+    gen = build({"relevance": {"max_path_distance_m": 1000.0, "max_range_m": 1000.0}})
+    load = time.perf_counter() - t
+    gen.run(frame, wps, camera, "vtest.avi", 0, 0, 1)  # warm-up (model initialisation)
+    runs = []
+    for i in range(a.repeat):
+        r = gen.run(frame, wps, camera, "vtest.avi", 0, 0, 100 + i)
+        relevant = sum(d.relevant for d in r.people)
+        assert relevant == 2, relevant
+        runs.append((r.timings, len(r.pairs), len(r.dropped)))
+    stages = ["detect", "segment", "object", "appearance", "contrast", "verify", "total"]
+    med = {s: statistics.median(t[s] for t, _, _ in runs) for s in stages}
+    print(f"frame: 640x480, 2 relevant people; pipeline load {load:.1f} s; {a.repeat} runs on one core (median):")
+    for s in stages:
+        print(f"  {s:<11}{med[s] * 1000:8.0f} ms")
+    print(f"  pairs per frame: {runs[0][1]} verified, {runs[0][2]} dropped (of 14)")
+    print(f"frames/s per core: {1 / med['total']:.2f} (target >= 0.5)")
+
+
+if __name__ == "__main__":
+    main()

@@ -3,6 +3,6 @@
 # (the CLI end to end on generated bags, against the independent reference implementation).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/setup.sh
+bash scripts/setup.sh --production
 cargo test --release
 .venv/bin/python -m pytest tests -q "$@"

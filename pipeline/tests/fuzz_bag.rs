@@ -20,6 +20,8 @@ use salsa::msgs;
 struct Counting;
 
 static LARGEST: AtomicUsize = AtomicUsize::new(0);
+/// The tests that measure LARGEST run one at a time (cargo runs tests on parallel threads).
+static MEASURING: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
@@ -107,7 +109,7 @@ fn exercise(path: &std::path::Path) {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 2000, max_shrink_iters: 200, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 2000, max_shrink_iters: 200, failure_persistence: None, ..ProptestConfig::default() })]
 
     #[test]
     fn mutated_bags_never_panic_hang_or_balloon(
@@ -120,6 +122,7 @@ proptest! {
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join(name);
         std::fs::write(&path, &bytes).unwrap();
+        let _serial = MEASURING.lock().unwrap_or_else(|e| e.into_inner());
         LARGEST.store(0, Ordering::Relaxed);
         let start = Instant::now();
         exercise(&path);
@@ -145,4 +148,19 @@ fn untouched_fixtures_label_without_error() {
         assert_eq!(summary.skipped["image_between_frames"], 3, "{name}: {summary:?}");
         assert_eq!(summary.skipped["frame_horizon_past_last_odometry"], 1, "{name}: {summary:?}");
     }
+}
+
+/// Found by the property test: one flipped bit in the bag header's chunk count made the
+/// reader reserve room for a million chunk infos.
+#[test]
+fn a_corrupt_count_in_the_bag_header_allocates_nothing_big() {
+    let mut bytes = fixture("lz4.bag");
+    bytes[84] ^= 11;
+    let path = std::env::temp_dir().join(format!("salsa-fuzz-count-{}.bag", std::process::id()));
+    std::fs::write(&path, &bytes).unwrap();
+    let _serial = MEASURING.lock().unwrap_or_else(|e| e.into_inner());
+    LARGEST.store(0, Ordering::Relaxed);
+    exercise(&path);
+    let largest = LARGEST.load(Ordering::Relaxed);
+    assert!(largest < 4 << 20, "largest allocation {largest} bytes");
 }

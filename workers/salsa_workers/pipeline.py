@@ -16,9 +16,9 @@ DEFAULTS = {
     "bank": {"source": "vtest"},
 }
 
-DETECTORS = ("ssdlite",)
-SEGMENTERS = ("mediapipe-pose", "grabcut")
-EDITORS = ("patchmatch",)
+DETECTORS = ("ssdlite", "yolov8")
+SEGMENTERS = ("mediapipe-pose", "grabcut", "sam2")
+EDITORS = ("patchmatch", "flux-fill")
 
 
 def merged(config: dict | None) -> dict:
@@ -40,6 +40,11 @@ def build(config: dict | None = None):
         from .models.ssdlite import SSDLiteDetector
 
         detector = SSDLiteDetector(score_threshold=float(d["score_threshold"]), weights=d.get("weights"))
+    elif d["name"] == "yolov8":
+        from .models.production import YOLOv8Detector
+
+        detector = YOLOv8Detector(weights=d.get("weights"), score_threshold=float(d["score_threshold"]), imgsz=int(d.get("imgsz", 640)),
+                                  device=d.get("device", "cpu"))
     else:
         raise ValueError(f"config detector.name = {d['name']!r}: available {', '.join(DETECTORS)}")
     s = c["segmenter"]
@@ -51,13 +56,24 @@ def build(config: dict | None = None):
         from .models.segment import GrabCutSegmenter
 
         segmenter = GrabCutSegmenter()
+    elif s["name"] == "sam2":
+        from .models.production import SAM2Segmenter
+
+        segmenter = SAM2Segmenter(checkpoint=s.get("checkpoint"), model_cfg=s.get("model_cfg", "configs/sam2.1/sam2.1_hiera_t.yaml"),
+                                  device=s.get("device", "cpu"))
     else:
         raise ValueError(f"config segmenter.name = {s['name']!r}: available {', '.join(SEGMENTERS)}")
     e = c["editor"]
-    if e["name"] != "patchmatch":
-        raise ValueError(f"config editor.name = {e['name']!r}: available {', '.join(EDITORS)}")
     prompts = Prompts.load()
-    editor = PatchMatchEditor(prompts, patch_size=int(e["patch_size"]))
+    if e["name"] == "patchmatch":
+        editor = PatchMatchEditor(prompts, patch_size=int(e["patch_size"]))
+    elif e["name"] == "flux-fill":
+        from .models.production import FluxFillEditor
+
+        editor = FluxFillEditor(prompts, model_dir=e.get("model_dir"), steps=int(e.get("steps", 28)),
+                                guidance_scale=float(e.get("guidance_scale", 30.0)), size=int(e.get("size", 512)), device=e.get("device", "cpu"))
+    else:
+        raise ValueError(f"config editor.name = {e['name']!r}: available {', '.join(EDITORS)}")
     bank = []
     if c["bank"].get("source") == "vtest":
         from .scandgen.people import person_bank

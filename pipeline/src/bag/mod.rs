@@ -212,7 +212,8 @@ impl Bag {
         }
 
         let mut pos = index_pos;
-        let mut connections = Vec::with_capacity((conn_count as usize).min(4096));
+        // Counts from the file never size an allocation: a corrupt one would ask for gigabytes.
+        let mut connections = Vec::new();
         for _ in 0..conn_count {
             let at = pos;
             let (hb, (dpos, dlen)) = self.record(pos, OP_CONNECTION)?;
@@ -230,7 +231,7 @@ impl Bag {
         connections.dedup_by_key(|c| c.id);
         self.connections = connections;
 
-        let mut chunk_infos = Vec::with_capacity((chunk_count as usize).min(1 << 20));
+        let mut chunk_infos = Vec::new();
         for _ in 0..chunk_count {
             let at = pos;
             let (hb, (dpos, dlen)) = self.record(pos, OP_CHUNK_INFO)?;
@@ -254,7 +255,7 @@ impl Bag {
         }
 
         let mut index = Vec::new();
-        let mut chunks = Vec::with_capacity(chunk_infos.len());
+        let mut chunks = Vec::with_capacity(chunk_infos.len()); // as many as were read
         for (chunk_pos, start_ns, end_ns) in chunk_infos {
             if chunk_pos >= len {
                 return Err(self.truncated(chunk_pos, "chunk info points past the end of the file"));

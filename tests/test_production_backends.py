@@ -1,0 +1,142 @@
+"""The production adapters on CPU with random-initialised tiny models built from config (no
+weights exist here): YOLOv8 from its architecture YAML, SAM2 tiny from its config, and a
+FLUX.1 Fill pipeline of tiny random components. The models' outputs are noise; what is
+tested is the adapters' own pre- and post-processing around the real library code, and that
+missing weights name the file and the config key."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+import torch  # noqa: E402  (scripts/setup.sh --production installs it; the tests need it)
+
+
+@pytest.fixture(scope="module")
+def frame():
+    cap = cv2.VideoCapture(str(ROOT.parent / "shared" / "data" / "vtest.avi"))
+    ok, f = cap.read()
+    assert ok
+    return cv2.resize(f, (640, 480))
+
+
+PERSON = (211.0, 183.0, 237.0, 257.0)  # vtest frame 0, person 1, at 640x480
+
+
+def test_yolov8_adapter_filters_converts_and_sorts(frame):
+    from salsa_workers.models.production import YOLOv8Detector
+
+    det = YOLOv8Detector(random_init_cfg="yolov8n.yaml", score_threshold=0.3)
+    assert det.weights_hash is None and det.version
+    everything = det.detect(frame, min_score=0.0)
+    assert everything, "a random model still emits boxes at score 0"
+    scores = [d.score for d in everything]
+    assert scores == sorted(scores, reverse=True)
+    for d in everything:
+        x0, y0, x1, y1 = d.box
+        assert 0 <= x0 < x1 <= 640 and 0 <= y0 < y1 <= 480
+    some = det.detect(frame, min_score=float(np.median(scores)))
+    assert all(d.score >= np.median(scores) for d in some) and len(some) <= len(everything)
+
+
+def test_sam2_adapter_keeps_the_mask_in_its_box_and_encodes_once(frame):
+    from salsa_workers.models.production import SAM2Segmenter
+
+    seg = SAM2Segmenter(random_init=True)
+    calls = []
+    real = seg.predictor.set_image
+    seg.predictor.set_image = lambda img: (calls.append(img.shape), real(img))[1]
+    a = seg.segment(frame, PERSON)
+    b = seg.segment(frame, (400.0, 150.0, 430.0, 230.0))
+    assert len(calls) == 1, "the image embedding is reused for a second box"
+    for m, box in ((a, PERSON), (b, (400.0, 150.0, 430.0, 230.0))):
+        assert m.mask.shape == frame.shape[:2] and m.mask.dtype == np.uint8 and set(np.unique(m.mask)) <= {0, 255}
+        assert m.method in ("sam2", "grabcut", "box") and m.mask.any()
+        ys, xs = np.nonzero(m.mask)
+        assert xs.min() >= box[0] - 0.3 * (box[2] - box[0]) and xs.max() <= box[2] + 0.3 * (box[2] - box[0])
+
+
+def tiny_flux_fill():
+    """A FluxFillPipeline of tiny random components, built from configs alone."""
+    from diffusers import AutoencoderKL, FlowMatchEulerDiscreteScheduler, FluxFillPipeline, FluxTransformer2DModel
+    from tokenizers import Tokenizer, models, pre_tokenizers
+    from transformers import CLIPTextConfig, CLIPTextModel, PreTrainedTokenizerFast, T5Config, T5EncoderModel
+
+    torch.manual_seed(0)
+    words = ["<pad>", "<unk>", "<s>", "</s>"] + sorted({w for w in "a an the empty pavement nothing standing there photorealistic grey stone "
+                                                         "bollard with rounded top on matching scene's light and perspective , .".split()})
+    vocab = {w: i for i, w in enumerate(words)}
+
+    def tokenizer(max_len):
+        t = Tokenizer(models.WordLevel(vocab, unk_token="<unk>"))
+        t.pre_tokenizer = pre_tokenizers.Whitespace()
+        return PreTrainedTokenizerFast(tokenizer_object=t, pad_token="<pad>", unk_token="<unk>", bos_token="<s>", eos_token="</s>",
+                                       model_max_length=max_len)
+
+    clip = CLIPTextModel(CLIPTextConfig(vocab_size=len(vocab), hidden_size=32, intermediate_size=37, num_hidden_layers=1, num_attention_heads=4,
+                                        max_position_embeddings=77, projection_dim=32, eos_token_id=vocab["</s>"], pad_token_id=0, bos_token_id=2))
+    t5 = T5EncoderModel(T5Config(vocab_size=len(vocab), d_model=32, d_ff=37, d_kv=8, num_layers=1, num_heads=4, pad_token_id=0,
+                                 decoder_start_token_id=0))
+    vae = AutoencoderKL(in_channels=3, out_channels=3, down_block_types=("DownEncoderBlock2D", "DownEncoderBlock2D"),
+                        up_block_types=("UpDecoderBlock2D", "UpDecoderBlock2D"), block_out_channels=(8, 16), layers_per_block=1,
+                        latent_channels=4, norm_num_groups=4, use_quant_conv=False, use_post_quant_conv=False, shift_factor=0.0609,
+                        scaling_factor=1.5035)
+    # Packed latents: 4 channels x 2 x 2 = 16; the fill input adds 16 of masked image latents
+    # and 2 x 2 (the VAE's scale) x 4 of mask.
+    transformer = FluxTransformer2DModel(patch_size=1, in_channels=48, out_channels=16, num_layers=1, num_single_layers=1,
+                                         attention_head_dim=16, num_attention_heads=2, joint_attention_dim=32, pooled_projection_dim=32,
+                                         guidance_embeds=True, axes_dims_rope=[4, 4, 8])
+    return FluxFillPipeline(scheduler=FlowMatchEulerDiscreteScheduler(), vae=vae, text_encoder=clip, tokenizer=tokenizer(77),
+                            text_encoder_2=t5, tokenizer_2=tokenizer(32), transformer=transformer)
+
+
+@pytest.fixture(scope="module")
+def flux():
+    from salsa_workers.models.editor import Prompts
+    from salsa_workers.models.production import FluxFillEditor
+
+    return FluxFillEditor(Prompts.load(), pipeline=tiny_flux_fill(), steps=2, size=64, max_sequence_length=32)
+
+
+def test_flux_fill_adapter_changes_only_the_mask_and_is_seeded(flux, frame):
+    mask = np.zeros(frame.shape[:2], np.uint8)
+    x0, y0, x1, y1 = (int(v) for v in PERSON)
+    mask[y0:y1, x0:x1] = 255
+    a = flux.remove(frame, mask, seed=5)
+    assert a.shape == frame.shape and a.dtype == np.uint8
+    assert np.array_equal(a[mask == 0], frame[mask == 0])
+    assert not np.array_equal(a[mask > 0], frame[mask > 0])
+    assert np.array_equal(flux.remove(frame, mask, seed=5), a)
+    assert not np.array_equal(flux.remove(frame, mask, seed=6), a)
+    rng = np.random.default_rng(0)
+    edited, om = flux.place_object(a, "stone_bollard", ((x0 + x1) / 2, y1), px_per_m=60.0, rng=rng)
+    ys, xs = np.nonzero(om)
+    # The object's region stands on the foot point with the bollard's real size (0.8 m at 60 px/m).
+    assert abs(ys.max() - y1) <= 0.06 * 0.8 * 60 + 2 and abs((ys.max() - ys.min()) - 1.15 * 0.8 * 60) < 6
+    assert abs((xs.min() + xs.max()) / 2 - (x0 + x1) / 2) <= 1.5
+    assert np.array_equal(edited[om == 0], a[om == 0])
+
+
+def test_missing_weights_name_the_file_and_the_config_key(tmp_path):
+    from salsa_workers.pipeline import build
+
+    for config, key in (({"detector": {"name": "yolov8"}}, "detector.weights"),
+                        ({"detector": {"name": "yolov8", "weights": str(tmp_path / "yolov8n.pt")}}, "detector.weights"),
+                        ({"segmenter": {"name": "sam2"}}, "segmenter.checkpoint"),
+                        ({"segmenter": {"name": "sam2", "checkpoint": str(tmp_path / "sam2.pt")}}, "segmenter.checkpoint"),
+                        ({"editor": {"name": "flux-fill"}}, "editor.model_dir"),
+                        ({"editor": {"name": "flux-fill", "model_dir": str(tmp_path)}}, "editor.model_dir")):
+        with pytest.raises(FileNotFoundError) as e:
+            build(config)
+        assert key in str(e.value), (config, e.value)
+        named = [v for section in config.values() for k, v in section.items() if k != "name"]
+        for path in named:
+            assert str(path) in str(e.value)
+    with pytest.raises(ValueError, match="available ssdlite, yolov8"):
+        build({"detector": {"name": "detr"}})

@@ -140,3 +140,27 @@ def test_missing_weights_name_the_file_and_the_config_key(tmp_path):
             assert str(path) in str(e.value)
     with pytest.raises(ValueError, match="available ssdlite, yolov8"):
         build({"detector": {"name": "detr"}})
+
+
+def test_pairs_with_the_generative_editor_use_the_prompts(flux, frame):
+    """Object pairs prompt with the category's text; appearance variants change clothing,
+    pose, age and gender as the prompt templates say (the tiny model's pixels are noise, so
+    verification may drop them: their attributes and prompts are what is checked)."""
+    from salsa_workers.models.editor import Prompts
+    from salsa_workers.models.segment import GrabCutSegmenter
+    from salsa_workers.models.ssdlite import SSDLiteDetector
+    from salsa_workers.pairs import PairGenerator
+    from salsa_workers.relevance import CameraModel, RelevanceConfig
+
+    gen = PairGenerator(SSDLiteDetector(0.3), GrabCutSegmenter(), flux, Prompts.load(), relevance=RelevanceConfig(max_path_distance_m=1e3, max_range_m=1e3))
+    camera = CameraModel(640, 480, 600.0, 600.0, 320.0, 240.0, (0.0, 0.0, 7.0), (0.0, 0.5, 0.0), 0.0)
+    r = gen.run(frame, [[2.0 * i, 0, 0] for i in range(1, 9)], camera, "vtest.avi", 0, 0, 3)
+    made = r.pairs + r.dropped
+    appearance = [p for p in made if p.kind == "appearance"]
+    assert sorted(p.attributes[0] for p in appearance) == ["age", "clothing", "gender", "pose"]
+    assert all(p.prompt_id == p.attributes[0] and p.prompt_version == "1" for p in appearance)
+    assert {p.prompt_id for p in made if p.kind == "object"} <= set(Prompts.load().objects)
+    assert gen.backends()["editor"]["name"] == "flux-fill"
+    for p in made:
+        if p.drop_reason != "outside_mask_changed":
+            assert p.psnr_outside_mask >= 60 or not p.verified

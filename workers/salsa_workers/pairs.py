@@ -219,7 +219,29 @@ class PairGenerator:
         x0, _, x1, y1 = decision.box
         return self.editor.place_object(image, category, ((x0 + x1) / 2.0, y1), px_per_m, rng)
 
+    def _generative_appearance(self, image, p, mask, seed, new_pair):
+        """With a generative editor: the person redrawn under each attribute's prompt."""
+        out = []
+        attrs = self.prompts.appearance
+        region = self._dilate(mask)
+        for attr in ("clothing", "pose", "age", "gender"):
+            variant = f"appearance/{attr}"
+            rng = np.random.default_rng(seed(variant))
+            spec = attrs[attr]
+            fill = {"subject": "a pedestrian"}
+            for key, name in (("colours", "colour"), ("trousers", "trousers"), ("ages", "age"), ("genders", "gender")):
+                if key in spec:
+                    fill[name] = spec[key][int(rng.integers(len(spec[key])))]
+            prompt = spec["prompt"].format(**fill)
+            edited = self.editor.edit_person(image, region, prompt, seed(variant))
+            out.append(new_pair(variant, "appearance", [p], edited, region, attributes=[attr], prompt_id=attr,
+                                prompt_version=self.prompts.appearance_version,
+                                saliency={"person": saliency(image, mask), "edited": saliency(edited, mask)}))
+        return out
+
     def _appearance(self, image, p, decision, mask, remove, seed, new_pair):
+        if hasattr(self.editor, "edit_person"):
+            return self._generative_appearance(image, p, mask, seed, new_pair)
         out = []
         attrs = self.prompts.appearance
         # Clothing: the jacket and trousers recoloured in CIELAB, shading (L) kept.

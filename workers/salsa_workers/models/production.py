@@ -181,6 +181,10 @@ class FluxFillEditor:
     def remove(self, bgr: np.ndarray, mask: np.ndarray, seed: int) -> np.ndarray:
         return self._fill(bgr, mask, "empty pavement, nothing standing there, photorealistic", seed)
 
+    def edit_person(self, bgr: np.ndarray, mask: np.ndarray, prompt: str, seed: int) -> np.ndarray:
+        """The person under `mask` redrawn as `prompt` says (appearance variants)."""
+        return self._fill(bgr, mask, prompt, seed)
+
     def place_object(self, bgr: np.ndarray, category: str, foot_uv, px_per_m: float, rng: np.random.Generator):
         spec = self.prompts.objects[category]
         h = max(8, int(round(spec["height_m"] * px_per_m * 1.1)))

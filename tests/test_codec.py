@@ -65,7 +65,8 @@ def test_frames_decode_as_inspect_prints_them(make_bag, tmp_path):
     with open(tmp_path / "ds" / "frames.mcap", "rb") as f:
         for _, channel, message in make_reader(f).iter_messages(topics=["/salsa/frames"]):
             ours.append(_codec.decode_frame(message.data))
-    assert sorted(ours, key=lambda f: f["stamp_ns"]) == inspect_frames(tmp_path / "ds")
+    # `inspect` adds `people` (the build's detections), which the frame record does not hold.
+    assert sorted(ours, key=lambda f: f["stamp_ns"]) == [{k: v for k, v in f.items() if k != "people"} for f in inspect_frames(tmp_path / "ds")]
 
 
 def test_stubs_match_the_module():

@@ -65,9 +65,10 @@ def test_inspect_fields_are_exactly_the_spec(make_bag, tmp_path):
     bag = make_bag("jackal-points-lz4", **CASES["jackal-points-lz4"])
     run_salsa("label", bag, "--out", tmp_path / "ds")
     frames = inspect_frames(tmp_path / "ds")
-    keys = {"bag", "index", "stamp_ns", "waypoints", "clearance", "future_min_clearance", "tier", "near_collision", "oracle_index", "target", "weight"}
+    # The foundation's fields, and `people` (null until the dataset is built).
+    keys = {"bag", "index", "stamp_ns", "waypoints", "clearance", "future_min_clearance", "tier", "near_collision", "oracle_index", "target", "weight", "people"}
     for f in frames:
-        assert set(f) == keys
+        assert set(f) == keys and f["people"] is None
         assert len(f["waypoints"]) == 8 and all(len(w) == 3 for w in f["waypoints"])
         assert all(-math.pi <= w[2] < math.pi for w in f["waypoints"])
     stamps = [f["stamp_ns"] for f in frames]

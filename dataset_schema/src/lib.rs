@@ -5,6 +5,7 @@ pub mod codec;
 pub mod frame;
 pub mod image;
 pub mod metadata;
+pub mod pairs;
 pub mod work;
 
 pub use codec::{Ros1Reader, Ros1Writer};

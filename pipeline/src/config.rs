@@ -201,11 +201,51 @@ impl Default for Robots {
     }
 }
 
+/// How `salsa build` runs its workers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BuildConfig {
+    /// Dataset seed: every random choice of the pairs derives from it.
+    pub seed: u64,
+    /// Key space `salsa/<job>/...` of the work protocol.
+    pub job: String,
+    /// Zenoh endpoints the orchestrator listens on; empty: a free loopback port.
+    pub listen: Vec<String>,
+    /// Zenoh endpoints to connect to (a zenohd router).
+    pub connect: Vec<String>,
+    pub lease_secs: f64,
+    pub max_in_flight: usize,
+    pub max_attempts: u32,
+    pub max_restarts: u32,
+    /// Python interpreter of the local workers; empty: $SALSA_PYTHON, else the project's .venv.
+    pub python: String,
+}
+
+impl Default for BuildConfig {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            job: "salsa".into(),
+            listen: vec![],
+            connect: vec![],
+            lease_secs: 300.0,
+            max_in_flight: 2,
+            max_attempts: 3,
+            max_restarts: 3,
+            python: String::new(),
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
     pub label: LabelConfig,
     pub robot: Robots,
+    pub build: BuildConfig,
+    /// The workers' own configuration ([worker.detector], [worker.segmenter], ...), passed
+    /// to them as their --config file.
+    pub worker: toml::Table,
 }
 
 impl Config {
@@ -240,6 +280,10 @@ impl Config {
         }
         if l.stop_m > l.slow_avoid_m {
             return err("label.stop_m must not exceed label.slow_avoid_m".into());
+        }
+        let b = &self.build;
+        if !(b.lease_secs > 0.0) || b.max_in_flight == 0 || b.max_attempts == 0 {
+            return err("build.lease_secs, build.max_in_flight and build.max_attempts must be positive".into());
         }
         Ok(())
     }

@@ -205,3 +205,101 @@ impl DatasetReader {
         Ok(out)
     }
 }
+
+/// `pairs.mcap` of a built dataset.
+pub struct PairsReader {
+    pub path: PathBuf,
+    map: memmap2::Mmap,
+}
+
+/// One pair with its images (PNG bytes as stored).
+pub struct PairWithImages<'a> {
+    pub record: dataset_schema::pairs::PairRecord,
+    pub edited_png: std::borrow::Cow<'a, [u8]>,
+    pub mask_png: std::borrow::Cow<'a, [u8]>,
+}
+
+impl PairsReader {
+    pub fn open(dataset: &Path) -> SalsaResult<Option<Self>> {
+        let path = dataset.join(crate::build::assemble::PAIRS_FILE);
+        if !path.exists() {
+            return Ok(None);
+        }
+        let file = File::open(&path).map_err(|e| ds_err(&path, e))?;
+        // Read-only map of a finished dataset file, which nothing rewrites in place.
+        #[allow(unsafe_code)]
+        let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| ds_err(&path, e))?;
+        Ok(Some(Self { path, map }))
+    }
+
+    /// Every pair with its images, in file order (frames in (bag, index) order).
+    pub fn for_each(&self, mut f: impl FnMut(PairWithImages<'_>) -> SalsaResult<()>) -> SalsaResult<()> {
+        use dataset_schema::pairs::*;
+        let mut rec: Option<PairRecord> = None;
+        let mut edited: Option<std::borrow::Cow<'_, [u8]>> = None;
+        for m in mcap::MessageStream::new(&self.map).map_err(|e| ds_err(&self.path, e))? {
+            let m = m.map_err(|e| ds_err(&self.path, e))?;
+            match m.channel.topic.as_str() {
+                TOPIC_PAIRS => rec = Some(PairRecord::decode(&m.data).map_err(|e| ds_err(&self.path, e))?),
+                TOPIC_PAIR_EDITED => edited = Some(image_data(m.data)?),
+                TOPIC_PAIR_MASK => {
+                    let (Some(record), Some(edited_png)) = (rec.take(), edited.take()) else {
+                        return Err(ds_err(&self.path, format!("mask {} without its pair record and edited image", m.sequence)));
+                    };
+                    f(PairWithImages { record, edited_png, mask_png: image_data(m.data)? })?;
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
+    pub fn pairs(&self) -> SalsaResult<Vec<dataset_schema::pairs::PairRecord>> {
+        let mut out = Vec::new();
+        for m in mcap::MessageStream::new(&self.map).map_err(|e| ds_err(&self.path, e))? {
+            let m = m.map_err(|e| ds_err(&self.path, e))?;
+            if m.channel.topic == dataset_schema::pairs::TOPIC_PAIRS {
+                out.push(dataset_schema::pairs::PairRecord::decode(&m.data).map_err(|e| ds_err(&self.path, e))?);
+            }
+        }
+        Ok(out)
+    }
+
+    pub fn people(&self) -> SalsaResult<BTreeMap<(String, u32), dataset_schema::pairs::FramePeople>> {
+        let mut out = BTreeMap::new();
+        for m in mcap::MessageStream::new(&self.map).map_err(|e| ds_err(&self.path, e))? {
+            let m = m.map_err(|e| ds_err(&self.path, e))?;
+            if m.channel.topic == dataset_schema::pairs::TOPIC_PEOPLE {
+                let p = dataset_schema::pairs::FramePeople::decode(&m.data).map_err(|e| ds_err(&self.path, e))?;
+                out.insert((p.bag.clone(), p.frame_index), p);
+            }
+        }
+        Ok(out)
+    }
+}
+
+fn image_data(data: std::borrow::Cow<'_, [u8]>) -> SalsaResult<std::borrow::Cow<'_, [u8]>> {
+    let bad = |e: dataset_schema::SchemaError| SalsaError::Dataset { path: "pairs.mcap".into(), what: e.to_string() };
+    Ok(match data {
+        std::borrow::Cow::Borrowed(b) => std::borrow::Cow::Borrowed(CompressedImage::decode(b).map_err(bad)?.data),
+        std::borrow::Cow::Owned(v) => std::borrow::Cow::Owned(CompressedImage::decode(&v).map_err(bad)?.data.to_vec()),
+    })
+}
+
+impl DatasetReader {
+    /// The camera JPEG of every frame, by (bag, index).
+    pub fn images(&self) -> SalsaResult<BTreeMap<(String, u32), Vec<u8>>> {
+        let mut by_seq: BTreeMap<u32, Vec<u8>> = BTreeMap::new();
+        let mut keys: BTreeMap<u32, (String, u32)> = BTreeMap::new();
+        for m in mcap::MessageStream::new(&self.map).map_err(|e| ds_err(&self.path, e))? {
+            let m = m.map_err(|e| ds_err(&self.path, e))?;
+            if m.channel.topic == TOPIC_CAMERA {
+                by_seq.insert(m.sequence, CompressedImage::decode(&m.data).map_err(|e| ds_err(&self.path, e))?.data.to_vec());
+            } else if m.channel.topic == TOPIC_FRAMES {
+                let f = FrameRecord::decode(&m.data).map_err(|e| ds_err(&self.path, e))?;
+                keys.insert(m.sequence, (f.bag, f.index));
+            }
+        }
+        Ok(keys.into_iter().filter_map(|(s, k)| by_seq.remove(&s).map(|v| (k, v))).collect())
+    }
+}

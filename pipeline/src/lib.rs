@@ -1,6 +1,7 @@
 //! salsa: SCAND bags to labelled MCAP datasets (see ARCHITECTURE.md).
 
 pub mod bag;
+pub mod build;
 pub mod config;
 pub mod dataset;
 pub mod error;

@@ -112,9 +112,22 @@ def result_dict(item_id: str, worker_id: str, r, backends: dict) -> dict:
             "timings_json": json.dumps({k: round(v, 4) for k, v in r.timings.items()}, sort_keys=True), "pairs": pairs}
 
 
+def parse_fault(spec: str | None):
+    """Fault injection for the orchestrator's tests, from $SALSA_WORKER_FAULT:
+    `hang-after:N` (stop answering after N items, staying alive), `garbage-after:N` (answer
+    malformed bytes from item N+1 on), `duplicate` (answer every item twice)."""
+    if not spec:
+        return None, 0
+    kind, _, n = spec.partition(":")
+    if kind not in ("hang-after", "garbage-after", "duplicate"):
+        raise ValueError(f"SALSA_WORKER_FAULT={spec!r}: expected hang-after:N, garbage-after:N or duplicate")
+    return kind, int(n or 0)
+
+
 def serve(worker: Worker, *, job: str, connect=(), listen=(), mode: str = "peer", poll_s: float = 0.005, max_items: int | None = None):
     import zenoh
 
+    fault, fault_n = parse_fault(os.environ.get("SALSA_WORKER_FAULT"))
     session = zenoh.open(zenoh_config(connect, listen, mode))
     queryable = session.declare_queryable(f"salsa/{job}/worker/{worker.worker_id}/work")
     token = session.liveliness().declare_token(f"salsa/{job}/alive/{worker.worker_id}")
@@ -127,8 +140,15 @@ def serve(worker: Worker, *, job: str, connect=(), listen=(), mode: str = "peer"
                 time.sleep(poll_s)
                 continue
             payload = q.payload.to_bytes() if q.payload is not None else b""
+            if fault == "hang-after" and done >= fault_n:
+                while True:  # alive, never answering
+                    time.sleep(3600)
             out = worker.process(payload)
+            if fault == "garbage-after" and done >= fault_n:
+                out = b"\x00garbage" + out[:16]
             q.reply(q.key_expr, out)
+            if fault == "duplicate":
+                q.reply(q.key_expr, out)
             q.drop()
             done += 1
     except KeyboardInterrupt:

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Subcommand};
-use salsa::dataset::DatasetReader;
+use salsa::dataset::{DatasetReader, PairsReader};
 
 /// Show what a dataset holds.
 #[derive(Debug, Args)]
@@ -17,6 +17,12 @@ pub struct InspectArgs {
 pub enum What {
     /// Every frame in time order (one JSON object a line with --json).
     Frames {
+        dataset: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Every pair of a built dataset (one JSON object a line with --json).
+    Pairs {
         dataset: PathBuf,
         #[arg(long)]
         json: bool,
@@ -35,9 +41,20 @@ pub fn run(a: InspectArgs) -> anyhow::Result<ExitCode> {
     match a.what {
         What::Frames { dataset, json } => {
             let r = DatasetReader::open(&dataset)?;
+            let people = match PairsReader::open(&dataset)? {
+                Some(p) => Some(p.people()?),
+                None => None,
+            };
             for f in r.frames()? {
                 if json {
-                    writeln!(out, "{}", f.to_json())?;
+                    let mut j = f.to_json();
+                    // Detections and their relevance decisions, once the dataset is built.
+                    let p = people.as_ref().and_then(|m| m.get(&(f.bag.clone(), f.index)));
+                    j["people"] = match p {
+                        Some(p) => serde_json::from_str(&p.people_json).unwrap_or(serde_json::Value::Null),
+                        None => serde_json::Value::Null,
+                    };
+                    writeln!(out, "{j}")?;
                 } else {
                     let fmt = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.3}"));
                     writeln!(
@@ -51,6 +68,19 @@ pub fn run(a: InspectArgs) -> anyhow::Result<ExitCode> {
                         f.tier.map_or("-", |t| t.as_str()),
                         f.oracle_index.map_or("-".to_owned(), |o| o.to_string())
                     )?;
+                }
+            }
+        }
+        What::Pairs { dataset, json } => {
+            let Some(p) = PairsReader::open(&dataset)? else {
+                anyhow::bail!("{}: no pairs.mcap (run `salsa build` first)", dataset.display());
+            };
+            for rec in p.pairs()? {
+                if json {
+                    writeln!(out, "{}", rec.to_json())?;
+                } else {
+                    let pr = &rec.pair;
+                    writeln!(out, "{} {} #{:<4} {:<10} {:<22} {}", pr.pair_id, rec.bag, rec.frame_index, pr.kind, pr.variant, if pr.category.is_empty() { pr.attributes.join(",") } else { pr.category.clone() })?;
                 }
             }
         }

@@ -50,9 +50,21 @@ pub fn run(a: LabelArgs) -> anyhow::Result<ExitCode> {
         config.label.rate_hz = r;
     }
     config.validate()?;
+    let outcome = label_bags(&a.bags, &config, a.robot, &a.out)?;
+    print_summary(&outcome.summaries, &outcome.failed, &outcome.file);
+    Ok(if outcome.failed.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
 
+pub struct LabelOutcome {
+    pub summaries: Vec<(String, BagSummary)>,
+    pub failed: Vec<FailedBag>,
+    pub file: PathBuf,
+}
+
+/// Labels the bags into `out/frames.mcap` (the whole of `salsa label`, less the printing).
+pub fn label_bags(bags: &[PathBuf], config: &Config, robot: RobotChoice, out: &Path) -> anyhow::Result<LabelOutcome> {
     // Same bags in any order give the same dataset.
-    let mut bags = a.bags.clone();
+    let mut bags = bags.to_vec();
     bags.sort_by(|x, y| (x.file_name(), x).cmp(&(y.file_name(), y)));
     bags.dedup();
     for w in bags.windows(2) {
@@ -67,14 +79,14 @@ pub fn run(a: LabelArgs) -> anyhow::Result<ExitCode> {
         ProgressStyle::with_template("[{elapsed_precise}] {bar:30} frame {pos}/{len} {per_sec} {msg}")
             .expect("valid template"),
     );
-    let mut writer = DatasetWriter::create(&a.out)?;
+    let mut writer = DatasetWriter::create(out)?;
     let mut records = Vec::new();
     let mut failed = Vec::new();
     let mut summaries = Vec::new();
     for (i, path) in bags.iter().enumerate() {
         let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         progress.set_message(format!("bag {}/{}: {name}", i + 1, bags.len()));
-        match label_one(path, &config, a.robot, &mut writer, &progress) {
+        match label_one(path, config, robot, &mut writer, &progress) {
             Ok((rec, summary)) => {
                 records.push(rec);
                 summaries.push((name, summary));
@@ -91,13 +103,12 @@ pub fn run(a: LabelArgs) -> anyhow::Result<ExitCode> {
         format_version: FORMAT_VERSION.into(),
         tool_version: salsa::TOOL_VERSION.into(),
         status: if failed.is_empty() { "complete" } else { "partial" }.into(),
-        config: serde_json::to_value(&config).context("config as JSON")?,
+        config: serde_json::to_value(config).context("config as JSON")?,
         bags: records,
         failed_bags: failed.clone(),
     };
     let file = writer.finish(&meta)?;
-    print_summary(&summaries, &failed, &file);
-    Ok(if failed.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+    Ok(LabelOutcome { summaries, failed, file })
 }
 
 fn label_one(
@@ -149,7 +160,7 @@ fn label_one(
     }
 }
 
-fn print_summary(summaries: &[(String, BagSummary)], failed: &[FailedBag], file: &Path) {
+pub fn print_summary(summaries: &[(String, BagSummary)], failed: &[FailedBag], file: &Path) {
     let mut tiers: BTreeMap<&str, u64> = BTreeMap::new();
     let (mut frames, mut nc) = (0, 0);
     for (name, s) in summaries {

@@ -1,6 +1,8 @@
 //! Verbs of the `salsa` command, one file each.
 
+mod build;
 mod config;
+mod export;
 mod inspect;
 mod label;
 
@@ -19,6 +21,8 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     Label(label::LabelArgs),
+    Build(build::BuildArgs),
+    Export(export::ExportArgs),
     Inspect(inspect::InspectArgs),
     Config(config::ConfigArgs),
 }
@@ -26,6 +30,8 @@ pub enum Command {
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Label(a) => label::run(a),
+        Command::Build(a) => build::run(a),
+        Command::Export(a) => export::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Config(a) => config::run(a),
     }

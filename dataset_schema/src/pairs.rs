@@ -1,0 +1,261 @@
+//! `pairs.mcap`: the pairs a build made, and the people of every frame sent to the workers.
+
+use crate::work::Pair;
+use crate::{Ros1Reader, Ros1Writer, SchemaResult};
+
+pub const PAIR_SCHEMA_NAME: &str = "salsa_msgs/PairRecord";
+pub const PEOPLE_SCHEMA_NAME: &str = "salsa_msgs/FramePeople";
+
+pub const TOPIC_PAIRS: &str = "/salsa/pairs";
+pub const TOPIC_PAIR_EDITED: &str = "/salsa/pairs/edited";
+pub const TOPIC_PAIR_MASK: &str = "/salsa/pairs/mask";
+pub const TOPIC_PEOPLE: &str = "/salsa/people";
+pub const BUILD_METADATA_NAME: &str = "salsa.build";
+
+pub const PAIR_SCHEMA: &str = "\
+# One verified counterfactual pair (dataset_schema/SPEC.md, \"Pairs\"). Its edited image and
+# edit mask are the /salsa/pairs/edited and /salsa/pairs/mask messages of the same sequence;
+# the original is the frame's image in frames.mcap (same bag and frame index).
+string pair_id
+string bag
+uint32 frame_index
+int64 stamp_ns
+string variant
+string kind                 # object, appearance, contrast
+string category             # object category, empty otherwise
+string[] attributes         # what changed (appearance)
+string contrast             # low, original, high; empty otherwise
+float64[] boxes             # 4 per edited person: x0 y0 x1 y1, pixels
+float64[] path_distance     # m, per edited person
+float64 saliency_person     # delta E of the person against its surroundings
+float64 saliency_edited     # the same of the edited region
+string prompt_id
+string prompt_version
+uint64 seed
+float64 psnr_outside_mask   # dB, 100 when identical
+bool verified
+string backends_json        # detector, segmenter, editor: name, version, weights hash
+string worker_id
+";
+
+pub const PEOPLE_SCHEMA: &str = "\
+# What the workers found in one frame.
+uint8 STATUS_PAIRS=0
+uint8 STATUS_NO_PEOPLE=1
+uint8 STATUS_NO_RELEVANT_PEOPLE=2
+uint8 STATUS_ERROR=3
+string bag
+uint32 frame_index
+int64 stamp_ns
+uint8 status
+string reason
+string people_json          # detections: box, score, relevant, reason, ground, path_distance
+uint32 pairs_made
+uint32 pairs_verified
+string dropped_json         # [{variant, reason}] of the pairs that failed verification
+string worker_id
+uint32 attempts             # work items sent for this frame (1 unless a worker failed)
+";
+
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct PairRecord {
+    pub bag: String,
+    pub frame_index: u32,
+    pub stamp_ns: i64,
+    pub backends_json: String,
+    pub worker_id: String,
+    /// The pair as the worker returned it (images travel on their own channels).
+    pub pair: Pair,
+}
+
+impl PairRecord {
+    pub fn encode(&self) -> Vec<u8> {
+        let p = &self.pair;
+        let mut w = Ros1Writer::with_capacity(512);
+        w.string(&p.pair_id);
+        w.string(&self.bag);
+        w.u32(self.frame_index);
+        w.i64(self.stamp_ns);
+        w.string(&p.variant);
+        w.string(&p.kind);
+        w.string(&p.category);
+        w.u32(p.attributes.len() as u32);
+        for a in &p.attributes {
+            w.string(a);
+        }
+        w.string(&p.contrast);
+        for v in [&p.boxes, &p.path_distance] {
+            w.u32(v.len() as u32);
+            for x in v.iter() {
+                w.f64(*x);
+            }
+        }
+        w.f64(p.saliency_person);
+        w.f64(p.saliency_edited);
+        w.string(&p.prompt_id);
+        w.string(&p.prompt_version);
+        w.buf.extend_from_slice(&p.seed.to_le_bytes());
+        w.f64(p.psnr_outside_mask);
+        w.u8(p.verified as u8);
+        w.string(&self.backends_json);
+        w.string(&self.worker_id);
+        w.into_inner()
+    }
+
+    pub fn decode(data: &[u8]) -> SchemaResult<Self> {
+        let mut r = Ros1Reader::new(data, PAIR_SCHEMA_NAME);
+        let pair_id = r.string("pair_id")?.to_owned();
+        let bag = r.string("bag")?.to_owned();
+        let frame_index = r.u32("frame_index")?;
+        let stamp_ns = r.i64("stamp_ns")?;
+        let variant = r.string("variant")?.to_owned();
+        let kind = r.string("kind")?.to_owned();
+        let category = r.string("category")?.to_owned();
+        let n = r.array_len("attributes", 4)?;
+        let attributes = (0..n).map(|_| r.string("attributes").map(str::to_owned)).collect::<SchemaResult<_>>()?;
+        let contrast = r.string("contrast")?.to_owned();
+        let mut arrays = [Vec::new(), Vec::new()];
+        for (a, field) in arrays.iter_mut().zip(["boxes", "path_distance"]) {
+            let n = r.array_len(field, 8)?;
+            *a = (0..n).map(|_| r.f64(field)).collect::<SchemaResult<_>>()?;
+        }
+        let [boxes, path_distance] = arrays;
+        let saliency_person = r.f64("saliency_person")?;
+        let saliency_edited = r.f64("saliency_edited")?;
+        let prompt_id = r.string("prompt_id")?.to_owned();
+        let prompt_version = r.string("prompt_version")?.to_owned();
+        let seed = r.i64("seed")? as u64;
+        let psnr_outside_mask = r.f64("psnr_outside_mask")?;
+        let verified = r.u8("verified")? != 0;
+        let backends_json = r.string("backends_json")?.to_owned();
+        let worker_id = r.string("worker_id")?.to_owned();
+        r.finish()?;
+        Ok(Self {
+            bag,
+            frame_index,
+            stamp_ns,
+            backends_json,
+            worker_id,
+            pair: Pair {
+                pair_id,
+                variant,
+                kind,
+                category,
+                attributes,
+                contrast,
+                boxes,
+                path_distance,
+                saliency_person,
+                saliency_edited,
+                prompt_id,
+                prompt_version,
+                seed,
+                psnr_outside_mask,
+                verified,
+                drop_reason: String::new(),
+                edited_png: Vec::new(),
+                mask_png: Vec::new(),
+            },
+        })
+    }
+
+    /// The `salsa inspect pairs --json` object.
+    pub fn to_json(&self) -> serde_json::Value {
+        let p = &self.pair;
+        let none_if_empty = |s: &str| if s.is_empty() { serde_json::Value::Null } else { serde_json::json!(s) };
+        let backends: serde_json::Value = serde_json::from_str(&self.backends_json).unwrap_or(serde_json::Value::Null);
+        serde_json::json!({
+            "pair_id": p.pair_id,
+            "kind": p.kind,
+            "bag": self.bag,
+            "frame_index": self.frame_index,
+            "stamp_ns": self.stamp_ns,
+            "variant": p.variant,
+            "category": none_if_empty(&p.category),
+            "attributes": p.attributes,
+            "contrast": none_if_empty(&p.contrast),
+            "boxes": p.boxes.chunks(4).map(|b| b.to_vec()).collect::<Vec<_>>(),
+            "path_distance": p.path_distance,
+            "saliency": {"person": p.saliency_person, "edited": p.saliency_edited},
+            "prompt_id": none_if_empty(&p.prompt_id),
+            "prompt_version": none_if_empty(&p.prompt_version),
+            "backends": backends,
+            "seed": p.seed,
+            "psnr_outside_mask": p.psnr_outside_mask,
+            "verified": p.verified,
+            "worker_id": self.worker_id,
+        })
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct FramePeople {
+    pub bag: String,
+    pub frame_index: u32,
+    pub stamp_ns: i64,
+    pub status: u8,
+    pub reason: String,
+    pub people_json: String,
+    pub pairs_made: u32,
+    pub pairs_verified: u32,
+    pub dropped_json: String,
+    pub worker_id: String,
+    pub attempts: u32,
+}
+
+impl FramePeople {
+    pub fn encode(&self) -> Vec<u8> {
+        let mut w = Ros1Writer::with_capacity(256 + self.people_json.len());
+        w.string(&self.bag);
+        w.u32(self.frame_index);
+        w.i64(self.stamp_ns);
+        w.u8(self.status);
+        w.string(&self.reason);
+        w.string(&self.people_json);
+        w.u32(self.pairs_made);
+        w.u32(self.pairs_verified);
+        w.string(&self.dropped_json);
+        w.string(&self.worker_id);
+        w.u32(self.attempts);
+        w.into_inner()
+    }
+
+    pub fn decode(data: &[u8]) -> SchemaResult<Self> {
+        let mut r = Ros1Reader::new(data, PEOPLE_SCHEMA_NAME);
+        let v = Self {
+            bag: r.string("bag")?.to_owned(),
+            frame_index: r.u32("frame_index")?,
+            stamp_ns: r.i64("stamp_ns")?,
+            status: r.u8("status")?,
+            reason: r.string("reason")?.to_owned(),
+            people_json: r.string("people_json")?.to_owned(),
+            pairs_made: r.u32("pairs_made")?,
+            pairs_verified: r.u32("pairs_verified")?,
+            dropped_json: r.string("dropped_json")?.to_owned(),
+            worker_id: r.string("worker_id")?.to_owned(),
+            attempts: r.u32("attempts")?,
+        };
+        r.finish()?;
+        Ok(v)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn records_round_trip() {
+        let p = PairRecord {
+            bag: "a.bag".into(),
+            frame_index: 4,
+            stamp_ns: 9,
+            backends_json: "{}".into(),
+            worker_id: "w".into(),
+            pair: Pair { pair_id: "x".into(), kind: "object".into(), category: "trash_can".into(), boxes: vec![1.0, 2.0, 3.0, 4.0], path_distance: vec![0.3], seed: 7, verified: true, ..Default::default() },
+        };
+        assert_eq!(PairRecord::decode(&p.encode()).unwrap(), p);
+        let f = FramePeople { bag: "a.bag".into(), frame_index: 2, status: 2, reason: "no_relevant_people".into(), people_json: "[]".into(), attempts: 1, ..Default::default() };
+        assert_eq!(FramePeople::decode(&f.encode()).unwrap(), f);
+    }
+}

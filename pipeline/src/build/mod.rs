@@ -1,0 +1,17 @@
+//! `salsa build`: frames of a labelled dataset sent to model workers over zenoh, results
+//! journaled as they come, `pairs.mcap` assembled from the journal (dataset_schema/SPEC.md,
+//! "Work protocol" and "Builds").
+//!
+//! Fault tolerance comes from three rules. Every result is written once, atomically, to the
+//! journal (`DATASET/.build/results/`), keyed by its frame: a duplicate is ignored, a rerun
+//! skips what is there. Every work item has a lease (the query's timeout): an item whose
+//! worker dies, hangs, answers garbage or misses the deadline goes back to the queue. The
+//! final file is assembled from the journal in (bag, frame) order: whatever the number of
+//! workers and the order of replies, the same inputs give the same pairs.
+
+pub mod assemble;
+pub mod items;
+pub mod journal;
+pub mod orchestrator;
+
+pub use orchestrator::{BuildOptions, BuildReport};

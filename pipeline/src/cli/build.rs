@@ -1,0 +1,228 @@
+//! `salsa build`: label the bags, send the frames to model workers over zenoh, write the
+//! pairs. Interrupted or failed builds resume where they stopped when run again.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use salsa::build::assemble::{assemble, BuildCounts, PAIRS_FILE};
+use salsa::build::items::Frames;
+use salsa::build::journal::Journal;
+use salsa::build::{orchestrator, BuildOptions};
+use salsa::config::Config;
+use salsa::dataset::{DatasetReader, FRAMES_FILE};
+
+use super::label::{label_bags, print_summary, RobotChoice};
+
+/// Build a dataset: label the bags, then make person-object, appearance and contrast pairs
+/// with model workers over zenoh, into DATASET/pairs.mcap.
+///
+/// With --workers N (default 2) salsa listens on a loopback endpoint and starts N local
+/// worker processes; with --workers 0 it waits for workers started by hand
+/// (`python -m salsa_workers worker --connect ENDPOINT`) on this or other hosts. Run the same
+/// command again after an interruption to carry on where it stopped.
+#[derive(Debug, Args)]
+pub struct BuildArgs {
+    #[arg(required = true)]
+    pub bags: Vec<PathBuf>,
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Local worker processes to start.
+    #[arg(long, default_value_t = 2)]
+    pub workers: usize,
+    /// TOML: [label], [robot.*], [build] (seed, job, listen, connect, lease_secs, ...), [worker.*].
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Zenoh endpoint to listen on (default: a free port on 127.0.0.1).
+    #[arg(long)]
+    pub listen: Option<String>,
+    /// Zenoh endpoint to connect to, e.g. a zenohd router's.
+    #[arg(long)]
+    pub connect: Option<String>,
+    #[arg(long, value_enum, default_value = "auto")]
+    pub robot: RobotChoice,
+    /// Structured logs (JSON lines on stderr).
+    #[arg(short, long)]
+    pub verbose: bool,
+}
+
+fn free_loopback_endpoint() -> anyhow::Result<String> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0")?;
+    Ok(format!("tcp/127.0.0.1:{}", l.local_addr()?.port()))
+}
+
+fn worker_python(config: &Config) -> PathBuf {
+    if !config.build.python.is_empty() {
+        return config.build.python.clone().into();
+    }
+    if let Ok(p) = std::env::var("SALSA_PYTHON") {
+        return p.into();
+    }
+    // target/release/salsa -> the project's .venv
+    if let Ok(exe) = std::env::current_exe() {
+        if let Some(root) = exe.parent().and_then(Path::parent).and_then(Path::parent) {
+            let venv = root.join(".venv/bin/python");
+            if venv.exists() {
+                return venv;
+            }
+        }
+    }
+    "python3".into()
+}
+
+/// frames.mcap can be reused when it was labelled from the same bags with the same label
+/// and robot settings.
+fn frames_match(dataset: &Path, bags: &[PathBuf], config: &Config) -> bool {
+    let Ok(reader) = DatasetReader::open(dataset) else { return false };
+    let Ok(meta) = reader.metadata() else { return false };
+    if meta.status != "complete" {
+        return false;
+    }
+    let want = serde_json::json!({"label": config.label, "robot": config.robot});
+    let have = serde_json::json!({"label": meta.config.get("label"), "robot": meta.config.get("robot")});
+    if want != have {
+        return false;
+    }
+    let mut given: Vec<(String, u64)> = bags
+        .iter()
+        .filter_map(|b| Some((b.file_name()?.to_string_lossy().into_owned(), std::fs::metadata(b).ok()?.len())))
+        .collect();
+    given.sort();
+    let mut labelled: Vec<(String, u64)> = meta.bags.iter().map(|b| (b.name.clone(), b.size)).collect();
+    labelled.sort();
+    given == labelled
+}
+
+pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
+    let mut config = super::load_config(a.config.as_deref())?;
+    if let Some(l) = &a.listen {
+        config.build.listen = vec![l.clone()];
+    }
+    if let Some(c) = &a.connect {
+        config.build.connect = vec![c.clone()];
+    }
+    config.validate()?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+
+    if frames_match(&a.out, &a.bags, &config) {
+        eprintln!("frames: {} is up to date", a.out.join(FRAMES_FILE).display());
+    } else {
+        // New inputs: earlier results belong to other frames.
+        let _ = std::fs::remove_dir_all(a.out.join(".build"));
+        let _ = std::fs::remove_file(a.out.join(PAIRS_FILE));
+        let outcome = label_bags(&a.bags, &config, a.robot, &a.out)?;
+        print_summary(&outcome.summaries, &outcome.failed, &outcome.file);
+    }
+    let reader = DatasetReader::open(&a.out)?;
+    let meta = reader.metadata()?;
+    let robots: BTreeMap<String, String> = meta.bags.iter().map(|b| (b.name.clone(), b.robot.clone())).collect();
+    let frames = Frames::open(&reader.path, &robots, &config)?;
+
+    let build_dir = a.out.join(".build");
+    let logs = build_dir.join("logs");
+    std::fs::create_dir_all(&logs)?;
+    let worker_config = if config.worker.is_empty() {
+        None
+    } else {
+        let p = build_dir.join("worker.toml");
+        std::fs::write(&p, toml::to_string(&config.worker)?)?;
+        Some(p)
+    };
+    let mut listen = config.build.listen.clone();
+    if listen.is_empty() && config.build.connect.is_empty() {
+        listen.push(free_loopback_endpoint()?);
+    }
+    let opts = BuildOptions {
+        job: config.build.job.clone(),
+        listen: listen.clone(),
+        connect: config.build.connect.clone(),
+        workers: a.workers,
+        python: worker_python(&config),
+        worker_config,
+        worker_log_dir: logs,
+        dataset_seed: config.build.seed,
+        options_json: "{}".into(),
+        lease: Duration::from_secs_f64(config.build.lease_secs),
+        max_in_flight: config.build.max_in_flight,
+        max_attempts: config.build.max_attempts,
+        max_restarts: config.build.max_restarts,
+        verbose: a.verbose,
+    };
+    if a.workers == 0 {
+        eprintln!(
+            "waiting for workers: python -m salsa_workers worker --connect {} --job {}",
+            listen.first().or(config.build.connect.first()).map(String::as_str).unwrap_or("ENDPOINT"),
+            opts.job
+        );
+    }
+    let journal = Journal::open(&a.out)?;
+    let progress = ProgressBar::new(frames.items.len() as u64);
+    progress.set_style(
+        ProgressStyle::with_template("[{elapsed_precise}] {bar:30} frames {pos}/{len} {per_sec} eta {eta} {wide_msg}").expect("valid template"),
+    );
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    let report = runtime.block_on(orchestrator::run(&frames, &journal, &opts, &progress))?;
+    progress.finish_and_clear();
+    if report.interrupted && report.done < report.total {
+        eprintln!(
+            "interrupted: {} of {} frames done and kept in {}; run the same command to carry on",
+            report.done,
+            report.total,
+            build_dir.display()
+        );
+        return Ok(ExitCode::from(130));
+    }
+
+    let mut build_meta = BTreeMap::new();
+    build_meta.insert("job".into(), opts.job.clone());
+    build_meta.insert("seed".into(), opts.dataset_seed.to_string());
+    build_meta.insert("worker_config".into(), serde_json::to_string(&config.worker)?);
+    build_meta.insert("tool_version".into(), salsa::TOOL_VERSION.into());
+    let (file, counts) = assemble(&a.out, &frames, &journal, &build_meta)?;
+    journal.remove_all()?;
+    print_build_summary(&counts, &report, &file);
+    let failed: u64 = counts.values().map(|c| c.failed_frames).sum();
+    Ok(if failed == 0 { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+fn print_build_summary(counts: &BTreeMap<String, BuildCounts>, report: &orchestrator::BuildReport, file: &Path) {
+    let fmt = |m: &BTreeMap<String, u64>| if m.is_empty() { "none".to_owned() } else { m.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ") };
+    let mut total = BuildCounts::default();
+    for (bag, c) in counts {
+        println!(
+            "{bag}: frames {} (with people {}, relevant {}, failed {}); pairs {} verified of {}: {}; dropped: {}; frames without pairs: {}; retries {}",
+            c.frames,
+            c.frames_with_people,
+            c.relevant_frames,
+            c.failed_frames,
+            c.pairs_verified,
+            c.pairs_generated,
+            fmt(&c.pairs_by_kind),
+            fmt(&c.dropped),
+            fmt(&c.no_pair_reasons),
+            c.retries
+        );
+        total.frames += c.frames;
+        total.relevant_frames += c.relevant_frames;
+        total.pairs_verified += c.pairs_verified;
+        total.pairs_generated += c.pairs_generated;
+        total.failed_frames += c.failed_frames;
+    }
+    println!(
+        "total: frames {} (relevant {}, failed {}), pairs {} verified of {}; workers seen {}, items lost {}, malformed results {}, duplicate replies {}",
+        total.frames,
+        total.relevant_frames,
+        total.failed_frames,
+        total.pairs_verified,
+        total.pairs_generated,
+        report.workers_seen.len(),
+        report.lost,
+        report.malformed,
+        report.duplicates
+    );
+    println!("pairs: {}{}", file.display(), if total.failed_frames > 0 { " (partial: some frames failed)" } else { "" });
+}

@@ -232,6 +232,20 @@ impl PairsReader {
         Ok(Some(Self { path, map }))
     }
 
+    /// The `salsa.build` metadata record: job, seed, worker config, counts, status.
+    pub fn metadata(&self) -> SalsaResult<BTreeMap<String, String>> {
+        let name = dataset_schema::pairs::BUILD_METADATA_NAME;
+        let summary = mcap::Summary::read(&self.map)
+            .map_err(|e| ds_err(&self.path, e))?
+            .ok_or_else(|| ds_err(&self.path, "no summary section"))?;
+        let idx = summary
+            .metadata_indexes
+            .iter()
+            .find(|m| m.name == name)
+            .ok_or_else(|| ds_err(&self.path, format!("no `{name}` metadata record")))?;
+        Ok(mcap::read::metadata(&self.map, idx).map_err(|e| ds_err(&self.path, e))?.metadata)
+    }
+
     /// Every pair with its images, in file order (frames in (bag, index) order).
     pub fn for_each(&self, mut f: impl FnMut(PairWithImages<'_>) -> SalsaResult<()>) -> SalsaResult<()> {
         use dataset_schema::pairs::*;

@@ -18,6 +18,19 @@ def _config(path):
     return tomllib.loads(Path(path).read_text()) if path else None
 
 
+def set_threads(n: int) -> None:
+    """At most n threads in OpenCV and in torch (which reads OMP_NUM_THREADS when it is first
+    imported, later): several workers on one machine share its cores instead of each
+    oversubscribing them."""
+    import os
+
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = str(n)
+    import cv2
+
+    cv2.setNumThreads(n)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m salsa_workers", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -29,6 +42,9 @@ def main(argv=None):
     w.add_argument("--id", default=None, help="worker id (default HOST-PID)")
     w.add_argument("--config", help="TOML with [detector], [segmenter], [editor], [relevance], [bank]")
     w.add_argument("--max-items", type=int, default=None, help="exit after this many items (tests)")
+    w.add_argument("--threads", type=int, default=None,
+                   help="CPU threads for the models (OpenCV, torch); salsa build gives its N local workers cores/N each")
+    w.add_argument("--exit-with-parent", action="store_true", help="exit when the process that started this one dies (salsa build sets it)")
     lo = sub.add_parser("local", help="run the pipeline on an image or a video frame, write outputs to a folder")
     lo.add_argument("input", help="an image, or a video with --frame")
     lo.add_argument("--frame", type=int, default=0, help="frame number of a video")
@@ -42,11 +58,13 @@ def main(argv=None):
     if a.cmd == "worker":
         if not a.connect and not a.listen:
             ap.error("worker: give --connect ENDPOINT (or --listen ENDPOINT)")
+        if a.threads:
+            set_threads(a.threads)
         from .pipeline import build
         from .worker import Worker, default_worker_id, serve
 
         worker = Worker(build(_config(a.config)), a.id or default_worker_id())
-        serve(worker, job=a.job, connect=a.connect, listen=a.listen, mode=a.mode, max_items=a.max_items)
+        serve(worker, job=a.job, connect=a.connect, listen=a.listen, mode=a.mode, max_items=a.max_items, exit_with_parent=a.exit_with_parent)
         return 0
     from .local import run_local
 

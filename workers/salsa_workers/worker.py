@@ -54,6 +54,7 @@ class Worker:
 
     def process(self, payload: bytes) -> bytes:
         """The encoded result of one encoded work item. Never raises."""
+        started = time.perf_counter()
         try:
             item = _codec.decode_work_item(payload)
         except Exception as e:  # noqa: BLE001  (any bad input becomes an error result)
@@ -72,7 +73,13 @@ class Worker:
             if options.get("relevance"):
                 gen = _with_relevance(gen, RelevanceConfig(**options["relevance"]))
             r = gen.run(img, item["waypoints"], camera, item["bag"], item["frame_index"], item["stamp_ns"], item["dataset_seed"])
-            return _codec.encode_work_result(result_dict(item_id, self.worker_id, r, gen.backends()))
+            result = result_dict(item_id, self.worker_id, r, gen.backends())
+            # `handle`: all of this item's time in the worker but the final encode, for the
+            # orchestrator's account of its own overhead (bench/build_bench.py).
+            timings = json.loads(result["timings_json"])
+            timings["handle"] = round(time.perf_counter() - started, 4)
+            result["timings_json"] = json.dumps(timings, sort_keys=True)
+            return _codec.encode_work_result(result)
         except Exception as e:  # noqa: BLE001
             return self._error(item_id, f"processing failed: {type(e).__name__}: {e}\n{traceback.format_exc(limit=3)}")
 
@@ -124,9 +131,11 @@ def parse_fault(spec: str | None):
     return kind, int(n or 0)
 
 
-def serve(worker: Worker, *, job: str, connect=(), listen=(), mode: str = "peer", poll_s: float = 0.005, max_items: int | None = None):
+def serve(worker: Worker, *, job: str, connect=(), listen=(), mode: str = "peer", poll_s: float = 0.005, max_items: int | None = None,
+          exit_with_parent: bool = False):
     import zenoh
 
+    parent = os.getppid()
     fault, fault_n = parse_fault(os.environ.get("SALSA_WORKER_FAULT"))
     session = zenoh.open(zenoh_config(connect, listen, mode))
     queryable = session.declare_queryable(f"salsa/{job}/worker/{worker.worker_id}/work")
@@ -137,6 +146,9 @@ def serve(worker: Worker, *, job: str, connect=(), listen=(), mode: str = "peer"
         while max_items is None or done < max_items:
             q = queryable.try_recv()
             if q is None:
+                if exit_with_parent and os.getppid() != parent:
+                    log(f"worker {worker.worker_id}: the process that started it is gone; exiting")
+                    break
                 time.sleep(poll_s)
                 continue
             payload = q.payload.to_bytes() if q.payload is not None else b""

@@ -77,6 +77,20 @@ impl Journal {
         Ok(out)
     }
 
+    /// Drops the entries of frames the build gave up on, so that the next run tries them again.
+    pub fn remove_failed(&self) -> SalsaResult<usize> {
+        let mut removed = 0;
+        for path in self.done()?.into_values() {
+            let bytes = std::fs::read(&path).map_err(|e| err(&path, e))?;
+            let failed = bytes.len() < 4 || WorkResult::decode(&bytes[4..]).map_or(true, |r| r.status == dataset_schema::work::STATUS_ERROR);
+            if failed {
+                std::fs::remove_file(&path).map_err(|e| err(&path, e))?;
+                removed += 1;
+            }
+        }
+        Ok(removed)
+    }
+
     pub fn remove_all(self) -> SalsaResult<()> {
         let build = self.dir.parent().expect("results is under .build").to_owned();
         std::fs::remove_dir_all(&build).map_err(|e| err(&build, e))

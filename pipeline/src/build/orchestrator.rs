@@ -54,10 +54,20 @@ struct Completion {
     item: usize,
     outcome: Result<Vec<u8>, String>,
     extra_replies: u32,
+    /// Encoding the work item, and from sending the query to its first reply.
+    encode: Duration,
+    round_trip: Duration,
+    sent_bytes: usize,
 }
 
-fn log(opts: &BuildOptions, event: serde_json::Value) {
+/// One JSON line on stderr with `-v`; `t` is seconds since the process started.
+fn log(opts: &BuildOptions, mut event: serde_json::Value) {
     if opts.verbose {
+        static START: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+        let t = START.get_or_init(Instant::now).elapsed().as_secs_f64();
+        if let Some(m) = event.as_object_mut() {
+            m.insert("t".into(), serde_json::json!((t * 1e6).round() / 1e6));
+        }
         eprintln!("{event}");
     }
 }
@@ -83,10 +93,13 @@ impl LocalWorkers {
         let endpoint = opts.listen.first().or(opts.connect.first()).ok_or_else(|| anyhow::anyhow!("no endpoint for local workers"))?;
         let log = std::fs::File::create(opts.worker_log_dir.join(format!("{id}.log")))?;
         let mut cmd = tokio::process::Command::new(&opts.python);
-        cmd.args(["-m", "salsa_workers", "worker", "--connect", endpoint, "--job", &opts.job, "--id", &id]);
+        cmd.args(["-m", "salsa_workers", "worker", "--connect", endpoint, "--job", &opts.job, "--id", &id, "--exit-with-parent"]);
         if let Some(c) = &opts.worker_config {
             cmd.arg("--config").arg(c);
         }
+        // The local workers share this machine's cores.
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        cmd.arg("--threads").arg((cores / opts.workers.max(1)).max(1).to_string());
         cmd.stdout(log.try_clone()?).stderr(log).stdin(std::process::Stdio::null()).kill_on_drop(true);
         let child = cmd.spawn().map_err(|e| anyhow::anyhow!("starting a worker with {}: {e} (set SALSA_PYTHON or --python)", opts.python.display()))?;
         Ok((id, child))
@@ -137,6 +150,11 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
     tokio::pin!(ctrl_c);
     let mut pairs_written: u64 = 0;
     let mut failed: BTreeSet<usize> = BTreeSet::new();
+    // Consecutive lost or malformed items per worker; at STRIKES_TO_BENCH it gets no more
+    // work while another worker is there to take it.
+    let mut strikes: BTreeMap<String, u32> = BTreeMap::new();
+    let mut failed_on: BTreeMap<usize, String> = BTreeMap::new();
+    const STRIKES_TO_BENCH: u32 = 2;
 
     let requeue = |i: usize, why: &str, attempts: &Vec<u32>, pending: &mut VecDeque<usize>, report: &mut BuildReport, failed: &mut BTreeSet<usize>| {
         let it = &frames.items[i];
@@ -167,19 +185,30 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
         // Dispatch: each live worker gets items up to its in-flight bound; a slow worker
         // answers later and so gets fewer.
         if !stopping {
+            let healthy = alive.iter().filter(|w| strikes.get(*w).copied().unwrap_or(0) < STRIKES_TO_BENCH).count();
             for w in alive.iter() {
+                if healthy > 0 && strikes.get(w).copied().unwrap_or(0) >= STRIKES_TO_BENCH {
+                    continue;
+                }
                 let slots = in_flight.entry(w.clone()).or_default();
                 while slots.len() < opts.max_in_flight {
-                    let Some(i) = pending.pop_front() else { break };
+                    // An item goes back to the worker it failed on only when no other can take it.
+                    let pick = pending.iter().position(|i| failed_on.get(i) != Some(w) || alive.len() == 1);
+                    let Some(i) = pick.and_then(|k| pending.remove(k)) else { break };
                     attempts[i] += 1;
                     slots.insert(i);
+                    let encode_started = Instant::now();
                     let payload = frames.work_item(i, opts.dataset_seed, &opts.options_json)?;
+                    let encode = encode_started.elapsed();
+                    let sent_bytes = payload.len();
                     let key = format!("salsa/{}/worker/{w}/work", opts.job);
                     log(opts, serde_json::json!({"event": "send", "worker": w, "item": frames.items[i].item_id(), "attempt": attempts[i]}));
                     let (tx, session, worker, lease) = (tx.clone(), session.clone(), w.clone(), opts.lease);
                     tokio::spawn(async move {
                         let mut first: Option<Result<Vec<u8>, String>> = None;
                         let mut extra = 0u32;
+                        let sent = Instant::now();
+                        let mut round_trip = Duration::ZERO;
                         match session.get(&key).payload(payload).timeout(lease).consolidation(zenoh::query::ConsolidationMode::None).await {
                             Err(e) => first = Some(Err(format!("query failed: {e}"))),
                             Ok(replies) => {
@@ -189,6 +218,7 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
                                         Err(e) => Err(format!("error reply: {}", String::from_utf8_lossy(&e.payload().to_bytes()))),
                                     };
                                     if first.is_none() {
+                                        round_trip = sent.elapsed();
                                         first = Some(got);
                                     } else {
                                         extra += 1;
@@ -197,7 +227,7 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
                             }
                         }
                         let outcome = first.unwrap_or_else(|| Err(format!("no reply within the lease of {} s", lease.as_secs_f64())));
-                        let _ = tx.send(Completion { worker, item: i, outcome, extra_replies: extra });
+                        let _ = tx.send(Completion { worker, item: i, outcome, extra_replies: extra, encode, round_trip, sent_bytes });
                     });
                 }
             }
@@ -218,26 +248,36 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
                 }
                 report.duplicates += c.extra_replies as u64;
                 match c.outcome {
-                    Ok(bytes) => match WorkResult::decode(&bytes) {
-                        Ok(r) if r.item_id == it.item_id() && r.status != STATUS_ERROR => {
+                    Ok(bytes) => match (Instant::now(), WorkResult::decode(&bytes)) {
+                        (decode_started, Ok(r)) if r.item_id == it.item_id() && r.status != STATUS_ERROR => {
                             let made = r.pairs.iter().filter(|p| p.verified).count() as u64;
+                            strikes.insert(c.worker.clone(), 0);
                             if journal.put(&it.bag, it.index, attempts[c.item], &r)? {
+                                let decode_write = decode_started.elapsed();
                                 report.done += 1;
                                 pairs_written += made;
                                 failed.remove(&c.item);
-                                log(opts, serde_json::json!({"event": "result", "worker": c.worker, "item": it.item_id(), "status": r.status, "pairs": made}));
+                                let handle = serde_json::from_str::<serde_json::Value>(&r.timings_json).ok().and_then(|t| t.get("handle")?.as_f64());
+                                log(opts, serde_json::json!({
+                                    "event": "result", "worker": c.worker, "item": it.item_id(), "status": r.status, "pairs": made,
+                                    "bytes_sent": c.sent_bytes, "bytes_received": bytes.len(),
+                                    "encode_s": c.encode.as_secs_f64(), "round_trip_s": c.round_trip.as_secs_f64(),
+                                    "worker_handle_s": handle, "decode_write_s": decode_write.as_secs_f64(),
+                                }));
                             } else {
                                 report.duplicates += 1;
                                 log(opts, serde_json::json!({"event": "duplicate", "worker": c.worker, "item": it.item_id()}));
                             }
                         }
-                        Ok(r) => {
+                        (_, Ok(r)) => {
                             let why = if r.item_id != it.item_id() { format!("result for {} instead of {}", r.item_id, it.item_id()) } else { r.reason.clone() };
                             log(opts, serde_json::json!({"event": "error", "worker": c.worker, "item": it.item_id(), "reason": why}));
                             requeue(c.item, &why, &attempts, &mut pending, &mut report, &mut failed);
                         }
-                        Err(e) => {
+                        (_, Err(e)) => {
                             report.malformed += 1;
+                            *strikes.entry(c.worker.clone()).or_default() += 1;
+                            failed_on.insert(c.item, c.worker.clone());
                             let why = format!("malformed result from {}: {e}", c.worker);
                             log(opts, serde_json::json!({"event": "malformed", "worker": c.worker, "item": it.item_id(), "reason": why}));
                             requeue(c.item, &why, &attempts, &mut pending, &mut report, &mut failed);
@@ -245,6 +285,11 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
                     },
                     Err(why) => {
                         report.lost += 1;
+                        *strikes.entry(c.worker.clone()).or_default() += 1;
+                        failed_on.insert(c.item, c.worker.clone());
+                        if strikes[&c.worker] == STRIKES_TO_BENCH {
+                            log(opts, serde_json::json!({"event": "worker_benched", "worker": c.worker}));
+                        }
                         log(opts, serde_json::json!({"event": "lost", "worker": c.worker, "item": it.item_id(), "reason": why}));
                         requeue(c.item, &why, &attempts, &mut pending, &mut report, &mut failed);
                     }

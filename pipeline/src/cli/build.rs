@@ -117,6 +117,25 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
         let outcome = label_bags(&a.bags, &config, a.robot, &a.out)?;
         print_summary(&outcome.summaries, &outcome.failed, &outcome.file);
     }
+    // Results of an earlier run count only when they came from the same seed, worker
+    // settings and tool; anything else would mix two builds in one dataset.
+    let inputs = serde_json::json!({"job": config.build.job, "seed": config.build.seed, "worker": config.worker, "tool_version": salsa::TOOL_VERSION}).to_string();
+    let inputs_file = a.out.join(".build").join("inputs.json");
+    let pairs_up_to_date = salsa::dataset::PairsReader::open(&a.out)
+        .ok()
+        .flatten()
+        .and_then(|p| p.metadata().ok())
+        .is_some_and(|m| m.get("status").map(String::as_str) == Some("complete") && m.get("inputs") == Some(&inputs));
+    if pairs_up_to_date {
+        eprintln!("pairs: {} is up to date", a.out.join(PAIRS_FILE).display());
+        return Ok(ExitCode::SUCCESS);
+    }
+    if std::fs::read_to_string(&inputs_file).ok().as_deref() != Some(inputs.as_str()) {
+        let _ = std::fs::remove_dir_all(a.out.join(".build"));
+        let _ = std::fs::remove_file(a.out.join(PAIRS_FILE));
+    }
+    std::fs::create_dir_all(a.out.join(".build"))?;
+    std::fs::write(&inputs_file, &inputs)?;
     let reader = DatasetReader::open(&a.out)?;
     let meta = reader.metadata()?;
     let robots: BTreeMap<String, String> = meta.bags.iter().map(|b| (b.name.clone(), b.robot.clone())).collect();
@@ -182,10 +201,16 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
     build_meta.insert("seed".into(), opts.dataset_seed.to_string());
     build_meta.insert("worker_config".into(), serde_json::to_string(&config.worker)?);
     build_meta.insert("tool_version".into(), salsa::TOOL_VERSION.into());
+    build_meta.insert("inputs".into(), inputs);
     let (file, counts) = assemble(&a.out, &frames, &journal, &build_meta)?;
-    journal.remove_all()?;
-    print_build_summary(&counts, &report, &file);
     let failed: u64 = counts.values().map(|c| c.failed_frames).sum();
+    if failed == 0 {
+        journal.remove_all()?;
+    } else {
+        // The frames that made it stay journaled; the next run retries only the others.
+        journal.remove_failed()?;
+    }
+    print_build_summary(&counts, &report, &file);
     Ok(if failed == 0 { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
 

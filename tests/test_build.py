@@ -1,0 +1,189 @@
+"""`salsa build` with real worker processes over zenoh on loopback, and its faults: a worker
+killed with SIGKILL mid-build, a worker that hangs, one that answers malformed bytes, results
+delivered twice, the orchestrator killed and started again. Each build must end with the same
+pair ids and content hashes as a clean build of the same bag: nothing lost, nothing doubled."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from conftest import ROOT, inspect_frames, run_salsa, salsa_bin
+from mcap.reader import make_reader
+from test_worker import free_port
+
+BAG = dict(robot="jackal", scenario="sidewalk", seconds=8.0, camera_rate=10.0, compression="lz4")
+
+
+def pair_content(dataset) -> dict[str, tuple[str, str]]:
+    """pair_id -> (sha256 of edited.png, sha256 of mask.png), read with the stock reader."""
+    ids, edited, masks = {}, {}, {}
+    with open(dataset / "pairs.mcap", "rb") as f:
+        for _, ch, m in make_reader(f).iter_messages():
+            if ch.topic == "/salsa/pairs":
+                # The record's first field: a uint32 length, then the pair id.
+                n = int.from_bytes(m.data[:4], "little")
+                ids[m.sequence] = m.data[4:4 + n].decode()
+            elif ch.topic in ("/salsa/pairs/edited", "/salsa/pairs/mask"):
+                png = m.data[m.data.index(b"\x89PNG"):]
+                (edited if ch.topic.endswith("edited") else masks)[m.sequence] = hashlib.sha256(png).hexdigest()
+    assert set(ids) == set(edited) == set(masks)
+    out = {ids[s]: (edited[s], masks[s]) for s in ids}
+    assert len(out) == len(ids), "a pair id appears twice"
+    return out
+
+
+def config(tmp_path, **build) -> str:
+    lines = ["[build]"] + [f"{k} = {json.dumps(v)}" for k, v in build.items()]
+    p = tmp_path / "salsa.toml"
+    p.write_text("\n".join(lines) + "\n")
+    return str(p)
+
+
+def start_build(bag, out, *args, env=None):
+    return subprocess.Popen([str(salsa_bin()), "build", str(bag), "--out", str(out), *map(str, args)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def hand_worker(endpoint, job, wid, fault):
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "workers"), SALSA_WORKER_FAULT=fault)
+    return subprocess.Popen([sys.executable, "-m", "salsa_workers", "worker", "--connect", endpoint, "--job", job, "--id", wid],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+
+
+def finish(proc, timeout=600):
+    out, err = proc.communicate(timeout=timeout)
+    assert proc.returncode == 0, (proc.returncode, out[-3000:], err[-3000:])
+    return out, err
+
+
+def journaled(out) -> int:
+    d = out / ".build" / "results"
+    return len(list(d.glob("*.result"))) if d.exists() else 0
+
+
+@pytest.fixture(scope="module")
+def bag(make_bag):
+    return make_bag("build", **BAG)
+
+
+@pytest.fixture(scope="module")
+def clean(bag, tmp_path_factory):
+    out = tmp_path_factory.mktemp("clean") / "ds"
+    r = run_salsa("build", bag, "--out", out, "--workers", "2")
+    assert "pairs:" in r.stdout
+    content = pair_content(out)
+    assert len(content) >= 20
+    return out, content, r.stdout
+
+
+def test_clean_build_writes_pairs_people_and_export(clean, tmp_path):
+    out, content, stdout = clean
+    assert "frames 14" in stdout and "retries 0" in stdout
+    frames = inspect_frames(out)
+    assert all(isinstance(f["people"], list) for f in frames)
+    relevant = [f for f in frames if any(p["relevant"] for p in f["people"])]
+    assert relevant
+    pairs = [json.loads(l) for l in run_salsa("inspect", "pairs", out, "--json").stdout.splitlines()]
+    assert {p["pair_id"] for p in pairs} == set(content)
+    need = {"pair_id", "kind", "bag", "frame_index", "stamp_ns", "category", "attributes", "contrast", "boxes", "path_distance",
+            "saliency", "prompt_id", "backends", "seed", "psnr_outside_mask", "verified"}
+    for p in pairs:
+        assert need <= set(p) and p["verified"] and p["kind"] in ("object", "appearance", "contrast")
+        assert (p["category"] is None) == (p["kind"] != "object")
+        assert (p["contrast"] is None) == (p["kind"] != "contrast")
+        assert {"detector", "segmenter", "editor"} <= set(p["backends"])
+    assert {(p["bag"], p["frame_index"]) for p in pairs} <= {(f["bag"], f["index"]) for f in relevant}
+    exp = tmp_path / "export"
+    run_salsa("export", out, "--out", exp, "--kind", "object", "--limit", "5")
+    dirs = sorted(exp.iterdir())
+    assert len(dirs) == 5
+    import cv2
+
+    for d in dirs:
+        meta = json.loads((d / "pair.json").read_text())
+        assert meta["kind"] == "object" and meta["pair_id"] == d.name
+        o, e, m = (cv2.imread(str(d / f), cv2.IMREAD_UNCHANGED) for f in ("original.png", "edited.png", "mask.png"))
+        assert o.shape == e.shape == (720, 1280, 3) and m.shape == (720, 1280)
+        assert hashlib.sha256((d / "edited.png").read_bytes()).hexdigest() == content[d.name][0]
+        # Outside the (dilated) mask the edited image is the original.
+        grown = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7)))
+        assert (abs(o.astype(int) - e.astype(int))[grown == 0] <= 12).mean() > 0.999  # JPEG-decoder differences only
+
+
+def test_same_build_with_one_worker_gives_the_same_pairs(bag, clean, tmp_path):
+    out = tmp_path / "one"
+    run_salsa("build", bag, "--out", out, "--workers", "1")
+    assert pair_content(out) == clean[1]
+    before = (out / "pairs.mcap").read_bytes()
+    again = run_salsa("build", bag, "--out", out, "--workers", "1")
+    assert "is up to date" in again.stderr
+    assert (out / "pairs.mcap").read_bytes() == before
+    # From scratch again, one worker of the same id: the same file, byte for byte.
+    fresh = tmp_path / "fresh"
+    run_salsa("build", bag, "--out", fresh, "--workers", "1")
+    assert (fresh / "pairs.mcap").read_bytes() == before
+
+
+def test_worker_killed_mid_build(bag, clean, tmp_path):
+    out = tmp_path / "killed"
+    proc = start_build(bag, out, "--workers", "2", "--config", config(tmp_path, job="kill"))
+    deadline = time.time() + 300
+    while journaled(out) < 2 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    subprocess.run(["pkill", "-KILL", "-f", "--id kill-w0 "], check=False)
+    stdout, _ = finish(proc)
+    assert pair_content(out) == clean[1]
+
+
+@pytest.mark.parametrize("fault", ["hang-after:1", "garbage-after:0", "duplicate"])
+def test_faulty_hand_started_worker(bag, clean, tmp_path, fault):
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    job = "fault" + fault.split("-")[0].split(":")[0]
+    out = tmp_path / "ds"
+    proc = start_build(bag, out, "--workers", "1", "--listen", endpoint, "-v", "--config", config(tmp_path, job=job, lease_secs=20.0))
+    bad = hand_worker(endpoint, job, "bad", fault)
+    try:
+        stdout, stderr = finish(proc)
+    finally:
+        bad.kill()
+        bad.wait()
+    assert pair_content(out) == clean[1]
+    events = [json.loads(l) for l in stderr.splitlines() if l.startswith("{")]
+    kinds = {e["event"] for e in events if e.get("worker") == "bad"}
+    assert "worker_ready" in kinds, kinds
+    if fault.startswith("hang"):
+        assert "lost" in kinds, kinds
+    elif fault.startswith("garbage"):
+        assert "malformed" in kinds, kinds
+    else:
+        assert "duplicate" in kinds or "duplicate replies 0" not in stdout, stdout
+
+
+def test_orchestrator_killed_and_restarted(bag, clean, tmp_path):
+    out = tmp_path / "restart"
+    proc = start_build(bag, out, "--workers", "2", "--config", config(tmp_path, job="restart"))
+    deadline = time.time() + 300
+    while journaled(out) < 4 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert not (out / "pairs.mcap").exists()
+    kept = journaled(out)
+    assert kept >= 4
+    # Its workers notice and exit.
+    deadline = time.time() + 20
+    while time.time() < deadline and subprocess.run(["pgrep", "-f", "--job restart "], capture_output=True).returncode == 0:
+        time.sleep(0.2)
+    assert subprocess.run(["pgrep", "-f", "--job restart "], capture_output=True).returncode != 0, "orphaned workers"
+    r = run_salsa("build", bag, "--out", out, "--workers", "2", "--config", config(tmp_path, job="restart"))
+    assert "up to date" in r.stderr
+    assert pair_content(out) == clean[1]
+    assert not (out / ".build").exists()

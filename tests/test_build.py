@@ -59,7 +59,10 @@ def hand_worker(endpoint, job, wid, fault):
 
 def finish(proc, timeout=600):
     out, err = proc.communicate(timeout=timeout)
-    assert proc.returncode == 0, (proc.returncode, out[-3000:], err[-3000:])
+    if proc.returncode != 0:
+        events = [l for l in err.splitlines() if l.startswith("{") and '"event":"send"' not in l and '"event":"result"' not in l]
+        text = [l for l in err.splitlines() if not l.startswith("{")]
+        raise AssertionError(f"exit {proc.returncode}\nstdout:\n{out}\nstderr:\n" + "\n".join(text[-30:] + events[-40:]))
     return out, err
 
 
@@ -148,8 +151,10 @@ def test_faulty_hand_started_worker(bag, clean, tmp_path, fault):
     endpoint = f"tcp/127.0.0.1:{port}"
     job = "fault" + fault.split("-")[0].split(":")[0]
     out = tmp_path / "ds"
-    proc = start_build(bag, out, "--workers", "1", "--listen", endpoint, "-v", "--config", config(tmp_path, job=job, lease_secs=20.0))
+    # The faulty worker first: it waits for the orchestrator's endpoint and is ready before
+    # the good local worker, so for a while it is the only worker there is.
     bad = hand_worker(endpoint, job, "bad", fault)
+    proc = start_build(bag, out, "--workers", "1", "--listen", endpoint, "-v", "--config", config(tmp_path, job=job, lease_secs=20.0))
     try:
         stdout, stderr = finish(proc)
     finally:

@@ -213,6 +213,10 @@ pub struct BuildConfig {
     pub listen: Vec<String>,
     /// Zenoh endpoints to connect to (a zenohd router).
     pub connect: Vec<String>,
+    /// Zenoh mode of the orchestrator's session: peer, or client of a router.
+    pub mode: String,
+    /// A zenoh JSON5 configuration file (TLS, authentication); empty: none.
+    pub zenoh_config: String,
     pub lease_secs: f64,
     pub max_in_flight: usize,
     pub max_attempts: u32,
@@ -228,6 +232,8 @@ impl Default for BuildConfig {
             job: "salsa".into(),
             listen: vec![],
             connect: vec![],
+            mode: "peer".into(),
+            zenoh_config: String::new(),
             lease_secs: 300.0,
             max_in_flight: 2,
             max_attempts: 3,

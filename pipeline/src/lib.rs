@@ -8,6 +8,7 @@ pub mod error;
 pub mod geometry;
 pub mod label;
 pub mod msgs;
+pub mod net;
 
 pub use error::{SalsaError, SalsaResult};
 

@@ -42,6 +42,7 @@ def main(argv=None):
     w.add_argument("--id", default=None, help="worker id (default HOST-PID)")
     w.add_argument("--config", help="TOML with [detector], [segmenter], [editor], [relevance], [bank]")
     w.add_argument("--max-items", type=int, default=None, help="exit after this many items (tests)")
+    w.add_argument("--zenoh-config", help="zenoh JSON5 configuration file (TLS, authentication); mode and endpoints go on top")
     w.add_argument("--threads", type=int, default=None,
                    help="CPU threads for the models (OpenCV, torch); salsa build gives its N local workers cores/N each")
     w.add_argument("--exit-with-parent", action="store_true", help="exit when the process that started this one dies (salsa build sets it)")
@@ -64,7 +65,8 @@ def main(argv=None):
         from .worker import Worker, default_worker_id, serve
 
         worker = Worker(build(_config(a.config)), a.id or default_worker_id())
-        serve(worker, job=a.job, connect=a.connect, listen=a.listen, mode=a.mode, max_items=a.max_items, exit_with_parent=a.exit_with_parent)
+        serve(worker, job=a.job, connect=a.connect, listen=a.listen, mode=a.mode, max_items=a.max_items, exit_with_parent=a.exit_with_parent,
+              zenoh_config_file=a.zenoh_config)
         return 0
     from .local import run_local
 

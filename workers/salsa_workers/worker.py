@@ -28,10 +28,12 @@ from .relevance import CameraModel, RelevanceConfig
 STATUS = {"pairs": 0, "no_people": 1, "no_relevant_people": 2, "error": 3}
 
 
-def zenoh_config(connect=(), listen=(), mode: str = "peer"):
+def zenoh_config(connect=(), listen=(), mode: str = "peer", file: str | None = None):
+    """`file` (zenoh JSON5: TLS, authentication) if given, then the mode and endpoints on top,
+    as the orchestrator does (pipeline/src/net.rs)."""
     import zenoh
 
-    conf = zenoh.Config()
+    conf = zenoh.Config.from_file(file) if file else zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     # Only the endpoints given: no multicast scouting (this network has none to offer).
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -131,13 +133,12 @@ def parse_fault(spec: str | None):
     return kind, int(n or 0)
 
 
-def serve(worker: Worker, *, job: str, connect=(), listen=(), mode: str = "peer", poll_s: float = 0.005, max_items: int | None = None,
-          exit_with_parent: bool = False):
-    import zenoh
+def serve(worker: Worker, *, job: str, connect=(), listen=(), mode: str = "peer", poll_s: float = 0.002, max_items: int | None = None,
+          exit_with_parent: bool = False, zenoh_config_file: str | None = None, connect_timeout_s: float = 60.0):
 
     parent = os.getppid()
     fault, fault_n = parse_fault(os.environ.get("SALSA_WORKER_FAULT"))
-    session = zenoh.open(zenoh_config(connect, listen, mode))
+    session = open_session(lambda: zenoh_config(connect, listen, mode, zenoh_config_file), connect, connect_timeout_s)
     queryable = session.declare_queryable(f"salsa/{job}/worker/{worker.worker_id}/work")
     token = session.liveliness().declare_token(f"salsa/{job}/alive/{worker.worker_id}")
     print(json.dumps({"ready": worker.worker_id, "job": job, "zid": str(session.zid())}), flush=True)
@@ -169,6 +170,22 @@ def serve(worker: Worker, *, job: str, connect=(), listen=(), mode: str = "peer"
         token.undeclare()
         queryable.undeclare()
         session.close()
+
+
+def open_session(make_config, connect, timeout_s: float):
+    """A zenoh session, trying again for up to timeout_s while the endpoints cannot be
+    reached: workers may start before their router or orchestrator, or while a link is down."""
+    import zenoh
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return zenoh.open(make_config())  # a config is used up by one open
+        except zenoh.ZError as e:
+            if time.monotonic() >= deadline:
+                raise RuntimeError(f"cannot reach {', '.join(connect) or 'the endpoints'} after {timeout_s:g} s: {e}") from e
+            log(f"cannot reach {', '.join(connect)} yet ({e}); trying again")
+            time.sleep(1.0)
 
 
 def default_worker_id() -> str:

@@ -17,6 +17,10 @@ pub struct BuildOptions {
     pub job: String,
     pub listen: Vec<String>,
     pub connect: Vec<String>,
+    /// Zenoh mode of the session (peer or client) and a zenoh JSON5 file (TLS...), also
+    /// given to the local workers.
+    pub mode: String,
+    pub zenoh_config: Option<PathBuf>,
     /// Local worker processes to start (0: wait for workers started by hand).
     pub workers: usize,
     pub python: PathBuf,
@@ -60,10 +64,11 @@ struct Completion {
     sent_bytes: usize,
 }
 
-/// One JSON line on stderr with `-v`; `t` is seconds since the process started.
+static START: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+
+/// One JSON line on stderr with `-v`; `t` is seconds since the orchestrator started.
 fn log(opts: &BuildOptions, mut event: serde_json::Value) {
     if opts.verbose {
-        static START: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
         let t = START.get_or_init(Instant::now).elapsed().as_secs_f64();
         if let Some(m) = event.as_object_mut() {
             m.insert("t".into(), serde_json::json!((t * 1e6).round() / 1e6));
@@ -73,14 +78,7 @@ fn log(opts: &BuildOptions, mut event: serde_json::Value) {
 }
 
 fn zenoh_config(opts: &BuildOptions) -> anyhow::Result<zenoh::Config> {
-    let mut c = zenoh::Config::default();
-    let set = |c: &mut zenoh::Config, k: &str, v: String| c.insert_json5(k, &v).map_err(|e| anyhow::anyhow!("zenoh config {k}: {e}"));
-    set(&mut c, "mode", "\"peer\"".into())?;
-    // Only the endpoints given: multicast scouting off everywhere (see SPEC.md).
-    set(&mut c, "scouting/multicast/enabled", "false".into())?;
-    set(&mut c, "listen/endpoints", serde_json::to_string(&opts.listen)?)?;
-    set(&mut c, "connect/endpoints", serde_json::to_string(&opts.connect)?)?;
-    Ok(c)
+    crate::net::zenoh_config(&opts.mode, &opts.listen, &opts.connect, opts.zenoh_config.as_deref())
 }
 
 struct LocalWorkers {
@@ -96,6 +94,9 @@ impl LocalWorkers {
         cmd.args(["-m", "salsa_workers", "worker", "--connect", endpoint, "--job", &opts.job, "--id", &id, "--exit-with-parent"]);
         if let Some(c) = &opts.worker_config {
             cmd.arg("--config").arg(c);
+        }
+        if let Some(z) = &opts.zenoh_config {
+            cmd.arg("--zenoh-config").arg(z);
         }
         // The local workers share this machine's cores.
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -124,6 +125,8 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
         return Ok(report);
     }
 
+    START.get_or_init(Instant::now);
+    log(opts, serde_json::json!({"event": "start", "frames": total, "to_do": pending.len(), "workers": opts.workers}));
     let session = zenoh::open(zenoh_config(opts)?).await.map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
     let alive_key = format!("salsa/{}/alive/*", opts.job);
     let liveliness = session
@@ -150,11 +153,23 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
     tokio::pin!(ctrl_c);
     let mut pairs_written: u64 = 0;
     let mut failed: BTreeSet<usize> = BTreeSet::new();
-    // Consecutive lost or malformed items per worker; at STRIKES_TO_BENCH it gets no more
-    // work while another worker is there to take it.
+    // Consecutive lost or malformed items per worker. From STRIKES_TO_BENCH on, a worker is
+    // benched (no work) for a while that doubles with each strike, then gets one item at a
+    // time until one succeeds: a broken worker, even alone, cannot burn through the items'
+    // attempts before a good one joins.
     let mut strikes: BTreeMap<String, u32> = BTreeMap::new();
+    let mut benched_until: BTreeMap<String, Instant> = BTreeMap::new();
     let mut failed_on: BTreeMap<usize, String> = BTreeMap::new();
     const STRIKES_TO_BENCH: u32 = 2;
+    let strike = |w: &str, strikes: &mut BTreeMap<String, u32>, benched_until: &mut BTreeMap<String, Instant>| {
+        let s = strikes.entry(w.to_owned()).or_default();
+        *s += 1;
+        if *s >= STRIKES_TO_BENCH {
+            let secs = (5u64 << (*s - STRIKES_TO_BENCH).min(4)).min(60);
+            benched_until.insert(w.to_owned(), Instant::now() + Duration::from_secs(secs));
+            log(opts, serde_json::json!({"event": "worker_benched", "worker": w, "strikes": *s, "seconds": secs}));
+        }
+    };
 
     let requeue = |i: usize, why: &str, attempts: &Vec<u32>, pending: &mut VecDeque<usize>, report: &mut BuildReport, failed: &mut BTreeSet<usize>| {
         let it = &frames.items[i];
@@ -185,15 +200,17 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
         // Dispatch: each live worker gets items up to its in-flight bound; a slow worker
         // answers later and so gets fewer.
         if !stopping {
-            let healthy = alive.iter().filter(|w| strikes.get(*w).copied().unwrap_or(0) < STRIKES_TO_BENCH).count();
-            for w in alive.iter() {
-                if healthy > 0 && strikes.get(w).copied().unwrap_or(0) >= STRIKES_TO_BENCH {
-                    continue;
-                }
+            let now = Instant::now();
+            let usable: Vec<&String> = alive.iter().filter(|w| benched_until.get(*w).is_none_or(|t| *t <= now)).collect();
+            for &w in &usable {
+                let on_probation = strikes.get(w).copied().unwrap_or(0) >= STRIKES_TO_BENCH;
+                // Near the end a second item queued behind a worker's current one would keep
+                // another worker idle: then one at a time.
+                let bound = if on_probation || pending.len() <= alive.len() { 1 } else { opts.max_in_flight };
                 let slots = in_flight.entry(w.clone()).or_default();
-                while slots.len() < opts.max_in_flight {
+                while slots.len() < bound {
                     // An item goes back to the worker it failed on only when no other can take it.
-                    let pick = pending.iter().position(|i| failed_on.get(i) != Some(w) || alive.len() == 1);
+                    let pick = pending.iter().position(|i| failed_on.get(i) != Some(w) || usable.len() == 1);
                     let Some(i) = pick.and_then(|k| pending.remove(k)) else { break };
                     attempts[i] += 1;
                     slots.insert(i);
@@ -252,6 +269,7 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
                         (decode_started, Ok(r)) if r.item_id == it.item_id() && r.status != STATUS_ERROR => {
                             let made = r.pairs.iter().filter(|p| p.verified).count() as u64;
                             strikes.insert(c.worker.clone(), 0);
+                            benched_until.remove(&c.worker);
                             if journal.put(&it.bag, it.index, attempts[c.item], &r)? {
                                 let decode_write = decode_started.elapsed();
                                 report.done += 1;
@@ -276,7 +294,7 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
                         }
                         (_, Err(e)) => {
                             report.malformed += 1;
-                            *strikes.entry(c.worker.clone()).or_default() += 1;
+                            strike(&c.worker, &mut strikes, &mut benched_until);
                             failed_on.insert(c.item, c.worker.clone());
                             let why = format!("malformed result from {}: {e}", c.worker);
                             log(opts, serde_json::json!({"event": "malformed", "worker": c.worker, "item": it.item_id(), "reason": why}));
@@ -285,11 +303,8 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
                     },
                     Err(why) => {
                         report.lost += 1;
-                        *strikes.entry(c.worker.clone()).or_default() += 1;
+                        strike(&c.worker, &mut strikes, &mut benched_until);
                         failed_on.insert(c.item, c.worker.clone());
-                        if strikes[&c.worker] == STRIKES_TO_BENCH {
-                            log(opts, serde_json::json!({"event": "worker_benched", "worker": c.worker}));
-                        }
                         log(opts, serde_json::json!({"event": "lost", "worker": c.worker, "item": it.item_id(), "reason": why}));
                         requeue(c.item, &why, &attempts, &mut pending, &mut report, &mut failed);
                     }

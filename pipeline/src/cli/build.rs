@@ -159,6 +159,8 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
         job: config.build.job.clone(),
         listen: listen.clone(),
         connect: config.build.connect.clone(),
+        mode: config.build.mode.clone(),
+        zenoh_config: (!config.build.zenoh_config.is_empty()).then(|| config.build.zenoh_config.clone().into()),
         workers: a.workers,
         python: worker_python(&config),
         worker_config,

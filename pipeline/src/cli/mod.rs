@@ -5,6 +5,7 @@ mod config;
 mod export;
 mod inspect;
 mod label;
+mod router;
 
 use std::process::ExitCode;
 
@@ -25,6 +26,7 @@ pub enum Command {
     Export(export::ExportArgs),
     Inspect(inspect::InspectArgs),
     Config(config::ConfigArgs),
+    Router(router::RouterArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -34,6 +36,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Export(a) => export::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Config(a) => config::run(a),
+        Command::Router(a) => router::run(a),
     }
 }
 

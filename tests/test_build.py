@@ -192,3 +192,23 @@ def test_orchestrator_killed_and_restarted(bag, clean, tmp_path):
     assert "up to date" in r.stderr
     assert pair_content(out) == clean[1]
     assert not (out / ".build").exists()
+
+
+def test_ctrl_c_stops_cleanly_and_the_rerun_carries_on(bag, clean, tmp_path):
+    out = tmp_path / "interrupted"
+    cfg = config(tmp_path, job="sigint")
+    proc = start_build(bag, out, "--workers", "2", "--config", cfg)
+    deadline = time.time() + 300
+    while journaled(out) < 3 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, (proc.returncode, stderr[-2000:])
+    assert "run the same command to carry on" in stderr
+    assert not (out / "pairs.mcap").exists() and not (out / "pairs.mcap.partial").exists()
+    kept = journaled(out)
+    assert 3 <= kept < 14
+    assert subprocess.run(["pgrep", "-f", "--job sigint "], capture_output=True).returncode != 0, "workers left running"
+    r = run_salsa("build", bag, "--out", out, "--workers", "2", "--config", cfg)
+    assert pair_content(out) == clean[1]
+    assert "retries 0" in r.stdout

@@ -79,5 +79,5 @@ def test_stubs_match_the_module():
         stub_args = [a.arg for a in fn.args.args]
         real = inspect.signature(getattr(_codec, fn.name))
         assert list(real.parameters) == stub_args, fn.name
-    assert _codec.FORMAT_VERSION == "1.0"
+    assert _codec.FORMAT_VERSION == "1.1"
     assert "salsa_msgs/Pair" in _codec.WORK_RESULT_SCHEMA and json.dumps(_codec.WORK_ITEM_SCHEMA)

@@ -31,6 +31,9 @@ impl Ros1Writer {
     pub fn f64(&mut self, v: f64) {
         self.buf.extend_from_slice(&v.to_le_bytes());
     }
+    pub fn f32(&mut self, v: f32) {
+        self.buf.extend_from_slice(&v.to_le_bytes());
+    }
     /// ROS1 `time`: seconds and nanoseconds as two `uint32`.
     pub fn time(&mut self, ns: i64) {
         let ns = ns.max(0) as u64;
@@ -107,6 +110,10 @@ impl<'a> Ros1Reader<'a> {
     pub fn f64(&mut self, field: &'static str) -> SchemaResult<f64> {
         let b = self.take(8, field)?;
         Ok(f64::from_le_bytes(b.try_into().expect("8 bytes")))
+    }
+    pub fn f32(&mut self, field: &'static str) -> SchemaResult<f32> {
+        let b = self.take(4, field)?;
+        Ok(f32::from_le_bytes(b.try_into().expect("4 bytes")))
     }
     pub fn time(&mut self, field: &'static str) -> SchemaResult<i64> {
         let s = self.u32(field)? as i64;

@@ -5,6 +5,7 @@ pub mod codec;
 pub mod frame;
 pub mod image;
 pub mod metadata;
+pub mod obstacles;
 pub mod pairs;
 pub mod work;
 
@@ -19,6 +20,7 @@ pub const METADATA_NAME: &str = "salsa.dataset";
 /// Channel topics inside `frames.mcap`.
 pub const TOPIC_CAMERA: &str = "/salsa/camera/compressed";
 pub const TOPIC_FRAMES: &str = "/salsa/frames";
+pub const TOPIC_OBSTACLES: &str = "/salsa/obstacles";
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum SchemaError {

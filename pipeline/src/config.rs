@@ -30,6 +30,10 @@ pub struct LabelConfig {
     pub normal_weight: f64,
     /// Weight of SLOW_AVOID and STOP frames (5 to 10).
     pub danger_weight: f64,
+    /// The frame's obstacle points are stored within this range of the robot...
+    pub obstacle_radius_m: f64,
+    /// ...thinned to one point per cell of this size (0: all points).
+    pub obstacle_grid_m: f64,
 }
 
 impl Default for LabelConfig {
@@ -48,6 +52,8 @@ impl Default for LabelConfig {
             slow_avoid_scale: 0.3,
             normal_weight: 1.0,
             danger_weight: 5.0,
+            obstacle_radius_m: 10.0,
+            obstacle_grid_m: 0.02,
         }
     }
 }
@@ -283,6 +289,9 @@ impl Config {
         }
         if l.min_height_m >= l.max_height_m {
             return err("label.min_height_m must be below label.max_height_m".into());
+        }
+        if !(l.obstacle_radius_m > 0.0) || !(l.obstacle_grid_m >= 0.0) {
+            return err("label.obstacle_radius_m must be positive and label.obstacle_grid_m not negative".into());
         }
         if l.stop_m > l.slow_avoid_m {
             return err("label.stop_m must not exceed label.slow_avoid_m".into());

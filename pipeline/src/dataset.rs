@@ -12,7 +12,8 @@ use std::path::{Path, PathBuf};
 
 use dataset_schema::frame::{FRAME_SCHEMA, FRAME_SCHEMA_NAME};
 use dataset_schema::image::{IMAGE_SCHEMA, IMAGE_SCHEMA_NAME};
-use dataset_schema::{CompressedImage, DatasetMetadata, FrameRecord, METADATA_NAME, TOPIC_CAMERA, TOPIC_FRAMES};
+use dataset_schema::obstacles::{Obstacles, OBSTACLES_SCHEMA, OBSTACLES_SCHEMA_NAME};
+use dataset_schema::{CompressedImage, DatasetMetadata, FrameRecord, METADATA_NAME, TOPIC_CAMERA, TOPIC_FRAMES, TOPIC_OBSTACLES};
 
 use crate::error::{SalsaError, SalsaResult};
 use crate::label::LabelledFrame;
@@ -28,13 +29,28 @@ pub struct Spool {
     path: PathBuf,
     out: BufWriter<File>,
     pub frames: u64,
+    obstacle_radius_m: f32,
+    obstacle_grid_m: f32,
 }
 
 impl Spool {
     pub fn push(&mut self, f: &LabelledFrame) -> SalsaResult<()> {
         let rec = f.record.encode();
+        let obstacles = match &f.obstacles {
+            Some(p) => Obstacles {
+                bag: f.record.bag.clone(),
+                index: f.record.index,
+                stamp_ns: f.record.stamp_ns,
+                radius_m: self.obstacle_radius_m,
+                grid_m: self.obstacle_grid_m,
+                xs: p.xs.clone(),
+                ys: p.ys.clone(),
+            }
+            .encode(),
+            None => Vec::new(),
+        };
         let io = |e: std::io::Error| ds_err(&self.path, e);
-        for part in [rec.as_slice(), f.image_format.as_bytes(), f.image.as_slice()] {
+        for part in [rec.as_slice(), f.image_format.as_bytes(), f.image.as_slice(), obstacles.as_slice()] {
             self.out.write_all(&(part.len() as u64).to_le_bytes()).map_err(io)?;
             self.out.write_all(part).map_err(io)?;
         }
@@ -49,6 +65,7 @@ pub struct DatasetWriter {
     mcap: mcap::Writer<BufWriter<File>>,
     camera_channel: u16,
     frames_channel: u16,
+    obstacles_channel: u16,
     sequence: u32,
     spools: u32,
 }
@@ -78,10 +95,14 @@ impl DatasetWriter {
         let none = BTreeMap::new();
         let camera_channel = mcap.add_channel(image_schema, TOPIC_CAMERA, "ros1", &none).map_err(mc)?;
         let frames_channel = mcap.add_channel(frame_schema, TOPIC_FRAMES, "ros1", &none).map_err(mc)?;
-        Ok(Self { dir: dir.to_owned(), partial, mcap, camera_channel, frames_channel, sequence: 0, spools: 0 })
+        let obstacles_schema = mcap.add_schema(OBSTACLES_SCHEMA_NAME, "ros1msg", OBSTACLES_SCHEMA.as_bytes()).map_err(mc)?;
+        let obstacles_channel = mcap.add_channel(obstacles_schema, TOPIC_OBSTACLES, "ros1", &none).map_err(mc)?;
+        Ok(Self { dir: dir.to_owned(), partial, mcap, camera_channel, frames_channel, obstacles_channel, sequence: 0, spools: 0 })
     }
 
-    pub fn spool(&mut self) -> SalsaResult<Spool> {
+    /// A spool for one bag's frames; `obstacle_radius_m` and `obstacle_grid_m` are the
+    /// label settings its obstacle points were cut with.
+    pub fn spool(&mut self, obstacle_radius_m: f64, obstacle_grid_m: f64) -> SalsaResult<Spool> {
         self.spools += 1;
         let path = self.dir.join(format!(".spool-{}", self.spools));
         let file = std::fs::OpenOptions::new()
@@ -91,7 +112,13 @@ impl DatasetWriter {
             .truncate(true)
             .open(&path)
             .map_err(|e| ds_err(&path, e))?;
-        Ok(Spool { path, out: BufWriter::with_capacity(1 << 20, file), frames: 0 })
+        Ok(Spool {
+            path,
+            out: BufWriter::with_capacity(1 << 20, file),
+            frames: 0,
+            obstacle_radius_m: obstacle_radius_m as f32,
+            obstacle_grid_m: obstacle_grid_m as f32,
+        })
     }
 
     /// Moves a good bag's frames into the dataset.
@@ -101,7 +128,7 @@ impl DatasetWriter {
         let mut file = out.into_inner().map_err(|e| ds_err(&path, e.error()))?;
         file.rewind().map_err(io)?;
         let mut r = BufReader::with_capacity(1 << 20, file);
-        let mut parts: [Vec<u8>; 3] = Default::default();
+        let mut parts: [Vec<u8>; 4] = Default::default();
         'frames: loop {
             for (i, part) in parts.iter_mut().enumerate() {
                 let mut len = [0u8; 8];
@@ -115,7 +142,7 @@ impl DatasetWriter {
             }
             let rec = FrameRecord::decode(&parts[0]).map_err(|e| ds_err(&path, e))?;
             let format = std::str::from_utf8(&parts[1]).map_err(|e| ds_err(&path, e))?;
-            self.write_frame(&rec, format, &parts[2])?;
+            self.write_frame(&rec, format, &parts[2], &parts[3])?;
         }
         drop(r);
         std::fs::remove_file(&path).map_err(io)
@@ -128,7 +155,7 @@ impl DatasetWriter {
         let _ = std::fs::remove_file(path);
     }
 
-    fn write_frame(&mut self, rec: &FrameRecord, format: &str, jpeg: &[u8]) -> SalsaResult<()> {
+    fn write_frame(&mut self, rec: &FrameRecord, format: &str, jpeg: &[u8], obstacles: &[u8]) -> SalsaResult<()> {
         let t = rec.stamp_ns.max(0) as u64;
         let seq = self.sequence;
         self.sequence += 1;
@@ -137,6 +164,9 @@ impl DatasetWriter {
         let header = |channel_id| mcap::records::MessageHeader { channel_id, sequence: seq, log_time: t, publish_time: t };
         self.mcap.write_to_known_channel(&header(self.camera_channel), &image).map_err(mc)?;
         self.mcap.write_to_known_channel(&header(self.frames_channel), &rec.encode()).map_err(mc)?;
+        if !obstacles.is_empty() {
+            self.mcap.write_to_known_channel(&header(self.obstacles_channel), obstacles).map_err(mc)?;
+        }
         Ok(())
     }
 
@@ -301,6 +331,32 @@ fn image_data(data: std::borrow::Cow<'_, [u8]>) -> SalsaResult<std::borrow::Cow<
 }
 
 impl DatasetReader {
+    /// The camera JPEGs of the given frames only, by (bag, index): one pass over the small
+    /// frame records to find their sequences, one to copy just those images.
+    pub fn images_for(&self, wanted: &std::collections::BTreeSet<(String, u32)>) -> SalsaResult<BTreeMap<(String, u32), Vec<u8>>> {
+        let mut seqs: BTreeMap<u32, (String, u32)> = BTreeMap::new();
+        for m in mcap::MessageStream::new(&self.map).map_err(|e| ds_err(&self.path, e))? {
+            let m = m.map_err(|e| ds_err(&self.path, e))?;
+            if m.channel.topic == TOPIC_FRAMES {
+                let f = FrameRecord::decode(&m.data).map_err(|e| ds_err(&self.path, e))?;
+                let key = (f.bag, f.index);
+                if wanted.contains(&key) {
+                    seqs.insert(m.sequence, key);
+                }
+            }
+        }
+        let mut out = BTreeMap::new();
+        for m in mcap::MessageStream::new(&self.map).map_err(|e| ds_err(&self.path, e))? {
+            let m = m.map_err(|e| ds_err(&self.path, e))?;
+            if m.channel.topic == TOPIC_CAMERA {
+                if let Some(key) = seqs.get(&m.sequence) {
+                    out.insert(key.clone(), CompressedImage::decode(&m.data).map_err(|e| ds_err(&self.path, e))?.data.to_vec());
+                }
+            }
+        }
+        Ok(out)
+    }
+
     /// The camera JPEG of every frame, by (bag, index).
     pub fn images(&self) -> SalsaResult<BTreeMap<(String, u32), Vec<u8>>> {
         let mut by_seq: BTreeMap<u32, Vec<u8>> = BTreeMap::new();

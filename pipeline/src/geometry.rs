@@ -132,6 +132,23 @@ pub struct PlanePoints {
 }
 
 impl PlanePoints {
+    /// The points within `radius` of the origin, one per `grid` cell (the first in order;
+    /// grid 0 keeps them all), kept in their original order.
+    pub fn thinned(&self, radius: f32, grid: f32) -> PlanePoints {
+        let mut seen = std::collections::HashSet::new();
+        let mut out = PlanePoints { xs: Vec::new(), ys: Vec::new() };
+        for (&x, &y) in self.xs.iter().zip(&self.ys) {
+            if x * x + y * y > radius * radius {
+                continue;
+            }
+            if grid > 0.0 && !seen.insert(((x / grid).floor() as i32, (y / grid).floor() as i32)) {
+                continue;
+            }
+            out.push(x, y);
+        }
+        out
+    }
+
     pub fn len(&self) -> usize {
         self.xs.len()
     }

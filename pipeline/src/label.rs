@@ -18,6 +18,9 @@ pub struct LabelledFrame {
     pub record: FrameRecord,
     pub image_format: String,
     pub image: Vec<u8>,
+    /// The points its clearance was measured against (within `obstacle_radius_m`, thinned),
+    /// when it had a scan.
+    pub obstacles: Option<PlanePoints>,
 }
 
 /// What labelling one bag found, for the summary and the metadata.
@@ -535,6 +538,7 @@ impl StreamState<'_, '_> {
             weight: None,
         };
         let mut oracle = None;
+        let mut obstacles = None;
         match f.plan.scan {
             None => *self.summary.skipped.entry("frame_without_scan".into()).or_default() += 1,
             Some(s) => {
@@ -561,9 +565,10 @@ impl StreamState<'_, '_> {
                 record.near_collision = Some(c0 < cfg.near_collision_m);
                 record.oracle_index = Some(best.0 as u8);
                 oracle = Some(oracle_candidate(&waypoints, best.0, cfg.oracle_candidates));
+                obstacles = Some(pts.thinned(cfg.obstacle_radius_m as f32, cfg.obstacle_grid_m as f32));
             }
         }
-        Ok(Computed { frame: LabelledFrame { record, image_format, image }, oracle })
+        Ok(Computed { frame: LabelledFrame { record, image_format, image, obstacles }, oracle })
     }
 
     /// Labels the oldest computed frame from the clearances of the frames after it.
@@ -600,7 +605,7 @@ impl StreamState<'_, '_> {
             self.summary.near_collisions += 1;
         }
         self.summary.frames += 1;
-        LabelledFrame { record: rec, image_format: c.frame.image_format, image: c.frame.image }
+        LabelledFrame { record: rec, image_format: c.frame.image_format, image: c.frame.image, obstacles: c.frame.obstacles }
     }
 
     fn finish(&mut self, sink: &mut impl FnMut(LabelledFrame) -> SalsaResult<()>) -> SalsaResult<()> {

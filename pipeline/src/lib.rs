@@ -9,6 +9,7 @@ pub mod geometry;
 pub mod label;
 pub mod msgs;
 pub mod net;
+pub mod report;
 
 pub use error::{SalsaError, SalsaResult};
 

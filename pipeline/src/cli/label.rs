@@ -124,7 +124,7 @@ fn label_one(
         RobotChoice::Jackal => &config.robot.jackal,
         RobotChoice::Spot => &config.robot.spot,
     };
-    let mut spool = writer.spool()?;
+    let mut spool = writer.spool(config.label.obstacle_radius_m, config.label.obstacle_grid_m)?;
     // The content hash runs on the other core while this one labels.
     let (hash, result) = std::thread::scope(|s| {
         let hasher = s.spawn(|| bag.content_hash());

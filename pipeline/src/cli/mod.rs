@@ -5,6 +5,7 @@ mod config;
 mod export;
 mod inspect;
 mod label;
+mod report;
 mod router;
 
 use std::process::ExitCode;
@@ -27,6 +28,7 @@ pub enum Command {
     Inspect(inspect::InspectArgs),
     Config(config::ConfigArgs),
     Router(router::RouterArgs),
+    Report(report::ReportArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -37,6 +39,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Inspect(a) => inspect::run(a),
         Command::Config(a) => config::run(a),
         Command::Router(a) => router::run(a),
+        Command::Report(a) => report::run(a),
     }
 }
 

@@ -1,0 +1,32 @@
+//! `salsa report`: the QA report of a dataset, as a static HTML page and JSON.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::Args;
+
+/// Write DIR/index.html (plots drawn here as SVG, sample images in DIR/img/, nothing fetched
+/// from a network) and DIR/report.json (every figure on the page). Failed checks are listed
+/// at the top of the page and make the exit status 1.
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    pub dataset: PathBuf,
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+pub fn run(a: ReportArgs) -> anyhow::Result<ExitCode> {
+    let report = salsa::report::figures(&a.dataset)?;
+    let index = salsa::report::html::write(&a.dataset, &report, &a.out)?;
+    let failed: Vec<&salsa::report::Check> = report.checks.iter().filter(|c| !c.ok).collect();
+    let f = &report.funnel;
+    println!(
+        "frames {} -> with people {} -> relevant {} -> pairs generated {} -> verified {}",
+        f.frames, f.frames_with_people, f.relevant_frames, f.pairs_generated, f.pairs_verified
+    );
+    for c in &failed {
+        println!("check failed: {}: {}", c.name, c.detail);
+    }
+    println!("report: {} (and report.json)", index.display());
+    Ok(if failed.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}

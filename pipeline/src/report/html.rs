@@ -1,0 +1,257 @@
+//! The report as files: `index.html` (self-contained but for its sample images, which sit
+//! beside it in `img/`), `report.json`, `img/*.jpg`.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt::Write;
+use std::path::{Path, PathBuf};
+
+use image::{imageops, Rgb, RgbImage};
+
+use super::svg::{bars, escape, funnel, histogram};
+use super::{report_err, PairRef, Report};
+use crate::dataset::{DatasetReader, PairsReader};
+use crate::error::SalsaResult;
+
+const THUMB_H: u32 = 150;
+
+/// A crop around the pair's boxes (half their size again on each side), scaled to THUMB_H.
+fn crop(img: &RgbImage, boxes: &[f64]) -> RgbImage {
+    let (w, h) = (img.width() as f64, img.height() as f64);
+    let (mut x0, mut y0, mut x1, mut y1) = (w, h, 0.0f64, 0.0f64);
+    for b in boxes.chunks(4).filter(|b| b.len() == 4) {
+        x0 = x0.min(b[0]);
+        y0 = y0.min(b[1]);
+        x1 = x1.max(b[2]);
+        y1 = y1.max(b[3]);
+    }
+    if x1 <= x0 || y1 <= y0 {
+        (x0, y0, x1, y1) = (0.0, 0.0, w, h);
+    }
+    let (mx, my) = ((x1 - x0) * 0.5, (y1 - y0) * 0.5);
+    let (cx0, cy0) = ((x0 - mx).max(0.0), (y0 - my).max(0.0));
+    let (cx1, cy1) = ((x1 + mx).min(w), (y1 + my).min(h));
+    let c = imageops::crop_imm(img, cx0 as u32, cy0 as u32, ((cx1 - cx0) as u32).max(1), ((cy1 - cy0) as u32).max(1)).to_image();
+    let tw = ((c.width() as f64 * THUMB_H as f64 / c.height() as f64).round() as u32).clamp(1, 3 * THUMB_H);
+    imageops::resize(&c, tw, THUMB_H, imageops::FilterType::Triangle)
+}
+
+fn overlay(edited: &RgbImage, mask: &image::GrayImage) -> RgbImage {
+    let mut out = edited.clone();
+    for (x, y, p) in out.enumerate_pixels_mut() {
+        if mask.get_pixel(x.min(mask.width() - 1), y.min(mask.height() - 1)).0[0] > 127 {
+            let Rgb([r, g, b]) = *p;
+            *p = Rgb([((r as u16 + 255) / 2) as u8, g / 2, b / 2]);
+        }
+    }
+    out
+}
+
+fn save_jpeg(img: &RgbImage, path: &Path) -> SalsaResult<()> {
+    let mut f = std::io::BufWriter::new(std::fs::File::create(path).map_err(|e| report_err(path, e))?);
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut f, 85).encode_image(img).map_err(|e| report_err(path, e))
+}
+
+/// Writes the three thumbnails of every pair the page shows; returns pair id -> file stem.
+fn thumbnails(dataset: &Path, report: &Report, img_dir: &Path) -> SalsaResult<BTreeMap<String, String>> {
+    let shown: BTreeSet<String> = report.samples.values().chain(report.worst.values()).flatten().map(|p| p.pair_id.clone()).collect();
+    let mut done = BTreeMap::new();
+    let Some(pairs) = PairsReader::open(dataset)? else { return Ok(done) };
+    if shown.is_empty() {
+        return Ok(done);
+    }
+    let frames: BTreeSet<(String, u32)> =
+        report.samples.values().chain(report.worst.values()).flatten().map(|p| (p.bag.clone(), p.frame_index)).collect();
+    let originals = DatasetReader::open(dataset)?.images_for(&frames)?;
+    std::fs::create_dir_all(img_dir).map_err(|e| report_err(img_dir, e))?;
+    pairs.for_each(|p| {
+        let id = &p.record.pair.pair_id;
+        if !shown.contains(id) || done.contains_key(id) {
+            return Ok(());
+        }
+        let key = (p.record.bag.clone(), p.record.frame_index);
+        let bad = |what: String| report_err(dataset, format!("pair {id}: {what}"));
+        let jpeg = originals.get(&key).ok_or_else(|| bad(format!("no frame {} #{}", key.0, key.1)))?;
+        let original = image::load_from_memory_with_format(jpeg, image::ImageFormat::Jpeg).map_err(|e| bad(e.to_string()))?.into_rgb8();
+        let edited = image::load_from_memory_with_format(&p.edited_png, image::ImageFormat::Png).map_err(|e| bad(e.to_string()))?.into_rgb8();
+        let mask = image::load_from_memory_with_format(&p.mask_png, image::ImageFormat::Png).map_err(|e| bad(e.to_string()))?.into_luma8();
+        let boxes = &p.record.pair.boxes;
+        save_jpeg(&crop(&original, boxes), &img_dir.join(format!("{id}-original.jpg")))?;
+        save_jpeg(&crop(&edited, boxes), &img_dir.join(format!("{id}-edited.jpg")))?;
+        save_jpeg(&crop(&overlay(&edited, &mask), boxes), &img_dir.join(format!("{id}-mask.jpg")))?;
+        done.insert(id.clone(), id.clone());
+        Ok(())
+    })?;
+    Ok(done)
+}
+
+fn map_bars(class: &str, title: &str, m: &BTreeMap<String, u64>, x_label: &str) -> String {
+    let labels: Vec<String> = m.keys().cloned().collect();
+    let values: Vec<f64> = m.values().map(|v| *v as f64).collect();
+    bars(class, title, &labels, &values, x_label)
+}
+
+fn pair_row(p: &PairRef, thumbs: &BTreeMap<String, String>) -> String {
+    let mut s = String::new();
+    let _ = write!(s, r#"<div class="pair" data-pair="{id}"><div class="cap">{label} <code>{id}</code> {bag} #{f} · {v:.3}</div>"#, id = escape(&p.pair_id), label = escape(&p.label), bag = escape(&p.bag), f = p.frame_index, v = p.value);
+    if let Some(stem) = thumbs.get(&p.pair_id) {
+        for (what, title) in [("original", "original"), ("edited", "edited"), ("mask", "mask overlay")] {
+            let _ = write!(s, r#"<figure><img src="img/{stem}-{what}.jpg" alt="{title} of {stem}"><figcaption>{title}</figcaption></figure>"#, stem = escape(stem));
+        }
+    }
+    s.push_str("</div>");
+    s
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or("-".into(), |v| format!("{v:.digits$}"))
+}
+
+pub fn write(dataset: &Path, report: &Report, out: &Path) -> SalsaResult<PathBuf> {
+    std::fs::create_dir_all(out).map_err(|e| report_err(out, e))?;
+    let json = serde_json::to_string_pretty(report).expect("serializable");
+    std::fs::write(out.join("report.json"), json + "\n").map_err(|e| report_err(out, e))?;
+    let img_dir = out.join("img");
+    let _ = std::fs::remove_dir_all(&img_dir);
+    let thumbs = thumbnails(dataset, report, &img_dir)?;
+    let r = report;
+
+    let mut h = String::new();
+    let _ = write!(
+        h,
+        r#"<!doctype html><html lang="en"><head><meta charset="utf-8"><title>salsa report: {name}</title><style>
+body{{font:14px/1.4 system-ui,sans-serif;margin:24px;color:#222;max-width:1150px}}
+h1{{font-size:22px}} h2{{font-size:17px;margin-top:28px;border-bottom:1px solid #ddd}}
+table{{border-collapse:collapse}} td,th{{border:1px solid #ddd;padding:3px 8px;text-align:right}} th{{background:#f4f4f4}} td:first-child{{text-align:left}}
+.checks li{{margin:2px 0}} .ok{{color:#17672a}} .fail{{color:#b00020;font-weight:600}}
+.plots{{display:flex;flex-wrap:wrap;gap:12px}} svg.plot{{background:#fafafa;border:1px solid #eee}}
+svg .bar{{fill:#4c78a8}} svg .g{{stroke:#e4e4e4}} svg .a{{font-size:10px;fill:#555}} svg .t{{font-size:12px;font-weight:600;fill:#222}}
+.pair{{display:inline-block;margin:6px 10px 10px 0;vertical-align:top}} .pair figure{{display:inline-block;margin:0 4px 0 0}}
+.pair img{{height:{THUMB_H}px;display:block}} figcaption,.cap{{font-size:11px;color:#555}} code{{font-size:11px}}
+</style></head><body>
+<h1>salsa dataset report</h1><p><code>{name}</code> · format {fv} · {tv}{status}</p>"#,
+        name = escape(&r.dataset),
+        fv = escape(&r.format_version),
+        tv = escape(&r.tool_version),
+        status = r.build_status.as_ref().map_or(String::new(), |s| format!(" · build {}", escape(s)))
+    );
+
+    let failed = r.checks.iter().filter(|c| !c.ok).count();
+    let _ = write!(h, r#"<h2>Checks: {} failed of {}</h2><ul class="checks">"#, failed, r.checks.len());
+    for c in &r.checks {
+        let _ = write!(h, r#"<li class="{}" data-check="{}">{} {}: {}</li>"#, if c.ok { "ok" } else { "fail" }, escape(&c.name), if c.ok { "✓" } else { "✗" }, escape(&c.name), escape(&c.detail));
+    }
+    h.push_str("</ul>");
+
+    let f = &r.funnel;
+    let steps = vec![
+        ("frames".to_owned(), f.frames),
+        ("with people".to_owned(), f.frames_with_people),
+        ("relevant".to_owned(), f.relevant_frames),
+        ("pairs generated".to_owned(), f.pairs_generated),
+        ("pairs verified".to_owned(), f.pairs_verified),
+    ];
+    let _ = write!(h, r#"<h2>Funnel</h2><div class="plots">{}{}{}</div>"#, funnel("funnel", "frames to verified pairs", &steps), map_bars("drops", "drops by reason", &r.drops, "reason"), map_bars("rejected", "rejected detections by reason", &r.detections_rejected, "reason"));
+    let _ = write!(h, "<p>{} person detections, {} relevant.</p>", r.detections, r.detections_relevant);
+
+    h.push_str("<h2>Per bag</h2><table><tr><th>bag</th><th>frames</th><th>with people</th><th>relevant</th><th>pairs generated</th><th>verified</th><th>near-collisions</th><th>NORMAL</th><th>SLOW_AVOID</th><th>STOP</th><th>unknown</th></tr>");
+    for b in &r.per_bag {
+        let t = |k: &str| b.tiers.get(k).copied().unwrap_or(0);
+        let _ = write!(
+            h,
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            escape(&b.bag),
+            b.frames,
+            b.frames_with_people,
+            b.relevant_frames,
+            b.pairs_generated,
+            b.pairs_verified,
+            b.near_collisions,
+            t("NORMAL"),
+            t("SLOW_AVOID"),
+            t("STOP"),
+            t("unknown")
+        );
+    }
+    h.push_str("</table>");
+
+    let oracle_labels: Vec<String> = (0..r.oracle_hist.len()).map(|i| i.to_string()).collect();
+    let oracle_values: Vec<f64> = r.oracle_hist.iter().map(|v| *v as f64).collect();
+    let _ = write!(
+        h,
+        r#"<h2>Labels</h2><p>Near-collisions (clearance &lt; the configured distance): {} ({} of frames with a known clearance). Clearance: median {} m; future clearance: median {} m.</p><div class="plots">{}{}{}{}</div>"#,
+        r.near_collisions,
+        r.near_collision_rate.map_or("-".into(), |v| format!("{:.1}%", 100.0 * v)),
+        opt(r.clearance.median, 2),
+        opt(r.future_clearance.median, 2),
+        map_bars("tiers", "frames by tier", &r.tiers, "tier"),
+        histogram("clearance", "clearance of the recorded path", &r.clearance_hist, "m"),
+        histogram("future-clearance", "future minimum clearance", &r.future_clearance_hist, "m"),
+        bars("oracle", "oracle candidate (0: recorded path)", &oracle_labels, &oracle_values, "candidate index"),
+    );
+
+    let _ = write!(
+        h,
+        r#"<h2>Pairs</h2><div class="plots">{}{}{}{}</div>"#,
+        map_bars("kinds", "verified pairs by kind", &r.kinds, "kind"),
+        map_bars("categories", "object pairs by category", &r.categories, "category"),
+        map_bars("attributes", "appearance pairs by attribute", &r.attributes, "attribute"),
+        map_bars("contrasts", "contrast pairs by level", &r.contrasts, "contrast"),
+    );
+    let _ = write!(
+        h,
+        r#"<h2>Saliency and masks</h2><p>Saliency (ΔE of the region against a ring around it), object pairs: person median {} (n {}), object median {} (n {}). Mask area: median {} of the image, max {}.</p><div class="plots">{}{}{}</div>"#,
+        opt(r.saliency_person.median, 1),
+        r.saliency_person.n,
+        opt(r.saliency_object.median, 1),
+        r.saliency_object.n,
+        opt(r.mask_area.median, 4),
+        opt(r.mask_area.max, 4),
+        histogram("saliency-person", "saliency of the person (original)", &r.saliency_person_hist, "ΔE"),
+        histogram("saliency-object", "saliency of the object (edited)", &r.saliency_object_hist, "ΔE"),
+        histogram("mask-area", "edit mask area", &r.mask_area_hist, "share of the image"),
+    );
+    let _ = write!(
+        h,
+        r#"<h2>Verification</h2><p>Outside-mask PSNR: min {} dB, median {} dB; {} pairs below {} dB. Person gone from object scenes: {} of {} object pairs that kept their outside pixels.</p>"#,
+        opt(r.psnr_outside_mask.min, 1),
+        opt(r.psnr_outside_mask.median, 1),
+        r.leaking_pairs,
+        super::LEAK_PSNR_DB,
+        r.person_gone_rate.map_or("-".into(), |v| format!("{:.1}%", 100.0 * v)),
+        r.object_pairs_checked
+    );
+
+    h.push_str(r#"<h2>Samples by category</h2><div class="samples">"#);
+    for (cat, list) in &r.samples {
+        let _ = write!(h, "<h3>{}</h3>", escape(cat));
+        for p in list {
+            h.push_str(&pair_row(p, &thumbs));
+        }
+    }
+    h.push_str("</div><h2>For review: the worst pairs by each check</h2><div class=\"worst\">");
+    for (check, list) in &r.worst {
+        let _ = write!(h, "<h3>{}</h3>", escape(check));
+        for p in list {
+            h.push_str(&pair_row(p, &thumbs));
+        }
+    }
+    h.push_str("</div>");
+    // For people nothing; for the report's tests, what the browser really drew.
+    h.push_str(
+        r#"<script>
+window.addEventListener("load", function () {
+  var imgs = Array.prototype.slice.call(document.images);
+  var plots = Array.prototype.slice.call(document.querySelectorAll("svg.plot"));
+  var drawn = plots.filter(function (s) { var b = s.getBBox(); return b.width > 0 && b.height > 0 && s.querySelectorAll(".bar").length > 0; });
+  document.body.setAttribute("data-images", String(imgs.length));
+  document.body.setAttribute("data-images-loaded", String(imgs.filter(function (i) { return i.complete && i.naturalWidth > 0; }).length));
+  document.body.setAttribute("data-plots", String(plots.length));
+  document.body.setAttribute("data-plots-drawn", String(drawn.length));
+});
+</script></body></html>
+"#,
+    );
+    let index = out.join("index.html");
+    std::fs::write(&index, h).map_err(|e| report_err(&index, e))?;
+    Ok(index)
+}

@@ -1,0 +1,422 @@
+//! `salsa report`: every figure of a dataset's QA report, computed from the dataset alone
+//! (`figures`), then drawn as a static HTML page with SVG plots and sample images (`html`).
+
+pub mod html;
+pub mod svg;
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use dataset_schema::pairs::FramePeople;
+use dataset_schema::work::{STATUS_ERROR, STATUS_NO_PEOPLE, STATUS_NO_RELEVANT_PEOPLE, STATUS_PAIRS};
+use serde::Serialize;
+
+use crate::dataset::{DatasetReader, PairsReader};
+use crate::error::{SalsaError, SalsaResult};
+
+/// The seven object categories of the product (prompts/objects.toml); a category with no
+/// pair is a failed check.
+pub const CATEGORIES: [&str; 7] = ["trash_can", "traffic_cone", "fire_hydrant", "potted_plant", "stone_bollard", "yellow_parking_bollard", "recycling_bin"];
+
+/// Below this outside-mask PSNR (dB) an edit counts as leaking out of its mask.
+pub const LEAK_PSNR_DB: f64 = 60.0;
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Histogram {
+    /// Bin edges, one more than the counts; the last bin also holds everything above.
+    pub edges: Vec<f64>,
+    pub counts: Vec<u64>,
+}
+
+impl Histogram {
+    pub fn new(lo: f64, hi: f64, bins: usize, values: impl IntoIterator<Item = f64>) -> Self {
+        let width = (hi - lo) / bins as f64;
+        let edges = (0..=bins).map(|i| round6(lo + width * i as f64)).collect();
+        let mut counts = vec![0u64; bins];
+        for v in values {
+            if v.is_finite() {
+                let b = (((v - lo) / width).floor().max(0.0) as usize).min(bins - 1);
+                counts[b] += 1;
+            }
+        }
+        Self { edges, counts }
+    }
+}
+
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct Stats {
+    pub n: usize,
+    pub mean: Option<f64>,
+    pub median: Option<f64>,
+    pub min: Option<f64>,
+    pub max: Option<f64>,
+}
+
+impl Stats {
+    pub fn of(values: &[f64]) -> Self {
+        let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+        if v.is_empty() {
+            return Self::default();
+        }
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        let median = if n % 2 == 1 { v[n / 2] } else { (v[n / 2 - 1] + v[n / 2]) / 2.0 };
+        Self { n, mean: Some(round6(v.iter().sum::<f64>() / n as f64)), median: Some(round6(median)), min: Some(v[0]), max: Some(v[n - 1]) }
+    }
+}
+
+fn round6(v: f64) -> f64 {
+    (v * 1e6).round() / 1e6
+}
+
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct Funnel {
+    pub frames: u64,
+    pub frames_with_people: u64,
+    pub relevant_frames: u64,
+    pub pairs_generated: u64,
+    pub pairs_verified: u64,
+}
+
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct BagRow {
+    pub bag: String,
+    pub frames: u64,
+    pub frames_with_people: u64,
+    pub relevant_frames: u64,
+    pub pairs_generated: u64,
+    pub pairs_verified: u64,
+    pub near_collisions: u64,
+    pub tiers: BTreeMap<String, u64>,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Check {
+    pub name: String,
+    pub ok: bool,
+    pub detail: String,
+}
+
+/// One pair as the report shows it: its id, where it is, and the value that put it there.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct PairRef {
+    pub pair_id: String,
+    pub bag: String,
+    pub frame_index: u32,
+    pub kind: String,
+    pub label: String,
+    pub value: f64,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Report {
+    pub dataset: String,
+    pub format_version: String,
+    pub tool_version: String,
+    pub built: bool,
+    pub build_status: Option<String>,
+    pub funnel: Funnel,
+    /// Why frames gave no pairs (`no_people`, `no_relevant_people`, `worker_error`) and why
+    /// generated pairs were dropped (their `drop_reason`).
+    pub drops: BTreeMap<String, u64>,
+    /// Person detections: how many, how many relevant, and the reasons of the others.
+    pub detections: u64,
+    pub detections_relevant: u64,
+    pub detections_rejected: BTreeMap<String, u64>,
+    pub per_bag: Vec<BagRow>,
+    pub tiers: BTreeMap<String, u64>,
+    pub near_collisions: u64,
+    /// Near-collisions over frames whose clearance is known.
+    pub near_collision_rate: Option<f64>,
+    pub clearance: Stats,
+    pub clearance_hist: Histogram,
+    pub future_clearance: Stats,
+    pub future_clearance_hist: Histogram,
+    /// Frames per oracle candidate index (0: the recorded trajectory).
+    pub oracle_hist: Vec<u64>,
+    pub kinds: BTreeMap<String, u64>,
+    pub categories: BTreeMap<String, u64>,
+    pub attributes: BTreeMap<String, u64>,
+    pub contrasts: BTreeMap<String, u64>,
+    /// Saliency (delta E against the surrounding ring) of the person in the original and of
+    /// the object in the edited scene, over object pairs.
+    pub saliency_person: Stats,
+    pub saliency_object: Stats,
+    pub saliency_person_hist: Histogram,
+    pub saliency_object_hist: Histogram,
+    /// Edit mask area as a share of the image, over verified pairs.
+    pub mask_area: Stats,
+    pub mask_area_hist: Histogram,
+    pub psnr_outside_mask: Stats,
+    /// Pairs whose outside-mask PSNR is below LEAK_PSNR_DB.
+    pub leaking_pairs: u64,
+    /// Object pairs that passed the outside-mask check: share with the person no longer
+    /// detected.
+    pub person_gone_rate: Option<f64>,
+    pub object_pairs_checked: u64,
+    pub checks: Vec<Check>,
+    pub samples: BTreeMap<String, Vec<PairRef>>,
+    pub worst: BTreeMap<String, Vec<PairRef>>,
+}
+
+fn people_decisions(p: &FramePeople) -> Vec<(bool, String)> {
+    let v: serde_json::Value = serde_json::from_str(&p.people_json).unwrap_or(serde_json::Value::Null);
+    v.as_array()
+        .map(|a| {
+            a.iter()
+                .map(|d| (d.get("relevant").and_then(|r| r.as_bool()).unwrap_or(false), d.get("reason").and_then(|r| r.as_str()).unwrap_or("unknown").to_owned()))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Decoded PNG size and the share of its pixels that are set.
+fn mask_share(png: &[u8]) -> Option<f64> {
+    let img = image::load_from_memory_with_format(png, image::ImageFormat::Png).ok()?.into_luma8();
+    let n = (img.width() as u64 * img.height() as u64).max(1);
+    Some(img.pixels().filter(|p| p.0[0] > 127).count() as f64 / n as f64)
+}
+
+pub const SAMPLES_PER_CATEGORY: usize = 4;
+pub const WORST_PER_CHECK: usize = 4;
+
+/// Every figure of the report. Reads `frames.mcap` and, when built, `pairs.mcap`.
+pub fn figures(dataset: &Path) -> SalsaResult<Report> {
+    let reader = DatasetReader::open(dataset)?;
+    let meta = reader.metadata()?;
+    let frames = reader.frames()?;
+    let pairs_reader = PairsReader::open(dataset)?;
+
+    let mut tiers: BTreeMap<String, u64> = ["NORMAL", "SLOW_AVOID", "STOP", "unknown"].iter().map(|t| (t.to_string(), 0)).collect();
+    let mut bags: BTreeMap<String, BagRow> = BTreeMap::new();
+    let mut near = 0u64;
+    let mut known_clearance = 0u64;
+    let mut oracle_hist = vec![0u64; 25];
+    let (mut clear, mut future) = (Vec::new(), Vec::new());
+    for f in &frames {
+        let tier = f.tier.map_or("unknown", |t| t.as_str()).to_owned();
+        *tiers.entry(tier.clone()).or_default() += 1;
+        let row = bags.entry(f.bag.clone()).or_insert_with(|| BagRow { bag: f.bag.clone(), ..Default::default() });
+        row.frames += 1;
+        *row.tiers.entry(tier).or_default() += 1;
+        if let Some(c) = f.clearance {
+            known_clearance += 1;
+            clear.push(c);
+        }
+        if f.near_collision == Some(true) {
+            near += 1;
+            row.near_collisions += 1;
+        }
+        if let Some(c) = f.future_min_clearance {
+            future.push(c);
+        }
+        if let Some(o) = f.oracle_index {
+            let o = o as usize;
+            if o >= oracle_hist.len() {
+                oracle_hist.resize(o + 1, 0);
+            }
+            oracle_hist[o] += 1;
+        }
+    }
+
+    let mut funnel = Funnel { frames: frames.len() as u64, ..Default::default() };
+    let mut drops: BTreeMap<String, u64> = BTreeMap::new();
+    let mut detections = 0u64;
+    let mut detections_relevant = 0u64;
+    let mut detections_rejected: BTreeMap<String, u64> = BTreeMap::new();
+    let mut kinds: BTreeMap<String, u64> = BTreeMap::new();
+    let mut categories: BTreeMap<String, u64> = CATEGORIES.iter().map(|c| (c.to_string(), 0)).collect();
+    let mut attributes: BTreeMap<String, u64> = BTreeMap::new();
+    let mut contrasts: BTreeMap<String, u64> = BTreeMap::new();
+    let (mut sal_person, mut sal_object, mut masks, mut psnr) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut leaking = 0u64;
+    let mut object_gone = 0u64;
+    let mut object_still = 0u64;
+    let mut samples: BTreeMap<String, Vec<PairRef>> = BTreeMap::new();
+    let mut by_psnr: Vec<PairRef> = Vec::new();
+    let mut by_mask: Vec<PairRef> = Vec::new();
+    let mut by_saliency: Vec<PairRef> = Vec::new();
+    let mut build_status = None;
+
+    if let Some(pr) = &pairs_reader {
+        build_status = pr.metadata().ok().and_then(|m| m.get("status").cloned());
+        for p in pr.people()?.values() {
+            let row = bags.entry(p.bag.clone()).or_insert_with(|| BagRow { bag: p.bag.clone(), ..Default::default() });
+            match p.status {
+                STATUS_PAIRS => {
+                    funnel.frames_with_people += 1;
+                    funnel.relevant_frames += 1;
+                    row.frames_with_people += 1;
+                    row.relevant_frames += 1;
+                }
+                STATUS_NO_RELEVANT_PEOPLE => {
+                    funnel.frames_with_people += 1;
+                    row.frames_with_people += 1;
+                    *drops.entry("no_relevant_people".into()).or_default() += 1;
+                }
+                STATUS_NO_PEOPLE => *drops.entry("no_people".into()).or_default() += 1,
+                STATUS_ERROR => *drops.entry("worker_error".into()).or_default() += 1,
+                _ => *drops.entry(format!("status_{}", p.status)).or_default() += 1,
+            }
+            for (relevant, reason) in people_decisions(p) {
+                detections += 1;
+                if relevant {
+                    detections_relevant += 1;
+                } else {
+                    *detections_rejected.entry(reason).or_default() += 1;
+                }
+            }
+            funnel.pairs_generated += p.pairs_made as u64;
+            funnel.pairs_verified += p.pairs_verified as u64;
+            row.pairs_generated += p.pairs_made as u64;
+            row.pairs_verified += p.pairs_verified as u64;
+            let dropped: serde_json::Value = serde_json::from_str(&p.dropped_json).unwrap_or(serde_json::Value::Null);
+            for d in dropped.as_array().into_iter().flatten() {
+                let reason = d.get("reason").and_then(|r| r.as_str()).unwrap_or("unknown").to_owned();
+                let variant = d.get("variant").and_then(|r| r.as_str()).unwrap_or("");
+                if variant.starts_with("object") && reason == "person_still_detected" {
+                    object_still += 1;
+                }
+                *drops.entry(reason).or_default() += 1;
+            }
+        }
+        pr.for_each(|p| {
+            let rec = &p.record;
+            let pair = &rec.pair;
+            *kinds.entry(pair.kind.clone()).or_default() += 1;
+            let r = |label: String, value: f64| PairRef { pair_id: pair.pair_id.clone(), bag: rec.bag.clone(), frame_index: rec.frame_index, kind: pair.kind.clone(), label, value };
+            match pair.kind.as_str() {
+                "object" => {
+                    *categories.entry(pair.category.clone()).or_default() += 1;
+                    sal_person.push(pair.saliency_person);
+                    sal_object.push(pair.saliency_edited);
+                    object_gone += 1;
+                    let s = samples.entry(pair.category.clone()).or_default();
+                    if s.len() < SAMPLES_PER_CATEGORY {
+                        s.push(r(pair.category.clone(), pair.saliency_edited));
+                    }
+                    by_saliency.push(r(format!("{}: object saliency", pair.category), pair.saliency_edited));
+                }
+                "appearance" => {
+                    for a in &pair.attributes {
+                        *attributes.entry(a.clone()).or_default() += 1;
+                    }
+                }
+                "contrast" => *contrasts.entry(pair.contrast.clone()).or_default() += 1,
+                _ => {}
+            }
+            psnr.push(pair.psnr_outside_mask);
+            if pair.psnr_outside_mask < LEAK_PSNR_DB {
+                leaking += 1;
+            }
+            by_psnr.push(r(format!("{}: outside-mask PSNR", pair.variant), pair.psnr_outside_mask));
+            if let Some(m) = mask_share(&p.mask_png) {
+                masks.push(m);
+                by_mask.push(r(format!("{}: mask area", pair.variant), m));
+            }
+            Ok(())
+        })?;
+    }
+
+    let object_checked = object_gone + object_still;
+    let person_gone_rate = (object_checked > 0).then(|| round6(object_gone as f64 / object_checked as f64));
+    let sort_take = |mut v: Vec<PairRef>, ascending: bool| {
+        v.sort_by(|a, b| {
+            let o = a.value.total_cmp(&b.value);
+            (if ascending { o } else { o.reverse() }).then_with(|| a.pair_id.cmp(&b.pair_id))
+        });
+        v.truncate(WORST_PER_CHECK);
+        v
+    };
+    let mut worst = BTreeMap::new();
+    worst.insert("lowest outside-mask PSNR".to_owned(), sort_take(by_psnr, true));
+    worst.insert("largest edit masks".to_owned(), sort_take(by_mask, false));
+    worst.insert("least salient objects".to_owned(), sort_take(by_saliency, true));
+
+    let built = pairs_reader.is_some();
+    let mut checks = Vec::new();
+    let mut check = |name: &str, ok: bool, detail: String| checks.push(Check { name: name.into(), ok, detail });
+    check("frames labelled", funnel.frames > 0, format!("{} frames", funnel.frames));
+    check("dataset complete", meta.status == "complete", format!("frames.mcap status {}; {} failed bags", meta.status, meta.failed_bags.len()));
+    check("labels known", tiers["unknown"] < funnel.frames.max(1), format!("{} of {} frames have no tier", tiers["unknown"], funnel.frames));
+    if built {
+        check("build complete", build_status.as_deref() == Some("complete"), format!("pairs.mcap status {}", build_status.as_deref().unwrap_or("missing")));
+        check("no worker errors", !drops.contains_key("worker_error"), format!("{} frames failed in the workers", drops.get("worker_error").copied().unwrap_or(0)));
+        for c in CATEGORIES {
+            let n = categories.get(c).copied().unwrap_or(0);
+            check(&format!("category {c} has pairs"), n > 0, format!("{n} object pairs"));
+        }
+        check("edits stay inside their masks", leaking == 0, format!("{leaking} pairs with outside-mask PSNR below {LEAK_PSNR_DB} dB (min {})", Stats::of(&psnr).min.map_or("-".into(), |v| format!("{v:.1} dB"))));
+        let share = if funnel.pairs_generated > 0 { funnel.pairs_verified as f64 / funnel.pairs_generated as f64 } else { 0.0 };
+        check("most generated pairs verify", share >= 0.5, format!("{} of {} ({:.0}%)", funnel.pairs_verified, funnel.pairs_generated, 100.0 * share));
+        check("persons are gone from object scenes", person_gone_rate.is_none_or(|r| r >= 0.9), format!("person-gone rate {}", person_gone_rate.map_or("-".into(), |r| format!("{:.1}%", 100.0 * r))));
+    } else {
+        check("pairs built", false, "no pairs.mcap: run `salsa build`".into());
+    }
+    // Failed checks first, each group in its order above.
+    checks.sort_by_key(|c| c.ok);
+
+    let mut per_bag: Vec<BagRow> = bags.into_values().collect();
+    per_bag.sort_by(|a, b| a.bag.cmp(&b.bag));
+    Ok(Report {
+        dataset: dataset.display().to_string(),
+        format_version: meta.format_version.clone(),
+        tool_version: meta.tool_version.clone(),
+        built,
+        build_status,
+        funnel,
+        drops,
+        detections,
+        detections_relevant,
+        detections_rejected,
+        per_bag,
+        tiers,
+        near_collisions: near,
+        near_collision_rate: (known_clearance > 0).then(|| round6(near as f64 / known_clearance as f64)),
+        clearance: Stats::of(&clear),
+        clearance_hist: Histogram::new(0.0, 5.0, 20, clear.iter().copied()),
+        future_clearance: Stats::of(&future),
+        future_clearance_hist: Histogram::new(0.0, 5.0, 20, future.iter().copied()),
+        oracle_hist,
+        kinds,
+        categories,
+        attributes,
+        contrasts,
+        saliency_person: Stats::of(&sal_person),
+        saliency_object: Stats::of(&sal_object),
+        saliency_person_hist: Histogram::new(0.0, 100.0, 20, sal_person.iter().copied()),
+        saliency_object_hist: Histogram::new(0.0, 100.0, 20, sal_object.iter().copied()),
+        mask_area: Stats::of(&masks),
+        mask_area_hist: Histogram::new(0.0, 0.2, 20, masks.iter().copied()),
+        psnr_outside_mask: Stats::of(&psnr),
+        leaking_pairs: leaking,
+        person_gone_rate,
+        object_pairs_checked: object_checked,
+        checks,
+        samples,
+        worst,
+    })
+}
+
+pub(crate) fn report_err(path: &Path, what: impl std::fmt::Display) -> SalsaError {
+    SalsaError::Dataset { path: path.to_owned(), what: what.to_string() }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn histogram_bins_and_overflow() {
+        let h = Histogram::new(0.0, 1.0, 4, [0.0, 0.24, 0.25, 0.99, 7.0, -1.0, f64::NAN]);
+        assert_eq!(h.edges, vec![0.0, 0.25, 0.5, 0.75, 1.0]);
+        assert_eq!(h.counts, vec![3, 1, 0, 2]);
+    }
+
+    #[test]
+    fn stats_median_of_even_and_empty() {
+        let s = Stats::of(&[4.0, 1.0, 3.0, 2.0]);
+        assert_eq!((s.n, s.mean, s.median, s.min, s.max), (4, Some(2.5), Some(2.5), Some(1.0), Some(4.0)));
+        assert_eq!(Stats::of(&[]), Stats::default());
+    }
+}

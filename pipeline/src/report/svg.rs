@@ -1,0 +1,105 @@
+//! Plots as inline SVG, drawn here: no scripts, no fonts or files from elsewhere.
+
+use std::fmt::Write;
+
+use super::Histogram;
+
+const W: f64 = 520.0;
+const H: f64 = 220.0;
+const LEFT: f64 = 44.0;
+const BOTTOM: f64 = 64.0;
+const TOP: f64 = 22.0;
+
+pub fn escape(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+}
+
+fn nice_max(v: f64) -> f64 {
+    if v <= 0.0 {
+        return 1.0;
+    }
+    let p = 10f64.powf(v.log10().floor());
+    for m in [1.0, 2.0, 2.5, 5.0, 10.0] {
+        if m * p >= v {
+            return m * p;
+        }
+    }
+    10.0 * p
+}
+
+fn fmt_num(v: f64) -> String {
+    if v == v.trunc() && v.abs() < 1e9 {
+        format!("{}", v as i64)
+    } else {
+        format!("{v:.2}")
+    }
+}
+
+/// Vertical bars, one per label. `class` names the plot for the page and its tests.
+pub fn bars(class: &str, title: &str, labels: &[String], values: &[f64], x_label: &str) -> String {
+    let n = labels.len().max(1);
+    let max = nice_max(values.iter().copied().fold(0.0, f64::max));
+    let plot_w = W - LEFT - 10.0;
+    let plot_h = H - TOP - BOTTOM;
+    let bw = plot_w / n as f64;
+    let mut s = String::new();
+    let _ = write!(s, r#"<svg class="plot {class}" viewBox="0 0 {W} {H}" width="{W}" height="{H}" role="img" aria-label="{t}"><title>{t}</title>"#, t = escape(title));
+    let _ = write!(s, r##"<text x="{LEFT}" y="14" class="t">{}</text>"##, escape(title));
+    for k in 0..=4 {
+        let y = TOP + plot_h * (1.0 - k as f64 / 4.0);
+        let _ = write!(s, r##"<line x1="{LEFT}" x2="{}" y1="{y:.1}" y2="{y:.1}" class="g"/><text x="{}" y="{:.1}" class="a" text-anchor="end">{}</text>"##, W - 10.0, LEFT - 4.0, y + 3.0, fmt_num(max * k as f64 / 4.0));
+    }
+    // Labels that would not fit under their bar are drawn slanted.
+    let rotate = n > 8 || labels.iter().any(|l| l.chars().count() as f64 * 5.5 > bw);
+    for (i, (l, v)) in labels.iter().zip(values).enumerate() {
+        let h = if max > 0.0 { plot_h * v / max } else { 0.0 };
+        let x = LEFT + bw * i as f64;
+        let _ = write!(s, r##"<rect class="bar" x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}"><title>{}: {}</title></rect>"##, x + bw * 0.1, TOP + plot_h - h, (bw * 0.8).max(1.0), h.max(0.0), escape(l), fmt_num(*v));
+        let lx = x + bw / 2.0;
+        let ly = TOP + plot_h + 12.0;
+        if rotate {
+            if i % ((n + 11) / 12) == 0 {
+                let _ = write!(s, r##"<text class="a" x="{lx:.1}" y="{ly:.1}" text-anchor="end" transform="rotate(-40 {lx:.1} {ly:.1})">{}</text>"##, escape(l));
+            }
+        } else {
+            let _ = write!(s, r##"<text class="a" x="{lx:.1}" y="{ly:.1}" text-anchor="middle">{}</text>"##, escape(l));
+        }
+    }
+    let _ = write!(s, r##"<text class="a" x="{:.1}" y="{}" text-anchor="middle">{}</text></svg>"##, LEFT + plot_w / 2.0, H - 4.0, escape(x_label));
+    s
+}
+
+pub fn histogram(class: &str, title: &str, h: &Histogram, x_label: &str) -> String {
+    let labels: Vec<String> = h.edges.windows(2).enumerate().map(|(i, e)| if i + 1 == h.counts.len() { format!("≥{}", fmt_num(e[0])) } else { fmt_num(e[0]) }).collect();
+    let values: Vec<f64> = h.counts.iter().map(|c| *c as f64).collect();
+    bars(class, title, &labels, &values, x_label)
+}
+
+/// Horizontal bars with their values, for the funnel.
+pub fn funnel(class: &str, title: &str, steps: &[(String, u64)]) -> String {
+    let max = steps.iter().map(|s| s.1).max().unwrap_or(0).max(1) as f64;
+    let row = 26.0;
+    let h = TOP + row * steps.len() as f64 + 8.0;
+    let label_w = 150.0;
+    let mut s = String::new();
+    let _ = write!(s, r#"<svg class="plot {class}" viewBox="0 0 {W} {h}" width="{W}" height="{h}" role="img" aria-label="{t}"><title>{t}</title>"#, t = escape(title));
+    let _ = write!(s, r##"<text x="4" y="14" class="t">{}</text>"##, escape(title));
+    for (i, (name, v)) in steps.iter().enumerate() {
+        let y = TOP + row * i as f64;
+        let w = (W - label_w - 70.0) * *v as f64 / max;
+        let _ = write!(
+            s,
+            r##"<text class="a" x="{:.1}" y="{:.1}" text-anchor="end">{}</text><rect class="bar" x="{label_w}" y="{y:.1}" width="{:.1}" height="{:.1}"><title>{}: {v}</title></rect><text class="a" x="{:.1}" y="{:.1}">{v}</text>"##,
+            label_w - 6.0,
+            y + 15.0,
+            escape(name),
+            w.max(1.0),
+            row - 6.0,
+            escape(name),
+            label_w + w + 6.0,
+            y + 15.0
+        );
+    }
+    s.push_str("</svg>");
+    s
+}

@@ -63,3 +63,12 @@ class BagFactory:
 @pytest.fixture(scope="session")
 def make_bag(bag_dir) -> BagFactory:
     return BagFactory(bag_dir)
+
+
+@pytest.fixture(scope="session")
+def built_dataset(make_bag, tmp_path_factory) -> Path:
+    """An 8 s Jackal sidewalk bag built with two local CPU workers (for report and eval)."""
+    bag = make_bag("built", robot="jackal", scenario="sidewalk", seconds=8.0, camera_rate=10.0, compression="lz4")
+    out = tmp_path_factory.mktemp("built") / "ds"
+    run_salsa("build", bag, "--out", out, "--workers", "2")
+    return out

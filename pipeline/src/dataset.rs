@@ -331,6 +331,19 @@ fn image_data(data: std::borrow::Cow<'_, [u8]>) -> SalsaResult<std::borrow::Cow<
 }
 
 impl DatasetReader {
+    /// The obstacle points of every frame that had a scan, by (bag, index).
+    pub fn obstacles(&self) -> SalsaResult<BTreeMap<(String, u32), crate::geometry::PlanePoints>> {
+        let mut out = BTreeMap::new();
+        for m in mcap::MessageStream::new(&self.map).map_err(|e| ds_err(&self.path, e))? {
+            let m = m.map_err(|e| ds_err(&self.path, e))?;
+            if m.channel.topic == TOPIC_OBSTACLES {
+                let o = Obstacles::decode(&m.data).map_err(|e| ds_err(&self.path, e))?;
+                out.insert((o.bag, o.index), crate::geometry::PlanePoints { xs: o.xs, ys: o.ys });
+            }
+        }
+        Ok(out)
+    }
+
     /// The camera JPEGs of the given frames only, by (bag, index): one pass over the small
     /// frame records to find their sequences, one to copy just those images.
     pub fn images_for(&self, wanted: &std::collections::BTreeSet<(String, u32)>) -> SalsaResult<BTreeMap<(String, u32), Vec<u8>>> {

@@ -5,6 +5,7 @@ pub mod build;
 pub mod config;
 pub mod dataset;
 pub mod error;
+pub mod eval;
 pub mod geometry;
 pub mod label;
 pub mod msgs;

@@ -2,6 +2,7 @@
 
 mod build;
 mod config;
+mod eval;
 mod export;
 mod inspect;
 mod label;
@@ -29,6 +30,7 @@ pub enum Command {
     Config(config::ConfigArgs),
     Router(router::RouterArgs),
     Report(report::ReportArgs),
+    Eval(eval::EvalArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -40,6 +42,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Config(a) => config::run(a),
         Command::Router(a) => router::run(a),
         Command::Report(a) => report::run(a),
+        Command::Eval(a) => eval::run(a),
     }
 }
 

@@ -242,7 +242,9 @@ svg .bar{{fill:#4c78a8}} svg .g{{stroke:#e4e4e4}} svg .a{{font-size:10px;fill:#5
 window.addEventListener("load", function () {
   var imgs = Array.prototype.slice.call(document.images);
   var plots = Array.prototype.slice.call(document.querySelectorAll("svg.plot"));
-  var drawn = plots.filter(function (s) { var b = s.getBBox(); return b.width > 0 && b.height > 0 && s.querySelectorAll(".bar").length > 0; });
+  var withBars = plots.filter(function (s) { return s.querySelectorAll(".bar").length > 0; });
+  var drawn = withBars.filter(function (s) { var b = s.getBBox(); return b.width > 0 && b.height > 0; });
+  document.body.setAttribute("data-plots-with-bars", String(withBars.length));
   document.body.setAttribute("data-images", String(imgs.length));
   document.body.setAttribute("data-images-loaded", String(imgs.filter(function (i) { return i.complete && i.naturalWidth > 0; }).length));
   document.body.setAttribute("data-plots", String(plots.length));

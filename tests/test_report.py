@@ -1,0 +1,101 @@
+"""`salsa report` on a built dataset: report.json cross-checked against figures this test
+computes itself from the MCAP files with the stock reader and its ros1 decoder, and the page
+rendered in headless Chromium: no console errors, every plot and sample image drawn."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+from collections import Counter
+
+import pytest
+from conftest import run_salsa
+from mcap.reader import make_reader
+from mcap_ros1.decoder import DecoderFactory
+
+CATEGORIES = ["trash_can", "traffic_cone", "fire_hydrant", "potted_plant", "stone_bollard", "yellow_parking_bollard", "recycling_bin"]
+TIERS = {-1: "unknown", 0: "NORMAL", 1: "SLOW_AVOID", 2: "STOP"}
+
+
+def messages(path, topic):
+    with open(path, "rb") as f:
+        for _, channel, _, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=[topic]):
+            yield msg
+
+
+@pytest.fixture(scope="module")
+def report(built_dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("report")
+    r = run_salsa("report", built_dataset, "--out", out, check=False)
+    assert r.returncode in (0, 1), r.stderr
+    rep = json.loads((out / "report.json").read_text())
+    return out, rep, r
+
+
+def test_report_json_matches_the_files(built_dataset, report):
+    out, rep, r = report
+    frames = list(messages(built_dataset / "frames.mcap", "/salsa/frames"))
+    people = list(messages(built_dataset / "pairs.mcap", "/salsa/people"))
+    pairs = list(messages(built_dataset / "pairs.mcap", "/salsa/pairs"))
+    assert rep["funnel"] == {
+        "frames": len(frames),
+        "frames_with_people": sum(p.status in (0, 2) for p in people),
+        "relevant_frames": sum(p.status == 0 for p in people),
+        "pairs_generated": sum(p.pairs_made for p in people),
+        "pairs_verified": len(pairs),
+    }
+    assert rep["tiers"] == {t: sum(TIERS[f.tier] == t for f in frames) for t in TIERS.values()}
+    assert rep["near_collisions"] == sum(f.near_collision == 1 for f in frames)
+    objects = [p for p in pairs if p.kind == "object"]
+    assert rep["categories"] == {c: sum(p.category == c for p in objects) for c in CATEGORIES}
+    assert rep["attributes"] == dict(Counter(a for p in pairs if p.kind == "appearance" for a in p.attributes))
+    drops = Counter()
+    for p in people:
+        drops.update({1: ["no_people"], 2: ["no_relevant_people"], 3: ["worker_error"]}.get(p.status, []))
+        drops.update(d["reason"] for d in json.loads(p.dropped_json))
+    assert rep["drops"] == dict(drops)
+    clear = sorted(f.clearance for f in frames if f.clearance == f.clearance)
+    assert rep["clearance"]["n"] == len(clear) and rep["clearance"]["min"] == pytest.approx(clear[0])
+    assert sum(rep["clearance_hist"]["counts"]) == len(clear)
+    assert sum(rep["oracle_hist"]) == sum(f.oracle_index >= 0 for f in frames)
+    assert rep["psnr_outside_mask"]["min"] == pytest.approx(min(p.psnr_outside_mask for p in pairs))
+    assert rep["saliency_person"]["n"] == len(objects)
+
+    checks = {c["name"]: c for c in rep["checks"]}
+    assert all(set(c) == {"name", "ok", "detail"} for c in rep["checks"])
+    for c in CATEGORIES:
+        assert checks[f"category {c} has pairs"]["ok"] == (rep["categories"][c] > 0)
+    assert checks["edits stay inside their masks"]["ok"] == all(p.psnr_outside_mask >= 60 for p in pairs)
+    failed = [c for c in rep["checks"] if not c["ok"]]
+    assert rep["checks"][: len(failed)] == failed, "failed checks come first"
+    assert r.returncode == (1 if failed else 0)
+    for c in failed:
+        assert f"check failed: {c['name']}" in r.stdout
+
+
+def test_report_renders_in_chromium(report, tmp_path):
+    chromium = shutil.which("chromium")
+    if chromium is None:
+        pytest.skip("chromium not installed (.ci/run installs it)")
+    out, rep, _ = report
+    html = (out / "index.html").read_text()
+    assert "http://" not in html and "https://" not in html, "the page must need no network"
+    proc = subprocess.run(
+        [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+         "--disable-component-update", "--disable-sync", f"--user-data-dir={tmp_path / 'profile'}", "--enable-logging=stderr", "--v=0",
+         "--virtual-time-budget=10000", "--dump-dom", (out / "index.html").as_uri()],
+        capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    console = [l for l in proc.stderr.splitlines() if ":CONSOLE" in l]
+    assert console == [], console
+    body = re.search(r"<body([^>]*)>", proc.stdout).group(1)
+    attrs = dict(re.findall(r'data-([a-z-]+)="([^"]*)"', body))
+    rows = [p["pair_id"] for group in (*rep["samples"].values(), *rep["worst"].values()) for p in group]
+    assert int(attrs["images"]) == 3 * len(rows) > 0  # original, edited, mask overlay per row
+    assert attrs["images-loaded"] == attrs["images"]
+    assert int(attrs["plots"]) == 14, attrs  # funnel, 2 drops, 4 label, 4 pair, 3 saliency/mask plots
+    assert attrs["plots-drawn"] == attrs["plots-with-bars"] and int(attrs["plots-drawn"]) >= 12, attrs
+    for c in rep["checks"]:
+        assert f'data-check="{c["name"]}"' in proc.stdout

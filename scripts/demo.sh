@@ -2,7 +2,8 @@
 # The demo: generate a SCAND-format bag of a sidewalk with real pedestrians (cut from
 # ../shared/data/vtest.avi), build it with two local workers on the embedded CPU models
 # (labels, then person-object, appearance and contrast pairs over zenoh on loopback), export
-# the pairs as PNGs, print where everything is. No GPU, no downloads beyond the package
+# the pairs as PNGs, write the QA report and score the recorded trajectories, print where
+# everything is. No GPU, no downloads beyond the package
 # registries.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -27,5 +28,12 @@ echo "..."
 echo "first pairs (salsa inspect pairs $out/dataset):"
 ./target/release/salsa inspect pairs "$out/dataset" | head -n 4
 echo "..."
+echo
+./target/release/salsa eval --dataset "$out/dataset" --out "$out/eval-recorded.json"
+echo
+# A failed check (say, a category with no pair in so short a bag) is in the report, not a demo failure.
+./target/release/salsa report "$out/dataset" --out "$out/report" || true
+echo
 echo "dataset: $out/dataset/frames.mcap and $out/dataset/pairs.mcap  (open them in Foxglove)"
 echo "export:  $out/export/<pair_id>/{original,edited,mask}.png + pair.json ($(ls "$out/export" | wc -l) pairs)"
+echo "report:  $out/report/index.html (and report.json)"

@@ -290,14 +290,14 @@ impl Config {
         if l.min_height_m >= l.max_height_m {
             return err("label.min_height_m must be below label.max_height_m".into());
         }
-        if !(l.obstacle_radius_m > 0.0) || !(l.obstacle_grid_m >= 0.0) {
+        if l.obstacle_radius_m.is_nan() || l.obstacle_radius_m <= 0.0 || l.obstacle_grid_m.is_nan() || l.obstacle_grid_m < 0.0 {
             return err("label.obstacle_radius_m must be positive and label.obstacle_grid_m not negative".into());
         }
         if l.stop_m > l.slow_avoid_m {
             return err("label.stop_m must not exceed label.slow_avoid_m".into());
         }
         let b = &self.build;
-        if !(b.lease_secs > 0.0) || b.max_in_flight == 0 || b.max_attempts == 0 {
+        if b.lease_secs.is_nan() || b.lease_secs <= 0.0 || b.max_in_flight == 0 || b.max_attempts == 0 {
             return err("build.lease_secs, build.max_in_flight and build.max_attempts must be positive".into());
         }
         Ok(())

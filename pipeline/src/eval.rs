@@ -134,7 +134,8 @@ pub struct Evaluation {
 /// frame's detection with the same box.
 fn pair_people(boxes: &[f64], people_json: &str) -> Vec<(f64, f64)> {
     let v: serde_json::Value = serde_json::from_str(people_json).unwrap_or(serde_json::Value::Null);
-    let dets: Vec<(Vec<f64>, Option<(f64, f64)>)> = v
+    type Detection = (Vec<f64>, Option<(f64, f64)>);
+    let dets: Vec<Detection> = v
         .as_array()
         .into_iter()
         .flatten()

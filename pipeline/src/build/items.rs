@@ -74,7 +74,7 @@ impl Frames {
             };
             items.push(ItemSpec { bag: frame.bag.clone(), index: frame.index, stamp_ns: frame.stamp_ns, frame, image_at, camera });
         }
-        items.sort_by(|a, b| a.key().cmp(&b.key()));
+        items.sort_by_key(|a| a.key());
         Ok(Self { map, items })
     }
 

@@ -58,7 +58,7 @@ pub fn bars(class: &str, title: &str, labels: &[String], values: &[f64], x_label
         let lx = x + bw / 2.0;
         let ly = TOP + plot_h + 12.0;
         if rotate {
-            if i % ((n + 11) / 12) == 0 {
+            if i % n.div_ceil(12) == 0 {
                 let _ = write!(s, r##"<text class="a" x="{lx:.1}" y="{ly:.1}" text-anchor="end" transform="rotate(-40 {lx:.1} {ly:.1})">{}</text>"##, escape(l));
             }
         } else {

@@ -25,16 +25,24 @@ def test_stock_reader_decodes_every_channel(make_bag, tmp_path):
         assert topics == {
             "/salsa/camera/compressed": ("ros1", "sensor_msgs/CompressedImage", "ros1msg"),
             "/salsa/frames": ("ros1", "salsa_msgs/Frame", "ros1msg"),
+            "/salsa/obstacles": ("ros1", "salsa_msgs/Obstacles", "ros1msg"),
         }
-        images, frames = {}, {}
+        images, frames, obstacles = {}, {}, {}
         for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
             if channel.topic == "/salsa/camera/compressed":
                 assert decoded.format == "jpeg"
                 images[message.sequence] = (decoded.header.stamp.to_nsec(), bytes(decoded.data))
+            elif channel.topic == "/salsa/obstacles":
+                obstacles[message.sequence] = decoded
             else:
                 frames[message.sequence] = decoded
         meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
     assert set(images) == set(frames) and len(frames) >= 5
+    # Obstacles for exactly the frames with a scan, within the radius, as many x as y.
+    assert set(obstacles) == {s for s, f in frames.items() if f.scan_stamp_ns >= 0} and obstacles
+    for s, o in obstacles.items():
+        assert (o.bag, o.index) == (frames[s].bag, frames[s].index) and len(o.x) == len(o.y) > 0
+        assert max(x * x + y * y for x, y in zip(o.x, o.y)) <= o.radius_m ** 2 + 1e-3
 
     # The JPEG bytes are the source bag's, byte for byte.
     with Reader(bag) as r:

@@ -54,7 +54,8 @@ def test_rejections_keep_their_reason():
 def _frames_and_images(dataset):
     images, frames = {}, {}
     with open(dataset / "frames.mcap", "rb") as fh:
-        for _, ch, msg, dec in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+        topics = ["/salsa/camera/compressed", "/salsa/frames"]
+        for _, ch, msg, dec in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=topics):
             (images if ch.topic.endswith("compressed") else frames)[msg.sequence] = dec
     return [(frames[k], images[k]) for k in sorted(frames)]
 

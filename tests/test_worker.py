@@ -81,7 +81,7 @@ def work_items(make_bag, tmp_path_factory):
         for _, ch, m in make_reader(f).iter_messages():
             if ch.topic == "/salsa/frames":
                 frames[m.sequence] = _codec.decode_frame(m.data)
-            else:
+            elif ch.topic == "/salsa/camera/compressed":
                 images[m.sequence] = m.data
     items = []
     for seq, fr in sorted(frames.items()):

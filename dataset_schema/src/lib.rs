@@ -1,6 +1,7 @@
 //! The salsa dataset format: the record types, their ros1msg encoding, and the metadata.
 //! `SPEC.md` beside this crate is the normative description; this crate implements it.
 
+pub mod bundle;
 pub mod codec;
 pub mod frame;
 pub mod image;

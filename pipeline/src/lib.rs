@@ -6,11 +6,14 @@ pub mod config;
 pub mod dataset;
 pub mod error;
 pub mod eval;
+pub mod export;
 pub mod geometry;
 pub mod label;
+pub mod mcap_index;
 pub mod msgs;
 pub mod net;
 pub mod report;
+pub mod serve;
 
 pub use error::{SalsaError, SalsaResult};
 

@@ -44,21 +44,11 @@ pub fn run(a: ExportArgs) -> anyhow::Result<ExitCode> {
         let key = (p.record.bag.clone(), p.record.frame_index);
         if !originals.contains_key(&key) {
             let jpeg = images.get(&key).ok_or_else(|| salsa::SalsaError::Dataset { path: a.dataset.clone(), what: format!("no frame {key:?} for pair {}", p.record.pair.pair_id) })?;
-            let img = image::load_from_memory_with_format(jpeg, image::ImageFormat::Jpeg)
-                .map_err(|e| salsa::SalsaError::Dataset { path: a.dataset.clone(), what: format!("frame {key:?}: {e}") })?;
-            let mut png = Vec::new();
-            img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
-                .map_err(|e| salsa::SalsaError::Dataset { path: a.dataset.clone(), what: e.to_string() })?;
+            let png = salsa::export::jpeg_to_png(jpeg, &format!("{} frame {} #{}", a.dataset.display(), key.0, key.1))?;
             originals.clear(); // pairs come frame by frame
             originals.insert(key.clone(), png);
         }
-        let dir = a.out.join(&p.record.pair.pair_id);
-        let io = |e: std::io::Error| salsa::SalsaError::Dataset { path: dir.clone(), what: e.to_string() };
-        std::fs::create_dir_all(&dir).map_err(io)?;
-        std::fs::write(dir.join("original.png"), &originals[&key]).map_err(io)?;
-        std::fs::write(dir.join("edited.png"), &p.edited_png).map_err(io)?;
-        std::fs::write(dir.join("mask.png"), &p.mask_png).map_err(io)?;
-        std::fs::write(dir.join("pair.json"), serde_json::to_string_pretty(&p.record.to_json()).expect("json")).map_err(io)?;
+        salsa::export::write_pair_dir(&a.out, &p.record, &originals[&key], &p.edited_png, &p.mask_png)?;
         written += 1;
         Ok(())
     })?;

@@ -4,10 +4,12 @@ mod build;
 mod config;
 mod eval;
 mod export;
+mod fetch;
 mod inspect;
 mod label;
 mod report;
 mod router;
+mod serve;
 
 use std::process::ExitCode;
 
@@ -31,6 +33,8 @@ pub enum Command {
     Router(router::RouterArgs),
     Report(report::ReportArgs),
     Eval(eval::EvalArgs),
+    Serve(serve::ServeArgs),
+    Fetch(fetch::FetchArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -43,6 +47,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Router(a) => router::run(a),
         Command::Report(a) => report::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Serve(a) => serve::run(a),
+        Command::Fetch(a) => fetch::run(a),
     }
 }
 

@@ -202,3 +202,70 @@ def test_fetch_writes_the_export_layout(server, built_dataset, tmp_path):
             assert (tmp_path / "fetched" / pid / f).read_bytes() == (tmp_path / "exported" / pid / f).read_bytes(), (pid, f)
     bad = run_salsa("fetch", "salsa/ds/pair/nope", "--connect", server, "--out", tmp_path / "none", check=False)
     assert bad.returncode == 1 and "no pair" in bad.stderr
+
+
+def make_certs(d):
+    """A CA, and a server and a client certificate it signed (openssl, this test's own)."""
+    def run(*a):
+        subprocess.run(["openssl", *a], check=True, capture_output=True, cwd=d)
+
+    run("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", "/CN=salsa-test-ca", "-keyout", "ca-key.pem", "-out", "ca.pem")
+    (d / "san.cnf").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    for who in ("server", "client"):
+        run("req", "-newkey", "rsa:2048", "-nodes", "-subj", "/CN=localhost", "-keyout", f"{who}-key.pem", "-out", f"{who}.csr")
+        run("x509", "-req", "-in", f"{who}.csr", "-CA", "ca.pem", "-CAkey", "ca-key.pem", "-CAcreateserial", "-days", "2", "-extfile", "san.cnf", "-out", f"{who}.pem")
+
+
+def tls_conf(d, role, with_cert=True):
+    tls = {"root_ca_certificate": str(d / "ca.pem"), "enable_mtls": True}
+    if role == "server":
+        tls |= {"listen_certificate": str(d / "server.pem"), "listen_private_key": str(d / "server-key.pem")}
+    elif with_cert:
+        tls |= {"connect_certificate": str(d / "client.pem"), "connect_private_key": str(d / "client-key.pem")}
+    return {"transport": {"link": {"tls": tls}}}
+
+
+def test_tls_with_client_certificates(built_dataset, stored, tmp_path):
+    """Served over mutual TLS: a client with a certificate the CA signed gets pairs; one
+    without (or on plain TCP) gets nothing."""
+    import zenoh
+
+    make_certs(tmp_path)
+    (tmp_path / "server.json5").write_text(json.dumps(tls_conf(tmp_path, "server")))
+    port = free_port()
+    endpoint = f"tls/localhost:{port}"
+    proc = subprocess.Popen([str(salsa_bin()), "serve", str(built_dataset), "--listen", endpoint, "--name", "ds",
+                             "--zenoh-config", str(tmp_path / "server.json5")], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stderr.readline()
+        while line and "ready" not in line:
+            line = proc.stderr.readline()
+        assert "ready" in line, proc.stderr.read()
+
+        def client(endpoint, conf):
+            c = zenoh.Config.from_json5(json.dumps(conf)) if conf else zenoh.Config()
+            c.insert_json5("scouting/multicast/enabled", "false")
+            c.insert_json5("connect/endpoints", json.dumps([endpoint]))
+            try:
+                s = zenoh.open(c)
+            except zenoh.ZError:
+                return None  # could not even connect
+            try:
+                return get(s, "salsa/ds/pairs?limit=2")
+            finally:
+                s.close()
+
+        ok, err = client(endpoint, tls_conf(tmp_path, "client"))
+        assert err == [] and len(ok) == 2
+        for k, p in ok:
+            check_pair(stored, k, p)
+        for refused in (client(endpoint, tls_conf(tmp_path, "client", with_cert=False)), client(f"tcp/127.0.0.1:{port}", None)):
+            assert refused is None or refused == ([], []), refused
+        # salsa fetch with the client's certificate in a zenoh config file.
+        (tmp_path / "client.json5").write_text(json.dumps(tls_conf(tmp_path, "client")))
+        r = run_salsa("fetch", "salsa/ds/pairs?limit=1", "--connect", endpoint, "--out", tmp_path / "f", "--timeout", "10",
+                      "--zenoh-config", tmp_path / "client.json5", check=False)
+        assert r.returncode == 0 and "fetched 1 pairs" in r.stdout, r.stderr
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)

@@ -79,5 +79,11 @@ def test_stubs_match_the_module():
         stub_args = [a.arg for a in fn.args.args]
         real = inspect.signature(getattr(_codec, fn.name))
         assert list(real.parameters) == stub_args, fn.name
+    for cls in (n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Dataset"):
+        stub_methods = {f.name: [a.arg for a in f.args.args][1:] for f in cls.body if isinstance(f, ast.FunctionDef) and f.name != "__init__"}
+        real = {n for n in dir(_codec.Dataset) if not n.startswith("_") and callable(getattr(_codec.Dataset, n))}
+        assert set(stub_methods) == real, set(stub_methods) ^ real
+        for name, args in stub_methods.items():
+            assert list(inspect.signature(getattr(_codec.Dataset, name)).parameters)[1:] == args, name
     assert _codec.FORMAT_VERSION == "1.1"
     assert "salsa_msgs/Pair" in _codec.WORK_RESULT_SCHEMA and json.dumps(_codec.WORK_ITEM_SCHEMA)

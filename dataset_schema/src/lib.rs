@@ -5,9 +5,11 @@ pub mod bundle;
 pub mod codec;
 pub mod frame;
 pub mod image;
+pub mod index;
 pub mod metadata;
 pub mod obstacles;
 pub mod pairs;
+pub mod reader;
 pub mod work;
 
 pub use codec::{Ros1Reader, Ros1Writer};

@@ -9,7 +9,6 @@ pub mod eval;
 pub mod export;
 pub mod geometry;
 pub mod label;
-pub mod mcap_index;
 pub mod msgs;
 pub mod net;
 pub mod report;

@@ -7,22 +7,12 @@ use std::path::Path;
 use std::sync::Arc;
 
 use dataset_schema::bundle::{FrameBundle, PairBundle};
-use dataset_schema::pairs::{PairRecord, TOPIC_PAIRS, TOPIC_PAIR_EDITED, TOPIC_PAIR_MASK, TOPIC_PEOPLE};
-use dataset_schema::{CompressedImage, FrameRecord, TOPIC_CAMERA, TOPIC_FRAMES, TOPIC_OBSTACLES};
+use dataset_schema::reader::{image_data, slice, DatasetIndex, PairEntry};
 
 use crate::error::{SalsaError, SalsaResult};
-use crate::mcap_index::{message_ranges, MessageAt};
 
 fn bad(path: &Path, what: impl std::fmt::Display) -> SalsaError {
     SalsaError::Dataset { path: path.to_owned(), what: what.to_string() }
-}
-
-struct FrameEntry {
-    record: (usize, usize),
-    image: (usize, usize),
-    obstacles: Option<(usize, usize)>,
-    people: Option<(usize, usize)>,
-    tier: &'static str,
 }
 
 /// One thing a reply carries.
@@ -32,25 +22,12 @@ pub enum Item {
     Frame((String, u32)),
 }
 
-struct PairEntry {
-    id: String,
-    frame: (String, u32),
-    kind: String,
-    category: String,
-    attributes: Vec<String>,
-    record: (usize, usize),
-    edited: (usize, usize),
-    mask: (usize, usize),
-}
-
 /// One served dataset: its files mapped, and where every frame and pair lies in them.
 pub struct Served {
     pub name: String,
     frames_map: memmap2::Mmap,
     pairs_map: Option<memmap2::Mmap>,
-    frames: BTreeMap<(String, u32), FrameEntry>,
-    pairs: Vec<PairEntry>,
-    pair_by_id: BTreeMap<String, usize>,
+    index: DatasetIndex,
 }
 
 fn map_file(path: &Path) -> SalsaResult<memmap2::Mmap> {
@@ -58,14 +35,6 @@ fn map_file(path: &Path) -> SalsaResult<memmap2::Mmap> {
     // Read-only map of a finished dataset file, which nothing rewrites in place.
     #[allow(unsafe_code)]
     unsafe { memmap2::Mmap::map(&file) }.map_err(|e| bad(path, e))
-}
-
-fn by_sequence(list: Option<&Vec<MessageAt>>) -> BTreeMap<u32, (usize, usize)> {
-    list.into_iter().flatten().map(|m| (m.sequence, m.data)).collect()
-}
-
-fn slice(map: &[u8], r: (usize, usize)) -> &[u8] {
-    &map[r.0..r.0 + r.1]
 }
 
 impl Served {
@@ -77,81 +46,44 @@ impl Served {
         if name.is_empty() || name.contains(['/', '*', '$', '?', '#']) {
             return Err(bad(dataset, format!("{name:?} cannot be a key expression chunk; give --name")));
         }
-        let frames_path = dataset.join(crate::dataset::FRAMES_FILE);
-        let frames_map = map_file(&frames_path)?;
-        let at = message_ranges(&frames_path, &frames_map)?;
-        let images = by_sequence(at.get(TOPIC_CAMERA));
-        let obstacles = by_sequence(at.get(TOPIC_OBSTACLES));
-        let mut frames = BTreeMap::new();
-        for m in at.get(TOPIC_FRAMES).into_iter().flatten() {
-            let rec = FrameRecord::decode(slice(&frames_map, m.data)).map_err(|e| bad(&frames_path, e))?;
-            let image = *images.get(&m.sequence).ok_or_else(|| bad(&frames_path, format!("frame {} #{} has no image", rec.bag, rec.index)))?;
-            let tier = rec.tier.map_or("unknown", |t| t.as_str());
-            frames.insert((rec.bag.clone(), rec.index), FrameEntry { record: m.data, image, obstacles: obstacles.get(&m.sequence).copied(), people: None, tier });
-        }
+        let frames_map = map_file(&dataset.join(crate::dataset::FRAMES_FILE))?;
         let pairs_path = dataset.join(crate::build::assemble::PAIRS_FILE);
-        let mut pairs = Vec::new();
         let pairs_map = if pairs_path.exists() { Some(map_file(&pairs_path)?) } else { None };
-        if let Some(map) = &pairs_map {
-            let at = message_ranges(&pairs_path, map)?;
-            let edited = by_sequence(at.get(TOPIC_PAIR_EDITED));
-            let masks = by_sequence(at.get(TOPIC_PAIR_MASK));
-            for m in at.get(TOPIC_PEOPLE).into_iter().flatten() {
-                let p = dataset_schema::pairs::FramePeople::decode(slice(map, m.data)).map_err(|e| bad(&pairs_path, e))?;
-                if let Some(f) = frames.get_mut(&(p.bag.clone(), p.frame_index)) {
-                    f.people = Some(m.data);
-                }
-            }
-            let mut recs: Vec<&MessageAt> = at.get(TOPIC_PAIRS).into_iter().flatten().collect();
-            recs.sort_by_key(|m| m.sequence);
-            for m in recs {
-                let rec = PairRecord::decode(slice(map, m.data)).map_err(|e| bad(&pairs_path, e))?;
-                let missing = |what: &str| bad(&pairs_path, format!("pair {} has no {what}", rec.pair.pair_id));
-                pairs.push(PairEntry {
-                    id: rec.pair.pair_id.clone(),
-                    frame: (rec.bag.clone(), rec.frame_index),
-                    kind: rec.pair.kind.clone(),
-                    category: rec.pair.category.clone(),
-                    attributes: rec.pair.attributes.clone(),
-                    record: m.data,
-                    edited: *edited.get(&m.sequence).ok_or_else(|| missing("edited image"))?,
-                    mask: *masks.get(&m.sequence).ok_or_else(|| missing("mask"))?,
-                });
-            }
-        }
-        let pair_by_id = pairs.iter().enumerate().map(|(i, p)| (p.id.clone(), i)).collect();
-        Ok(Self { name, frames_map, pairs_map, frames, pairs, pair_by_id })
+        let index = DatasetIndex::build(&frames_map, pairs_map.as_deref()).map_err(|e| bad(dataset, e))?;
+        Ok(Self { name, frames_map, pairs_map, index })
     }
 
     pub fn pair_count(&self) -> usize {
-        self.pairs.len()
+        self.index.pairs.len()
     }
     pub fn frame_count(&self) -> usize {
-        self.frames.len()
-    }
-
-    fn image_data(&self, r: (usize, usize)) -> Result<(&str, &[u8]), String> {
-        let img = CompressedImage::decode(slice(&self.frames_map, r)).map_err(|e| e.to_string())?;
-        Ok((img.format, img.data))
+        self.index.frames.len()
     }
 
     fn pair_bundle(&self, i: usize) -> Result<Vec<u8>, String> {
-        let p = &self.pairs[i];
+        let p = &self.index.pairs[i];
         let map = self.pairs_map.as_ref().expect("pairs exist only with their file");
-        let f = self.frames.get(&p.frame).ok_or_else(|| format!("pair {}: its frame {} #{} is not in frames.mcap", p.id, p.frame.0, p.frame.1))?;
-        let (fmt, original) = self.image_data(f.image)?;
-        let png = |r| CompressedImage::decode(slice(map, r)).map(|i| i.data).map_err(|e| e.to_string());
-        Ok(PairBundle { pair: slice(map, p.record), frame: slice(&self.frames_map, f.record), original_format: fmt, original, edited_png: png(p.edited)?, mask_png: png(p.mask)? }.encode())
+        let f = self.index.frame_of(p);
+        let (fmt, original) = image_data(&self.frames_map, f.image_at)?;
+        Ok(PairBundle {
+            pair: slice(map, p.record_at),
+            frame: slice(&self.frames_map, f.record_at),
+            original_format: fmt,
+            original,
+            edited_png: image_data(map, p.edited_at)?.1,
+            mask_png: image_data(map, p.mask_at)?.1,
+        }
+        .encode())
     }
 
     fn frame_bundle(&self, key: &(String, u32)) -> Result<Vec<u8>, String> {
-        let f = self.frames.get(key).ok_or_else(|| format!("no frame {} #{} in dataset {}", key.0, key.1, self.name))?;
-        let (fmt, image) = self.image_data(f.image)?;
-        let people = match (f.people, &self.pairs_map) {
+        let f = self.index.frames.get(key).ok_or_else(|| format!("no frame {} #{} in dataset {}", key.0, key.1, self.name))?;
+        let (fmt, image) = image_data(&self.frames_map, f.image_at)?;
+        let people = match (f.people_at, &self.pairs_map) {
             (Some(r), Some(map)) => slice(map, r),
             _ => &[],
         };
-        Ok(FrameBundle { frame: slice(&self.frames_map, f.record), image_format: fmt, image, obstacles: f.obstacles.map_or(&[][..], |r| slice(&self.frames_map, r)), people }.encode())
+        Ok(FrameBundle { frame: slice(&self.frames_map, f.record_at), image_format: fmt, image, obstacles: f.obstacles_at.map_or(&[][..], |r| slice(&self.frames_map, r)), people }.encode())
     }
 
     /// The payload of one reply.
@@ -177,14 +109,14 @@ impl Served {
                 return Err(format!("{key}: parameters are taken by salsa/{}/pairs only", self.name));
             }
             if let Some(id) = rest.strip_prefix("pair/") {
-                let i = *self.pair_by_id.get(id).ok_or_else(|| format!("no pair {id:?} in dataset {}", self.name))?;
+                let i = *self.index.pair_by_id.get(id).ok_or_else(|| format!("no pair {id:?} in dataset {}", self.name))?;
                 return Ok(vec![(key.to_owned(), Item::Pair(i))]);
             }
             if let Some(f) = rest.strip_prefix("frame/") {
                 let (bag, index) = f.rsplit_once('/').ok_or_else(|| format!("{key}: expected salsa/{}/frame/<bag>/<index>", self.name))?;
                 let index: u32 = index.parse().map_err(|_| format!("{key}: frame index {index:?} is not a number"))?;
                 let key_ = (bag.to_owned(), index);
-                if !self.frames.contains_key(&key_) {
+                if !self.index.frames.contains_key(&key_) {
                     return Err(format!("no frame {bag} #{index} in dataset {}", self.name));
                 }
                 return Ok(vec![(key.to_owned(), Item::Frame(key_))]);
@@ -195,13 +127,13 @@ impl Served {
         if !parameters.is_empty() {
             return Err(format!("{key}: parameters are taken by salsa/{}/pairs only", self.name));
         }
-        for (i, p) in self.pairs.iter().enumerate() {
-            let k = format!("{prefix}pair/{}", p.id);
+        for (i, p) in self.index.pairs.iter().enumerate() {
+            let k = format!("{prefix}pair/{}", p.record.pair.pair_id);
             if ke.intersects(&zenoh::key_expr::KeyExpr::try_from(k.as_str()).map_err(|e| e.to_string())?) {
                 out.push((k, Item::Pair(i)));
             }
         }
-        for key in self.frames.keys() {
+        for key in self.index.frames.keys() {
             let k = format!("{prefix}frame/{}/{}", key.0, key.1);
             if ke.intersects(&zenoh::key_expr::KeyExpr::try_from(k.as_str()).map_err(|e| e.to_string())?) {
                 out.push((k, Item::Frame(key.clone())));
@@ -231,14 +163,15 @@ impl Served {
             }
         }
         let matches = |p: &PairEntry| {
-            want.get("kind").is_none_or(|k| p.kind == *k)
-                && want.get("category").is_none_or(|c| p.category == *c)
-                && want.get("attribute").is_none_or(|a| p.attributes.iter().any(|x| x == a))
-                && want.get("bag").is_none_or(|b| p.frame.0 == *b)
-                && want.get("tier").is_none_or(|t| self.frames.get(&p.frame).is_some_and(|f| f.tier == *t))
+            let pair = &p.record.pair;
+            want.get("kind").is_none_or(|k| pair.kind == *k)
+                && want.get("category").is_none_or(|c| pair.category == *c)
+                && want.get("attribute").is_none_or(|a| pair.attributes.iter().any(|x| x == a))
+                && want.get("bag").is_none_or(|b| p.record.bag == *b)
+                && want.get("tier").is_none_or(|t| self.index.frame_of(p).record.tier.map_or("unknown", |x| x.as_str()) == *t)
         };
         let mut out = Vec::new();
-        for (i, _) in self.pairs.iter().enumerate().filter(|(_, p)| matches(p)).skip(offset) {
+        for (i, _) in self.index.pairs.iter().enumerate().filter(|(_, p)| matches(p)).skip(offset) {
             if limit.is_some_and(|l| out.len() >= l) {
                 break;
             }

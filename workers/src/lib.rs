@@ -207,10 +207,203 @@ fn decode_frame<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyAny>
     py.import("json")?.call_method1("loads", (json,))
 }
 
+
+/// A dataset opened for reading, as `salsa serve` reads it: both files memory-mapped, every
+/// record and image found through the MCAP indexes. Images are decoded to pixels in Rust, on
+/// every core, without the GIL.
+#[pyclass(frozen, module = "salsa_workers._codec")]
+struct Dataset {
+    #[pyo3(get)]
+    path: String,
+    frames_map: memmap2::Mmap,
+    pairs_map: Option<memmap2::Mmap>,
+    index: dataset_schema::reader::DatasetIndex,
+    /// Frames in time order (stamp, bag, index), as `salsa inspect frames` lists them.
+    frame_keys: Vec<(String, u32)>,
+}
+
+fn map_file(path: &std::path::Path) -> PyResult<memmap2::Mmap> {
+    let file = std::fs::File::open(path).map_err(|e| pyo3::exceptions::PyOSError::new_err(format!("{}: {e}", path.display())))?;
+    // Read-only map of a finished dataset file, which nothing rewrites in place.
+    #[allow(unsafe_code)]
+    unsafe { memmap2::Mmap::map(&file) }.map_err(|e| pyo3::exceptions::PyOSError::new_err(format!("{}: {e}", path.display())))
+}
+
+fn json_to_py<'py>(py: Python<'py>, v: &serde_json::Value) -> PyResult<Bound<'py, PyAny>> {
+    py.import("json")?.call_method1("loads", (v.to_string(),))
+}
+
+/// Decoded images: (pixels, height, width, channels).
+type Pixels = (Vec<u8>, u32, u32, u8);
+
+fn decode_image(data: &[u8], format: image::ImageFormat, what: &str) -> Result<Pixels, String> {
+    let img = image::load_from_memory_with_format(data, format).map_err(|e| format!("{what}: {e}"))?;
+    Ok(match img.color().channel_count() {
+        1 => {
+            let g = img.into_luma8();
+            let (w, h) = g.dimensions();
+            (g.into_raw(), h, w, 1)
+        }
+        _ => {
+            let c = img.into_rgb8();
+            let (w, h) = c.dimensions();
+            (c.into_raw(), h, w, 3)
+        }
+    })
+}
+
+/// Runs `f` over `items` on every core; results in order.
+fn parallel<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(items.len().max(1));
+    let chunk = items.len().div_ceil(threads).max(1);
+    std::thread::scope(|s| {
+        let handles: Vec<_> = items.chunks(chunk).map(|c| s.spawn(|| c.iter().map(&f).collect::<Vec<R>>())).collect();
+        handles.into_iter().flat_map(|h| h.join().expect("decoder thread")).collect()
+    })
+}
+
+fn pixels_to_py(py: Python<'_>, p: Pixels) -> (Py<PyBytes>, (u32, u32, u8)) {
+    (PyBytes::new(py, &p.0).unbind(), (p.1, p.2, p.3))
+}
+
+#[pymethods]
+impl Dataset {
+    #[new]
+    fn new(path: &str) -> PyResult<Self> {
+        let dir = std::path::Path::new(path);
+        let frames = dir.join("frames.mcap");
+        if !frames.exists() {
+            let why = if dir.join("frames.mcap.partial").exists() { "the dataset is incomplete (only frames.mcap.partial)" } else { "no frames.mcap: not a salsa dataset" };
+            return Err(pyo3::exceptions::PyFileNotFoundError::new_err(format!("{path}: {why}")));
+        }
+        let frames_map = map_file(&frames)?;
+        let pairs = dir.join("pairs.mcap");
+        let pairs_map = if pairs.exists() { Some(map_file(&pairs)?) } else { None };
+        let index = dataset_schema::reader::DatasetIndex::build(&frames_map, pairs_map.as_deref()).map_err(|e| SchemaError::new_err(format!("{path}: {e}")))?;
+        let mut frame_keys: Vec<(i64, String, u32)> = index.frames.values().map(|f| (f.record.stamp_ns, f.record.bag.clone(), f.record.index)).collect();
+        frame_keys.sort();
+        let frame_keys = frame_keys.into_iter().map(|(_, b, i)| (b, i)).collect();
+        Ok(Self { path: path.to_owned(), frames_map, pairs_map, index, frame_keys })
+    }
+
+    fn num_pairs(&self) -> usize {
+        self.index.pairs.len()
+    }
+
+    fn num_frames(&self) -> usize {
+        self.index.frames.len()
+    }
+
+    /// Frame keys (bag, index) in time order.
+    fn frame_keys(&self) -> Vec<(String, u32)> {
+        self.frame_keys.clone()
+    }
+
+    /// Pair ids in file order.
+    fn pair_ids(&self) -> Vec<String> {
+        self.index.pairs.iter().map(|p| p.record.pair.pair_id.clone()).collect()
+    }
+
+    /// The position of a pair id; KeyError if the dataset has no such pair.
+    fn pair_index(&self, pair_id: &str) -> PyResult<usize> {
+        self.index.pair_by_id.get(pair_id).copied().ok_or_else(|| PyKeyError::new_err(format!("no pair {pair_id:?} in {}", self.path)))
+    }
+
+    /// The pair's metadata (the fields of `salsa inspect pairs`).
+    fn pair_meta<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyAny>> {
+        let p = self.index.pairs.get(i).ok_or_else(|| pyo3::exceptions::PyIndexError::new_err(format!("pair {i} of {}", self.index.pairs.len())))?;
+        json_to_py(py, &p.record.to_json())
+    }
+
+    /// The frame's record (the fields of `salsa inspect frames`, without `people`).
+    fn frame_meta<'py>(&self, py: Python<'py>, bag: &str, index: u32) -> PyResult<Bound<'py, PyAny>> {
+        let f = self.index.frames.get(&(bag.to_owned(), index)).ok_or_else(|| PyKeyError::new_err(format!("no frame {bag} #{index} in {}", self.path)))?;
+        json_to_py(py, &f.record.to_json())
+    }
+
+    /// The frame's people (detections and their relevance decisions), or None when the
+    /// dataset is not built.
+    fn frame_people<'py>(&self, py: Python<'py>, bag: &str, index: u32) -> PyResult<Option<Bound<'py, PyAny>>> {
+        let f = self.index.frames.get(&(bag.to_owned(), index)).ok_or_else(|| PyKeyError::new_err(format!("no frame {bag} #{index} in {}", self.path)))?;
+        let (Some(r), Some(map)) = (f.people_at, &self.pairs_map) else { return Ok(None) };
+        let p = dataset_schema::pairs::FramePeople::decode(dataset_schema::reader::slice(map, r)).map_err(schema_err)?;
+        Ok(Some(py.import("json")?.call_method1("loads", (p.people_json,))?))
+    }
+
+    /// Indices of the pairs that match every filter given.
+    #[pyo3(signature = (kind=None, category=None, attribute=None, tier=None, bag=None))]
+    fn filter(&self, kind: Option<&str>, category: Option<&str>, attribute: Option<&str>, tier: Option<&str>, bag: Option<&str>) -> Vec<usize> {
+        self.index
+            .pairs
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| {
+                let pair = &p.record.pair;
+                kind.is_none_or(|k| pair.kind == k)
+                    && category.is_none_or(|c| pair.category == c)
+                    && attribute.is_none_or(|a| pair.attributes.iter().any(|x| x == a))
+                    && bag.is_none_or(|b| p.record.bag == b)
+                    && tier.is_none_or(|t| self.index.frame_of(p).record.tier.map_or("unknown", |x| x.as_str()) == t)
+            })
+            .map(|(i, _)| i)
+            .collect()
+    }
+
+    /// The pixels of pairs: per index (original RGB, edited RGB, mask), each as (bytes,
+    /// (height, width, channels)), decoded on every core.
+    #[allow(clippy::type_complexity)]
+    fn pair_pixels(&self, py: Python<'_>, indices: Vec<usize>) -> PyResult<Vec<[(Py<PyBytes>, (u32, u32, u8)); 3]>> {
+        let n = self.index.pairs.len();
+        if let Some(bad) = indices.iter().find(|i| **i >= n) {
+            return Err(pyo3::exceptions::PyIndexError::new_err(format!("pair {bad} of {n}")));
+        }
+        let map = self.pairs_map.as_deref().unwrap_or(&[]);
+        let decoded = py.detach(|| {
+            parallel(&indices, |&i| -> Result<[Pixels; 3], String> {
+                let p = &self.index.pairs[i];
+                let f = self.index.frame_of(p);
+                let id = &p.record.pair.pair_id;
+                let (_, jpeg) = dataset_schema::reader::image_data(&self.frames_map, f.image_at)?;
+                let (_, edited) = dataset_schema::reader::image_data(map, p.edited_at)?;
+                let (_, mask) = dataset_schema::reader::image_data(map, p.mask_at)?;
+                Ok([
+                    decode_image(jpeg, image::ImageFormat::Jpeg, &format!("pair {id} original"))?,
+                    decode_image(edited, image::ImageFormat::Png, &format!("pair {id} edited"))?,
+                    decode_image(mask, image::ImageFormat::Png, &format!("pair {id} mask"))?,
+                ])
+            })
+        });
+        decoded
+            .into_iter()
+            .map(|r| {
+                let [o, e, m] = r.map_err(SchemaError::new_err)?;
+                Ok([pixels_to_py(py, o), pixels_to_py(py, e), pixels_to_py(py, m)])
+            })
+            .collect()
+    }
+
+    /// The camera images of frames as RGB pixels, (bytes, (height, width, 3)) each.
+    fn frame_pixels(&self, py: Python<'_>, keys: Vec<(String, u32)>) -> PyResult<Vec<(Py<PyBytes>, (u32, u32, u8))>> {
+        for k in &keys {
+            if !self.index.frames.contains_key(k) {
+                return Err(PyKeyError::new_err(format!("no frame {} #{} in {}", k.0, k.1, self.path)));
+            }
+        }
+        let decoded = py.detach(|| {
+            parallel(&keys, |k| -> Result<Pixels, String> {
+                let f = &self.index.frames[k];
+                let (_, jpeg) = dataset_schema::reader::image_data(&self.frames_map, f.image_at)?;
+                decode_image(jpeg, image::ImageFormat::Jpeg, &format!("frame {} #{}", k.0, k.1))
+            })
+        });
+        decoded.into_iter().map(|r| Ok(pixels_to_py(py, r.map_err(SchemaError::new_err)?))).collect()
+    }
+}
+
 #[pymodule]
 mod _codec {
     #[pymodule_export]
-    use super::{decode_frame, decode_work_item, decode_work_result, encode_work_item, encode_work_result, SchemaError};
+    use super::{decode_frame, decode_work_item, decode_work_result, encode_work_item, encode_work_result, Dataset, SchemaError};
 
     #[pymodule_export]
     const FORMAT_VERSION: &str = dataset_schema::FORMAT_VERSION;

@@ -1,0 +1,166 @@
+"""Reading a salsa dataset from Python through the Rust reader (`_codec.Dataset`): random
+access by position and by pair id, filters, iteration, images as numpy arrays, trajectories
+in metres, in the OmniVLA encoding and as step deltas, and the labels.
+
+    from salsa_workers.reader import open_dataset
+    ds = open_dataset("demo-out/dataset")
+    pairs = ds.pairs(kind="object")          # a view; len(), [i], by_id(), iteration
+    p = pairs[0]                             # dict: images, trajectories, labels, metadata
+    frames = ds.frames()                     # every frame in time order
+
+Objects here hold only the dataset's path until first used, so they pickle into DataLoader
+worker processes and each process maps the files itself.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import _codec
+
+# Metric spacing of SCAND's waypoints that OmniVLA normalises by (x and y divided by it).
+SCAND_WAYPOINT_SPACING_M = 0.38
+TIERS = {"NORMAL": 0, "SLOW_AVOID": 1, "STOP": 2}
+
+
+def omnivla_encoding(traj: np.ndarray, spacing_m: float = SCAND_WAYPOINT_SPACING_M) -> np.ndarray:
+    """(N, 3) metres and radians -> (N, 4): x / spacing, y / spacing, cos(yaw), sin(yaw)."""
+    t = np.asarray(traj, dtype=np.float32)
+    return np.stack([t[:, 0] / spacing_m, t[:, 1] / spacing_m, np.cos(t[:, 2]), np.sin(t[:, 2])], axis=1).astype(np.float32)
+
+
+def step_deltas(traj: np.ndarray) -> np.ndarray:
+    """(N, 3) -> (N, 3): each waypoint minus the one before (the first minus the origin);
+    yaw differences wrapped to [-pi, pi)."""
+    t = np.asarray(traj, dtype=np.float32)
+    d = np.diff(np.vstack([np.zeros((1, 3), np.float32), t]), axis=0)
+    d[:, 2] = (d[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    return d.astype(np.float32)
+
+
+def _array(pixels) -> np.ndarray:
+    data, (h, w, c) = pixels
+    a = np.frombuffer(data, dtype=np.uint8).reshape(h, w, c)
+    return a[:, :, 0] if c == 1 else a
+
+
+def _trajectories(prefix: str, traj, spacing_m: float) -> dict:
+    if traj is None:
+        return {f"{prefix}": None, f"{prefix}_omnivla": None, f"{prefix}_deltas": None}
+    t = np.asarray(traj, dtype=np.float32).reshape(-1, 3)
+    return {prefix: t, f"{prefix}_omnivla": omnivla_encoding(t, spacing_m), f"{prefix}_deltas": step_deltas(t)}
+
+
+def frame_sample(meta: dict, image: np.ndarray | None, spacing_m: float) -> dict:
+    """A frame's fields as arrays: the image (H, W, 3 RGB), trajectories, labels."""
+    out = {"bag": meta["bag"], "index": meta["index"], "stamp_ns": meta["stamp_ns"], "image": image,
+           "tier": meta["tier"], "tier_id": TIERS.get(meta["tier"], -1), "clearance": meta["clearance"],
+           "future_min_clearance": meta["future_min_clearance"], "near_collision": meta["near_collision"],
+           "oracle_index": meta["oracle_index"], "weight": meta["weight"]}
+    out |= _trajectories("waypoints", meta["waypoints"], spacing_m)
+    out |= _trajectories("target", meta["target"], spacing_m)
+    return out
+
+
+@dataclass
+class Dataset:
+    """A salsa dataset folder."""
+
+    path: str
+    spacing_m: float = SCAND_WAYPOINT_SPACING_M
+    _handle: object = field(default=None, repr=False, compare=False)
+
+    @property
+    def handle(self) -> _codec.Dataset:
+        if self._handle is None:
+            self._handle = _codec.Dataset(str(self.path))
+        return self._handle
+
+    def __getstate__(self):
+        return {"path": self.path, "spacing_m": self.spacing_m, "_handle": None}
+
+    def pairs(self, kind=None, category=None, attribute=None, tier=None, bag=None) -> "Pairs":
+        return Pairs(self, self.handle.filter(kind=kind, category=category, attribute=attribute, tier=tier, bag=bag))
+
+    def frames(self) -> "Frames":
+        return Frames(self, self.handle.frame_keys())
+
+
+def open_dataset(path, spacing_m: float = SCAND_WAYPOINT_SPACING_M) -> Dataset:
+    ds = Dataset(str(path), spacing_m)
+    ds.handle  # fail now, with the reason, if it is not a dataset
+    return ds
+
+
+class Pairs:
+    """Pairs of a dataset (all, or those a filter kept), in dataset order."""
+
+    def __init__(self, ds: Dataset, indices: list[int]):
+        self.ds, self.indices = ds, list(indices)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, i: int) -> dict:
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"pair {i} of {len(self)}")
+        return self.batch([i])[0]
+
+    def __iter__(self):
+        for start in range(0, len(self), 16):
+            yield from self.batch(range(start, min(start + 16, len(self))))
+
+    def by_id(self, pair_id: str) -> dict:
+        return self._load([self.ds.handle.pair_index(pair_id)])[0]
+
+    def ids(self) -> list[str]:
+        every = self.ds.handle.pair_ids()
+        return [every[i] for i in self.indices]
+
+    def batch(self, positions) -> list[dict]:
+        """Several pairs at once: their images are decoded in parallel."""
+        return self._load([self.indices[p] for p in positions])
+
+    def _load(self, indices: list[int]) -> list[dict]:
+        h = self.ds.handle
+        pixels = h.pair_pixels(indices)
+        out = []
+        for i, (original, edited, mask) in zip(indices, pixels):
+            meta = h.pair_meta(i)
+            frame = frame_sample(h.frame_meta(meta["bag"], meta["frame_index"]), None, self.ds.spacing_m)
+            del frame["image"]
+            frame["frame_index"] = frame.pop("index")
+            out.append({"pair_id": meta["pair_id"], "kind": meta["kind"], "meta": meta, "original": _array(original), "edited": _array(edited),
+                        "mask": _array(mask), **frame})
+        return out
+
+
+class Frames:
+    """Frames of a dataset in time order."""
+
+    def __init__(self, ds: Dataset, keys: list[tuple[str, int]]):
+        self.ds, self.keys = ds, list(keys)
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def __getitem__(self, i: int) -> dict:
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"frame {i} of {len(self)}")
+        return self.batch([i])[0]
+
+    def __iter__(self):
+        for start in range(0, len(self), 16):
+            yield from self.batch(range(start, min(start + 16, len(self))))
+
+    def batch(self, positions) -> list[dict]:
+        keys = [self.keys[p] for p in positions]
+        h = self.ds.handle
+        out = []
+        for (bag, index), pixels in zip(keys, h.frame_pixels(keys)):
+            s = frame_sample(h.frame_meta(bag, index), _array(pixels), self.ds.spacing_m)
+            s["people"] = h.frame_people(bag, index)
+            out.append(s)
+        return out

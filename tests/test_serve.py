@@ -11,6 +11,7 @@ import threading
 import time
 from collections import Counter
 
+import numpy as np
 import pytest
 from conftest import run_salsa, salsa_bin
 from mcap.reader import make_reader
@@ -269,3 +270,21 @@ def test_tls_with_client_certificates(built_dataset, stored, tmp_path):
     finally:
         proc.terminate()
         proc.wait(timeout=30)
+
+
+def test_python_client(server, stored, built_dataset):
+    from salsa_workers.client import Client, ServeError
+    from salsa_workers.reader import open_dataset
+
+    reader = open_dataset(built_dataset).pairs(kind="object")
+    with Client([server]) as c:
+        got = list(c.pairs("ds", kind="object", limit=3))
+        assert [g["meta"]["pair_id"] for g in got] == reader.ids()[:3]
+        one = c.pair("ds", got[0]["meta"]["pair_id"])
+        local = reader.by_id(got[0]["meta"]["pair_id"])
+        assert one["meta"] == local["meta"] and np.array_equal(one["edited_rgb"], local["edited"]) and np.array_equal(one["mask"], local["mask"])
+        assert one["edited_png"] == stored[0][one["meta"]["pair_id"]][1]
+        f = c.frame("ds", local["bag"], local["frame_index"])
+        assert f["frame"]["index"] == local["frame_index"] and f["image"] == stored[1][(local["bag"], local["frame_index"])][1]
+        with pytest.raises(ServeError, match="no pair"):
+            c.pair("ds", "nope")

@@ -400,10 +400,45 @@ impl Dataset {
     }
 }
 
+/// A `salsa serve` pair reply: {"meta": the pair's fields as in `salsa inspect pairs`,
+/// "frame": its frame's fields, "original_format", "original", "edited_png", "mask_png"}.
+#[pyfunction]
+fn decode_pair_bundle<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyDict>> {
+    let b = dataset_schema::bundle::PairBundle::decode(data).map_err(schema_err)?;
+    let rec = dataset_schema::pairs::PairRecord::decode(b.pair).map_err(schema_err)?;
+    let frame = FrameRecord::decode(b.frame).map_err(schema_err)?;
+    let d = PyDict::new(py);
+    d.set_item("meta", json_to_py(py, &rec.to_json())?)?;
+    d.set_item("frame", json_to_py(py, &frame.to_json())?)?;
+    d.set_item("original_format", b.original_format)?;
+    d.set_item("original", PyBytes::new(py, b.original))?;
+    d.set_item("edited_png", PyBytes::new(py, b.edited_png))?;
+    d.set_item("mask_png", PyBytes::new(py, b.mask_png))?;
+    Ok(d)
+}
+
+/// A `salsa serve` frame reply: {"frame", "image_format", "image", "people" (list or None)}.
+#[pyfunction]
+fn decode_frame_bundle<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyDict>> {
+    let b = dataset_schema::bundle::FrameBundle::decode(data).map_err(schema_err)?;
+    let frame = FrameRecord::decode(b.frame).map_err(schema_err)?;
+    let d = PyDict::new(py);
+    d.set_item("frame", json_to_py(py, &frame.to_json())?)?;
+    d.set_item("image_format", b.image_format)?;
+    d.set_item("image", PyBytes::new(py, b.image))?;
+    if b.people.is_empty() {
+        d.set_item("people", py.None())?;
+    } else {
+        let p = dataset_schema::pairs::FramePeople::decode(b.people).map_err(schema_err)?;
+        d.set_item("people", py.import("json")?.call_method1("loads", (p.people_json,))?)?;
+    }
+    Ok(d)
+}
+
 #[pymodule]
 mod _codec {
     #[pymodule_export]
-    use super::{decode_frame, decode_work_item, decode_work_result, encode_work_item, encode_work_result, Dataset, SchemaError};
+    use super::{decode_frame, decode_frame_bundle, decode_pair_bundle, decode_work_item, decode_work_result, encode_work_item, encode_work_result, Dataset, SchemaError};
 
     #[pymodule_export]
     const FORMAT_VERSION: &str = dataset_schema::FORMAT_VERSION;

@@ -382,6 +382,17 @@ impl Dataset {
             .collect()
     }
 
+    /// A pair's stored bytes, undecoded: (original JPEG, edited PNG, mask PNG).
+    fn pair_raw<'py>(&self, py: Python<'py>, i: usize) -> PyResult<(Bound<'py, PyBytes>, Bound<'py, PyBytes>, Bound<'py, PyBytes>)> {
+        let p = self.index.pairs.get(i).ok_or_else(|| pyo3::exceptions::PyIndexError::new_err(format!("pair {i} of {}", self.index.pairs.len())))?;
+        let map = self.pairs_map.as_deref().unwrap_or(&[]);
+        let f = self.index.frame_of(p);
+        fn get(m: &[u8], r: dataset_schema::reader::Range) -> PyResult<&[u8]> {
+            dataset_schema::reader::image_data(m, r).map(|x| x.1).map_err(SchemaError::new_err)
+        }
+        Ok((PyBytes::new(py, get(&self.frames_map, f.image_at)?), PyBytes::new(py, get(map, p.edited_at)?), PyBytes::new(py, get(map, p.mask_at)?)))
+    }
+
     /// The camera images of frames as RGB pixels, (bytes, (height, width, 3)) each.
     fn frame_pixels(&self, py: Python<'_>, keys: Vec<(String, u32)>) -> PyResult<Vec<(Py<PyBytes>, (u32, u32, u8))>> {
         for k in &keys {

@@ -77,9 +77,10 @@ def bare_server(endpoint, payload_file, ready):
     c.insert_json5("listen/endpoints", json.dumps([endpoint]))
     payload = Path(payload_file).read_bytes()
     with zenoh.open(c) as s:
-        s.declare_queryable("bare/pair", lambda q: q.reply("bare/pair", payload))
+        queryable = s.declare_queryable("bare/pair", lambda q: q.reply("bare/pair", payload))
         ready.set()
         time.sleep(3600)
+        queryable.undeclare()
 
 
 def client_worker(endpoint, name, rounds, out):
@@ -179,8 +180,9 @@ def main():
         with session(endpoint) as s:
             payload = get_all(s, f"salsa/bench/pair/{ids[0]}")[0]
             (work / "payload").write_bytes(payload)
-            ready = mp.Event()
-            bare = mp.Process(target=bare_server, args=(bare_endpoint, str(work / "payload"), ready), daemon=True)
+            ctx = mp.get_context("spawn")  # no fork of a process with a zenoh runtime in it
+            ready = ctx.Event()
+            bare = ctx.Process(target=bare_server, args=(bare_endpoint, str(work / "payload"), ready), daemon=True)
             bare.start()
             ready.wait(30)
             with session(bare_endpoint) as b:
@@ -197,8 +199,9 @@ def main():
         print(f"  salsa serve, pairs in random order p50 {1e3 * pct(salsa_any, 0.5):7.3f} ms  p99 {1e3 * pct(salsa_any, 0.99):7.3f} ms")
 
         rounds = 3
-        q = mp.Queue()
-        procs = [mp.Process(target=client_worker, args=(endpoint, "bench", rounds, q)) for _ in range(4)]
+        ctx = mp.get_context("spawn")
+        q = ctx.Queue()
+        procs = [ctx.Process(target=client_worker, args=(endpoint, "bench", rounds, q)) for _ in range(4)]
         t = time.perf_counter()
         for p in procs:
             p.start()

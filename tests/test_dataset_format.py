@@ -79,3 +79,24 @@ def test_stock_reader_decodes_every_channel(make_bag, tmp_path):
     assert bags[0]["blake3"] == blake3.blake3(bag.read_bytes()).hexdigest()
     assert json.loads(m["config"])["label"]["rate_hz"] == 3.0
     assert json.loads(m["failed_bags"]) == []
+
+
+def test_stock_reader_decodes_every_channel_of_a_built_dataset(built_dataset):
+    """Both files of a built dataset, every channel, with the stock reader and its ros1
+    decoder alone: no code of this project."""
+    from mcap.reader import make_reader
+    from mcap_ros1.decoder import DecoderFactory
+
+    seen = {}
+    for name in ("frames.mcap", "pairs.mcap"):
+        with open(built_dataset / name, "rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            channels = {c.topic for c in reader.get_summary().channels.values()}
+            for _, ch, m, msg in reader.iter_decoded_messages():
+                seen.setdefault(ch.topic, []).append(msg)
+            assert channels == {t for t in seen if t in channels}, (name, channels - set(seen))
+    assert set(seen) == {"/salsa/camera/compressed", "/salsa/frames", "/salsa/obstacles", "/salsa/pairs", "/salsa/pairs/edited", "/salsa/pairs/mask", "/salsa/people"}
+    assert all(bytes(m.data[:8]) == b"\x89PNG\r\n\x1a\n" for m in seen["/salsa/pairs/edited"] + seen["/salsa/pairs/mask"])
+    assert {m.header.frame_id for m in seen["/salsa/pairs/edited"]} == {p.pair_id for p in seen["/salsa/pairs"]}
+    assert all(p.kind in ("object", "appearance", "contrast") and p.verified for p in seen["/salsa/pairs"])
+    assert len(seen["/salsa/people"]) == len(seen["/salsa/frames"])

@@ -1,7 +1,8 @@
 """Benchmark of serving and reading a dataset, each against its peer in the same run:
 
 - fetch latency of one pair from `salsa serve` (p50, p99) against a bare zenoh get of the
-  same bytes from a zenoh-python queryable that holds them in memory, same client code;
+  same bytes from a zenoh-python queryable that holds them in memory, same client code,
+  both over TCP on loopback (zenoh's shared memory off in the Python peers, as salsa has none);
 - pairs/s fetched by 4 concurrent client processes (`salsa/NAME/pairs`, all pairs each);
 - the Python reader (salsa_workers.reader) against what a user would write without it: the
   stock `mcap` reader and its ros1 decoder over both files, images decoded with OpenCV.
@@ -43,6 +44,9 @@ def session(endpoint):
 
     c = zenoh.Config()
     c.insert_json5("scouting/multicast/enabled", "false")
+    # Both peers over TCP: zenoh-python would otherwise move large payloads between two
+    # Python processes through shared memory, which salsa (built without it) does not.
+    c.insert_json5("transport/shared_memory/enabled", "false")
     c.insert_json5("connect/endpoints", json.dumps([endpoint]))
     return zenoh.open(c)
 
@@ -74,6 +78,7 @@ def bare_server(endpoint, payload_file, ready):
 
     c = zenoh.Config()
     c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("transport/shared_memory/enabled", "false")
     c.insert_json5("listen/endpoints", json.dumps([endpoint]))
     payload = Path(payload_file).read_bytes()
     with zenoh.open(c) as s:

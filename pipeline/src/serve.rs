@@ -184,51 +184,57 @@ impl Served {
 }
 
 /// Serves the datasets until Ctrl-C or SIGTERM.
+fn answer(ds: &Served, query: &zenoh::query::Query, items: Vec<(String, Item)>) {
+    use zenoh::Wait;
+    for (k, item) in items {
+        let sent = match ds.payload(&item) {
+            Ok(payload) => query.reply(k, payload).wait(),
+            Err(why) => query.reply_err(why).wait(),
+        };
+        if sent.is_err() {
+            break;
+        }
+    }
+}
+
+/// Serves the datasets until Ctrl-C or SIGTERM.
 pub async fn serve(datasets: Vec<Arc<Served>>, config: zenoh::Config, ready: impl FnOnce(&str)) -> anyhow::Result<()> {
+    use zenoh::Wait;
     let session = zenoh::open(config).await.map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
     let mut queryables = Vec::new();
     for ds in &datasets {
         let key = format!("salsa/{}/**", ds.name);
-        let q = session.declare_queryable(&key).await.map_err(|e| anyhow::anyhow!("queryable {key}: {e}"))?;
-        queryables.push((ds.clone(), q));
+        let served = ds.clone();
+        // A single pair or frame is answered at once, in zenoh's own thread (a copy of its
+        // bytes and one reply); a longer answer streams from a thread of its own, so that
+        // neither holds up the other clients.
+        let q = session
+            .declare_queryable(&key)
+            .callback(move |query| {
+                let params: Vec<(String, String)> = query.parameters().iter().map(|(k, v)| (k.to_owned(), v.to_owned())).collect();
+                let key = query.key_expr().as_str().to_owned();
+                match served.resolve(&key, &params) {
+                    Ok(items) if items.len() <= 1 => answer(&served, &query, items),
+                    Ok(items) => {
+                        let ds = served.clone();
+                        std::thread::spawn(move || answer(&ds, &query, items));
+                    }
+                    Err(why) => {
+                        let _ = query.reply_err(why).wait();
+                    }
+                }
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("queryable {key}: {e}"))?;
+        queryables.push(q);
     }
     ready(&session.zid().to_string());
-    let mut tasks = tokio::task::JoinSet::new();
-    for (ds, q) in queryables {
-        tasks.spawn(async move {
-            while let Ok(query) = q.recv_async().await {
-                let ds = ds.clone();
-                // Each query on its own task: many clients at once, a large answer streams
-                // without holding up the others.
-                tokio::spawn(async move {
-                    let params: Vec<(String, String)> = query.parameters().iter().map(|(k, v)| (k.to_owned(), v.to_owned())).collect();
-                    let key = query.key_expr().as_str().to_owned();
-                    match ds.resolve(&key, &params) {
-                        Ok(items) => {
-                            for (k, item) in items {
-                                let sent = match ds.payload(&item) {
-                                    Ok(payload) => query.reply(k, payload).await,
-                                    Err(why) => query.reply_err(why).await,
-                                };
-                                if sent.is_err() {
-                                    break;
-                                }
-                            }
-                        }
-                        Err(why) => {
-                            let _ = query.reply_err(why).await;
-                        }
-                    }
-                });
-            }
-        });
-    }
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
     tokio::select! {
         _ = tokio::signal::ctrl_c() => {}
         _ = term.recv() => {}
     }
-    tasks.abort_all();
+    drop(queryables);
     let _ = session.close().await;
     Ok(())
 }

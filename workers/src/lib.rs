@@ -252,6 +252,91 @@ fn decode_image(data: &[u8], format: image::ImageFormat, what: &str) -> Result<P
     })
 }
 
+
+/// One image to decode: its bytes, format and size (from its header).
+struct DecodeJob<'a> {
+    data: &'a [u8],
+    format: image::ImageFormat,
+    what: String,
+    shape: (u32, u32, u8),
+}
+
+impl<'a> DecodeJob<'a> {
+    fn new(data: &'a [u8], format: image::ImageFormat, what: String) -> Result<Self, String> {
+        use image::ImageDecoder;
+        let cursor = std::io::Cursor::new(data);
+        let (dims, color) = match format {
+            image::ImageFormat::Png => {
+                let d = image::codecs::png::PngDecoder::new(cursor).map_err(|e| format!("{what}: {e}"))?;
+                (d.dimensions(), d.color_type())
+            }
+            _ => {
+                let d = image::codecs::jpeg::JpegDecoder::new(cursor).map_err(|e| format!("{what}: {e}"))?;
+                (d.dimensions(), d.color_type())
+            }
+        };
+        let channels = match color {
+            image::ColorType::L8 => 1,
+            image::ColorType::Rgb8 => 3,
+            other => return Err(format!("{what}: {other:?} images are not what salsa stores (8-bit grey or RGB)")),
+        };
+        Ok(Self { data, format, what, shape: (dims.1, dims.0, channels) })
+    }
+
+    fn len(&self) -> usize {
+        self.shape.0 as usize * self.shape.1 as usize * self.shape.2 as usize
+    }
+
+    fn decode_into(&self, buf: &mut [u8]) -> Result<(), String> {
+        use image::ImageDecoder;
+        let cursor = std::io::Cursor::new(self.data);
+        let r = match self.format {
+            image::ImageFormat::Png => image::codecs::png::PngDecoder::new(cursor).and_then(|d| d.read_image(buf)),
+            _ => image::codecs::jpeg::JpegDecoder::new(cursor).and_then(|d| d.read_image(buf)),
+        };
+        r.map_err(|e| format!("{}: {e}", self.what))
+    }
+}
+
+/// Decodes every job straight into a new Python bytes object of its own, in parallel and
+/// without the GIL, so the pixels are never copied after decoding. `PyBytes::new_with` lends
+/// a new object's buffer only to its closure, so the objects are made one inside another and
+/// the innermost closure decodes into all the buffers at once.
+fn decode_into_bytes(py: Python<'_>, jobs: &[DecodeJob<'_>]) -> PyResult<Vec<(Py<PyBytes>, (u32, u32, u8))>> {
+    fn nest(py: Python<'_>, jobs: &[DecodeJob<'_>], bufs: &mut Vec<&mut [u8]>, made: &mut Vec<Py<PyBytes>>) -> PyResult<()> {
+        let k = bufs.len();
+        if k == jobs.len() {
+            let failures: Vec<String> = py.detach(|| {
+                let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(jobs.len().max(1));
+                let chunk = jobs.len().div_ceil(threads).max(1);
+                std::thread::scope(|s| {
+                    let handles: Vec<_> = jobs
+                        .chunks(chunk)
+                        .zip(bufs.chunks_mut(chunk))
+                        .map(|(js, bs)| s.spawn(move || js.iter().zip(bs.iter_mut()).filter_map(|(j, b)| j.decode_into(b).err()).collect::<Vec<String>>()))
+                        .collect();
+                    handles.into_iter().flat_map(|h| h.join().expect("decoder thread")).collect()
+                })
+            });
+            return match failures.into_iter().next() {
+                Some(e) => Err(SchemaError::new_err(e)),
+                None => Ok(()),
+            };
+        }
+        let obj = PyBytes::new_with(py, jobs[k].len(), |buf| {
+            let mut inner: Vec<&mut [u8]> = bufs.iter_mut().map(|b| &mut **b).collect();
+            inner.push(buf);
+            nest(py, jobs, &mut inner, made)
+        })?;
+        made.push(obj.unbind());
+        Ok(())
+    }
+    let mut made = Vec::with_capacity(jobs.len());
+    nest(py, jobs, &mut Vec::new(), &mut made)?;
+    made.reverse(); // the objects were finished innermost (the last job) first
+    Ok(made.into_iter().zip(jobs).map(|(b, j)| (b, j.shape)).collect())
+}
+
 /// Runs `f` over `items` on every core; results in order.
 fn parallel<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(items.len().max(1));
@@ -358,28 +443,20 @@ impl Dataset {
             return Err(pyo3::exceptions::PyIndexError::new_err(format!("pair {bad} of {n}")));
         }
         let map = self.pairs_map.as_deref().unwrap_or(&[]);
-        let decoded = py.detach(|| {
-            parallel(&indices, |&i| -> Result<[Pixels; 3], String> {
-                let p = &self.index.pairs[i];
-                let f = self.index.frame_of(p);
-                let id = &p.record.pair.pair_id;
-                let (_, jpeg) = dataset_schema::reader::image_data(&self.frames_map, f.image_at)?;
-                let (_, edited) = dataset_schema::reader::image_data(map, p.edited_at)?;
-                let (_, mask) = dataset_schema::reader::image_data(map, p.mask_at)?;
-                Ok([
-                    decode_image(jpeg, image::ImageFormat::Jpeg, &format!("pair {id} original"))?,
-                    decode_image(edited, image::ImageFormat::Png, &format!("pair {id} edited"))?,
-                    decode_image(mask, image::ImageFormat::Png, &format!("pair {id} mask"))?,
-                ])
-            })
-        });
-        decoded
-            .into_iter()
-            .map(|r| {
-                let [o, e, m] = r.map_err(SchemaError::new_err)?;
-                Ok([pixels_to_py(py, o), pixels_to_py(py, e), pixels_to_py(py, m)])
-            })
-            .collect()
+        // The stored images of every pair, and their sizes from their headers.
+        let mut jobs: Vec<DecodeJob<'_>> = Vec::with_capacity(3 * indices.len());
+        for &i in &indices {
+            let p = &self.index.pairs[i];
+            let f = self.index.frame_of(p);
+            let id = &p.record.pair.pair_id;
+            for (what, m, r, format) in [("original", &self.frames_map[..], f.image_at, image::ImageFormat::Jpeg), ("edited", map, p.edited_at, image::ImageFormat::Png), ("mask", map, p.mask_at, image::ImageFormat::Png)] {
+                let (_, data) = dataset_schema::reader::image_data(m, r).map_err(SchemaError::new_err)?;
+                jobs.push(DecodeJob::new(data, format, format!("pair {id} {what}")).map_err(SchemaError::new_err)?);
+            }
+        }
+        let out = decode_into_bytes(py, &jobs)?;
+        let mut it = out.into_iter();
+        Ok(indices.iter().map(|_| std::array::from_fn(|_| it.next().expect("three images a pair"))).collect())
     }
 
     /// A pair's stored bytes, undecoded: (original JPEG, edited PNG, mask PNG).

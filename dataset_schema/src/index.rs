@@ -20,7 +20,7 @@ fn bad(what: impl std::fmt::Display) -> String {
 /// The messages of each topic, in log-time order (then file order). The error says what is
 /// wrong and at which byte.
 pub fn message_ranges(map: &[u8]) -> Result<BTreeMap<String, Vec<MessageAt>>, String> {
-    let summary = mcap::Summary::read(map).map_err(|e| bad(e))?.ok_or_else(|| bad("no summary section"))?;
+    let summary = mcap::Summary::read(map).map_err(bad)?.ok_or_else(|| bad("no summary section"))?;
     let u64_at = |at: usize| map.get(at..at + 8).map(|b| u64::from_le_bytes(b.try_into().expect("8")));
     let mut out: BTreeMap<String, Vec<MessageAt>> = BTreeMap::new();
     for ci in &summary.chunk_indexes {

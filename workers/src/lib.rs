@@ -233,6 +233,9 @@ fn json_to_py<'py>(py: Python<'py>, v: &serde_json::Value) -> PyResult<Bound<'py
     py.import("json")?.call_method1("loads", (v.to_string(),))
 }
 
+/// A decoded image handed to Python: its pixels and (height, width, channels).
+type PyPixels = (Py<PyBytes>, (u32, u32, u8));
+
 /// Decoded images: (pixels, height, width, channels).
 type Pixels = (Vec<u8>, u32, u32, u8);
 
@@ -302,7 +305,7 @@ impl<'a> DecodeJob<'a> {
 /// without the GIL, so the pixels are never copied after decoding. `PyBytes::new_with` lends
 /// a new object's buffer only to its closure, so the objects are made one inside another and
 /// the innermost closure decodes into all the buffers at once.
-fn decode_into_bytes(py: Python<'_>, jobs: &[DecodeJob<'_>]) -> PyResult<Vec<(Py<PyBytes>, (u32, u32, u8))>> {
+fn decode_into_bytes(py: Python<'_>, jobs: &[DecodeJob<'_>]) -> PyResult<Vec<PyPixels>> {
     fn nest(py: Python<'_>, jobs: &[DecodeJob<'_>], bufs: &mut Vec<&mut [u8]>, made: &mut Vec<Py<PyBytes>>) -> PyResult<()> {
         let k = bufs.len();
         if k == jobs.len() {
@@ -347,7 +350,7 @@ fn parallel<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R>
     })
 }
 
-fn pixels_to_py(py: Python<'_>, p: Pixels) -> (Py<PyBytes>, (u32, u32, u8)) {
+fn pixels_to_py(py: Python<'_>, p: Pixels) -> PyPixels {
     (PyBytes::new(py, &p.0).unbind(), (p.1, p.2, p.3))
 }
 
@@ -437,7 +440,7 @@ impl Dataset {
     /// The pixels of pairs: per index (original RGB, edited RGB, mask), each as (bytes,
     /// (height, width, channels)), decoded on every core.
     #[allow(clippy::type_complexity)]
-    fn pair_pixels(&self, py: Python<'_>, indices: Vec<usize>) -> PyResult<Vec<[(Py<PyBytes>, (u32, u32, u8)); 3]>> {
+    fn pair_pixels(&self, py: Python<'_>, indices: Vec<usize>) -> PyResult<Vec<[PyPixels; 3]>> {
         let n = self.index.pairs.len();
         if let Some(bad) = indices.iter().find(|i| **i >= n) {
             return Err(pyo3::exceptions::PyIndexError::new_err(format!("pair {bad} of {n}")));
@@ -471,7 +474,7 @@ impl Dataset {
     }
 
     /// The camera images of frames as RGB pixels, (bytes, (height, width, 3)) each.
-    fn frame_pixels(&self, py: Python<'_>, keys: Vec<(String, u32)>) -> PyResult<Vec<(Py<PyBytes>, (u32, u32, u8))>> {
+    fn frame_pixels(&self, py: Python<'_>, keys: Vec<(String, u32)>) -> PyResult<Vec<PyPixels>> {
         for k in &keys {
             if !self.index.frames.contains_key(k) {
                 return Err(PyKeyError::new_err(format!("no frame {} #{} in {}", k.0, k.1, self.path)));

@@ -184,6 +184,13 @@ impl DatasetWriter {
     }
 }
 
+/// The named metadata record of an MCAP file, found through its summary.
+fn metadata_record(path: &Path, map: &[u8], name: &str) -> SalsaResult<BTreeMap<String, String>> {
+    let summary = mcap::Summary::read(map).map_err(|e| ds_err(path, e))?.ok_or_else(|| ds_err(path, "no summary section"))?;
+    let idx = summary.metadata_indexes.iter().find(|m| m.name == name).ok_or_else(|| ds_err(path, format!("no `{name}` metadata record")))?;
+    Ok(mcap::read::metadata(map, idx).map_err(|e| ds_err(path, e))?.metadata)
+}
+
 /// A finished dataset, read through its MCAP summary and index.
 pub struct DatasetReader {
     pub path: PathBuf,
@@ -210,16 +217,8 @@ impl DatasetReader {
     }
 
     pub fn metadata(&self) -> SalsaResult<DatasetMetadata> {
-        let summary = mcap::Summary::read(&self.map)
-            .map_err(|e| ds_err(&self.path, e))?
-            .ok_or_else(|| ds_err(&self.path, "no summary section"))?;
-        let idx = summary
-            .metadata_indexes
-            .iter()
-            .find(|m| m.name == METADATA_NAME)
-            .ok_or_else(|| ds_err(&self.path, format!("no `{METADATA_NAME}` metadata record")))?;
-        let m = mcap::read::metadata(&self.map, idx).map_err(|e| ds_err(&self.path, e))?;
-        DatasetMetadata::from_map(&m.metadata).map_err(|e| ds_err(&self.path, e))
+        let m = metadata_record(&self.path, &self.map, METADATA_NAME)?;
+        DatasetMetadata::from_map(&m).map_err(|e| ds_err(&self.path, e))
     }
 
     /// Every frame record, sorted by (stamp, bag, index).
@@ -264,16 +263,7 @@ impl PairsReader {
 
     /// The `salsa.build` metadata record: job, seed, worker config, counts, status.
     pub fn metadata(&self) -> SalsaResult<BTreeMap<String, String>> {
-        let name = dataset_schema::pairs::BUILD_METADATA_NAME;
-        let summary = mcap::Summary::read(&self.map)
-            .map_err(|e| ds_err(&self.path, e))?
-            .ok_or_else(|| ds_err(&self.path, "no summary section"))?;
-        let idx = summary
-            .metadata_indexes
-            .iter()
-            .find(|m| m.name == name)
-            .ok_or_else(|| ds_err(&self.path, format!("no `{name}` metadata record")))?;
-        Ok(mcap::read::metadata(&self.map, idx).map_err(|e| ds_err(&self.path, e))?.metadata)
+        metadata_record(&self.path, &self.map, dataset_schema::pairs::BUILD_METADATA_NAME)
     }
 
     /// Every pair with its images, in file order (frames in (bag, index) order).

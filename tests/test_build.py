@@ -71,6 +71,13 @@ def journaled(out) -> int:
     return len(list(d.glob("*.result"))) if d.exists() else 0
 
 
+def wait_journaled(out, n, proc, timeout=300):
+    """Until n frames are journaled (or the build ends, or the time is up)."""
+    deadline = time.time() + timeout
+    while journaled(out) < n and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+
+
 @pytest.fixture(scope="module")
 def bag(make_bag):
     return make_bag("build", **BAG)
@@ -137,9 +144,7 @@ def test_same_build_with_one_worker_gives_the_same_pairs(bag, clean, tmp_path):
 def test_worker_killed_mid_build(bag, clean, tmp_path):
     out = tmp_path / "killed"
     proc = start_build(bag, out, "--workers", "2", "--config", config(tmp_path, job="kill"))
-    deadline = time.time() + 300
-    while journaled(out) < 2 and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.1)
+    wait_journaled(out, 2, proc)
     subprocess.run(["pkill", "-KILL", "-f", "--id kill-w0 "], check=False)
     stdout, _ = finish(proc)
     assert pair_content(out) == clean[1]
@@ -175,9 +180,7 @@ def test_faulty_hand_started_worker(bag, clean, tmp_path, fault):
 def test_orchestrator_killed_and_restarted(bag, clean, tmp_path):
     out = tmp_path / "restart"
     proc = start_build(bag, out, "--workers", "2", "--config", config(tmp_path, job="restart"))
-    deadline = time.time() + 300
-    while journaled(out) < 4 and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.1)
+    wait_journaled(out, 4, proc)
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     assert not (out / "pairs.mcap").exists()
@@ -198,9 +201,7 @@ def test_ctrl_c_stops_cleanly_and_the_rerun_carries_on(bag, clean, tmp_path):
     out = tmp_path / "interrupted"
     cfg = config(tmp_path, job="sigint")
     proc = start_build(bag, out, "--workers", "2", "--config", cfg)
-    deadline = time.time() + 300
-    while journaled(out) < 3 and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.1)
+    wait_journaled(out, 3, proc)
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, (proc.returncode, stderr[-2000:])

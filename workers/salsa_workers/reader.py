@@ -94,23 +94,39 @@ def open_dataset(path, spacing_m: float = SCAND_WAYPOINT_SPACING_M) -> Dataset:
     return ds
 
 
-class Pairs:
-    """Pairs of a dataset (all, or those a filter kept), in dataset order."""
+class _View:
+    """A sequence of a dataset's samples; `batch` loads several at once (images decoded in
+    parallel), and iteration goes 16 at a time."""
 
-    def __init__(self, ds: Dataset, indices: list[int]):
-        self.ds, self.indices = ds, list(indices)
+    what = "sample"
+
+    def __init__(self, ds: Dataset, entries: list):
+        self.ds, self.entries = ds, list(entries)
 
     def __len__(self) -> int:
-        return len(self.indices)
+        return len(self.entries)
 
     def __getitem__(self, i: int) -> dict:
         if not -len(self) <= i < len(self):
-            raise IndexError(f"pair {i} of {len(self)}")
-        return self.batch([i])[0]
+            raise IndexError(f"{self.what} {i} of {len(self)}")
+        return self.batch([i % len(self)])[0]
 
     def __iter__(self):
         for start in range(0, len(self), 16):
             yield from self.batch(range(start, min(start + 16, len(self))))
+
+    def batch(self, positions) -> list[dict]:
+        raise NotImplementedError
+
+
+class Pairs(_View):
+    """Pairs of a dataset (all, or those a filter kept), in dataset order."""
+
+    what = "pair"
+
+    @property
+    def indices(self) -> list[int]:
+        return self.entries
 
     def by_id(self, pair_id: str) -> dict:
         return self._load([self.ds.handle.pair_index(pair_id)])[0]
@@ -137,23 +153,14 @@ class Pairs:
         return out
 
 
-class Frames:
+class Frames(_View):
     """Frames of a dataset in time order."""
 
-    def __init__(self, ds: Dataset, keys: list[tuple[str, int]]):
-        self.ds, self.keys = ds, list(keys)
+    what = "frame"
 
-    def __len__(self) -> int:
-        return len(self.keys)
-
-    def __getitem__(self, i: int) -> dict:
-        if not -len(self) <= i < len(self):
-            raise IndexError(f"frame {i} of {len(self)}")
-        return self.batch([i])[0]
-
-    def __iter__(self):
-        for start in range(0, len(self), 16):
-            yield from self.batch(range(start, min(start + 16, len(self))))
+    @property
+    def keys(self) -> list[tuple[str, int]]:
+        return self.entries
 
     def batch(self, positions) -> list[dict]:
         keys = [self.keys[p] for p in positions]

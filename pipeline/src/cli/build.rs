@@ -34,7 +34,7 @@ pub struct BuildArgs {
     /// Local worker processes to start.
     #[arg(long, default_value_t = 2)]
     pub workers: usize,
-    /// TOML: [label], [robot.*], [build] (seed, job, listen, connect, lease_secs, ...), [worker.*].
+    /// TOML: [label], [robot.*], [build] (seed, job, listen, connect, mode, zenoh_config, lease_secs, max_in_flight, ...), [worker.*].
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Zenoh endpoint to listen on (default: a free port on 127.0.0.1).

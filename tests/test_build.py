@@ -213,3 +213,18 @@ def test_ctrl_c_stops_cleanly_and_the_rerun_carries_on(bag, clean, tmp_path):
     r = run_salsa("build", bag, "--out", out, "--workers", "2", "--config", cfg)
     assert pair_content(out) == clean[1]
     assert "retries 0" in r.stdout
+
+
+def test_local_workers_that_cannot_start_fail_the_build_with_their_error(bag, tmp_path):
+    """As a new user would: `cargo build --release`, then `salsa build` with a Python that has
+    no salsa_workers. Each worker dies at once; the build must end (not wait forever), quote
+    the worker's own error and say how to fix it."""
+    bare = tmp_path / "bare-venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(bare)], check=True)
+    cfg = config(tmp_path, job="nomodule", python=str(bare / "bin" / "python"), max_restarts=1)
+    r = subprocess.run([str(salsa_bin()), "build", str(bag), "--out", str(tmp_path / "ds"), "--workers", "2", "--config", cfg],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0
+    assert "No module named salsa_workers" in r.stderr, r.stderr[-3000:]
+    assert "scripts/setup.sh" in r.stderr and "no local worker could start" in r.stderr, r.stderr[-3000:]
+    assert not (tmp_path / "ds" / "pairs.mcap").exists()

@@ -104,7 +104,7 @@ impl Tier {
 }
 
 /// One labelled frame. `None` is "unknown" (JSON null; NaN or -1 on the wire).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct FrameRecord {
     pub bag: String,
     pub index: u32,

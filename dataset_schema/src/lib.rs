@@ -3,19 +3,26 @@
 
 pub mod bundle;
 pub mod codec;
+pub mod dataset;
 pub mod frame;
 pub mod image;
 pub mod index;
 pub mod metadata;
+pub mod names;
 pub mod obstacles;
 pub mod pairs;
 pub mod reader;
 pub mod work;
 
 pub use codec::{Ros1Reader, Ros1Writer};
+pub use dataset::Dataset;
 pub use frame::{FrameRecord, Tier, Waypoint, WAYPOINTS};
 pub use image::CompressedImage;
 pub use metadata::{BagRecord, DatasetMetadata, FailedBag, FORMAT_VERSION};
+
+/// The robot profiles (SPEC.md, "Robot profiles") as TOML: the defaults of salsa's config and
+/// of the Python workers' camera models, from one file.
+pub const ROBOT_PROFILES_TOML: &str = include_str!("../robots.toml");
 
 /// Name of the MCAP metadata record that describes the dataset (SPEC.md, "Metadata").
 pub const METADATA_NAME: &str = "salsa.dataset";
@@ -25,7 +32,7 @@ pub const TOPIC_CAMERA: &str = "/salsa/camera/compressed";
 pub const TOPIC_FRAMES: &str = "/salsa/frames";
 pub const TOPIC_OBSTACLES: &str = "/salsa/obstacles";
 
-#[derive(Debug, thiserror::Error, PartialEq)]
+#[derive(Debug, thiserror::Error)]
 pub enum SchemaError {
     #[error("{context}: field `{field}` at byte {offset} needs {needed} bytes, {available} left")]
     Truncated { context: &'static str, field: &'static str, offset: usize, needed: usize, available: usize },
@@ -37,6 +44,22 @@ pub enum SchemaError {
     BadLength { context: &'static str, field: &'static str, expected: usize, found: usize },
     #[error("{context}: field `{field}` has value {value}, expected {expected}")]
     BadValue { context: &'static str, field: &'static str, value: String, expected: &'static str },
+    #[error("{what} {value:?} is not a {what}: expected {expected}")]
+    BadName { what: &'static str, value: String, expected: &'static str },
+    #[error("{path}: {source}")]
+    Io { path: std::path::PathBuf, source: std::io::Error },
+    #[error("{path}: {why}")]
+    NotADataset { path: std::path::PathBuf, why: &'static str },
+    #[error("{file}: format version {found:?}: this reader reads format {known} and refuses another major version")]
+    UnknownVersion { file: std::path::PathBuf, found: String, known: &'static str },
+    #[error("{file}: {source}")]
+    Mcap { file: std::path::PathBuf, source: mcap::McapError },
+    #[error("{file}: byte {offset}: {what}")]
+    BadIndex { file: std::path::PathBuf, offset: usize, what: String },
+    #[error("{file}: {what}")]
+    Inconsistent { file: std::path::PathBuf, what: String },
+    #[error("{file}: {source}")]
+    InFile { file: std::path::PathBuf, source: Box<SchemaError> },
 }
 
 pub type SchemaResult<T> = Result<T, SchemaError>;

@@ -1,15 +1,15 @@
 //! Random access to a dataset's frames and pairs: where every record and image lies in the
-//! two files, from their MCAP indexes (src/index.rs), with the small records decoded. Used by
-//! `salsa serve` and by the Python reader (salsa_workers._codec.Dataset). No I/O: it works on
-//! the files' bytes, which callers memory-map.
+//! two files, from their MCAP indexes (src/index.rs), with the small records decoded. No
+//! I/O: it works on the files' bytes; `dataset.rs` maps the files and is what callers open.
 
 use std::collections::BTreeMap;
+use std::path::Path;
 
 use crate::index::{message_ranges, MessageAt};
-use crate::pairs::{PairRecord, TOPIC_PAIRS, TOPIC_PAIR_EDITED, TOPIC_PAIR_MASK, TOPIC_PEOPLE};
-use crate::{CompressedImage, FrameRecord, TOPIC_CAMERA, TOPIC_FRAMES, TOPIC_OBSTACLES};
+use crate::pairs::{FramePeople, PairRecord, TOPIC_PAIRS, TOPIC_PAIR_EDITED, TOPIC_PAIR_MASK, TOPIC_PEOPLE};
+use crate::{CompressedImage, FrameRecord, SchemaError, SchemaResult, TOPIC_CAMERA, TOPIC_FRAMES, TOPIC_OBSTACLES};
 
-/// A byte range (start, length) of a file.
+/// A byte range (start, length) of a file, checked against it when the index was built.
 pub type Range = (usize, usize);
 
 pub struct FrameEntry {
@@ -18,6 +18,12 @@ pub struct FrameEntry {
     pub image_at: Range,
     pub obstacles_at: Option<Range>,
     pub people_at: Option<Range>,
+}
+
+impl FrameEntry {
+    pub fn key(&self) -> (String, u32) {
+        (self.record.bag.clone(), self.record.index)
+    }
 }
 
 pub struct PairEntry {
@@ -38,56 +44,66 @@ fn by_sequence(list: Option<&Vec<MessageAt>>) -> BTreeMap<u32, Range> {
     list.into_iter().flatten().map(|m| (m.sequence, m.data)).collect()
 }
 
+/// The bytes of a range the index found (so within the file).
 pub fn slice(map: &[u8], r: Range) -> &[u8] {
     &map[r.0..r.0 + r.1]
 }
 
 /// The data of a stored `sensor_msgs/CompressedImage` (JPEG or PNG bytes) and its format.
-pub fn image_data(map: &[u8], r: Range) -> Result<(&str, &[u8]), String> {
-    let img = CompressedImage::decode(slice(map, r)).map_err(|e| e.to_string())?;
+pub fn image_data(map: &[u8], r: Range) -> SchemaResult<(&str, &[u8])> {
+    let img = CompressedImage::decode(slice(map, r))?;
     Ok((img.format, img.data))
 }
 
+fn in_file(file: &Path, e: SchemaError) -> SchemaError {
+    SchemaError::InFile { file: file.to_owned(), source: Box::new(e) }
+}
+
+fn inconsistent(file: &Path, what: String) -> SchemaError {
+    SchemaError::Inconsistent { file: file.to_owned(), what }
+}
+
 impl DatasetIndex {
-    /// From the bytes of frames.mcap and, for a built dataset, pairs.mcap. Errors say which
-    /// file and what.
-    pub fn build(frames_mcap: &[u8], pairs_mcap: Option<&[u8]>) -> Result<Self, String> {
-        let at = message_ranges(frames_mcap).map_err(|e| format!("frames.mcap: {e}"))?;
+    /// From the bytes of frames.mcap and, for a built dataset, pairs.mcap, with their
+    /// summaries; the paths name the files in errors.
+    pub fn build(frames: (&[u8], &mcap::Summary, &Path), pairs_file: Option<(&[u8], &mcap::Summary, &Path)>) -> SchemaResult<Self> {
+        let (frames_mcap, frames_summary, frames_path) = frames;
+        let at = message_ranges(frames_mcap, frames_summary, frames_path)?;
         let images = by_sequence(at.get(TOPIC_CAMERA));
         let obstacles = by_sequence(at.get(TOPIC_OBSTACLES));
-        let mut frames = BTreeMap::new();
+        let mut index = BTreeMap::new();
         for m in at.get(TOPIC_FRAMES).into_iter().flatten() {
-            let record = FrameRecord::decode(slice(frames_mcap, m.data)).map_err(|e| format!("frames.mcap: {e}"))?;
-            let image_at = *images.get(&m.sequence).ok_or_else(|| format!("frames.mcap: frame {} #{} has no image", record.bag, record.index))?;
+            let record = FrameRecord::decode(slice(frames_mcap, m.data)).map_err(|e| in_file(frames_path, e))?;
+            let image_at = *images.get(&m.sequence).ok_or_else(|| inconsistent(frames_path, format!("frame {} #{} has no image", record.bag, record.index)))?;
             let key = (record.bag.clone(), record.index);
-            frames.insert(key, FrameEntry { record, record_at: m.data, image_at, obstacles_at: obstacles.get(&m.sequence).copied(), people_at: None });
+            index.insert(key, FrameEntry { record, record_at: m.data, image_at, obstacles_at: obstacles.get(&m.sequence).copied(), people_at: None });
         }
         let mut pairs = Vec::new();
-        if let Some(map) = pairs_mcap {
-            let at = message_ranges(map).map_err(|e| format!("pairs.mcap: {e}"))?;
+        if let Some((map, summary, path)) = pairs_file {
+            let at = message_ranges(map, summary, path)?;
             let edited = by_sequence(at.get(TOPIC_PAIR_EDITED));
             let masks = by_sequence(at.get(TOPIC_PAIR_MASK));
             for m in at.get(TOPIC_PEOPLE).into_iter().flatten() {
-                let p = crate::pairs::FramePeople::decode(slice(map, m.data)).map_err(|e| format!("pairs.mcap: {e}"))?;
-                if let Some(f) = frames.get_mut(&(p.bag.clone(), p.frame_index)) {
+                let p = FramePeople::decode(slice(map, m.data)).map_err(|e| in_file(path, e))?;
+                if let Some(f) = index.get_mut(&(p.bag, p.frame_index)) {
                     f.people_at = Some(m.data);
                 }
             }
             let mut recs: Vec<&MessageAt> = at.get(TOPIC_PAIRS).into_iter().flatten().collect();
             recs.sort_by_key(|m| m.sequence);
             for m in recs {
-                let record = PairRecord::decode(slice(map, m.data)).map_err(|e| format!("pairs.mcap: {e}"))?;
-                let missing = |what: &str| format!("pairs.mcap: pair {} has no {what}", record.pair.pair_id);
+                let record = PairRecord::decode(slice(map, m.data)).map_err(|e| in_file(path, e))?;
+                let missing = |what: &str| inconsistent(path, format!("pair {} has no {what}", record.pair.pair_id));
                 let edited_at = *edited.get(&m.sequence).ok_or_else(|| missing("edited image"))?;
                 let mask_at = *masks.get(&m.sequence).ok_or_else(|| missing("mask"))?;
-                if !frames.contains_key(&(record.bag.clone(), record.frame_index)) {
-                    return Err(format!("pairs.mcap: pair {} is of frame {} #{}, which frames.mcap does not have", record.pair.pair_id, record.bag, record.frame_index));
+                if !index.contains_key(&(record.bag.clone(), record.frame_index)) {
+                    return Err(inconsistent(path, format!("pair {} is of frame {} #{}, which frames.mcap does not have", record.pair.pair_id, record.bag, record.frame_index)));
                 }
                 pairs.push(PairEntry { record, record_at: m.data, edited_at, mask_at });
             }
         }
         let pair_by_id = pairs.iter().enumerate().map(|(i, p)| (p.record.pair.pair_id.clone(), i)).collect();
-        Ok(Self { frames, pairs, pair_by_id })
+        Ok(Self { frames: index, pairs, pair_by_id })
     }
 
     pub fn frame_of(&self, pair: &PairEntry) -> &FrameEntry {

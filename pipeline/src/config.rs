@@ -143,57 +143,6 @@ pub struct RobotProfile {
     pub camera: CameraModel,
 }
 
-impl RobotProfile {
-    /// Clearpath Jackal as recorded in SCAND. The LiDAR mount, base height and chassis come
-    /// from the robot's published dimensions; the camera (Azure Kinect colour, 1280x720, ~90
-    /// degrees horizontal field of view) mount is an assumption: SCAND publishes none.
-    pub fn jackal() -> Self {
-        Self {
-            name: "jackal".into(),
-            camera_topics: vec!["/camera/rgb/image_raw/compressed".into(), "/left/image_color/compressed".into()],
-            odometry_topics: vec!["/jackal_velocity_controller/odom".into()],
-            lidar_topics: vec!["/velodyne_points".into(), "/velodyne_packets".into()],
-            base_frame: "base_link".into(),
-            lidar_mount: Mount { xyz: [0.22, 0.0, 0.38], rpy: [0.0; 3] },
-            base_height_m: 0.0635,
-            footprint: Footprint { x_min: -0.21, x_max: 0.21, y_min: -0.155, y_max: 0.155 },
-            camera: CameraModel {
-                width: 1280,
-                height: 720,
-                fx: 640.0,
-                fy: 640.0,
-                cx: 640.0,
-                cy: 360.0,
-                mount: Mount { xyz: [0.25, 0.0, 0.45], rpy: [0.0; 3] },
-            },
-        }
-    }
-
-    /// Boston Dynamics Spot as recorded in SCAND. LiDAR mount from the bags' tf; base height
-    /// (standing body) and camera mount are assumptions.
-    pub fn spot() -> Self {
-        Self {
-            name: "spot".into(),
-            camera_topics: vec!["/image_raw/compressed".into()],
-            odometry_topics: vec!["/odom".into()],
-            lidar_topics: vec!["/velodyne_points".into(), "/velodyne_packets".into()],
-            base_frame: "base_link".into(),
-            lidar_mount: Mount { xyz: [0.0, 0.0, 0.86], rpy: [0.0; 3] },
-            base_height_m: 0.48,
-            footprint: Footprint { x_min: -0.55, x_max: 0.55, y_min: -0.25, y_max: 0.25 },
-            camera: CameraModel {
-                width: 1280,
-                height: 720,
-                fx: 640.0,
-                fy: 640.0,
-                cx: 640.0,
-                cy: 360.0,
-                mount: Mount { xyz: [0.35, 0.0, 0.30], rpy: [0.0; 3] },
-            },
-        }
-    }
-}
-
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Robots {
@@ -202,8 +151,9 @@ pub struct Robots {
 }
 
 impl Default for Robots {
+    /// The profiles of `dataset_schema/robots.toml`, shared with the Python workers.
     fn default() -> Self {
-        Self { jackal: RobotProfile::jackal(), spot: RobotProfile::spot() }
+        toml::from_str(dataset_schema::ROBOT_PROFILES_TOML).expect("dataset_schema/robots.toml is a valid [jackal] and [spot] profile")
     }
 }
 
@@ -227,6 +177,17 @@ pub struct BuildConfig {
     pub max_in_flight: usize,
     pub max_attempts: u32,
     pub max_restarts: u32,
+    /// Consecutive lost or malformed items that bench a worker...
+    pub strikes_to_bench: u32,
+    /// ...for this long, doubling with each further strike up to `bench_max_secs`.
+    pub bench_secs: f64,
+    pub bench_max_secs: f64,
+    /// How often the orchestrator looks at its local workers and the clock.
+    pub tick_ms: u64,
+    /// After Ctrl-C, in-flight items may finish for at most this long (and the lease).
+    pub stop_grace_secs: f64,
+    /// While no worker is ready, say so this often.
+    pub wait_notice_secs: f64,
     /// Python interpreter of the local workers; empty: $SALSA_PYTHON, else the project's .venv.
     pub python: String,
 }
@@ -244,6 +205,12 @@ impl Default for BuildConfig {
             max_in_flight: 2,
             max_attempts: 3,
             max_restarts: 3,
+            strikes_to_bench: 2,
+            bench_secs: 5.0,
+            bench_max_secs: 60.0,
+            tick_ms: 500,
+            stop_grace_secs: 30.0,
+            wait_notice_secs: 30.0,
             python: String::new(),
         }
     }
@@ -300,6 +267,10 @@ impl Config {
         if b.lease_secs.is_nan() || b.lease_secs <= 0.0 || b.max_in_flight == 0 || b.max_attempts == 0 {
             return err("build.lease_secs, build.max_in_flight and build.max_attempts must be positive".into());
         }
+        let positive = [b.bench_secs, b.bench_max_secs, b.stop_grace_secs, b.wait_notice_secs];
+        if positive.iter().any(|v| !(v.is_finite() && *v > 0.0)) || b.tick_ms == 0 || b.strikes_to_bench == 0 || b.bench_max_secs < b.bench_secs {
+            return err("build.bench_secs, bench_max_secs (>= bench_secs), stop_grace_secs, wait_notice_secs, tick_ms and strikes_to_bench must be positive".into());
+        }
         Ok(())
     }
 
@@ -328,12 +299,21 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_shared_robot_profiles_are_scands() {
+        let r = Robots::default();
+        assert_eq!((r.jackal.name.as_str(), r.spot.name.as_str()), ("jackal", "spot"));
+        assert_eq!(r.jackal.lidar_mount.xyz, [0.22, 0.0, 0.38]);
+        assert_eq!(r.spot.odometry_topics, vec!["/odom".to_owned()]);
+        assert_eq!((r.jackal.camera.width, r.jackal.camera.fx, r.spot.base_height_m), (1280, 640.0, 0.48));
+    }
+
+    #[test]
     fn a_file_overrides_single_fields() {
         let c = Config::from_toml("[label]\nrate_hz = 5.0\n[robot.jackal]\nbase_height_m = 0.07\n").unwrap();
         assert_eq!(c.label.rate_hz, 5.0);
         assert_eq!(c.label.stop_m, 0.15);
         assert_eq!(c.robot.jackal.base_height_m, 0.07);
-        assert_eq!(c.robot.jackal.lidar_mount, RobotProfile::jackal().lidar_mount);
+        assert_eq!(c.robot.jackal.lidar_mount, Robots::default().jackal.lidar_mount);
     }
 
     #[test]

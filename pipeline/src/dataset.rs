@@ -3,7 +3,8 @@
 //! Writing is two-phase so that a failed or interrupted run never leaves a file that looks
 //! like a complete dataset: each bag's frames go to a spool file first and join
 //! `frames.mcap.partial` only once the whole bag has been labelled; the metadata record goes
-//! in last, and only then is the file renamed to `frames.mcap`.
+//! in last, and only then is the file renamed to `frames.mcap`. Reading is
+//! `dataset_schema::dataset::Dataset`, the one reader every verb uses.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -18,7 +19,7 @@ use dataset_schema::{CompressedImage, DatasetMetadata, FrameRecord, METADATA_NAM
 use crate::error::{SalsaError, SalsaResult};
 use crate::label::LabelledFrame;
 
-pub const FRAMES_FILE: &str = "frames.mcap";
+pub use dataset_schema::dataset::{Dataset, FRAMES_FILE, PAIRS_FILE};
 
 fn ds_err(path: &Path, what: impl std::fmt::Display) -> SalsaError {
     SalsaError::Dataset { path: path.to_owned(), what: what.to_string() }
@@ -181,198 +182,5 @@ impl DatasetWriter {
         let done = self.dir.join(FRAMES_FILE);
         std::fs::rename(&self.partial, &done).map_err(|e| ds_err(&done, e))?;
         Ok(done)
-    }
-}
-
-/// The named metadata record of an MCAP file, found through its summary.
-fn metadata_record(path: &Path, map: &[u8], name: &str) -> SalsaResult<BTreeMap<String, String>> {
-    let summary = mcap::Summary::read(map).map_err(|e| ds_err(path, e))?.ok_or_else(|| ds_err(path, "no summary section"))?;
-    let idx = summary.metadata_indexes.iter().find(|m| m.name == name).ok_or_else(|| ds_err(path, format!("no `{name}` metadata record")))?;
-    Ok(mcap::read::metadata(map, idx).map_err(|e| ds_err(path, e))?.metadata)
-}
-
-/// A finished dataset, read through its MCAP summary and index.
-pub struct DatasetReader {
-    pub path: PathBuf,
-    map: memmap2::Mmap,
-}
-
-impl DatasetReader {
-    pub fn open(dataset: &Path) -> SalsaResult<Self> {
-        let path = if dataset.is_dir() { dataset.join(FRAMES_FILE) } else { dataset.to_owned() };
-        if !path.exists() {
-            let partial = path.with_extension("mcap.partial");
-            let why = if partial.exists() {
-                "the dataset is incomplete: only frames.mcap.partial exists (the run that wrote it failed or was interrupted)"
-            } else {
-                "no frames.mcap: not a salsa dataset"
-            };
-            return Err(ds_err(dataset, why));
-        }
-        let file = File::open(&path).map_err(|e| ds_err(&path, e))?;
-        // Read-only map of a finished dataset file, which nothing rewrites in place.
-        #[allow(unsafe_code)]
-        let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| ds_err(&path, e))?;
-        Ok(Self { path, map })
-    }
-
-    pub fn metadata(&self) -> SalsaResult<DatasetMetadata> {
-        let m = metadata_record(&self.path, &self.map, METADATA_NAME)?;
-        DatasetMetadata::from_map(&m).map_err(|e| ds_err(&self.path, e))
-    }
-
-    /// Every frame record, sorted by (stamp, bag, index).
-    pub fn frames(&self) -> SalsaResult<Vec<FrameRecord>> {
-        let mut out = Vec::new();
-        for m in mcap::MessageStream::new(&self.map).map_err(|e| ds_err(&self.path, e))? {
-            let m = m.map_err(|e| ds_err(&self.path, e))?;
-            if m.channel.topic == TOPIC_FRAMES {
-                out.push(FrameRecord::decode(&m.data).map_err(|e| ds_err(&self.path, e))?);
-            }
-        }
-        out.sort_by(|a, b| (a.stamp_ns, &a.bag, a.index).cmp(&(b.stamp_ns, &b.bag, b.index)));
-        Ok(out)
-    }
-}
-
-/// `pairs.mcap` of a built dataset.
-pub struct PairsReader {
-    pub path: PathBuf,
-    map: memmap2::Mmap,
-}
-
-/// One pair with its images (PNG bytes as stored).
-pub struct PairWithImages<'a> {
-    pub record: dataset_schema::pairs::PairRecord,
-    pub edited_png: std::borrow::Cow<'a, [u8]>,
-    pub mask_png: std::borrow::Cow<'a, [u8]>,
-}
-
-impl PairsReader {
-    pub fn open(dataset: &Path) -> SalsaResult<Option<Self>> {
-        let path = dataset.join(crate::build::assemble::PAIRS_FILE);
-        if !path.exists() {
-            return Ok(None);
-        }
-        let file = File::open(&path).map_err(|e| ds_err(&path, e))?;
-        // Read-only map of a finished dataset file, which nothing rewrites in place.
-        #[allow(unsafe_code)]
-        let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| ds_err(&path, e))?;
-        Ok(Some(Self { path, map }))
-    }
-
-    /// The `salsa.build` metadata record: job, seed, worker config, counts, status.
-    pub fn metadata(&self) -> SalsaResult<BTreeMap<String, String>> {
-        metadata_record(&self.path, &self.map, dataset_schema::pairs::BUILD_METADATA_NAME)
-    }
-
-    /// Every pair with its images, in file order (frames in (bag, index) order).
-    pub fn for_each(&self, mut f: impl FnMut(PairWithImages<'_>) -> SalsaResult<()>) -> SalsaResult<()> {
-        use dataset_schema::pairs::*;
-        let mut rec: Option<PairRecord> = None;
-        let mut edited: Option<std::borrow::Cow<'_, [u8]>> = None;
-        for m in mcap::MessageStream::new(&self.map).map_err(|e| ds_err(&self.path, e))? {
-            let m = m.map_err(|e| ds_err(&self.path, e))?;
-            match m.channel.topic.as_str() {
-                TOPIC_PAIRS => rec = Some(PairRecord::decode(&m.data).map_err(|e| ds_err(&self.path, e))?),
-                TOPIC_PAIR_EDITED => edited = Some(image_data(m.data)?),
-                TOPIC_PAIR_MASK => {
-                    let (Some(record), Some(edited_png)) = (rec.take(), edited.take()) else {
-                        return Err(ds_err(&self.path, format!("mask {} without its pair record and edited image", m.sequence)));
-                    };
-                    f(PairWithImages { record, edited_png, mask_png: image_data(m.data)? })?;
-                }
-                _ => {}
-            }
-        }
-        Ok(())
-    }
-
-    pub fn pairs(&self) -> SalsaResult<Vec<dataset_schema::pairs::PairRecord>> {
-        let mut out = Vec::new();
-        for m in mcap::MessageStream::new(&self.map).map_err(|e| ds_err(&self.path, e))? {
-            let m = m.map_err(|e| ds_err(&self.path, e))?;
-            if m.channel.topic == dataset_schema::pairs::TOPIC_PAIRS {
-                out.push(dataset_schema::pairs::PairRecord::decode(&m.data).map_err(|e| ds_err(&self.path, e))?);
-            }
-        }
-        Ok(out)
-    }
-
-    pub fn people(&self) -> SalsaResult<BTreeMap<(String, u32), dataset_schema::pairs::FramePeople>> {
-        let mut out = BTreeMap::new();
-        for m in mcap::MessageStream::new(&self.map).map_err(|e| ds_err(&self.path, e))? {
-            let m = m.map_err(|e| ds_err(&self.path, e))?;
-            if m.channel.topic == dataset_schema::pairs::TOPIC_PEOPLE {
-                let p = dataset_schema::pairs::FramePeople::decode(&m.data).map_err(|e| ds_err(&self.path, e))?;
-                out.insert((p.bag.clone(), p.frame_index), p);
-            }
-        }
-        Ok(out)
-    }
-}
-
-fn image_data(data: std::borrow::Cow<'_, [u8]>) -> SalsaResult<std::borrow::Cow<'_, [u8]>> {
-    let bad = |e: dataset_schema::SchemaError| SalsaError::Dataset { path: "pairs.mcap".into(), what: e.to_string() };
-    Ok(match data {
-        std::borrow::Cow::Borrowed(b) => std::borrow::Cow::Borrowed(CompressedImage::decode(b).map_err(bad)?.data),
-        std::borrow::Cow::Owned(v) => std::borrow::Cow::Owned(CompressedImage::decode(&v).map_err(bad)?.data.to_vec()),
-    })
-}
-
-impl DatasetReader {
-    /// The obstacle points of every frame that had a scan, by (bag, index).
-    pub fn obstacles(&self) -> SalsaResult<BTreeMap<(String, u32), crate::geometry::PlanePoints>> {
-        let mut out = BTreeMap::new();
-        for m in mcap::MessageStream::new(&self.map).map_err(|e| ds_err(&self.path, e))? {
-            let m = m.map_err(|e| ds_err(&self.path, e))?;
-            if m.channel.topic == TOPIC_OBSTACLES {
-                let o = Obstacles::decode(&m.data).map_err(|e| ds_err(&self.path, e))?;
-                out.insert((o.bag, o.index), crate::geometry::PlanePoints { xs: o.xs, ys: o.ys });
-            }
-        }
-        Ok(out)
-    }
-
-    /// The camera JPEGs of the given frames only, by (bag, index): one pass over the small
-    /// frame records to find their sequences, one to copy just those images.
-    pub fn images_for(&self, wanted: &std::collections::BTreeSet<(String, u32)>) -> SalsaResult<BTreeMap<(String, u32), Vec<u8>>> {
-        let mut seqs: BTreeMap<u32, (String, u32)> = BTreeMap::new();
-        for m in mcap::MessageStream::new(&self.map).map_err(|e| ds_err(&self.path, e))? {
-            let m = m.map_err(|e| ds_err(&self.path, e))?;
-            if m.channel.topic == TOPIC_FRAMES {
-                let f = FrameRecord::decode(&m.data).map_err(|e| ds_err(&self.path, e))?;
-                let key = (f.bag, f.index);
-                if wanted.contains(&key) {
-                    seqs.insert(m.sequence, key);
-                }
-            }
-        }
-        let mut out = BTreeMap::new();
-        for m in mcap::MessageStream::new(&self.map).map_err(|e| ds_err(&self.path, e))? {
-            let m = m.map_err(|e| ds_err(&self.path, e))?;
-            if m.channel.topic == TOPIC_CAMERA {
-                if let Some(key) = seqs.get(&m.sequence) {
-                    out.insert(key.clone(), CompressedImage::decode(&m.data).map_err(|e| ds_err(&self.path, e))?.data.to_vec());
-                }
-            }
-        }
-        Ok(out)
-    }
-
-    /// The camera JPEG of every frame, by (bag, index).
-    pub fn images(&self) -> SalsaResult<BTreeMap<(String, u32), Vec<u8>>> {
-        let mut by_seq: BTreeMap<u32, Vec<u8>> = BTreeMap::new();
-        let mut keys: BTreeMap<u32, (String, u32)> = BTreeMap::new();
-        for m in mcap::MessageStream::new(&self.map).map_err(|e| ds_err(&self.path, e))? {
-            let m = m.map_err(|e| ds_err(&self.path, e))?;
-            if m.channel.topic == TOPIC_CAMERA {
-                by_seq.insert(m.sequence, CompressedImage::decode(&m.data).map_err(|e| ds_err(&self.path, e))?.data.to_vec());
-            } else if m.channel.topic == TOPIC_FRAMES {
-                let f = FrameRecord::decode(&m.data).map_err(|e| ds_err(&self.path, e))?;
-                keys.insert(m.sequence, (f.bag, f.index));
-            }
-        }
-        Ok(keys.into_iter().filter_map(|(s, k)| by_seq.remove(&s).map(|v| (k, v))).collect())
     }
 }

@@ -32,6 +32,8 @@ pub enum SalsaError {
     Config(String),
     #[error("dataset {path}: {what}")]
     Dataset { path: PathBuf, what: String },
+    #[error(transparent)]
+    Schema(#[from] dataset_schema::SchemaError),
 }
 
 pub type SalsaResult<T> = Result<T, SalsaError>;

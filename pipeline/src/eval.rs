@@ -8,7 +8,7 @@ use std::path::Path;
 use dataset_schema::{FrameRecord, Waypoint, WAYPOINTS};
 use serde::Serialize;
 
-use crate::dataset::{DatasetReader, PairsReader};
+use crate::dataset::Dataset;
 use crate::error::{SalsaError, SalsaResult};
 use crate::geometry::{clearance, PlanePoints};
 
@@ -84,8 +84,8 @@ impl Predictions {
 
     /// The recorded trajectories as predictions: every frame's own waypoints, and for every
     /// object pair the recorded path in both scenes (the baseline row).
-    pub fn recorded(frames: &[FrameRecord], pair_frames: &BTreeMap<String, (String, u32)>) -> Self {
-        let by_key: BTreeMap<(String, u32), &FrameRecord> = frames.iter().map(|f| ((f.bag.clone(), f.index), f)).collect();
+    pub fn recorded(frames: &[&FrameRecord], pair_frames: &BTreeMap<String, (String, u32)>) -> Self {
+        let by_key: BTreeMap<(String, u32), &FrameRecord> = frames.iter().map(|f| ((f.bag.clone(), f.index), *f)).collect();
         Self {
             frames: frames.iter().map(|f| ((f.bag.clone(), f.index), f.waypoints)).collect(),
             pairs: pair_frames.iter().filter_map(|(id, k)| by_key.get(k).map(|f| (id.clone(), (f.waypoints, f.waypoints)))).collect(),
@@ -228,15 +228,20 @@ fn score(s: &Scene<'_>, p: &Predictions) -> Metrics {
 }
 
 pub fn evaluate(dataset: &Path, predictions: &Predictions) -> SalsaResult<Evaluation> {
-    let reader = DatasetReader::open(dataset)?;
-    let meta = reader.metadata()?;
+    let ds = Dataset::open(dataset)?;
+    let meta = ds.metadata();
     let label = meta.config.get("label");
     let cfg = |k: &str, d: f64| label.and_then(|l| l.get(k)).and_then(|v| v.as_f64()).unwrap_or(d);
     let near_m = cfg("near_collision_m", 0.6);
     let max_range_m = cfg("max_range_m", 30.0);
-    let frames = reader.frames()?;
-    let obstacles = reader.obstacles()?;
-    let by_key: BTreeMap<(String, u32), &FrameRecord> = frames.iter().map(|f| ((f.bag.clone(), f.index), f)).collect();
+    let frames = ds.frames_in_time_order();
+    let mut obstacles = BTreeMap::new();
+    for f in ds.frames() {
+        if let Some(o) = ds.obstacles(f)? {
+            obstacles.insert(f.key(), PlanePoints { xs: o.xs, ys: o.ys });
+        }
+    }
+    let by_key: BTreeMap<(String, u32), &FrameRecord> = frames.iter().map(|f| ((f.bag.clone(), f.index), *f)).collect();
 
     let unknown: Vec<String> = predictions.frames.keys().filter(|k| !by_key.contains_key(*k)).map(|(b, i)| format!("{b} #{i}")).collect();
     if !unknown.is_empty() {
@@ -244,13 +249,13 @@ pub fn evaluate(dataset: &Path, predictions: &Predictions) -> SalsaResult<Evalua
     }
     let mut people = BTreeMap::new();
     let mut pair_frames = BTreeMap::new();
-    if let Some(pr) = PairsReader::open(dataset)? {
-        let found = pr.people()?;
-        for rec in pr.pairs()? {
-            if rec.pair.kind != "object" {
-                continue;
-            }
-            let p = found.get(&(rec.bag.clone(), rec.frame_index)).map(|f| pair_people(&rec.pair.boxes, &f.people_json)).unwrap_or_default();
+    for entry in ds.pairs() {
+        let rec = &entry.record;
+        if rec.pair.kind != "object" {
+            continue;
+        }
+        {
+            let p = ds.people(ds.frame_of(entry))?.map(|f| pair_people(&rec.pair.boxes, &f.people_json)).unwrap_or_default();
             pair_frames.insert(rec.pair.pair_id.clone(), (rec.bag.clone(), rec.frame_index));
             people.insert(rec.pair.pair_id.clone(), p);
         }

@@ -9,6 +9,7 @@ pub mod eval;
 pub mod export;
 pub mod geometry;
 pub mod label;
+pub mod labelling;
 pub mod msgs;
 pub mod net;
 pub mod report;

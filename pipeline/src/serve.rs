@@ -7,7 +7,8 @@ use std::path::Path;
 use std::sync::Arc;
 
 use dataset_schema::bundle::{FrameBundle, PairBundle};
-use dataset_schema::reader::{image_data, slice, DatasetIndex, PairEntry};
+use dataset_schema::reader::PairEntry;
+use dataset_schema::Dataset;
 
 use crate::error::{SalsaError, SalsaResult};
 
@@ -25,16 +26,7 @@ pub enum Item {
 /// One served dataset: its files mapped, and where every frame and pair lies in them.
 pub struct Served {
     pub name: String,
-    frames_map: memmap2::Mmap,
-    pairs_map: Option<memmap2::Mmap>,
-    index: DatasetIndex,
-}
-
-fn map_file(path: &Path) -> SalsaResult<memmap2::Mmap> {
-    let file = std::fs::File::open(path).map_err(|e| bad(path, e))?;
-    // Read-only map of a finished dataset file, which nothing rewrites in place.
-    #[allow(unsafe_code)]
-    unsafe { memmap2::Mmap::map(&file) }.map_err(|e| bad(path, e))
+    ds: Dataset,
 }
 
 impl Served {
@@ -46,44 +38,28 @@ impl Served {
         if name.is_empty() || name.contains(['/', '*', '$', '?', '#']) {
             return Err(bad(dataset, format!("{name:?} cannot be a key expression chunk; give --name")));
         }
-        let frames_map = map_file(&dataset.join(crate::dataset::FRAMES_FILE))?;
-        let pairs_path = dataset.join(crate::build::assemble::PAIRS_FILE);
-        let pairs_map = if pairs_path.exists() { Some(map_file(&pairs_path)?) } else { None };
-        let index = DatasetIndex::build(&frames_map, pairs_map.as_deref()).map_err(|e| bad(dataset, e))?;
-        Ok(Self { name, frames_map, pairs_map, index })
+        Ok(Self { name, ds: Dataset::open(dataset)? })
     }
 
     pub fn pair_count(&self) -> usize {
-        self.index.pairs.len()
+        self.ds.pairs().len()
     }
     pub fn frame_count(&self) -> usize {
-        self.index.frames.len()
+        self.ds.index().frames.len()
     }
 
     fn pair_bundle(&self, i: usize) -> Result<Vec<u8>, String> {
-        let p = &self.index.pairs[i];
-        let map = self.pairs_map.as_ref().expect("pairs exist only with their file");
-        let f = self.index.frame_of(p);
-        let (fmt, original) = image_data(&self.frames_map, f.image_at)?;
-        Ok(PairBundle {
-            pair: slice(map, p.record_at),
-            frame: slice(&self.frames_map, f.record_at),
-            original_format: fmt,
-            original,
-            edited_png: image_data(map, p.edited_at)?.1,
-            mask_png: image_data(map, p.mask_at)?.1,
-        }
-        .encode())
+        let p = &self.ds.pairs()[i];
+        let f = self.ds.frame_of(p);
+        let (fmt, original) = self.ds.image(f).map_err(|e| e.to_string())?;
+        let (edited_png, mask_png) = self.ds.pair_images(p).map_err(|e| e.to_string())?;
+        Ok(PairBundle { pair: self.ds.pair_record_bytes(p), frame: self.ds.frame_record_bytes(f), original_format: fmt, original, edited_png, mask_png }.encode())
     }
 
     fn frame_bundle(&self, key: &(String, u32)) -> Result<Vec<u8>, String> {
-        let f = self.index.frames.get(key).ok_or_else(|| format!("no frame {} #{} in dataset {}", key.0, key.1, self.name))?;
-        let (fmt, image) = image_data(&self.frames_map, f.image_at)?;
-        let people = match (f.people_at, &self.pairs_map) {
-            (Some(r), Some(map)) => slice(map, r),
-            _ => &[],
-        };
-        Ok(FrameBundle { frame: slice(&self.frames_map, f.record_at), image_format: fmt, image, obstacles: f.obstacles_at.map_or(&[][..], |r| slice(&self.frames_map, r)), people }.encode())
+        let f = self.ds.frame(&key.0, key.1).ok_or_else(|| format!("no frame {} #{} in dataset {}", key.0, key.1, self.name))?;
+        let (fmt, image) = self.ds.image(f).map_err(|e| e.to_string())?;
+        Ok(FrameBundle { frame: self.ds.frame_record_bytes(f), image_format: fmt, image, obstacles: self.ds.obstacles_bytes(f), people: self.ds.people_bytes(f) }.encode())
     }
 
     /// The payload of one reply.
@@ -109,14 +85,14 @@ impl Served {
                 return Err(format!("{key}: parameters are taken by salsa/{}/pairs only", self.name));
             }
             if let Some(id) = rest.strip_prefix("pair/") {
-                let i = *self.index.pair_by_id.get(id).ok_or_else(|| format!("no pair {id:?} in dataset {}", self.name))?;
+                let i = *self.ds.index().pair_by_id.get(id).ok_or_else(|| format!("no pair {id:?} in dataset {}", self.name))?;
                 return Ok(vec![(key.to_owned(), Item::Pair(i))]);
             }
             if let Some(f) = rest.strip_prefix("frame/") {
                 let (bag, index) = f.rsplit_once('/').ok_or_else(|| format!("{key}: expected salsa/{}/frame/<bag>/<index>", self.name))?;
                 let index: u32 = index.parse().map_err(|_| format!("{key}: frame index {index:?} is not a number"))?;
                 let key_ = (bag.to_owned(), index);
-                if !self.index.frames.contains_key(&key_) {
+                if !self.ds.index().frames.contains_key(&key_) {
                     return Err(format!("no frame {bag} #{index} in dataset {}", self.name));
                 }
                 return Ok(vec![(key.to_owned(), Item::Frame(key_))]);
@@ -127,13 +103,13 @@ impl Served {
         if !parameters.is_empty() {
             return Err(format!("{key}: parameters are taken by salsa/{}/pairs only", self.name));
         }
-        for (i, p) in self.index.pairs.iter().enumerate() {
+        for (i, p) in self.ds.pairs().iter().enumerate() {
             let k = format!("{prefix}pair/{}", p.record.pair.pair_id);
             if ke.intersects(&zenoh::key_expr::KeyExpr::try_from(k.as_str()).map_err(|e| e.to_string())?) {
                 out.push((k, Item::Pair(i)));
             }
         }
-        for key in self.index.frames.keys() {
+        for key in self.ds.index().frames.keys() {
             let k = format!("{prefix}frame/{}/{}", key.0, key.1);
             if ke.intersects(&zenoh::key_expr::KeyExpr::try_from(k.as_str()).map_err(|e| e.to_string())?) {
                 out.push((k, Item::Frame(key.clone())));
@@ -168,10 +144,10 @@ impl Served {
                 && want.get("category").is_none_or(|c| pair.category == *c)
                 && want.get("attribute").is_none_or(|a| pair.attributes.iter().any(|x| x == a))
                 && want.get("bag").is_none_or(|b| p.record.bag == *b)
-                && want.get("tier").is_none_or(|t| self.index.frame_of(p).record.tier.map_or("unknown", |x| x.as_str()) == *t)
+                && want.get("tier").is_none_or(|t| self.ds.frame_of(p).record.tier.map_or("unknown", |x| x.as_str()) == *t)
         };
         let mut out = Vec::new();
-        for (i, _) in self.index.pairs.iter().enumerate().filter(|(_, p)| matches(p)).skip(offset) {
+        for (i, _) in self.ds.pairs().iter().enumerate().filter(|(_, p)| matches(p)).skip(offset) {
             if limit.is_some_and(|l| out.len() >= l) {
                 break;
             }

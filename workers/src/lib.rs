@@ -14,6 +14,16 @@ fn schema_err(e: dataset_schema::SchemaError) -> PyErr {
     SchemaError::new_err(e.to_string())
 }
 
+/// Opening a dataset: a missing or incomplete one is FileNotFoundError, an unreadable file
+/// OSError, a format this reader does not know or a damaged file SchemaError.
+fn open_err(e: dataset_schema::SchemaError) -> PyErr {
+    match e {
+        dataset_schema::SchemaError::NotADataset { .. } => pyo3::exceptions::PyFileNotFoundError::new_err(e.to_string()),
+        dataset_schema::SchemaError::Io { .. } => pyo3::exceptions::PyOSError::new_err(e.to_string()),
+        other => schema_err(other),
+    }
+}
+
 fn field<'py>(d: &Bound<'py, PyDict>, k: &str) -> PyResult<Bound<'py, PyAny>> {
     d.get_item(k)?.ok_or_else(|| PyKeyError::new_err(format!("missing key {k:?}")))
 }
@@ -215,18 +225,9 @@ fn decode_frame<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyAny>
 struct Dataset {
     #[pyo3(get)]
     path: String,
-    frames_map: memmap2::Mmap,
-    pairs_map: Option<memmap2::Mmap>,
-    index: dataset_schema::reader::DatasetIndex,
+    ds: dataset_schema::Dataset,
     /// Frames in time order (stamp, bag, index), as `salsa inspect frames` lists them.
     frame_keys: Vec<(String, u32)>,
-}
-
-fn map_file(path: &std::path::Path) -> PyResult<memmap2::Mmap> {
-    let file = std::fs::File::open(path).map_err(|e| pyo3::exceptions::PyOSError::new_err(format!("{}: {e}", path.display())))?;
-    // Read-only map of a finished dataset file, which nothing rewrites in place.
-    #[allow(unsafe_code)]
-    unsafe { memmap2::Mmap::map(&file) }.map_err(|e| pyo3::exceptions::PyOSError::new_err(format!("{}: {e}", path.display())))
 }
 
 fn json_to_py<'py>(py: Python<'py>, v: &serde_json::Value) -> PyResult<Bound<'py, PyAny>> {
@@ -358,28 +359,17 @@ fn pixels_to_py(py: Python<'_>, p: Pixels) -> PyPixels {
 impl Dataset {
     #[new]
     fn new(path: &str) -> PyResult<Self> {
-        let dir = std::path::Path::new(path);
-        let frames = dir.join("frames.mcap");
-        if !frames.exists() {
-            let why = if dir.join("frames.mcap.partial").exists() { "the dataset is incomplete (only frames.mcap.partial)" } else { "no frames.mcap: not a salsa dataset" };
-            return Err(pyo3::exceptions::PyFileNotFoundError::new_err(format!("{path}: {why}")));
-        }
-        let frames_map = map_file(&frames)?;
-        let pairs = dir.join("pairs.mcap");
-        let pairs_map = if pairs.exists() { Some(map_file(&pairs)?) } else { None };
-        let index = dataset_schema::reader::DatasetIndex::build(&frames_map, pairs_map.as_deref()).map_err(|e| SchemaError::new_err(format!("{path}: {e}")))?;
-        let mut frame_keys: Vec<(i64, String, u32)> = index.frames.values().map(|f| (f.record.stamp_ns, f.record.bag.clone(), f.record.index)).collect();
-        frame_keys.sort();
-        let frame_keys = frame_keys.into_iter().map(|(_, b, i)| (b, i)).collect();
-        Ok(Self { path: path.to_owned(), frames_map, pairs_map, index, frame_keys })
+        let ds = dataset_schema::Dataset::open(std::path::Path::new(path)).map_err(open_err)?;
+        let frame_keys = ds.frames_in_time_order().into_iter().map(|f| (f.bag.clone(), f.index)).collect();
+        Ok(Self { path: path.to_owned(), ds, frame_keys })
     }
 
     fn num_pairs(&self) -> usize {
-        self.index.pairs.len()
+        self.ds.index().pairs.len()
     }
 
     fn num_frames(&self) -> usize {
-        self.index.frames.len()
+        self.ds.index().frames.len()
     }
 
     /// Frame keys (bag, index) in time order.
@@ -389,40 +379,39 @@ impl Dataset {
 
     /// Pair ids in file order.
     fn pair_ids(&self) -> Vec<String> {
-        self.index.pairs.iter().map(|p| p.record.pair.pair_id.clone()).collect()
+        self.ds.index().pairs.iter().map(|p| p.record.pair.pair_id.clone()).collect()
     }
 
     /// The position of a pair id; KeyError if the dataset has no such pair.
     fn pair_index(&self, pair_id: &str) -> PyResult<usize> {
-        self.index.pair_by_id.get(pair_id).copied().ok_or_else(|| PyKeyError::new_err(format!("no pair {pair_id:?} in {}", self.path)))
+        self.ds.index().pair_by_id.get(pair_id).copied().ok_or_else(|| PyKeyError::new_err(format!("no pair {pair_id:?} in {}", self.path)))
     }
 
     /// The pair's metadata (the fields of `salsa inspect pairs`).
     fn pair_meta<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyAny>> {
-        let p = self.index.pairs.get(i).ok_or_else(|| pyo3::exceptions::PyIndexError::new_err(format!("pair {i} of {}", self.index.pairs.len())))?;
+        let p = self.ds.index().pairs.get(i).ok_or_else(|| pyo3::exceptions::PyIndexError::new_err(format!("pair {i} of {}", self.ds.index().pairs.len())))?;
         json_to_py(py, &p.record.to_json())
     }
 
     /// The frame's record (the fields of `salsa inspect frames`, without `people`).
     fn frame_meta<'py>(&self, py: Python<'py>, bag: &str, index: u32) -> PyResult<Bound<'py, PyAny>> {
-        let f = self.index.frames.get(&(bag.to_owned(), index)).ok_or_else(|| PyKeyError::new_err(format!("no frame {bag} #{index} in {}", self.path)))?;
+        let f = self.ds.index().frames.get(&(bag.to_owned(), index)).ok_or_else(|| PyKeyError::new_err(format!("no frame {bag} #{index} in {}", self.path)))?;
         json_to_py(py, &f.record.to_json())
     }
 
     /// The frame's people (detections and their relevance decisions), or None when the
     /// dataset is not built.
     fn frame_people<'py>(&self, py: Python<'py>, bag: &str, index: u32) -> PyResult<Option<Bound<'py, PyAny>>> {
-        let f = self.index.frames.get(&(bag.to_owned(), index)).ok_or_else(|| PyKeyError::new_err(format!("no frame {bag} #{index} in {}", self.path)))?;
-        let (Some(r), Some(map)) = (f.people_at, &self.pairs_map) else { return Ok(None) };
-        let p = dataset_schema::pairs::FramePeople::decode(dataset_schema::reader::slice(map, r)).map_err(schema_err)?;
+        let f = self.ds.index().frames.get(&(bag.to_owned(), index)).ok_or_else(|| PyKeyError::new_err(format!("no frame {bag} #{index} in {}", self.path)))?;
+        let Some(p) = self.ds.people(f).map_err(schema_err)? else { return Ok(None) };
         Ok(Some(py.import("json")?.call_method1("loads", (p.people_json,))?))
     }
 
     /// Indices of the pairs that match every filter given.
     #[pyo3(signature = (kind=None, category=None, attribute=None, tier=None, bag=None))]
     fn filter(&self, kind: Option<&str>, category: Option<&str>, attribute: Option<&str>, tier: Option<&str>, bag: Option<&str>) -> Vec<usize> {
-        self.index
-            .pairs
+        self.ds
+            .pairs()
             .iter()
             .enumerate()
             .filter(|(_, p)| {
@@ -431,7 +420,7 @@ impl Dataset {
                     && category.is_none_or(|c| pair.category == c)
                     && attribute.is_none_or(|a| pair.attributes.iter().any(|x| x == a))
                     && bag.is_none_or(|b| p.record.bag == b)
-                    && tier.is_none_or(|t| self.index.frame_of(p).record.tier.map_or("unknown", |x| x.as_str()) == t)
+                    && tier.is_none_or(|t| self.ds.index().frame_of(p).record.tier.map_or("unknown", |x| x.as_str()) == t)
             })
             .map(|(i, _)| i)
             .collect()
@@ -441,19 +430,18 @@ impl Dataset {
     /// (height, width, channels)), decoded on every core.
     #[allow(clippy::type_complexity)]
     fn pair_pixels(&self, py: Python<'_>, indices: Vec<usize>) -> PyResult<Vec<[PyPixels; 3]>> {
-        let n = self.index.pairs.len();
+        let n = self.ds.index().pairs.len();
         if let Some(bad) = indices.iter().find(|i| **i >= n) {
             return Err(pyo3::exceptions::PyIndexError::new_err(format!("pair {bad} of {n}")));
         }
-        let map = self.pairs_map.as_deref().unwrap_or(&[]);
         // The stored images of every pair, and their sizes from their headers.
         let mut jobs: Vec<DecodeJob<'_>> = Vec::with_capacity(3 * indices.len());
         for &i in &indices {
-            let p = &self.index.pairs[i];
-            let f = self.index.frame_of(p);
+            let p = &self.ds.pairs()[i];
+            let (_, original) = self.ds.image(self.ds.frame_of(p)).map_err(schema_err)?;
+            let (edited, mask) = self.ds.pair_images(p).map_err(schema_err)?;
             let id = &p.record.pair.pair_id;
-            for (what, m, r, format) in [("original", &self.frames_map[..], f.image_at, image::ImageFormat::Jpeg), ("edited", map, p.edited_at, image::ImageFormat::Png), ("mask", map, p.mask_at, image::ImageFormat::Png)] {
-                let (_, data) = dataset_schema::reader::image_data(m, r).map_err(SchemaError::new_err)?;
+            for (what, data, format) in [("original", original, image::ImageFormat::Jpeg), ("edited", edited, image::ImageFormat::Png), ("mask", mask, image::ImageFormat::Png)] {
                 jobs.push(DecodeJob::new(data, format, format!("pair {id} {what}")).map_err(SchemaError::new_err)?);
             }
         }
@@ -464,26 +452,23 @@ impl Dataset {
 
     /// A pair's stored bytes, undecoded: (original JPEG, edited PNG, mask PNG).
     fn pair_raw<'py>(&self, py: Python<'py>, i: usize) -> PyResult<(Bound<'py, PyBytes>, Bound<'py, PyBytes>, Bound<'py, PyBytes>)> {
-        let p = self.index.pairs.get(i).ok_or_else(|| pyo3::exceptions::PyIndexError::new_err(format!("pair {i} of {}", self.index.pairs.len())))?;
-        let map = self.pairs_map.as_deref().unwrap_or(&[]);
-        let f = self.index.frame_of(p);
-        fn get(m: &[u8], r: dataset_schema::reader::Range) -> PyResult<&[u8]> {
-            dataset_schema::reader::image_data(m, r).map(|x| x.1).map_err(SchemaError::new_err)
-        }
-        Ok((PyBytes::new(py, get(&self.frames_map, f.image_at)?), PyBytes::new(py, get(map, p.edited_at)?), PyBytes::new(py, get(map, p.mask_at)?)))
+        let p = self.ds.index().pairs.get(i).ok_or_else(|| pyo3::exceptions::PyIndexError::new_err(format!("pair {i} of {}", self.ds.index().pairs.len())))?;
+        let (_, original) = self.ds.image(self.ds.frame_of(p)).map_err(schema_err)?;
+        let (edited, mask) = self.ds.pair_images(p).map_err(schema_err)?;
+        Ok((PyBytes::new(py, original), PyBytes::new(py, edited), PyBytes::new(py, mask)))
     }
 
     /// The camera images of frames as RGB pixels, (bytes, (height, width, 3)) each.
     fn frame_pixels(&self, py: Python<'_>, keys: Vec<(String, u32)>) -> PyResult<Vec<PyPixels>> {
         for k in &keys {
-            if !self.index.frames.contains_key(k) {
+            if !self.ds.index().frames.contains_key(k) {
                 return Err(PyKeyError::new_err(format!("no frame {} #{} in {}", k.0, k.1, self.path)));
             }
         }
         let decoded = py.detach(|| {
             parallel(&keys, |k| -> Result<Pixels, String> {
-                let f = &self.index.frames[k];
-                let (_, jpeg) = dataset_schema::reader::image_data(&self.frames_map, f.image_at)?;
+                let f = &self.ds.index().frames[k];
+                let (_, jpeg) = self.ds.image(f).map_err(|e| e.to_string())?;
                 decode_image(jpeg, image::ImageFormat::Jpeg, &format!("frame {} #{}", k.0, k.1))
             })
         });

@@ -15,7 +15,7 @@ use super::items::Frames;
 use super::journal::Journal;
 use crate::error::{SalsaError, SalsaResult};
 
-pub const PAIRS_FILE: &str = "pairs.mcap";
+pub use dataset_schema::dataset::PAIRS_FILE;
 
 /// Counts of a build, per bag and in total, for the summary and the metadata.
 #[derive(Debug, Default, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
@@ -115,6 +115,7 @@ pub fn assemble(dataset: &Path, frames: &Frames, journal: &Journal, build_meta: 
         w.write_to_known_channel(&header, &people.encode()).map_err(mc)?;
     }
     let mut meta = build_meta.clone();
+    meta.insert("format_version".into(), dataset_schema::FORMAT_VERSION.into());
     meta.insert("counts".into(), serde_json::to_string(&counts).expect("serializable"));
     let failed: u64 = counts.values().map(|c| c.failed_frames).sum();
     meta.insert("status".into(), if failed == 0 { "complete" } else { "partial" }.into());

@@ -13,5 +13,7 @@ pub mod assemble;
 pub mod items;
 pub mod journal;
 pub mod orchestrator;
+pub mod resume;
+pub mod scheduler;
 
 pub use orchestrator::{BuildOptions, BuildReport};

@@ -12,9 +12,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 use salsa::build::assemble::{assemble, BuildCounts, PAIRS_FILE};
 use salsa::build::items::Frames;
 use salsa::build::journal::Journal;
-use salsa::build::{orchestrator, BuildOptions};
+use salsa::build::{orchestrator, resume, BuildOptions};
 use salsa::config::Config;
-use salsa::dataset::{DatasetReader, FRAMES_FILE};
+use salsa::dataset::{Dataset, FRAMES_FILE};
 
 use super::label::{label_bags, print_summary, RobotChoice};
 
@@ -74,29 +74,6 @@ fn worker_python(config: &Config) -> PathBuf {
     "python3".into()
 }
 
-/// frames.mcap can be reused when it was labelled from the same bags with the same label
-/// and robot settings.
-fn frames_match(dataset: &Path, bags: &[PathBuf], config: &Config) -> bool {
-    let Ok(reader) = DatasetReader::open(dataset) else { return false };
-    let Ok(meta) = reader.metadata() else { return false };
-    if meta.status != "complete" {
-        return false;
-    }
-    let want = serde_json::json!({"label": config.label, "robot": config.robot});
-    let have = serde_json::json!({"label": meta.config.get("label"), "robot": meta.config.get("robot")});
-    if want != have {
-        return false;
-    }
-    let mut given: Vec<(String, u64)> = bags
-        .iter()
-        .filter_map(|b| Some((b.file_name()?.to_string_lossy().into_owned(), std::fs::metadata(b).ok()?.len())))
-        .collect();
-    given.sort();
-    let mut labelled: Vec<(String, u64)> = meta.bags.iter().map(|b| (b.name.clone(), b.size)).collect();
-    labelled.sort();
-    given == labelled
-}
-
 pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
     let mut config = super::load_config(a.config.as_deref())?;
     if let Some(l) = &a.listen {
@@ -108,40 +85,25 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
     config.validate()?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
 
-    if frames_match(&a.out, &a.bags, &config) {
+    if resume::frames_up_to_date(&a.out, &a.bags, &config) {
         eprintln!("frames: {} is up to date", a.out.join(FRAMES_FILE).display());
     } else {
-        // New inputs: earlier results belong to other frames.
-        let _ = std::fs::remove_dir_all(a.out.join(".build"));
-        let _ = std::fs::remove_file(a.out.join(PAIRS_FILE));
+        // New frames: earlier results belong to other frames.
+        resume::start_over(&a.out)?;
         let outcome = label_bags(&a.bags, &config, a.robot, &a.out)?;
         print_summary(&outcome.summaries, &outcome.failed, &outcome.file);
     }
-    // Results of an earlier run count only when they came from the same seed, worker
-    // settings and tool; anything else would mix two builds in one dataset.
-    let inputs = serde_json::json!({"job": config.build.job, "seed": config.build.seed, "worker": config.worker, "tool_version": salsa::TOOL_VERSION}).to_string();
-    let inputs_file = a.out.join(".build").join("inputs.json");
-    let pairs_up_to_date = salsa::dataset::PairsReader::open(&a.out)
-        .ok()
-        .flatten()
-        .and_then(|p| p.metadata().ok())
-        .is_some_and(|m| m.get("status").map(String::as_str) == Some("complete") && m.get("inputs") == Some(&inputs));
-    if pairs_up_to_date {
+    // Results of an earlier run count only when they came from the same inputs; anything
+    // else would mix two builds in one dataset.
+    let inputs = resume::inputs(&config);
+    if resume::pairs_up_to_date(&a.out, &inputs) {
         eprintln!("pairs: {} is up to date", a.out.join(PAIRS_FILE).display());
         return Ok(ExitCode::SUCCESS);
     }
-    if std::fs::read_to_string(&inputs_file).ok().as_deref() != Some(inputs.as_str()) {
-        let _ = std::fs::remove_dir_all(a.out.join(".build"));
-        let _ = std::fs::remove_file(a.out.join(PAIRS_FILE));
-    }
-    std::fs::create_dir_all(a.out.join(".build"))?;
-    std::fs::write(&inputs_file, &inputs)?;
-    let reader = DatasetReader::open(&a.out)?;
-    let meta = reader.metadata()?;
-    let robots: BTreeMap<String, String> = meta.bags.iter().map(|b| (b.name.clone(), b.robot.clone())).collect();
-    let frames = Frames::open(&reader.path, &robots, &config)?;
+    resume::keep_or_start_over(&a.out, &inputs)?;
+    let frames = Frames::open(Dataset::open(&a.out)?, &config)?;
 
-    let build_dir = a.out.join(".build");
+    let build_dir = resume::build_dir(&a.out);
     let logs = build_dir.join("logs");
     std::fs::create_dir_all(&logs)?;
     let worker_config = if config.worker.is_empty() {
@@ -168,9 +130,19 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
         dataset_seed: config.build.seed,
         options_json: "{}".into(),
         lease: Duration::from_secs_f64(config.build.lease_secs),
-        max_in_flight: config.build.max_in_flight,
-        max_attempts: config.build.max_attempts,
-        max_restarts: config.build.max_restarts,
+        tick: Duration::from_millis(config.build.tick_ms),
+        policy: salsa::build::scheduler::Policy {
+            max_in_flight: config.build.max_in_flight,
+            max_attempts: config.build.max_attempts,
+            strikes_to_bench: config.build.strikes_to_bench,
+            bench_first: Duration::from_secs_f64(config.build.bench_secs),
+            bench_max: Duration::from_secs_f64(config.build.bench_max_secs),
+            max_restarts: config.build.max_restarts,
+            local_slots: a.workers,
+            // In-flight items finish within their lease anyway.
+            stop_grace: Duration::from_secs_f64(config.build.stop_grace_secs.min(config.build.lease_secs)),
+            wait_notice: Duration::from_secs_f64(config.build.wait_notice_secs),
+        },
         verbose: a.verbose,
     };
     if a.workers == 0 {

@@ -44,15 +44,9 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     let predictions = match &a.predictions {
         Some(p) => Predictions::read(p)?,
         None => {
-            let reader = salsa::dataset::DatasetReader::open(&a.dataset)?;
-            let frames = reader.frames()?;
-            let mut pair_frames = std::collections::BTreeMap::new();
-            if let Some(pr) = salsa::dataset::PairsReader::open(&a.dataset)? {
-                for r in pr.pairs()?.into_iter().filter(|r| r.pair.kind == "object") {
-                    pair_frames.insert(r.pair.pair_id.clone(), (r.bag.clone(), r.frame_index));
-                }
-            }
-            Predictions::recorded(&frames, &pair_frames)
+            let ds = salsa::dataset::Dataset::open(&a.dataset)?;
+            let pair_frames = ds.pairs().iter().map(|p| &p.record).filter(|r| r.pair.kind == "object").map(|r| (r.pair.pair_id.clone(), (r.bag.clone(), r.frame_index))).collect();
+            Predictions::recorded(&ds.frames_in_time_order(), &pair_frames)
         }
     };
     let e = evaluate(&a.dataset, &predictions)?;

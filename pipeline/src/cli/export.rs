@@ -6,10 +6,14 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context};
 use clap::Args;
-use salsa::dataset::{DatasetReader, PairsReader};
+use salsa::dataset::Dataset;
+use salsa::export::{check_pair, original_png, write_pair_dir, ImageCheck};
 
 /// Write each pair as DIR/<pair_id>/ with original.png, edited.png, mask.png (lossless, full
 /// resolution; the mask is 255 inside the edit) and pair.json (what `inspect pairs` prints).
+///
+/// A pair whose id or bag name is not of the form SPEC.md gives them, or whose images are
+/// not of its frame's size, is reported and not written; the exit status is then 1.
 #[derive(Debug, Args)]
 pub struct ExportArgs {
     pub dataset: PathBuf,
@@ -29,29 +33,35 @@ pub fn run(a: ExportArgs) -> anyhow::Result<ExitCode> {
             bail!("--kind {k:?}: expected object, appearance or contrast");
         }
     }
-    let frames = DatasetReader::open(&a.dataset)?;
-    let Some(pairs) = PairsReader::open(&a.dataset)? else {
+    let ds = Dataset::open(&a.dataset)?;
+    if !ds.is_built() {
         bail!("{}: no pairs.mcap (run `salsa build` first)", a.dataset.display());
-    };
-    let images = frames.images()?;
+    }
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    let mut written = 0usize;
-    let mut originals: std::collections::BTreeMap<(String, u32), Vec<u8>> = Default::default();
-    pairs.for_each(|p| {
-        if a.limit.is_some_and(|l| written >= l) || a.kind.as_ref().is_some_and(|k| k != &p.record.pair.kind) {
-            return Ok(());
+    let (mut written, mut refused) = (0usize, 0usize);
+    // Pairs come frame by frame: one frame's original is converted once.
+    let mut original: Option<((String, u32), Vec<u8>, (u32, u32))> = None;
+    let wanted = ds.pairs().iter().filter(|p| a.kind.as_ref().is_none_or(|k| k == &p.record.pair.kind));
+    for p in wanted.take(a.limit.unwrap_or(usize::MAX)) {
+        let frame = ds.frame_of(p);
+        if original.as_ref().is_none_or(|(k, ..)| *k != frame.key()) {
+            let (_, jpeg) = ds.image(frame)?;
+            let (png, size) = original_png(jpeg, &format!("{} frame {} #{}", ds.frames_path().display(), frame.record.bag, frame.record.index)).map_err(anyhow::Error::msg)?;
+            original = Some((frame.key(), png, size));
         }
-        let key = (p.record.bag.clone(), p.record.frame_index);
-        if !originals.contains_key(&key) {
-            let jpeg = images.get(&key).ok_or_else(|| salsa::SalsaError::Dataset { path: a.dataset.clone(), what: format!("no frame {key:?} for pair {}", p.record.pair.pair_id) })?;
-            let png = salsa::export::jpeg_to_png(jpeg, &format!("{} frame {} #{}", a.dataset.display(), key.0, key.1))?;
-            originals.clear(); // pairs come frame by frame
-            originals.insert(key.clone(), png);
+        let (_, png, size) = original.as_ref().expect("set above");
+        let (edited, mask) = ds.pair_images(p)?;
+        match check_pair(p.record.clone(), Some(&frame.record), (png, *size), edited, mask, ImageCheck::Headers) {
+            Ok(checked) => {
+                write_pair_dir(&a.out, &checked)?;
+                written += 1;
+            }
+            Err(why) => {
+                eprintln!("{}: not exported: {why}", ds.pairs_path().display());
+                refused += 1;
+            }
         }
-        salsa::export::write_pair_dir(&a.out, &p.record, &originals[&key], &p.edited_png, &p.mask_png)?;
-        written += 1;
-        Ok(())
-    })?;
-    println!("exported {written} pairs to {}", a.out.display());
-    Ok(ExitCode::SUCCESS)
+    }
+    println!("exported {written} pairs to {}{}", a.out.display(), if refused > 0 { format!("; {refused} refused") } else { String::new() });
+    Ok(if refused == 0 { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }

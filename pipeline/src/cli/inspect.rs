@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Subcommand};
-use salsa::dataset::{DatasetReader, PairsReader};
+use salsa::dataset::Dataset;
 
 /// Show what a dataset holds.
 #[derive(Debug, Args)]
@@ -40,16 +40,12 @@ pub fn run(a: InspectArgs) -> anyhow::Result<ExitCode> {
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());
     match a.what {
         What::Frames { dataset, json } => {
-            let r = DatasetReader::open(&dataset)?;
-            let people = match PairsReader::open(&dataset)? {
-                Some(p) => Some(p.people()?),
-                None => None,
-            };
-            for f in r.frames()? {
+            let ds = Dataset::open(&dataset)?;
+            for f in ds.frames_in_time_order() {
                 if json {
                     let mut j = f.to_json();
                     // Detections and their relevance decisions, once the dataset is built.
-                    let p = people.as_ref().and_then(|m| m.get(&(f.bag.clone(), f.index)));
+                    let p = ds.people(ds.frame(&f.bag, f.index).expect("a frame of the dataset"))?;
                     j["people"] = match p {
                         Some(p) => serde_json::from_str(&p.people_json).unwrap_or(serde_json::Value::Null),
                         None => serde_json::Value::Null,
@@ -72,10 +68,11 @@ pub fn run(a: InspectArgs) -> anyhow::Result<ExitCode> {
             }
         }
         What::Pairs { dataset, json } => {
-            let Some(p) = PairsReader::open(&dataset)? else {
+            let ds = Dataset::open(&dataset)?;
+            if !ds.is_built() {
                 anyhow::bail!("{}: no pairs.mcap (run `salsa build` first)", dataset.display());
-            };
-            for rec in p.pairs()? {
+            }
+            for rec in ds.pairs().iter().map(|p| &p.record) {
                 if json {
                     writeln!(out, "{}", rec.to_json())?;
                 } else {
@@ -85,12 +82,12 @@ pub fn run(a: InspectArgs) -> anyhow::Result<ExitCode> {
             }
         }
         What::Meta { dataset, json } => {
-            let r = DatasetReader::open(&dataset)?;
-            let m = r.metadata()?;
+            let ds = Dataset::open(&dataset)?;
+            let m = ds.metadata();
             if json {
-                writeln!(out, "{}", serde_json::to_string_pretty(&m)?)?;
+                writeln!(out, "{}", serde_json::to_string_pretty(m)?)?;
             } else {
-                writeln!(out, "dataset: {}", r.path.display())?;
+                writeln!(out, "dataset: {}", ds.frames_path().display())?;
                 writeln!(out, "format {} written by {}; status {}", m.format_version, m.tool_version, m.status)?;
                 for b in &m.bags {
                     writeln!(out, "bag {} ({}, {} bytes, blake3 {}): {} frames", b.name, b.robot, b.size, b.blake3, b.frames)?;

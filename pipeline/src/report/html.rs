@@ -9,7 +9,7 @@ use image::{imageops, Rgb, RgbImage};
 
 use super::svg::{bars, escape, funnel, histogram};
 use super::{report_err, PairRef, Report};
-use crate::dataset::{DatasetReader, PairsReader};
+use crate::dataset::Dataset;
 use crate::error::SalsaResult;
 
 const THUMB_H: u32 = 150;
@@ -53,34 +53,29 @@ fn save_jpeg(img: &RgbImage, path: &Path) -> SalsaResult<()> {
 
 /// Writes the three thumbnails of every pair the page shows; returns pair id -> file stem.
 fn thumbnails(dataset: &Path, report: &Report, img_dir: &Path) -> SalsaResult<BTreeMap<String, String>> {
-    let shown: BTreeSet<String> = report.samples.values().chain(report.worst.values()).flatten().map(|p| p.pair_id.clone()).collect();
+    let shown: BTreeSet<&str> = report.samples.values().chain(report.worst.values()).flatten().map(|p| p.pair_id.as_str()).collect();
     let mut done = BTreeMap::new();
-    let Some(pairs) = PairsReader::open(dataset)? else { return Ok(done) };
     if shown.is_empty() {
         return Ok(done);
     }
-    let frames: BTreeSet<(String, u32)> =
-        report.samples.values().chain(report.worst.values()).flatten().map(|p| (p.bag.clone(), p.frame_index)).collect();
-    let originals = DatasetReader::open(dataset)?.images_for(&frames)?;
+    let ds = Dataset::open(dataset)?;
     std::fs::create_dir_all(img_dir).map_err(|e| report_err(img_dir, e))?;
-    pairs.for_each(|p| {
-        let id = &p.record.pair.pair_id;
-        if !shown.contains(id) || done.contains_key(id) {
-            return Ok(());
-        }
-        let key = (p.record.bag.clone(), p.record.frame_index);
+    for id in shown {
         let bad = |what: String| report_err(dataset, format!("pair {id}: {what}"));
-        let jpeg = originals.get(&key).ok_or_else(|| bad(format!("no frame {} #{}", key.0, key.1)))?;
+        // The id names files: only the SPEC's form may.
+        dataset_schema::names::check_pair_id(id).map_err(|e| bad(e.to_string()))?;
+        let p = &ds.pairs()[ds.pair_position(id).ok_or_else(|| bad("not in pairs.mcap".into()))?];
+        let (_, jpeg) = ds.image(ds.frame_of(p))?;
+        let (edited_png, mask_png) = ds.pair_images(p)?;
         let original = image::load_from_memory_with_format(jpeg, image::ImageFormat::Jpeg).map_err(|e| bad(e.to_string()))?.into_rgb8();
-        let edited = image::load_from_memory_with_format(&p.edited_png, image::ImageFormat::Png).map_err(|e| bad(e.to_string()))?.into_rgb8();
-        let mask = image::load_from_memory_with_format(&p.mask_png, image::ImageFormat::Png).map_err(|e| bad(e.to_string()))?.into_luma8();
+        let edited = image::load_from_memory_with_format(edited_png, image::ImageFormat::Png).map_err(|e| bad(e.to_string()))?.into_rgb8();
+        let mask = image::load_from_memory_with_format(mask_png, image::ImageFormat::Png).map_err(|e| bad(e.to_string()))?.into_luma8();
         let boxes = &p.record.pair.boxes;
         save_jpeg(&crop(&original, boxes), &img_dir.join(format!("{id}-original.jpg")))?;
         save_jpeg(&crop(&edited, boxes), &img_dir.join(format!("{id}-edited.jpg")))?;
         save_jpeg(&crop(&overlay(&edited, &mask), boxes), &img_dir.join(format!("{id}-mask.jpg")))?;
-        done.insert(id.clone(), id.clone());
-        Ok(())
-    })?;
+        done.insert(id.to_owned(), id.to_owned());
+    }
     Ok(done)
 }
 

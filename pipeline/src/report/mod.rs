@@ -11,7 +11,7 @@ use dataset_schema::pairs::FramePeople;
 use dataset_schema::work::{STATUS_ERROR, STATUS_NO_PEOPLE, STATUS_NO_RELEVANT_PEOPLE, STATUS_PAIRS};
 use serde::Serialize;
 
-use crate::dataset::{DatasetReader, PairsReader};
+use crate::dataset::Dataset;
 use crate::error::{SalsaError, SalsaResult};
 
 /// The seven object categories of the product (prompts/objects.toml); a category with no
@@ -182,10 +182,9 @@ pub const WORST_PER_CHECK: usize = 4;
 
 /// Every figure of the report. Reads `frames.mcap` and, when built, `pairs.mcap`.
 pub fn figures(dataset: &Path) -> SalsaResult<Report> {
-    let reader = DatasetReader::open(dataset)?;
-    let meta = reader.metadata()?;
-    let frames = reader.frames()?;
-    let pairs_reader = PairsReader::open(dataset)?;
+    let ds = Dataset::open(dataset)?;
+    let meta = ds.metadata();
+    let frames = ds.frames_in_time_order();
 
     let mut tiers: BTreeMap<String, u64> = ["NORMAL", "SLOW_AVOID", "STOP", "unknown"].iter().map(|t| (t.to_string(), 0)).collect();
     let mut bags: BTreeMap<String, BagRow> = BTreeMap::new();
@@ -238,9 +237,11 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
     let mut by_saliency: Vec<PairRef> = Vec::new();
     let mut build_status = None;
 
-    if let Some(pr) = &pairs_reader {
-        build_status = pr.metadata().ok().and_then(|m| m.get("status").cloned());
-        for p in pr.people()?.values() {
+    if ds.is_built() {
+        build_status = ds.build_metadata().and_then(|m| m.get("status").cloned());
+        for f in ds.frames() {
+            let Some(p) = ds.people(f)? else { continue };
+            let p = &p;
             let row = bags.entry(p.bag.clone()).or_insert_with(|| BagRow { bag: p.bag.clone(), ..Default::default() });
             match p.status {
                 STATUS_PAIRS => {
@@ -280,7 +281,7 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
                 *drops.entry(reason).or_default() += 1;
             }
         }
-        pr.for_each(|p| {
+        for p in ds.pairs() {
             let rec = &p.record;
             let pair = &rec.pair;
             *kinds.entry(pair.kind.clone()).or_default() += 1;
@@ -310,12 +311,11 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
                 leaking += 1;
             }
             by_psnr.push(r(format!("{}: outside-mask PSNR", pair.variant), pair.psnr_outside_mask));
-            if let Some(m) = mask_share(&p.mask_png) {
+            if let Some(m) = mask_share(ds.pair_images(p)?.1) {
                 masks.push(m);
                 by_mask.push(r(format!("{}: mask area", pair.variant), m));
             }
-            Ok(())
-        })?;
+        }
     }
 
     let object_checked = object_gone + object_still;
@@ -333,7 +333,7 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
     worst.insert("largest edit masks".to_owned(), sort_take(by_mask, false));
     worst.insert("least salient objects".to_owned(), sort_take(by_saliency, true));
 
-    let built = pairs_reader.is_some();
+    let built = ds.is_built();
     let mut checks = Vec::new();
     let mut check = |name: &str, ok: bool, detail: String| checks.push(Check { name: name.into(), ok, detail });
     check("frames labelled", funnel.frames > 0, format!("{} frames", funnel.frames));

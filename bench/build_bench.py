@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import statistics
 import subprocess
@@ -33,6 +34,11 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from salsa_testkit.people import default_video
+
+# Identity variants take people from the test kit's vtest person bank, as in the tests.
+os.environ.setdefault("SALSA_PERSON_BANK", str(default_video()))
 
 ROOT = Path(__file__).resolve().parents[1]
 SALSA = ROOT / "target" / "release" / "salsa"
@@ -83,7 +89,7 @@ def main():
     work.mkdir(parents=True, exist_ok=True)
     bag = work / "bench.bag"
     if not bag.exists():
-        subprocess.run([str(PY), "-m", "salsa_workers.scandgen", str(bag), "--robot", "jackal", "--scenario", "sidewalk",
+        subprocess.run([str(PY), "-m", "salsa_testkit.scandgen", str(bag), "--robot", "jackal", "--scenario", "sidewalk",
                         "--seconds", str(a.seconds), "--compression", "lz4", "--camera-rate", "10"], check=True, stdout=subprocess.DEVNULL)
     rows = []
     for n, in_flight in ((1, 2), (2, 2), (1, 1)):

@@ -1,5 +1,5 @@
 """Benchmark of `salsa label` against the plain Python implementation of the same semantics
-(bench/label_reference.py: rosbags + numpy), in one run, on generated SCAND-sized bags:
+(salsa_testkit.label_reference: rosbags + numpy), in one run, on generated SCAND-sized bags:
 30 Hz 1280x720 JPEG, 10 Hz VLP-16 clouds of 28,800 points, 50 Hz odometry, lz4 chunks.
 
     python bench/label_bench.py [--seconds 60] [--lengths 20,60,120] [--repeat 3]
@@ -28,7 +28,7 @@ def bag_for(seconds: float) -> Path:
         # wait4 reports) starts from the parent's size.
         t = time.time()
         env = dict(os.environ, PYTHONPATH=str(ROOT / "workers"))
-        subprocess.run([sys.executable, "-m", "salsa_workers.scandgen", str(p), "--robot", "jackal", "--scenario", "sidewalk",
+        subprocess.run([sys.executable, "-m", "salsa_testkit.scandgen", str(p), "--robot", "jackal", "--scenario", "sidewalk",
                         "--seconds", str(seconds), "--compression", "lz4", "--lidar", "points", "--camera-rate", "30", "--noise", "0.01"],
                        check=True, env=env, stdout=subprocess.DEVNULL)
         print(f"generated {p.name}: {p.stat().st_size / 1e6:.0f} MB in {time.time() - t:.0f} s", flush=True)
@@ -69,7 +69,7 @@ def main():
     _, floor_rss = run(["true"])
     cat_s, _ = best(["sh", "-c", f"cat '{bag}' > /dev/null"], a.repeat)  # also warms the page cache
     salsa_s, salsa_rss = best([a.salsa, "label", str(bag), "--out", str(ds)], a.repeat)
-    peer_s, peer_rss = best([sys.executable, str(ROOT / "bench" / "label_reference.py"), str(bag)], 1)
+    peer_s, peer_rss = best([sys.executable, "-m", "salsa_testkit.label_reference", str(bag)], 1)
 
     print(f"bag: {bag.name}, {mb:.0f} MB, {a.seconds:.0f} s (30 Hz 1280x720 JPEG, 10 Hz 28.8k-point clouds, 50 Hz odometry, lz4)")
     print(f"{'':28}{'wall s':>9}{'MB/s':>9}{'peak RSS MB':>13}")

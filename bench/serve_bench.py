@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+import os
 import random
 import socket
 import statistics
@@ -27,6 +28,11 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from salsa_testkit.people import default_video
+
+# Identity variants take people from the test kit's vtest person bank, as in the tests.
+os.environ.setdefault("SALSA_PERSON_BANK", str(default_video()))
 
 ROOT = Path(__file__).resolve().parents[1]
 SALSA = ROOT / "target" / "release" / "salsa"
@@ -166,7 +172,7 @@ def main():
         ds = Path(a.dataset)
     else:
         bag = work / "bench.bag"
-        subprocess.run([str(PY), "-m", "salsa_workers.scandgen", str(bag), "--robot", "jackal", "--scenario", "sidewalk", "--seconds", str(a.seconds),
+        subprocess.run([str(PY), "-m", "salsa_testkit.scandgen", str(bag), "--robot", "jackal", "--scenario", "sidewalk", "--seconds", str(a.seconds),
                         "--compression", "lz4", "--camera-rate", "10"], check=True, stdout=subprocess.DEVNULL)
         ds = work / "ds"
         subprocess.run([str(SALSA), "build", str(bag), "--out", str(ds), "--workers", "2"], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

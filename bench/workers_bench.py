@@ -17,6 +17,11 @@ import sys
 import time
 from pathlib import Path
 
+from salsa_testkit.people import default_video
+
+# Identity variants take people from the test kit's vtest person bank, as in the tests.
+os.environ.setdefault("SALSA_PERSON_BANK", str(default_video()))
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "workers"))
 

@@ -8,13 +8,15 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
+# Identity variants take other real people from this video (see README, "Workers").
+export SALSA_PERSON_BANK=${SALSA_PERSON_BANK:-${SALSA_VTEST:-../shared/data/vtest.avi}}
 out=${SALSA_DEMO_OUT:-demo-out}
 seconds=${SALSA_DEMO_SECONDS:-10}
 mkdir -p "$out"
 bag="$out/sidewalk-jackal.bag"
 if [ ! -f "$bag" ]; then
   echo "demo: generating $bag (${seconds} s: 30 Hz camera, 10 Hz VLP-16, 50 Hz odometry, lz4)" >&2
-  .venv/bin/python -m salsa_workers.scandgen "$bag" --robot jackal --scenario sidewalk --seconds "$seconds" \
+  .venv/bin/python -m salsa_testkit.scandgen "$bag" --robot jackal --scenario sidewalk --seconds "$seconds" \
     --compression lz4 --camera-rate 30 --noise 0.01 >/dev/null
 fi
 echo "demo: salsa build with 2 local workers (CPU models; about a minute)" >&2

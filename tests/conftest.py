@@ -15,7 +15,16 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "workers"))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from salsa_workers.scandgen import generate  # noqa: E402
+from salsa_testkit.people import default_video  # noqa: E402
+from salsa_testkit.scandgen import generate  # noqa: E402
+
+# The person bank of identity variants, for every worker the tests start (they inherit it).
+os.environ.setdefault("SALSA_PERSON_BANK", str(default_video()))
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: torch, the production backends, network namespaces or a fresh virtual environment "
+                            "(left out by `bash scripts/test.sh --fast`)")
 
 
 def salsa_bin() -> Path:

@@ -8,7 +8,7 @@ import shutil
 import struct
 
 import pytest
-from bagtools import MAGIC, chunks, records
+from bagtools import chunks, records
 from conftest import inspect_frames, run_salsa
 from rosbags.rosbag1 import Writer
 

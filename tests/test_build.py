@@ -7,14 +7,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import signal
 import subprocess
 import sys
 import time
 
 import pytest
-from conftest import ROOT, inspect_frames, run_salsa, salsa_bin
+from conftest import inspect_frames, run_salsa, salsa_bin
 from mcap.reader import make_reader
 from test_worker import free_port
 
@@ -52,9 +51,9 @@ def start_build(bag, out, *args, env=None):
 
 
 def hand_worker(endpoint, job, wid, fault):
-    env = dict(os.environ, PYTHONPATH=str(ROOT / "workers"), SALSA_WORKER_FAULT=fault)
-    return subprocess.Popen([sys.executable, "-m", "salsa_workers", "worker", "--connect", endpoint, "--job", job, "--id", wid],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    """A real worker with a fault (salsa_testkit.faulty_worker), started by hand."""
+    return subprocess.Popen([sys.executable, "-m", "salsa_testkit.faulty_worker", fault, "--connect", endpoint, "--job", job, "--id", wid],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
 def finish(proc, timeout=600):

@@ -63,7 +63,7 @@ def test_frames_decode_as_inspect_prints_them(make_bag, tmp_path):
     run_salsa("label", bag, "--out", tmp_path / "ds")
     ours = []
     with open(tmp_path / "ds" / "frames.mcap", "rb") as f:
-        for _, channel, message in make_reader(f).iter_messages(topics=["/salsa/frames"]):
+        for _, _channel, message in make_reader(f).iter_messages(topics=["/salsa/frames"]):
             ours.append(_codec.decode_frame(message.data))
     # `inspect` adds `people` (the build's detections), which the frame record does not hold.
     assert sorted(ours, key=lambda f: f["stamp_ns"]) == [{k: v for k, v in f.items() if k != "people"} for f in inspect_frames(tmp_path / "ds")]
@@ -71,7 +71,9 @@ def test_frames_decode_as_inspect_prints_them(make_bag, tmp_path):
 
 def test_stubs_match_the_module():
     tree = ast.parse(STUBS.read_text())
-    names = {n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
+    # TypedDicts describe the codec's dicts for type checkers; they are not in the module.
+    typed_dicts = {n.name for n in tree.body if isinstance(n, ast.ClassDef) and any(getattr(b, "id", "") == "TypedDict" for b in n.bases)}
+    names = {n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))} - typed_dicts
     names |= {n.target.id for n in tree.body if isinstance(n, ast.AnnAssign)}
     public = {n for n in dir(_codec) if not n.startswith("_")}
     assert names == public, (names ^ public)
@@ -86,4 +88,8 @@ def test_stubs_match_the_module():
         for name, args in stub_methods.items():
             assert list(inspect.signature(getattr(_codec.Dataset, name)).parameters)[1:] == args, name
     assert _codec.FORMAT_VERSION == "1.1"
+    # Every TypedDict field is a key the codec really gives.
+    fields = {c.name: {a.target.id for a in c.body if isinstance(a, ast.AnnAssign)} for c in tree.body if isinstance(c, ast.ClassDef) and c.name in typed_dicts}
+    decoded = _codec.decode_work_item(_codec.encode_work_item(item()))
+    assert set(decoded) == fields["WorkItem"] and set(decoded["camera"]) == fields["CameraModel"]
     assert "salsa_msgs/Pair" in _codec.WORK_RESULT_SCHEMA and json.dumps(_codec.WORK_ITEM_SCHEMA)

@@ -28,7 +28,7 @@ def test_stock_reader_decodes_every_channel(make_bag, tmp_path):
             "/salsa/obstacles": ("ros1", "salsa_msgs/Obstacles", "ros1msg"),
         }
         images, frames, obstacles = {}, {}, {}
-        for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
+        for _schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
             if channel.topic == "/salsa/camera/compressed":
                 assert decoded.format == "jpeg"
                 images[message.sequence] = (decoded.header.stamp.to_nsec(), bytes(decoded.data))
@@ -48,7 +48,7 @@ def test_stock_reader_decodes_every_channel(make_bag, tmp_path):
     with Reader(bag) as r:
         conn = [c for c in r.connections if c.topic == "/camera/rgb/image_raw/compressed"]
         source = {}
-        from salsa_workers.scandgen.bag import typestore
+        from salsa_testkit.scandgen.bag import typestore
 
         ts = typestore()
         for c, t, raw in r.messages(connections=conn):
@@ -92,7 +92,7 @@ def test_stock_reader_decodes_every_channel_of_a_built_dataset(built_dataset):
         with open(built_dataset / name, "rb") as f:
             reader = make_reader(f, decoder_factories=[DecoderFactory()])
             channels = {c.topic for c in reader.get_summary().channels.values()}
-            for _, ch, m, msg in reader.iter_decoded_messages():
+            for _, ch, _m, msg in reader.iter_decoded_messages():
                 seen.setdefault(ch.topic, []).append(msg)
             assert channels == {t for t in seen if t in channels}, (name, channels - set(seen))
     assert set(seen) == {"/salsa/camera/compressed", "/salsa/frames", "/salsa/obstacles", "/salsa/pairs", "/salsa/pairs/edited", "/salsa/pairs/mask", "/salsa/people"}

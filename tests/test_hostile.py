@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from conftest import run_salsa
 from mcap.reader import make_reader
-from test_serve import fields, image_data
+from test_serve import image_data
 from test_worker import free_port
 
 GOOD_ID = "0123456789abcdef0123"
@@ -170,7 +170,7 @@ def test_hostile_pair_replies_write_nothing_outside_or_of_themselves(real, tmp_p
         r = fetch(server, "salsa/evil/pairs", out_dir)
         assert "fetched 1 pairs" in r.stdout and "7 replies rejected" in r.stdout, r.stdout
         for says in [f"pair id {CLIMBING_ID!r}".replace("'", '"') + " is not a pair id", "is not a pair id", "bag name \"../../../\" is not a bag name",
-                     "edited image: ", "mask: ", "original image is not an image", f"but comes with frame"]:
+                     "edited image: ", "mask: ", "original image is not an image", "but comes with frame"]:
             assert says in r.stderr, (says, r.stderr)
         assert sorted(p.name for p in out_dir.iterdir()) == [real["pair_id"]]
         assert sorted(p.name for p in (out_dir / real["pair_id"]).iterdir()) == ["edited.png", "mask.png", "original.png", "pair.json"]

@@ -9,13 +9,13 @@ import subprocess
 import sys
 
 import pytest
-from conftest import ROOT, inspect_frames, run_salsa
+from conftest import inspect_frames, run_salsa
 
-REFERENCE = ROOT / "bench" / "label_reference.py"
+REFERENCE = ["-m", "salsa_testkit.label_reference"]
 
 
 def reference(bag, *args) -> list[dict]:
-    out = subprocess.run([sys.executable, str(REFERENCE), str(bag), *args], capture_output=True, text=True, check=True, timeout=600)
+    out = subprocess.run([sys.executable, *REFERENCE, str(bag), *args], capture_output=True, text=True, check=True, timeout=600)
     return [json.loads(line) for line in out.stdout.splitlines()]
 
 
@@ -191,7 +191,7 @@ def test_robot_override_and_detection(make_bag, tmp_path):
 
 
 def test_generator_profiles_match_the_orchestrator():
-    from salsa_workers.scandgen.profiles import PROFILES
+    from salsa_testkit.scandgen.profiles import PROFILES
 
     cfg = json.loads(run_salsa("config", "--json").stdout)
     for name, p in PROFILES.items():

@@ -17,7 +17,7 @@ import pytest
 from conftest import ROOT, run_salsa, salsa_bin
 from test_build import BAG, config, finish, journaled, pair_content
 
-pytestmark = pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None, reason="needs root and iproute2 for ip netns")
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None, reason="needs root and iproute2 for ip netns")]
 
 
 def ip(*args, ns=None):

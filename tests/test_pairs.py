@@ -17,12 +17,12 @@ WAYPOINTS = [[2.0 * i, 0.0, 0.0] for i in range(1, 9)]
 
 @pytest.fixture(scope="module")
 def generator():
+    from salsa_testkit.people import person_bank
     from salsa_workers.models.editor import PatchMatchEditor, Prompts
     from salsa_workers.models.segment import PoseSegmenter
     from salsa_workers.models.ssdlite import SSDLiteDetector
     from salsa_workers.pairs import PairGenerator
     from salsa_workers.relevance import RelevanceConfig
-    from salsa_workers.scandgen.people import person_bank
 
     # Every detection counts as relevant here (vtest has no robot path); relevance itself is
     # tested in test_relevance.py.

@@ -6,7 +6,6 @@ missing weights name the file and the config key."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import cv2
@@ -16,6 +15,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 import torch  # noqa: E402  (scripts/setup.sh --production installs it; the tests need it)
+
+# torch and the production packages (scripts/setup.sh --production).
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")

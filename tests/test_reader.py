@@ -105,8 +105,10 @@ def test_not_a_dataset(tmp_path):
         open_dataset(tmp_path)
 
 
+@pytest.mark.slow
 def test_pytorch_datasets_in_a_dataloader_with_workers(built_dataset, inspected):
     import torch
+
     from salsa_workers.torch_data import FrameDataset, PairDataset, collate
 
     pairs, frames = inspected

@@ -12,8 +12,9 @@ import pytest
 from conftest import run_salsa
 from mcap.reader import make_reader
 from mcap_ros1.decoder import DecoderFactory
+
+from salsa_testkit.scandgen.profiles import PROFILES
 from salsa_workers.relevance import CameraModel, RelevanceConfig, RelevanceFilter, distance_to_path
-from salsa_workers.scandgen.profiles import PROFILES
 
 
 @pytest.mark.parametrize("robot", ["jackal", "spot"])
@@ -82,9 +83,9 @@ def _people_in_view(truth, world, camera, fr):
 
 @pytest.fixture(scope="module")
 def labelled_sidewalk(make_bag, tmp_path_factory):
-    from salsa_workers.scandgen.camera import Camera
-    from salsa_workers.scandgen.people import person_bank
-    from salsa_workers.scandgen.world import World
+    from salsa_testkit.people import person_bank
+    from salsa_testkit.scandgen.camera import Camera
+    from salsa_testkit.scandgen.world import World
 
     bag = make_bag("relevance", robot="jackal", scenario="sidewalk", seconds=8.0, compression="lz4")
     truth = json.loads((bag.parent / (bag.name + ".world.json")).read_text())

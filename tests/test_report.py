@@ -21,7 +21,7 @@ TIERS = {-1: "unknown", 0: "NORMAL", 1: "SLOW_AVOID", 2: "STOP"}
 
 def messages(path, topic):
     with open(path, "rb") as f:
-        for _, channel, _, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=[topic]):
+        for _, _channel, _, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=[topic]):
             yield msg
 
 

@@ -19,8 +19,8 @@ import zenoh
 from conftest import ROOT, run_salsa
 from mcap.reader import make_reader
 
+from salsa_testkit.scandgen.profiles import PROFILES
 from salsa_workers import _codec
-from salsa_workers.scandgen.profiles import PROFILES
 from salsa_workers.worker import zenoh_config
 
 JOB = "test"

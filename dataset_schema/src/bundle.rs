@@ -82,7 +82,13 @@ impl<'a> FrameBundle<'a> {
 
     pub fn decode(data: &'a [u8]) -> SchemaResult<Self> {
         let mut r = Ros1Reader::new(data, FRAME_BUNDLE_SCHEMA_NAME);
-        let b = Self { frame: r.bytes("frame")?, image_format: r.string("image_format")?, image: r.bytes("image")?, obstacles: r.bytes("obstacles")?, people: r.bytes("people")? };
+        let b = Self {
+            frame: r.bytes("frame")?,
+            image_format: r.string("image_format")?,
+            image: r.bytes("image")?,
+            obstacles: r.bytes("obstacles")?,
+            people: r.bytes("people")?,
+        };
         r.finish()?;
         Ok(b)
     }

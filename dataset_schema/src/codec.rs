@@ -74,13 +74,7 @@ impl<'a> Ros1Reader<'a> {
         self.data.len() - self.pos
     }
     fn short(&self, field: &'static str, needed: usize) -> SchemaError {
-        SchemaError::Truncated {
-            context: self.context,
-            field,
-            offset: self.pos,
-            needed,
-            available: self.remaining(),
-        }
+        SchemaError::Truncated { context: self.context, field, offset: self.pos, needed, available: self.remaining() }
     }
     pub fn take(&mut self, n: usize, field: &'static str) -> SchemaResult<&'a [u8]> {
         if n > self.remaining() {

@@ -65,7 +65,8 @@ pub struct Dataset {
 
 impl Dataset {
     pub fn open(path: &Path) -> SchemaResult<Self> {
-        let (dir, frames_path) = if path.is_dir() { (path.to_owned(), path.join(FRAMES_FILE)) } else { (path.parent().unwrap_or(Path::new(".")).to_owned(), path.to_owned()) };
+        let (dir, frames_path) =
+            if path.is_dir() { (path.to_owned(), path.join(FRAMES_FILE)) } else { (path.parent().unwrap_or(Path::new(".")).to_owned(), path.to_owned()) };
         if !frames_path.exists() {
             let why = if frames_path.with_extension("mcap.partial").exists() {
                 "the dataset is incomplete: only frames.mcap.partial exists (the run that wrote it failed or was interrupted)"

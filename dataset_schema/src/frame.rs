@@ -91,14 +91,7 @@ impl Tier {
             0 => Some(Tier::Normal),
             1 => Some(Tier::SlowAvoid),
             2 => Some(Tier::Stop),
-            v => {
-                return Err(SchemaError::BadValue {
-                    context: FRAME_SCHEMA_NAME,
-                    field: "tier",
-                    value: v.to_string(),
-                    expected: "-1, 0, 1 or 2",
-                })
-            }
+            v => return Err(SchemaError::BadValue { context: FRAME_SCHEMA_NAME, field: "tier", value: v.to_string(), expected: "-1, 0, 1 or 2" }),
         })
     }
 }
@@ -187,14 +180,7 @@ impl FrameRecord {
             -1 => None,
             0 => Some(false),
             1 => Some(true),
-            v => {
-                return Err(SchemaError::BadValue {
-                    context: FRAME_SCHEMA_NAME,
-                    field: "near_collision",
-                    value: v.to_string(),
-                    expected: "-1, 0 or 1",
-                })
-            }
+            v => return Err(SchemaError::BadValue { context: FRAME_SCHEMA_NAME, field: "near_collision", value: v.to_string(), expected: "-1, 0 or 1" }),
         };
         let oracle = r.i8("oracle_index")?;
         let oracle_index = (oracle >= 0).then_some(oracle as u8);
@@ -208,14 +194,7 @@ impl FrameRecord {
                 }
                 Some(t)
             }
-            found => {
-                return Err(SchemaError::BadLength {
-                    context: FRAME_SCHEMA_NAME,
-                    field: "target",
-                    expected: WAYPOINTS,
-                    found,
-                })
-            }
+            found => return Err(SchemaError::BadLength { context: FRAME_SCHEMA_NAME, field: "target", expected: WAYPOINTS, found }),
         };
         let weight = opt_f64(r.f64("weight")?);
         r.finish()?;
@@ -240,9 +219,7 @@ impl FrameRecord {
 
     /// The `salsa inspect frames --json` object (field set fixed by the spec).
     pub fn to_json(&self) -> serde_json::Value {
-        let traj = |t: &[Waypoint; WAYPOINTS]| -> serde_json::Value {
-            t.iter().map(|p| serde_json::json!([p.x, p.y, p.yaw])).collect()
-        };
+        let traj = |t: &[Waypoint; WAYPOINTS]| -> serde_json::Value { t.iter().map(|p| serde_json::json!([p.x, p.y, p.yaw])).collect() };
         serde_json::json!({
             "bag": self.bag,
             "index": self.index,

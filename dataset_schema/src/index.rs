@@ -78,7 +78,8 @@ pub fn message_ranges(map: &[u8], summary: &mcap::Summary, file: &Path) -> Schem
             let list = out.entry(channel.topic.clone()).or_default();
             for e in entries {
                 let not_a_message = |at: usize| index_err(file, at, "the message index points here, where there is no message");
-                let at = usize::try_from(e.offset).ok().and_then(|o| records.checked_add(o)).filter(|&a| a < records_end).ok_or_else(|| not_a_message(records))?;
+                let at =
+                    usize::try_from(e.offset).ok().and_then(|o| records.checked_add(o)).filter(|&a| a < records_end).ok_or_else(|| not_a_message(records))?;
                 let len = read_u64(map, at + 1).and_then(|l| usize::try_from(l).ok()).ok_or_else(|| not_a_message(at))?;
                 let end = (at + RECORD_PREFIX_LEN).checked_add(len).filter(|&e| e <= records_end);
                 if map.get(at) != Some(&OP_MESSAGE) || len < MESSAGE_HEADER_LEN || end.is_none() {

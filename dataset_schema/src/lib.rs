@@ -4,6 +4,7 @@
 pub mod bundle;
 pub mod codec;
 pub mod dataset;
+pub mod definitions;
 pub mod frame;
 pub mod image;
 pub mod index;
@@ -63,3 +64,35 @@ pub enum SchemaError {
 }
 
 pub type SchemaResult<T> = Result<T, SchemaError>;
+
+/// Every schema of the format, by name: the text written into the MCAP files and on the wire.
+pub const SCHEMAS: [(&str, &str); 9] = [
+    (frame::FRAME_SCHEMA_NAME, frame::FRAME_SCHEMA),
+    (image::IMAGE_SCHEMA_NAME, image::IMAGE_SCHEMA),
+    (obstacles::OBSTACLES_SCHEMA_NAME, obstacles::OBSTACLES_SCHEMA),
+    (pairs::PAIR_SCHEMA_NAME, pairs::PAIR_SCHEMA),
+    (pairs::PEOPLE_SCHEMA_NAME, pairs::PEOPLE_SCHEMA),
+    (work::WORK_ITEM_SCHEMA_NAME, work::WORK_ITEM_SCHEMA),
+    (work::WORK_RESULT_SCHEMA_NAME, work::WORK_RESULT_SCHEMA),
+    (bundle::PAIR_BUNDLE_SCHEMA_NAME, bundle::PAIR_BUNDLE_SCHEMA),
+    (bundle::FRAME_BUNDLE_SCHEMA_NAME, bundle::FRAME_BUNDLE_SCHEMA),
+];
+
+#[cfg(test)]
+mod spec_tests {
+    /// SPEC.md's appendix holds each schema as a ```msg NAME block: the spec and the code
+    /// must say the same, byte for byte.
+    #[test]
+    fn spec_md_has_every_schema_as_the_code_writes_it() {
+        let spec = include_str!("../SPEC.md");
+        let mut wrong = Vec::new();
+        for (name, text) in super::SCHEMAS {
+            let open = format!("```msg {name}\n");
+            let found = spec.split_once(&open).and_then(|(_, rest)| rest.split_once("```\n")).map(|(block, _)| block);
+            if found != Some(text) {
+                wrong.push(format!("{open}{text}```\n"));
+            }
+        }
+        assert!(wrong.is_empty(), "SPEC.md, \"Schemas\", differs from the code; the code says:\n\n{}", wrong.join("\n"));
+    }
+}

@@ -55,17 +55,14 @@ impl DatasetMetadata {
 
     pub fn from_map(m: &BTreeMap<String, String>) -> Result<Self, String> {
         let get = |k: &str| m.get(k).ok_or_else(|| format!("metadata key `{k}` missing"));
-        let json = |k: &str| -> Result<serde_json::Value, String> {
-            serde_json::from_str(get(k)?).map_err(|e| format!("metadata key `{k}`: {e}"))
-        };
+        let json = |k: &str| -> Result<serde_json::Value, String> { serde_json::from_str(get(k)?).map_err(|e| format!("metadata key `{k}`: {e}")) };
         Ok(Self {
             format_version: get("format_version")?.clone(),
             tool_version: get("tool_version")?.clone(),
             status: get("status")?.clone(),
             config: json("config")?,
             bags: serde_json::from_value(json("bags")?).map_err(|e| format!("metadata key `bags`: {e}"))?,
-            failed_bags: serde_json::from_value(json("failed_bags")?)
-                .map_err(|e| format!("metadata key `failed_bags`: {e}"))?,
+            failed_bags: serde_json::from_value(json("failed_bags")?).map_err(|e| format!("metadata key `failed_bags`: {e}"))?,
         })
     }
 }

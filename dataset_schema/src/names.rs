@@ -28,12 +28,7 @@ pub fn check_pair_id(id: &str) -> SchemaResult<&str> {
 /// leading `-` (it would read as an option), at most `MAX_BAG_NAME_BYTES` bytes.
 pub fn check_bag_name(name: &str) -> SchemaResult<&str> {
     let expected = "one path component: not empty, not . or .., no / \\ or NUL, no leading -, at most 255 bytes";
-    let ok = !name.is_empty()
-        && name != "."
-        && name != ".."
-        && !name.starts_with('-')
-        && name.len() <= MAX_BAG_NAME_BYTES
-        && !name.contains(['/', '\\', '\0']);
+    let ok = !name.is_empty() && name != "." && name != ".." && !name.starts_with('-') && name.len() <= MAX_BAG_NAME_BYTES && !name.contains(['/', '\\', '\0']);
     if ok {
         Ok(name)
     } else {

@@ -252,10 +252,27 @@ mod tests {
             stamp_ns: 9,
             backends_json: "{}".into(),
             worker_id: "w".into(),
-            pair: Pair { pair_id: "x".into(), kind: "object".into(), category: "trash_can".into(), boxes: vec![1.0, 2.0, 3.0, 4.0], path_distance: vec![0.3], seed: 7, verified: true, ..Default::default() },
+            pair: Pair {
+                pair_id: "x".into(),
+                kind: "object".into(),
+                category: "trash_can".into(),
+                boxes: vec![1.0, 2.0, 3.0, 4.0],
+                path_distance: vec![0.3],
+                seed: 7,
+                verified: true,
+                ..Default::default()
+            },
         };
         assert_eq!(PairRecord::decode(&p.encode()).unwrap(), p);
-        let f = FramePeople { bag: "a.bag".into(), frame_index: 2, status: 2, reason: "no_relevant_people".into(), people_json: "[]".into(), attempts: 1, ..Default::default() };
+        let f = FramePeople {
+            bag: "a.bag".into(),
+            frame_index: 2,
+            status: 2,
+            reason: "no_relevant_people".into(),
+            people_json: "[]".into(),
+            attempts: 1,
+            ..Default::default()
+        };
         assert_eq!(FramePeople::decode(&f.encode()).unwrap(), f);
     }
 }

@@ -97,7 +97,10 @@ impl DatasetIndex {
                 let edited_at = *edited.get(&m.sequence).ok_or_else(|| missing("edited image"))?;
                 let mask_at = *masks.get(&m.sequence).ok_or_else(|| missing("mask"))?;
                 if !index.contains_key(&(record.bag.clone(), record.frame_index)) {
-                    return Err(inconsistent(path, format!("pair {} is of frame {} #{}, which frames.mcap does not have", record.pair.pair_id, record.bag, record.frame_index)));
+                    return Err(inconsistent(
+                        path,
+                        format!("pair {} is of frame {} #{}, which frames.mcap does not have", record.pair.pair_id, record.bag, record.frame_index),
+                    ));
                 }
                 pairs.push(PairEntry { record, record_at: m.data, edited_at, mask_at });
             }

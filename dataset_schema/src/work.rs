@@ -343,7 +343,17 @@ mod tests {
             stamp_ns: 1_634_000_000_400_000_000,
             dataset_seed: u64::MAX - 5,
             waypoints: std::array::from_fn(|i| Waypoint::new(i as f64 * 0.4, 0.01, -0.2)),
-            camera: CameraModel { width: 1280, height: 720, fx: 640.0, fy: 640.0, cx: 640.0, cy: 360.0, mount_xyz: [0.25, 0.0, 0.45], mount_rpy: [0.0, 0.1, 0.0], base_height_m: 0.0635 },
+            camera: CameraModel {
+                width: 1280,
+                height: 720,
+                fx: 640.0,
+                fy: 640.0,
+                cx: 640.0,
+                cy: 360.0,
+                mount_xyz: [0.25, 0.0, 0.45],
+                mount_rpy: [0.0, 0.1, 0.0],
+                base_height_m: 0.0635,
+            },
             image_format: "jpeg".into(),
             image: vec![0xff, 0xd8, 1, 2, 0xff, 0xd9],
             options_json: "{}".into(),
@@ -366,7 +376,17 @@ mod tests {
             people_json: "[]".into(),
             backends_json: "{}".into(),
             timings_json: "{}".into(),
-            pairs: vec![Pair { pair_id: "p".into(), kind: "object".into(), boxes: vec![1.0, 2.0, 3.0, 4.0], path_distance: vec![0.5], attributes: vec!["pose".into()], verified: true, edited_png: vec![9; 10], seed: u64::MAX, ..Default::default() }],
+            pairs: vec![Pair {
+                pair_id: "p".into(),
+                kind: "object".into(),
+                boxes: vec![1.0, 2.0, 3.0, 4.0],
+                path_distance: vec![0.5],
+                attributes: vec!["pose".into()],
+                verified: true,
+                edited_png: vec![9; 10],
+                seed: u64::MAX,
+                ..Default::default()
+            }],
         };
         let enc = r.encode();
         assert_eq!(WorkResult::decode(&enc).unwrap(), r);

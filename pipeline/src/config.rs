@@ -269,7 +269,9 @@ impl Config {
         }
         let positive = [b.bench_secs, b.bench_max_secs, b.stop_grace_secs, b.wait_notice_secs];
         if positive.iter().any(|v| !(v.is_finite() && *v > 0.0)) || b.tick_ms == 0 || b.strikes_to_bench == 0 || b.bench_max_secs < b.bench_secs {
-            return err("build.bench_secs, bench_max_secs (>= bench_secs), stop_grace_secs, wait_notice_secs, tick_ms and strikes_to_bench must be positive".into());
+            return err(
+                "build.bench_secs, bench_max_secs (>= bench_secs), stop_grace_secs, wait_notice_secs, tick_ms and strikes_to_bench must be positive".into()
+            );
         }
         Ok(())
     }

@@ -106,13 +106,7 @@ impl DatasetWriter {
     pub fn spool(&mut self, obstacle_radius_m: f64, obstacle_grid_m: f64) -> SalsaResult<Spool> {
         self.spools += 1;
         let path = self.dir.join(format!(".spool-{}", self.spools));
-        let file = std::fs::OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(true)
-            .open(&path)
-            .map_err(|e| ds_err(&path, e))?;
+        let file = std::fs::OpenOptions::new().read(true).write(true).create(true).truncate(true).open(&path).map_err(|e| ds_err(&path, e))?;
         Ok(Spool {
             path,
             out: BufWriter::with_capacity(1 << 20, file),

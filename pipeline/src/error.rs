@@ -22,7 +22,9 @@ pub enum SalsaError {
     BadMessage { bag: PathBuf, topic: String, msg_type: String, stamp_ns: i64, chunk_offset: u64, what: String },
     #[error("{bag}: missing topic: none of {expected:?} ({what}); the bag has {present:?}")]
     MissingTopic { bag: PathBuf, what: &'static str, expected: Vec<String>, present: Vec<String> },
-    #[error("{bag}: cannot tell the robot: no known odometry topic (jackal: /jackal_velocity_controller/odom, spot: /odom); the bag has {present:?}; pass --robot")]
+    #[error(
+        "{bag}: cannot tell the robot: no known odometry topic (jackal: /jackal_velocity_controller/odom, spot: /odom); the bag has {present:?}; pass --robot"
+    )]
     UnknownRobot { bag: PathBuf, present: Vec<String> },
     #[error("{bag}: topic {topic} has type {found}, expected {expected}")]
     WrongType { bag: PathBuf, topic: String, expected: String, found: String },

@@ -21,7 +21,10 @@ use crate::error::{SalsaError, SalsaResult};
 pub const MAX_IMAGE_SIDE: u32 = 8192;
 const MAX_DECODED_BYTES: u64 = MAX_IMAGE_SIDE as u64 * MAX_IMAGE_SIDE as u64 * 4;
 
-fn reader<'a>(bytes: &'a [u8], what: &str) -> Result<(ImageReader<Cursor<&'a [u8]>>, ImageFormat), String> {
+/// A decoder of in-memory image bytes.
+type BytesReader<'a> = ImageReader<Cursor<&'a [u8]>>;
+
+fn reader<'a>(bytes: &'a [u8], what: &str) -> Result<(BytesReader<'a>, ImageFormat), String> {
     let format = image::guess_format(bytes).map_err(|_| format!("{what} is not an image"))?;
     if !matches!(format, ImageFormat::Jpeg | ImageFormat::Png) {
         return Err(format!("{what} is {format:?}, expected JPEG or PNG"));
@@ -75,12 +78,22 @@ pub struct CheckedPair<'a> {
 /// Checks a pair before anything of it is written: its id and bag name have the SPEC's
 /// form, its frame (when the source gives one) is the pair's own, and its edited image and
 /// mask are PNGs of the original's size.
-pub fn check_pair<'a>(record: PairRecord, frame: Option<&FrameRecord>, original: (&'a [u8], (u32, u32)), edited_png: &'a [u8], mask_png: &'a [u8], check: ImageCheck) -> Result<CheckedPair<'a>, String> {
+pub fn check_pair<'a>(
+    record: PairRecord,
+    frame: Option<&FrameRecord>,
+    original: (&'a [u8], (u32, u32)),
+    edited_png: &'a [u8],
+    mask_png: &'a [u8],
+    check: ImageCheck,
+) -> Result<CheckedPair<'a>, String> {
     check_pair_id(&record.pair.pair_id).map_err(|e| e.to_string())?;
     check_bag_name(&record.bag).map_err(|e| e.to_string())?;
     if let Some(f) = frame {
         if (f.bag.as_str(), f.index) != (record.bag.as_str(), record.frame_index) {
-            return Err(format!("pair {} is of frame {} #{}, but comes with frame {} #{}", record.pair.pair_id, record.bag, record.frame_index, f.bag, f.index));
+            return Err(format!(
+                "pair {} is of frame {} #{}, but comes with frame {} #{}",
+                record.pair.pair_id, record.bag, record.frame_index, f.bag, f.index
+            ));
         }
     }
     for (what, png) in [("edited image", edited_png), ("mask", mask_png)] {

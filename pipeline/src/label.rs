@@ -68,12 +68,7 @@ fn find_stream(bag: &Bag, candidates: &[String], types: &[&str]) -> SalsaResult<
         let conns: Vec<_> = bag.connections.iter().filter(|c| &c.topic == topic).collect();
         if let Some(first) = conns.first() {
             if !types.contains(&first.msg_type.as_str()) {
-                return Err(SalsaError::WrongType {
-                    bag: bag.path.clone(),
-                    topic: topic.clone(),
-                    expected: types.join(" or "),
-                    found: first.msg_type.clone(),
-                });
+                return Err(SalsaError::WrongType { bag: bag.path.clone(), topic: topic.clone(), expected: types.join(" or "), found: first.msg_type.clone() });
             }
             return Ok(Some(Stream { topic: topic.clone(), msg_type: first.msg_type.clone(), conns: conns.iter().map(|c| c.id).collect() }));
         }
@@ -236,32 +231,17 @@ impl<'a> Labeller<'a> {
 
     /// As `run`, first telling `planned` how many frames the bag will give (known from the
     /// index before any message is decoded).
-    pub fn run_with_plan(
-        &self,
-        planned: impl FnOnce(usize),
-        mut sink: impl FnMut(LabelledFrame) -> SalsaResult<()>,
-    ) -> SalsaResult<BagSummary> {
+    pub fn run_with_plan(&self, planned: impl FnOnce(usize), mut sink: impl FnMut(LabelledFrame) -> SalsaResult<()>) -> SalsaResult<BagSummary> {
         let bag = self.bag;
         let p = self.profile;
         let present: Vec<String> = bag.topics().into_keys().collect();
-        let missing = |what, expected: &[String]| SalsaError::MissingTopic {
-            bag: bag.path.clone(),
-            what,
-            expected: expected.to_vec(),
-            present: present.clone(),
-        };
-        let camera = find_stream(bag, &p.camera_topics, &[msgs::COMPRESSED_IMAGE])?
-            .ok_or_else(|| missing("camera", &p.camera_topics))?;
-        let odom = find_stream(bag, &p.odometry_topics, &[msgs::ODOMETRY])?
-            .ok_or_else(|| missing("odometry", &p.odometry_topics))?;
+        let missing =
+            |what, expected: &[String]| SalsaError::MissingTopic { bag: bag.path.clone(), what, expected: expected.to_vec(), present: present.clone() };
+        let camera = find_stream(bag, &p.camera_topics, &[msgs::COMPRESSED_IMAGE])?.ok_or_else(|| missing("camera", &p.camera_topics))?;
+        let odom = find_stream(bag, &p.odometry_topics, &[msgs::ODOMETRY])?.ok_or_else(|| missing("odometry", &p.odometry_topics))?;
         let lidar = find_stream(bag, &p.lidar_topics, &[msgs::POINT_CLOUD2, msgs::VELODYNE_SCAN])?;
         let tf_topics = ["/tf_static".to_owned(), "/tf".to_owned()];
-        let tf_conns: Vec<u32> = bag
-            .connections
-            .iter()
-            .filter(|c| tf_topics.contains(&c.topic) && c.msg_type == msgs::TF_MESSAGE)
-            .map(|c| c.id)
-            .collect();
+        let tf_conns: Vec<u32> = bag.connections.iter().filter(|c| tf_topics.contains(&c.topic) && c.msg_type == msgs::TF_MESSAGE).map(|c| c.id).collect();
 
         let mut summary = BagSummary { robot: p.name.clone(), ..Default::default() };
         if lidar.is_none() {
@@ -385,19 +365,11 @@ impl StreamState<'_, '_> {
                 let img = msgs::decode_compressed_image(data).map_err(|x| bad(x.to_string()))?;
                 let idx = self.next_camera;
                 self.next_camera += 1;
-                self.pending.push_back(Pending {
-                    index: idx as u32,
-                    plan: self.plan[idx],
-                    image: Some((img.format.to_owned(), img.data.to_vec())),
-                });
+                self.pending.push_back(Pending { index: idx as u32, plan: self.plan[idx], image: Some((img.format.to_owned(), img.data.to_vec())) });
             }
             Kind::Lidar => {
-                let cloud = if self.lidar_type == msgs::VELODYNE_SCAN {
-                    msgs::decode_velodyne_scan(data)
-                } else {
-                    msgs::decode_pointcloud2(data)
-                }
-                .map_err(|x| bad(x.to_string()))?;
+                let cloud = if self.lidar_type == msgs::VELODYNE_SCAN { msgs::decode_velodyne_scan(data) } else { msgs::decode_pointcloud2(data) }
+                    .map_err(|x| bad(x.to_string()))?;
                 let pts = self.keep_points(&cloud);
                 self.scans.insert(scan_key(e), ScanPoints { time_ns: e.time_ns, points: pts });
             }
@@ -414,10 +386,9 @@ impl StreamState<'_, '_> {
             None => {
                 if !self.tf_fallback_warned {
                     self.tf_fallback_warned = true;
-                    self.summary.warnings.push(format!(
-                        "no tf from {} to {:?}: the profile's LiDAR mount {:?} is used",
-                        p.base_frame, cloud.frame_id, p.lidar_mount.xyz
-                    ));
+                    self.summary
+                        .warnings
+                        .push(format!("no tf from {} to {:?}: the profile's LiDAR mount {:?} is used", p.base_frame, cloud.frame_id, p.lidar_mount.xyz));
                 }
                 p.lidar_mount.rigid()
             }
@@ -442,7 +413,8 @@ impl StreamState<'_, '_> {
                 out.push(b[0] as f32, b[1] as f32);
             }
         }
-        for (k, v) in [("point_non_finite", nonfinite), ("point_outside_height", height), ("point_inside_footprint", footprint), ("point_out_of_range", range)] {
+        for (k, v) in [("point_non_finite", nonfinite), ("point_outside_height", height), ("point_inside_footprint", footprint), ("point_out_of_range", range)]
+        {
             if v > 0 {
                 *self.summary.skipped.entry(k.into()).or_default() += v;
             }

@@ -35,16 +35,18 @@ pub fn label_bags(bags: &[PathBuf], config: &Config, robot: RobotChoice, out: &P
     bags.dedup();
     for w in bags.windows(2) {
         if w[0].file_name() == w[1].file_name() {
-            return Err(SalsaError::Config(format!("two bags share the file name {:?} ({} and {}): frames are keyed by bag file name", w[0].file_name().unwrap_or_default(), w[0].display(), w[1].display())));
+            return Err(SalsaError::Config(format!(
+                "two bags share the file name {:?} ({} and {}): frames are keyed by bag file name",
+                w[0].file_name().unwrap_or_default(),
+                w[0].display(),
+                w[1].display()
+            )));
         }
     }
 
     // Hidden by indicatif when stderr is not a terminal.
     let progress = ProgressBar::new(0);
-    progress.set_style(
-        ProgressStyle::with_template("[{elapsed_precise}] {bar:30} frame {pos}/{len} {per_sec} {msg}")
-            .expect("valid template"),
-    );
+    progress.set_style(ProgressStyle::with_template("[{elapsed_precise}] {bar:30} frame {pos}/{len} {per_sec} {msg}").expect("valid template"));
     let mut writer = DatasetWriter::create(out)?;
     let mut records = Vec::new();
     let mut failed = Vec::new();
@@ -77,13 +79,7 @@ pub fn label_bags(bags: &[PathBuf], config: &Config, robot: RobotChoice, out: &P
     Ok(LabelOutcome { summaries, failed, file })
 }
 
-fn label_one(
-    path: &Path,
-    config: &Config,
-    robot: RobotChoice,
-    writer: &mut DatasetWriter,
-    progress: &ProgressBar,
-) -> SalsaResult<(BagRecord, BagSummary)> {
+fn label_one(path: &Path, config: &Config, robot: RobotChoice, writer: &mut DatasetWriter, progress: &ProgressBar) -> SalsaResult<(BagRecord, BagSummary)> {
     let bag = Bag::open(path)?;
     let profile = match robot {
         RobotChoice::Auto => detect_robot(&bag, config)?,
@@ -125,4 +121,3 @@ fn label_one(
         }
     }
 }
-

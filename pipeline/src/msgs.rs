@@ -176,7 +176,11 @@ pub fn decode_pointcloud2(data: &[u8]) -> SchemaResult<Cloud> {
         macro_rules! num {
             ($ty:ty, $n:expr) => {{
                 let b: [u8; $n] = p[o..o + $n].try_into().expect("checked");
-                if big_endian { <$ty>::from_be_bytes(b) } else { <$ty>::from_le_bytes(b) }
+                if big_endian {
+                    <$ty>::from_be_bytes(b)
+                } else {
+                    <$ty>::from_le_bytes(b)
+                }
             }};
         }
         match t {
@@ -218,8 +222,7 @@ pub fn decode_velodyne_scan(data: &[u8]) -> SchemaResult<Cloud> {
     let mut r = Ros1Reader::new(data, VELODYNE_SCAN);
     let h = header(&mut r)?;
     let n = r.array_len("packets", 8 + VLP16_PACKET_BYTES)?;
-    let (sin_el, cos_el): (Vec<f64>, Vec<f64>) =
-        VLP16_ELEVATION_DEG.iter().map(|d| (d.to_radians().sin(), d.to_radians().cos())).unzip();
+    let (sin_el, cos_el): (Vec<f64>, Vec<f64>) = VLP16_ELEVATION_DEG.iter().map(|d| (d.to_radians().sin(), d.to_radians().cos())).unzip();
     let mut points = Vec::with_capacity(n * VLP16_BLOCKS * 32);
     for _ in 0..n {
         r.time("packets.stamp")?;
@@ -239,11 +242,7 @@ pub fn decode_velodyne_scan(data: &[u8]) -> SchemaResult<Cloud> {
                 });
             }
             let az0 = azimuth(b);
-            let gap = if b + 1 < VLP16_BLOCKS {
-                (azimuth(b + 1) - az0).rem_euclid(360.0)
-            } else {
-                (az0 - azimuth(b - 1)).rem_euclid(360.0)
-            };
+            let gap = if b + 1 < VLP16_BLOCKS { (azimuth(b + 1) - az0).rem_euclid(360.0) } else { (az0 - azimuth(b - 1)).rem_euclid(360.0) };
             for ch in 0..32 {
                 let o = 4 + ch * 3;
                 let raw = u16::from_le_bytes([blk[o], blk[o + 1]]);
@@ -261,4 +260,3 @@ pub fn decode_velodyne_scan(data: &[u8]) -> SchemaResult<Cloud> {
     r.finish()?;
     Ok(Cloud { frame_id: frame_name(h.frame_id).to_owned(), points })
 }
-

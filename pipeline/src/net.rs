@@ -15,8 +15,9 @@ pub fn zenoh_config(mode: &str, listen: &[String], connect: &[String], file: Opt
     }
     let set = |c: &mut zenoh::Config, k: &str, v: String| c.insert_json5(k, &v).map_err(|e| anyhow::anyhow!("zenoh config {k} = {v}: {e}"));
     set(&mut c, "mode", serde_json::to_string(mode)?)?;
-    set(&mut c, "scouting/multicast/enabled", "false".into())?;
-    set(&mut c, "scouting/gossip/enabled", "false".into())?;
+    for (key, value) in dataset_schema::definitions::ZENOH_SESSION_SETTINGS {
+        set(&mut c, key, value.into())?;
+    }
     if !listen.is_empty() {
         set(&mut c, "listen/endpoints", serde_json::to_string(listen)?)?;
     }

@@ -33,7 +33,9 @@ impl Served {
     pub fn open(dataset: &Path, name: Option<&str>) -> SalsaResult<Self> {
         let name = match name {
             Some(n) => n.to_owned(),
-            None => dataset.file_stem().map(|s| s.to_string_lossy().into_owned()).ok_or_else(|| bad(dataset, "no folder name to serve it under; give --name"))?,
+            None => {
+                dataset.file_stem().map(|s| s.to_string_lossy().into_owned()).ok_or_else(|| bad(dataset, "no folder name to serve it under; give --name"))?
+            }
         };
         if name.is_empty() || name.contains(['/', '*', '$', '?', '#']) {
             return Err(bad(dataset, format!("{name:?} cannot be a key expression chunk; give --name")));
@@ -53,13 +55,21 @@ impl Served {
         let f = self.ds.frame_of(p);
         let (fmt, original) = self.ds.image(f).map_err(|e| e.to_string())?;
         let (edited_png, mask_png) = self.ds.pair_images(p).map_err(|e| e.to_string())?;
-        Ok(PairBundle { pair: self.ds.pair_record_bytes(p), frame: self.ds.frame_record_bytes(f), original_format: fmt, original, edited_png, mask_png }.encode())
+        Ok(PairBundle { pair: self.ds.pair_record_bytes(p), frame: self.ds.frame_record_bytes(f), original_format: fmt, original, edited_png, mask_png }
+            .encode())
     }
 
     fn frame_bundle(&self, key: &(String, u32)) -> Result<Vec<u8>, String> {
         let f = self.ds.frame(&key.0, key.1).ok_or_else(|| format!("no frame {} #{} in dataset {}", key.0, key.1, self.name))?;
         let (fmt, image) = self.ds.image(f).map_err(|e| e.to_string())?;
-        Ok(FrameBundle { frame: self.ds.frame_record_bytes(f), image_format: fmt, image, obstacles: self.ds.obstacles_bytes(f), people: self.ds.people_bytes(f) }.encode())
+        Ok(FrameBundle {
+            frame: self.ds.frame_record_bytes(f),
+            image_format: fmt,
+            image,
+            obstacles: self.ds.obstacles_bytes(f),
+            people: self.ds.people_bytes(f),
+        }
+        .encode())
     }
 
     /// The payload of one reply.
@@ -126,10 +136,12 @@ impl Served {
             }
             want.insert(k, v);
         }
-        let number = |k: &str| -> Result<Option<usize>, String> { want.get(k).map(|v| v.parse::<usize>().map_err(|_| format!("{k}={v:?} is not a number"))).transpose() };
+        let number = |k: &str| -> Result<Option<usize>, String> {
+            want.get(k).map(|v| v.parse::<usize>().map_err(|_| format!("{k}={v:?} is not a number"))).transpose()
+        };
         let (limit, offset) = (number("limit")?, number("offset")?.unwrap_or(0));
         if let Some(k) = want.get("kind") {
-            if !["object", "appearance", "contrast"].contains(k) {
+            if !dataset_schema::definitions::PAIR_KINDS.contains(k) {
                 return Err(format!("kind={k:?}: expected object, appearance or contrast"));
             }
         }
@@ -214,4 +226,3 @@ pub async fn serve(datasets: Vec<Arc<Served>>, config: zenoh::Config, ready: imp
     let _ = session.close().await;
     Ok(())
 }
-

@@ -45,16 +45,8 @@ fn decode_all(bag: &Bag) -> Vec<Value> {
                 m.insert("data_hex".into(), json!(hex));
             }
             msgs::POINT_CLOUD2 | msgs::VELODYNE_SCAN => {
-                let c = if conn.msg_type == msgs::POINT_CLOUD2 {
-                    msgs::decode_pointcloud2(data).unwrap()
-                } else {
-                    msgs::decode_velodyne_scan(data).unwrap()
-                };
-                let pts: Vec<Value> = c
-                    .points
-                    .iter()
-                    .map(|p| p.iter().map(|v| if v.is_nan() { Value::Null } else { json!(*v as f64) }).collect())
-                    .collect();
+                let c = if conn.msg_type == msgs::POINT_CLOUD2 { msgs::decode_pointcloud2(data).unwrap() } else { msgs::decode_velodyne_scan(data).unwrap() };
+                let pts: Vec<Value> = c.points.iter().map(|p| p.iter().map(|v| if v.is_nan() { Value::Null } else { json!(*v as f64) }).collect()).collect();
                 m.insert("points".into(), json!(pts));
             }
             other => panic!("unexpected type {other}"),

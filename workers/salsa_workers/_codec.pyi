@@ -1,21 +1,106 @@
 """Typed stubs of the Rust extension salsa_workers._codec (workers/src/lib.rs).
-tests/test_codec.py checks them against the built module."""
+tests/test_codec.py checks them against the built module.
 
-from typing import Any
+The TypedDicts are the shapes of the dicts the codec takes and gives (the fields of the
+schemas in dataset_schema/src/work.rs and bundle.rs); they exist for type checkers only."""
+
+from typing import Any, TypedDict
 
 FORMAT_VERSION: str
 WORK_ITEM_SCHEMA: str
 WORK_RESULT_SCHEMA: str
+# dataset_schema/src/definitions.rs
+OBJECT_CATEGORIES: list[str]
+PAIR_KINDS: list[str]
+CONTRASTS: list[str]
+STATUS_NAMES: list[str]
+MIN_PSNR_OUTSIDE_DB: float
+PSNR_IDENTICAL_DB: float
+VERIFY_DILATE_PX: int
+VERIFY_SCORE: float
+VERIFY_IOU: float
+ZENOH_SESSION_SETTINGS: list[tuple[str, str]]
+# dataset_schema/robots.toml, prompts/*.toml
+ROBOT_PROFILES_TOML: str
+PROMPTS_OBJECTS_TOML: str
+PROMPTS_APPEARANCE_TOML: str
 
 class SchemaError(ValueError): ...
 
-def decode_work_item(data: bytes) -> dict[str, Any]: ...
-def encode_work_item(item: dict[str, Any]) -> bytes: ...
-def decode_work_result(data: bytes) -> dict[str, Any]: ...
-def encode_work_result(result: dict[str, Any]) -> bytes: ...
+class CameraModel(TypedDict):
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    mount_xyz: list[float]
+    mount_rpy: list[float]
+    base_height_m: float
+
+class WorkItem(TypedDict):
+    item_id: str
+    bag: str
+    frame_index: int
+    stamp_ns: int
+    dataset_seed: int
+    waypoints: list[list[float]]
+    camera: CameraModel
+    image_format: str
+    image: bytes
+    options_json: str
+
+class Pair(TypedDict):
+    pair_id: str
+    variant: str
+    kind: str
+    category: str
+    attributes: list[str]
+    contrast: str
+    boxes: list[list[float]]  # one [x0, y0, x1, y1] per edited person
+    path_distance: list[float]
+    saliency_person: float
+    saliency_edited: float
+    prompt_id: str
+    prompt_version: str
+    seed: int
+    psnr_outside_mask: float
+    verified: bool
+    drop_reason: str
+    edited_png: bytes
+    mask_png: bytes
+
+class WorkResult(TypedDict):
+    item_id: str
+    worker_id: str
+    status: int
+    reason: str
+    people_json: str
+    backends_json: str
+    timings_json: str
+    pairs: list[Pair]
+
+class PairBundle(TypedDict):
+    meta: dict[str, Any]
+    frame: dict[str, Any]
+    original_format: str
+    original: bytes
+    edited_png: bytes
+    mask_png: bytes
+
+class FrameBundle(TypedDict):
+    frame: dict[str, Any]
+    image_format: str
+    image: bytes
+    people: list[dict[str, Any]] | None
+
+def decode_work_item(data: bytes) -> WorkItem: ...
+def encode_work_item(item: WorkItem) -> bytes: ...
+def decode_work_result(data: bytes) -> WorkResult: ...
+def encode_work_result(result: WorkResult) -> bytes: ...
 def decode_frame(data: bytes) -> dict[str, Any]: ...
-def decode_pair_bundle(data: bytes) -> dict[str, Any]: ...
-def decode_frame_bundle(data: bytes) -> dict[str, Any]: ...
+def decode_pair_bundle(data: bytes) -> PairBundle: ...
+def decode_frame_bundle(data: bytes) -> FrameBundle: ...
 
 class Dataset:
     """A dataset opened for reading (frames.mcap and, when built, pairs.mcap), memory-mapped

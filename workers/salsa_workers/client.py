@@ -11,6 +11,7 @@ decoded by the same codec as the server (salsa_workers._codec).
 from __future__ import annotations
 
 import json
+from typing import Any
 
 import cv2
 import numpy as np
@@ -24,11 +25,13 @@ class ServeError(RuntimeError):
 
 def _rgb(data: bytes) -> np.ndarray:
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        raise ServeError("a reply's image does not decode")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
 def _pair(payload: bytes, decode_images: bool) -> dict:
-    b = _codec.decode_pair_bundle(payload)
+    b: dict[str, Any] = dict(_codec.decode_pair_bundle(payload))
     if decode_images:
         b["original_rgb"] = _rgb(b["original"])
         b["edited_rgb"] = _rgb(b["edited_png"])
@@ -42,8 +45,8 @@ class Client:
 
         conf = zenoh.Config.from_file(zenoh_config) if zenoh_config else zenoh.Config()
         conf.insert_json5("mode", '"peer"')
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        conf.insert_json5("scouting/gossip/enabled", "false")
+        for key, value in _codec.ZENOH_SESSION_SETTINGS:
+            conf.insert_json5(key, value)
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
         self.session = zenoh.open(conf)
         self.timeout_s = timeout_s
@@ -63,7 +66,7 @@ class Client:
 
         for r in self.session.get(selector, timeout=self.timeout_s, consolidation=zenoh.ConsolidationMode.NONE):
             if r.ok is None:
-                raise ServeError(r.err.payload.to_bytes().decode(errors="replace"))
+                raise ServeError(r.err.payload.to_bytes().decode(errors="replace") if r.err is not None else "an empty reply")
             yield str(r.ok.key_expr), r.ok.payload.to_bytes()
 
     def pair(self, dataset: str, pair_id: str, decode_images: bool = True) -> dict:
@@ -82,7 +85,7 @@ class Client:
         replies = list(self.raw(f"salsa/{dataset}/frame/{bag}/{index}"))
         if not replies:
             raise ServeError(f"no reply for salsa/{dataset}/frame/{bag}/{index}")
-        b = _codec.decode_frame_bundle(replies[0][1])
+        b: dict[str, Any] = dict(_codec.decode_frame_bundle(replies[0][1]))
         if decode_images:
             b["image_rgb"] = _rgb(b["image"])
         return b

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import cv2
 
+from .profiles import PROFILES
 from .relevance import CameraModel
-from .scandgen.profiles import PROFILES
 from .worker import scale_camera
 
 

@@ -20,16 +20,18 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from . import _codec
 from .models.editor import CATEGORIES, Prompts
 from .relevance import CameraModel, Decision, RelevanceConfig, RelevanceFilter
 
-PSNR_IDENTICAL = 100.0  # dB reported when the pixels outside the mask are identical
-MIN_PSNR_OUTSIDE = 60.0
-VERIFY_IOU = 0.3
+# The verification rule's thresholds, as dataset_schema/src/definitions.rs defines them.
+PSNR_IDENTICAL = _codec.PSNR_IDENTICAL_DB  # dB reported when the pixels outside the mask are identical
+MIN_PSNR_OUTSIDE = _codec.MIN_PSNR_OUTSIDE_DB
+VERIFY_IOU = _codec.VERIFY_IOU
 # "The detector fires" in verification: any person detection of at least this score with
 # IoU >= VERIFY_IOU. Low on purpose: strict for "the person is gone" (object pairs), lenient
 # for "a person is still there" (appearance variants).
-VERIFY_SCORE = 0.15
+VERIFY_SCORE = _codec.VERIFY_SCORE
 
 
 def derive_seed(dataset_seed: int, bag: str, frame_index: int, variant: str) -> int:
@@ -203,7 +205,8 @@ class PairGenerator:
         timings["contrast"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        verified, dropped = [], []
+        verified: list[Pair] = []
+        dropped: list[Pair] = []
         for pr in pairs:
             self._verify(image, pr)
             (verified if pr.verified else dropped).append(pr)
@@ -212,6 +215,7 @@ class PairGenerator:
         return FrameResult(decisions, verified, dropped, None, timings)
 
     def _place(self, image, decision: Decision, camera: CameraModel, category: str, rng):
+        assert decision.ground is not None, "relevant people have a ground contact"
         gx, gy = decision.ground
         p = np.array([gx, gy, -camera.base_height_m])
         pc = camera.rotation().T @ (p - np.asarray(camera.mount_xyz))
@@ -308,7 +312,7 @@ class PairGenerator:
     def _verify(self, original, pr: Pair):
         if pr.drop_reason:
             return
-        check = self._dilate(pr.mask, 3) if pr.mask.any() else pr.mask
+        check = self._dilate(pr.mask, _codec.VERIFY_DILATE_PX) if pr.mask.any() else pr.mask
         pr.psnr_outside_mask = psnr_outside(original, pr.edited, check)
         if pr.psnr_outside_mask < MIN_PSNR_OUTSIDE:
             pr.drop_reason = "outside_mask_changed"

@@ -4,16 +4,20 @@ config key."""
 
 from __future__ import annotations
 
+from typing import Any
+
+from .models.interfaces import Detector, Editor, Segmenter
 from .relevance import RelevanceConfig
 
-DEFAULTS = {
+DEFAULTS: dict[str, dict[str, Any]] = {
     "detector": {"name": "ssdlite", "score_threshold": 0.3, "weights": None},
     "segmenter": {"name": "mediapipe-pose"},
     "editor": {"name": "patchmatch", "patch_size": 3},
     "relevance": {},
-    # Where appearance variants take other people from: "vtest" is the person bank cut from
-    # ../shared/data/vtest.avi (real people); with none, identity variants are dropped.
-    "bank": {"source": "vtest"},
+    # Where identity variants take other people from: "video" cuts them from a fixed-camera
+    # video at `path` (or $SALSA_PERSON_BANK); without one, or with "none", identity
+    # variants are dropped as no_bank_person.
+    "bank": {"source": "video", "path": None},
 }
 
 DETECTORS = ("ssdlite", "yolov8")
@@ -21,8 +25,8 @@ SEGMENTERS = ("mediapipe-pose", "grabcut", "sam2")
 EDITORS = ("patchmatch", "flux-fill")
 
 
-def merged(config: dict | None) -> dict:
-    out = {k: dict(v) for k, v in DEFAULTS.items()}
+def merged(config: dict | None) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {k: dict(v) for k, v in DEFAULTS.items()}
     for k, v in (config or {}).items():
         if k not in out:
             raise ValueError(f"config: unknown section [{k}] (known: {', '.join(sorted(out))})")
@@ -35,6 +39,9 @@ def build(config: dict | None = None):
     from .pairs import PairGenerator
 
     c = merged(config)
+    detector: Detector
+    segmenter: Segmenter
+    editor: Editor
     d = c["detector"]
     if d["name"] == "ssdlite":
         from .models.ssdlite import SSDLiteDetector
@@ -74,11 +81,13 @@ def build(config: dict | None = None):
                                 guidance_scale=float(e.get("guidance_scale", 30.0)), size=int(e.get("size", 512)), device=e.get("device", "cpu"))
     else:
         raise ValueError(f"config editor.name = {e['name']!r}: available {', '.join(EDITORS)}")
-    bank = []
-    if c["bank"].get("source") == "vtest":
-        from .scandgen.people import person_bank
+    bank: list = []
+    if c["bank"].get("source") == "video":
+        from .bank import configured_video, person_bank
 
-        bank = list(person_bank())
+        video = configured_video(c["bank"].get("path"))
+        if video is not None:
+            bank = list(person_bank(video))
     elif c["bank"].get("source") not in (None, "none"):
-        raise ValueError(f"config bank.source = {c['bank']['source']!r}: available vtest, none")
+        raise ValueError(f"config bank.source = {c['bank']['source']!r}: available video, none")
     return PairGenerator(detector, segmenter, editor, prompts, relevance=RelevanceConfig(**c["relevance"]), bank=bank)

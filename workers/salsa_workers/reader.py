@@ -70,7 +70,7 @@ class Dataset:
 
     path: str
     spacing_m: float = SCAND_WAYPOINT_SPACING_M
-    _handle: object = field(default=None, repr=False, compare=False)
+    _handle: _codec.Dataset | None = field(default=None, repr=False, compare=False)
 
     @property
     def handle(self) -> _codec.Dataset:
@@ -81,16 +81,16 @@ class Dataset:
     def __getstate__(self):
         return {"path": self.path, "spacing_m": self.spacing_m, "_handle": None}
 
-    def pairs(self, kind=None, category=None, attribute=None, tier=None, bag=None) -> "Pairs":
+    def pairs(self, kind=None, category=None, attribute=None, tier=None, bag=None) -> Pairs:
         return Pairs(self, self.handle.filter(kind=kind, category=category, attribute=attribute, tier=tier, bag=bag))
 
-    def frames(self) -> "Frames":
+    def frames(self) -> Frames:
         return Frames(self, self.handle.frame_keys())
 
 
 def open_dataset(path, spacing_m: float = SCAND_WAYPOINT_SPACING_M) -> Dataset:
     ds = Dataset(str(path), spacing_m)
-    ds.handle  # fail now, with the reason, if it is not a dataset
+    _ = ds.handle  # fail now, with the reason, if it is not a dataset
     return ds
 
 

@@ -34,7 +34,7 @@ class CameraModel:
     base_height_m: float = 0.0
 
     @classmethod
-    def from_profile(cls, profile: dict) -> "CameraModel":
+    def from_profile(cls, profile: dict) -> CameraModel:
         c = profile["camera"]
         return cls(c["width"], c["height"], c["fx"], c["fy"], c["cx"], c["cy"], tuple(c["mount"]["xyz"]),
                    tuple(c["mount"].get("rpy", (0.0, 0.0, 0.0))), profile["base_height_m"])

@@ -9,6 +9,8 @@ They pickle to DataLoader workers (num_workers > 0) by path; each worker maps th
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import torch
 
@@ -64,7 +66,7 @@ class FrameDataset(torch.utils.data.Dataset):
 def collate(samples: list[dict]) -> dict:
     """Tensors of the same shape are stacked; an unknown (None) trajectory becomes NaNs and
     `<key>_known` says which; everything else is a list."""
-    out = {}
+    out: dict[str, Any] = {}
     for k in samples[0]:
         vals = [s[k] for s in samples]
         if k in _ARRAY_KEYS:

@@ -18,6 +18,7 @@ import socket
 import sys
 import time
 import traceback
+from collections.abc import Callable
 
 import cv2
 import numpy as np
@@ -25,7 +26,7 @@ import numpy as np
 from . import _codec
 from .relevance import CameraModel, RelevanceConfig
 
-STATUS = {"pairs": 0, "no_people": 1, "no_relevant_people": 2, "error": 3}
+STATUS = {name: code for code, name in enumerate(_codec.STATUS_NAMES)}
 
 
 def zenoh_config(connect=(), listen=(), mode: str = "peer", file: str | None = None):
@@ -35,9 +36,9 @@ def zenoh_config(connect=(), listen=(), mode: str = "peer", file: str | None = N
 
     conf = zenoh.Config.from_file(file) if file else zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
-    # Only the endpoints given: no multicast scouting (this network has none to offer).
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
+    # Only the endpoints given: no multicast or gossip scouting.
+    for key, value in _codec.ZENOH_SESSION_SETTINGS:
+        conf.insert_json5(key, value)
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     if listen:
@@ -67,7 +68,8 @@ class Worker:
             if img is None:
                 return self._error(item_id, f"{item['bag']} frame {item['frame_index']}: the {item['image_format']} image ({len(item['image'])} bytes) does not decode")
             c = item["camera"]
-            camera = CameraModel(c["width"], c["height"], c["fx"], c["fy"], c["cx"], c["cy"], tuple(c["mount_xyz"]), tuple(c["mount_rpy"]), c["base_height_m"])
+            (mx, my, mz), (mr, mp, myaw) = c["mount_xyz"], c["mount_rpy"]
+            camera = CameraModel(c["width"], c["height"], c["fx"], c["fy"], c["cx"], c["cy"], (mx, my, mz), (mr, mp, myaw), c["base_height_m"])
             if (img.shape[1], img.shape[0]) != (camera.width, camera.height):
                 camera = scale_camera(camera, img.shape[1], img.shape[0])
             options = json.loads(item["options_json"] or "{}")
@@ -104,8 +106,8 @@ def png(img: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def result_dict(item_id: str, worker_id: str, r, backends: dict) -> dict:
-    pairs = []
+def result_dict(item_id: str, worker_id: str, r, backends: dict) -> _codec.WorkResult:
+    pairs: list[_codec.Pair] = []
     for p in r.pairs + r.dropped:
         pairs.append({
             "pair_id": p.pair_id, "variant": p.variant, "kind": p.kind, "category": p.category or "", "attributes": list(p.attributes),
@@ -121,23 +123,13 @@ def result_dict(item_id: str, worker_id: str, r, backends: dict) -> dict:
             "timings_json": json.dumps({k: round(v, 4) for k, v in r.timings.items()}, sort_keys=True), "pairs": pairs}
 
 
-def parse_fault(spec: str | None):
-    """Fault injection for the orchestrator's tests, from $SALSA_WORKER_FAULT:
-    `hang-after:N` (stop answering after N items, staying alive), `garbage-after:N` (answer
-    malformed bytes from item N+1 on), `duplicate` (answer every item twice)."""
-    if not spec:
-        return None, 0
-    kind, _, n = spec.partition(":")
-    if kind not in ("hang-after", "garbage-after", "duplicate"):
-        raise ValueError(f"SALSA_WORKER_FAULT={spec!r}: expected hang-after:N, garbage-after:N or duplicate")
-    return kind, int(n or 0)
-
-
 def serve(worker: Worker, *, job: str, connect=(), listen=(), mode: str = "peer", poll_s: float = 0.002, max_items: int | None = None,
-          exit_with_parent: bool = False, zenoh_config_file: str | None = None, connect_timeout_s: float = 60.0):
-
+          exit_with_parent: bool = False, zenoh_config_file: str | None = None, connect_timeout_s: float = 60.0,
+          respond: Callable[[bytes], list[bytes]] | None = None):
+    """Answers work items until interrupted (or `max_items`). `respond` turns a query's
+    payload into its replies; by default the one result of `worker.process`."""
+    respond = respond or (lambda payload: [worker.process(payload)])
     parent = os.getppid()
-    fault, fault_n = parse_fault(os.environ.get("SALSA_WORKER_FAULT"))
     session = open_session(lambda: zenoh_config(connect, listen, mode, zenoh_config_file), connect, connect_timeout_s)
     queryable = session.declare_queryable(f"salsa/{job}/worker/{worker.worker_id}/work")
     token = session.liveliness().declare_token(f"salsa/{job}/alive/{worker.worker_id}")
@@ -153,14 +145,7 @@ def serve(worker: Worker, *, job: str, connect=(), listen=(), mode: str = "peer"
                 time.sleep(poll_s)
                 continue
             payload = q.payload.to_bytes() if q.payload is not None else b""
-            if fault == "hang-after" and done >= fault_n:
-                while True:  # alive, never answering
-                    time.sleep(3600)
-            out = worker.process(payload)
-            if fault == "garbage-after" and done >= fault_n:
-                out = b"\x00garbage" + out[:16]
-            q.reply(q.key_expr, out)
-            if fault == "duplicate":
+            for out in respond(payload):
                 q.reply(q.key_expr, out)
             q.drop()
             done += 1

@@ -217,7 +217,6 @@ fn decode_frame<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyAny>
     py.import("json")?.call_method1("loads", (json,))
 }
 
-
 /// A dataset opened for reading, as `salsa serve` reads it: both files memory-mapped, every
 /// record and image found through the MCAP indexes. Images are decoded to pixels in Rust, on
 /// every core, without the GIL.
@@ -255,7 +254,6 @@ fn decode_image(data: &[u8], format: image::ImageFormat, what: &str) -> Result<P
         }
     })
 }
-
 
 /// One image to decode: its bytes, format and size (from its header).
 struct DecodeJob<'a> {
@@ -441,7 +439,9 @@ impl Dataset {
             let (_, original) = self.ds.image(self.ds.frame_of(p)).map_err(schema_err)?;
             let (edited, mask) = self.ds.pair_images(p).map_err(schema_err)?;
             let id = &p.record.pair.pair_id;
-            for (what, data, format) in [("original", original, image::ImageFormat::Jpeg), ("edited", edited, image::ImageFormat::Png), ("mask", mask, image::ImageFormat::Png)] {
+            for (what, data, format) in
+                [("original", original, image::ImageFormat::Jpeg), ("edited", edited, image::ImageFormat::Png), ("mask", mask, image::ImageFormat::Png)]
+            {
                 jobs.push(DecodeJob::new(data, format, format!("pair {id} {what}")).map_err(SchemaError::new_err)?);
             }
         }
@@ -514,10 +514,39 @@ fn decode_frame_bundle<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py,
 #[pymodule]
 mod _codec {
     #[pymodule_export]
-    use super::{decode_frame, decode_frame_bundle, decode_pair_bundle, decode_work_item, decode_work_result, encode_work_item, encode_work_result, Dataset, SchemaError};
+    use super::{
+        decode_frame, decode_frame_bundle, decode_pair_bundle, decode_work_item, decode_work_result, encode_work_item, encode_work_result, Dataset, SchemaError,
+    };
 
     #[pymodule_export]
     const FORMAT_VERSION: &str = dataset_schema::FORMAT_VERSION;
+    #[pymodule_export]
+    const OBJECT_CATEGORIES: [&str; 7] = dataset_schema::definitions::OBJECT_CATEGORIES;
+    #[pymodule_export]
+    const PAIR_KINDS: [&str; 3] = dataset_schema::definitions::PAIR_KINDS;
+    #[pymodule_export]
+    const CONTRASTS: [&str; 3] = dataset_schema::definitions::CONTRASTS;
+    #[pymodule_export]
+    const STATUS_NAMES: [&str; 4] = dataset_schema::definitions::STATUS_NAMES;
+    #[pymodule_export]
+    const MIN_PSNR_OUTSIDE_DB: f64 = dataset_schema::definitions::MIN_PSNR_OUTSIDE_DB;
+    #[pymodule_export]
+    const PSNR_IDENTICAL_DB: f64 = dataset_schema::definitions::PSNR_IDENTICAL_DB;
+    #[pymodule_export]
+    const VERIFY_DILATE_PX: u32 = dataset_schema::definitions::VERIFY_DILATE_PX;
+    #[pymodule_export]
+    const VERIFY_SCORE: f64 = dataset_schema::definitions::VERIFY_SCORE;
+    #[pymodule_export]
+    const VERIFY_IOU: f64 = dataset_schema::definitions::VERIFY_IOU;
+    #[pymodule_export]
+    const ZENOH_SESSION_SETTINGS: [(&str, &str); 2] = dataset_schema::definitions::ZENOH_SESSION_SETTINGS;
+    #[pymodule_export]
+    const ROBOT_PROFILES_TOML: &str = dataset_schema::ROBOT_PROFILES_TOML;
+    /// The project's prompts/ as shipped in the wheel (salsa_workers.models.editor.Prompts).
+    #[pymodule_export]
+    const PROMPTS_OBJECTS_TOML: &str = include_str!("../../prompts/objects.toml");
+    #[pymodule_export]
+    const PROMPTS_APPEARANCE_TOML: &str = include_str!("../../prompts/appearance.toml");
     #[pymodule_export]
     const WORK_ITEM_SCHEMA: &str = dataset_schema::work::WORK_ITEM_SCHEMA;
     #[pymodule_export]

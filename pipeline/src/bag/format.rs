@@ -42,10 +42,7 @@ impl<'a> Fields<'a> {
             }
             let field = &buf[..len];
             buf = &buf[len..];
-            let eq = field
-                .iter()
-                .position(|&b| b == b'=')
-                .ok_or_else(|| format!("header field without '=': {:?}", String::from_utf8_lossy(field)))?;
+            let eq = field.iter().position(|&b| b == b'=').ok_or_else(|| format!("header field without '=': {:?}", String::from_utf8_lossy(field)))?;
             fields.push((&field[..eq], &field[eq + 1..]));
         }
         Ok(Self { fields })
@@ -116,9 +113,10 @@ pub fn record_at(buf: &[u8], pos: usize) -> Result<RecordSpan, String> {
     };
     let hlen = read_len(pos, "header")?;
     let hstart = pos + 4;
-    let hend = hstart.checked_add(hlen).filter(|&e| e <= buf.len()).ok_or_else(|| {
-        format!("header of {hlen} bytes at byte {hstart} runs past the end ({} bytes)", buf.len())
-    })?;
+    let hend = hstart
+        .checked_add(hlen)
+        .filter(|&e| e <= buf.len())
+        .ok_or_else(|| format!("header of {hlen} bytes at byte {hstart} runs past the end ({} bytes)", buf.len()))?;
     let dlen = read_len(hend, "data")?;
     let dstart = hend + 4;
     let dend = dstart

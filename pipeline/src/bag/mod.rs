@@ -196,19 +196,13 @@ impl Bag {
         let conn_count = self.field(h.u32("conn_count"), pos, "bag header")?;
         let chunk_count = self.field(h.u32("chunk_count"), pos, "bag header")?;
         if index_pos == 0 {
-            return Err(self.truncated(
-                pos,
-                "the bag header has index_pos 0: the recording was not closed (reindex it with `rosbag reindex`)",
-            ));
+            return Err(self.truncated(pos, "the bag header has index_pos 0: the recording was not closed (reindex it with `rosbag reindex`)"));
         }
         if conn_count == 0 && chunk_count == 0 {
             return Err(SalsaError::EmptyBag { bag: self.path.clone(), what: "no connections and no chunks".into() });
         }
         if index_pos >= len {
-            return Err(self.truncated(
-                index_pos,
-                format!("the bag header places the index at byte {index_pos}, past the end of the file"),
-            ));
+            return Err(self.truncated(index_pos, format!("the bag header places the index at byte {index_pos}, past the end of the file")));
         }
 
         let mut pos = index_pos;
@@ -331,12 +325,8 @@ impl Bag {
         scratch.resize(chunk.data.1 as usize, 0);
         self.read_exact_at(scratch, chunk.data.0)?;
         let src: &[u8] = scratch;
-        let corrupt = |what: String| SalsaError::CorruptChunk {
-            bag: self.path.clone(),
-            offset: chunk.offset,
-            compression: chunk.compression.as_str().into(),
-            what,
-        };
+        let corrupt =
+            |what: String| SalsaError::CorruptChunk { bag: self.path.clone(), offset: chunk.offset, compression: chunk.compression.as_str().into(), what };
         out.clear();
         // Never trust the size field for the allocation: cap by what the compressed bytes
         // could plausibly expand to, and stop reading one byte past the declared size.

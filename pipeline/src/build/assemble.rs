@@ -36,16 +36,17 @@ fn err(path: &Path, what: impl std::fmt::Display) -> SalsaError {
     SalsaError::Dataset { path: path.to_owned(), what: what.to_string() }
 }
 
-pub fn assemble(dataset: &Path, frames: &Frames, journal: &Journal, build_meta: &BTreeMap<String, String>) -> SalsaResult<(PathBuf, BTreeMap<String, BuildCounts>)> {
+pub fn assemble(
+    dataset: &Path,
+    frames: &Frames,
+    journal: &Journal,
+    build_meta: &BTreeMap<String, String>,
+) -> SalsaResult<(PathBuf, BTreeMap<String, BuildCounts>)> {
     let partial = dataset.join(format!("{PAIRS_FILE}.partial"));
     let file = File::create(&partial).map_err(|e| err(&partial, e))?;
     let mc = |e: mcap::McapError| err(&partial, e);
-    let mut w = mcap::WriteOptions::new()
-        .profile("ros1")
-        .library(crate::TOOL_VERSION)
-        .compression(None)
-        .create(BufWriter::with_capacity(1 << 20, file))
-        .map_err(mc)?;
+    let mut w =
+        mcap::WriteOptions::new().profile("ros1").library(crate::TOOL_VERSION).compression(None).create(BufWriter::with_capacity(1 << 20, file)).map_err(mc)?;
     let pair_schema = w.add_schema(PAIR_SCHEMA_NAME, "ros1msg", PAIR_SCHEMA.as_bytes()).map_err(mc)?;
     let people_schema = w.add_schema(PEOPLE_SCHEMA_NAME, "ros1msg", PEOPLE_SCHEMA.as_bytes()).map_err(mc)?;
     let image_schema = w.add_schema(IMAGE_SCHEMA_NAME, "ros1msg", IMAGE_SCHEMA.as_bytes()).map_err(mc)?;
@@ -89,7 +90,14 @@ pub fn assemble(dataset: &Path, frames: &Frames, journal: &Journal, build_meta: 
             verified += 1;
             c.pairs_verified += 1;
             *c.pairs_by_kind.entry(p.kind.clone()).or_default() += 1;
-            let rec = PairRecord { bag: it.bag.clone(), frame_index: it.index, stamp_ns: it.stamp_ns, backends_json: r.backends_json.clone(), worker_id: r.worker_id.clone(), pair: p.clone() };
+            let rec = PairRecord {
+                bag: it.bag.clone(),
+                frame_index: it.index,
+                stamp_ns: it.stamp_ns,
+                backends_json: r.backends_json.clone(),
+                worker_id: r.worker_id.clone(),
+                pair: p.clone(),
+            };
             let header = |channel_id| mcap::records::MessageHeader { channel_id, sequence: pair_seq, log_time: t, publish_time: t };
             w.write_to_known_channel(&header(ch_pairs), &rec.encode()).map_err(mc)?;
             for (ch, png) in [(ch_edited, &p.edited_png), (ch_mask, &p.mask_png)] {

@@ -107,7 +107,9 @@ impl LocalWorkers {
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         cmd.arg("--threads").arg((cores / opts.workers.max(1)).max(1).to_string());
         cmd.stdout(log.try_clone()?).stderr(log).stdin(std::process::Stdio::null()).kill_on_drop(true);
-        let child = cmd.spawn().map_err(|e| anyhow::anyhow!("starting a worker with {}: {e} (set SALSA_PYTHON, [build] python or run scripts/setup.sh)", opts.python.display()))?;
+        let child = cmd
+            .spawn()
+            .map_err(|e| anyhow::anyhow!("starting a worker with {}: {e} (set SALSA_PYTHON, [build] python or run scripts/setup.sh)", opts.python.display()))?;
         if slot >= self.children.len() {
             self.children.resize_with(slot + 1, || None);
             self.logs.resize(slot + 1, PathBuf::new());
@@ -181,12 +183,8 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
     let config = crate::net::zenoh_config(&opts.mode, &opts.listen, &opts.connect, opts.zenoh_config.as_deref())?;
     let session = zenoh::open(config).await.map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
     let alive_key = format!("salsa/{}/alive/*", opts.job);
-    let liveliness = session
-        .liveliness()
-        .declare_subscriber(&alive_key)
-        .history(true)
-        .await
-        .map_err(|e| anyhow::anyhow!("liveliness subscriber on {alive_key}: {e}"))?;
+    let liveliness =
+        session.liveliness().declare_subscriber(&alive_key).history(true).await.map_err(|e| anyhow::anyhow!("liveliness subscriber on {alive_key}: {e}"))?;
     let mut local = LocalWorkers { children: Vec::new(), logs: Vec::new() };
     for slot in 0..opts.workers {
         local.spawn(opts, slot, 0)?;
@@ -209,8 +207,12 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
                     let it = &frames.items[c.item];
                     match &outcome {
                         Outcome::Done => {}
-                        Outcome::Refused(why) => log(opts, started, serde_json::json!({"event": "error", "worker": worker, "item": it.item_id(), "reason": why})),
-                        Outcome::Malformed(why) => log(opts, started, serde_json::json!({"event": "malformed", "worker": worker, "item": it.item_id(), "reason": why})),
+                        Outcome::Refused(why) => {
+                            log(opts, started, serde_json::json!({"event": "error", "worker": worker, "item": it.item_id(), "reason": why}))
+                        }
+                        Outcome::Malformed(why) => {
+                            log(opts, started, serde_json::json!({"event": "malformed", "worker": worker, "item": it.item_id(), "reason": why}))
+                        }
                         Outcome::Lost(why) => log(opts, started, serde_json::json!({"event": "lost", "worker": worker, "item": it.item_id(), "reason": why})),
                     }
                     held = result.map(|r| {

@@ -28,10 +28,8 @@ pub fn frames_up_to_date(dataset: &Path, bags: &[PathBuf], config: &Config) -> b
     if want != have {
         return false;
     }
-    let mut given: Vec<(String, u64)> = bags
-        .iter()
-        .filter_map(|b| Some((b.file_name()?.to_string_lossy().into_owned(), std::fs::metadata(b).ok()?.len())))
-        .collect();
+    let mut given: Vec<(String, u64)> =
+        bags.iter().filter_map(|b| Some((b.file_name()?.to_string_lossy().into_owned(), std::fs::metadata(b).ok()?.len()))).collect();
     given.sort();
     let mut labelled: Vec<(String, u64)> = meta.bags.iter().map(|b| (b.name.clone(), b.size)).collect();
     labelled.sort();

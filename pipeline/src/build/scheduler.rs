@@ -62,28 +62,63 @@ pub enum Outcome {
 pub enum Event {
     WorkerReady(String),
     WorkerGone(String),
-    Reply { worker: String, item: usize, outcome: Outcome },
+    Reply {
+        worker: String,
+        item: usize,
+        outcome: Outcome,
+    },
     /// A local worker's process exited; `last_error` is the end of its log.
-    LocalExited { slot: usize, last_error: String },
+    LocalExited {
+        slot: usize,
+        last_error: String,
+    },
     Tick,
     Interrupt,
 }
 
 #[derive(Debug, Clone, PartialEq)]
 pub enum Action {
-    Send { worker: String, item: usize, attempt: u32 },
+    Send {
+        worker: String,
+        item: usize,
+        attempt: u32,
+    },
     /// Journal the result the adapter holds for this item (its first good one).
-    Journal { item: usize, attempts: u32 },
+    Journal {
+        item: usize,
+        attempts: u32,
+    },
     /// A result that came after the item was journaled: counted, not written.
-    Duplicate { worker: String, item: usize },
+    Duplicate {
+        worker: String,
+        item: usize,
+    },
     /// Give the frame up: journal an error result with this reason.
-    GiveUp { item: usize, attempts: u32, reason: String },
-    Requeued { item: usize, reason: String },
-    Benched { worker: String, strikes: u32, seconds: f64 },
-    Restart { slot: usize, generation: u32 },
+    GiveUp {
+        item: usize,
+        attempts: u32,
+        reason: String,
+    },
+    Requeued {
+        item: usize,
+        reason: String,
+    },
+    Benched {
+        worker: String,
+        strikes: u32,
+        seconds: f64,
+    },
+    Restart {
+        slot: usize,
+        generation: u32,
+    },
     /// No worker is ready and items wait: say so, and where.
-    Waiting { for_s: f64 },
-    Stopping { in_flight: usize },
+    Waiting {
+        for_s: f64,
+    },
+    Stopping {
+        in_flight: usize,
+    },
     /// Every item is journaled, or the build was interrupted and its in-flight items are done.
     Finish,
     /// The build cannot go on (no local worker can start): the reason, to show the user.
@@ -276,7 +311,10 @@ impl Scheduler {
         if all_gone && self.alive.is_empty() && !self.pending.is_empty() {
             self.finished = true;
             let tries = self.policy.max_restarts + 1;
-            out.push(Action::Fail(format!("no local worker could start: each of the {} exited {tries} times; the last one said:\n{last_error}", self.restarts.len())));
+            out.push(Action::Fail(format!(
+                "no local worker could start: each of the {} exited {tries} times; the last one said:\n{last_error}",
+                self.restarts.len()
+            )));
         }
     }
 

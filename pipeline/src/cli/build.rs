@@ -154,19 +154,12 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
     }
     let journal = Journal::open(&a.out)?;
     let progress = ProgressBar::new(frames.items.len() as u64);
-    progress.set_style(
-        ProgressStyle::with_template("[{elapsed_precise}] {bar:30} frames {pos}/{len} {per_sec} eta {eta} {wide_msg}").expect("valid template"),
-    );
+    progress.set_style(ProgressStyle::with_template("[{elapsed_precise}] {bar:30} frames {pos}/{len} {per_sec} eta {eta} {wide_msg}").expect("valid template"));
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     let report = runtime.block_on(orchestrator::run(&frames, &journal, &opts, &progress))?;
     progress.finish_and_clear();
     if report.interrupted && report.done < report.total {
-        eprintln!(
-            "interrupted: {} of {} frames done and kept in {}; run the same command to carry on",
-            report.done,
-            report.total,
-            build_dir.display()
-        );
+        eprintln!("interrupted: {} of {} frames done and kept in {}; run the same command to carry on", report.done, report.total, build_dir.display());
         return Ok(ExitCode::from(130));
     }
 
@@ -189,7 +182,8 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn print_build_summary(counts: &BTreeMap<String, BuildCounts>, report: &orchestrator::BuildReport, file: &Path) {
-    let fmt = |m: &BTreeMap<String, u64>| if m.is_empty() { "none".to_owned() } else { m.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ") };
+    let fmt =
+        |m: &BTreeMap<String, u64>| if m.is_empty() { "none".to_owned() } else { m.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ") };
     let mut total = BuildCounts::default();
     for (bag, c) in counts {
         println!(

@@ -45,7 +45,13 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         Some(p) => Predictions::read(p)?,
         None => {
             let ds = salsa::dataset::Dataset::open(&a.dataset)?;
-            let pair_frames = ds.pairs().iter().map(|p| &p.record).filter(|r| r.pair.kind == "object").map(|r| (r.pair.pair_id.clone(), (r.bag.clone(), r.frame_index))).collect();
+            let pair_frames = ds
+                .pairs()
+                .iter()
+                .map(|p| &p.record)
+                .filter(|r| r.pair.kind == "object")
+                .map(|r| (r.pair.pair_id.clone(), (r.bag.clone(), r.frame_index)))
+                .collect();
             Predictions::recorded(&ds.frames_in_time_order(), &pair_frames)
         }
     };

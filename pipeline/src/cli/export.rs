@@ -29,7 +29,7 @@ pub struct ExportArgs {
 
 pub fn run(a: ExportArgs) -> anyhow::Result<ExitCode> {
     if let Some(k) = &a.kind {
-        if !["object", "appearance", "contrast"].contains(&k.as_str()) {
+        if !dataset_schema::definitions::PAIR_KINDS.contains(&k.as_str()) {
             bail!("--kind {k:?}: expected object, appearance or contrast");
         }
     }
@@ -40,16 +40,22 @@ pub fn run(a: ExportArgs) -> anyhow::Result<ExitCode> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let (mut written, mut refused) = (0usize, 0usize);
     // Pairs come frame by frame: one frame's original is converted once.
-    let mut original: Option<((String, u32), Vec<u8>, (u32, u32))> = None;
+    struct Original {
+        frame: (String, u32),
+        png: Vec<u8>,
+        size: (u32, u32),
+    }
+    let mut original: Option<Original> = None;
     let wanted = ds.pairs().iter().filter(|p| a.kind.as_ref().is_none_or(|k| k == &p.record.pair.kind));
     for p in wanted.take(a.limit.unwrap_or(usize::MAX)) {
         let frame = ds.frame_of(p);
-        if original.as_ref().is_none_or(|(k, ..)| *k != frame.key()) {
+        if original.as_ref().is_none_or(|o| o.frame != frame.key()) {
             let (_, jpeg) = ds.image(frame)?;
-            let (png, size) = original_png(jpeg, &format!("{} frame {} #{}", ds.frames_path().display(), frame.record.bag, frame.record.index)).map_err(anyhow::Error::msg)?;
-            original = Some((frame.key(), png, size));
+            let (png, size) = original_png(jpeg, &format!("{} frame {} #{}", ds.frames_path().display(), frame.record.bag, frame.record.index))
+                .map_err(anyhow::Error::msg)?;
+            original = Some(Original { frame: frame.key(), png, size });
         }
-        let (_, png, size) = original.as_ref().expect("set above");
+        let Original { png, size, .. } = original.as_ref().expect("set above");
         let (edited, mask) = ds.pair_images(p)?;
         match check_pair(p.record.clone(), Some(&frame.record), (png, *size), edited, mask, ImageCheck::Headers) {
             Ok(checked) => {

@@ -77,7 +77,16 @@ pub fn run(a: InspectArgs) -> anyhow::Result<ExitCode> {
                     writeln!(out, "{}", rec.to_json())?;
                 } else {
                     let pr = &rec.pair;
-                    writeln!(out, "{} {} #{:<4} {:<10} {:<22} {}", pr.pair_id, rec.bag, rec.frame_index, pr.kind, pr.variant, if pr.category.is_empty() { pr.attributes.join(",") } else { pr.category.clone() })?;
+                    writeln!(
+                        out,
+                        "{} {} #{:<4} {:<10} {:<22} {}",
+                        pr.pair_id,
+                        rec.bag,
+                        rec.frame_index,
+                        pr.kind,
+                        pr.variant,
+                        if pr.category.is_empty() { pr.attributes.join(",") } else { pr.category.clone() }
+                    )?;
                 }
             }
         }

@@ -87,10 +87,19 @@ fn map_bars(class: &str, title: &str, m: &BTreeMap<String, u64>, x_label: &str) 
 
 fn pair_row(p: &PairRef, thumbs: &BTreeMap<String, String>) -> String {
     let mut s = String::new();
-    let _ = write!(s, r#"<div class="pair" data-pair="{id}"><div class="cap">{label} <code>{id}</code> {bag} #{f} · {v:.3}</div>"#, id = escape(&p.pair_id), label = escape(&p.label), bag = escape(&p.bag), f = p.frame_index, v = p.value);
+    let _ = write!(
+        s,
+        r#"<div class="pair" data-pair="{id}"><div class="cap">{label} <code>{id}</code> {bag} #{f} · {v:.3}</div>"#,
+        id = escape(&p.pair_id),
+        label = escape(&p.label),
+        bag = escape(&p.bag),
+        f = p.frame_index,
+        v = p.value
+    );
     if let Some(stem) = thumbs.get(&p.pair_id) {
         for (what, title) in [("original", "original"), ("edited", "edited"), ("mask", "mask overlay")] {
-            let _ = write!(s, r#"<figure><img src="img/{stem}-{what}.jpg" alt="{title} of {stem}"><figcaption>{title}</figcaption></figure>"#, stem = escape(stem));
+            let _ =
+                write!(s, r#"<figure><img src="img/{stem}-{what}.jpg" alt="{title} of {stem}"><figcaption>{title}</figcaption></figure>"#, stem = escape(stem));
         }
     }
     s.push_str("</div>");
@@ -133,7 +142,15 @@ svg .bar{{fill:#4c78a8}} svg .g{{stroke:#e4e4e4}} svg .a{{font-size:10px;fill:#5
     let failed = r.checks.iter().filter(|c| !c.ok).count();
     let _ = write!(h, r#"<h2>Checks: {} failed of {}</h2><ul class="checks">"#, failed, r.checks.len());
     for c in &r.checks {
-        let _ = write!(h, r#"<li class="{}" data-check="{}">{} {}: {}</li>"#, if c.ok { "ok" } else { "fail" }, escape(&c.name), if c.ok { "✓" } else { "✗" }, escape(&c.name), escape(&c.detail));
+        let _ = write!(
+            h,
+            r#"<li class="{}" data-check="{}">{} {}: {}</li>"#,
+            if c.ok { "ok" } else { "fail" },
+            escape(&c.name),
+            if c.ok { "✓" } else { "✗" },
+            escape(&c.name),
+            escape(&c.detail)
+        );
     }
     h.push_str("</ul>");
 
@@ -145,7 +162,13 @@ svg .bar{{fill:#4c78a8}} svg .g{{stroke:#e4e4e4}} svg .a{{font-size:10px;fill:#5
         ("pairs generated".to_owned(), f.pairs_generated),
         ("pairs verified".to_owned(), f.pairs_verified),
     ];
-    let _ = write!(h, r#"<h2>Funnel</h2><div class="plots">{}{}{}</div>"#, funnel("funnel", "frames to verified pairs", &steps), map_bars("drops", "drops by reason", &r.drops, "reason"), map_bars("rejected", "rejected detections by reason", &r.detections_rejected, "reason"));
+    let _ = write!(
+        h,
+        r#"<h2>Funnel</h2><div class="plots">{}{}{}</div>"#,
+        funnel("funnel", "frames to verified pairs", &steps),
+        map_bars("drops", "drops by reason", &r.drops, "reason"),
+        map_bars("rejected", "rejected detections by reason", &r.detections_rejected, "reason")
+    );
     let _ = write!(h, "<p>{} person detections, {} relevant.</p>", r.detections, r.detections_relevant);
 
     h.push_str("<h2>Per bag</h2><table><tr><th>bag</th><th>frames</th><th>with people</th><th>relevant</th><th>pairs generated</th><th>verified</th><th>near-collisions</th><th>NORMAL</th><th>SLOW_AVOID</th><th>STOP</th><th>unknown</th></tr>");

@@ -14,12 +14,11 @@ use serde::Serialize;
 use crate::dataset::Dataset;
 use crate::error::{SalsaError, SalsaResult};
 
-/// The seven object categories of the product (prompts/objects.toml); a category with no
-/// pair is a failed check.
-pub const CATEGORIES: [&str; 7] = ["trash_can", "traffic_cone", "fire_hydrant", "potted_plant", "stone_bollard", "yellow_parking_bollard", "recycling_bin"];
+/// The seven object categories of the product; a category with no pair is a failed check.
+pub use dataset_schema::definitions::OBJECT_CATEGORIES as CATEGORIES;
 
 /// Below this outside-mask PSNR (dB) an edit counts as leaking out of its mask.
-pub const LEAK_PSNR_DB: f64 = 60.0;
+pub use dataset_schema::definitions::MIN_PSNR_OUTSIDE_DB as LEAK_PSNR_DB;
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct Histogram {
@@ -164,7 +163,9 @@ fn people_decisions(p: &FramePeople) -> Vec<(bool, String)> {
     v.as_array()
         .map(|a| {
             a.iter()
-                .map(|d| (d.get("relevant").and_then(|r| r.as_bool()).unwrap_or(false), d.get("reason").and_then(|r| r.as_str()).unwrap_or("unknown").to_owned()))
+                .map(|d| {
+                    (d.get("relevant").and_then(|r| r.as_bool()).unwrap_or(false), d.get("reason").and_then(|r| r.as_str()).unwrap_or("unknown").to_owned())
+                })
                 .collect()
         })
         .unwrap_or_default()
@@ -285,7 +286,14 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
             let rec = &p.record;
             let pair = &rec.pair;
             *kinds.entry(pair.kind.clone()).or_default() += 1;
-            let r = |label: String, value: f64| PairRef { pair_id: pair.pair_id.clone(), bag: rec.bag.clone(), frame_index: rec.frame_index, kind: pair.kind.clone(), label, value };
+            let r = |label: String, value: f64| PairRef {
+                pair_id: pair.pair_id.clone(),
+                bag: rec.bag.clone(),
+                frame_index: rec.frame_index,
+                kind: pair.kind.clone(),
+                label,
+                value,
+            };
             match pair.kind.as_str() {
                 "object" => {
                     *categories.entry(pair.category.clone()).or_default() += 1;
@@ -341,15 +349,30 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
     check("labels known", tiers["unknown"] < funnel.frames.max(1), format!("{} of {} frames have no tier", tiers["unknown"], funnel.frames));
     if built {
         check("build complete", build_status.as_deref() == Some("complete"), format!("pairs.mcap status {}", build_status.as_deref().unwrap_or("missing")));
-        check("no worker errors", !drops.contains_key("worker_error"), format!("{} frames failed in the workers", drops.get("worker_error").copied().unwrap_or(0)));
+        check(
+            "no worker errors",
+            !drops.contains_key("worker_error"),
+            format!("{} frames failed in the workers", drops.get("worker_error").copied().unwrap_or(0)),
+        );
         for c in CATEGORIES {
             let n = categories.get(c).copied().unwrap_or(0);
             check(&format!("category {c} has pairs"), n > 0, format!("{n} object pairs"));
         }
-        check("edits stay inside their masks", leaking == 0, format!("{leaking} pairs with outside-mask PSNR below {LEAK_PSNR_DB} dB (min {})", Stats::of(&psnr).min.map_or("-".into(), |v| format!("{v:.1} dB"))));
+        check(
+            "edits stay inside their masks",
+            leaking == 0,
+            format!(
+                "{leaking} pairs with outside-mask PSNR below {LEAK_PSNR_DB} dB (min {})",
+                Stats::of(&psnr).min.map_or("-".into(), |v| format!("{v:.1} dB"))
+            ),
+        );
         let share = if funnel.pairs_generated > 0 { funnel.pairs_verified as f64 / funnel.pairs_generated as f64 } else { 0.0 };
         check("most generated pairs verify", share >= 0.5, format!("{} of {} ({:.0}%)", funnel.pairs_verified, funnel.pairs_generated, 100.0 * share));
-        check("persons are gone from object scenes", person_gone_rate.is_none_or(|r| r >= 0.9), format!("person-gone rate {}", person_gone_rate.map_or("-".into(), |r| format!("{:.1}%", 100.0 * r))));
+        check(
+            "persons are gone from object scenes",
+            person_gone_rate.is_none_or(|r| r >= 0.9),
+            format!("person-gone rate {}", person_gone_rate.map_or("-".into(), |r| format!("{:.1}%", 100.0 * r))),
+        );
     } else {
         check("pairs built", false, "no pairs.mcap: run `salsa build`".into());
     }

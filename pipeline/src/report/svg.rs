@@ -43,23 +43,44 @@ pub fn bars(class: &str, title: &str, labels: &[String], values: &[f64], x_label
     let plot_h = H - TOP - BOTTOM;
     let bw = plot_w / n as f64;
     let mut s = String::new();
-    let _ = write!(s, r#"<svg class="plot {class}" viewBox="0 0 {W} {H}" width="{W}" height="{H}" role="img" aria-label="{t}"><title>{t}</title>"#, t = escape(title));
+    let _ = write!(
+        s,
+        r#"<svg class="plot {class}" viewBox="0 0 {W} {H}" width="{W}" height="{H}" role="img" aria-label="{t}"><title>{t}</title>"#,
+        t = escape(title)
+    );
     let _ = write!(s, r##"<text x="{LEFT}" y="14" class="t">{}</text>"##, escape(title));
     for k in 0..=4 {
         let y = TOP + plot_h * (1.0 - k as f64 / 4.0);
-        let _ = write!(s, r##"<line x1="{LEFT}" x2="{}" y1="{y:.1}" y2="{y:.1}" class="g"/><text x="{}" y="{:.1}" class="a" text-anchor="end">{}</text>"##, W - 10.0, LEFT - 4.0, y + 3.0, fmt_num(max * k as f64 / 4.0));
+        let _ = write!(
+            s,
+            r##"<line x1="{LEFT}" x2="{}" y1="{y:.1}" y2="{y:.1}" class="g"/><text x="{}" y="{:.1}" class="a" text-anchor="end">{}</text>"##,
+            W - 10.0,
+            LEFT - 4.0,
+            y + 3.0,
+            fmt_num(max * k as f64 / 4.0)
+        );
     }
     // Labels that would not fit under their bar are drawn slanted.
     let rotate = n > 8 || labels.iter().any(|l| l.chars().count() as f64 * 5.5 > bw);
     for (i, (l, v)) in labels.iter().zip(values).enumerate() {
         let h = if max > 0.0 { plot_h * v / max } else { 0.0 };
         let x = LEFT + bw * i as f64;
-        let _ = write!(s, r##"<rect class="bar" x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}"><title>{}: {}</title></rect>"##, x + bw * 0.1, TOP + plot_h - h, (bw * 0.8).max(1.0), h.max(0.0), escape(l), fmt_num(*v));
+        let _ = write!(
+            s,
+            r##"<rect class="bar" x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}"><title>{}: {}</title></rect>"##,
+            x + bw * 0.1,
+            TOP + plot_h - h,
+            (bw * 0.8).max(1.0),
+            h.max(0.0),
+            escape(l),
+            fmt_num(*v)
+        );
         let lx = x + bw / 2.0;
         let ly = TOP + plot_h + 12.0;
         if rotate {
             if i % n.div_ceil(12) == 0 {
-                let _ = write!(s, r##"<text class="a" x="{lx:.1}" y="{ly:.1}" text-anchor="end" transform="rotate(-40 {lx:.1} {ly:.1})">{}</text>"##, escape(l));
+                let _ =
+                    write!(s, r##"<text class="a" x="{lx:.1}" y="{ly:.1}" text-anchor="end" transform="rotate(-40 {lx:.1} {ly:.1})">{}</text>"##, escape(l));
             }
         } else {
             let _ = write!(s, r##"<text class="a" x="{lx:.1}" y="{ly:.1}" text-anchor="middle">{}</text>"##, escape(l));
@@ -70,7 +91,8 @@ pub fn bars(class: &str, title: &str, labels: &[String], values: &[f64], x_label
 }
 
 pub fn histogram(class: &str, title: &str, h: &Histogram, x_label: &str) -> String {
-    let labels: Vec<String> = h.edges.windows(2).enumerate().map(|(i, e)| if i + 1 == h.counts.len() { format!("≥{}", fmt_num(e[0])) } else { fmt_num(e[0]) }).collect();
+    let labels: Vec<String> =
+        h.edges.windows(2).enumerate().map(|(i, e)| if i + 1 == h.counts.len() { format!("≥{}", fmt_num(e[0])) } else { fmt_num(e[0]) }).collect();
     let values: Vec<f64> = h.counts.iter().map(|c| *c as f64).collect();
     bars(class, title, &labels, &values, x_label)
 }
@@ -82,7 +104,11 @@ pub fn funnel(class: &str, title: &str, steps: &[(String, u64)]) -> String {
     let h = TOP + row * steps.len() as f64 + 8.0;
     let label_w = 150.0;
     let mut s = String::new();
-    let _ = write!(s, r#"<svg class="plot {class}" viewBox="0 0 {W} {h}" width="{W}" height="{h}" role="img" aria-label="{t}"><title>{t}</title>"#, t = escape(title));
+    let _ = write!(
+        s,
+        r#"<svg class="plot {class}" viewBox="0 0 {W} {h}" width="{W}" height="{h}" role="img" aria-label="{t}"><title>{t}</title>"#,
+        t = escape(title)
+    );
     let _ = write!(s, r##"<text x="4" y="14" class="t">{}</text>"##, escape(title));
     for (i, (name, v)) in steps.iter().enumerate() {
         let y = TOP + row * i as f64;

@@ -14,14 +14,20 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-CATEGORIES = ("trash_can", "traffic_cone", "fire_hydrant", "potted_plant", "stone_bollard", "yellow_parking_bollard", "recycling_bin")
+from .. import _codec
+
+# The seven categories, as dataset_schema/src/definitions.rs defines them.
+CATEGORIES: tuple[str, ...] = tuple(_codec.OBJECT_CATEGORIES)
 
 
-def prompts_dir() -> Path:
+def prompts_dir() -> Path | None:
+    """A prompts folder that replaces the shipped prompts: $SALSA_PROMPTS, else none."""
     env = os.environ.get("SALSA_PROMPTS")
-    p = Path(env) if env else Path(__file__).resolve().parents[3] / "prompts"
+    if not env:
+        return None
+    p = Path(env)
     if not (p / "objects.toml").exists():
-        raise FileNotFoundError(f"{p / 'objects.toml'}: prompts not found (set SALSA_PROMPTS to the prompts folder)")
+        raise FileNotFoundError(f"{p / 'objects.toml'}: prompts not found (SALSA_PROMPTS names the prompts folder)")
     return p
 
 
@@ -33,13 +39,19 @@ class Prompts:
     appearance_version: str
 
     @classmethod
-    def load(cls, root: Path | None = None) -> "Prompts":
+    def load(cls, root: Path | None = None) -> Prompts:
+        """The prompts of `root` (or $SALSA_PROMPTS), else the project's prompts/ as shipped
+        inside the extension module."""
         root = root or prompts_dir()
-        o = tomllib.loads((root / "objects.toml").read_text())
-        a = tomllib.loads((root / "appearance.toml").read_text())
+        if root is None:
+            where, o_text, a_text = "prompts/objects.toml (shipped)", _codec.PROMPTS_OBJECTS_TOML, _codec.PROMPTS_APPEARANCE_TOML
+        else:
+            where, o_text, a_text = str(root / "objects.toml"), (root / "objects.toml").read_text(), (root / "appearance.toml").read_text()
+        o = tomllib.loads(o_text)
+        a = tomllib.loads(a_text)
         missing = set(CATEGORIES) - set(o["objects"])
         if missing:
-            raise ValueError(f"{root / 'objects.toml'}: categories missing: {sorted(missing)}")
+            raise ValueError(f"{where}: categories missing: {sorted(missing)}")
         return cls(o["objects"], str(o["version"]), a["attributes"], str(a["version"]))
 
 
@@ -169,7 +181,7 @@ class PatchMatchEditor:
         shadow = np.zeros((h_img, w_img), np.float32)
         cv2.ellipse(shadow, (int(round(u)), int(round(v))), (max(2, int(ow * 0.6)), max(1, int(ow * 0.14))), 0, 0, 360, 0.35, -1)
         shadow = cv2.GaussianBlur(shadow, (0, 0), max(1.0, ow * 0.06))
-        out *= (1 - shadow)[..., None]
+        np.multiply(out, (1 - shadow)[..., None], out=out)
         ix0, iy0, ix1, iy1 = max(0, x0), max(0, y0), min(w_img, x0 + ow), min(h_img, y0 + oh)
         mask = (shadow > 0.02).astype(np.uint8) * 255
         if ix1 > ix0 and iy1 > iy0:

@@ -93,7 +93,7 @@ class SAM2Segmenter:
         self.predictor = SAM2ImagePredictor(model)
         self.fallback = GrabCutSegmenter()
         self.version = importlib.metadata.version("sam2")
-        self._image_key = None
+        self._image_key: tuple | None = None
 
     def _set_image(self, bgr: np.ndarray):
         # The image encoder runs once per image, not once per person.
@@ -135,7 +135,7 @@ class FluxFillEditor:
 
             pipeline = FluxFillPipeline.from_pretrained(str(root), torch_dtype=torch.bfloat16 if device != "cpu" else torch.float32,
                                                         local_files_only=True).to(device)
-            self.weights_hash = _file_hash(index)
+            self.weights_hash: str | None = _file_hash(index)
         else:
             self.weights_hash = None
         # Inference only: dropout off, whatever state the components came in.

@@ -53,7 +53,7 @@ class GrabCutSegmenter:
         # Fixed seed: grabCut's GMM initialisation draws from OpenCV's global RNG.
         cv2.setRNGSeed(0)
         cv2.grabCut(big, m, rect, bgd, fgd, self.iterations, cv2.GC_INIT_WITH_RECT)
-        fg = np.where((m == cv2.GC_FGD) | (m == cv2.GC_PR_FGD), 255, 0).astype(np.uint8)
+        fg: np.ndarray = np.where((m == cv2.GC_FGD) | (m == cv2.GC_PR_FGD), 255, 0).astype(np.uint8)
         fg = cv2.resize(fg, (crop.shape[1], crop.shape[0]), interpolation=cv2.INTER_NEAREST)
         full = np.zeros(bgr.shape[:2], np.uint8)
         full[cy0:cy1, cx0:cx1] = fg

@@ -122,12 +122,12 @@ def ssd_text_graph(pb: Path) -> str:
     out.append(tg.node("reshape_prior_boxes_to_4d", "Const", attrs={"value": tg.attr_tensor([1, 2, -1, 1], "DT_INT32")}))
     priors = []
     for i in range(NUM_LAYERS):
-        w, h = anchors(i)
+        widths, heights = anchors(i)
         out.append(tg.node(f"PriorBox_{i}", "PriorBox", [f"BoxPredictor_{i}/BoxEncodingPredictor/BiasAdd", "image_tensor"], {
             "clip": tg.attr_bool(False),
             "flip": tg.attr_bool(False),
-            "width": tg.attr_tensor(w, "DT_FLOAT"),
-            "height": tg.attr_tensor(h, "DT_FLOAT"),
+            "width": tg.attr_tensor(widths, "DT_FLOAT"),
+            "height": tg.attr_tensor(heights, "DT_FLOAT"),
             "variance": tg.attr_tensor([0.1, 0.1, 0.2, 0.2], "DT_FLOAT"),
         }))
         out.append(tg.node(f"PriorBox_{i}/4d", "Reshape", [f"PriorBox_{i}", "reshape_prior_boxes_to_4d"]))

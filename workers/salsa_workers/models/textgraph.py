@@ -8,6 +8,7 @@ string stays quoted) or a nested message.
 from __future__ import annotations
 
 import re
+from typing import Any
 
 _TOKEN = re.compile(r'\s*(?:(\{)|(\})|(:)|("(?:[^"\\]|\\.)*")|([^\s{}:"]+))')
 
@@ -23,7 +24,7 @@ def parse(text: str) -> list:
             raise ValueError(f"text graph: cannot read at character {pos}: {text[pos:pos + 40]!r}")
         tokens.append(next(g for g in m.groups() if g is not None))
         pos = m.end()
-    stack = [[]]
+    stack: list[list] = [[]]
     i = 0
     while i < len(tokens):
         name = tokens[i]
@@ -83,7 +84,7 @@ def quote(s: str) -> str:
 
 # Builders of the attr values the SSD tail needs.
 def node(name: str, op: str, inputs=(), attrs: dict | None = None) -> list:
-    n = [("name", quote(name)), ("op", quote(op))]
+    n: list[tuple[str, Any]] = [("name", quote(name)), ("op", quote(op))]
     n += [("input", quote(i)) for i in inputs]
     for k, v in (attrs or {}).items():
         n.append(("attr", [("key", quote(k)), ("value", v)]))

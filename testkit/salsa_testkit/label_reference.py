@@ -5,7 +5,7 @@ It is both the peer of the `salsa label` benchmark and the reference its tests c
 It shares no code with salsa. Prints one JSON object per frame, like
 `salsa inspect frames --json`.
 
-    python bench/label_reference.py BAG [--rate 3] [--robot auto|jackal|spot] > frames.jsonl
+    python -m salsa_testkit.label_reference BAG [--rate 3] [--robot auto|jackal|spot] > frames.jsonl
 """
 
 from __future__ import annotations
@@ -18,10 +18,9 @@ from pathlib import Path
 
 import numpy as np
 from rosbags.rosbag1 import Reader
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "workers"))
-from salsa_workers.scandgen.profiles import PROFILES  # noqa: E402  (robot constants only)
+from salsa_workers.profiles import PROFILES  # robot constants only
 
 P = dict(scan_tol_ns=100_000_000, min_h=0.05, max_h=2.0, max_range=30.0, near=0.6, future=3, stop=0.15, slow=0.3,
          oracle=24, slow_scale=0.3, danger_weight=5.0)
@@ -189,7 +188,7 @@ def main(argv=None):
             c, s = math.cos(r[2]), math.sin(r[2])
             pts = np.stack([c * b[:, 0] - s * b[:, 1] + r[0], s * b[:, 0] + c * b[:, 1] + r[1]], axis=1)
 
-            def clear(traj):
+            def clear(traj, pts=pts):
                 if len(pts) == 0:
                     return P["max_range"]
                 d2 = ((traj[:, None, :2] - pts[None, :, :]) ** 2).sum(-1)

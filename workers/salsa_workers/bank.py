@@ -1,6 +1,7 @@
-"""Real pedestrians cut from ``vtest.avi`` (a fixed camera over a plaza): a median background
-over the whole video, foreground masks by difference from it, and the person-shaped blobs
-kept as (BGR crop, mask) pairs. Real pixels, real people, so detectors see real pedestrians."""
+"""The person bank of identity variants: real people cut from a video of a fixed camera (a
+median background over the whole video, foreground masks by difference from it, and the
+person-shaped blobs kept as (BGR crop, mask) pairs). The video is configured
+(`[bank] path`, or $SALSA_PERSON_BANK); nothing here knows where a test's video lies."""
 
 from __future__ import annotations
 
@@ -11,20 +12,19 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+ENV = "SALSA_PERSON_BANK"
 
-def default_video() -> Path:
-    """``../shared/data/vtest.avi`` relative to the project root (or ``$SALSA_VTEST``)."""
-    env = os.environ.get("SALSA_VTEST")
-    if env:
-        return Path(env)
-    root = Path(__file__).resolve().parents[3]
-    return root.parent / "shared" / "data" / "vtest.avi"
+
+def configured_video(path: str | None) -> Path | None:
+    """The bank's video: the configured path, else $SALSA_PERSON_BANK, else none."""
+    p = path or os.environ.get(ENV)
+    return Path(p) if p else None
 
 
 def _read_frames(path: Path, step: int) -> list[np.ndarray]:
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
-        raise FileNotFoundError(f"cannot open the pedestrian video {path} (set SALSA_VTEST to its path)")
+        raise FileNotFoundError(f"cannot open the pedestrian video {path} (the [bank] path of the worker config, or $SALSA_PERSON_BANK)")
     frames, i = [], 0
     while True:
         ok, f = cap.read()
@@ -40,10 +40,9 @@ def _read_frames(path: Path, step: int) -> list[np.ndarray]:
 
 
 @functools.lru_cache(maxsize=4)
-def person_bank(path: str | None = None, count: int = 12) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+def person_bank(video: Path, count: int = 12) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
     """``count`` distinct people as (crop BGR uint8, mask uint8 0/255), tallest first within
     each frame, spread over the video. Deterministic for a given video."""
-    video = Path(path) if path else default_video()
     frames = _read_frames(video, step=3)
     bg = np.median(np.stack(frames[::4]), axis=0).astype(np.uint8)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))

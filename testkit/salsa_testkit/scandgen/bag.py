@@ -9,12 +9,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 from rosbags.rosbag1 import Writer
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
+from ..people import person_bank
 from .camera import Camera
-from .people import person_bank
 from .profiles import PROFILES
-from .world import World, scenario as make_scenario, vlp16_directions
+from .world import World, vlp16_directions
+from .world import scenario as make_scenario
 
 START_NS = 1_634_000_000_000_000_000  # an autumn 2021 afternoon, as SCAND's bags
 

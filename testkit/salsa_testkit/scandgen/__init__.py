@@ -9,6 +9,6 @@ world's pedestrians stand, at the scale the robot profile's camera model gives.
 ``python -m salsa_workers.scandgen --help`` for the command line; ``generate()`` from code.
 """
 
-from .world import World, Pedestrian, Cylinder, Wall, scenario  # noqa: F401
-from .profiles import PROFILES  # noqa: F401
 from .bag import generate  # noqa: F401
+from .profiles import PROFILES  # noqa: F401
+from .world import Cylinder, Pedestrian, Wall, World, scenario  # noqa: F401

@@ -84,7 +84,7 @@ class Camera:
         for p in self.world.pedestrians:
             px, py = p.position(t)
             items.append(self._person_item(pose, px, py, p.height, p.person))
-        for depth, draw in sorted((i for i in items if i is not None), key=lambda i: -i[0]):
+        for _depth, draw in sorted((i for i in items if i is not None), key=lambda i: -i[0]):
             draw(img)
         return img
 

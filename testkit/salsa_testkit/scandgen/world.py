@@ -79,7 +79,7 @@ class World:
         return asdict(self)
 
     @classmethod
-    def from_json(cls, d: dict) -> "World":
+    def from_json(cls, d: dict) -> World:
         return cls(
             speed=d["speed"], sway=d["sway"], sway_period=d["sway_period"],
             walls=[Wall(**{**w, "color": tuple(w["color"])}) for w in d["walls"]],

@@ -1,0 +1,61 @@
+//! The names and thresholds the orchestrator and the workers share (SPEC.md, "Pairs" and
+//! "Work protocol"): defined here once, used by the Rust side directly and by the Python
+//! workers through `salsa_workers._codec`.
+
+/// The static objects a person is replaced with, in this order (prompts/objects.toml holds
+/// one entry for each).
+pub const OBJECT_CATEGORIES: [&str; 7] =
+    ["trash_can", "traffic_cone", "fire_hydrant", "potted_plant", "stone_bollard", "yellow_parking_bollard", "recycling_bin"];
+
+/// A pair's `kind`.
+pub const PAIR_KINDS: [&str; 3] = ["object", "appearance", "contrast"];
+
+/// A contrast variant's `contrast`.
+pub const CONTRASTS: [&str; 3] = ["low", "original", "high"];
+
+/// A work result's `status` codes (`WorkResult.status`, `FramePeople.status`), by name; the
+/// code is the position. `reason` carries the name for statuses 1 and 2.
+pub const STATUS_NAMES: [&str; 4] = ["pairs", "no_people", "no_relevant_people", "error"];
+
+/// Verification: the pixels outside an edit mask dilated by `VERIFY_DILATE_PX` must be
+/// unchanged to at least this PSNR (dB)...
+pub const MIN_PSNR_OUTSIDE_DB: f64 = 60.0;
+/// ...which is reported as this when they are identical.
+pub const PSNR_IDENTICAL_DB: f64 = 100.0;
+pub const VERIFY_DILATE_PX: u32 = 3;
+/// "The detector fires at a person's place": a person detection of at least this score
+/// whose box has at least this IoU with the replaced person's box.
+pub const VERIFY_SCORE: f64 = 0.15;
+pub const VERIFY_IOU: f64 = 0.3;
+
+/// Settings every zenoh session of salsa gets on top of its mode and endpoints: no
+/// multicast or gossip scouting, so a session reaches exactly the endpoints it is given.
+pub const ZENOH_SESSION_SETTINGS: [(&str, &str); 2] = [("scouting/multicast/enabled", "false"), ("scouting/gossip/enabled", "false")];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn status_names_match_the_work_result_schema_constants() {
+        for (code, name) in STATUS_NAMES.iter().enumerate() {
+            let line = format!("uint8 STATUS_{}={code}", name.to_uppercase());
+            assert!(crate::work::WORK_RESULT_SCHEMA.contains(&line), "{line}");
+            assert!(crate::pairs::PEOPLE_SCHEMA.contains(&line), "{line}");
+        }
+        assert_eq!(crate::work::STATUS_ERROR as usize, STATUS_NAMES.iter().position(|n| *n == "error").unwrap());
+    }
+
+    #[test]
+    fn every_category_has_its_prompt_and_nothing_else_does() {
+        let text = include_str!("../../prompts/objects.toml");
+        let headers: Vec<&str> = text.lines().filter_map(|l| l.trim().strip_prefix("[objects.")?.strip_suffix(']')).collect();
+        let mut got: Vec<&str> = headers.iter().map(|h| h.split('.').next().unwrap_or(h)).collect();
+        got.dedup();
+        let mut want = OBJECT_CATEGORIES.to_vec();
+        want.sort();
+        got.sort();
+        got.dedup();
+        assert_eq!(got, want);
+    }
+}

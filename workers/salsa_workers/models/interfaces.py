@@ -1,0 +1,31 @@
+"""One small interface per stage: what the pair generator needs of a detector, a segmenter
+and an editor. Each backend (embedded CPU or production) provides one of them."""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+
+
+class Detector(Protocol):
+    name: str
+    version: str
+
+    def detect(self, bgr: np.ndarray, min_score: float | None = None) -> list[Any]: ...
+
+
+class Segmenter(Protocol):
+    name: str
+    version: str
+
+    def segment(self, bgr: np.ndarray, box: Any) -> Any: ...
+
+
+class Editor(Protocol):
+    name: str
+    version: str
+
+    def remove(self, bgr: np.ndarray, mask: np.ndarray, seed: int) -> np.ndarray: ...
+
+    def place_object(self, bgr: np.ndarray, category: str, foot_uv: tuple[float, float], px_per_m: float, rng: np.random.Generator) -> Any: ...

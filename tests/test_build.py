@@ -149,7 +149,7 @@ def test_worker_killed_mid_build(bag, clean, tmp_path):
     assert pair_content(out) == clean[1]
 
 
-@pytest.mark.parametrize("fault", ["hang-after:1", "garbage-after:0", "duplicate"])
+@pytest.mark.parametrize("fault", ["hang-after:1", "garbage-after:0", "duplicate", "wrong-ids"])
 def test_faulty_hand_started_worker(bag, clean, tmp_path, fault):
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -172,6 +172,10 @@ def test_faulty_hand_started_worker(bag, clean, tmp_path, fault):
         assert "lost" in kinds, kinds
     elif fault.startswith("garbage"):
         assert "malformed" in kinds, kinds
+    elif fault == "wrong-ids":
+        # Well-formed results with wrong ids: refused as malformed, the worker benched for it.
+        assert {"malformed", "worker_benched"} <= kinds, kinds
+        assert any("by SPEC.md" in e.get("reason", "") for e in events if e.get("worker") == "bad" and e["event"] == "malformed")
     else:
         assert "duplicate" in kinds or "duplicate replies 0" not in stdout, stdout
 

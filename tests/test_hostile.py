@@ -234,3 +234,56 @@ def test_export_refuses_a_climbing_pair_id_from_the_dataset_file(built_dataset, 
     assert len(list(out_dir.iterdir())) == n - 1 and not (out_dir / victim).exists()
     assert tree(tmp_path, out_dir) == before
     assert not (tmp_path / "w" / "PPPPPPPP").exists()
+
+
+def test_export_limit_1_reads_only_its_own_frames_image(built_dataset, tmp_path):
+    """Every camera message of frames.mcap but the first pair's frame is overwritten in place
+    with bytes that do not decode as a CompressedImage: `export --limit 1` must still work, so
+    it read none of them (a reader that loads every image, as export once did, fails)."""
+    first = json.loads(run_salsa("inspect", "pairs", built_dataset, "--json").stdout.splitlines()[0])
+    frames = bytearray((built_dataset / "frames.mcap").read_bytes())
+    poisoned = 0
+    with open(built_dataset / "frames.mcap", "rb") as f:
+        records = {m.sequence: bytes(m.data) for _, ch, m in make_reader(f).iter_messages() if ch.topic == "/salsa/frames"}
+    with open(built_dataset / "frames.mcap", "rb") as f:
+        for _, ch, m in make_reader(f).iter_messages():
+            if ch.topic != "/salsa/camera/compressed":
+                continue
+            (bag,), rest = split_strings(records[m.sequence], 1)
+            if (bag.decode(), struct.unpack_from("<I", rest)[0]) == (first["bag"], first["frame_index"]):
+                continue
+            at = frames.find(bytes(m.data))
+            assert at > 0
+            frames[at:at + len(m.data)] = b"\xff" * len(m.data)  # string lengths of 4 GiB: no CompressedImage
+            poisoned += 1
+    assert poisoned >= 10
+    ds = tmp_path / "poisoned"
+    ds.mkdir()
+    (ds / "frames.mcap").write_bytes(bytes(frames))
+    (ds / "pairs.mcap").write_bytes((built_dataset / "pairs.mcap").read_bytes())
+    r = run_salsa("export", ds, "--out", tmp_path / "one", "--limit", "1")
+    assert "exported 1 pairs" in r.stdout
+    assert [p.name for p in (tmp_path / "one").iterdir()] == [first["pair_id"]]
+    # The whole export does reach a poisoned image, and says where.
+    r = run_salsa("export", ds, "--out", tmp_path / "all", check=False)
+    assert r.returncode != 0 and "frames.mcap" in r.stderr, r.stderr
+
+
+def test_a_dataset_of_an_unknown_major_version_is_refused_by_every_reader(built_dataset, tmp_path):
+    """frames.mcap with format_version 2.0 written into its metadata (same length, in place):
+    the verbs and the Python reader refuse it, naming the file and both versions."""
+    from salsa_workers import _codec
+    from salsa_workers.reader import open_dataset
+
+    key, value = b"format_version", _codec.FORMAT_VERSION.encode()
+    old = struct.pack("<I", len(key)) + key + struct.pack("<I", len(value)) + value
+    frames = (built_dataset / "frames.mcap").read_bytes()
+    assert frames.count(old) == 1
+    ds = tmp_path / "future"
+    ds.mkdir()
+    (ds / "frames.mcap").write_bytes(frames.replace(old, old[:-len(value)] + b"2.0"))
+    for verb in (["inspect", "frames", ds], ["inspect", "meta", ds], ["report", ds, "--out", tmp_path / "r"]):
+        r = run_salsa(*verb, check=False)
+        assert r.returncode != 0 and 'format version "2.0"' in r.stderr and _codec.FORMAT_VERSION in r.stderr and "frames.mcap" in r.stderr, (verb, r.stderr)
+    with pytest.raises(_codec.SchemaError, match=r'format version "2.0"'):
+        open_dataset(ds)

@@ -158,6 +158,7 @@ def test_frame_by_key(session, stored):
     ("salsa/ds/pairs?colour=red", "unknown parameter"),
     ("salsa/ds/pairs?kind=person", "expected object"),
     ("salsa/ds/pairs?limit=many", "not a number"),
+    ("salsa/ds/pairs?limit=999999", "above this server's maximum of 10000"),
     ("salsa/ds/frame/build.bag/x", "not a number"),
     ("salsa/ds/frame/nope.bag/0", "no frame"),
     ("salsa/ds/stuff", "expected salsa/ds/pair"),

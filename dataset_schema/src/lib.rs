@@ -53,8 +53,6 @@ pub enum SchemaError {
     NotADataset { path: std::path::PathBuf, why: &'static str },
     #[error("{file}: format version {found:?}: this reader reads format {known} and refuses another major version")]
     UnknownVersion { file: std::path::PathBuf, found: String, known: &'static str },
-    #[error("{file}: {source}")]
-    Mcap { file: std::path::PathBuf, source: mcap::McapError },
     #[error("{file}: byte {offset}: {what}")]
     BadIndex { file: std::path::PathBuf, offset: usize, what: String },
     #[error("{file}: {what}")]

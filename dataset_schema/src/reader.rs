@@ -66,7 +66,7 @@ fn inconsistent(file: &Path, what: String) -> SchemaError {
 impl DatasetIndex {
     /// From the bytes of frames.mcap and, for a built dataset, pairs.mcap, with their
     /// summaries; the paths name the files in errors.
-    pub fn build(frames: (&[u8], &mcap::Summary, &Path), pairs_file: Option<(&[u8], &mcap::Summary, &Path)>) -> SchemaResult<Self> {
+    pub fn build(frames: (&[u8], &crate::index::Summary, &Path), pairs_file: Option<(&[u8], &crate::index::Summary, &Path)>) -> SchemaResult<Self> {
         let (frames_mcap, frames_summary, frames_path) = frames;
         let at = message_ranges(frames_mcap, frames_summary, frames_path)?;
         let images = by_sequence(at.get(TOPIC_CAMERA));

@@ -216,12 +216,43 @@ impl Default for BuildConfig {
     }
 }
 
+/// How `salsa serve` bounds its work: a streaming answer (more than one reply) runs on one of
+/// `threads` threads, at most `queue` wait for one, and a query beyond that gets an error
+/// reply saying the server is busy; `limit` of a filter defaults to `default_limit` and may
+/// not exceed `max_limit`, nor may a wildcard match more.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServeConfig {
+    /// 0: one per core.
+    pub threads: usize,
+    pub queue: usize,
+    pub default_limit: usize,
+    pub max_limit: usize,
+}
+
+impl Default for ServeConfig {
+    fn default() -> Self {
+        Self { threads: 0, queue: 64, default_limit: 1000, max_limit: 10_000 }
+    }
+}
+
+impl ServeConfig {
+    pub fn threads(&self) -> usize {
+        if self.threads > 0 {
+            self.threads
+        } else {
+            std::thread::available_parallelism().map_or(2, |n| n.get())
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
     pub label: LabelConfig,
     pub robot: Robots,
     pub build: BuildConfig,
+    pub serve: ServeConfig,
     /// The workers' own configuration ([worker.detector], [worker.segmenter], ...), passed
     /// to them as their --config file.
     pub worker: toml::Table,
@@ -272,6 +303,10 @@ impl Config {
             return err(
                 "build.bench_secs, bench_max_secs (>= bench_secs), stop_grace_secs, wait_notice_secs, tick_ms and strikes_to_bench must be positive".into()
             );
+        }
+        let s = &self.serve;
+        if s.default_limit == 0 || s.max_limit < s.default_limit {
+            return err(format!("serve.default_limit = {} must be positive and at most serve.max_limit = {}", s.default_limit, s.max_limit));
         }
         Ok(())
     }

@@ -6,6 +6,8 @@ use clap::Parser;
 
 fn main() -> std::process::ExitCode {
     let args = cli::Cli::parse();
+    // zenoh's own diagnostics (RUST_LOG=zenoh=debug, access-control decisions, ...); errors only by default.
+    zenoh::init_log_from_env_or("error");
     match cli::run(args) {
         Ok(code) => code,
         // A reader that stopped reading (`salsa inspect ... | head`) is not an error.

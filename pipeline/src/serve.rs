@@ -27,6 +27,9 @@ pub enum Item {
 pub struct Served {
     pub name: String,
     ds: Dataset,
+    /// A filter's `limit` when it gives none, and the most it may give (or a wildcard match).
+    default_limit: usize,
+    max_limit: usize,
 }
 
 impl Served {
@@ -40,7 +43,13 @@ impl Served {
         if name.is_empty() || name.contains(['/', '*', '$', '?', '#']) {
             return Err(bad(dataset, format!("{name:?} cannot be a key expression chunk; give --name")));
         }
-        Ok(Self { name, ds: Dataset::open(dataset)? })
+        let defaults = crate::config::ServeConfig::default();
+        Ok(Self { name, ds: Dataset::open(dataset)?, default_limit: defaults.default_limit, max_limit: defaults.max_limit })
+    }
+
+    pub fn with_limits(mut self, default_limit: usize, max_limit: usize) -> Self {
+        (self.default_limit, self.max_limit) = (default_limit, max_limit.max(default_limit));
+        self
     }
 
     pub fn pair_count(&self) -> usize {
@@ -125,6 +134,14 @@ impl Served {
                 out.push((k, Item::Frame(key.clone())));
             }
         }
+        if out.len() > self.max_limit {
+            return Err(format!(
+                "{key} matches {} pairs and frames, more than this server's maximum of {}; narrow it, or page salsa/{}/pairs with limit and offset",
+                out.len(),
+                self.max_limit,
+                self.name
+            ));
+        }
         Ok(out)
     }
 
@@ -139,7 +156,10 @@ impl Served {
         let number = |k: &str| -> Result<Option<usize>, String> {
             want.get(k).map(|v| v.parse::<usize>().map_err(|_| format!("{k}={v:?} is not a number"))).transpose()
         };
-        let (limit, offset) = (number("limit")?, number("offset")?.unwrap_or(0));
+        let (limit, offset) = (number("limit")?.unwrap_or(self.default_limit), number("offset")?.unwrap_or(0));
+        if limit > self.max_limit {
+            return Err(format!("limit={limit} is above this server's maximum of {}; page with offset", self.max_limit));
+        }
         if let Some(k) = want.get("kind") {
             if !dataset_schema::definitions::PAIR_KINDS.contains(k) {
                 return Err(format!("kind={k:?}: expected object, appearance or contrast"));
@@ -160,7 +180,7 @@ impl Served {
         };
         let mut out = Vec::new();
         for (i, _) in self.ds.pairs().iter().enumerate().filter(|(_, p)| matches(p)).skip(offset) {
-            if limit.is_some_and(|l| out.len() >= l) {
+            if out.len() >= limit {
                 break;
             }
             // On the query's own key: zenoh keeps only replies whose key matches the query's.
@@ -171,7 +191,6 @@ impl Served {
     }
 }
 
-/// Serves the datasets until Ctrl-C or SIGTERM.
 fn answer(ds: &Served, query: &zenoh::query::Query, items: Vec<(String, Item)>) {
     use zenoh::Wait;
     for (k, item) in items {
@@ -185,17 +204,66 @@ fn answer(ds: &Served, query: &zenoh::query::Query, items: Vec<(String, Item)>) 
     }
 }
 
-/// Serves the datasets until Ctrl-C or SIGTERM.
-pub async fn serve(datasets: Vec<Arc<Served>>, config: zenoh::Config, ready: impl FnOnce(&str)) -> anyhow::Result<()> {
+type Job = Box<dyn FnOnce() + Send>;
+
+/// A fixed set of threads for streaming answers, fed through a bounded queue: however many
+/// clients ask at once, the server runs `threads` answers and holds `queue` more.
+pub struct StreamPool {
+    queue: std::sync::mpsc::SyncSender<Job>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+    pub overloaded: Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl StreamPool {
+    pub fn new(threads: usize, queue: usize) -> Self {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Job>(queue);
+        let rx = Arc::new(std::sync::Mutex::new(rx));
+        let threads = (0..threads.max(1))
+            .map(|i| {
+                let rx = rx.clone();
+                std::thread::Builder::new()
+                    .name(format!("salsa-serve-{i}"))
+                    .spawn(move || loop {
+                        // The lock is held only to take the next job, not while it runs.
+                        let job = match rx.lock() {
+                            Ok(r) => r.recv(),
+                            Err(_) => return,
+                        };
+                        match job {
+                            Ok(job) => job(),
+                            Err(_) => return, // the pool is gone
+                        }
+                    })
+                    .expect("a serving thread")
+            })
+            .collect();
+        Self { queue: tx, threads, overloaded: Arc::new(std::sync::atomic::AtomicU64::new(0)) }
+    }
+
+    /// Queues a job, or gives it back when the queue is full.
+    pub fn submit(&self, job: Job) -> Result<(), Job> {
+        self.queue.try_send(job).map_err(|e| match e {
+            std::sync::mpsc::TrySendError::Full(j) | std::sync::mpsc::TrySendError::Disconnected(j) => j,
+        })
+    }
+
+    pub fn thread_count(&self) -> usize {
+        self.threads.len()
+    }
+}
+
+/// Serves the datasets until Ctrl-C or SIGTERM, streaming answers on `pool`.
+pub async fn serve(datasets: Vec<Arc<Served>>, config: zenoh::Config, pool: Arc<StreamPool>, ready: impl FnOnce(&str)) -> anyhow::Result<()> {
     use zenoh::Wait;
     let session = zenoh::open(config).await.map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
     let mut queryables = Vec::new();
     for ds in &datasets {
         let key = format!("salsa/{}/**", ds.name);
         let served = ds.clone();
+        let pool = pool.clone();
         // A single pair or frame is answered at once, in zenoh's own thread (a copy of its
-        // bytes and one reply); a longer answer streams from a thread of its own, so that
-        // neither holds up the other clients.
+        // bytes and one reply); a longer answer streams from the pool, so that neither holds
+        // up the other clients and a crowd of them cannot start a thread each.
         let q = session
             .declare_queryable(&key)
             .callback(move |query| {
@@ -205,10 +273,20 @@ pub async fn serve(datasets: Vec<Arc<Served>>, config: zenoh::Config, ready: imp
                     Ok(items) if items.len() <= 1 => answer(&served, &query, items),
                     Ok(items) => {
                         let ds = served.clone();
-                        std::thread::spawn(move || answer(&ds, &query, items));
+                        let shared = Arc::new(query);
+                        let q = shared.clone();
+                        if pool.submit(Box::new(move || answer(&ds, &q, items))).is_err() {
+                            pool.overloaded.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            let why = format!("server busy: {} streaming answers running and the queue full; try again later", pool.thread_count());
+                            if let Err(e) = shared.reply_err(why).wait() {
+                                eprintln!("salsa serve: replying to {key}: {e}");
+                            }
+                        }
                     }
                     Err(why) => {
-                        let _ = query.reply_err(why).wait();
+                        if let Err(e) = query.reply_err(why).wait() {
+                            eprintln!("salsa serve: replying to {key}: {e}");
+                        }
                     }
                 }
             })
@@ -223,6 +301,32 @@ pub async fn serve(datasets: Vec<Arc<Served>>, config: zenoh::Config, ready: imp
         _ = term.recv() => {}
     }
     drop(queryables);
-    let _ = session.close().await;
+    if let Err(e) = session.close().await {
+        eprintln!("salsa serve: closing the zenoh session: {e}");
+    }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_full_pool_gives_the_job_back_instead_of_starting_a_thread() {
+        let pool = StreamPool::new(1, 1);
+        let (started_tx, started) = std::sync::mpsc::channel();
+        let (release, release_rx) = std::sync::mpsc::channel::<()>();
+        let release_rx = std::sync::Mutex::new(release_rx);
+        assert!(pool
+            .submit(Box::new(move || {
+                started_tx.send(()).unwrap();
+                release_rx.lock().unwrap().recv().unwrap();
+            }))
+            .is_ok());
+        started.recv().unwrap(); // the one thread is busy...
+        assert!(pool.submit(Box::new(|| {})).is_ok(), "...one job may wait...");
+        assert!(pool.submit(Box::new(|| {})).is_err(), "...and the next is refused");
+        release.send(()).unwrap();
+        assert_eq!(pool.thread_count(), 1);
+    }
 }

@@ -4,7 +4,8 @@ zenoh worker loop, answering wrongly on purpose.
     python -m salsa_testkit.faulty_worker FAULT [worker options]
 
 FAULT is `hang-after:N` (stop answering after N items, staying alive), `garbage-after:N`
-(answer malformed bytes from item N+1 on) or `duplicate` (answer every item twice)."""
+(answer malformed bytes from item N+1 on), `duplicate` (answer every item twice) or
+`wrong-ids` (well-formed results whose pair ids are not SPEC.md's: the hex reversed)."""
 
 from __future__ import annotations
 
@@ -12,13 +13,13 @@ import sys
 import time
 from collections.abc import Callable
 
-FAULTS = ("hang-after", "garbage-after", "duplicate")
+FAULTS = ("hang-after", "garbage-after", "duplicate", "wrong-ids")
 
 
 def parse_fault(spec: str) -> tuple[str, int]:
     kind, _, n = spec.partition(":")
     if kind not in FAULTS:
-        raise ValueError(f"fault {spec!r}: expected hang-after:N, garbage-after:N or duplicate")
+        raise ValueError(f"fault {spec!r}: expected hang-after:N, garbage-after:N, duplicate or wrong-ids")
     return kind, int(n or 0)
 
 
@@ -35,6 +36,20 @@ def faulty(process: Callable[[bytes], bytes], spec: str) -> Callable[[bytes], li
         out = process(payload)
         if kind == "garbage-after" and done >= n:
             out = b"\x00garbage" + out[:16]
+        if kind == "wrong-ids":
+            from salsa_workers import _codec
+
+            r = _codec.decode_work_result(out)
+            for p in r["pairs"]:
+                p["pair_id"] = p["pair_id"][::-1]
+            if not r["pairs"] and r["status"] != _codec.STATUS_NAMES.index("error"):
+                # A frame without pairs gets one: a dropped pair of a made-up id, so that every
+                # result of this worker lies.
+                r["pairs"] = [{"pair_id": "0" * 20, "variant": "object-0", "kind": "object", "category": "trash_can", "attributes": [], "contrast": "",
+                               "boxes": [[0.0, 0.0, 1.0, 1.0]], "path_distance": [0.5], "saliency_person": 0.0, "saliency_edited": 0.0, "prompt_id": "",
+                               "prompt_version": "", "seed": 1, "psnr_outside_mask": 100.0, "verified": False, "drop_reason": "person_still_detected",
+                               "edited_png": b"", "mask_png": b""}]
+            out = _codec.encode_work_result(r)
         done += 1
         return [out, out] if kind == "duplicate" else [out]
 

@@ -12,7 +12,7 @@ still firing there in appearance variants; a failing pair is dropped with its re
 
 from __future__ import annotations
 
-import hashlib
+import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -35,14 +35,14 @@ VERIFY_SCORE = _codec.VERIFY_SCORE
 
 
 def derive_seed(dataset_seed: int, bag: str, frame_index: int, variant: str) -> int:
-    h = hashlib.blake2b(f"{dataset_seed}\x1f{bag}\x1f{frame_index}\x1f{variant}".encode(), digest_size=8)
-    return int.from_bytes(h.digest(), "little") & 0x7FFF_FFFF_FFFF_FFFF
+    """SPEC.md, "Pairs": the same function as the orchestrator's, from dataset_schema."""
+    return _codec.derive_seed(dataset_seed, bag, frame_index, variant)
 
 
 def pair_id(bag: str, frame_index: int, stamp_ns: int, variant: str, backends: dict, dataset_seed: int) -> str:
-    ident = "\x1f".join([bag, str(frame_index), str(stamp_ns), variant, str(dataset_seed)] +
-                        [f"{k}={v['name']}@{v['version']}" for k, v in sorted(backends.items())])
-    return hashlib.blake2b(ident.encode(), digest_size=10).hexdigest()
+    """SPEC.md, "Pairs": the orchestrator recomputes it from the result and refuses a pair
+    whose id differs."""
+    return _codec.pair_id(bag, frame_index, stamp_ns, variant, dataset_seed, json.dumps(backends, sort_keys=True))
 
 
 def iou(a, b) -> float:

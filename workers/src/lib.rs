@@ -476,6 +476,19 @@ impl Dataset {
     }
 }
 
+/// The seed of one variant's randomness (SPEC.md, "Pairs").
+#[pyfunction]
+fn derive_seed(dataset_seed: u64, bag: &str, frame_index: u32, variant: &str) -> u64 {
+    dataset_schema::names::derive_seed(dataset_seed, bag, frame_index, variant)
+}
+
+/// A pair's id (SPEC.md, "Pairs"); `backends_json` as the result carries it.
+#[pyfunction]
+fn pair_id(bag: &str, frame_index: u32, stamp_ns: i64, variant: &str, dataset_seed: u64, backends_json: &str) -> PyResult<String> {
+    let parts = dataset_schema::names::backend_parts(backends_json).map_err(schema_err)?;
+    Ok(dataset_schema::names::pair_id(bag, frame_index, stamp_ns, variant, dataset_seed, &parts))
+}
+
 /// A `salsa serve` pair reply: {"meta": the pair's fields as in `salsa inspect pairs`,
 /// "frame": its frame's fields, "original_format", "original", "edited_png", "mask_png"}.
 #[pyfunction]
@@ -515,7 +528,8 @@ fn decode_frame_bundle<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py,
 mod _codec {
     #[pymodule_export]
     use super::{
-        decode_frame, decode_frame_bundle, decode_pair_bundle, decode_work_item, decode_work_result, encode_work_item, encode_work_result, Dataset, SchemaError,
+        decode_frame, decode_frame_bundle, decode_pair_bundle, decode_work_item, decode_work_result, derive_seed, encode_work_item, encode_work_result,
+        pair_id, Dataset, SchemaError,
     };
 
     #[pymodule_export]

@@ -1,7 +1,8 @@
 //! Work items from `frames.mcap`: every frame, in (bag, index) order, with its image left in
 //! the mapped file until the item is sent.
 
-use dataset_schema::work::{CameraModel, WorkItem};
+use dataset_schema::names::{backend_parts, derive_seed, pair_id};
+use dataset_schema::work::{CameraModel, WorkItem, WorkResult};
 use dataset_schema::{Dataset, FrameRecord};
 
 use crate::config::Config;
@@ -76,6 +77,43 @@ impl Frames {
             options_json: options_json.to_owned(),
         }
         .encode())
+    }
+
+    /// Checks a worker's result against what the orchestrator knows of the frame: each pair's
+    /// id and seed are SPEC.md's derivation for this frame, this dataset seed and the
+    /// backends the result names; no variant comes twice; a verified pair's edited image and
+    /// mask are PNGs of the frame's size. A result that fails is malformed.
+    pub fn check_result(&self, i: usize, r: &WorkResult, dataset_seed: u64) -> Result<(), String> {
+        if r.pairs.is_empty() {
+            return Ok(());
+        }
+        let it = &self.items[i];
+        let parts = backend_parts(&r.backends_json).map_err(|e| e.to_string())?;
+        let (_, jpeg) = self.image_of(i).map_err(|e| e.to_string())?;
+        let size = crate::export::image_size(jpeg, "the frame's image")?;
+        let mut variants = std::collections::BTreeSet::new();
+        for p in &r.pairs {
+            if !variants.insert(p.variant.as_str()) {
+                return Err(format!("variant {:?} comes twice", p.variant));
+            }
+            let id = pair_id(&it.bag, it.index, it.stamp_ns, &p.variant, dataset_seed, &parts);
+            if p.pair_id != id {
+                return Err(format!("pair {:?} of variant {:?}: its id is {id} by SPEC.md", p.pair_id, p.variant));
+            }
+            let seed = derive_seed(dataset_seed, &it.bag, it.index, &p.variant);
+            if p.seed != seed {
+                return Err(format!("pair {id}: seed {} where SPEC.md gives {seed}", p.seed));
+            }
+            if p.verified {
+                for (what, png) in [("edited image", &p.edited_png), ("mask", &p.mask_png)] {
+                    let got = crate::export::image_size(png, &format!("pair {id} {what}"))?;
+                    if got != size {
+                        return Err(format!("pair {id} {what} is {}x{}, the frame {}x{}", got.0, got.1, size.0, size.1));
+                    }
+                }
+            }
+        }
+        Ok(())
     }
 
     fn image_of(&self, i: usize) -> SalsaResult<(&str, &[u8])> {

@@ -154,7 +154,7 @@ fn last_lines(path: &Path, n: usize) -> String {
 
 /// What became of a reply: the outcome the scheduler decides on, and the result to journal
 /// if it is the first good one.
-fn classify(frames: &Frames, c: &Completion) -> (Outcome, Option<WorkResult>) {
+fn classify(frames: &Frames, c: &Completion, dataset_seed: u64) -> (Outcome, Option<WorkResult>) {
     let it = &frames.items[c.item];
     match &c.outcome {
         Err(why) => (Outcome::Lost(why.clone()), None),
@@ -162,7 +162,10 @@ fn classify(frames: &Frames, c: &Completion) -> (Outcome, Option<WorkResult>) {
             Err(e) => (Outcome::Malformed(e.to_string()), None),
             Ok(r) if r.item_id != it.item_id() => (Outcome::Refused(format!("result for {} instead of {}", r.item_id, it.item_id())), None),
             Ok(r) if r.status == STATUS_ERROR => (Outcome::Refused(r.reason), None),
-            Ok(r) => (Outcome::Done, Some(r)),
+            Ok(r) => match frames.check_result(c.item, &r, dataset_seed) {
+                Ok(()) => (Outcome::Done, Some(r)),
+                Err(why) => (Outcome::Malformed(why), None),
+            },
         },
     }
 }
@@ -202,7 +205,7 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
             let event = match happened {
                 Happened::Completion(c) => {
                     let (worker, item) = (c.worker.clone(), c.item);
-                    let (outcome, result) = classify(frames, &c);
+                    let (outcome, result) = classify(frames, &c, opts.dataset_seed);
                     report.duplicates += c.extra_replies as u64;
                     let it = &frames.items[c.item];
                     match &outcome {

@@ -32,6 +32,10 @@ pub struct FetchArgs {
     pub timeout: f64,
     #[arg(long)]
     pub zenoh_config: Option<PathBuf>,
+    /// Zenoh mode: peer, or client of a router (`--connect ROUTER`); a router does not relay
+    /// between two of its peers, so behind a router use client.
+    #[arg(long, default_value = "peer", value_parser = ["peer", "client"])]
+    pub mode: String,
 }
 
 /// What a reply's key says it carries (SPEC.md, "Serving").
@@ -84,7 +88,7 @@ fn take_reply(out: &Path, key: &str, bytes: &[u8]) -> Result<bool, String> {
 }
 
 pub fn run(a: FetchArgs) -> anyhow::Result<ExitCode> {
-    let config = salsa::net::zenoh_config("peer", &[], &a.connect, a.zenoh_config.as_deref())?;
+    let config = salsa::net::zenoh_config(&a.mode, &[], &a.connect, a.zenoh_config.as_deref())?;
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     runtime.block_on(async {
         let session = zenoh::open(config).await.map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;

@@ -160,6 +160,16 @@ def stock_by_id(ds: Path, pair_id: str) -> float:
     return time.perf_counter() - t
 
 
+def build_dataset(work: Path, seconds: float) -> Path:
+    """A generated Jackal sidewalk bag built with two local workers: the dataset's folder."""
+    bag = work / "bench.bag"
+    subprocess.run([str(PY), "-m", "salsa_testkit.scandgen", str(bag), "--robot", "jackal", "--scenario", "sidewalk", "--seconds", str(seconds),
+                    "--compression", "lz4", "--camera-rate", "10"], check=True, stdout=subprocess.DEVNULL)
+    ds = work / "ds"
+    subprocess.run([str(SALSA), "build", str(bag), "--out", str(ds), "--workers", "2"], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return ds
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--dataset")
@@ -168,14 +178,7 @@ def main():
     a = ap.parse_args()
     sys.path.insert(0, str(ROOT / "workers"))
     work = Path(tempfile.mkdtemp(prefix="salsa-serve-bench-"))
-    if a.dataset:
-        ds = Path(a.dataset)
-    else:
-        bag = work / "bench.bag"
-        subprocess.run([str(PY), "-m", "salsa_testkit.scandgen", str(bag), "--robot", "jackal", "--scenario", "sidewalk", "--seconds", str(a.seconds),
-                        "--compression", "lz4", "--camera-rate", "10"], check=True, stdout=subprocess.DEVNULL)
-        ds = work / "ds"
-        subprocess.run([str(SALSA), "build", str(bag), "--out", str(ds), "--workers", "2"], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ds = Path(a.dataset) if a.dataset else build_dataset(work, a.seconds)
     from salsa_workers.reader import open_dataset
 
     reader = open_dataset(ds)

@@ -25,13 +25,14 @@ import threading
 import time
 from pathlib import Path
 
+from serve_bench import build_dataset  # bench/ is the script's own folder
+
 from salsa_testkit.people import default_video
 
 os.environ.setdefault("SALSA_PERSON_BANK", str(default_video()))
 
 ROOT = Path(__file__).resolve().parents[1]
 SALSA = ROOT / "target" / "release" / "salsa"
-PY = ROOT / ".venv" / "bin" / "python"
 PROCESSES = 4
 
 
@@ -148,20 +149,13 @@ def main() -> None:
     ap.add_argument("--limit", type=int, default=8)
     a = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="salsa-serve-load-"))
-    if a.dataset:
-        ds = Path(a.dataset)
-    else:
-        bag = work / "bench.bag"
-        subprocess.run([str(PY), "-m", "salsa_testkit.scandgen", str(bag), "--robot", "jackal", "--scenario", "sidewalk", "--seconds", str(a.seconds),
-                        "--compression", "lz4", "--camera-rate", "10"], check=True, stdout=subprocess.DEVNULL)
-        ds = work / "ds"
-        subprocess.run([str(SALSA), "build", str(bag), "--out", str(ds), "--workers", "2"], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ds = Path(a.dataset) if a.dataset else build_dataset(work, a.seconds)
     pairs = sum(1 for line in subprocess.run([str(SALSA), "inspect", "pairs", str(ds), "--json"], capture_output=True, text=True, check=True).stdout.splitlines()
                 if json.loads(line)["kind"] == "object")
     print(f"dataset {ds}: {pairs} object pairs; {a.clients} clients x {a.rounds} filter queries of up to {a.limit} pairs, "
           f"{PROCESSES} client processes, TCP on loopback, {os.cpu_count()} cores")
     print(f"{'server':<34} {'queries':>7} {'answered':>8} {'busy':>5} {'failed':>6} {'pairs/s':>8} {'MB/s':>6} {'p50 s':>7} {'p99 s':>7} {'peak RSS MB':>11} {'threads':>7}")
-    for label, conf in (("default [serve] (cores, queue 64)", ""), ("threads 2, queue 4 (overload)", "[serve]\nthreads = 2\nqueue = 4\n")):
+    for label, conf in (("default [serve] (4/core, queue 64)", ""), ("threads 2, queue 4 (overload)", "[serve]\nthreads = 2\nqueue = 4\n")):
         r = run(ds, work, a.clients, a.rounds, a.limit, pairs, conf)
         print(f"{label:<34} {r['queries']:>7} {r['answered']:>8} {r['busy']:>5} {r['failed']:>6} {r['pairs'] / r['wall']:>8.1f} {r['mb'] / r['wall']:>6.1f} "
               f"{r['p50']:>7.3f} {r['p99']:>7.3f} {r['rss_mb']:>11.1f} {r['threads']:>7}")

@@ -223,7 +223,7 @@ impl Default for BuildConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ServeConfig {
-    /// 0: one per core.
+    /// 0: four per core (an answer mostly waits for zenoh to send it).
     pub threads: usize,
     pub queue: usize,
     pub default_limit: usize,
@@ -241,7 +241,7 @@ impl ServeConfig {
         if self.threads > 0 {
             self.threads
         } else {
-            std::thread::available_parallelism().map_or(2, |n| n.get())
+            4 * std::thread::available_parallelism().map_or(2, |n| n.get())
         }
     }
 }

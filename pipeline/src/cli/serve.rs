@@ -30,7 +30,7 @@ pub struct ServeArgs {
     /// between two of its peers, so behind a router use client.
     #[arg(long, default_value = "peer", value_parser = ["peer", "client"])]
     pub mode: String,
-    /// TOML with [serve]: threads (streaming answers at once; 0 = one per core), queue (how
+    /// TOML with [serve]: threads (streaming answers at once; 0 = four per core), queue (how
     /// many more may wait; beyond that a query gets a "server busy" error reply),
     /// default_limit and max_limit (of a filter's limit, and of what a wildcard may match).
     #[arg(long)]

@@ -60,12 +60,13 @@ fn reply_key(key: &str) -> Result<ReplyKey<'_>, String> {
 
 /// Checks one reply whole, then writes it; returns whether it was a pair (else a frame).
 fn take_reply(out: &Path, key: &str, bytes: &[u8]) -> Result<bool, String> {
-    match reply_key(key)? {
+    let parsed = reply_key(key)?;
+    match parsed {
         ReplyKey::Pair(_) | ReplyKey::Pairs => {
             let b = PairBundle::decode(bytes).map_err(|e| e.to_string())?;
             let rec = PairRecord::decode(b.pair).map_err(|e| e.to_string())?;
             let frame = FrameRecord::decode(b.frame).map_err(|e| e.to_string())?;
-            if let ReplyKey::Pair(id) = reply_key(key)? {
+            if let ReplyKey::Pair(id) = parsed {
                 if rec.pair.pair_id != id {
                     return Err(format!("the key names pair {id}, the record inside is pair {:?}", rec.pair.pair_id));
                 }

@@ -45,6 +45,7 @@ def assert_agree(ours: list[dict], ref: list[dict], tol=0.01):
 CASES = {
     "jackal-points-lz4": dict(robot="jackal", compression="lz4", lidar="points"),
     "jackal-packets-bz2": dict(robot="jackal", compression="bz2", lidar="packets"),
+    "jackal-dual-packets-lz4": dict(robot="jackal", compression="lz4", lidar="packets-dual"),
     "spot-points-none": dict(robot="spot", compression="none", lidar="points"),
     "jackal-notf-none": dict(robot="jackal", compression="none", lidar="points", tf=False, noise=0.01),
 }
@@ -143,18 +144,24 @@ def test_panel_gives_slow_avoid_before_it(make_bag, tmp_path):
 
 
 def test_packets_and_points_give_the_same_labels(make_bag, tmp_path):
-    a = make_bag("cmp-points", robot="jackal", lidar="points")
-    b = make_bag("cmp-packets", robot="jackal", lidar="packets")
-    run_salsa("label", a, "--out", tmp_path / "a")
-    run_salsa("label", b, "--out", tmp_path / "b")
-    fa, fb = inspect_frames(tmp_path / "a"), inspect_frames(tmp_path / "b")
-    assert len(fa) == len(fb)
-    for x, y in zip(fa, fb):
-        assert (x["clearance"] is None) == (y["clearance"] is None)
-        if x["clearance"] is not None:
-            # Packets carry ranges in 2 mm steps.
-            assert abs(x["clearance"] - y["clearance"]) < 0.005
-        assert x["tier"] == y["tier"]
+    """The same world recorded as points, as strongest-return packets and as dual-return
+    packets: decoding by return mode and firing time puts the returns where the points are."""
+    forms = {"points": "cmp-points", "packets": "cmp-packets", "packets-dual": "cmp-dual"}
+    frames = {}
+    for lidar, name in forms.items():
+        run_salsa("label", make_bag(name, robot="jackal", lidar=lidar), "--out", tmp_path / name)
+        frames[lidar] = inspect_frames(tmp_path / name)
+    fa = frames["points"]
+    for lidar in ("packets", "packets-dual"):
+        fb = frames[lidar]
+        assert len(fa) == len(fb)
+        for x, y in zip(fa, fb):
+            assert (x["clearance"] is None) == (y["clearance"] is None)
+            if x["clearance"] is not None:
+                # Packets carry ranges in 2 mm steps and azimuths in 0.01 degree.
+                assert abs(x["clearance"] - y["clearance"]) < 0.005, (lidar, x["index"])
+            assert x["tier"] == y["tier"], (lidar, x["index"])
+    assert [f["clearance"] for f in frames["packets"]] == [f["clearance"] for f in frames["packets-dual"]]
 
 
 def test_same_bags_give_the_same_bytes(make_bag, tmp_path):

@@ -204,7 +204,8 @@ pub fn decode_pointcloud2(data: &[u8]) -> SchemaResult<Cloud> {
     Ok(Cloud { frame_id: frame_name(h.frame_id).to_owned(), points })
 }
 
-/// VLP-16 packet layout (Velodyne VLP-16 user manual, "Data Packet Format").
+/// VLP-16 packet layout and timing (Velodyne VLP-16 user manual, "Data Packet Format" and
+/// "Precision Azimuth Calculation").
 pub const VLP16_PACKET_BYTES: usize = 1206;
 const VLP16_BLOCKS: usize = 12;
 const VLP16_BLOCK_BYTES: usize = 100;
@@ -213,50 +214,173 @@ const VLP16_BLOCK_FLAG: [u8; 2] = [0xff, 0xee];
 pub const VLP16_ELEVATION_DEG: [f64; 16] = [-15., 1., -13., 3., -11., 5., -9., 7., -7., 9., -5., 11., -3., 13., -1., 15.];
 /// Distance unit of the packets, metres.
 pub const VLP16_DISTANCE_UNIT: f64 = 0.002;
+/// Factory bytes: byte 1204 is the return mode, byte 1205 the product.
+pub const VLP16_RETURN_MODE_BYTE: usize = 1204;
+pub const VLP16_PRODUCT_BYTE: usize = 1205;
+pub const VLP16_PRODUCT_ID: u8 = 0x22;
+/// Time between two lasers of a firing sequence, between firing sequences, and the two
+/// sequences of a block (microseconds).
+pub const VLP16_LASER_US: f64 = 2.304;
+pub const VLP16_SEQUENCE_US: f64 = 55.296;
+pub const VLP16_BLOCK_US: f64 = 110.592;
 
-/// Turns raw VLP-16 packets (`velodyne_msgs/VelodyneScan`) into points in the sensor frame,
-/// in the ROS velodyne driver's convention (x forward, y left, z up). The second firing of
-/// each block takes the azimuth halfway to the next block's; per-laser timing offsets within
-/// a firing (2.3 us apart, under 0.01 degree) are ignored.
-pub fn decode_velodyne_scan(data: &[u8]) -> SchemaResult<Cloud> {
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ReturnMode {
+    Strongest,
+    Last,
+    Dual,
+}
+
+impl ReturnMode {
+    pub fn from_byte(b: u8) -> Option<ReturnMode> {
+        match b {
+            0x37 => Some(ReturnMode::Strongest),
+            0x38 => Some(ReturnMode::Last),
+            0x39 => Some(ReturnMode::Dual),
+            _ => None,
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ReturnMode::Strongest => "strongest",
+            ReturnMode::Last => "last",
+            ReturnMode::Dual => "dual",
+        }
+    }
+}
+
+/// One return of a VLP-16 packet, located in the packet, with its point in the sensor frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Vlp16Return {
+    /// Index of the packet in its scan message.
+    pub packet: u32,
+    pub block: u8,
+    /// 0 or 1: which firing sequence of the block.
+    pub sequence: u8,
+    pub laser: u8,
+    pub range_m: f64,
+    /// The firing's azimuth (degrees, in [0, 360)), after the timing correction.
+    pub azimuth_deg: f64,
+    /// The block's azimuth as recorded (0.01 degree).
+    pub block_azimuth: u16,
+    pub point: [f32; 3],
+}
+
+fn packet_error(field: &'static str, value: String, expected: &'static str) -> dataset_schema::SchemaError {
+    dataset_schema::SchemaError::BadValue { context: VELODYNE_SCAN, field, value, expected }
+}
+
+/// Fraction of a block's azimuth gap at which laser `laser` of sequence `sequence` fires.
+fn firing_fraction(sequence: usize, laser: usize) -> f64 {
+    (laser as f64 * VLP16_LASER_US + sequence as f64 * VLP16_SEQUENCE_US) / VLP16_BLOCK_US
+}
+
+/// Decodes one packet (SPEC.md, "VLP-16 packets"), calling `f` with each return.
+fn decode_vlp16_packet(packet: &[u8], index: u32, trig: &Vlp16Trig, f: &mut impl FnMut(Vlp16Return)) -> SchemaResult<()> {
+    let product = packet[VLP16_PRODUCT_BYTE];
+    if product != VLP16_PRODUCT_ID {
+        return Err(packet_error("packets.data", format!("packet {index}: product id 0x{product:02x} (byte 1205)"), "a VLP-16 packet (product id 0x22)"));
+    }
+    let mode_byte = packet[VLP16_RETURN_MODE_BYTE];
+    let mode = ReturnMode::from_byte(mode_byte).ok_or_else(|| {
+        packet_error(
+            "packets.data",
+            format!("packet {index}: return mode 0x{mode_byte:02x} (byte 1204)"),
+            "return mode 0x37 (strongest), 0x38 (last) or 0x39 (dual)",
+        )
+    })?;
+    let mut azimuth = [0u16; VLP16_BLOCKS];
+    for (b, az) in azimuth.iter_mut().enumerate() {
+        let blk = &packet[b * VLP16_BLOCK_BYTES..(b + 1) * VLP16_BLOCK_BYTES];
+        if blk[..2] != VLP16_BLOCK_FLAG {
+            return Err(packet_error("packets.data", format!("packet {index} block {b}: flag {:02x}{:02x}", blk[0], blk[1]), "block flag ffee"));
+        }
+        *az = u16::from_le_bytes([blk[2], blk[3]]);
+        if *az >= 36000 {
+            return Err(packet_error("packets.data", format!("packet {index} block {b}: azimuth {az}"), "an azimuth below 36000 (0.01 degree)"));
+        }
+    }
+    // In dual mode blocks 2k and 2k+1 are the last and the strongest return of the same
+    // firings: they share an azimuth, and the gap runs to the next pair.
+    let step = if mode == ReturnMode::Dual { 2 } else { 1 };
+    let gap = |b: usize| -> f64 {
+        let first = b - b % step;
+        let (from, to) = if first + step < VLP16_BLOCKS { (first, first + step) } else { (first - step, first) };
+        ((azimuth[to] as i32 - azimuth[from] as i32).rem_euclid(36000)) as f64 / 100.0
+    };
+    for (b, &block_azimuth) in azimuth.iter().enumerate() {
+        let blk = &packet[b * VLP16_BLOCK_BYTES..(b + 1) * VLP16_BLOCK_BYTES];
+        let partner = (mode == ReturnMode::Dual && b % 2 == 1).then(|| &packet[(b - 1) * VLP16_BLOCK_BYTES..b * VLP16_BLOCK_BYTES]);
+        let az0 = block_azimuth as f64 / 100.0;
+        let g = gap(b);
+        for ch in 0..32 {
+            let o = 4 + ch * 3;
+            let raw = u16::from_le_bytes([blk[o], blk[o + 1]]);
+            if raw == 0 {
+                continue; // no return
+            }
+            if partner.is_some_and(|p| p[o..o + 2] == blk[o..o + 2]) {
+                continue; // the strongest return is the last one: the same point twice
+            }
+            let (sequence, laser) = (ch / 16, ch % 16);
+            let azimuth_deg = (az0 + g * trig.fraction[sequence][laser]).rem_euclid(360.0);
+            let d = raw as f64 * VLP16_DISTANCE_UNIT;
+            let (s, c) = azimuth_deg.to_radians().sin_cos();
+            let xy = d * trig.cos_el[laser];
+            f(Vlp16Return {
+                packet: index,
+                block: b as u8,
+                sequence: sequence as u8,
+                laser: laser as u8,
+                range_m: d,
+                azimuth_deg,
+                block_azimuth,
+                point: [(xy * c) as f32, (-xy * s) as f32, (d * trig.sin_el[laser]) as f32],
+            });
+        }
+    }
+    Ok(())
+}
+
+struct Vlp16Trig {
+    sin_el: [f64; 16],
+    cos_el: [f64; 16],
+    fraction: [[f64; 16]; 2],
+}
+
+impl Vlp16Trig {
+    fn new() -> Self {
+        let mut t = Vlp16Trig { sin_el: [0.0; 16], cos_el: [0.0; 16], fraction: [[0.0; 16]; 2] };
+        for l in 0..16 {
+            (t.sin_el[l], t.cos_el[l]) = VLP16_ELEVATION_DEG[l].to_radians().sin_cos();
+            t.fraction[0][l] = firing_fraction(0, l);
+            t.fraction[1][l] = firing_fraction(1, l);
+        }
+        t
+    }
+}
+
+/// Every return of a `velodyne_msgs/VelodyneScan`, in packet, block and channel order;
+/// returns the header's frame id.
+pub fn decode_velodyne_returns(data: &[u8], mut f: impl FnMut(Vlp16Return)) -> SchemaResult<String> {
     let mut r = Ros1Reader::new(data, VELODYNE_SCAN);
     let h = header(&mut r)?;
     let n = r.array_len("packets", 8 + VLP16_PACKET_BYTES)?;
-    let (sin_el, cos_el): (Vec<f64>, Vec<f64>) = VLP16_ELEVATION_DEG.iter().map(|d| (d.to_radians().sin(), d.to_radians().cos())).unzip();
-    let mut points = Vec::with_capacity(n * VLP16_BLOCKS * 32);
-    for _ in 0..n {
+    let trig = Vlp16Trig::new();
+    for i in 0..n {
         r.time("packets.stamp")?;
         let packet = r.take(VLP16_PACKET_BYTES, "packets.data")?;
-        let azimuth = |b: usize| {
-            let blk = &packet[b * VLP16_BLOCK_BYTES..];
-            u16::from_le_bytes([blk[2], blk[3]]) as f64 / 100.0
-        };
-        for b in 0..VLP16_BLOCKS {
-            let blk = &packet[b * VLP16_BLOCK_BYTES..(b + 1) * VLP16_BLOCK_BYTES];
-            if blk[..2] != VLP16_BLOCK_FLAG {
-                return Err(dataset_schema::SchemaError::BadValue {
-                    context: VELODYNE_SCAN,
-                    field: "packets.data",
-                    value: format!("block {b} flag {:02x}{:02x}", blk[0], blk[1]),
-                    expected: "block flag ffee",
-                });
-            }
-            let az0 = azimuth(b);
-            let gap = if b + 1 < VLP16_BLOCKS { (azimuth(b + 1) - az0).rem_euclid(360.0) } else { (az0 - azimuth(b - 1)).rem_euclid(360.0) };
-            for ch in 0..32 {
-                let o = 4 + ch * 3;
-                let raw = u16::from_le_bytes([blk[o], blk[o + 1]]);
-                if raw == 0 {
-                    continue; // no return
-                }
-                let d = raw as f64 * VLP16_DISTANCE_UNIT;
-                let laser = ch % 16;
-                let az = (az0 + if ch >= 16 { gap / 2.0 } else { 0.0 }).to_radians();
-                let xy = d * cos_el[laser];
-                points.push([(xy * az.cos()) as f32, (-xy * az.sin()) as f32, (d * sin_el[laser]) as f32]);
-            }
-        }
+        decode_vlp16_packet(packet, i as u32, &trig, &mut f)?;
     }
     r.finish()?;
-    Ok(Cloud { frame_id: frame_name(h.frame_id).to_owned(), points })
+    Ok(frame_name(h.frame_id).to_owned())
+}
+
+/// Turns raw VLP-16 packets into points in the sensor frame, in the ROS velodyne driver's
+/// convention (x forward, y left, z up), by SPEC.md's decoding rule.
+pub fn decode_velodyne_scan(data: &[u8]) -> SchemaResult<Cloud> {
+    let mut points = Vec::new();
+    let frame_id = decode_velodyne_returns(data, |ret| points.push(ret.point))?;
+    Ok(Cloud { frame_id, points })
 }

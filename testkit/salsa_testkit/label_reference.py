@@ -58,20 +58,43 @@ def cloud_xyz(msg):
     return np.stack([arr["x"].astype(np.float64), arr["y"].astype(np.float64), arr["z"].astype(np.float64)], axis=1)
 
 
+VLP16_MODES = {0x37: "strongest", 0x38: "last", 0x39: "dual"}
+
+
 def velodyne_xyz(msg):
-    pk = np.stack([np.asarray(p.data, np.uint8) for p in msg.packets])[:, :1200].reshape(-1, 12, 100)
-    az = (pk[:, :, 2].astype(np.float64) + 256.0 * pk[:, :, 3]) / 100.0
-    gap = np.empty_like(az)
-    gap[:, :-1] = (az[:, 1:] - az[:, :-1]) % 360
-    gap[:, -1] = (az[:, -1] - az[:, -2]) % 360
-    body = pk[:, :, 4:].reshape(pk.shape[0], 12, 32, 3)
-    d = (body[..., 0].astype(np.float64) + 256.0 * body[..., 1]) * 0.002
+    """Points of a VelodyneScan by the sensor manual's rules: the azimuth of each laser
+    advances through the block's gap by its firing time (2.304 us a laser, 55.296 us a
+    sequence, 110.592 us a block); in dual mode a block pair shares one azimuth, its gap runs
+    to the next pair, and a strongest return equal to the last is the same point."""
+    pk = np.stack([np.asarray(p.data, np.uint8) for p in msg.packets])
+    bad = sorted(set(pk[:, 1205].tolist()) - {0x22}) or sorted(set(pk[:, 1204].tolist()) - set(VLP16_MODES))
+    if bad:
+        raise ValueError(f"not a VLP-16 packet in a known return mode: factory bytes {bad}")
+    blocks = pk[:, :1200].reshape(-1, 12, 100)
+    az = (blocks[:, :, 2].astype(np.float64) + 256.0 * blocks[:, :, 3]) / 100.0
+    dual = (pk[:, 1204] == 0x39)[:, None]
+    # Each block's gap: to the next block (to the next pair in dual mode), the one before for
+    # the last.
+    single_gap = np.empty_like(az)
+    single_gap[:, :-1] = (az[:, 1:] - az[:, :-1]) % 360
+    single_gap[:, -1] = single_gap[:, -2]
+    pair_gap = np.repeat((np.diff(az[:, ::2], axis=1) % 360), 2, axis=1)
+    pair_gap = np.concatenate([pair_gap, pair_gap[:, -2:]], axis=1)
+    gap = np.where(dual, pair_gap, single_gap)
+    body = blocks[:, :, 4:].reshape(pk.shape[0], 12, 32, 3)
+    raw = body[..., 0].astype(np.int64) + 256 * body[..., 1].astype(np.int64)
+    keep = raw > 0
+    same_as_last = np.zeros_like(keep)
+    same_as_last[:, 1::2] = raw[:, 1::2] == raw[:, 0::2]
+    keep &= ~(dual[..., None] & same_as_last)
+    d = raw * 0.002
     ch = np.arange(32)
-    a = np.radians(az[..., None] + np.where(ch >= 16, gap[..., None] / 2, 0.0))
+    fire_us = (ch % 16) * 2.304 + (ch // 16) * 55.296
+    a = np.radians((az[..., None] + gap[..., None] * fire_us / 110.592) % 360)
     el = VLP16_EL[ch % 16]
     xy = d * np.cos(el)
     pts = np.stack([xy * np.cos(a), -xy * np.sin(a), d * np.sin(el)], axis=-1).reshape(-1, 3)
-    return pts[d.reshape(-1) > 0]
+    return pts[keep.reshape(-1)]
 
 
 def main(argv=None):

@@ -14,7 +14,7 @@ def main(argv=None):
     ap.add_argument("--scenario", choices=["sidewalk", "corridor", "panel"], default="sidewalk")
     ap.add_argument("--seconds", type=float, default=12.0)
     ap.add_argument("--compression", choices=["none", "bz2", "lz4"], default="none")
-    ap.add_argument("--lidar", choices=["points", "packets", "none"], default="points")
+    ap.add_argument("--lidar", choices=["points", "packets", "packets-dual", "none"], default="points")
     ap.add_argument("--camera-rate", type=float, default=30.0)
     ap.add_argument("--no-tf", action="store_true", help="record no /tf or /tf_static (the profile's mount applies)")
     ap.add_argument("--noise", type=float, default=0.0, help="LiDAR range noise, standard deviation in metres")

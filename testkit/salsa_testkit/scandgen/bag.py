@@ -19,7 +19,6 @@ from .world import scenario as make_scenario
 
 START_NS = 1_634_000_000_000_000_000  # an autumn 2021 afternoon, as SCAND's bags
 
-VLP16_PACKET_FIRINGS = 24  # 12 blocks of two firings
 
 
 def typestore():
@@ -97,25 +96,42 @@ class Msgs:
         )
         return self.ser(m, "sensor_msgs/msg/PointCloud2")
 
-    def velodyne_scan(self, ns, seq, ranges: np.ndarray, az_deg: np.ndarray, frame="velodyne"):
-        """Raw VLP-16 packets of one turn: ``ranges`` (firings x 16 lasers, NaN = no return)."""
-        firings = ranges.shape[0]
-        npk = firings // VLP16_PACKET_FIRINGS
+    def velodyne_scan(self, ns, seq, ranges: np.ndarray, az_deg: np.ndarray, frame="velodyne", mode="strongest", second=None):
+        """Raw VLP-16 packets of one turn: ``ranges`` (firing sequences x 16 lasers, NaN = no
+        return) at the azimuths ``az_deg`` of each sequence's first laser. ``mode`` is the
+        sensor's return mode: ``strongest`` or ``last`` (12 blocks of two sequences a packet)
+        or ``dual`` (6 pairs of blocks a packet, each pair two sequences at one azimuth: the
+        last return, then the strongest). ``second`` (like ``ranges``, NaN = the same) gives
+        the strongest returns that differ from the last."""
+        per_block = 2
+        blocks_per_turn = ranges.shape[0] // per_block
         dist = np.where(np.isfinite(ranges), np.round(np.nan_to_num(ranges) / 0.002), 0).clip(0, 65535).astype("<u2")
+        if second is None:
+            dist2 = dist
+        else:
+            dist2 = np.where(np.isfinite(second), np.round(np.nan_to_num(second) / 0.002).clip(0, 65535), dist).astype("<u2")
+        # Block contents in the sensor's order: one per two firing sequences, or two (last,
+        # strongest) per two sequences in dual mode.
+        f0 = np.arange(blocks_per_turn) * per_block
+        az = np.round(az_deg[f0] * 100).astype("<u2")
+        last = np.concatenate([dist[f0], dist[f0 + 1]], axis=1)
+        if mode == "dual":
+            strongest = np.concatenate([dist2[f0], dist2[f0 + 1]], axis=1)
+            chans = np.stack([last, strongest], axis=1).reshape(-1, 32)
+            az = np.repeat(az, 2)
+        else:
+            chans = last
+        npk = chans.shape[0] // 12
+        blk = np.zeros((npk * 12, 100), np.uint8)
+        blk[:, 0], blk[:, 1] = 0xFF, 0xEE
+        blk[:, 2:4] = az[: npk * 12].view(np.uint8).reshape(-1, 2)
+        body = np.zeros((npk * 12, 32, 3), np.uint8)
+        body[:, :, 0:2] = np.ascontiguousarray(chans[: npk * 12]).view(np.uint8).reshape(-1, 32, 2)
+        body[:, :, 2] = 100
+        blk[:, 4:] = body.reshape(-1, 96)
         pkts = np.zeros((npk, 1206), np.uint8)
-        for b in range(12):
-            blk = np.zeros((npk, 100), np.uint8)
-            blk[:, 0], blk[:, 1] = 0xFF, 0xEE
-            f0 = np.arange(npk) * VLP16_PACKET_FIRINGS + 2 * b
-            az = np.round(az_deg[f0] * 100).astype("<u2")
-            blk[:, 2:4] = az.view(np.uint8).reshape(npk, 2)
-            chans = np.concatenate([dist[f0], dist[f0 + 1]], axis=1)  # npk x 32
-            body = np.zeros((npk, 32, 3), np.uint8)
-            body[:, :, 0:2] = chans.view(np.uint8).reshape(npk, 32, 2)
-            body[:, :, 2] = 100
-            blk[:, 4:] = body.reshape(npk, 96)
-            pkts[:, b * 100 : (b + 1) * 100] = blk
-        pkts[:, 1204], pkts[:, 1205] = 0x37, 0x22
+        pkts[:, :1200] = blk.reshape(npk, 1200)
+        pkts[:, 1204], pkts[:, 1205] = {"strongest": 0x37, "last": 0x38, "dual": 0x39}[mode], 0x22
         T = self.T
         packets = [T["velodyne_msgs/msg/VelodynePacket"](stamp=self.time(ns), data=pkts[i]) for i in range(npk)]
         m = T["velodyne_msgs/msg/VelodyneScan"](header=self.header(ns, frame, seq), packets=packets)
@@ -152,7 +168,7 @@ def generate(
     M = Msgs(ts)
     cam_topic = profile["camera_topics"][0]
     odom_topic = profile["odometry_topics"][0]
-    lidar_topic = {"points": "/velodyne_points", "packets": "/velodyne_packets"}.get(lidar)
+    lidar_topic = {"points": "/velodyne_points", "packets": "/velodyne_packets", "packets-dual": "/velodyne_packets"}.get(lidar)
     mount = profile["lidar_mount"]["xyz"]
     base_h = profile["base_height_m"]
     fp = profile["footprint"]
@@ -228,7 +244,10 @@ def generate(
                     # Raw packets carry ranges along the fixed ray directions: the self
                     # returns stay where the ray meets the deck's height.
                     rr[back] = r_self
-                    writer.write(conns["lidar"], ns, M.velodyne_scan(ns, seq, rr.reshape(firings, 16), az_deg.reshape(firings, 16)[:, 0]))
+                    # The world has one surface along each ray: in dual mode the strongest
+                    # return is the last one, as a real sensor reports a single echo.
+                    mode = "dual" if lidar == "packets-dual" else "strongest"
+                    writer.write(conns["lidar"], ns, M.velodyne_scan(ns, seq, rr.reshape(firings, 16), az_deg.reshape(firings, 16)[:, 0], mode=mode))
     except BaseException:
         writer.close()
         out.unlink(missing_ok=True)

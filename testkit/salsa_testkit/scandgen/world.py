@@ -11,7 +11,10 @@ import numpy as np
 
 # VLP-16 vertical angles by laser id (degrees), as in the sensor's manual.
 VLP16_ELEVATION_DEG = np.array([-15, 1, -13, 3, -11, 5, -9, 7, -7, 9, -5, 11, -3, 13, -1, 15], dtype=np.float64)
-VLP16_AZIMUTH_STEP_DEG = 0.2  # 10 Hz rotation: 1800 firings a turn, 28,800 returns a scan
+VLP16_AZIMUTH_STEP_DEG = 0.2  # 10 Hz rotation: 1800 firing sequences a turn, 28,800 returns a scan
+# A firing sequence lasts 55.296 us and its lasers fire 2.304 us apart (the sensor's manual),
+# so laser l points l * 2.304 / 55.296 of a step further round than laser 0.
+VLP16_LASER_STEP_FRACTION = 2.304 / 55.296
 VLP16_MAX_RANGE = 100.0
 
 
@@ -134,13 +137,13 @@ class World:
 def vlp16_directions() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Unit ray directions of one VLP-16 turn in the sensor frame (ROS convention: x forward,
     y left, z up; azimuth clockwise from x seen from above), ordered firing by firing, with the
-    azimuth (degrees) and laser id of each."""
+    azimuth (degrees) and laser id of each: the azimuth where that laser fires."""
     az = np.arange(0.0, 360.0, VLP16_AZIMUTH_STEP_DEG)
-    azr = np.radians(az)[:, None]
+    azg = az[:, None] + np.arange(16)[None, :] * VLP16_LASER_STEP_FRACTION * VLP16_AZIMUTH_STEP_DEG
+    azr = np.radians(azg)
     el = np.radians(VLP16_ELEVATION_DEG)[None, :]
     d = np.stack([np.cos(el) * np.cos(azr), -np.cos(el) * np.sin(azr), np.sin(el) + 0 * azr], axis=-1)
     laser = np.broadcast_to(np.arange(16)[None, :], (az.size, 16))
-    azg = np.broadcast_to(az[:, None], (az.size, 16))
     return d.reshape(-1, 3), azg.reshape(-1), laser.reshape(-1)
 
 

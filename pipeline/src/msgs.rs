@@ -352,8 +352,8 @@ struct Vlp16Trig {
 impl Vlp16Trig {
     fn new() -> Self {
         let mut t = Vlp16Trig { sin_el: [0.0; 16], cos_el: [0.0; 16], fraction: [[0.0; 16]; 2] };
-        for l in 0..16 {
-            (t.sin_el[l], t.cos_el[l]) = VLP16_ELEVATION_DEG[l].to_radians().sin_cos();
+        for (l, el) in VLP16_ELEVATION_DEG.iter().enumerate() {
+            (t.sin_el[l], t.cos_el[l]) = el.to_radians().sin_cos();
             t.fraction[0][l] = firing_fraction(0, l);
             t.fraction[1][l] = firing_fraction(1, l);
         }

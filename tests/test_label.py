@@ -10,6 +10,7 @@ import sys
 
 import pytest
 from conftest import inspect_frames, run_salsa
+from mcap.reader import make_reader
 
 REFERENCE = ["-m", "salsa_testkit.label_reference"]
 
@@ -203,3 +204,65 @@ def test_generator_profiles_match_the_orchestrator():
     cfg = json.loads(run_salsa("config", "--json").stdout)
     for name, p in PROFILES.items():
         assert cfg["robot"][name] == p
+
+
+# The quirks of recorded bags, each in a bag of the same world as QUIRK_BASE: it must label
+# exactly as the plain bag does, and as the reference does.
+QUIRK_BASE = dict(robot="jackal", compression="lz4", chunk_threshold=256 * 1024)
+QUIRKS = {
+    "tf1": dict(tf_type="tf/tfMessage"),
+    "two-camera-connections": dict(camera_connections=2),
+    "image-transport-format": dict(camera_format="rgb8; jpeg compressed bgr8"),
+    "late-odometry-overlapping-chunks": dict(late_odometry_s=0.6),
+}
+
+
+def chunk_ranges(bag) -> list[tuple[int, int]]:
+    from rosbags.rosbag1 import Reader
+
+    with Reader(bag) as r:
+        return [(c.start_time, c.end_time) for c in r.chunk_infos]
+
+
+@pytest.mark.parametrize("quirk", sorted(QUIRKS))
+def test_recorded_bag_quirks_label_as_the_plain_bag(quirk, make_bag, tmp_path):
+    plain = make_bag("quirk-plain", **QUIRK_BASE)
+    bag = make_bag(f"quirk-{quirk}", **QUIRK_BASE, **QUIRKS[quirk])
+    if quirk == "late-odometry-overlapping-chunks":
+        ranges = chunk_ranges(bag)
+        assert any(b[0] < a[1] for a, b in zip(ranges, ranges[1:])), "the chunks should overlap in time"
+    run_salsa("label", plain, "--out", tmp_path / "plain")
+    r = run_salsa("label", bag, "--out", tmp_path / "quirk")
+    assert "no tf" not in r.stdout + r.stderr, "tf should be read whatever its type"
+    ours = inspect_frames(tmp_path / "quirk")
+    expected = inspect_frames(tmp_path / "plain")
+    for f in ours + expected:
+        f.pop("bag")
+    assert ours == expected
+    assert_agree([dict(f, bag=bag.name) for f in ours], reference(bag))
+    if quirk == "image-transport-format":
+        with open(tmp_path / "quirk" / "frames.mcap", "rb") as f:
+            formats = {CompressedImageFormat.of(m.data) for _, ch, m in make_reader(f).iter_messages() if ch.topic == "/salsa/camera/compressed"}
+        assert formats == {"rgb8; jpeg compressed bgr8"}
+
+
+class CompressedImageFormat:
+    @staticmethod
+    def of(data: bytes) -> str:
+        """The `format` field of a ROS1 sensor_msgs/CompressedImage (after the header)."""
+        frame_len = int.from_bytes(data[12:16], "little")
+        at = 16 + frame_len
+        n = int.from_bytes(data[at : at + 4], "little")
+        return data[at + 4 : at + 4 + n].decode()
+
+
+def test_a_camera_message_that_is_no_image_is_a_located_error(make_bag, tmp_path):
+    bag = make_bag("quirk-not-an-image", robot="jackal", seconds=4.0)
+    # Every JPEG's start marker turned into something else (the bag is uncompressed).
+    raw = bag.read_bytes().replace(b"\xff\xd8\xff\xe0\x00\x10JFIF", b"XYZ\xe0\x00\x10JFIF")
+    broken = tmp_path / "broken.bag"
+    broken.write_bytes(raw)
+    r = run_salsa("label", broken, "--out", tmp_path / "ds", check=False)
+    assert r.returncode == 1
+    err = r.stdout + r.stderr
+    assert "camera data is neither JPEG nor PNG" in err and "/camera/rgb/image_raw/compressed" in err and "record time" in err, err

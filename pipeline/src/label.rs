@@ -59,18 +59,29 @@ enum Kind {
 
 struct Stream {
     topic: String,
-    msg_type: String,
     conns: Vec<u32>,
+}
+
+/// The connections of `topic` (a topic may be recorded over several: several publishers, a
+/// restarted driver), each of one of `types`.
+fn topic_connections(bag: &Bag, topic: &str, types: &[&str]) -> SalsaResult<Option<Stream>> {
+    let conns: Vec<_> = bag.connections.iter().filter(|c| c.topic == topic).collect();
+    if conns.is_empty() {
+        return Ok(None);
+    }
+    for c in &conns {
+        if !types.contains(&c.msg_type.as_str()) {
+            let found = if conns.len() > 1 { format!("{} (connection {} of {})", c.msg_type, c.id, conns.len()) } else { c.msg_type.clone() };
+            return Err(SalsaError::WrongType { bag: bag.path.clone(), topic: topic.to_owned(), expected: types.join(" or "), found });
+        }
+    }
+    Ok(Some(Stream { topic: topic.to_owned(), conns: conns.iter().map(|c| c.id).collect() }))
 }
 
 fn find_stream(bag: &Bag, candidates: &[String], types: &[&str]) -> SalsaResult<Option<Stream>> {
     for topic in candidates {
-        let conns: Vec<_> = bag.connections.iter().filter(|c| &c.topic == topic).collect();
-        if let Some(first) = conns.first() {
-            if !types.contains(&first.msg_type.as_str()) {
-                return Err(SalsaError::WrongType { bag: bag.path.clone(), topic: topic.clone(), expected: types.join(" or "), found: first.msg_type.clone() });
-            }
-            return Ok(Some(Stream { topic: topic.clone(), msg_type: first.msg_type.clone(), conns: conns.iter().map(|c| c.id).collect() }));
+        if let Some(s) = topic_connections(bag, topic, types)? {
+            return Ok(Some(s));
         }
     }
     Ok(None)
@@ -240,8 +251,12 @@ impl<'a> Labeller<'a> {
         let camera = find_stream(bag, &p.camera_topics, &[msgs::COMPRESSED_IMAGE])?.ok_or_else(|| missing("camera", &p.camera_topics))?;
         let odom = find_stream(bag, &p.odometry_topics, &[msgs::ODOMETRY])?.ok_or_else(|| missing("odometry", &p.odometry_topics))?;
         let lidar = find_stream(bag, &p.lidar_topics, &[msgs::POINT_CLOUD2, msgs::VELODYNE_SCAN])?;
-        let tf_topics = ["/tf_static".to_owned(), "/tf".to_owned()];
-        let tf_conns: Vec<u32> = bag.connections.iter().filter(|c| tf_topics.contains(&c.topic) && c.msg_type == msgs::TF_MESSAGE).map(|c| c.id).collect();
+        let mut tf_conns: Vec<u32> = Vec::new();
+        for topic in ["/tf_static", "/tf"] {
+            if let Some(s) = topic_connections(bag, topic, &[msgs::TF_MESSAGE, msgs::TF1_MESSAGE])? {
+                tf_conns.extend(s.conns);
+            }
+        }
 
         let mut summary = BagSummary { robot: p.name.clone(), ..Default::default() };
         if lidar.is_none() {
@@ -286,7 +301,6 @@ impl<'a> Labeller<'a> {
             tf_fallback_warned: false,
             summary,
             lidar_topic: lidar.as_ref().map(|l| l.topic.clone()),
-            lidar_type: lidar.as_ref().map(|l| l.msg_type.clone()).unwrap_or_default(),
             camera_topic: camera.topic.clone(),
             odom_topic: odom.topic.clone(),
         };
@@ -303,7 +317,7 @@ impl<'a> Labeller<'a> {
                 chunk_offset,
                 what,
             };
-            state.on_message(kind, e, data, &bad)?;
+            state.on_message(kind, &conn.msg_type, e, data, &bad)?;
             state.flush_ready(&mut sink)
         })?;
         state.finish(&mut sink)?;
@@ -325,7 +339,6 @@ struct StreamState<'a, 'b> {
     tf_fallback_warned: bool,
     summary: BagSummary,
     lidar_topic: Option<String>,
-    lidar_type: String,
     camera_topic: String,
     odom_topic: String,
 }
@@ -335,7 +348,7 @@ fn scan_key(e: &IndexEntry) -> (i64, u32, u32) {
 }
 
 impl StreamState<'_, '_> {
-    fn on_message(&mut self, kind: Kind, e: &IndexEntry, data: &[u8], bad: &dyn Fn(String) -> SalsaError) -> SalsaResult<()> {
+    fn on_message(&mut self, kind: Kind, msg_type: &str, e: &IndexEntry, data: &[u8], bad: &dyn Fn(String) -> SalsaError) -> SalsaResult<()> {
         match kind {
             Kind::Odometry => {
                 let o = msgs::decode_odometry(data).map_err(|x| bad(x.to_string()))?;
@@ -363,12 +376,18 @@ impl StreamState<'_, '_> {
             }
             Kind::Camera => {
                 let img = msgs::decode_compressed_image(data).map_err(|x| bad(x.to_string()))?;
+                // The bytes say what the image is: the format string is free text
+                // (`jpeg`, or image_transport's `rgb8; jpeg compressed bgr8`).
+                if !matches!(image::guess_format(img.data), Ok(image::ImageFormat::Jpeg | image::ImageFormat::Png)) {
+                    let head = &img.data[..img.data.len().min(8)];
+                    return Err(bad(format!("camera data is neither JPEG nor PNG (format string {:?}, first bytes {head:02x?})", img.format)));
+                }
                 let idx = self.next_camera;
                 self.next_camera += 1;
                 self.pending.push_back(Pending { index: idx as u32, plan: self.plan[idx], image: Some((img.format.to_owned(), img.data.to_vec())) });
             }
             Kind::Lidar => {
-                let cloud = if self.lidar_type == msgs::VELODYNE_SCAN { msgs::decode_velodyne_scan(data) } else { msgs::decode_pointcloud2(data) }
+                let cloud = if msg_type == msgs::VELODYNE_SCAN { msgs::decode_velodyne_scan(data) } else { msgs::decode_pointcloud2(data) }
                     .map_err(|x| bad(x.to_string()))?;
                 let pts = self.keep_points(&cloud);
                 self.scans.insert(scan_key(e), ScanPoints { time_ns: e.time_ns, points: pts });

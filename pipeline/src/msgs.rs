@@ -7,6 +7,8 @@ use crate::geometry::{Quat, Rigid3};
 
 pub const ODOMETRY: &str = "nav_msgs/Odometry";
 pub const TF_MESSAGE: &str = "tf2_msgs/TFMessage";
+/// tf's message before tf2: the same fields (and md5), under another name.
+pub const TF1_MESSAGE: &str = "tf/tfMessage";
 pub const POINT_CLOUD2: &str = "sensor_msgs/PointCloud2";
 pub const COMPRESSED_IMAGE: &str = "sensor_msgs/CompressedImage";
 pub const VELODYNE_SCAN: &str = "velodyne_msgs/VelodyneScan";

@@ -25,6 +25,8 @@ def typestore():
     ts = get_typestore(Stores.ROS1_NOETIC)
     extra = {}
     extra.update(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+    # tf's own message before tf2 (ROS Fuerte to Hydro bags): the same fields, another name.
+    extra.update(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf/msg/tfMessage"))
     extra.update(get_types_from_msg("time stamp\nuint8[1206] data", "velodyne_msgs/msg/VelodynePacket"))
     extra.update(get_types_from_msg("std_msgs/Header header\nvelodyne_msgs/VelodynePacket[] packets", "velodyne_msgs/msg/VelodyneScan"))
     ts.register(extra)
@@ -74,8 +76,8 @@ class Msgs:
     def tf_message(self, transforms):
         return self.ser(self.T["tf2_msgs/msg/TFMessage"](transforms=transforms), "tf2_msgs/msg/TFMessage")
 
-    def image(self, ns, seq, jpeg: bytes, frame="camera"):
-        m = self.T["sensor_msgs/msg/CompressedImage"](header=self.header(ns, frame, seq), format="jpeg", data=np.frombuffer(jpeg, np.uint8))
+    def image(self, ns, seq, jpeg: bytes, frame="camera", format="jpeg"):
+        m = self.T["sensor_msgs/msg/CompressedImage"](header=self.header(ns, frame, seq), format=format, data=np.frombuffer(jpeg, np.uint8))
         return self.ser(m, "sensor_msgs/msg/CompressedImage")
 
     def cloud(self, ns, seq, pts: np.ndarray, ring: np.ndarray, frame="velodyne"):
@@ -156,10 +158,21 @@ def generate(
     chunk_threshold: int | None = None,
     video: str | None = None,
     odom_stamp_jump_at: float | None = None,
+    tf_type: str = "tf2_msgs/TFMessage",
+    camera_format: str = "jpeg",
+    camera_connections: int = 1,
+    late_odometry_s: float = 0.0,
 ) -> dict:
     """Writes the bag at ``out`` and its ground truth at ``out + '.world.json'``; returns the
     ground truth (profile, topics, start time, world). ``odom_stamp_jump_at`` (seconds) makes
-    the odometry's header stamps jump back one second from then on (a fault for tests)."""
+    the odometry's header stamps jump back one second from then on (a fault for tests).
+
+    The quirks of recorded bags: ``tf_type`` ``tf/tfMessage`` records ``/tf`` and
+    ``/tf_static`` in tf's old type; ``camera_format`` is the camera messages' format string
+    (``image_transport`` writes e.g. ``rgb8; jpeg compressed bgr8``); ``camera_connections``
+    records the camera topic over that many connections in turn (several publishers, a
+    restarted driver); ``late_odometry_s`` writes each odometry message that much after the
+    messages of its record time, so chunks' time ranges overlap and are out of order."""
     out = Path(out)
     profile = PROFILES[robot]
     world = make_scenario(scenario, seconds) if isinstance(scenario, str) else scenario
@@ -203,29 +216,39 @@ def generate(
     try:
         conns = {
             "odom": writer.add_connection(odom_topic, "nav_msgs/msg/Odometry", typestore=ts),
-            "camera": writer.add_connection(cam_topic, "sensor_msgs/msg/CompressedImage", typestore=ts),
         }
+        cameras = [writer.add_connection(cam_topic, "sensor_msgs/msg/CompressedImage", typestore=ts, callerid=f"/camera_driver_{i}")
+                   for i in range(camera_connections)]
         if lidar_topic:
             typ = "sensor_msgs/msg/PointCloud2" if lidar == "points" else "velodyne_msgs/msg/VelodyneScan"
             conns["lidar"] = writer.add_connection(lidar_topic, typ, typestore=ts)
         if tf:
-            conns["tf_static"] = writer.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=ts, latching=1)
-            conns["tf"] = writer.add_connection("/tf", "tf2_msgs/msg/TFMessage", typestore=ts)
+            tf_msgtype = {"tf2_msgs/TFMessage": "tf2_msgs/msg/TFMessage", "tf/tfMessage": "tf/msg/tfMessage"}[tf_type]
+            conns["tf_static"] = writer.add_connection("/tf_static", tf_msgtype, typestore=ts, latching=1)
+            conns["tf"] = writer.add_connection("/tf", tf_msgtype, typestore=ts)
             writer.write(conns["tf_static"], START_NS, M.tf_message([M.tf(START_NS, "base_link", "velodyne", mount)]))
+        late: list[tuple[int, int, bytes]] = []  # odometry held back: (write after ns, record ns, message)
         for ns, kind, seq in events:
             t = (ns - START_NS) / 1e9
+            while late and late[0][0] <= ns:
+                _, rec_ns, msg = late.pop(0)
+                writer.write(conns["odom"], rec_ns, msg)
             if kind == "odom":
                 x, y, yaw = world.pose(t)
                 x2, y2, yaw2 = world.pose(t + 0.01)
                 stamp = ns - (1_000_000_000 if odom_stamp_jump_at is not None and t >= odom_stamp_jump_at else 0)
-                writer.write(conns["odom"], ns, M.odometry(stamp, seq, x, y, yaw, math.hypot(x2 - x, y2 - y) / 0.01, (yaw2 - yaw) / 0.01))
+                msg = M.odometry(stamp, seq, x, y, yaw, math.hypot(x2 - x, y2 - y) / 0.01, (yaw2 - yaw) / 0.01)
+                if late_odometry_s > 0:
+                    late.append((ns + int(late_odometry_s * 1e9), ns, msg))
+                else:
+                    writer.write(conns["odom"], ns, msg)
                 if tf and seq % 5 == 0:
                     writer.write(conns["tf"], ns, M.tf_message([M.tf(ns, "odom", "base_link", [x, y, 0.0], yaw)]))
             elif kind == "camera":
                 img = camera.render(t)
                 ok, jpeg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
                 assert ok
-                writer.write(conns["camera"], ns, M.image(ns, seq, jpeg.tobytes()))
+                writer.write(cameras[seq % camera_connections], ns, M.image(ns, seq, jpeg.tobytes(), format=camera_format))
             else:
                 x, y, yaw = world.pose(t)
                 c, s = math.cos(yaw), math.sin(yaw)
@@ -248,6 +271,8 @@ def generate(
                     # return is the last one, as a real sensor reports a single echo.
                     mode = "dual" if lidar == "packets-dual" else "strongest"
                     writer.write(conns["lidar"], ns, M.velodyne_scan(ns, seq, rr.reshape(firings, 16), az_deg.reshape(firings, 16)[:, 0], mode=mode))
+        for _, rec_ns, msg in late:
+            writer.write(conns["odom"], rec_ns, msg)
     except BaseException:
         writer.close()
         out.unlink(missing_ok=True)

@@ -20,10 +20,10 @@ pub enum SalsaError {
     CorruptChunk { bag: PathBuf, offset: u64, compression: String, what: String },
     #[error("{bag}: malformed {msg_type} message on {topic} at record time {stamp_ns} ns (chunk at byte {chunk_offset}): {what}")]
     BadMessage { bag: PathBuf, topic: String, msg_type: String, stamp_ns: i64, chunk_offset: u64, what: String },
-    #[error("{bag}: missing topic: none of {expected:?} ({what}); the bag has {present:?}")]
+    #[error("{bag}: missing topic: none of {expected:?} ({what}); the bag has {present:?} (`salsa inspect bag` shows the settings that would label it)")]
     MissingTopic { bag: PathBuf, what: &'static str, expected: Vec<String>, present: Vec<String> },
     #[error(
-        "{bag}: cannot tell the robot: no known odometry topic (jackal: /jackal_velocity_controller/odom, spot: /odom); the bag has {present:?}; pass --robot"
+        "{bag}: cannot tell the robot: no known odometry topic (jackal: /jackal_velocity_controller/odom, spot: /odom); the bag has {present:?}; pass --robot (`salsa inspect bag` shows the settings that would label it)"
     )]
     UnknownRobot { bag: PathBuf, present: Vec<String> },
     #[error("{bag}: topic {topic} has type {found}, expected {expected}")]

@@ -5,6 +5,7 @@
 use std::collections::{BTreeMap, VecDeque};
 
 use dataset_schema::{FrameRecord, Tier, Waypoint, WAYPOINTS};
+use serde::Serialize;
 
 use crate::bag::{Bag, IndexEntry};
 use crate::config::{Config, LabelConfig, RobotProfile};
@@ -45,6 +46,46 @@ pub fn detect_robot<'c>(bag: &Bag, config: &'c Config) -> SalsaResult<&'c RobotP
         }
     }
     Err(SalsaError::UnknownRobot { bag: bag.path.clone(), present: topics.into_keys().collect() })
+}
+
+/// Types a profile's topics must carry, by role.
+pub const CAMERA_TYPES: &[&str] = &[msgs::COMPRESSED_IMAGE];
+pub const ODOMETRY_TYPES: &[&str] = &[msgs::ODOMETRY];
+pub const LIDAR_TYPES: &[&str] = &[msgs::POINT_CLOUD2, msgs::VELODYNE_SCAN];
+
+/// How a bag fits a robot profile: the topic it would use for each role, by the same rules
+/// as labelling (`find_stream`), and what stands in the way.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ProfileFit {
+    pub robot: String,
+    pub camera: Option<String>,
+    pub odometry: Option<String>,
+    pub lidar: Option<String>,
+    /// Roles with no topic of the profile, and topics of the wrong type.
+    pub problems: Vec<String>,
+}
+
+impl ProfileFit {
+    /// Labelling would give frames (with labels only if there is a LiDAR topic too).
+    pub fn labels(&self) -> bool {
+        self.camera.is_some() && self.odometry.is_some() && self.problems.iter().all(|p| p.starts_with("no LiDAR"))
+    }
+}
+
+pub fn profile_fit(bag: &Bag, p: &RobotProfile) -> ProfileFit {
+    let mut fit = ProfileFit { robot: p.name.clone(), camera: None, odometry: None, lidar: None, problems: Vec::new() };
+    for (role, topics, types, slot) in [
+        ("camera", &p.camera_topics, CAMERA_TYPES, &mut fit.camera),
+        ("odometry", &p.odometry_topics, ODOMETRY_TYPES, &mut fit.odometry),
+        ("LiDAR", &p.lidar_topics, LIDAR_TYPES, &mut fit.lidar),
+    ] {
+        match find_stream(bag, topics, types) {
+            Ok(Some(s)) => *slot = Some(s.topic),
+            Ok(None) => fit.problems.push(format!("no {role} topic: none of {} ({})", topics.join(", "), types.join(" or "))),
+            Err(e) => fit.problems.push(e.to_string()),
+        }
+    }
+    fit
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Debug)]
@@ -248,9 +289,9 @@ impl<'a> Labeller<'a> {
         let present: Vec<String> = bag.topics().into_keys().collect();
         let missing =
             |what, expected: &[String]| SalsaError::MissingTopic { bag: bag.path.clone(), what, expected: expected.to_vec(), present: present.clone() };
-        let camera = find_stream(bag, &p.camera_topics, &[msgs::COMPRESSED_IMAGE])?.ok_or_else(|| missing("camera", &p.camera_topics))?;
-        let odom = find_stream(bag, &p.odometry_topics, &[msgs::ODOMETRY])?.ok_or_else(|| missing("odometry", &p.odometry_topics))?;
-        let lidar = find_stream(bag, &p.lidar_topics, &[msgs::POINT_CLOUD2, msgs::VELODYNE_SCAN])?;
+        let camera = find_stream(bag, &p.camera_topics, CAMERA_TYPES)?.ok_or_else(|| missing("camera", &p.camera_topics))?;
+        let odom = find_stream(bag, &p.odometry_topics, ODOMETRY_TYPES)?.ok_or_else(|| missing("odometry", &p.odometry_topics))?;
+        let lidar = find_stream(bag, &p.lidar_topics, LIDAR_TYPES)?;
         let mut tf_conns: Vec<u32> = Vec::new();
         for topic in ["/tf_static", "/tf"] {
             if let Some(s) = topic_connections(bag, topic, &[msgs::TF_MESSAGE, msgs::TF1_MESSAGE])? {

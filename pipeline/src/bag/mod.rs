@@ -5,6 +5,7 @@
 //! the process's resident memory, which would then grow with the bag.
 
 pub mod format;
+pub mod info;
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -347,6 +348,14 @@ impl Bag {
             )));
         }
         Ok(())
+    }
+
+    /// Decompresses every chunk and checks every message record against the index, chunk by
+    /// chunk: the damage `read_messages` would meet, found up front.
+    pub fn check_messages(&self) -> SalsaResult<()> {
+        let mut entries = self.index.clone();
+        entries.sort_unstable_by_key(|e| (e.chunk, e.offset));
+        self.read_messages(&entries, |_, _, _| Ok(()))
     }
 
     /// Calls `f` for each entry of `entries` (which must be sorted) with its message bytes.

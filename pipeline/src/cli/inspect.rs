@@ -1,12 +1,13 @@
-//! `salsa inspect`: what a dataset holds.
+//! `salsa inspect`: what a dataset or a bag holds.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Subcommand};
+use salsa::bag::info::{utc, BagInfo};
 use salsa::dataset::Dataset;
 
-/// Show what a dataset holds.
+/// Show what a dataset or a bag holds.
 #[derive(Debug, Args)]
 pub struct InspectArgs {
     #[command(subcommand)]
@@ -33,12 +34,55 @@ pub enum What {
         #[arg(long)]
         json: bool,
     },
+    /// What ROS1 bags hold, from their index (as `rosbag info`), and which robot profile each
+    /// fits; for a bag that fits none, the `--robot` and `[robot.*]` settings that would label
+    /// it. A bag that cannot be read is reported where it breaks, and the exit status is 1.
+    Bag {
+        #[arg(required = true)]
+        bags: Vec<PathBuf>,
+        /// One JSON object a bag.
+        #[arg(long)]
+        json: bool,
+        /// Also decompress every chunk and check every message record against the index
+        /// (what `salsa label` reads), reporting the first damage found.
+        #[arg(long)]
+        check: bool,
+        /// TOML file overriding the robot profiles (as `salsa label --config`).
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
 }
 
 pub fn run(a: InspectArgs) -> anyhow::Result<ExitCode> {
     use std::io::Write;
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());
     match a.what {
+        What::Bag { bags, json, check, config } => {
+            let config = super::load_config(config.as_deref())?;
+            let mut failed = 0;
+            for path in &bags {
+                let info = salsa::bag::Bag::open(path).and_then(|bag| {
+                    if check {
+                        bag.check_messages()?;
+                    }
+                    Ok(BagInfo::of(&bag, &config))
+                });
+                match info {
+                    Ok(info) if json => writeln!(out, "{}", serde_json::to_string(&info)?)?,
+                    Ok(info) => print_bag(&mut out, &info)?,
+                    Err(e) => {
+                        failed += 1;
+                        if json {
+                            writeln!(out, "{}", serde_json::json!({"path": path.display().to_string(), "error": e.to_string()}))?;
+                        } else {
+                            writeln!(out, "path:        {}\nerror:       {e}\n", path.display())?;
+                        }
+                    }
+                }
+            }
+            out.flush()?;
+            return Ok(if failed == 0 { ExitCode::SUCCESS } else { ExitCode::from(1) });
+        }
         What::Frames { dataset, json } => {
             let ds = Dataset::open(&dataset)?;
             for f in ds.frames_in_time_order() {
@@ -109,4 +153,62 @@ pub fn run(a: InspectArgs) -> anyhow::Result<ExitCode> {
     }
     out.flush()?;
     Ok(ExitCode::SUCCESS)
+}
+
+fn print_bag(out: &mut impl std::io::Write, b: &BagInfo) -> std::io::Result<()> {
+    let secs = |ns: i64| format!("{}.{:09}", ns.div_euclid(1_000_000_000), ns.rem_euclid(1_000_000_000));
+    writeln!(out, "path:        {}", b.path)?;
+    writeln!(out, "version:     {}", b.version)?;
+    writeln!(out, "duration:    {:.3} s", b.duration_s)?;
+    writeln!(out, "start:       {} UTC ({})", utc(b.start_ns), secs(b.start_ns))?;
+    writeln!(out, "end:         {} UTC ({})", utc(b.end_ns), secs(b.end_ns))?;
+    writeln!(out, "size:        {:.1} MB ({} bytes)", b.size_bytes as f64 / 1e6, b.size_bytes)?;
+    writeln!(out, "messages:    {}", b.messages)?;
+    let by: Vec<String> = b.chunks.by_compression.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    writeln!(out, "chunks:      {} ({})", b.chunks.count, by.join(", "))?;
+    if b.chunks.overlapping + b.chunks.out_of_order > 0 {
+        writeln!(
+            out,
+            "             {} overlap the chunk before, {} start before it (read in time order through the index)",
+            b.chunks.overlapping, b.chunks.out_of_order
+        )?;
+    }
+    writeln!(out, "topics:")?;
+    let width = b.topics.iter().map(|t| t.topic.len()).max().unwrap_or(0);
+    for t in &b.topics {
+        let rate = t.mean_rate_hz.map_or("-".to_owned(), |r| format!("{r:.2} Hz"));
+        let conns = if t.connections > 1 { format!(" ({} connections)", t.connections) } else { String::new() };
+        writeln!(out, "  {:<width$} {:>7} msgs @ {:>10} : {} [{}]{conns}", t.topic, t.messages, rate, t.msg_type, t.md5sum)?;
+    }
+    let r = &b.robot;
+    match &r.matches {
+        Some(m) => {
+            let fit = r.profiles.iter().find(|p| &p.robot == m).expect("a matching profile");
+            let lidar = fit.lidar.as_deref().unwrap_or("none: frames without labels");
+            writeln!(
+                out,
+                "robot:       {m} (camera {}, odometry {}, LiDAR {lidar})",
+                fit.camera.as_deref().unwrap_or("-"),
+                fit.odometry.as_deref().unwrap_or("-")
+            )?;
+        }
+        None => {
+            writeln!(out, "robot:       no profile fits{}", r.detected.as_ref().map_or(String::new(), |d| format!(" (detected {d})")))?;
+            for p in &r.profiles {
+                for problem in &p.problems {
+                    writeln!(out, "  {}: {problem}", p.robot)?;
+                }
+            }
+            for l in &r.lacking {
+                writeln!(out, "  {l}")?;
+            }
+            for s in &r.suggestions {
+                writeln!(out, "  to label it as a {}: salsa label BAG {} --config FILE, with FILE:", s.robot, s.args)?;
+                for line in s.config.lines() {
+                    writeln!(out, "      {line}")?;
+                }
+            }
+        }
+    }
+    writeln!(out)
 }

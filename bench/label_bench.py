@@ -2,7 +2,7 @@
 (salsa_testkit.label_reference: rosbags + numpy), in one run, on generated SCAND-sized bags:
 30 Hz 1280x720 JPEG, 10 Hz VLP-16 clouds of 28,800 points, 50 Hz odometry, lz4 chunks.
 
-    python bench/label_bench.py [--seconds 60] [--lengths 20,60,120] [--repeat 3]
+    python bench/label_bench.py [--seconds 60] [--lengths 20,60,120] [--repeat 3] [--before OTHER_SALSA]
 
 Prints wall time of each, the speed-up, throughput in bag MB/s next to `cat BAG > /dev/null`
 (page cache warm), and peak RSS of salsa for each bag length. Bags are cached in bench/out/.
@@ -60,6 +60,7 @@ def main():
     ap.add_argument("--lengths", default="20,60,120", help="bag lengths (s) for the peak RSS series")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--salsa", default=str(ROOT / "target" / "release" / "salsa"))
+    ap.add_argument("--before", help="another salsa binary (e.g. an earlier commit's) to time beside it, in the same run")
     a = ap.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
     bag = bag_for(a.seconds)
@@ -69,12 +70,15 @@ def main():
     _, floor_rss = run(["true"])
     cat_s, _ = best(["sh", "-c", f"cat '{bag}' > /dev/null"], a.repeat)  # also warms the page cache
     salsa_s, salsa_rss = best([a.salsa, "label", str(bag), "--out", str(ds)], a.repeat)
+    before = best([a.before, "label", str(bag), "--out", str(ds)], a.repeat) if a.before else None
     peer_s, peer_rss = best([sys.executable, "-m", "salsa_testkit.label_reference", str(bag)], 1)
 
     print(f"bag: {bag.name}, {mb:.0f} MB, {a.seconds:.0f} s (30 Hz 1280x720 JPEG, 10 Hz 28.8k-point clouds, 50 Hz odometry, lz4)")
     print(f"{'':28}{'wall s':>9}{'MB/s':>9}{'peak RSS MB':>13}")
     print(f"{'cat BAG > /dev/null':28}{cat_s:9.3f}{mb / cat_s:9.0f}{'':>13}")
     print(f"{'salsa label':28}{salsa_s:9.3f}{mb / salsa_s:9.0f}{salsa_rss / 1e6:13.0f}")
+    if before:
+        print(f"{'salsa label (--before)':28}{before[0]:9.3f}{mb / before[0]:9.0f}{before[1] / 1e6:13.0f}")
     print(f"{'python peer (rosbags+numpy)':28}{peer_s:9.3f}{mb / peer_s:9.0f}{peer_rss / 1e6:13.0f}")
     print(f"speed-up of salsa over the python peer: {peer_s / salsa_s:.1f}x (target >= 10x)")
 

@@ -135,14 +135,24 @@ impl PlanePoints {
     /// The points within `radius` of the origin, one per `grid` cell (the first in order;
     /// grid 0 keeps them all), kept in their original order.
     pub fn thinned(&self, radius: f32, grid: f32) -> PlanePoints {
-        let mut seen = std::collections::HashSet::new();
         let mut out = PlanePoints { xs: Vec::new(), ys: Vec::new() };
+        // One bit per grid cell of the square around the disc: the first point of a cell is
+        // kept, in the points' order.
+        let half = if grid > 0.0 { (radius / grid).ceil() as i64 + 1 } else { 0 };
+        let side = (2 * half + 1) as usize;
+        let mut seen = vec![0u64; if grid > 0.0 { (side * side).div_ceil(64) } else { 0 }];
         for (&x, &y) in self.xs.iter().zip(&self.ys) {
             if x * x + y * y > radius * radius {
                 continue;
             }
-            if grid > 0.0 && !seen.insert(((x / grid).floor() as i32, (y / grid).floor() as i32)) {
-                continue;
+            if grid > 0.0 {
+                let cx = (floor_i32(x / grid) as i64 + half).clamp(0, 2 * half) as usize;
+                let cy = (floor_i32(y / grid) as i64 + half).clamp(0, 2 * half) as usize;
+                let bit = cy * side + cx;
+                if seen[bit / 64] & (1 << (bit % 64)) != 0 {
+                    continue;
+                }
+                seen[bit / 64] |= 1 << (bit % 64);
             }
             out.push(x, y);
         }
@@ -158,6 +168,17 @@ impl PlanePoints {
     pub fn push(&mut self, x: f32, y: f32) {
         self.xs.push(x);
         self.ys.push(y);
+    }
+}
+
+/// `v.floor() as i32`, inlined (without SSE4.1 `floorf` is a library call), for |v| < 2^31.
+#[inline]
+pub fn floor_i32(v: f32) -> i32 {
+    let t = v as i32;
+    if (t as f32) > v {
+        t - 1
+    } else {
+        t
     }
 }
 
@@ -195,6 +216,124 @@ pub fn clearance(traj: &[Waypoint; WAYPOINTS], pts: &PlanePoints) -> Option<f64>
     Some((best as f64).sqrt())
 }
 
+/// The points bucketed in square cells, for exact nearest-point queries: a frame's clearance
+/// is asked for 25 trajectories of 8 waypoints against thousands of points, and the nearest
+/// point to a waypoint is almost always a few cells away.
+pub struct PointGrid {
+    cell: f32,
+    /// Cell coordinates of the grid's first cell, and its size in cells.
+    x0: i32,
+    y0: i32,
+    nx: i32,
+    ny: i32,
+    /// Points sorted by cell (row-major); cell i holds `start[i]..start[i + 1]`.
+    start: Vec<u32>,
+    xs: Vec<f32>,
+    ys: Vec<f32>,
+}
+
+impl PointGrid {
+    pub const DEFAULT_CELL_M: f32 = 0.5;
+
+    pub fn new(pts: &PlanePoints, cell: f32) -> PointGrid {
+        if pts.is_empty() {
+            return PointGrid { cell, x0: 0, y0: 0, nx: 0, ny: 0, start: vec![0], xs: Vec::new(), ys: Vec::new() };
+        }
+        let keys: Vec<(i32, i32)> = pts.xs.iter().zip(&pts.ys).map(|(&x, &y)| (floor_i32(x / cell), floor_i32(y / cell))).collect();
+        let (mut x0, mut y0, mut x1, mut y1) = (i32::MAX, i32::MAX, i32::MIN, i32::MIN);
+        for &(cx, cy) in &keys {
+            x0 = x0.min(cx);
+            y0 = y0.min(cy);
+            x1 = x1.max(cx);
+            y1 = y1.max(cy);
+        }
+        let (nx, ny) = (x1 - x0 + 1, y1 - y0 + 1);
+        let cells = nx as usize * ny as usize;
+        let index: Vec<u32> = keys.iter().map(|&(cx, cy)| ((cy - y0) as usize * nx as usize + (cx - x0) as usize) as u32).collect();
+        let mut start = vec![0u32; cells + 1];
+        for &i in &index {
+            start[i as usize + 1] += 1;
+        }
+        for i in 0..cells {
+            start[i + 1] += start[i];
+        }
+        let mut fill = start.clone();
+        let (mut xs, mut ys) = (vec![0f32; pts.len()], vec![0f32; pts.len()]);
+        for ((&x, &y), &i) in pts.xs.iter().zip(&pts.ys).zip(&index) {
+            let slot = &mut fill[i as usize];
+            xs[*slot as usize] = x;
+            ys[*slot as usize] = y;
+            *slot += 1;
+        }
+        PointGrid { cell, x0, y0, nx, ny, start, xs, ys }
+    }
+
+    /// The smallest squared distance from (x, y) to a point of cell (gx, gy), or `best` if
+    /// none can be nearer than it: the cell's box is farther, or it is empty.
+    #[inline]
+    fn cell_min(&self, gx: i32, gy: i32, x: f32, y: f32, best: f32) -> f32 {
+        let i = gy as usize * self.nx as usize + gx as usize;
+        let (a, b) = (self.start[i] as usize, self.start[i + 1] as usize);
+        if a == b {
+            return best;
+        }
+        // Distance from (x, y) to the cell's box, with a margin for rounding.
+        let (bx, by) = ((gx + self.x0) as f32 * self.cell, (gy + self.y0) as f32 * self.cell);
+        let dx = (bx - x).max(x - (bx + self.cell)).max(0.0);
+        let dy = (by - y).max(y - (by + self.cell)).max(0.0);
+        if (dx * dx + dy * dy) * (1.0 - 1e-4) > best {
+            return best;
+        }
+        best.min(min_sq_distance(&self.xs[a..b], &self.ys[a..b], x, y))
+    }
+
+    /// The smallest squared distance from (x, y) to any point, exactly as a scan of every
+    /// point computes it. Cells are visited in rings of growing Chebyshev distance; after
+    /// ring r every point not visited is at least r cells' width away.
+    pub fn min_sq_distance(&self, x: f32, y: f32) -> f32 {
+        let mut best = f32::INFINITY;
+        if self.xs.is_empty() {
+            return best;
+        }
+        let qx = floor_i32(x / self.cell) - self.x0;
+        let qy = floor_i32(y / self.cell) - self.y0;
+        // Beyond this ring no cell of the grid is left.
+        let last = [qx, self.nx - 1 - qx, qy, self.ny - 1 - qy].iter().map(|d| d.abs()).max().expect("four") + 1;
+        for r in 0..=last {
+            let (gx0, gx1, gy0, gy1) = (qx - r, qx + r, qy - r, qy + r);
+            for gy in gy0.max(0)..=gy1.min(self.ny - 1) {
+                if gy == gy0 || gy == gy1 {
+                    for gx in gx0.max(0)..=gx1.min(self.nx - 1) {
+                        best = self.cell_min(gx, gy, x, y, best);
+                    }
+                } else {
+                    for gx in [gx0, gx1] {
+                        if (0..self.nx).contains(&gx) {
+                            best = self.cell_min(gx, gy, x, y, best);
+                        }
+                    }
+                }
+            }
+            // Unvisited points are at least r * cell away; f32 rounding of their squared
+            // distance is far below the margin.
+            let reach = r as f32 * self.cell;
+            if best < reach * reach * (1.0 - 1e-4) {
+                break;
+            }
+        }
+        best
+    }
+
+    /// c(tau, P) as `clearance` computes it.
+    pub fn clearance(&self, traj: &[Waypoint; WAYPOINTS]) -> Option<f64> {
+        if self.xs.is_empty() {
+            return None;
+        }
+        let best = traj.iter().fold(f32::INFINITY, |m, w| m.min(self.min_sq_distance(w.x as f32, w.y as f32)));
+        Some((best as f64).sqrt())
+    }
+}
+
 /// Candidate k of the oracle: candidate 0 is the trajectory itself; k = 1..=n rotate every
 /// waypoint about the robot's origin by -90 deg + (k-1) * 180 deg / (n-1).
 pub fn oracle_candidate(traj: &[Waypoint; WAYPOINTS], k: usize, n: usize) -> [Waypoint; WAYPOINTS] {
@@ -212,6 +351,50 @@ pub fn oracle_candidate(traj: &[Waypoint; WAYPOINTS], k: usize, n: usize) -> [Wa
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_grid_finds_exactly_what_a_scan_of_every_point_finds() {
+        // A deterministic scatter: dense near the origin, sparse far out, a few far clusters.
+        let mut pts = PlanePoints::default();
+        let mut seed = 12345u64;
+        let mut next = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((seed >> 33) as f32) / (1u64 << 31) as f32
+        };
+        for _ in 0..5000 {
+            let (r, a) = (0.3 + 29.0 * next() * next(), next() * std::f32::consts::TAU);
+            pts.push(r * a.cos(), r * a.sin());
+        }
+        for cell in [0.1f32, 0.5, 2.0] {
+            let grid = PointGrid::new(&pts, cell);
+            for _ in 0..400 {
+                let (x, y) = (next() * 80.0 - 40.0, next() * 80.0 - 40.0);
+                assert_eq!(grid.min_sq_distance(x, y).to_bits(), min_sq_distance(&pts.xs, &pts.ys, x, y).to_bits(), "({x}, {y}) cell {cell}");
+            }
+        }
+        let one = PlanePoints { xs: vec![25.0], ys: vec![-3.0] };
+        let g = PointGrid::new(&one, 0.5);
+        assert_eq!(g.min_sq_distance(0.0, 0.0), 25.0 * 25.0 + 9.0);
+        assert_eq!(PointGrid::new(&PlanePoints::default(), 0.5).min_sq_distance(1.0, 1.0), f32::INFINITY);
+    }
+
+    #[test]
+    fn floor_matches_the_library_floor() {
+        for v in [-2.5f32, -2.0, -1e-7, 0.0, 1e-7, 0.99999994, 1.0, 3.5, -1234.75, 8_000_000.5] {
+            assert_eq!(floor_i32(v), v.floor() as i32, "{v}");
+        }
+    }
+
+    #[test]
+    fn thinning_keeps_the_first_point_of_each_cell_within_the_radius() {
+        let mut pts = PlanePoints::default();
+        for (x, y) in [(0.01, 0.01), (0.015, 0.019), (-0.01, 0.01), (9.99, 0.0), (10.5, 0.0), (0.03, -0.05), (0.031, -0.041)] {
+            pts.push(x, y);
+        }
+        let t = pts.thinned(10.0, 0.02);
+        assert_eq!(t.xs, vec![0.01, -0.01, 9.99, 0.03]);
+        assert_eq!(pts.thinned(10.0, 0.0).len(), 6);
+    }
 
     #[test]
     fn wrap_is_half_open() {

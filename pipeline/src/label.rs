@@ -10,7 +10,7 @@ use serde::Serialize;
 use crate::bag::{Bag, IndexEntry};
 use crate::config::{Config, LabelConfig, RobotProfile};
 use crate::error::{SalsaError, SalsaResult};
-use crate::geometry::{clearance, oracle_candidate, PlanePoints, Pose2, Rigid3};
+use crate::geometry::{oracle_candidate, PlanePoints, PointGrid, Pose2, Rigid3};
 use crate::msgs;
 
 /// A frame ready for the dataset: its record and the camera bytes as the bag holds them.
@@ -582,7 +582,8 @@ impl StreamState<'_, '_> {
                 for (x, y) in scan.points.xs.iter().zip(&scan.points.ys) {
                     pts.push(c * x - sn * y + tx, sn * x + c * y + ty);
                 }
-                let clear = |traj: &[Waypoint; WAYPOINTS]| clearance(traj, &pts).unwrap_or(cfg.max_range_m);
+                let grid = PointGrid::new(&pts, PointGrid::DEFAULT_CELL_M);
+                let clear = |traj: &[Waypoint; WAYPOINTS]| grid.clearance(traj).unwrap_or(cfg.max_range_m);
                 let c0 = clear(&waypoints);
                 let mut best = (0usize, c0);
                 for k in 1..=cfg.oracle_candidates {

@@ -328,26 +328,41 @@ impl Bag {
         let src: &[u8] = scratch;
         let corrupt =
             |what: String| SalsaError::CorruptChunk { bag: self.path.clone(), offset: chunk.offset, compression: chunk.compression.as_str().into(), what };
-        out.clear();
-        // Never trust the size field for the allocation: cap by what the compressed bytes
-        // could plausibly expand to, and stop reading one byte past the declared size.
-        out.reserve((chunk.uncompressed_size as usize).min(src.len().saturating_mul(16) + (1 << 20)));
-        let limit = chunk.uncompressed_size + 1;
-        let res = match chunk.compression {
-            Compression::None => unreachable!("returned above"),
-            Compression::Lz4 => lz4_flex::frame::FrameDecoder::new(src).take(limit).read_to_end(out),
-            Compression::Bz2 => bzip2::read::BzDecoder::new(src).take(limit).read_to_end(out),
-        };
-        res.map_err(|e| corrupt(e.to_string()))?;
-        if out.len() as u64 != chunk.uncompressed_size {
-            return Err(corrupt(format!(
-                "decompressed to {}{} bytes, the chunk header says {}",
-                out.len(),
-                if out.len() as u64 > chunk.uncompressed_size { "+" } else { "" },
-                chunk.uncompressed_size
-            )));
+        let size = chunk.uncompressed_size as usize;
+        if chunk.compression == Compression::Bz2 {
+            // bz2 can expand a few bytes a thousandfold: grow the buffer as the data comes
+            // (never trusting the size field for the allocation), one byte past the size.
+            out.clear();
+            out.reserve(size.min(src.len().saturating_mul(16) + (1 << 20)));
+            bzip2::read::BzDecoder::new(src).take(size as u64 + 1).read_to_end(out).map_err(|e| corrupt(e.to_string()))?;
+            if out.len() != size {
+                let more = if out.len() > size { "+" } else { "" };
+                return Err(corrupt(format!("decompressed to {}{more} bytes, the chunk header says {size}", out.len())));
+            }
+            return Ok(());
         }
-        Ok(())
+        // lz4 expands at most 255-fold, so a size the data cannot reach is refused before
+        // any allocation. Buffers are reused from chunk to chunk: resizing one to about the
+        // same size writes nothing, where reading to the end would zero it first.
+        if size > src.len().saturating_mul(255) + (1 << 16) {
+            return Err(corrupt(format!("{} compressed bytes cannot expand to the {size} the chunk header says", src.len())));
+        }
+        out.resize(size, 0);
+        let mut decoder = lz4_flex::frame::FrameDecoder::new(src);
+        let mut filled = 0;
+        while filled < size {
+            match decoder.read(&mut out[filled..]) {
+                Ok(0) => return Err(corrupt(format!("decompressed to {filled} bytes, the chunk header says {size}"))),
+                Ok(n) => filled += n,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(corrupt(e.to_string())),
+            }
+        }
+        match decoder.read(&mut [0u8; 1]) {
+            Ok(0) => Ok(()),
+            Ok(_) => Err(corrupt(format!("decompressed to more than the {size} bytes the chunk header says"))),
+            Err(e) => Err(corrupt(e.to_string())),
+        }
     }
 
     /// Decompresses every chunk and checks every message record against the index, chunk by
@@ -359,35 +374,93 @@ impl Bag {
     }
 
     /// Calls `f` for each entry of `entries` (which must be sorted) with its message bytes.
+    ///
+    /// Chunks are read and decompressed ahead, in the order the messages will need them, on
+    /// one thread per core but one (at least one), while `f` runs on this thread: a bounded
+    /// number of chunks is in flight, so memory stays flat in the bag's length.
     pub fn read_messages<F>(&self, entries: &[IndexEntry], mut f: F) -> SalsaResult<()>
     where
         F: FnMut(&Connection, &IndexEntry, &[u8]) -> SalsaResult<()>,
     {
-        let mut cache = ChunkCache::new(4);
-        let mut scratch = Vec::new();
-        for e in entries {
-            let chunk = &self.chunks[e.chunk as usize];
-            let buf = cache.get(e.chunk, |out| self.load_chunk(chunk, out, &mut scratch))?;
-            let conn = self.connection(e.conn).expect("validated when indexing");
-            let at = e.offset as usize;
-            let msg_err = |what: String| SalsaError::BadRecord {
-                bag: self.path.clone(),
-                offset: chunk.offset,
-                record: "message data",
-                what: format!("at byte {at} of the chunk ({} topic {}): {what}", chunk.compression.as_str(), conn.topic),
-            };
-            let span = record_at(buf, at).map_err(msg_err)?;
-            let fields = Fields::parse(&buf[span.header.0..span.header.1]).map_err(msg_err)?;
-            if fields.op() != Ok(OP_MESSAGE_DATA) {
-                return Err(msg_err("not a message data record".into()));
+        let loads = load_sequence(entries);
+        let readers = std::thread::available_parallelism().map_or(1, |n| n.get().saturating_sub(1)).clamp(1, PREFETCH_THREADS_MAX).min(loads.len().max(1));
+        let free: std::sync::Mutex<Vec<Vec<u8>>> = Default::default();
+        std::thread::scope(|scope| {
+            let mut ready = Vec::with_capacity(readers);
+            for k in 0..readers {
+                let (tx, rx) = std::sync::mpsc::sync_channel::<SalsaResult<Vec<u8>>>(PREFETCH_DEPTH);
+                ready.push(rx);
+                let (loads, free) = (&loads, &free);
+                scope.spawn(move || {
+                    let mut scratch = Vec::new();
+                    for &c in loads.iter().skip(k).step_by(readers) {
+                        let mut out = free.lock().map(|mut v| v.pop()).ok().flatten().unwrap_or_default();
+                        let r = self.load_chunk(&self.chunks[c as usize], &mut out, &mut scratch).map(|_| out);
+                        let failed = r.is_err();
+                        // A closed channel means the reader stopped early: stop too.
+                        if tx.send(r).is_err() || failed {
+                            break;
+                        }
+                    }
+                });
             }
-            if fields.u32("conn").map_err(msg_err)? != e.conn {
-                return Err(msg_err(format!("connection differs from the index's {}", e.conn)));
+            let mut next_load = 0usize;
+            let mut cache = ChunkCache::new(CHUNK_CACHE_SLOTS);
+            for e in entries {
+                let chunk = &self.chunks[e.chunk as usize];
+                let buf = cache.get(e.chunk, |out| {
+                    let rx = &ready[next_load % readers];
+                    debug_assert_eq!(loads.get(next_load), Some(&e.chunk), "the cache replays the planned loads");
+                    next_load += 1;
+                    let loaded = rx.recv().expect("a reader sends each planned chunk or an error")?;
+                    if let Ok(mut v) = free.lock() {
+                        v.push(std::mem::replace(out, loaded));
+                    }
+                    Ok(())
+                })?;
+                let conn = self.connection(e.conn).expect("validated when indexing");
+                let at = e.offset as usize;
+                let msg_err = |what: String| SalsaError::BadRecord {
+                    bag: self.path.clone(),
+                    offset: chunk.offset,
+                    record: "message data",
+                    what: format!("at byte {at} of the chunk ({} topic {}): {what}", chunk.compression.as_str(), conn.topic),
+                };
+                let span = record_at(buf, at).map_err(msg_err)?;
+                let fields = Fields::parse(&buf[span.header.0..span.header.1]).map_err(msg_err)?;
+                if fields.op() != Ok(OP_MESSAGE_DATA) {
+                    return Err(msg_err("not a message data record".into()));
+                }
+                if fields.u32("conn").map_err(msg_err)? != e.conn {
+                    return Err(msg_err(format!("connection differs from the index's {}", e.conn)));
+                }
+                f(conn, e, &buf[span.data.0..span.data.1])?;
             }
-            f(conn, e, &buf[span.data.0..span.data.1])?;
-        }
-        Ok(())
+            Ok(())
+        })
     }
+}
+
+/// Decompressed chunks kept for the messages still to read from them.
+const CHUNK_CACHE_SLOTS: usize = 4;
+/// Chunks each reading thread may have decompressed and waiting.
+const PREFETCH_DEPTH: usize = 2;
+const PREFETCH_THREADS_MAX: usize = 4;
+
+/// The chunks reading `entries` in order loads, in order: the cache's misses, replayed on
+/// the index alone so the chunks can be decompressed ahead of need.
+fn load_sequence(entries: &[IndexEntry]) -> Vec<u32> {
+    let mut loads = Vec::new();
+    let mut cache = ChunkCache::new(CHUNK_CACHE_SLOTS);
+    for e in entries {
+        cache
+            .get(e.chunk, |_| {
+                loads.push(e.chunk);
+                Ok(())
+            })
+            .expect("the replay loads nothing");
+    }
+    loads
 }
 
 /// The last few decompressed chunks. Messages are read in time order and chunks are written

@@ -6,6 +6,7 @@
 
 pub mod format;
 pub mod info;
+mod lz4;
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -343,11 +344,14 @@ impl Bag {
         }
         // lz4 expands at most 255-fold, so a size the data cannot reach is refused before
         // any allocation. Buffers are reused from chunk to chunk: resizing one to about the
-        // same size writes nothing, where reading to the end would zero it first.
+        // same size writes nothing.
         if size > src.len().saturating_mul(255) + (1 << 16) {
             return Err(corrupt(format!("{} compressed bytes cannot expand to the {size} the chunk header says", src.len())));
         }
         out.resize(size, 0);
+        if lz4::independent_blocks(src) {
+            return lz4::decompress_frames(src, out).map_err(corrupt);
+        }
         let mut decoder = lz4_flex::frame::FrameDecoder::new(src);
         let mut filled = 0;
         while filled < size {

@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import cv2
+import lz4.frame
 import numpy as np
 from rosbags.rosbag1 import Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
@@ -210,6 +211,11 @@ def generate(
     writer = Writer(out)
     if compression != "none":
         writer.set_compression({"bz2": Writer.CompressionFormat.BZ2, "lz4": Writer.CompressionFormat.LZ4}[compression])
+    if compression == "lz4":
+        # lz4 chunks as `rosbag record` (roslz4) writes them, seen in recorded bags: independent
+        # 1 MiB blocks with a content checksum (rosbags' default links 64 KiB blocks).
+        writer.compressor = lambda data: lz4.frame.compress(data, 0, block_size=lz4.frame.BLOCKSIZE_MAX1MB, block_linked=False,
+                                                            content_checksum=True)
     if chunk_threshold:
         writer.chunk_threshold = chunk_threshold
     writer.open()

@@ -4,6 +4,8 @@
 //! large part of the work. Every checksum the frame carries is verified.
 
 use lz4_flex::block::{decompress_into, decompress_into_with_dict};
+use std::hash::Hasher;
+
 use twox_hash::XxHash32;
 
 const MAGIC: u32 = 0x184D_2204;
@@ -91,6 +93,8 @@ fn decode_frame(src: &[u8], start: usize, out: &mut [u8], filled: usize) -> Resu
     let mut at = descriptor_at + header_len + 1;
     let frame_out = filled;
     let mut pos = filled;
+    // The content checksum is taken block by block, while each block is still in cache.
+    let mut content = (flg & FLG_CONTENT_CHECKSUM != 0).then(|| XxHash32::with_seed(0));
     loop {
         let word = u32_at(src, at, "block size")?;
         at += 4;
@@ -120,6 +124,9 @@ fn decode_frame(src: &[u8], start: usize, out: &mut [u8], filled: usize) -> Resu
             let dict = &before[pos.saturating_sub(WINDOW).max(frame_out)..];
             decompress_into_with_dict(block, &mut after[..room], dict).map_err(|e| format!("lz4: block at byte {at}: {e}"))?
         };
+        if let Some(h) = content.as_mut() {
+            h.write(&out[pos..pos + n]);
+        }
         pos += n;
         at += len + if flg & FLG_BLOCK_CHECKSUM != 0 { 4 } else { 0 };
     }
@@ -127,10 +134,10 @@ fn decode_frame(src: &[u8], start: usize, out: &mut [u8], filled: usize) -> Resu
     if content_size.is_some_and(|c| c != written as u64) {
         return Err(format!("lz4: frame at byte {start} declares {} bytes and holds {written}", content_size.unwrap_or(0)));
     }
-    if flg & FLG_CONTENT_CHECKSUM != 0 {
+    if let Some(h) = content {
         let sum = u32_at(src, at, "content checksum")?;
         at += 4;
-        if XxHash32::oneshot(0, &out[frame_out..pos]) != sum {
+        if h.finish_32() != sum {
             return Err(format!("lz4: frame at byte {start}: content checksum mismatch"));
         }
     }

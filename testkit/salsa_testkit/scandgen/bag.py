@@ -163,6 +163,7 @@ def generate(
     camera_format: str = "jpeg",
     camera_connections: int = 1,
     late_odometry_s: float = 0.0,
+    camera_mount: dict | None = None,
 ) -> dict:
     """Writes the bag at ``out`` and its ground truth at ``out + '.world.json'``; returns the
     ground truth (profile, topics, start time, world). ``odom_stamp_jump_at`` (seconds) makes
@@ -173,7 +174,12 @@ def generate(
     (``image_transport`` writes e.g. ``rgb8; jpeg compressed bgr8``); ``camera_connections``
     records the camera topic over that many connections in turn (several publishers, a
     restarted driver); ``late_odometry_s`` writes each odometry message that much after the
-    messages of its record time, so chunks' time ranges overlap and are out of order."""
+    messages of its record time, so chunks' time ranges overlap and are out of order.
+
+    ``camera_mount`` (``{"xyz": [x, y, z], "rpy": [roll, pitch, yaw]}``, base_link, m and rad)
+    is where the camera really is, when it is not where the profile assumes: the images are
+    rendered from it and the ground truth records it (``camera_mount``), so a test can measure
+    what the profile's guess costs."""
     out = Path(out)
     profile = PROFILES[robot]
     world = make_scenario(scenario, seconds) if isinstance(scenario, str) else scenario
@@ -204,7 +210,7 @@ def generate(
     events.sort()
 
     bank = person_bank(video)
-    camera = Camera(profile, world, seconds, bank, seed)
+    camera = Camera(profile, world, seconds, bank, seed, mount=camera_mount)
     out.parent.mkdir(parents=True, exist_ok=True)
     if out.exists():
         out.unlink()
@@ -294,6 +300,7 @@ def generate(
         "topics": {"camera": cam_topic, "odometry": odom_topic, "lidar": lidar_topic, "tf": tf},
         "rates": {"camera": camera_rate, "odometry": odom_rate, "lidar": lidar_rate},
         "compression": compression,
+        "camera_mount": {"xyz": list(camera.mount), "rpy": list(camera.rpy)},
         "world": world.to_json(),
     }
     Path(str(out) + ".world.json").write_text(json.dumps(truth, indent=1))

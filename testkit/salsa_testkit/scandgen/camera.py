@@ -14,12 +14,29 @@ from .world import World
 TEXTURE_RES = 0.04  # m per texture pixel
 
 
+def mount_rotation(rpy) -> np.ndarray:
+    """Camera body -> base_link rotation of a mount's roll, pitch, yaw (ZYX), as the robot
+    profiles define it (a positive pitch turns the optical axis down)."""
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
 class Camera:
-    def __init__(self, profile: dict, world: World, seconds: float, bank, seed: int = 0):
+    """``mount`` (``{"xyz", "rpy"}``), when given, is where the camera really is on the robot,
+    which may differ from the profile's assumed mount (the images are rendered from it)."""
+
+    def __init__(self, profile: dict, world: World, seconds: float, bank, seed: int = 0, mount: dict | None = None):
         cam = profile["camera"]
         self.w, self.h = cam["width"], cam["height"]
         self.fx, self.fy, self.cx, self.cy = cam["fx"], cam["fy"], cam["cx"], cam["cy"]
-        self.mount = cam["mount"]["xyz"]
+        mount = mount or cam["mount"]
+        self.mount = mount["xyz"]
+        self.rpy = tuple(mount.get("rpy", (0.0, 0.0, 0.0)))
+        self.tilted = any(abs(a) > 0 for a in self.rpy[:2])
+        self.r_base_cam = mount_rotation(self.rpy)
         self.base_height = profile["base_height_m"]
         self.world = world
         self.bank = bank
@@ -47,11 +64,18 @@ class Camera:
         c, s = math.cos(yaw), math.sin(yaw)
         return x + c * mx - s * my, y + s * mx + c * my, self.base_height + mz, yaw
 
+    def world_from_camera(self, yaw: float) -> np.ndarray:
+        """Camera body -> world rotation at a robot yaw."""
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]) @ self.r_base_cam
+
     def to_camera(self, pose, pts: np.ndarray) -> np.ndarray:
         """World points (N x 3) in the camera body frame (x forward, y left, z up)."""
         cx, cy, cz, yaw = pose
-        c, s = math.cos(yaw), math.sin(yaw)
         d = pts - np.array([cx, cy, cz])
+        if self.tilted or self.rpy[2] != 0:
+            return d @ self.world_from_camera(yaw)
+        c, s = math.cos(yaw), math.sin(yaw)
         return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=1)
 
     def project(self, pc: np.ndarray) -> np.ndarray:
@@ -62,19 +86,26 @@ class Camera:
         img = np.empty((self.h, self.w, 3), np.uint8)
         # Ground: the homography from texture pixels to image pixels, below the horizon only.
         cx, cy, cz, yaw = pose
-        c, s = math.cos(yaw), math.sin(yaw)
         K = np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
         # camera body -> optical: (x, y, z)_opt = (-y, -z, x)_body
-        R_wc = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1.0]])  # world -> body rotation
+        R_wc = self.world_from_camera(yaw).T  # world -> body rotation
         B2O = np.array([[0, -1, 0], [0, 0, -1], [1, 0, 0.0]])
         R = B2O @ R_wc
         tvec = -R @ np.array([cx, cy, cz])
         T = np.array([[TEXTURE_RES, 0, self.x_min + TEXTURE_RES / 2], [0, TEXTURE_RES, self.y_min + TEXTURE_RES / 2], [0, 0, 1.0]])
         H = K @ np.column_stack([R[:, 0], R[:, 1], tvec]) @ T
         ground = cv2.warpPerspective(self.texture, H, (self.w, self.h), flags=cv2.INTER_LINEAR, borderValue=(70, 110, 80))
-        horizon = int(math.floor(self.cy)) + 1
-        img[horizon:] = ground[horizon:]
-        img[:horizon] = self.sky[:horizon]
+        if self.tilted:
+            # Sky where a pixel's ray points up in the world: the horizon moves and tilts.
+            up = self.world_from_camera(yaw)[2]
+            us, vs = np.meshgrid(np.arange(self.w, dtype=np.float64), np.arange(self.h, dtype=np.float64))
+            rises = up[0] - up[1] * (us - self.cx) / self.fx - up[2] * (vs - self.cy) / self.fy >= 0
+            sky_rows = self.sky[np.minimum(np.arange(self.h), self.sky.shape[0] - 1)]
+            img[:] = np.where(rises[..., None], sky_rows, ground)
+        else:
+            horizon = int(math.floor(self.cy)) + 1
+            img[horizon:] = ground[horizon:]
+            img[:horizon] = self.sky[:horizon]
 
         items = []  # (depth, draw)
         for wall in self.world.walls:
@@ -97,6 +128,7 @@ class Camera:
         for i in range(n - 1):
             seg = np.array([[xs[i], ys[i], 0.0], [xs[i + 1], ys[i + 1], 0.0]])
             pc = self.to_camera(pose, seg)
+            up = self.to_camera(pose, np.array([[0, 0, wall.height]]) + np.array(pose[:3])[None, :])[0]  # the wall's height, in the camera frame
             if pc[0, 0] < 0.3 and pc[1, 0] < 0.3:
                 continue
             if pc[0, 0] < 0.3 or pc[1, 0] < 0.3:
@@ -104,7 +136,7 @@ class Camera:
                 u = (0.3 - a[0]) / (b[0] - a[0])
                 a = a + u * (b - a)
                 pc = np.array([a, b])
-            quad = np.array([pc[0], pc[1], pc[1] + [0, 0, wall.height], pc[0] + [0, 0, wall.height]])
+            quad = np.array([pc[0], pc[1], pc[1] + up, pc[0] + up])
             uv = self.project(quad)
             if np.all(uv[:, 0] < -self.w) or np.all(uv[:, 0] > 2 * self.w):
                 continue
@@ -121,7 +153,8 @@ class Camera:
             return None
         u = self.cx - self.fx * pc[1] / pc[0]
         half = self.fx * r / pc[0]
-        v0 = self.cy - self.fy * (pc[2] + h) / pc[0]
+        top = self.to_camera(pose, np.array([[x, y, h]]))[0]
+        v0 = self.cy - self.fy * top[2] / top[0]
         v1 = self.cy - self.fy * pc[2] / pc[0]
         if u + half < 0 or u - half > self.w:
             return None
@@ -139,7 +172,8 @@ class Camera:
             return None
         u = self.cx - self.fx * pc[1] / pc[0]
         v_feet = self.cy - self.fy * pc[2] / pc[0]
-        v_head = self.cy - self.fy * (pc[2] + height) / pc[0]
+        head = self.to_camera(pose, np.array([[x, y, height]]))[0]
+        v_head = self.cy - self.fy * head[2] / head[0]
         return pc[0], u, v_head, v_feet
 
     def _person_item(self, pose, x, y, height, person):

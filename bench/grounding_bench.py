@@ -5,13 +5,14 @@ profile assumes (issue 13's measurement), against the generator's ground truth.
 
 For each true mount (the profile's own, level; pitched -3, +3 and +6 degrees with the camera
 10 cm higher; positive pitch looks down) a Jackal sidewalk bag is generated with its images
-rendered from that mount. In each camera frame at 3 Hz, the embedded detector's person boxes
-are matched to the generator's true boxes of the people within `--max-distance` metres (feet
-point within 30% of the person's height, height within 35%); each matched box's bottom
-centre is back-projected through the profile's camera model, as relevance filtering does
-today, and compared with where the person really stands in base_link. Prints, per mount,
-the people matched, the ground error's median and 90th percentile, and the share not placed
-(the ray does not meet the ground ahead). Bags are cached in bench/out/.
+rendered from that mount, and built with `salsa build` (the embedded CPU pipeline, 2
+workers). The people each frame records are matched to the generator's true boxes of the
+people within `--max-distance` metres (feet point within 30% of the person's height, height
+within 35%); for each, the ground contact the build recorded (from the LiDAR where it sees the
+person, else the camera) and the box bottom back-projected through the profile's camera model
+alone are compared with where the person really stands in base_link. Prints, per mount and
+method, the people, the ground error's median and 90th percentile, the share not placed, and
+which source the build used. Bags and builds are cached in bench/out/.
 """
 
 from __future__ import annotations
@@ -20,20 +21,14 @@ import argparse
 import json
 import math
 import statistics
+import subprocess
 import sys
 from pathlib import Path
-
-import cv2
-import numpy as np
-from rosbags.rosbag1 import Reader
-from rosbags.typesys import Stores, get_typestore
 
 from salsa_testkit.scandgen import generate
 from salsa_testkit.scandgen.bag import START_NS
 from salsa_testkit.scandgen.camera import Camera
 from salsa_testkit.scandgen.world import World
-from salsa_workers.models.ssdlite import SSDLiteDetector
-from salsa_workers.pipeline import merged
 from salsa_workers.relevance import CameraModel
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,75 +52,85 @@ def bag_for(name: str, pitch_deg: float, dz: float, seconds: float, profile: dic
     return p
 
 
-def frames(bag: Path, rate_hz: float = 3.0):
-    """(time from the start in s, BGR image) of the camera messages at about `rate_hz`."""
-    ts = get_typestore(Stores.ROS1_NOETIC)
-    last = None
-    with Reader(bag) as r:
-        for conn, t, raw in r.messages():
-            if not conn.topic.endswith("compressed") or (last is not None and t - last < 1e9 / rate_hz):
-                continue
-            last = t
-            m = ts.deserialize_ros1(raw, conn.msgtype)
-            yield (t - START_NS) / 1e9, cv2.imdecode(np.asarray(m.data, np.uint8), cv2.IMREAD_COLOR)
+def built_people(bag: Path, salsa: str) -> list[tuple[float, list[dict]]]:
+    """(time from the start in s, the people records) of each frame of a `salsa build` of the
+    bag with the embedded CPU pipeline."""
+    ds = bag.with_suffix(".ds")
+    if not (ds / "pairs.mcap").exists():
+        subprocess.run([salsa, "build", str(bag), "--out", str(ds), "--workers", "2"], check=True, stdout=subprocess.DEVNULL)
+    out = subprocess.run([salsa, "inspect", "frames", str(ds), "--json"], check=True, capture_output=True, text=True).stdout
+    frames = [json.loads(line) for line in out.splitlines()]
+    return [((f["stamp_ns"] - START_NS) / 1e9, f["people"] or []) for f in frames]
 
 
-def measure(bag: Path, detector, max_distance: float) -> dict:
+def measure(bag: Path, salsa: str, max_distance: float) -> dict[str, dict]:
     truth = json.loads(Path(str(bag) + ".world.json").read_text())
     world = World.from_json(truth["world"])
     profile = truth["profile"]
     true_camera = Camera(profile, world, truth["seconds"], bank=None, mount=truth["camera_mount"])
     assumed = CameraModel.from_profile(profile)
-    errors, not_placed, missed = [], 0, 0
-    for t, img in frames(bag):
+    errors: dict[str, list[float]] = {"camera": [], "lidar": []}
+    not_placed = {"camera": 0, "lidar": 0}
+    sources: dict[str, int] = {}
+    missed = 0
+    for t, people in built_people(bag, salsa):
         rx, ry, ryaw = world.pose(t)
         c, s = math.cos(ryaw), math.sin(ryaw)
         pose = true_camera.camera_pose(t)
-        boxes = [d.box for d in detector.detect(img)]
         for p in world.pedestrians:
             px, py = p.position(t)
             bx, by = c * (px - rx) + s * (py - ry), -s * (px - rx) + c * (py - ry)  # base_link
             if not 0.5 < math.hypot(bx, by) <= max_distance:
                 continue
-            box = true_camera.person_box(pose, px, py, p.height)
-            if box is None:
+            tb = true_camera.person_box(pose, px, py, p.height)
+            if tb is None:
                 continue
-            _, u, v_head, v_feet = box
+            _, u, v_head, v_feet = tb
             h = v_feet - v_head
             if not (0 <= u < true_camera.w and v_feet <= true_camera.h):
                 continue
-            match = [b for b in boxes if abs((b[0] + b[2]) / 2 - u) < 0.3 * h and abs(b[3] - v_feet) < 0.3 * h
-                     and abs((b[3] - b[1]) / h - 1) < 0.35]
+            match = [q for q in people if abs((q["box"][0] + q["box"][2]) / 2 - u) < 0.3 * h and abs(q["box"][3] - v_feet) < 0.3 * h
+                     and abs((q["box"][3] - q["box"][1]) / h - 1) < 0.35]
             if not match:
                 missed += 1
                 continue
-            b = min(match, key=lambda b: abs((b[0] + b[2]) / 2 - u))
-            g = assumed.ground_point((b[0] + b[2]) / 2, b[3])
-            if g is None:
-                not_placed += 1
-                continue
-            errors.append(math.hypot(g[0] - bx, g[1] - by))
-    n = len(errors) + not_placed
-    q = statistics.quantiles(errors, n=10) if len(errors) >= 2 else [math.nan] * 9
-    return {"people": n, "missed": missed, "median": statistics.median(errors) if errors else math.nan, "p90": q[8],
-            "not_placed": not_placed / n if n else math.nan}
+            q = min(match, key=lambda q: abs((q["box"][0] + q["box"][2]) / 2 - u))
+            b = q["box"]
+            g_cam = assumed.ground_point((b[0] + b[2]) / 2, b[3])
+            for name, g in (("camera", g_cam), ("lidar", q.get("ground"))):
+                if g is None:
+                    not_placed[name] += 1
+                else:
+                    errors[name].append(math.hypot(g[0] - bx, g[1] - by))
+            sources[q.get("ground_source") or "none"] = sources.get(q.get("ground_source") or "none", 0) + 1
+    out = {}
+    for name in ("camera", "lidar"):
+        e = errors[name]
+        n = len(e) + not_placed[name]
+        q9 = statistics.quantiles(e, n=10)[8] if len(e) >= 2 else math.nan
+        out[name] = {"people": n, "missed": missed, "median": statistics.median(e) if e else math.nan, "p90": q9,
+                     "not_placed": not_placed[name] / n if n else math.nan, "sources": sources}
+    return out
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--max-distance", type=float, default=8.0)
+    ap.add_argument("--salsa", default=str(ROOT / "target" / "release" / "salsa"))
     a = ap.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
     from salsa_testkit.scandgen.profiles import PROFILES
 
-    detector = SSDLiteDetector(score_threshold=float(merged(None)["detector"]["score_threshold"]))
-    print(f"ground error of people within {a.max_distance:.0f} m, camera back-projection through the profile's (level) mount")
-    print(f"{'true camera mount':26}{'people':>8}{'missed':>8}{'median m':>10}{'p90 m':>8}{'not placed':>12}")
+    print(f"ground error of the people within {a.max_distance:.0f} m that `salsa build` detected (embedded CPU pipeline), against the generator's truth")
+    print(f"{'true camera mount':24}{'ground from':>26}{'people':>8}{'median m':>10}{'p90 m':>8}{'not placed':>12}   sources")
     for name, (pitch, dz) in MOUNTS.items():
-        r = measure(bag_for(name, pitch, dz, a.seconds, PROFILES["jackal"]), detector, a.max_distance)
-        print(f"{name:26}{r['people']:8d}{r['missed']:8d}{r['median']:10.2f}{r['p90']:8.2f}{100 * r['not_placed']:11.1f}%")
-    print("targets (issue 13, with LiDAR grounding, not built yet): median <= 0.25 m, p90 <= 0.6 m, < 5% not placed")
+        r = measure(bag_for(name, pitch, dz, a.seconds, PROFILES["jackal"]), a.salsa, a.max_distance)
+        for how, label in (("camera", "profile's camera model"), ("lidar", "LiDAR, camera fallback")):
+            x = r[how]
+            src = ", ".join(f"{k} {v}" for k, v in sorted(x["sources"].items())) if how == "lidar" else ""
+            print(f"{name:24}{label:>26}{x['people']:8d}{x['median']:10.2f}{x['p90']:8.2f}{100 * x['not_placed']:11.1f}%   {src}")
+    print("targets with LiDAR grounding: median <= 0.25 m, p90 <= 0.6 m, < 5% not placed, in every case")
     sys.stdout.flush()
 
 

@@ -25,6 +25,7 @@ def item():
         "camera": {"width": 1280, "height": 720, "fx": 640.0, "fy": 640.0, "cx": 640.0, "cy": 360.0,
                    "mount_xyz": [0.25, 0.0, 0.45], "mount_rpy": [0.0, 0.1, 0.0], "base_height_m": 0.0635},
         "image_format": "jpeg", "image": b"\xff\xd8abc\xff\xd9", "options_json": "{}",
+        "obstacles_x": [1.5, -0.25], "obstacles_y": [0.5, 3.0],
     }
 
 

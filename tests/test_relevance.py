@@ -148,3 +148,51 @@ def test_detected_people_back_project_near_the_true_ones(labelled_sidewalk):
                 agree += 1
     # Some are hidden behind nearer people; the detector finds about two in three here, as on vtest.
     assert found >= 10 and found >= 2 * missed and agree >= 5, (found, missed, agree)
+
+
+def person_scene(cam: CameraModel, at=(4.0, 0.5), wall_x=8.0):
+    """LiDAR points of a person (the near half of a 0.2 m ring, as the sensor sees a body)
+    standing at `at`, a wall across the view behind, and the person's image box."""
+    a = np.linspace(-math.pi / 2, math.pi / 2, 15) + math.atan2(at[1] - cam.mount_xyz[1], at[0] - cam.mount_xyz[0]) + math.pi
+    body = np.stack([at[0] + 0.2 * np.cos(a), at[1] + 0.2 * np.sin(a)], axis=1)
+    wall = np.stack([np.full(200, wall_x), np.linspace(-5, 5, 200)], axis=1)
+    feet = cam.project(np.array([at[0], at[1], -cam.base_height_m]))
+    head = cam.project(np.array([at[0], at[1], 1.7 - cam.base_height_m]))
+    assert feet is not None and head is not None
+    half = 0.25 * (feet[1] - head[1])
+    return np.concatenate([body, wall]), (feet[0] - half, head[1], feet[0] + half, feet[1])
+
+
+@pytest.mark.parametrize("robot", ["jackal", "spot"])
+def test_lidar_places_the_person_where_the_camera_model_is_wrong(robot):
+    true_cam = CameraModel.from_profile(PROFILES[robot])
+    true_cam = CameraModel(**{**true_cam.__dict__, "mount_rpy": (0.0, math.radians(4.0), 0.0)})  # really pitched 4 degrees down
+    assumed = CameraModel.from_profile(PROFILES[robot])  # the profile says level
+    points, box = person_scene(true_cam)
+    wps = [[0.5 * i, 0.0, 0.0] for i in range(1, 9)]
+    d = RelevanceFilter(assumed).decide(box, 0.9, wps, points)
+    assert d.ground_source == "lidar" and d.ground is not None
+    assert math.hypot(d.ground[0] - 4.0, d.ground[1] - 0.5) < 0.25, d
+    # The camera alone is far off (the box bottom is back-projected through a level mount).
+    assert d.camera_distance is not None and d.lidar_distance is not None and abs(d.camera_distance - d.lidar_distance) > 0.5
+    j = d.to_json()
+    assert j["ground_source"] == "lidar" and j["disagreement"] == pytest.approx(abs(d.camera_distance - d.lidar_distance), abs=1e-3)
+    # Without points, or with grounding off, the camera back-projection is the fallback.
+    for decided in (RelevanceFilter(assumed).decide(box, 0.9, wps, None),
+                    RelevanceFilter(assumed, RelevanceConfig(lidar_grounding=False)).decide(box, 0.9, wps, points)):
+        assert decided.ground_source == "camera" and decided.lidar_distance is None
+
+
+def test_lidar_ignores_what_is_not_person_shaped():
+    cam = CameraModel.from_profile(PROFILES["jackal"])
+    points, box = person_scene(cam)
+    wall_only = points[15:]  # the wall behind: too wide for a person
+    wps = [[0.5 * i, 0.0, 0.0] for i in range(1, 9)]
+    assert RelevanceFilter(cam).decide(box, 0.9, wps, wall_only).ground_source == "camera"
+    # A cluster where the box would make the person 0.5 m tall (a box much shorter than it).
+    x0, y0, x1, y1 = box
+    short = (x0, y1 - (y1 - y0) * 0.3, x1, y1)
+    assert RelevanceFilter(cam).decide(short, 0.9, wps, points).ground_source == "camera"
+    # Points outside the box's bearings do not count.
+    moved = points[:15] + np.array([0.0, 3.0])
+    assert RelevanceFilter(cam).decide(box, 0.9, wps, moved).ground_source == "camera"

@@ -89,7 +89,8 @@ def work_items(make_bag, tmp_path_factory):
         raw = images[seq]
         jpeg = raw[raw.index(b"\xff\xd8"):]
         items.append({"item_id": f"{fr['bag']}/{fr['index']}", "bag": fr["bag"], "frame_index": fr["index"], "stamp_ns": fr["stamp_ns"],
-                      "dataset_seed": 7, "waypoints": fr["waypoints"], "camera": camera, "image_format": "jpeg", "image": jpeg, "options_json": "{}"})
+                      "dataset_seed": 7, "waypoints": fr["waypoints"], "camera": camera, "image_format": "jpeg", "image": jpeg, "options_json": "{}",
+                      "obstacles_x": [], "obstacles_y": []})
     return items
 
 

@@ -19,6 +19,8 @@ salsa_msgs/CameraModel camera
 string image_format               # as the source bag says (jpeg)
 uint8[] image                     # the camera bytes, untouched
 string options_json               # worker options (relevance thresholds), JSON object
+float32[] obstacles_x             # the frame's kept LiDAR points (as /salsa/obstacles), base_link at stamp_ns, m
+float32[] obstacles_y
 ================================================================================
 MSG: salsa_msgs/Waypoint
 float64 x
@@ -98,6 +100,9 @@ pub struct WorkItem {
     pub image_format: String,
     pub image: Vec<u8>,
     pub options_json: String,
+    /// The frame's kept LiDAR points, as `/salsa/obstacles` stores them (empty: no scan).
+    pub obstacles_x: Vec<f32>,
+    pub obstacles_y: Vec<f32>,
 }
 
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -185,6 +190,12 @@ impl WorkItem {
         w.string(&self.image_format);
         w.bytes(&self.image);
         w.string(&self.options_json);
+        for v in [&self.obstacles_x, &self.obstacles_y] {
+            w.u32(v.len() as u32);
+            for x in v {
+                w.f32(*x);
+            }
+        }
         w.into_inner()
     }
 
@@ -217,6 +228,20 @@ impl WorkItem {
         let image_format = r.string("image_format")?.to_owned();
         let image = r.bytes("image")?.to_vec();
         let options_json = r.string("options_json")?.to_owned();
+        let mut read = |field: &'static str| -> SchemaResult<Vec<f32>> {
+            let n = r.array_len(field, 4)?;
+            (0..n).map(|_| r.f32(field)).collect()
+        };
+        let obstacles_x = read("obstacles_x")?;
+        let obstacles_y = read("obstacles_y")?;
+        if obstacles_x.len() != obstacles_y.len() {
+            return Err(crate::SchemaError::BadLength {
+                context: WORK_ITEM_SCHEMA_NAME,
+                field: "obstacles_y",
+                expected: obstacles_x.len(),
+                found: obstacles_y.len(),
+            });
+        }
         r.finish()?;
         Ok(Self {
             item_id,
@@ -229,6 +254,8 @@ impl WorkItem {
             image_format,
             image,
             options_json,
+            obstacles_x,
+            obstacles_y,
         })
     }
 }
@@ -357,6 +384,8 @@ mod tests {
             image_format: "jpeg".into(),
             image: vec![0xff, 0xd8, 1, 2, 0xff, 0xd9],
             options_json: "{}".into(),
+            obstacles_x: vec![1.5, -0.25],
+            obstacles_y: vec![0.5, 3.0],
         }
     }
 

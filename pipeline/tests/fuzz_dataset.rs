@@ -164,6 +164,8 @@ proptest! {
             image_format: "jpeg".into(),
             image: img.clone(),
             options_json: "{}".into(),
+            obstacles_x: vec![1.0, 2.0],
+            obstacles_y: vec![-1.0, 0.5],
         };
         let good = match which {
             0 => PairBundle { pair: &pair, frame: &frame, original_format: "jpeg", original: &img, edited_png: &[], mask_png: &[] }.encode(),

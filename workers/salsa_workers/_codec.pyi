@@ -49,6 +49,8 @@ class WorkItem(TypedDict):
     image_format: str
     image: bytes
     options_json: str
+    obstacles_x: list[float]
+    obstacles_y: list[float]
 
 class Pair(TypedDict):
     pair_id: str

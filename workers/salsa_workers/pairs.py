@@ -139,13 +139,15 @@ class PairGenerator:
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1, 2 * px + 1))
         return cv2.dilate(m, k)
 
-    def run(self, image: np.ndarray, waypoints, camera: CameraModel, bag: str, frame_index: int, stamp_ns: int, dataset_seed: int) -> FrameResult:
+    def run(self, image: np.ndarray, waypoints, camera: CameraModel, bag: str, frame_index: int, stamp_ns: int, dataset_seed: int,
+            points: np.ndarray | None = None) -> FrameResult:
+        """`points`: the frame's kept LiDAR points (N x 2, base_link), for ground contacts."""
         t0 = time.perf_counter()
         timings = {}
         dets = self.detector.detect(image)
         timings["detect"] = time.perf_counter() - t0
         filt = RelevanceFilter(camera, self.relevance)
-        decisions: list[Decision] = [filt.decide(d.box, d.score, waypoints) for d in dets]
+        decisions: list[Decision] = [filt.decide(d.box, d.score, waypoints, points) for d in dets]
         if not dets:
             return FrameResult([], [], [], "no_people", timings)
         relevant = sorted((i for i, d in enumerate(decisions) if d.relevant), key=lambda i: (decisions[i].path_distance, decisions[i].box))

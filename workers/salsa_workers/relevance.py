@@ -92,6 +92,15 @@ class RelevanceConfig:
     bottom_margin_px: float = 2.0
     max_path_distance_m: float = 1.0
     max_range_m: float = 30.0
+    # Ground contact from the frame's LiDAR points where they see the person (SPEC.md,
+    # "Relevance"): points whose bearing from the camera is inside the box, linked into
+    # clusters at this spacing; the nearest cluster whose width and implied height (the box's
+    # pixel height at the cluster's distance) are a person's.
+    lidar_grounding: bool = True
+    lidar_link_m: float = 0.3
+    lidar_min_points: int = 3
+    lidar_person_width_m: tuple[float, float] = (0.1, 1.2)
+    lidar_person_height_m: tuple[float, float] = (0.9, 2.3)
 
 
 @dataclass
@@ -102,11 +111,18 @@ class Decision:
     reason: str | None  # area_small, area_large, cut_off, above_horizon, out_of_range, off_path
     ground: tuple[float, float] | None = None  # ground contact in base_link (m)
     path_distance: float | None = None
+    ground_source: str | None = None  # "lidar" or "camera"
+    lidar_distance: float | None = None  # from the camera to the LiDAR-placed person (m)
+    camera_distance: float | None = None  # from the camera to the back-projected box bottom (m)
 
     def to_json(self) -> dict:
+        r4 = lambda v: None if v is None else round(v, 4)  # noqa: E731
+        both = self.lidar_distance is not None and self.camera_distance is not None
         return {"box": [round(v, 2) for v in self.box], "score": round(self.score, 4), "relevant": self.relevant, "reason": self.reason,
                 "ground": None if self.ground is None else [round(self.ground[0], 4), round(self.ground[1], 4)],
-                "path_distance": None if self.path_distance is None else round(self.path_distance, 4)}
+                "path_distance": r4(self.path_distance), "ground_source": self.ground_source, "lidar_distance": r4(self.lidar_distance),
+                "camera_distance": r4(self.camera_distance),
+                "disagreement": r4(abs(self.lidar_distance - self.camera_distance)) if both else None}  # type: ignore[operator]
 
 
 @dataclass
@@ -114,7 +130,62 @@ class RelevanceFilter:
     camera: CameraModel
     config: RelevanceConfig = field(default_factory=RelevanceConfig)
 
-    def decide(self, box, score: float, waypoints) -> Decision:
+    def lidar_ground(self, box, points: np.ndarray | None) -> tuple[float, float] | None:
+        """The ground contact of the person in `box` from LiDAR points (N x 2, base_link), or
+        None when no cluster of person-like size and height lies inside the box's bearings.
+        Bearings need only the camera's position and yaw, not its pitch."""
+        c, cam = self.config, self.camera
+        if not c.lidar_grounding or points is None or len(points) == 0:
+            return None
+        x0, y0, x1, y1 = box
+        yaw = cam.mount_rpy[2]
+        left, right = math.atan2(cam.cx - x0, cam.fx), math.atan2(cam.cx - x1, cam.fx)
+        d = points - np.asarray(cam.mount_xyz[:2])[None, :]
+        bearing = (np.arctan2(d[:, 1], d[:, 0]) - yaw + math.pi) % (2 * math.pi) - math.pi
+        rng = np.hypot(d[:, 0], d[:, 1])
+        inside = (bearing <= left) & (bearing >= right) & (rng > 0.3)
+        if inside.sum() < c.lidar_min_points:
+            return None
+        order = np.argsort(rng[inside], kind="stable")
+        pts, dist = d[inside][order], rng[inside][order]
+        # Clusters by single linkage, nearest first: a point joins the cluster of any point
+        # within the link distance (in range order, so a cluster grows outward).
+        label = np.full(len(pts), -1)
+        clusters: list[list[int]] = []
+        for i in range(len(pts)):
+            near = np.nonzero((label[:i] >= 0) & (np.hypot(*(pts[:i] - pts[i]).T) <= c.lidar_link_m))[0]
+            if len(near):
+                k = int(label[near].min())
+                for other in sorted(set(label[near].tolist()) - {k}):  # merge clusters this point joins
+                    for j in clusters[other]:
+                        label[j] = k
+                    clusters[k].extend(clusters[other])
+                    clusters[other] = []
+            else:
+                k = len(clusters)
+                clusters.append([])
+            label[i] = k
+            clusters[k].append(i)
+        box_h = max(0.0, y1 - y0)
+        candidates = []
+        for members in clusters:
+            if len(members) < c.lidar_min_points:
+                continue
+            q = pts[members]
+            width = float(np.hypot(*(q.max(axis=0) - q.min(axis=0))))
+            near_d = float(dist[members].min())
+            height = box_h * near_d / cam.fy
+            if c.lidar_person_width_m[0] <= width <= c.lidar_person_width_m[1] and c.lidar_person_height_m[0] <= height <= c.lidar_person_height_m[1]:
+                candidates.append((near_d, q.mean(axis=0)))
+        if not candidates:
+            return None
+        _, centre = min(candidates, key=lambda t: t[0])
+        return float(centre[0] + cam.mount_xyz[0]), float(centre[1] + cam.mount_xyz[1])
+
+    def decide(self, box, score: float, waypoints, points: np.ndarray | None = None) -> Decision:
+        """Keeps or rejects one detection. `points` are the frame's LiDAR points (N x 2,
+        base_link); where they see the person they give the ground contact, otherwise the box
+        bottom is back-projected through the camera model."""
         x0, y0, x1, y1 = box
         c = self.config
         ratio = max(0.0, x1 - x0) * max(0.0, y1 - y0) / (self.camera.width * self.camera.height)
@@ -124,12 +195,22 @@ class RelevanceFilter:
             return Decision(tuple(box), score, False, "area_large")
         if y1 > self.camera.height - c.bottom_margin_px:
             return Decision(tuple(box), score, False, "cut_off")
-        g = self.camera.ground_point((x0 + x1) / 2.0, y1)
+        g_cam = self.camera.ground_point((x0 + x1) / 2.0, y1)
+        g_lidar = self.lidar_ground(box, points)
+        mx, my = self.camera.mount_xyz[0], self.camera.mount_xyz[1]
+        source = "lidar" if g_lidar is not None else ("camera" if g_cam is not None else None)
+        lidar_d = None if g_lidar is None else math.hypot(g_lidar[0] - mx, g_lidar[1] - my)
+        camera_d = None if g_cam is None else math.hypot(g_cam[0] - mx, g_cam[1] - my)
+
+        def decision(relevant: bool, reason: str | None, ground=None, path_distance=None) -> Decision:
+            return Decision(tuple(box), score, relevant, reason, ground, path_distance, source, lidar_d, camera_d)
+
+        g = g_lidar if g_lidar is not None else g_cam
         if g is None:
-            return Decision(tuple(box), score, False, "above_horizon")
+            return decision(False, "above_horizon")
         if math.hypot(*g) > c.max_range_m:
-            return Decision(tuple(box), score, False, "out_of_range", g)
+            return decision(False, "out_of_range", g)
         dist = distance_to_path(g[0], g[1], waypoints)
         if dist > c.max_path_distance_m:
-            return Decision(tuple(box), score, False, "off_path", g, dist)
-        return Decision(tuple(box), score, True, None, g, dist)
+            return decision(False, "off_path", g, dist)
+        return decision(True, None, g, dist)

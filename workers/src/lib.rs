@@ -77,6 +77,8 @@ fn decode_work_item<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, Py
     d.set_item("image_format", i.image_format)?;
     d.set_item("image", PyBytes::new(py, &i.image))?;
     d.set_item("options_json", i.options_json)?;
+    d.set_item("obstacles_x", i.obstacles_x)?;
+    d.set_item("obstacles_y", i.obstacles_y)?;
     Ok(d)
 }
 
@@ -110,6 +112,8 @@ fn encode_work_item<'py>(py: Python<'py>, item: &Bound<'py, PyDict>) -> PyResult
         image_format: get(item, "image_format")?,
         image: get_bytes(item, "image")?,
         options_json: get(item, "options_json")?,
+        obstacles_x: get(item, "obstacles_x")?,
+        obstacles_y: get(item, "obstacles_y")?,
     };
     Ok(PyBytes::new(py, &i.encode()))
 }

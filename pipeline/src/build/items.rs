@@ -64,6 +64,8 @@ impl Frames {
     pub fn work_item(&self, i: usize, dataset_seed: u64, options_json: &str) -> SalsaResult<Vec<u8>> {
         let it = &self.items[i];
         let (format, image) = self.image_of(i)?;
+        let f = self.dataset.frame(&it.bag, it.index).expect("items are the dataset's frames");
+        let obstacles = self.dataset.obstacles(f)?.unwrap_or_default();
         Ok(WorkItem {
             item_id: it.item_id(),
             bag: it.bag.clone(),
@@ -75,6 +77,8 @@ impl Frames {
             image_format: format.to_owned(),
             image: image.to_vec(),
             options_json: options_json.to_owned(),
+            obstacles_x: obstacles.xs,
+            obstacles_y: obstacles.ys,
         }
         .encode())
     }

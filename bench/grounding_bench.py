@@ -10,7 +10,8 @@ workers). The people each frame records are matched to the generator's true boxe
 people within `--max-distance` metres (feet point within 30% of the person's height, height
 within 35%); for each, the ground contact the build recorded (from the LiDAR where it sees the
 person, else the camera) and the box bottom back-projected through the profile's camera model
-alone are compared with where the person really stands in base_link. Prints, per mount and
+alone (the profile's, and the one `salsa calibrate` fits on the build) are compared with where
+the person really stands in base_link. Prints, per mount and
 method, the people, the ground error's median and 90th percentile, the share not placed, and
 which source the build used. Bags and builds are cached in bench/out/.
 """
@@ -63,14 +64,24 @@ def built_people(bag: Path, salsa: str) -> list[tuple[float, list[dict]]]:
     return [((f["stamp_ns"] - START_NS) / 1e9, f["people"] or []) for f in frames]
 
 
+def calibrated(bag: Path, salsa: str, assumed: CameraModel) -> CameraModel:
+    """The camera model `salsa calibrate` fits on the bag's build."""
+    out = subprocess.run([salsa, "calibrate", str(bag.with_suffix(".ds")), "--json"], check=True, capture_output=True, text=True).stdout
+    f = json.loads(out.splitlines()[-1])["jackal"]
+    x, y, _ = assumed.mount_xyz
+    return CameraModel(**{**assumed.__dict__, "fx": f["fx"], "fy": f["fy"], "mount_xyz": (x, y, f["mount_z_m"]),
+                          "mount_rpy": (f["roll_rad"], f["pitch_rad"], assumed.mount_rpy[2])})
+
+
 def measure(bag: Path, salsa: str, max_distance: float) -> dict[str, dict]:
     truth = json.loads(Path(str(bag) + ".world.json").read_text())
     world = World.from_json(truth["world"])
     profile = truth["profile"]
     true_camera = Camera(profile, world, truth["seconds"], bank=None, mount=truth["camera_mount"])
     assumed = CameraModel.from_profile(profile)
-    errors: dict[str, list[float]] = {"camera": [], "lidar": []}
-    not_placed = {"camera": 0, "lidar": 0}
+    fitted = calibrated(bag, salsa, assumed)
+    errors: dict[str, list[float]] = {"camera": [], "lidar": [], "calibrated": []}
+    not_placed = {"camera": 0, "lidar": 0, "calibrated": 0}
     sources: dict[str, int] = {}
     missed = 0
     for t, people in built_people(bag, salsa):
@@ -97,14 +108,16 @@ def measure(bag: Path, salsa: str, max_distance: float) -> dict[str, dict]:
             q = min(match, key=lambda q: abs((q["box"][0] + q["box"][2]) / 2 - u))
             b = q["box"]
             g_cam = assumed.ground_point((b[0] + b[2]) / 2, b[3])
-            for name, g in (("camera", g_cam), ("lidar", q.get("ground"))):
+            g_fit = fitted.ground_point((b[0] + b[2]) / 2, b[3])
+            for name, g in (("camera", g_cam), ("lidar", q.get("ground")), ("calibrated", g_fit)):
                 if g is None:
                     not_placed[name] += 1
                 else:
                     errors[name].append(math.hypot(g[0] - bx, g[1] - by))
             sources[q.get("ground_source") or "none"] = sources.get(q.get("ground_source") or "none", 0) + 1
-    out = {}
-    for name in ("camera", "lidar"):
+    out: dict[str, dict] = {"fit": {"pitch_deg": math.degrees(fitted.mount_rpy[1]), "true_pitch_deg": math.degrees(truth["camera_mount"]["rpy"][1]),
+                                    "z": fitted.mount_xyz[2], "true_z": truth["camera_mount"]["xyz"][2]}}
+    for name in ("camera", "lidar", "calibrated"):
         e = errors[name]
         n = len(e) + not_placed[name]
         q9 = statistics.quantiles(e, n=10)[8] if len(e) >= 2 else math.nan
@@ -126,11 +139,14 @@ def main():
     print(f"{'true camera mount':24}{'ground from':>26}{'people':>8}{'median m':>10}{'p90 m':>8}{'not placed':>12}   sources")
     for name, (pitch, dz) in MOUNTS.items():
         r = measure(bag_for(name, pitch, dz, a.seconds, PROFILES["jackal"]), a.salsa, a.max_distance)
-        for how, label in (("camera", "profile's camera model"), ("lidar", "LiDAR, camera fallback")):
+        for how, label in (("camera", "profile's camera model"), ("lidar", "LiDAR, camera fallback"), ("calibrated", "calibrated camera model")):
             x = r[how]
             src = ", ".join(f"{k} {v}" for k, v in sorted(x["sources"].items())) if how == "lidar" else ""
             print(f"{name:24}{label:>26}{x['people']:8d}{x['median']:10.2f}{x['p90']:8.2f}{100 * x['not_placed']:11.1f}%   {src}")
-    print("targets with LiDAR grounding: median <= 0.25 m, p90 <= 0.6 m, < 5% not placed, in every case")
+        fit = r["fit"]
+        print(f"{'':24}{'salsa calibrate':>26}: pitch {fit['pitch_deg']:+.2f} deg (true {fit['true_pitch_deg']:+.2f}), "
+              f"camera z {fit['z']:.3f} m (true {fit['true_z']:.3f})")
+    print("targets: with LiDAR grounding median <= 0.25 m, p90 <= 0.6 m, < 5% not placed, in every case; calibrated pitch within 0.5 deg")
     sys.stdout.flush()
 
 

@@ -2,6 +2,7 @@
 
 pub mod bag;
 pub mod build;
+pub mod calibrate;
 pub mod config;
 pub mod dataset;
 pub mod error;

@@ -1,6 +1,7 @@
 //! Verbs of the `salsa` command, one file each.
 
 mod build;
+mod calibrate;
 mod config;
 mod eval;
 mod export;
@@ -27,6 +28,7 @@ pub struct Cli {
 pub enum Command {
     Label(label::LabelArgs),
     Build(build::BuildArgs),
+    Calibrate(calibrate::CalibrateArgs),
     Export(export::ExportArgs),
     Inspect(inspect::InspectArgs),
     Config(config::ConfigArgs),
@@ -41,6 +43,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Label(a) => label::run(a),
         Command::Build(a) => build::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
         Command::Export(a) => export::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Config(a) => config::run(a),

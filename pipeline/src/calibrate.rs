@@ -1,0 +1,218 @@
+//! The camera's mount estimated from the data: people the LiDAR placed on the ground, and
+//! where their feet are in the image. A robust least-squares fit of the camera's pitch, roll
+//! and height (and its focal length, given enough people) to those matches (`salsa
+//! calibrate`).
+
+use serde::Serialize;
+
+use crate::config::CameraModel;
+
+/// One match: the foot point of a person's box (pixels) and the ground contact the LiDAR gave
+/// (base_link, m).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FootMatch {
+    pub u: f64,
+    pub v: f64,
+    pub ground: [f64; 2],
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Fit {
+    pub pitch_rad: f64,
+    pub roll_rad: f64,
+    /// The camera's height above base_link (the mount's z), m.
+    pub mount_z_m: f64,
+    /// Fitted only with at least `FOCAL_MIN_PEOPLE` matches; else the profile's.
+    pub fx: f64,
+    pub fy: f64,
+    pub fitted_focal: bool,
+    /// Matches used, and matches given (the rest were outliers).
+    pub used: usize,
+    pub given: usize,
+    /// Root mean square of the image residuals of the matches used, pixels.
+    pub rms_px: f64,
+    /// The same, of the profile's camera model, for comparison.
+    pub profile_rms_px: f64,
+}
+
+/// With fewer matches the focal length stays the profile's: it trades off against pitch.
+pub const FOCAL_MIN_PEOPLE: usize = 40;
+const HUBER_PX: f64 = 4.0;
+
+/// Camera body -> base_link rotation (ZYX), as the profiles define it.
+fn rotation(roll: f64, pitch: f64, yaw: f64) -> [[f64; 3]; 3] {
+    let (sr, cr) = roll.sin_cos();
+    let (sp, cp) = pitch.sin_cos();
+    let (sy, cy) = yaw.sin_cos();
+    [[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], [-sp, cp * sr, cp * cr]]
+}
+
+/// Parameters: pitch, roll, mount z, fx scale (fy follows fx).
+type Params = [f64; 4];
+
+fn project(cam: &CameraModel, base_height_m: f64, p: &Params, g: [f64; 2]) -> Option<(f64, f64)> {
+    let r = rotation(p[1], p[0], cam.mount.rpy[2]);
+    let d = [g[0] - cam.mount.xyz[0], g[1] - cam.mount.xyz[1], -base_height_m - p[2]];
+    // body = R^T d
+    let b: [f64; 3] = std::array::from_fn(|j| r[0][j] * d[0] + r[1][j] * d[1] + r[2][j] * d[2]);
+    if b[0] <= 0.1 {
+        return None;
+    }
+    Some((cam.cx - cam.fx * p[3] * b[1] / b[0], cam.cy - cam.fy * p[3] * b[2] / b[0]))
+}
+
+fn residuals(cam: &CameraModel, base_height_m: f64, p: &Params, m: &[FootMatch]) -> Vec<f64> {
+    let mut out = Vec::with_capacity(2 * m.len());
+    for x in m {
+        match project(cam, base_height_m, p, x.ground) {
+            Some((u, v)) => {
+                out.push(u - x.u);
+                out.push(v - x.v);
+            }
+            None => {
+                out.push(1e3);
+                out.push(1e3);
+            }
+        }
+    }
+    out
+}
+
+/// Gauss-Newton on Huber-weighted residuals over the parameters in `free`.
+fn solve(cam: &CameraModel, base_height_m: f64, start: Params, free: &[usize], m: &[FootMatch]) -> Params {
+    let mut p = start;
+    for _ in 0..50 {
+        let r = residuals(cam, base_height_m, &p, m);
+        let w: Vec<f64> = r.iter().map(|e| if e.abs() <= HUBER_PX { 1.0 } else { HUBER_PX / e.abs() }).collect();
+        let n = free.len();
+        let mut jac = vec![vec![0.0; r.len()]; n];
+        for (k, &i) in free.iter().enumerate() {
+            let h = if i == 2 { 1e-4 } else { 1e-6 };
+            let mut q = p;
+            q[i] += h;
+            let rq = residuals(cam, base_height_m, &q, m);
+            for (j, (a, b)) in rq.iter().zip(&r).enumerate() {
+                jac[k][j] = (a - b) / h;
+            }
+        }
+        // Normal equations (J^T W J) dx = -J^T W r, solved by Gaussian elimination.
+        let mut a = vec![vec![0.0; n + 1]; n];
+        for i in 0..n {
+            for k in 0..n {
+                a[i][k] = (0..r.len()).map(|j| w[j] * jac[i][j] * jac[k][j]).sum();
+            }
+            a[i][n] = -(0..r.len()).map(|j| w[j] * jac[i][j] * r[j]).sum::<f64>();
+            a[i][i] += 1e-9;
+        }
+        for c in 0..n {
+            let piv = (c..n).max_by(|&x, &y| a[x][c].abs().total_cmp(&a[y][c].abs())).expect("rows");
+            a.swap(c, piv);
+            if a[c][c].abs() < 1e-15 {
+                return p;
+            }
+            let pivot = a[c].clone();
+            for (r, row) in a.iter_mut().enumerate() {
+                if r != c {
+                    let f = row[c] / pivot[c];
+                    for (x, p) in row.iter_mut().zip(&pivot).skip(c) {
+                        *x -= f * p;
+                    }
+                }
+            }
+        }
+        let mut step = 0.0f64;
+        for (k, &i) in free.iter().enumerate() {
+            let dx = a[k][n] / a[k][k];
+            p[i] += dx;
+            step = step.max(dx.abs());
+        }
+        if step < 1e-10 {
+            break;
+        }
+    }
+    p
+}
+
+fn rms(r: &[f64]) -> f64 {
+    if r.is_empty() {
+        return f64::NAN;
+    }
+    (r.iter().map(|e| e * e).sum::<f64>() / r.len() as f64).sqrt()
+}
+
+/// Fits the camera of `cam` (the profile's, the starting point) to the matches: first on
+/// all, then again without the matches whose residual is beyond 3 median absolute deviations
+/// (other objects, occlusions, boxes cut by the image edge).
+pub fn fit(cam: &CameraModel, base_height_m: f64, matches: &[FootMatch]) -> Option<Fit> {
+    if matches.len() < 5 {
+        return None;
+    }
+    let start: Params = [cam.mount.rpy[1], cam.mount.rpy[0], cam.mount.xyz[2], 1.0];
+    let focal = matches.len() >= FOCAL_MIN_PEOPLE;
+    let free: &[usize] = if focal { &[0, 1, 2, 3] } else { &[0, 1, 2] };
+    let first = solve(cam, base_height_m, start, free, matches);
+    let r = residuals(cam, base_height_m, &first, matches);
+    let per_match: Vec<f64> = r.chunks(2).map(|c| c[0].hypot(c[1])).collect();
+    let mut sorted = per_match.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    let mut dev: Vec<f64> = sorted.iter().map(|e| (e - median).abs()).collect();
+    dev.sort_by(f64::total_cmp);
+    let mad = dev[dev.len() / 2].max(0.5);
+    let inliers: Vec<FootMatch> = matches.iter().zip(&per_match).filter(|(_, &e)| e <= median + 3.0 * 1.4826 * mad).map(|(m, _)| *m).collect();
+    if inliers.len() < 5 {
+        return None;
+    }
+    let p = solve(cam, base_height_m, first, free, &inliers);
+    Some(Fit {
+        pitch_rad: p[0],
+        roll_rad: p[1],
+        mount_z_m: p[2],
+        fx: cam.fx * p[3],
+        fy: cam.fy * p[3],
+        fitted_focal: focal,
+        used: inliers.len(),
+        given: matches.len(),
+        rms_px: rms(&residuals(cam, base_height_m, &p, &inliers)),
+        profile_rms_px: rms(&residuals(cam, base_height_m, &start, &inliers)),
+    })
+}
+
+/// The config fragment that makes `salsa build --config` use the fit.
+pub fn config_fragment(robot: &str, cam: &CameraModel, f: &Fit) -> String {
+    let [x, y, _] = cam.mount.xyz;
+    let yaw = cam.mount.rpy[2];
+    format!(
+        "# salsa calibrate: {} of {} people, residual {:.2} px (the profile's {:.2} px)\n[robot.{robot}.camera]\nfx = {:.3}\nfy = {:.3}\nmount = {{ xyz = [{x}, {y}, {:.4}], rpy = [{:.6}, {:.6}, {yaw}] }}\n",
+        f.used, f.given, f.rms_px, f.profile_rms_px, f.fx, f.fy, f.mount_z_m, f.roll_rad, f.pitch_rad
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Mount;
+
+    fn camera() -> CameraModel {
+        CameraModel { width: 1280, height: 720, fx: 640.0, fy: 640.0, cx: 640.0, cy: 360.0, mount: Mount { xyz: [0.25, 0.0, 0.45], rpy: [0.0; 3] } }
+    }
+
+    #[test]
+    fn recovers_a_pitched_higher_camera_from_exact_matches_with_outliers() {
+        let assumed = camera();
+        let truth: Params = [3f64.to_radians(), 0.5f64.to_radians(), 0.55, 1.0];
+        let mut matches = Vec::new();
+        for i in 0..30 {
+            let g = [2.0 + 0.25 * i as f64, -2.0 + 0.13 * (i * 7 % 30) as f64];
+            let (u, v) = project(&assumed, 0.0635, &truth, g).unwrap();
+            matches.push(FootMatch { u, v, ground: g });
+        }
+        matches.push(FootMatch { u: 100.0, v: 700.0, ground: [3.0, 0.0] }); // a wrong match
+        let f = fit(&assumed, 0.0635, &matches).unwrap();
+        assert!((f.pitch_rad - truth[0]).abs() < 1e-4 && (f.roll_rad - truth[1]).abs() < 1e-4 && (f.mount_z_m - 0.55).abs() < 1e-3, "{f:?}");
+        assert_eq!((f.used, f.given), (30, 31));
+        assert!(f.rms_px < 0.01 && f.profile_rms_px > 10.0);
+        let cfg = config_fragment("jackal", &assumed, &f);
+        assert!(cfg.contains("[robot.jackal.camera]") && cfg.contains("mount = { xyz = [0.25, 0, 0.55"), "{cfg}");
+    }
+}

@@ -1,0 +1,100 @@
+//! `salsa calibrate`: the camera mount estimated from a built dataset's LiDAR-placed people.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::Args;
+use salsa::calibrate::{config_fragment, fit, FootMatch};
+use salsa::dataset::Dataset;
+
+/// Estimate each robot's camera pitch, roll and height (and focal length, with enough people)
+/// from a built dataset: the feet of the people the LiDAR placed, against where the LiDAR
+/// placed them (SPEC.md, "Relevance and ground contact"). Prints the fit with its residual and
+/// the people it used; --write FILE writes the `[robot.*.camera]` settings `salsa build
+/// --config` takes.
+#[derive(Debug, Args)]
+pub struct CalibrateArgs {
+    /// A dataset built by `salsa build` (its people records).
+    pub dataset: PathBuf,
+    #[arg(long)]
+    pub json: bool,
+    /// Write the fitted camera settings as a config fragment to FILE.
+    #[arg(long)]
+    pub write: Option<PathBuf>,
+    /// The config the dataset was built with (its robot profiles are the starting point).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+pub fn run(a: CalibrateArgs) -> anyhow::Result<ExitCode> {
+    let config = super::load_config(a.config.as_deref())?;
+    let ds = Dataset::open(&a.dataset)?;
+    if !ds.is_built() {
+        anyhow::bail!("{}: no pairs.mcap: calibration needs the people of a built dataset (run `salsa build` first)", a.dataset.display());
+    }
+    let robots: BTreeMap<&str, &str> = ds.metadata().bags.iter().map(|b| (b.name.as_str(), b.robot.as_str())).collect();
+    let mut matches: BTreeMap<String, Vec<FootMatch>> = BTreeMap::new();
+    for f in ds.frames() {
+        let Some(people) = ds.people(f)? else { continue };
+        let robot = robots.get(f.record.bag.as_str()).copied().unwrap_or("");
+        let Some(p) = config.profile(robot) else { continue };
+        let list: serde_json::Value = serde_json::from_str(&people.people_json).with_context(|| format!("people of {} #{}", f.record.bag, f.record.index))?;
+        for person in list.as_array().into_iter().flatten() {
+            if person["ground_source"] != "lidar" {
+                continue;
+            }
+            let (Some(b), Some(g)) = (person["box"].as_array(), person["ground"].as_array()) else { continue };
+            let n: Vec<f64> = b.iter().filter_map(|v| v.as_f64()).collect();
+            let g: Vec<f64> = g.iter().filter_map(|v| v.as_f64()).collect();
+            // A box cut by the image's edge does not show the feet.
+            if n.len() != 4 || g.len() != 2 || n[3] >= p.camera.height as f64 - 2.0 || n[0] <= 1.0 || n[2] >= p.camera.width as f64 - 1.0 {
+                continue;
+            }
+            matches.entry(robot.to_owned()).or_default().push(FootMatch { u: (n[0] + n[2]) / 2.0, v: n[3], ground: [g[0], g[1]] });
+        }
+    }
+    let mut fragments = String::new();
+    let mut out = serde_json::Map::new();
+    for (robot, m) in &matches {
+        let p = config.profile(robot).expect("robots with matches have profiles");
+        let Some(f) = fit(&p.camera, p.base_height_m, m) else {
+            println!("{robot}: {} LiDAR-placed people: too few to fit", m.len());
+            continue;
+        };
+        if a.json {
+            out.insert(robot.clone(), serde_json::to_value(&f)?);
+        } else {
+            println!(
+                "{robot}: pitch {:+.2} deg (profile {:+.2}), roll {:+.2} deg, camera height {:.3} m above base_link (profile {:.3}){}; \
+                 {} of {} LiDAR-placed people, residual {:.2} px (the profile's {:.2} px)",
+                f.pitch_rad.to_degrees(),
+                p.camera.mount.rpy[1].to_degrees(),
+                f.roll_rad.to_degrees(),
+                f.mount_z_m,
+                p.camera.mount.xyz[2],
+                if f.fitted_focal { format!(", fx {:.1} fy {:.1}", f.fx, f.fy) } else { String::new() },
+                f.used,
+                f.given,
+                f.rms_px,
+                f.profile_rms_px
+            );
+        }
+        fragments.push_str(&config_fragment(robot, &p.camera, &f));
+    }
+    if a.json {
+        println!("{}", serde_json::Value::Object(out));
+    }
+    if matches.is_empty() {
+        println!("no LiDAR-placed people in {}: nothing to fit", a.dataset.display());
+        return Ok(ExitCode::from(1));
+    }
+    if let Some(w) = &a.write {
+        std::fs::write(w, &fragments).with_context(|| format!("writing {}", w.display()))?;
+        if !a.json {
+            println!("wrote {}", w.display());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}

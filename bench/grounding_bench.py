@@ -79,12 +79,13 @@ def measure(bag: Path, salsa: str, max_distance: float) -> dict[str, dict]:
     profile = truth["profile"]
     true_camera = Camera(profile, world, truth["seconds"], bank=None, mount=truth["camera_mount"])
     assumed = CameraModel.from_profile(profile)
+    built = built_people(bag, salsa)
     fitted = calibrated(bag, salsa, assumed)
     errors: dict[str, list[float]] = {"camera": [], "lidar": [], "calibrated": []}
     not_placed = {"camera": 0, "lidar": 0, "calibrated": 0}
     sources: dict[str, int] = {}
     missed = 0
-    for t, people in built_people(bag, salsa):
+    for t, people in built:
         rx, ry, ryaw = world.pose(t)
         c, s = math.cos(ryaw), math.sin(ryaw)
         pose = true_camera.camera_pose(t)

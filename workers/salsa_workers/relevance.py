@@ -101,6 +101,9 @@ class RelevanceConfig:
     lidar_min_points: int = 3
     lidar_person_width_m: tuple[float, float] = (0.1, 1.2)
     lidar_person_height_m: tuple[float, float] = (0.9, 2.3)
+    # The LiDAR sees the near side of a body: the contact is this much farther from the
+    # camera than the cluster's mean (about half a torso's depth).
+    lidar_body_offset_m: float = 0.12
 
 
 @dataclass
@@ -180,6 +183,7 @@ class RelevanceFilter:
         if not candidates:
             return None
         _, centre = min(candidates, key=lambda t: t[0])
+        centre = centre * (1.0 + c.lidar_body_offset_m / max(float(np.hypot(*centre)), 1e-6))
         return float(centre[0] + cam.mount_xyz[0]), float(centre[1] + cam.mount_xyz[1])
 
     def decide(self, box, score: float, waypoints, points: np.ndarray | None = None) -> Decision:

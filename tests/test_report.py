@@ -5,6 +5,7 @@ rendered in headless Chromium: no console errors, every plot and sample image dr
 from __future__ import annotations
 
 import json
+import math
 import re
 import shutil
 import subprocess
@@ -95,7 +96,20 @@ def test_report_renders_in_chromium(report, tmp_path):
     rows = [p["pair_id"] for group in (*rep["samples"].values(), *rep["worst"].values()) for p in group]
     assert int(attrs["images"]) == 3 * len(rows) > 0  # original, edited, mask overlay per row
     assert attrs["images-loaded"] == attrs["images"]
-    assert int(attrs["plots"]) == 14, attrs  # funnel, 2 drops, 4 label, 4 pair, 3 saliency/mask plots
+    # funnel, 2 drops, 4 label, 4 pair, 3 saliency/mask plots, and a camera mount plot per robot
+    assert int(attrs["plots"]) == 14 + len(rep["camera_mounts"]), attrs
     assert attrs["plots-drawn"] == attrs["plots-with-bars"] and int(attrs["plots-drawn"]) >= 12, attrs
     for c in rep["checks"]:
         assert f'data-check="{c["name"]}"' in proc.stdout
+
+
+def test_camera_mount_plot_of_a_camera_where_the_profile_says(report):
+    """The built bag's camera is the profile's: its LiDAR-placed people lie along the
+    profile's curve, and the fitted camera is close to level."""
+    out, rep, _ = report
+    [m] = rep["camera_mounts"]
+    assert m["robot"] == "jackal" and len(m["points"]) >= 5 and m["profile_curve"] and m["fitted_curve"]
+    fit = m["fit"]
+    assert abs(math.degrees(fit["pitch_rad"])) < 1.5 and fit["rms_px"] <= fit["profile_rms_px"] + 1e-9, fit
+    html = (out / "index.html").read_text()
+    assert 'class="plot camera-mount"' in html and "foot row against LiDAR distance" in html

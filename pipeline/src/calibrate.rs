@@ -3,9 +3,13 @@
 //! and height (and its focal length, given enough people) to those matches (`salsa
 //! calibrate`).
 
+use std::collections::BTreeMap;
+
 use serde::Serialize;
 
-use crate::config::CameraModel;
+use crate::config::{CameraModel, Config};
+use crate::dataset::Dataset;
+use crate::error::{SalsaError, SalsaResult};
 
 /// One match: the foot point of a person's box (pixels) and the ground contact the LiDAR gave
 /// (base_link, m).
@@ -176,6 +180,44 @@ pub fn fit(cam: &CameraModel, base_height_m: f64, matches: &[FootMatch]) -> Opti
         rms_px: rms(&residuals(cam, base_height_m, &p, &inliers)),
         profile_rms_px: rms(&residuals(cam, base_height_m, &start, &inliers)),
     })
+}
+
+/// Per robot, the LiDAR-placed people of a built dataset whose boxes the image's edges do not
+/// cut (their feet are in view).
+pub fn lidar_matches(ds: &Dataset, config: &Config) -> SalsaResult<BTreeMap<String, Vec<FootMatch>>> {
+    let robots: BTreeMap<&str, &str> = ds.metadata().bags.iter().map(|b| (b.name.as_str(), b.robot.as_str())).collect();
+    let mut matches: BTreeMap<String, Vec<FootMatch>> = BTreeMap::new();
+    for f in ds.frames() {
+        let Some(people) = ds.people(f)? else { continue };
+        let robot = robots.get(f.record.bag.as_str()).copied().unwrap_or("");
+        let Some(p) = config.profile(robot) else { continue };
+        let list: serde_json::Value = serde_json::from_str(&people.people_json)
+            .map_err(|e| SalsaError::Dataset { path: ds.frames_path().to_owned(), what: format!("people of {} #{}: {e}", f.record.bag, f.record.index) })?;
+        for person in list.as_array().into_iter().flatten() {
+            if person["ground_source"] != "lidar" {
+                continue;
+            }
+            let (Some(b), Some(g)) = (person["box"].as_array(), person["ground"].as_array()) else { continue };
+            let n: Vec<f64> = b.iter().filter_map(|v| v.as_f64()).collect();
+            let g: Vec<f64> = g.iter().filter_map(|v| v.as_f64()).collect();
+            if n.len() != 4 || g.len() != 2 || n[3] >= p.camera.height as f64 - 2.0 || n[0] <= 1.0 || n[2] >= p.camera.width as f64 - 1.0 {
+                continue;
+            }
+            matches.entry(robot.to_owned()).or_default().push(FootMatch { u: (n[0] + n[2]) / 2.0, v: n[3], ground: [g[0], g[1]] });
+        }
+    }
+    Ok(matches)
+}
+
+/// The image row of a ground point `distance` m straight ahead of the camera, through the
+/// profile's camera (`fit` None) or the fitted one.
+pub fn foot_row(cam: &CameraModel, base_height_m: f64, fit: Option<&Fit>, distance: f64) -> Option<f64> {
+    let p: Params = match fit {
+        Some(f) => [f.pitch_rad, f.roll_rad, f.mount_z_m, f.fx / cam.fx],
+        None => [cam.mount.rpy[1], cam.mount.rpy[0], cam.mount.xyz[2], 1.0],
+    };
+    let yaw = cam.mount.rpy[2];
+    project(cam, base_height_m, &p, [cam.mount.xyz[0] + distance * yaw.cos(), cam.mount.xyz[1] + distance * yaw.sin()]).map(|(_, v)| v)
 }
 
 /// The config fragment that makes `salsa build --config` use the fit.

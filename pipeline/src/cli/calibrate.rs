@@ -1,12 +1,11 @@
 //! `salsa calibrate`: the camera mount estimated from a built dataset's LiDAR-placed people.
 
-use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Args;
-use salsa::calibrate::{config_fragment, fit, FootMatch};
+use salsa::calibrate::{config_fragment, fit, lidar_matches};
 use salsa::dataset::Dataset;
 
 /// Estimate each robot's camera pitch, roll and height (and focal length, with enough people)
@@ -34,27 +33,7 @@ pub fn run(a: CalibrateArgs) -> anyhow::Result<ExitCode> {
     if !ds.is_built() {
         anyhow::bail!("{}: no pairs.mcap: calibration needs the people of a built dataset (run `salsa build` first)", a.dataset.display());
     }
-    let robots: BTreeMap<&str, &str> = ds.metadata().bags.iter().map(|b| (b.name.as_str(), b.robot.as_str())).collect();
-    let mut matches: BTreeMap<String, Vec<FootMatch>> = BTreeMap::new();
-    for f in ds.frames() {
-        let Some(people) = ds.people(f)? else { continue };
-        let robot = robots.get(f.record.bag.as_str()).copied().unwrap_or("");
-        let Some(p) = config.profile(robot) else { continue };
-        let list: serde_json::Value = serde_json::from_str(&people.people_json).with_context(|| format!("people of {} #{}", f.record.bag, f.record.index))?;
-        for person in list.as_array().into_iter().flatten() {
-            if person["ground_source"] != "lidar" {
-                continue;
-            }
-            let (Some(b), Some(g)) = (person["box"].as_array(), person["ground"].as_array()) else { continue };
-            let n: Vec<f64> = b.iter().filter_map(|v| v.as_f64()).collect();
-            let g: Vec<f64> = g.iter().filter_map(|v| v.as_f64()).collect();
-            // A box cut by the image's edge does not show the feet.
-            if n.len() != 4 || g.len() != 2 || n[3] >= p.camera.height as f64 - 2.0 || n[0] <= 1.0 || n[2] >= p.camera.width as f64 - 1.0 {
-                continue;
-            }
-            matches.entry(robot.to_owned()).or_default().push(FootMatch { u: (n[0] + n[2]) / 2.0, v: n[3], ground: [g[0], g[1]] });
-        }
-    }
+    let matches = lidar_matches(&ds, &config)?;
     let mut fragments = String::new();
     let mut out = serde_json::Map::new();
     for (robot, m) in &matches {

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use image::{imageops, Rgb, RgbImage};
 
-use super::svg::{bars, escape, funnel, histogram};
+use super::svg::{bars, escape, funnel, histogram, scatter};
 use super::{report_err, PairRef, Report};
 use crate::dataset::Dataset;
 use crate::error::SalsaResult;
@@ -128,7 +128,7 @@ h1{{font-size:22px}} h2{{font-size:17px;margin-top:28px;border-bottom:1px solid 
 table{{border-collapse:collapse}} td,th{{border:1px solid #ddd;padding:3px 8px;text-align:right}} th{{background:#f4f4f4}} td:first-child{{text-align:left}}
 .checks li{{margin:2px 0}} .ok{{color:#17672a}} .fail{{color:#b00020;font-weight:600}}
 .plots{{display:flex;flex-wrap:wrap;gap:12px}} svg.plot{{background:#fafafa;border:1px solid #eee}}
-svg .bar{{fill:#4c78a8}} svg .g{{stroke:#e4e4e4}} svg .a{{font-size:10px;fill:#555}} svg .t{{font-size:12px;font-weight:600;fill:#222}}
+svg .bar{{fill:#4c78a8}} svg .pt{{fill:#4c78a8;opacity:.6}} svg polyline.profile{{stroke:#e45756;stroke-width:1.5}} svg polyline.fitted{{stroke:#54a24b;stroke-width:1.5}} svg text.profile{{fill:#e45756}} svg text.fitted{{fill:#54a24b}} svg .g{{stroke:#e4e4e4}} svg .a{{font-size:10px;fill:#555}} svg .t{{font-size:12px;font-weight:600;fill:#222}}
 .pair{{display:inline-block;margin:6px 10px 10px 0;vertical-align:top}} .pair figure{{display:inline-block;margin:0 4px 0 0}}
 .pair img{{height:{THUMB_H}px;display:block}} figcaption,.cap{{font-size:11px;color:#555}} code{{font-size:11px}}
 </style></head><body>
@@ -239,6 +239,35 @@ svg .bar{{fill:#4c78a8}} svg .g{{stroke:#e4e4e4}} svg .a{{font-size:10px;fill:#5
         r.object_pairs_checked
     );
 
+    if !r.camera_mounts.is_empty() {
+        h.push_str(r#"<h2>Camera mount</h2><p>The feet of the people the LiDAR placed, against their distance: on the profile's curve when the camera is where the profile assumes it; <code>salsa calibrate</code> fits the other curve.</p><div class="plots">"#);
+        for m in &r.camera_mounts {
+            let fit = match &m.fit {
+                Some(f) => format!(
+                    "fitted: pitch {:+.2} deg, roll {:+.2} deg, camera {:.3} m above base_link; {} of {} people, residual {:.1} px (profile {:.1} px)",
+                    f.pitch_rad.to_degrees(),
+                    f.roll_rad.to_degrees(),
+                    f.mount_z_m,
+                    f.used,
+                    f.given,
+                    f.rms_px,
+                    f.profile_rms_px
+                ),
+                None => format!("{} people: too few to fit", m.points.len()),
+            };
+            h.push_str(&scatter(
+                "camera-mount",
+                &format!("{}: foot row against LiDAR distance", m.robot),
+                &m.points,
+                &[("profile's camera", "profile", &m.profile_curve), ("fitted camera", "fitted", &m.fitted_curve)],
+                "distance from the camera (m)",
+                "foot row (px)",
+            ));
+            let _ = write!(h, r#"<p class="mount-fit">{}: {}</p>"#, escape(&m.robot), escape(&fit));
+        }
+        h.push_str("</div>");
+    }
+
     h.push_str(r#"<h2>Samples by category</h2><div class="samples">"#);
     for (cat, list) in &r.samples {
         let _ = write!(h, "<h3>{}</h3>", escape(cat));
@@ -260,7 +289,7 @@ svg .bar{{fill:#4c78a8}} svg .g{{stroke:#e4e4e4}} svg .a{{font-size:10px;fill:#5
 window.addEventListener("load", function () {
   var imgs = Array.prototype.slice.call(document.images);
   var plots = Array.prototype.slice.call(document.querySelectorAll("svg.plot"));
-  var withBars = plots.filter(function (s) { return s.querySelectorAll(".bar").length > 0; });
+  var withBars = plots.filter(function (s) { return s.querySelectorAll(".bar, .pt").length > 0; });
   var drawn = withBars.filter(function (s) { var b = s.getBBox(); return b.width > 0 && b.height > 0; });
   document.body.setAttribute("data-plots-with-bars", String(withBars.length));
   document.body.setAttribute("data-images", String(imgs.length));

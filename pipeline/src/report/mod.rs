@@ -107,6 +107,19 @@ pub struct PairRef {
     pub value: f64,
 }
 
+/// Foot rows of the LiDAR-placed people against their LiDAR distance, with the curve the
+/// profile's camera predicts and the one `salsa calibrate` fits: a wrong mount shows as
+/// points off the profile's curve.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct MountPlot {
+    pub robot: String,
+    /// (distance from the camera m, foot row px)
+    pub points: Vec<(f64, f64)>,
+    pub profile_curve: Vec<(f64, f64)>,
+    pub fitted_curve: Vec<(f64, f64)>,
+    pub fit: Option<crate::calibrate::Fit>,
+}
+
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct Report {
     pub dataset: String,
@@ -154,6 +167,7 @@ pub struct Report {
     pub person_gone_rate: Option<f64>,
     pub object_pairs_checked: u64,
     pub checks: Vec<Check>,
+    pub camera_mounts: Vec<MountPlot>,
     pub samples: BTreeMap<String, Vec<PairRef>>,
     pub worst: BTreeMap<String, Vec<PairRef>>,
 }
@@ -379,6 +393,7 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
     // Failed checks first, each group in its order above.
     checks.sort_by_key(|c| c.ok);
 
+    let camera_mounts = if built { mount_plots(&ds)? } else { Vec::new() };
     let mut per_bag: Vec<BagRow> = bags.into_values().collect();
     per_bag.sort_by(|a, b| a.bag.cmp(&b.bag));
     Ok(Report {
@@ -418,7 +433,30 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
         checks,
         samples,
         worst,
+        camera_mounts,
     })
+}
+
+fn mount_plots(ds: &Dataset) -> SalsaResult<Vec<MountPlot>> {
+    // The profiles the dataset was built with, as its metadata records them.
+    let config: crate::config::Config = serde_json::from_value(ds.metadata().config.clone()).unwrap_or_default();
+    let mut out = Vec::new();
+    for (robot, matches) in crate::calibrate::lidar_matches(ds, &config)? {
+        let Some(p) = config.profile(&robot) else { continue };
+        let fit = crate::calibrate::fit(&p.camera, p.base_height_m, &matches);
+        let (mx, my) = (p.camera.mount.xyz[0], p.camera.mount.xyz[1]);
+        let points = matches.iter().map(|m| (round6((m.ground[0] - mx).hypot(m.ground[1] - my)), m.v)).collect();
+        let curve = |f: Option<&crate::calibrate::Fit>| -> Vec<(f64, f64)> {
+            (4..=40)
+                .filter_map(|k| {
+                    let d = k as f64 * 0.25;
+                    crate::calibrate::foot_row(&p.camera, p.base_height_m, f, d).map(|v| (d, round6(v)))
+                })
+                .collect()
+        };
+        out.push(MountPlot { robot, points, profile_curve: curve(None), fitted_curve: fit.as_ref().map(|f| curve(Some(f))).unwrap_or_default(), fit });
+    }
+    Ok(out)
 }
 
 pub(crate) fn report_err(path: &Path, what: impl std::fmt::Display) -> SalsaError {

@@ -129,3 +129,69 @@ pub fn funnel(class: &str, title: &str, steps: &[(String, u64)]) -> String {
     s.push_str("</svg>");
     s
 }
+
+/// A line of a scatter plot: its label, its css class, its points.
+pub type Curve<'a> = (&'a str, &'a str, &'a [(f64, f64)]);
+
+/// Points with lines through them.
+pub fn scatter(class: &str, title: &str, points: &[(f64, f64)], curves: &[Curve], x_label: &str, y_label: &str) -> String {
+    let all = points.iter().chain(curves.iter().flat_map(|c| c.2.iter()));
+    let (mut x1, mut y0, mut y1) = (0.0f64, f64::INFINITY, f64::NEG_INFINITY);
+    for &(x, y) in all {
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    let x1 = nice_max(x1);
+    if !y0.is_finite() {
+        (y0, y1) = (0.0, 1.0);
+    }
+    let (y0, y1) = (y0.floor(), y1.ceil().max(y0.floor() + 1.0));
+    let plot_w = W - LEFT - 10.0;
+    let plot_h = H - TOP - BOTTOM;
+    let px = |x: f64| LEFT + plot_w * x / x1;
+    // Image rows grow downward, as in the image.
+    let py = |y: f64| TOP + plot_h * (y - y0) / (y1 - y0);
+    let mut s = String::new();
+    let _ = write!(
+        s,
+        r#"<svg class="plot {class}" viewBox="0 0 {W} {H}" width="{W}" height="{H}" role="img" aria-label="{t}"><title>{t}</title>"#,
+        t = escape(title)
+    );
+    let _ = write!(s, r##"<text x="{LEFT}" y="14" class="t">{}</text>"##, escape(title));
+    for k in 0..=4 {
+        let y = y0 + (y1 - y0) * k as f64 / 4.0;
+        let _ = write!(
+            s,
+            r##"<line x1="{LEFT}" x2="{}" y1="{:.1}" y2="{:.1}" class="g"/><text x="{}" y="{:.1}" class="a" text-anchor="end">{}</text>"##,
+            W - 10.0,
+            py(y),
+            py(y),
+            LEFT - 4.0,
+            py(y) + 3.0,
+            fmt_num(y.round())
+        );
+        let x = x1 * k as f64 / 4.0;
+        let _ = write!(s, r##"<text x="{:.1}" y="{:.1}" class="a" text-anchor="middle">{}</text>"##, px(x), TOP + plot_h + 12.0, fmt_num(x));
+    }
+    for &(x, y) in points {
+        let _ = write!(s, r##"<circle class="pt" cx="{:.1}" cy="{:.1}" r="2"/>"##, px(x), py(y));
+    }
+    for (i, (label, css, pts)) in curves.iter().enumerate() {
+        if pts.is_empty() {
+            continue;
+        }
+        let path: Vec<String> = pts.iter().map(|&(x, y)| format!("{:.1},{:.1}", px(x), py(y))).collect();
+        let _ = write!(s, r##"<polyline class="{css}" fill="none" points="{}"><title>{}</title></polyline>"##, path.join(" "), escape(label));
+        let _ = write!(s, r##"<text class="a {css}" x="{}" y="{}" text-anchor="end">{}</text>"##, W - 12.0, TOP + 12.0 + 12.0 * i as f64, escape(label));
+    }
+    let _ = write!(s, r##"<text class="a" x="{:.1}" y="{}" text-anchor="middle">{}</text>"##, LEFT + plot_w / 2.0, H - 30.0, escape(x_label));
+    let _ = write!(
+        s,
+        r##"<text class="a" x="10" y="{:.1}" transform="rotate(-90 10 {:.1})" text-anchor="middle">{}</text></svg>"##,
+        TOP + plot_h / 2.0,
+        TOP + plot_h / 2.0,
+        escape(y_label)
+    );
+    s
+}

@@ -31,6 +31,14 @@ impl Ros1Writer {
     pub fn f64(&mut self, v: f64) {
         self.buf.extend_from_slice(&v.to_le_bytes());
     }
+    /// A `float32[]`: its length, then the values.
+    pub fn f32_array(&mut self, v: &[f32]) {
+        self.u32(v.len() as u32);
+        for x in v {
+            self.f32(*x);
+        }
+    }
+
     pub fn f32(&mut self, v: f32) {
         self.buf.extend_from_slice(&v.to_le_bytes());
     }
@@ -105,6 +113,12 @@ impl<'a> Ros1Reader<'a> {
         let b = self.take(8, field)?;
         Ok(f64::from_le_bytes(b.try_into().expect("8 bytes")))
     }
+    /// A `float32[]`, its length checked against the bytes left.
+    pub fn f32_array(&mut self, field: &'static str) -> SchemaResult<Vec<f32>> {
+        let n = self.array_len(field, 4)?;
+        (0..n).map(|_| self.f32(field)).collect()
+    }
+
     pub fn f32(&mut self, field: &'static str) -> SchemaResult<f32> {
         let b = self.take(4, field)?;
         Ok(f32::from_le_bytes(b.try_into().expect("4 bytes")))

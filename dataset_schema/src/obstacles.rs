@@ -37,12 +37,8 @@ impl Obstacles {
         w.i64(self.stamp_ns);
         w.f32(self.radius_m);
         w.f32(self.grid_m);
-        for v in [&self.xs, &self.ys] {
-            w.u32(v.len() as u32);
-            for x in v.iter() {
-                w.f32(*x);
-            }
-        }
+        w.f32_array(&self.xs);
+        w.f32_array(&self.ys);
         w.into_inner()
     }
 
@@ -53,12 +49,8 @@ impl Obstacles {
         let stamp_ns = r.i64("stamp_ns")?;
         let radius_m = r.f32("radius_m")?;
         let grid_m = r.f32("grid_m")?;
-        let mut read = |field: &'static str| -> SchemaResult<Vec<f32>> {
-            let n = r.array_len(field, 4)?;
-            (0..n).map(|_| r.f32(field)).collect()
-        };
-        let xs = read("x")?;
-        let ys = read("y")?;
+        let xs = r.f32_array("x")?;
+        let ys = r.f32_array("y")?;
         if xs.len() != ys.len() {
             return Err(crate::SchemaError::BadLength { context: OBSTACLES_SCHEMA_NAME, field: "y", expected: xs.len(), found: ys.len() });
         }

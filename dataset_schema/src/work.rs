@@ -190,12 +190,8 @@ impl WorkItem {
         w.string(&self.image_format);
         w.bytes(&self.image);
         w.string(&self.options_json);
-        for v in [&self.obstacles_x, &self.obstacles_y] {
-            w.u32(v.len() as u32);
-            for x in v {
-                w.f32(*x);
-            }
-        }
+        w.f32_array(&self.obstacles_x);
+        w.f32_array(&self.obstacles_y);
         w.into_inner()
     }
 
@@ -228,12 +224,8 @@ impl WorkItem {
         let image_format = r.string("image_format")?.to_owned();
         let image = r.bytes("image")?.to_vec();
         let options_json = r.string("options_json")?.to_owned();
-        let mut read = |field: &'static str| -> SchemaResult<Vec<f32>> {
-            let n = r.array_len(field, 4)?;
-            (0..n).map(|_| r.f32(field)).collect()
-        };
-        let obstacles_x = read("obstacles_x")?;
-        let obstacles_y = read("obstacles_y")?;
+        let obstacles_x = r.f32_array("obstacles_x")?;
+        let obstacles_y = r.f32_array("obstacles_y")?;
         if obstacles_x.len() != obstacles_y.len() {
             return Err(crate::SchemaError::BadLength {
                 context: WORK_ITEM_SCHEMA_NAME,

@@ -35,13 +35,8 @@ fn fmt_num(v: f64) -> String {
     }
 }
 
-/// Vertical bars, one per label. `class` names the plot for the page and its tests.
-pub fn bars(class: &str, title: &str, labels: &[String], values: &[f64], x_label: &str) -> String {
-    let n = labels.len().max(1);
-    let max = nice_max(values.iter().copied().fold(0.0, f64::max));
-    let plot_w = W - LEFT - 10.0;
-    let plot_h = H - TOP - BOTTOM;
-    let bw = plot_w / n as f64;
+/// The opening of a plot: the `svg` element with its class and accessible title, and the title drawn.
+fn open_plot(class: &str, title: &str) -> String {
     let mut s = String::new();
     let _ = write!(
         s,
@@ -49,6 +44,17 @@ pub fn bars(class: &str, title: &str, labels: &[String], values: &[f64], x_label
         t = escape(title)
     );
     let _ = write!(s, r##"<text x="{LEFT}" y="14" class="t">{}</text>"##, escape(title));
+    s
+}
+
+/// Vertical bars, one per label. `class` names the plot for the page and its tests.
+pub fn bars(class: &str, title: &str, labels: &[String], values: &[f64], x_label: &str) -> String {
+    let n = labels.len().max(1);
+    let max = nice_max(values.iter().copied().fold(0.0, f64::max));
+    let plot_w = W - LEFT - 10.0;
+    let plot_h = H - TOP - BOTTOM;
+    let bw = plot_w / n as f64;
+    let mut s = open_plot(class, title);
     for k in 0..=4 {
         let y = TOP + plot_h * (1.0 - k as f64 / 4.0);
         let _ = write!(
@@ -152,13 +158,7 @@ pub fn scatter(class: &str, title: &str, points: &[(f64, f64)], curves: &[Curve]
     let px = |x: f64| LEFT + plot_w * x / x1;
     // Image rows grow downward, as in the image.
     let py = |y: f64| TOP + plot_h * (y - y0) / (y1 - y0);
-    let mut s = String::new();
-    let _ = write!(
-        s,
-        r#"<svg class="plot {class}" viewBox="0 0 {W} {H}" width="{W}" height="{H}" role="img" aria-label="{t}"><title>{t}</title>"#,
-        t = escape(title)
-    );
-    let _ = write!(s, r##"<text x="{LEFT}" y="14" class="t">{}</text>"##, escape(title));
+    let mut s = open_plot(class, title);
     for k in 0..=4 {
         let y = y0 + (y1 - y0) * k as f64 / 4.0;
         let _ = write!(

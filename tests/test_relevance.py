@@ -50,6 +50,41 @@ def test_rejections_keep_their_reason():
     assert far_left.reason == "off_path" and far_left.path_distance > 1.0
     near = f.decide((610, 250, 670, 460), 0.9, wps)
     assert near.relevant and near.reason is None and near.path_distance < 1.0
+    assert f.decide((0, 250, 60, 460), 0.9, wps).reason == "cut_off_side"
+    assert f.decide((1240, 250, 1280, 460), 0.9, wps).reason == "cut_off_side"
+    assert RelevanceFilter(cam, RelevanceConfig(allow_cut_off_side=True)).decide((0, 250, 60, 460), 0.9, wps).reason != "cut_off_side"
+
+
+def test_the_contact_is_the_lowest_visible_foot_or_the_masks_lowest_row():
+    from salsa_workers.models.segment import PersonMask
+
+    cam = CameraModel.from_profile(PROFILES["jackal"])
+    f = RelevanceFilter(cam, RelevanceConfig())
+    wps = [[0.4 * i, 0.0, 0.0] for i in range(1, 9)]
+    box = (600.0, 250.0, 680.0, 690.0)  # 440 px tall, ending 30 px above the bottom edge
+    mask = np.zeros((720, 1280), np.uint8)
+    mask[260:678, 610:670] = 255
+    mask[678:690, 630:640] = 255  # the lowest rows: one foot, at u 630..639
+    # Landmarks: the visible ones inside the image give the column (their mean) and the
+    # lowest of them the row, moved down to the sole where the mask goes on below it.
+    feet = ((640.0, 690.0, 0.9), (650.0, 705.0, 0.3), (620.0, 698.0, 0.8), (600.0, 730.0, 0.99))
+    d = f.decide(box, 0.9, wps, None, PersonMask(mask, "pose", feet))
+    assert d.relevant and d.contact_px == (630.0, 698.0) and d.contact_source == "landmarks" and d.feet_visible
+    assert d.ground == pytest.approx(cam.ground_point(630.0, 698.0))
+    d = f.decide(box, 0.9, wps, None, PersonMask(mask, "pose", ((636.0, 680.0, 0.9), (700.0, 600.0, 0.9))))
+    assert d.contact_px == (668.0, 690.0), d.to_json()
+    hidden = ((640.0, 690.0, 0.2), (600.0, 730.0, 0.99))
+    d = f.decide(box, 0.9, wps, None, PersonMask(mask, "pose", hidden))
+    assert d.reason == "feet_not_visible" and d.feet_visible is False and d.ground is None
+    # No landmarks: the mask's lowest row, at the mean column of its lowest rows.
+    d = f.decide(box, 0.9, wps, None, PersonMask(mask, "grabcut"))
+    assert d.relevant and d.contact_px == (634.5, 690.0) and d.contact_source == "mask"
+    # The same mask 20 px lower ends within 5% of its height of the edge: cut off at the shins.
+    low, low_box = np.roll(mask, 20, axis=0), (600.0, 270.0, 680.0, 710.0)
+    d = f.decide(low_box, 0.9, wps, None, PersonMask(low, "grabcut"))
+    assert d.reason == "feet_not_visible", d.to_json()
+    d = RelevanceFilter(cam, RelevanceConfig(feet_margin_share=0.0)).decide(low_box, 0.9, wps, None, PersonMask(low, "grabcut"))
+    assert d.relevant, d.to_json()
 
 
 def _frames_and_images(dataset):
@@ -106,7 +141,7 @@ def test_decisions_from_true_boxes_match_the_world(labelled_sidewalk):
         wps = [[w.x, w.y, w.yaw] for w in fr.waypoints]
         for (gx, gy), _, box in _people_in_view(truth, world, camera, fr):
             dec = filt.decide(box, 1.0, wps)
-            if dec.reason in ("area_small", "cut_off"):
+            if dec.reason in ("area_small", "cut_off", "cut_off_side"):
                 continue
             assert math.hypot(dec.ground[0] - gx, dec.ground[1] - gy) < 0.01, (fr.index, dec.to_json(), (gx, gy))
             true_dist = distance_to_path(gx, gy, wps)

@@ -139,24 +139,42 @@ class PairGenerator:
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1, 2 * px + 1))
         return cv2.dilate(m, k)
 
-    def run(self, image: np.ndarray, waypoints, camera: CameraModel, bag: str, frame_index: int, stamp_ns: int, dataset_seed: int,
-            points: np.ndarray | None = None) -> FrameResult:
-        """`points`: the frame's kept LiDAR points (N x 2, base_link), for ground contacts."""
-        t0 = time.perf_counter()
-        timings = {}
+    def people(self, image: np.ndarray, waypoints, camera: CameraModel, points: np.ndarray | None = None):
+        """The relevance decision of every detection, the masks of those segmented, and the
+        stages' timings. The box alone rejects some; the others are segmented, since whether
+        their feet are in view and where they touch the ground come from the mask and its
+        landmarks."""
+        t = time.perf_counter()
         dets = self.detector.detect(image)
-        timings["detect"] = time.perf_counter() - t0
+        timings = {"detect": time.perf_counter() - t}
+        t = time.perf_counter()
         filt = RelevanceFilter(camera, self.relevance)
-        decisions: list[Decision] = [filt.decide(d.box, d.score, waypoints, points) for d in dets]
-        if not dets:
+        decisions: list[Decision] = []
+        masks = {}
+        for i, d in enumerate(dets):
+            screened = filt.screen(d.box, d.score)
+            if screened is not None:
+                decisions.append(screened)
+                continue
+            person = self.segmenter.segment(image, d.box)
+            masks[i] = person.mask
+            decisions.append(filt.decide(d.box, d.score, waypoints, points, person))
+        timings["segment"] = time.perf_counter() - t
+        return decisions, masks, timings
+
+    def run(self, image: np.ndarray, waypoints, camera: CameraModel, bag: str, frame_index: int, stamp_ns: int, dataset_seed: int,
+            points: np.ndarray | None = None, people_only: bool = False) -> FrameResult:
+        """`points`: the frame's kept LiDAR points (N x 2, base_link), for ground contacts.
+        `people_only`: the decisions without any pair (a build's calibration pass)."""
+        t0 = time.perf_counter()
+        decisions, masks, timings = self.people(image, waypoints, camera, points)
+        if not decisions:
             return FrameResult([], [], [], "no_people", timings)
         relevant = sorted((i for i, d in enumerate(decisions) if d.relevant), key=lambda i: (decisions[i].path_distance, decisions[i].box))
         if not relevant:
             return FrameResult(decisions, [], [], "no_relevant_people", timings)
-
-        t = time.perf_counter()
-        masks = {i: self.segmenter.segment(image, decisions[i].box).mask for i in relevant}
-        timings["segment"] = time.perf_counter() - t
+        if people_only:
+            return FrameResult(decisions, [], [], None, timings)
         backends = self.backends()
 
         def seed(variant):
@@ -223,7 +241,8 @@ class PairGenerator:
         pc = camera.rotation().T @ (p - np.asarray(camera.mount_xyz))
         px_per_m = camera.fy / max(pc[0], 0.3)
         x0, _, x1, y1 = decision.box
-        return self.editor.place_object(image, category, ((x0 + x1) / 2.0, y1), px_per_m, rng)
+        foot = decision.contact_px if decision.contact_px is not None else ((x0 + x1) / 2.0, y1)
+        return self.editor.place_object(image, category, foot, px_per_m, rng)
 
     def _generative_appearance(self, image, p, mask, seed, new_pair):
         """With a generative editor: the person redrawn under each attribute's prompt."""

@@ -1,11 +1,12 @@
 """Which detected pedestrians bear on the robot's next moves.
 
-A person is kept if its box is neither too small nor too large a share of the image, its
-ground contact (the bottom centre of the box) is inside the image (a head cut off at the top
-is normal for a person close to a low robot), and that contact point, back-projected onto the
-ground plane through the robot profile's camera model, lies within `max_path_distance_m` of
-the polyline from the robot's origin through the frame's 8 recorded waypoints. Every
-rejected detection keeps its reason; every kept one its distance to the path.
+A person is kept if its box is neither too small nor too large a share of the image nor cut
+by the image's left, right or bottom edge, their feet are in the image (a head cut off at the
+top is normal for a person close to a low robot), and their ground contact (from the LiDAR
+where it sees them, else the lowest visible foot point back-projected through the robot
+profile's camera model) lies within `max_path_distance_m` of the polyline from the robot's
+origin through the frame's 8 recorded waypoints. Every rejected detection keeps its reason;
+every kept one its distance to the path (SPEC.md, "Relevance and ground contact").
 """
 
 from __future__ import annotations
@@ -88,8 +89,17 @@ def distance_to_path(x: float, y: float, waypoints) -> float:
 class RelevanceConfig:
     min_area_ratio: float = 0.0005
     max_area_ratio: float = 0.5
-    # The box bottom must be at least this many pixels above the image's bottom edge.
+    # The box bottom must be at least this many pixels above the image's bottom edge, and
+    # (unless `allow_cut_off_side`) its sides this far inside the left and right edges.
     bottom_margin_px: float = 2.0
+    allow_cut_off_side: bool = False
+    side_margin_px: float = 2.0
+    # Feet in view: a foot landmark (ankle, heel, foot tip) of at least this visibility inside
+    # the image; without landmarks, the mask's lowest row at least this share of the box's
+    # height above the bottom edge (people cut off at the shins still have boxes that end
+    # short of the edge).
+    feet_visibility: float = 0.5
+    feet_margin_share: float = 0.05
     max_path_distance_m: float = 1.0
     max_range_m: float = 30.0
     # Ground contact from the frame's LiDAR points where they see the person (SPEC.md,
@@ -111,12 +121,17 @@ class Decision:
     box: tuple[float, float, float, float]
     score: float
     relevant: bool
-    reason: str | None  # area_small, area_large, cut_off, above_horizon, out_of_range, off_path
+    # area_small, area_large, cut_off, cut_off_side, feet_not_visible, above_horizon,
+    # out_of_range, off_path
+    reason: str | None
     ground: tuple[float, float] | None = None  # ground contact in base_link (m)
     path_distance: float | None = None
     ground_source: str | None = None  # "lidar" or "camera"
     lidar_distance: float | None = None  # from the camera to the LiDAR-placed person (m)
-    camera_distance: float | None = None  # from the camera to the back-projected box bottom (m)
+    camera_distance: float | None = None  # from the camera to the back-projected contact pixel (m)
+    feet_visible: bool | None = None  # None: not looked at (rejected before segmentation)
+    contact_px: tuple[float, float] | None = None  # the ground contact in the image (u, v)
+    contact_source: str | None = None  # "landmarks", "mask" or "box"
 
     def to_json(self) -> dict:
         r4 = lambda v: None if v is None else round(v, 4)  # noqa: E731
@@ -124,7 +139,9 @@ class Decision:
         return {"box": [round(v, 2) for v in self.box], "score": round(self.score, 4), "relevant": self.relevant, "reason": self.reason,
                 "ground": None if self.ground is None else [round(self.ground[0], 4), round(self.ground[1], 4)],
                 "path_distance": r4(self.path_distance), "ground_source": self.ground_source, "lidar_distance": r4(self.lidar_distance),
-                "camera_distance": r4(self.camera_distance),
+                "camera_distance": r4(self.camera_distance), "feet_visible": self.feet_visible,
+                "contact_px": None if self.contact_px is None else [round(self.contact_px[0], 2), round(self.contact_px[1], 2)],
+                "contact_source": self.contact_source,
                 "disagreement": r4(abs(self.lidar_distance - self.camera_distance)) if both else None}  # type: ignore[operator]
 
 
@@ -186,20 +203,70 @@ class RelevanceFilter:
         centre = centre * (1.0 + c.lidar_body_offset_m / max(float(np.hypot(*centre)), 1e-6))
         return float(centre[0] + cam.mount_xyz[0]), float(centre[1] + cam.mount_xyz[1])
 
-    def decide(self, box, score: float, waypoints, points: np.ndarray | None = None) -> Decision:
-        """Keeps or rejects one detection. `points` are the frame's LiDAR points (N x 2,
-        base_link); where they see the person they give the ground contact, otherwise the box
-        bottom is back-projected through the camera model."""
+    def screen(self, box, score: float) -> Decision | None:
+        """The rejections a box alone decides (before any segmentation), or None."""
         x0, y0, x1, y1 = box
-        c = self.config
-        ratio = max(0.0, x1 - x0) * max(0.0, y1 - y0) / (self.camera.width * self.camera.height)
+        c, cam = self.config, self.camera
+        ratio = max(0.0, x1 - x0) * max(0.0, y1 - y0) / (cam.width * cam.height)
+        reason = None
         if ratio < c.min_area_ratio:
-            return Decision(tuple(box), score, False, "area_small")
-        if ratio > c.max_area_ratio:
-            return Decision(tuple(box), score, False, "area_large")
-        if y1 > self.camera.height - c.bottom_margin_px:
-            return Decision(tuple(box), score, False, "cut_off")
-        g_cam = self.camera.ground_point((x0 + x1) / 2.0, y1)
+            reason = "area_small"
+        elif ratio > c.max_area_ratio:
+            reason = "area_large"
+        elif y1 > cam.height - c.bottom_margin_px:
+            reason = "cut_off"
+        elif not c.allow_cut_off_side and (x0 < c.side_margin_px or x1 > cam.width - c.side_margin_px):
+            reason = "cut_off_side"
+        return None if reason is None else Decision(tuple(box), score, False, reason)
+
+    def contact(self, box, person) -> tuple[bool, tuple[float, float], str]:
+        """(feet visible, ground contact pixel, where it came from) of the person in `box`
+        with the segmenter's `person` (a PersonMask, or None: the box's bottom centre). The
+        pixel means nothing when the feet are not visible."""
+        c, cam = self.config, self.camera
+        x0, y0, x1, y1 = box
+        if person is None:
+            return True, ((x0 + x1) / 2.0, y1), "box"
+        feet = getattr(person, "feet", None)
+        h = y1 - y0
+        if feet is not None:
+            seen = [(u, v) for u, v, vis in feet if vis >= c.feet_visibility and 0.0 <= u < cam.width and 0.0 <= v < cam.height]
+            if not seen:
+                return False, ((x0 + x1) / 2.0, y1), "landmarks"
+            # The landmarks mark the foot's joints, a little above the sole: the contact row
+            # is the mask's lowest row just below the lowest landmark (within 8% of the
+            # person's height, 4% either side of it); its column is the feet's mean.
+            lu, lv = max(seen, key=lambda p: (p[1], p[0]))
+            u = float(np.mean([p[0] for p in seen]))
+            band = person.mask[int(lv) : int(min(cam.height, lv + 0.08 * h + 1)),
+                               int(max(0, lu - 0.04 * h - 1)) : int(min(cam.width, lu + 0.04 * h + 2))]
+            rows = np.nonzero(band.any(axis=1))[0]
+            v = float(int(lv) + rows.max() + 1) if len(rows) else float(lv)
+            return True, (u, max(float(lv), v)), "landmarks"
+        ys, xs = np.nonzero(person.mask)
+        if len(ys) == 0:
+            return False, ((x0 + x1) / 2.0, y1), "mask"
+        bottom = int(ys.max())
+        # The contact's column: the mean of the mask's lowest rows (2% of the box's height).
+        low = ys >= bottom - max(1.0, 0.02 * h)
+        contact = (float(xs[low].mean()), float(bottom + 1))
+        visible = bottom + 1 <= cam.height - c.feet_margin_share * h
+        return visible, contact, "mask"
+
+    def decide(self, box, score: float, waypoints, points: np.ndarray | None = None, person=None) -> Decision:
+        """Keeps or rejects one detection. `points` are the frame's LiDAR points (N x 2,
+        base_link); where they see the person they give the ground contact, otherwise the
+        contact pixel is back-projected through the camera model. `person` is the segmenter's
+        PersonMask of the detection (its foot landmarks or its mask give the contact pixel and
+        whether the feet are in view); without it, the box's bottom centre."""
+        screened = self.screen(box, score)
+        if screened is not None:
+            return screened
+        c = self.config
+        feet_visible, contact_px, contact_source = self.contact(box, person)
+        if not feet_visible:
+            return Decision(tuple(box), score, False, "feet_not_visible", feet_visible=False, contact_source=contact_source)
+        g_cam = self.camera.ground_point(*contact_px)
         g_lidar = self.lidar_ground(box, points)
         mx, my = self.camera.mount_xyz[0], self.camera.mount_xyz[1]
         source = "lidar" if g_lidar is not None else ("camera" if g_cam is not None else None)
@@ -207,7 +274,8 @@ class RelevanceFilter:
         camera_d = None if g_cam is None else math.hypot(g_cam[0] - mx, g_cam[1] - my)
 
         def decision(relevant: bool, reason: str | None, ground=None, path_distance=None) -> Decision:
-            return Decision(tuple(box), score, relevant, reason, ground, path_distance, source, lidar_d, camera_d)
+            return Decision(tuple(box), score, relevant, reason, ground, path_distance, source, lidar_d, camera_d,
+                            feet_visible, contact_px, contact_source)
 
         g = g_lidar if g_lidar is not None else g_cam
         if g is None:

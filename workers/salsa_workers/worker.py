@@ -77,7 +77,8 @@ class Worker:
             if options.get("relevance"):
                 gen = _with_relevance(gen, RelevanceConfig(**options["relevance"]))
             points = np.stack([np.asarray(item["obstacles_x"], np.float64), np.asarray(item["obstacles_y"], np.float64)], axis=1)
-            r = gen.run(img, item["waypoints"], camera, item["bag"], item["frame_index"], item["stamp_ns"], item["dataset_seed"], points)
+            r = gen.run(img, item["waypoints"], camera, item["bag"], item["frame_index"], item["stamp_ns"], item["dataset_seed"], points,
+                        people_only=bool(options.get("people_only")))
             result = result_dict(item_id, self.worker_id, r, gen.backends())
             # `handle`: all of this item's time in the worker but the final encode, for the
             # orchestrator's account of its own overhead (bench/build_bench.py).

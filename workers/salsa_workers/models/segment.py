@@ -14,11 +14,17 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+# BlazePose's foot landmarks: left and right ankle, heel and foot tip.
+FOOT_LANDMARKS = (27, 28, 29, 30, 31, 32)
+
 
 @dataclass
 class PersonMask:
     mask: np.ndarray  # uint8 0/255, full image size
     method: str  # "pose", "grabcut", or "box" when neither separates the person
+    # The pose model's foot landmarks as (u, v, visibility) in image pixels (they may lie
+    # outside the image); None where the mask came without landmarks.
+    feet: tuple[tuple[float, float, float], ...] | None = None
 
 
 def _crop(box, shape, margin: float):
@@ -103,7 +109,10 @@ class PoseSegmenter:
         box_area = max(1.0, (x1 - x0) * (y1 - y0))
         if (full > 0).sum() < 0.25 * box_area:
             return self.fallback.segment(bgr, box)
-        return PersonMask(full, "pose")
+        lm = res.pose_landmarks.landmark
+        w, h = crop.shape[1], crop.shape[0]
+        feet = tuple((cx0 + lm[i].x * w, cy0 + lm[i].y * h, float(lm[i].visibility)) for i in FOOT_LANDMARKS)
+        return PersonMask(full, "pose", feet)
 
     def close(self):
         self._pose.close()

@@ -1,0 +1,63 @@
+"""The embedded pipeline on real street photos nobody here made: the two that ship inside the
+`ultralytics` wheel (read from the installed package; see ../shared/data/README.md). bus.jpg
+(810x1080) has two whole pedestrians with their feet in view; zidane.jpg (1280x720) two people
+cut off at the waist by the image's bottom edge, whose boxes end a few pixels above it."""
+
+from __future__ import annotations
+
+import importlib.resources
+
+import cv2
+import numpy as np
+import pytest
+
+from salsa_workers.models.segment import GrabCutSegmenter
+from salsa_workers.pipeline import build
+from salsa_workers.relevance import CameraModel, RelevanceFilter
+
+# A phone held at chest height, level: the photos come without a calibration, and these
+# decisions do not hinge on it (the feet are in view or not whatever the mount).
+CAMERAS = {"bus.jpg": CameraModel(810, 1080, 900.0, 900.0, 405.0, 540.0, (0.0, 0.0, 1.5)),
+           "zidane.jpg": CameraModel(1280, 720, 900.0, 900.0, 640.0, 360.0, (0.0, 0.0, 1.5))}
+# Straight ahead and a little left, through where bus.jpg's two pedestrians stand.
+PATH = [[1.0 * i, 0.2 * i, 0.0] for i in range(1, 9)]
+
+
+def photo(name: str) -> np.ndarray:
+    ref = importlib.resources.files("ultralytics") / "assets" / name
+    img = cv2.imread(str(ref))
+    assert img is not None, ref
+    return img
+
+
+@pytest.fixture(scope="module")
+def pipeline():
+    return build({})
+
+
+def decisions(pipeline, name, segmenter=None):
+    img, f = photo(name), RelevanceFilter(CAMERAS[name])
+    seg = segmenter or pipeline.segmenter
+    return [f.decide(d.box, d.score, PATH, None, seg.segment(img, d.box)) for d in pipeline.detector.detect(img)]
+
+
+def test_people_cut_off_at_the_waist_are_not_relevant(pipeline):
+    for segmenter in (None, GrabCutSegmenter()):  # foot landmarks, and the mask's lowest rows
+        found = decisions(pipeline, "zidane.jpg", segmenter)
+        assert len(found) == 2, [d.to_json() for d in found]
+        for d in found:
+            # The boxes end short of the bottom edge, so the box alone would have kept them.
+            assert d.box[3] < 720 - 2
+            assert not d.relevant and d.reason == "feet_not_visible" and d.feet_visible is False, d.to_json()
+
+
+def test_whole_pedestrians_are_relevant_with_their_feet_as_the_contact(pipeline):
+    found = decisions(pipeline, "bus.jpg")
+    assert len(found) == 2, [d.to_json() for d in found]
+    for d in found:
+        assert d.relevant and d.feet_visible and d.contact_source == "landmarks", d.to_json()
+        x0, y0, x1, y1 = d.box
+        u, v = d.contact_px
+        # The lowest visible foot point: inside the box's columns, in its lowest fifth.
+        assert x0 <= u <= x1 and y1 - 0.2 * (y1 - y0) <= v <= y1 + 0.02 * (y1 - y0), d.to_json()
+        assert 3.0 < d.camera_distance < 6.0, d.to_json()

@@ -7,11 +7,13 @@ For each true mount (the profile's own, level; pitched -3, +3 and +6 degrees wit
 10 cm higher; positive pitch looks down) a Jackal sidewalk bag is generated with its images
 rendered from that mount, and built with `salsa build` (the embedded CPU pipeline, 2
 workers). The people each frame records are matched to the generator's true boxes of the
-people within `--max-distance` metres (feet point within 30% of the person's height, height
+people within `--max-distance` metres whose feet and sides are in view (feet point within 30%
+of the person's height, height
 within 35%); for each, the ground contact the build recorded (from the LiDAR where it sees the
-person, else the camera) and the box bottom back-projected through the profile's camera model
-alone (the profile's, and the one `salsa calibrate` fits on the build) are compared with where
-the person really stands in base_link. Prints, per mount and
+person, else the camera) and the camera model's estimate alone (the profile's, and the one
+`salsa calibrate` fits on the build) are compared with where
+the person really stands in base_link. A second build of each bag with `[build]
+calibrate_per_bag` prints the camera its first pass fitted. Prints, per mount and
 method, the people, the ground error's median and 90th percentile, the share not placed, and
 which source the build used. Bags and builds are cached in bench/out/.
 """
@@ -73,6 +75,21 @@ def calibrated(bag: Path, salsa: str, assumed: CameraModel) -> CameraModel:
                           "mount_rpy": (f["roll_rad"], f["pitch_rad"], assumed.mount_rpy[2])})
 
 
+def per_bag_fit(bag: Path, salsa: str) -> dict:
+    """The camera a `salsa build` with `calibrate_per_bag` fitted in its first pass."""
+    ds = bag.with_suffix(".calibrated.ds")
+    if not (ds / "pairs.mcap").exists():
+        cfg = OUT / "calibrate_per_bag.toml"
+        cfg.write_text("[build]\ncalibrate_per_bag = true\n")
+        subprocess.run([salsa, "build", str(bag), "--out", str(ds), "--workers", "2", "--config", str(cfg)], check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    from mcap.reader import make_reader
+
+    with open(ds / "pairs.mcap", "rb") as f:
+        meta = next(m.metadata for m in make_reader(f).iter_metadata() if m.name == "salsa.build")
+    return json.loads(meta["calibration"])[bag.name]
+
+
 def measure(bag: Path, salsa: str, max_distance: float) -> dict[str, dict]:
     truth = json.loads(Path(str(bag) + ".world.json").read_text())
     world = World.from_json(truth["world"])
@@ -81,8 +98,8 @@ def measure(bag: Path, salsa: str, max_distance: float) -> dict[str, dict]:
     assumed = CameraModel.from_profile(profile)
     built = built_people(bag, salsa)
     fitted = calibrated(bag, salsa, assumed)
-    errors: dict[str, list[float]] = {"camera": [], "lidar": [], "calibrated": []}
-    not_placed = {"camera": 0, "lidar": 0, "calibrated": 0}
+    errors: dict[str, list[float]] = {"box": [], "camera": [], "lidar": [], "calibrated": []}
+    not_placed = {"box": 0, "camera": 0, "lidar": 0, "calibrated": 0}
     sources: dict[str, int] = {}
     missed = 0
     for t, people in built:
@@ -99,7 +116,9 @@ def measure(bag: Path, salsa: str, max_distance: float) -> dict[str, dict]:
                 continue
             _, u, v_head, v_feet = tb
             h = v_feet - v_head
-            if not (0 <= u < true_camera.w and v_feet <= true_camera.h):
+            # People the image's sides cut are not candidates (`cut_off_side`), nor those
+            # whose feet are below its bottom edge.
+            if not (0.2 * h <= u < true_camera.w - 0.2 * h and v_feet <= true_camera.h):
                 continue
             match = [q for q in people if abs((q["box"][0] + q["box"][2]) / 2 - u) < 0.3 * h and abs(q["box"][3] - v_feet) < 0.3 * h
                      and abs((q["box"][3] - q["box"][1]) / h - 1) < 0.35]
@@ -108,17 +127,21 @@ def measure(bag: Path, salsa: str, max_distance: float) -> dict[str, dict]:
                 continue
             q = min(match, key=lambda q: abs((q["box"][0] + q["box"][2]) / 2 - u))
             b = q["box"]
-            g_cam = assumed.ground_point((b[0] + b[2]) / 2, b[3])
-            g_fit = fitted.ground_point((b[0] + b[2]) / 2, b[3])
-            for name, g in (("camera", g_cam), ("lidar", q.get("ground")), ("calibrated", g_fit)):
+            cu, cv = q.get("contact_px") or ((b[0] + b[2]) / 2, b[3])
+            g_box = assumed.ground_point((b[0] + b[2]) / 2, b[3])
+            for name, g in (("box", g_box), ("camera", assumed.ground_point(cu, cv)), ("lidar", q.get("ground")),
+                            ("calibrated", fitted.ground_point(cu, cv))):
                 if g is None:
                     not_placed[name] += 1
                 else:
                     errors[name].append(math.hypot(g[0] - bx, g[1] - by))
             sources[q.get("ground_source") or "none"] = sources.get(q.get("ground_source") or "none", 0) + 1
+    first_pass = per_bag_fit(bag, salsa)
     out: dict[str, dict] = {"fit": {"pitch_deg": math.degrees(fitted.mount_rpy[1]), "true_pitch_deg": math.degrees(truth["camera_mount"]["rpy"][1]),
-                                    "z": fitted.mount_xyz[2], "true_z": truth["camera_mount"]["xyz"][2]}}
-    for name in ("camera", "lidar", "calibrated"):
+                                    "z": fitted.mount_xyz[2], "true_z": truth["camera_mount"]["xyz"][2],
+                                    "first_pass_pitch_deg": math.degrees(first_pass["pitch_rad"]), "first_pass_z": first_pass["mount_z_m"],
+                                    "first_pass_used": first_pass["used"], "first_pass_applied": first_pass["applied"]}}
+    for name in ("box", "camera", "lidar", "calibrated"):
         e = errors[name]
         n = len(e) + not_placed[name]
         q9 = statistics.quantiles(e, n=10)[8] if len(e) >= 2 else math.nan
@@ -140,13 +163,16 @@ def main():
     print(f"{'true camera mount':24}{'ground from':>26}{'people':>8}{'median m':>10}{'p90 m':>8}{'not placed':>12}   sources")
     for name, (pitch, dz) in MOUNTS.items():
         r = measure(bag_for(name, pitch, dz, a.seconds, PROFILES["jackal"]), a.salsa, a.max_distance)
-        for how, label in (("camera", "profile's camera model"), ("lidar", "LiDAR, camera fallback"), ("calibrated", "calibrated camera model")):
+        for how, label in (("box", "profile camera, box bottom"), ("camera", "profile camera, feet"), ("lidar", "LiDAR, camera fallback"),
+                           ("calibrated", "calibrated camera, feet")):
             x = r[how]
             src = ", ".join(f"{k} {v}" for k, v in sorted(x["sources"].items())) if how == "lidar" else ""
             print(f"{name:24}{label:>26}{x['people']:8d}{x['median']:10.2f}{x['p90']:8.2f}{100 * x['not_placed']:11.1f}%   {src}")
         fit = r["fit"]
         print(f"{'':24}{'salsa calibrate':>26}: pitch {fit['pitch_deg']:+.2f} deg (true {fit['true_pitch_deg']:+.2f}), "
               f"camera z {fit['z']:.3f} m (true {fit['true_z']:.3f})")
+        print(f"{'':24}{'build, calibrate_per_bag':>26}: pitch {fit['first_pass_pitch_deg']:+.2f} deg, camera z {fit['first_pass_z']:.3f} m, "
+              f"{fit['first_pass_used']} people, {'applied' if fit['first_pass_applied'] else 'not applied'}")
     print("targets: with LiDAR grounding median <= 0.25 m, p90 <= 0.6 m, < 5% not placed, in every case; calibrated pitch within 0.5 deg")
     sys.stdout.flush()
 

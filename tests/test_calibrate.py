@@ -1,13 +1,14 @@
 """`salsa calibrate` on a build of a bag whose camera is pitched and higher than the profile
-says: the fitted pitch is the generator's true one, and the fragment it writes is a config
-`salsa` takes."""
+says: the fitted pitch is the generator's true one, the fragment it writes is a config `salsa`
+takes, and a build can make the same fit per bag in a first pass."""
 
 from __future__ import annotations
 
 import json
 import math
+import statistics
 
-from conftest import run_salsa
+from conftest import inspect_frames, run_salsa
 
 from salsa_testkit.scandgen.profiles import PROFILES
 
@@ -32,3 +33,38 @@ def test_calibrate_recovers_the_true_pitch(make_bag, tmp_path):
     assert "LiDAR-placed people" in human and f"wrote {frag}" in human
     cfg = json.loads(run_salsa("config", "--json", "--config", frag).stdout)
     assert math.isclose(cfg["robot"]["jackal"]["camera"]["mount"]["rpy"][1], fit["pitch_rad"], abs_tol=1e-5)
+
+
+def build_metadata(ds) -> dict:
+    from mcap.reader import make_reader
+
+    with open(ds / "pairs.mcap", "rb") as f:
+        return next(m.metadata for m in make_reader(f).iter_metadata() if m.name == "salsa.build")
+
+
+def camera_disagreement(ds) -> float:
+    """Median distance between where the camera and the LiDAR place the same people."""
+    d = [p["disagreement"] for f in inspect_frames(ds) for p in f["people"] or [] if p.get("disagreement") is not None]
+    assert len(d) >= 8, d
+    return statistics.median(d)
+
+
+def test_a_build_calibrates_each_bag_in_a_first_pass(make_bag, tmp_path):
+    """With `calibrate_per_bag`, the build fits the bag's camera before making pairs: the fit is
+    the true pitch, recorded in the build's metadata, and the work items carry it, so that the
+    camera now places people where the LiDAR does."""
+    x, y, z = PROFILES["jackal"]["camera"]["mount"]["xyz"]
+    mount = {"xyz": [x, y, z + 0.10], "rpy": [0.0, math.radians(TRUE_PITCH_DEG), 0.0]}
+    bag = make_bag("calibrate-pitched", robot="jackal", compression="lz4", camera_mount=mount)
+    plain, calibrated = tmp_path / "plain", tmp_path / "calibrated"
+    run_salsa("build", bag, "--out", plain, "--workers", "2")
+    cfg = tmp_path / "build.toml"
+    cfg.write_text("[build]\ncalibrate_per_bag = true\ncalibration_frames = 60\ncalibration_min_people = 8\n")
+    r = run_salsa("build", bag, "--out", calibrated, "--workers", "2", "--config", cfg)
+    assert "calibration: " in r.stderr and not (calibrated / ".build").exists(), r.stderr
+    fit = json.loads(build_metadata(calibrated)["calibration"])[bag.name]
+    assert fit["applied"] and fit["used"] >= 8, fit
+    assert abs(math.degrees(fit["pitch_rad"]) - TRUE_PITCH_DEG) < 0.5 and abs(fit["mount_z_m"] - (z + 0.10)) < 0.08, fit
+    assert json.loads(build_metadata(calibrated)["inputs"])["calibration"] == {"frames": 60, "min_people": 8}
+    before, after = camera_disagreement(plain), camera_disagreement(calibrated)
+    assert after < 0.5 * before, (before, after)

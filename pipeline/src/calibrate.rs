@@ -182,8 +182,31 @@ pub fn fit(cam: &CameraModel, base_height_m: f64, matches: &[FootMatch]) -> Opti
     })
 }
 
-/// Per robot, the LiDAR-placed people of a built dataset whose boxes the image's edges do not
-/// cut (their feet are in view).
+/// The LiDAR-placed people of one frame's people records (`people_json`) whose boxes the
+/// edges of a `width` x `height` image do not cut, each with their ground contact pixel.
+pub fn people_matches(people_json: &str, width: u32, height: u32) -> Result<Vec<FootMatch>, String> {
+    let list: serde_json::Value = serde_json::from_str(people_json).map_err(|e| e.to_string())?;
+    let mut out = Vec::new();
+    for person in list.as_array().into_iter().flatten() {
+        if person["ground_source"] != "lidar" {
+            continue;
+        }
+        let (Some(b), Some(g)) = (person["box"].as_array(), person["ground"].as_array()) else { continue };
+        let n: Vec<f64> = b.iter().filter_map(|v| v.as_f64()).collect();
+        let g: Vec<f64> = g.iter().filter_map(|v| v.as_f64()).collect();
+        if n.len() != 4 || g.len() != 2 || n[3] >= height as f64 - 2.0 || n[0] <= 1.0 || n[2] >= width as f64 - 1.0 {
+            continue;
+        }
+        // The contact pixel the worker found (the feet); datasets from before it had only the
+        // box, whose bottom detectors place a few percent of a person's height off the feet.
+        let contact: Vec<f64> = person["contact_px"].as_array().into_iter().flatten().filter_map(|v| v.as_f64()).collect();
+        let (u, v) = if contact.len() == 2 { (contact[0], contact[1]) } else { ((n[0] + n[2]) / 2.0, n[3]) };
+        out.push(FootMatch { u, v, ground: [g[0], g[1]] });
+    }
+    Ok(out)
+}
+
+/// Per robot, the LiDAR-placed people of a built dataset (`people_matches` of every frame).
 pub fn lidar_matches(ds: &Dataset, config: &Config) -> SalsaResult<BTreeMap<String, Vec<FootMatch>>> {
     let robots: BTreeMap<&str, &str> = ds.metadata().bags.iter().map(|b| (b.name.as_str(), b.robot.as_str())).collect();
     let mut matches: BTreeMap<String, Vec<FootMatch>> = BTreeMap::new();
@@ -191,20 +214,9 @@ pub fn lidar_matches(ds: &Dataset, config: &Config) -> SalsaResult<BTreeMap<Stri
         let Some(people) = ds.people(f)? else { continue };
         let robot = robots.get(f.record.bag.as_str()).copied().unwrap_or("");
         let Some(p) = config.profile(robot) else { continue };
-        let list: serde_json::Value = serde_json::from_str(&people.people_json)
+        let found = people_matches(&people.people_json, p.camera.width, p.camera.height)
             .map_err(|e| SalsaError::Dataset { path: ds.frames_path().to_owned(), what: format!("people of {} #{}: {e}", f.record.bag, f.record.index) })?;
-        for person in list.as_array().into_iter().flatten() {
-            if person["ground_source"] != "lidar" {
-                continue;
-            }
-            let (Some(b), Some(g)) = (person["box"].as_array(), person["ground"].as_array()) else { continue };
-            let n: Vec<f64> = b.iter().filter_map(|v| v.as_f64()).collect();
-            let g: Vec<f64> = g.iter().filter_map(|v| v.as_f64()).collect();
-            if n.len() != 4 || g.len() != 2 || n[3] >= p.camera.height as f64 - 2.0 || n[0] <= 1.0 || n[2] >= p.camera.width as f64 - 1.0 {
-                continue;
-            }
-            matches.entry(robot.to_owned()).or_default().push(FootMatch { u: (n[0] + n[2]) / 2.0, v: n[3], ground: [g[0], g[1]] });
-        }
+        matches.entry(robot.to_owned()).or_default().extend(found);
     }
     Ok(matches)
 }

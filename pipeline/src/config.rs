@@ -190,6 +190,12 @@ pub struct BuildConfig {
     pub wait_notice_secs: f64,
     /// Python interpreter of the local workers; empty: $SALSA_PYTHON, else the project's .venv.
     pub python: String,
+    /// Fit each bag's camera mount in a first pass over `calibration_frames` of its frames
+    /// (`salsa calibrate`'s fit of their LiDAR-placed people), and send the build's items with
+    /// it where the fit used at least `calibration_min_people` people.
+    pub calibrate_per_bag: bool,
+    pub calibration_frames: usize,
+    pub calibration_min_people: usize,
 }
 
 impl Default for BuildConfig {
@@ -212,6 +218,9 @@ impl Default for BuildConfig {
             stop_grace_secs: 30.0,
             wait_notice_secs: 30.0,
             python: String::new(),
+            calibrate_per_bag: false,
+            calibration_frames: 100,
+            calibration_min_people: 10,
         }
     }
 }
@@ -297,6 +306,9 @@ impl Config {
         let b = &self.build;
         if b.lease_secs.is_nan() || b.lease_secs <= 0.0 || b.max_in_flight == 0 || b.max_attempts == 0 {
             return err("build.lease_secs, build.max_in_flight and build.max_attempts must be positive".into());
+        }
+        if b.calibrate_per_bag && (b.calibration_frames == 0 || b.calibration_min_people < 5) {
+            return err("build.calibration_frames must be positive and build.calibration_min_people at least 5 (the fit's minimum)".into());
         }
         let positive = [b.bench_secs, b.bench_max_secs, b.stop_grace_secs, b.wait_notice_secs];
         if positive.iter().any(|v| !(v.is_finite() && *v > 0.0)) || b.tick_ms == 0 || b.strikes_to_bench == 0 || b.bench_max_secs < b.bench_secs {

@@ -60,6 +60,23 @@ impl Frames {
         Ok(Self { dataset, items })
     }
 
+    /// Keeps only the items `keep` says (a first pass over some of the frames).
+    pub fn retain(&mut self, keep: impl FnMut(&ItemSpec) -> bool) {
+        self.items.retain(keep);
+    }
+
+    /// The camera model the items of `bag` carry (the profile's unless a calibration changed it).
+    pub fn camera(&self, bag: &str) -> Option<&CameraModel> {
+        self.items.iter().find(|it| it.bag == bag).map(|it| &it.camera)
+    }
+
+    /// Gives every item of `bag` this camera model (a per-bag calibration's).
+    pub fn set_camera(&mut self, bag: &str, camera: &CameraModel) {
+        for it in self.items.iter_mut().filter(|it| it.bag == bag) {
+            it.camera = camera.clone();
+        }
+    }
+
     /// The encoded work item of `items[i]`.
     pub fn work_item(&self, i: usize, dataset_seed: u64, options_json: &str) -> SalsaResult<Vec<u8>> {
         let it = &self.items[i];

@@ -25,9 +25,17 @@ fn err(path: &Path, what: impl std::fmt::Display) -> SalsaError {
 
 impl Journal {
     pub fn open(dataset: &Path) -> SalsaResult<Self> {
-        let dir = dataset.join(".build").join("results");
-        std::fs::create_dir_all(&dir).map_err(|e| err(&dir, e))?;
-        Ok(Self { dir })
+        Self::open_dir(&dataset.join(".build").join("results"))
+    }
+
+    /// A journal in another folder (a build's first pass keeps its own).
+    pub fn open_dir(dir: &Path) -> SalsaResult<Self> {
+        std::fs::create_dir_all(dir).map_err(|e| err(dir, e))?;
+        Ok(Self { dir: dir.to_owned() })
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
     }
 
     fn path(&self, bag: &str, index: u32) -> PathBuf {

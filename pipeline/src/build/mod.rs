@@ -10,6 +10,7 @@
 //! workers and the order of replies, the same inputs give the same pairs.
 
 pub mod assemble;
+pub mod calibration;
 pub mod items;
 pub mod journal;
 pub mod orchestrator;

@@ -39,7 +39,12 @@ pub fn frames_up_to_date(dataset: &Path, bags: &[PathBuf], config: &Config) -> b
 /// What the results depend on besides the frames, as the JSON kept in `.build/inputs.json`
 /// and in `pairs.mcap`'s metadata.
 pub fn inputs(config: &Config) -> String {
-    serde_json::json!({"job": config.build.job, "seed": config.build.seed, "worker": config.worker, "tool_version": crate::TOOL_VERSION}).to_string()
+    let b = &config.build;
+    let mut inputs = serde_json::json!({"job": b.job, "seed": b.seed, "worker": config.worker, "tool_version": crate::TOOL_VERSION});
+    if b.calibrate_per_bag {
+        inputs["calibration"] = serde_json::json!({"frames": b.calibration_frames, "min_people": b.calibration_min_people});
+    }
+    inputs.to_string()
 }
 
 /// Whether `pairs.mcap` is a complete build of these inputs.

@@ -12,7 +12,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use salsa::build::assemble::{assemble, BuildCounts, PAIRS_FILE};
 use salsa::build::items::Frames;
 use salsa::build::journal::Journal;
-use salsa::build::{orchestrator, resume, BuildOptions};
+use salsa::build::{calibration, orchestrator, resume, BuildOptions};
 use salsa::config::Config;
 use salsa::dataset::{Dataset, FRAMES_FILE};
 
@@ -101,7 +101,7 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     resume::keep_or_start_over(&a.out, &inputs)?;
-    let frames = Frames::open(Dataset::open(&a.out)?, &config)?;
+    let mut frames = Frames::open(Dataset::open(&a.out)?, &config)?;
 
     let build_dir = resume::build_dir(&a.out);
     let logs = build_dir.join("logs");
@@ -152,10 +152,41 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
             opts.job
         );
     }
-    let journal = Journal::open(&a.out)?;
-    let progress = ProgressBar::new(frames.items.len() as u64);
-    progress.set_style(ProgressStyle::with_template("[{elapsed_precise}] {bar:30} frames {pos}/{len} {per_sec} eta {eta} {wide_msg}").expect("valid template"));
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    let calibration = if config.build.calibrate_per_bag {
+        let mut first = Frames::open(Dataset::open(&a.out)?, &config)?;
+        calibration::select_frames(&mut first, config.build.calibration_frames);
+        let first_journal = Journal::open_dir(&calibration::journal_dir(&a.out))?;
+        let first_opts = BuildOptions { options_json: calibration::PEOPLE_ONLY_OPTIONS.into(), ..opts.clone() };
+        let progress = progress_bar(first.items.len(), "calibration frames");
+        let report = runtime.block_on(orchestrator::run(&first, &first_journal, &first_opts, &progress))?;
+        progress.finish_and_clear();
+        if report.interrupted && report.done < report.total {
+            eprintln!("interrupted in the calibration pass: run the same command to carry on");
+            return Ok(ExitCode::from(130));
+        }
+        let fits = calibration::calibrate_bags(&first, &first_journal, &config, &mut frames)?;
+        for (bag, c) in &fits {
+            match (c.applied, c.pitch_rad, c.mount_z_m) {
+                (true, Some(p), Some(z)) => eprintln!(
+                    "calibration: {bag}: pitch {:+.2} deg, roll {:+.2} deg, camera height {z:.3} m from {} of {} people",
+                    p.to_degrees(),
+                    c.roll_rad.unwrap_or(0.0).to_degrees(),
+                    c.used,
+                    c.people
+                ),
+                _ => eprintln!(
+                    "calibration: {bag}: the profile's camera ({} people used of {}, fewer than build.calibration_min_people {})",
+                    c.used, c.people, config.build.calibration_min_people
+                ),
+            }
+        }
+        Some(fits)
+    } else {
+        None
+    };
+    let journal = Journal::open(&a.out)?;
+    let progress = progress_bar(frames.items.len(), "frames");
     let report = runtime.block_on(orchestrator::run(&frames, &journal, &opts, &progress))?;
     progress.finish_and_clear();
     if report.interrupted && report.done < report.total {
@@ -169,16 +200,29 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
     build_meta.insert("worker_config".into(), serde_json::to_string(&config.worker)?);
     build_meta.insert("tool_version".into(), salsa::TOOL_VERSION.into());
     build_meta.insert("inputs".into(), inputs);
+    if let Some(fits) = &calibration {
+        build_meta.insert("calibration".into(), serde_json::to_string(fits)?);
+    }
     let (file, counts) = assemble(&a.out, &frames, &journal, &build_meta)?;
     let failed: u64 = counts.values().map(|c| c.failed_frames).sum();
     if failed == 0 {
         journal.remove_all()?;
+        if calibration.is_some() {
+            Journal::open_dir(&calibration::journal_dir(&a.out))?.remove_all()?;
+        }
     } else {
         // The frames that made it stay journaled; the next run retries only the others.
         journal.remove_failed()?;
     }
     print_build_summary(&counts, &report, &file);
     Ok(if failed == 0 { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+fn progress_bar(len: usize, what: &str) -> ProgressBar {
+    let progress = ProgressBar::new(len as u64);
+    let template = format!("[{{elapsed_precise}}] {{bar:30}} {what} {{pos}}/{{len}} {{per_sec}} eta {{eta}} {{wide_msg}}");
+    progress.set_style(ProgressStyle::with_template(&template).expect("valid template"));
+    progress
 }
 
 fn print_build_summary(counts: &BTreeMap<String, BuildCounts>, report: &orchestrator::BuildReport, file: &Path) {

@@ -1,10 +1,11 @@
-"""Benchmark of the embedded CPU backends: frames/s per core for a 640x480 frame with two
+"""Benchmark of the embedded CPU backends: frames/s per core for a 1280x720 frame with two
 relevant people and all its pairs (7 object, 4 appearance, 3 contrast, each verified), with
-the time of each stage. The process is pinned to one core and OpenCV to one thread.
+the time of each stage, for the detector on the whole frame only (as before issue 15) and
+with its tiles (the default). The process is pinned to one core and OpenCV to one thread.
 
     python bench/workers_bench.py [--repeat 5]
 
-The frame is vtest.avi frame 0 (two people walking) resized to 640x480, seen through an
+The frame is vtest.avi frame 0 (two people walking) resized to 1280x720, seen through an
 assumed camera 7 m up looking 0.5 rad down, with a path that makes both relevant.
 """
 
@@ -14,7 +15,6 @@ import argparse
 import os
 import statistics
 import sys
-import time
 from pathlib import Path
 
 from salsa_testkit.people import default_video
@@ -40,26 +40,24 @@ def main():
     cap = cv2.VideoCapture(str(ROOT.parent / "shared" / "data" / "vtest.avi"))
     ok, frame = cap.read()
     assert ok
-    frame = cv2.resize(frame, (640, 480))
-    camera = CameraModel(640, 480, 600.0, 600.0, 320.0, 240.0, (0.0, 0.0, 7.0), (0.0, 0.5, 0.0), 0.0)
+    frame = cv2.resize(frame, (1280, 720))
+    camera = CameraModel(1280, 720, 1000.0, 1000.0, 640.0, 360.0, (0.0, 0.0, 7.0), (0.0, 0.5, 0.0), 0.0)
     wps = [[2.0 * i, 0.0, 0.0] for i in range(1, 9)]
-    t = time.perf_counter()
-    gen = build({"relevance": {"max_path_distance_m": 1000.0, "max_range_m": 1000.0}})
-    load = time.perf_counter() - t
-    gen.run(frame, wps, camera, "vtest.avi", 0, 0, 1)  # warm-up (model initialisation)
-    runs = []
-    for i in range(a.repeat):
-        r = gen.run(frame, wps, camera, "vtest.avi", 0, 0, 100 + i)
-        relevant = sum(d.relevant for d in r.people)
-        assert relevant == 2, relevant
-        runs.append((r.timings, len(r.pairs), len(r.dropped)))
     stages = ["detect", "segment", "object", "appearance", "contrast", "verify", "total"]
-    med = {s: statistics.median(t[s] for t, _, _ in runs) for s in stages}
-    print(f"frame: 640x480, 2 relevant people; pipeline load {load:.1f} s; {a.repeat} runs on one core (median):")
-    for s in stages:
-        print(f"  {s:<11}{med[s] * 1000:8.0f} ms")
-    print(f"  pairs per frame: {runs[0][1]} verified, {runs[0][2]} dropped (of 14)")
-    print(f"frames/s per core: {1 / med['total']:.2f} (target >= 0.5)")
+    print(f"frame: 1280x720, 2 relevant people; {a.repeat} runs on one core (median, ms):")
+    print(f"  {'detector':<22}" + "".join(f"{s:>11}" for s in stages) + f"{'pairs':>8}{'frames/s':>10}")
+    for label, tile_px in (("whole frame (before)", 0), ("tiles 384 px (now)", 384)):
+        gen = build({"relevance": {"max_path_distance_m": 5.0, "max_range_m": 1000.0}, "detector": {"tile_px": tile_px}})
+        gen.run(frame, wps, camera, "vtest.avi", 0, 0, 1)  # warm-up (model initialisation)
+        runs = []
+        for i in range(a.repeat):
+            r = gen.run(frame, wps, camera, "vtest.avi", 0, 0, 100 + i)
+            relevant = sum(d.relevant for d in r.people)
+            assert relevant == 2, [d.to_json() for d in r.people]
+            runs.append((r.timings, len(r.pairs), len(r.dropped)))
+        med = {s: statistics.median(t[s] for t, _, _ in runs) for s in stages}
+        print(f"  {label:<22}" + "".join(f"{med[s] * 1000:11.0f}" for s in stages) + f"{runs[0][1]:>5}/14{1 / med['total']:10.2f}")
+    print("target: >= 0.5 frames/s per core")
 
 
 if __name__ == "__main__":

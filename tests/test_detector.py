@@ -107,3 +107,40 @@ def test_missing_weights_name_the_file_and_the_config_key(tmp_path):
     with pytest.raises(FileNotFoundError) as e:
         SSDLiteDetector(weights=str(missing))
     assert str(missing) in str(e.value) and "detector.weights" in str(e.value)
+
+
+def test_tiles_cover_the_image_with_the_overlap_asked():
+    from salsa_workers.models.ssdlite import tile_origins
+
+    for length, tile, overlap in ((1280, 384, 0.2), (720, 384, 0.5), (768, 384, 0.2), (576, 384, 0.5), (1000, 300, 0.0)):
+        o = tile_origins(length, tile, overlap)
+        assert o[0] == 0 and o[-1] + tile == length, o
+        assert all(b - a <= tile * (1 - overlap) + 1 for a, b in zip(o, o[1:])), o
+        # The fewest: spread over one tile less, neighbours would share less than the overlap.
+        if len(o) > 2:
+            assert (length - tile) / (len(o) - 2) > tile * (1 - overlap), o
+    assert tile_origins(300, 384, 0.5) == [0]
+
+
+def test_tiles_find_the_walkers_the_whole_frame_misses(vtest_frames):
+    """vtest's people 80 px and taller: SSDLite sees the 768x576 frame as 300x300, where they
+    are 40-75 px; on 384 px tiles they keep 60-110 px."""
+    from salsa_workers.models.ssdlite import SSDLiteDetector
+
+    ann, frames = vtest_frames
+    tall = {**ann, "frames": {k: {**v, "people": [p for p in v["people"] if p[3] - p[1] >= 80]}
+                                                for k, v in ann["frames"].items()}}
+    whole, tiled = SSDLiteDetector(tile_px=0), SSDLiteDetector()
+    recall = {}
+    for name, det in (("whole", whole), ("tiled", tiled)):
+        found = {k: [d.box for d in det.detect(f)] for k, f in frames.items()}
+        tp, _, fn = score(found, tall, 0.5)
+        recall[name] = tp / (tp + fn)
+    assert recall["tiled"] >= 0.85 and recall["tiled"] >= recall["whole"] + 0.2, recall
+    # Deterministic, and verification looks where detection found the person.
+    f = frames[sorted(frames)[0]]
+    first, again = tiled.detect(f), tiled.detect(f)
+    assert first == again
+    for d in first[:5]:
+        near = tiled.detect_around(f, d.box)
+        assert any(iou(d.box, n.box) >= 0.5 for n in near), (d, near)

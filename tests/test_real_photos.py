@@ -1,20 +1,25 @@
 """The embedded pipeline on real street photos nobody here made: the two that ship inside the
 `ultralytics` wheel (read from the installed package; see ../shared/data/README.md). bus.jpg
 (810x1080) has two whole pedestrians with their feet in view; zidane.jpg (1280x720) two people
-cut off at the waist by the image's bottom edge, whose boxes end a few pixels above it."""
+cut off at the waist by the image's bottom edge, whose boxes end a few pixels above it. Their
+hand-drawn boxes are tests/fixtures/photo_people.json."""
 
 from __future__ import annotations
 
 import importlib.resources
+import json
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
 from salsa_workers.models.segment import GrabCutSegmenter
+from salsa_workers.models.ssdlite import box_iou
 from salsa_workers.pipeline import build
 from salsa_workers.relevance import CameraModel, RelevanceFilter
 
+ANNOTATION = Path(__file__).resolve().parent / "fixtures" / "photo_people.json"
 # A phone held at chest height, level: the photos come without a calibration, and these
 # decisions do not hinge on it (the feet are in view or not whatever the mount).
 CAMERAS = {"bus.jpg": CameraModel(810, 1080, 900.0, 900.0, 405.0, 540.0, (0.0, 0.0, 1.5)),
@@ -41,10 +46,16 @@ def decisions(pipeline, name, segmenter=None):
     return [f.decide(d.box, d.score, PATH, None, seg.segment(img, d.box)) for d in pipeline.detector.detect(img)]
 
 
+def annotated(name: str) -> dict:
+    return json.loads(ANNOTATION.read_text())["photos"][name]
+
+
 def test_people_cut_off_at_the_waist_are_not_relevant(pipeline):
     for segmenter in (None, GrabCutSegmenter()):  # foot landmarks, and the mask's lowest rows
         found = decisions(pipeline, "zidane.jpg", segmenter)
-        assert len(found) == 2, [d.to_json() for d in found]
+        # Both men are found (and, by tiles, parts of them), and none is relevant.
+        for person in annotated("zidane.jpg")["ignore"][1:]:
+            assert any(box_iou(d.box, person) >= 0.5 for d in found), [d.to_json() for d in found]
         for d in found:
             # The boxes end short of the bottom edge, so the box alone would have kept them.
             assert d.box[3] < 720 - 2
@@ -53,11 +64,16 @@ def test_people_cut_off_at_the_waist_are_not_relevant(pipeline):
 
 def test_whole_pedestrians_are_relevant_with_their_feet_as_the_contact(pipeline):
     found = decisions(pipeline, "bus.jpg")
-    assert len(found) == 2, [d.to_json() for d in found]
-    for d in found:
-        assert d.relevant and d.feet_visible and d.contact_source == "landmarks", d.to_json()
+    relevant = [d for d in found if d.relevant]
+    whole = annotated("bus.jpg")["people"]
+    assert len(relevant) == 2 and all(any(box_iou(d.box, p) >= 0.5 for d in relevant) for p in whole), [d.to_json() for d in found]
+    for d in relevant:
+        assert d.feet_visible and d.contact_source == "landmarks", d.to_json()
         x0, y0, x1, y1 = d.box
         u, v = d.contact_px
         # The lowest visible foot point: inside the box's columns, in its lowest fifth.
         assert x0 <= u <= x1 and y1 - 0.2 * (y1 - y0) <= v <= y1 + 0.02 * (y1 - y0), d.to_json()
         assert 3.0 < d.camera_distance < 6.0, d.to_json()
+    # The tiles also find the man cut off by the left edge: rejected for it.
+    side = [d for d in found if not d.relevant]
+    assert side and all(d.reason == "cut_off_side" for d in side), [d.to_json() for d in side]

@@ -55,24 +55,34 @@ def iou(a, b) -> float:
 
 def psnr_outside(original: np.ndarray, edited: np.ndarray, mask: np.ndarray) -> float:
     outside = mask == 0
-    if not outside.any():
+    n = int(np.count_nonzero(outside))
+    if n == 0:
         return PSNR_IDENTICAL
-    d = original[outside].astype(np.float64) - edited[outside].astype(np.float64)
-    mse = float(np.mean(d * d))
+    # Only the pixels that differ add to the error: the exact integer sum of their squares.
+    diff = cv2.absdiff(original, edited)
+    changed = np.bitwise_or.reduce(diff, axis=2) > 0 if diff.ndim == 3 else diff > 0
+    changed &= outside
+    d = diff[changed].astype(np.int64)
+    mse = float((d * d).sum()) / (n * (original.shape[2] if original.ndim == 3 else 1))
     return PSNR_IDENTICAL if mse == 0 else min(PSNR_IDENTICAL, 10 * math.log10(255.0 ** 2 / mse))
 
 
 def saliency(bgr: np.ndarray, mask: np.ndarray, ring_px: int = 12) -> float:
     """Contrast of a region against its surroundings: CIELAB distance (delta E 1976) between
     the mean colour of the region and of a ring `ring_px` wide around it."""
-    m = mask > 0
-    if not m.any():
+    ys, xs = np.nonzero(mask)
+    if len(ys) == 0:
         return 0.0
+    # Only the region and its ring matter: work on their bounding rectangle.
+    H, W = mask.shape[:2]
+    y0, y1 = max(0, int(ys.min()) - ring_px - 1), min(H, int(ys.max()) + ring_px + 2)
+    x0, x1 = max(0, int(xs.min()) - ring_px - 1), min(W, int(xs.max()) + ring_px + 2)
+    m = mask[y0:y1, x0:x1] > 0
     ring = cv2.dilate(m.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1,) * 2)) > 0
     ring &= ~m
     if not ring.any():
         return 0.0
-    lab = cv2.cvtColor(bgr, cv2.COLOR_BGR2LAB).astype(np.float64)
+    lab = cv2.cvtColor(np.ascontiguousarray(bgr[y0:y1, x0:x1]), cv2.COLOR_BGR2LAB).astype(np.float64)
     lab[..., 0] *= 100.0 / 255.0
     lab[..., 1:] -= 128.0
     return float(np.linalg.norm(lab[m].mean(axis=0) - lab[ring].mean(axis=0)))
@@ -137,7 +147,16 @@ class PairGenerator:
     def _dilate(self, m: np.ndarray, px: int | None = None) -> np.ndarray:
         px = self.dilate_px if px is None else px
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1, 2 * px + 1))
-        return cv2.dilate(m, k)
+        ys, xs = np.nonzero(m)
+        if len(ys) == 0:
+            return m.copy()
+        # Only the mask's rectangle grown by px can change: dilate that (the same pixels).
+        H, W = m.shape[:2]
+        y0, y1 = max(0, int(ys.min()) - px), min(H, int(ys.max()) + px + 1)
+        x0, x1 = max(0, int(xs.min()) - px), min(W, int(xs.max()) + px + 1)
+        out = np.zeros_like(m)
+        out[y0:y1, x0:x1] = cv2.dilate(np.ascontiguousarray(m[y0:y1, x0:x1]), k, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        return out
 
     def people(self, image: np.ndarray, waypoints, camera: CameraModel, points: np.ndarray | None = None):
         """The relevance decision of every detection, the masks of those segmented, and the
@@ -339,8 +358,8 @@ class PairGenerator:
             pr.drop_reason = "outside_mask_changed"
             return
         if pr.kind in ("object", "appearance"):
-            found = [d.box for d in self.detector.detect(pr.edited, min_score=VERIFY_SCORE)]
             for b in pr.boxes:
+                found = [d.box for d in self.detector.detect_around(pr.edited, b, min_score=VERIFY_SCORE)]
                 hit = any(iou(b, f) >= VERIFY_IOU for f in found)
                 if pr.kind == "object" and hit:
                     pr.drop_reason = "person_still_detected"

@@ -10,7 +10,7 @@ from .models.interfaces import Detector, Editor, Segmenter
 from .relevance import RelevanceConfig
 
 DEFAULTS: dict[str, dict[str, Any]] = {
-    "detector": {"name": "ssdlite", "score_threshold": 0.3, "weights": None},
+    "detector": {"name": "ssdlite", "score_threshold": 0.3, "weights": None, "tile_px": 384, "tile_overlap": 0.5, "tile_overlap_x": 0.2},
     "segmenter": {"name": "mediapipe-pose"},
     "editor": {"name": "patchmatch", "patch_size": 3},
     "relevance": {},
@@ -46,7 +46,8 @@ def build(config: dict | None = None):
     if d["name"] == "ssdlite":
         from .models.ssdlite import SSDLiteDetector
 
-        detector = SSDLiteDetector(score_threshold=float(d["score_threshold"]), weights=d.get("weights"))
+        detector = SSDLiteDetector(score_threshold=float(d["score_threshold"]), weights=d.get("weights"), tile_px=int(d.get("tile_px", 384)),
+                                   tile_overlap=float(d.get("tile_overlap", 0.5)), tile_overlap_x=float(d.get("tile_overlap_x", 0.2)))
     elif d["name"] == "yolov8":
         from .models.production import YOLOv8Detector
 

@@ -176,7 +176,9 @@ class Camera:
         v_head = self.cy - self.fy * head[2] / head[0]
         return pc[0], u, v_head, v_feet
 
-    def _person_item(self, pose, x, y, height, person):
+    def _person_placement(self, pose, x, y, height, person):
+        """(depth, x0, y0, width, height, crop, mask): where `render` pastes a person's cutout
+        (its top-left pixel and size), or None when it draws none."""
         box = self.person_box(pose, x, y, height)
         if box is None:
             return None
@@ -188,11 +190,34 @@ class Camera:
         ph_i = max(2, int(round(ph)))
         if ph_i > 4 * self.h or u + pw < 0 or u - pw > self.w:
             return None
+        return depth, int(round(u - pw / 2)), int(round(v_feet - ph_i)), pw, ph_i, crop, mask
+
+    def person_boxes(self, t: float) -> list[tuple[float, tuple[float, float, float, float]]]:
+        """(depth, box) of each person `render` draws at time t: the extent of their cutout's
+        mask (x0, y0, x1, y1, pixels, not clipped to the image), the truth a detector is
+        measured against."""
+        pose = self.camera_pose(t)
+        out = []
+        for p in self.world.pedestrians:
+            px, py = p.position(t)
+            placed = self._person_placement(pose, px, py, p.height, p.person)
+            if placed is None:
+                continue
+            depth, x0, y0, pw, ph_i, _, mask = placed
+            ys, xs = np.nonzero(mask)
+            sx, sy = pw / mask.shape[1], ph_i / mask.shape[0]
+            out.append((float(depth), (x0 + xs.min() * sx, y0 + ys.min() * sy, x0 + (xs.max() + 1) * sx, y0 + (ys.max() + 1) * sy)))
+        return out
+
+    def _person_item(self, pose, x, y, height, person):
+        placed = self._person_placement(pose, x, y, height, person)
+        if placed is None:
+            return None
+        depth, x0, y0, pw, ph_i, crop, mask = placed
 
         def draw(img):
             c = cv2.resize(crop, (pw, ph_i), interpolation=cv2.INTER_LINEAR)
             m = cv2.resize(mask, (pw, ph_i), interpolation=cv2.INTER_LINEAR).astype(np.float32)[..., None] / 255.0
-            x0, y0 = int(round(u - pw / 2)), int(round(v_feet - ph_i))
             ix0, iy0 = max(0, x0), max(0, y0)
             ix1, iy1 = min(self.w, x0 + pw), min(self.h, y0 + ph_i)
             if ix1 <= ix0 or iy1 <= iy0:

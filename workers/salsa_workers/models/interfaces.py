@@ -14,6 +14,10 @@ class Detector(Protocol):
 
     def detect(self, bgr: np.ndarray, min_score: float | None = None) -> list[Any]: ...
 
+    # The detections `detect` would make near `box` (verification looks only there), at
+    # most as costly as `detect`.
+    def detect_around(self, bgr: np.ndarray, box: Any, min_score: float | None = None) -> list[Any]: ...
+
 
 class Segmenter(Protocol):
     name: str

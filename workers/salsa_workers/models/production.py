@@ -55,6 +55,10 @@ class YOLOv8Detector:
         self.score_threshold, self.imgsz, self.device = score_threshold, imgsz, device
         self.version = importlib.metadata.version("ultralytics")
 
+    def detect_around(self, bgr: np.ndarray, box, min_score: float | None = None) -> list[Detection]:
+        """YOLOv8 sees the whole frame at `imgsz` anyway: the same as `detect`."""
+        return self.detect(bgr, min_score)
+
     def detect(self, bgr: np.ndarray, min_score: float | None = None) -> list[Detection]:
         thr = self.score_threshold if min_score is None else min_score
         # ultralytics letterboxes to imgsz and runs NMS; it takes BGR numpy arrays as OpenCV gives them.

@@ -35,7 +35,8 @@ from salsa_testkit.people import person_bank
 from salsa_testkit.scandgen import generate
 from salsa_testkit.scandgen.camera import Camera
 from salsa_testkit.scandgen.world import World
-from salsa_workers.models.ssdlite import SSDLiteDetector, box_iou, inside_share
+from salsa_workers.boxes import inside_share, iou
+from salsa_workers.models.ssdlite import SSDLiteDetector
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "out"
@@ -105,12 +106,12 @@ def score(found: list[list], truth, min_height: float) -> tuple[int, int, int, i
     for dets, (_, people, ignore) in zip(found, truth):
         used: set[int] = set()
         for box in dets:  # highest score first
-            best = max(((box_iou(box, p), j) for j, p in enumerate(people) if j not in used), default=(0.0, -1))
+            best = max(((iou(box, p), j) for j, p in enumerate(people) if j not in used), default=(0.0, -1))
             if best[0] >= 0.5:
                 used.add(best[1])
                 if box[3] - box[1] >= 0.8 * min_height:
                     right += 1
-            elif box[3] - box[1] >= 0.8 * min_height and not any(box_iou(box, g) >= 0.3 or inside_share(box, g) >= 0.7 for g in ignore):
+            elif box[3] - box[1] >= 0.8 * min_height and not any(iou(box, g) >= 0.3 or inside_share(box, g) >= 0.7 for g in ignore):
                 wrong += 1
         tall = [j for j, p in enumerate(people) if p[3] - p[1] >= min_height]
         hit += sum(j in used for j in tall)

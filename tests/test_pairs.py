@@ -1,7 +1,7 @@
 """Pairs from the CPU defaults on real vtest frames: counts by the 1-2 / 3+ people rule,
 pixels outside the edit mask untouched, people gone from object pairs and still there in
-appearance variants, contrast variants ordered by saliency, and the same pixels from the
-same seed."""
+appearance variants (to the detector and to the independent judge), contrast variants ordered
+by saliency, and the same pixels from the same seed."""
 
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ WAYPOINTS = [[2.0 * i, 0.0, 0.0] for i in range(1, 9)]
 def generator():
     from salsa_testkit.people import person_bank
     from salsa_workers.models.editor import PatchMatchEditor, Prompts
+    from salsa_workers.models.judge import BlazePoseJudge
     from salsa_workers.models.segment import PoseSegmenter
     from salsa_workers.models.ssdlite import SSDLiteDetector
     from salsa_workers.pairs import PairGenerator
@@ -27,7 +28,8 @@ def generator():
     # Every detection counts as relevant here (vtest has no robot path); relevance itself is
     # tested in test_relevance.py.
     return PairGenerator(SSDLiteDetector(0.3), PoseSegmenter(), PatchMatchEditor(), Prompts.load(),
-                         relevance=RelevanceConfig(max_path_distance_m=1e3, max_range_m=1e3), bank=list(person_bank()))
+                         relevance=RelevanceConfig(max_path_distance_m=1e3, max_range_m=1e3), bank=list(person_bank()),
+                         judge=BlazePoseJudge())
 
 
 @pytest.fixture(scope="module")
@@ -87,11 +89,14 @@ def test_outside_the_mask_nothing_changes(results, frames, generator):
 
 
 def test_people_are_gone_from_object_pairs_and_there_in_appearance_variants(results, generator):
-    from salsa_workers.pairs import VERIFY_SCORE, iou
+    from salsa_workers.boxes import iou
+    from salsa_workers.pairs import VERIFY_SCORE
 
     objects = [p for r in results.values() for p in r.pairs + r.dropped if p.kind == "object"]
     gone = [p for p in objects if p.verified]
-    assert len(gone) >= 0.85 * len(objects), [(p.variant, p.drop_reason) for p in objects if not p.verified]
+    # Verification at tile scale and by BlazePose catches remains of people that the whole-frame
+    # detector alone let through (16 of 21 verify here): the removal leaves some.
+    assert len(gone) >= 0.7 * len(objects), [(p.variant, p.drop_reason) for p in objects if not p.verified]
     for p in gone[:6]:
         found = generator.detector.detect(p.edited, min_score=VERIFY_SCORE)
         assert not any(iou(b, f.box) >= 0.3 for b in p.boxes for f in found)
@@ -101,6 +106,33 @@ def test_people_are_gone_from_object_pairs_and_there_in_appearance_variants(resu
         found = generator.detector.detect(p.edited, min_score=VERIFY_SCORE)
         assert any(iou(p.boxes[0], f.box) >= 0.3 for f in found)
         assert p.attributes and set(p.attributes) <= {"clothing", "pose", "identity"}
+
+
+def test_verification_asks_the_detector_and_an_independent_judge(results, generator):
+    """Every object and appearance pair carries both verdicts; it verifies only where both
+    agree (person gone from object pairs, still there in appearance variants), and the drop
+    reason names which one objected. The verdicts are on the people's records too."""
+    judged = 0
+    for r in results.values():
+        for p in r.pairs + r.dropped:
+            if p.kind == "contrast" or p.drop_reason in ("no_bank_person", "outside_mask_changed"):
+                continue
+            assert set(p.judged) == {"ssdlite-mobilenetv2", "blazepose"}, p.judged
+            detector, judge = ([found for found, _ in p.judged[n]] for n in ("ssdlite-mobilenetv2", "blazepose"))
+            want = p.kind == "appearance"
+            expected = (None if all(f == want for f in detector + judge) else
+                        ("person_still_detected" if p.kind == "object" else "person_not_detected") if not all(f == want for f in detector) else
+                        ("person_found_by_judge" if p.kind == "object" else "person_not_found_by_judge"))
+            assert p.drop_reason == expected and p.verified == (expected is None), (p.variant, p.judged, p.drop_reason)
+            for k, i in enumerate(p.people):
+                rec = r.people[i].to_json()["judged"][p.variant]
+                assert rec["blazepose"] == {"role": "judge", "person": judge[k], "score": p.judged["blazepose"][k][1]}
+                assert rec["ssdlite-mobilenetv2"]["role"] == "detector"
+            judged += 1
+    assert judged >= 20
+    # The judge, asked again, says the same of a verified object pair: no person.
+    p = next(p for r in results.values() for p in r.pairs if p.kind == "object")
+    assert all(not generator.judge.judge(p.edited, b).person for b in p.boxes)
 
 
 def test_contrast_variants_are_ordered_by_saliency(results):

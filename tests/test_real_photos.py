@@ -14,8 +14,8 @@ import cv2
 import numpy as np
 import pytest
 
+from salsa_workers.boxes import iou
 from salsa_workers.models.segment import GrabCutSegmenter
-from salsa_workers.models.ssdlite import box_iou
 from salsa_workers.pipeline import build
 from salsa_workers.relevance import CameraModel, RelevanceFilter
 
@@ -55,7 +55,7 @@ def test_people_cut_off_at_the_waist_are_not_relevant(pipeline):
         found = decisions(pipeline, "zidane.jpg", segmenter)
         # Both men are found (and, by tiles, parts of them), and none is relevant.
         for person in annotated("zidane.jpg")["ignore"][1:]:
-            assert any(box_iou(d.box, person) >= 0.5 for d in found), [d.to_json() for d in found]
+            assert any(iou(d.box, person) >= 0.5 for d in found), [d.to_json() for d in found]
         for d in found:
             # The boxes end short of the bottom edge, so the box alone would have kept them.
             assert d.box[3] < 720 - 2
@@ -66,7 +66,7 @@ def test_whole_pedestrians_are_relevant_with_their_feet_as_the_contact(pipeline)
     found = decisions(pipeline, "bus.jpg")
     relevant = [d for d in found if d.relevant]
     whole = annotated("bus.jpg")["people"]
-    assert len(relevant) == 2 and all(any(box_iou(d.box, p) >= 0.5 for d in relevant) for p in whole), [d.to_json() for d in found]
+    assert len(relevant) == 2 and all(any(iou(d.box, p) >= 0.5 for d in relevant) for p in whole), [d.to_json() for d in found]
     for d in relevant:
         assert d.feet_visible and d.contact_source == "landmarks", d.to_json()
         x0, y0, x1, y1 = d.box
@@ -77,3 +77,19 @@ def test_whole_pedestrians_are_relevant_with_their_feet_as_the_contact(pipeline)
     # The tiles also find the man cut off by the left edge: rejected for it.
     side = [d for d in found if not d.relevant]
     assert side and all(d.reason == "cut_off_side" for d in side), [d.to_json() for d in side]
+
+
+def test_their_object_pairs_pass_the_independent_judge(pipeline):
+    """bus.jpg's two pedestrians replaced: BlazePose, which finds each of them in the photo,
+    finds nobody where they stood in the object pairs, and still finds them in the
+    appearance variants."""
+    img = photo("bus.jpg")
+    for person in annotated("bus.jpg")["people"]:
+        assert pipeline.judge.judge(img, person).person
+    r = pipeline.run(img, PATH, CAMERAS["bus.jpg"], "bus.jpg", 0, 0, 7)
+    objects = [p for p in r.pairs if p.kind == "object"]
+    assert len(objects) == 7, [(p.variant, p.drop_reason) for p in r.dropped]
+    for p in objects:
+        assert not any(found for found, _ in p.judged["blazepose"]), p.judged
+    for p in (p for p in r.pairs if p.kind == "appearance"):
+        assert all(found for found, _ in p.judged["blazepose"]), p.judged

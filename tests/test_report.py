@@ -113,3 +113,29 @@ def test_camera_mount_plot_of_a_camera_where_the_profile_says(report):
     assert abs(math.degrees(fit["pitch_rad"])) < 1.5 and fit["rms_px"] <= fit["profile_rms_px"] + 1e-9, fit
     html = (out / "index.html").read_text()
     assert 'class="plot camera-mount"' in html and "foot row against LiDAR distance" in html
+
+
+def test_both_judges_are_counted_from_the_people_records(built_dataset, report):
+    """The report's per-judge rates, recounted here from the verdicts on every person record
+    of pairs.mcap (stock reader), and the page's table of them."""
+    out, rep, _ = report
+    want: dict = {}
+    disagree = 0
+    for msg in messages(built_dataset / "pairs.mcap", "/salsa/people"):
+        for person in json.loads(msg.people_json):
+            for variant, judges in person.get("judged", {}).items():
+                for name, v in judges.items():
+                    j = want.setdefault(name, {"role": v["role"], "object_checked": 0, "object_person_gone": 0,
+                                               "appearance_checked": 0, "appearance_person_present": 0})
+                    if variant.startswith("object"):
+                        j["object_checked"] += 1
+                        j["object_person_gone"] += not v["person"]
+                    elif variant.startswith("appearance"):
+                        j["appearance_checked"] += 1
+                        j["appearance_person_present"] += v["person"]
+                disagree += sum(v["person"] != judges["ssdlite-mobilenetv2"]["person"] for n, v in judges.items() if v["role"] == "judge")
+    assert set(want) == {"ssdlite-mobilenetv2", "blazepose"} and want["blazepose"]["role"] == "judge", want
+    assert rep["judges"] == want and rep["judge_disagreements"] == disagree
+    assert want["blazepose"]["object_checked"] > 0
+    html = (out / "index.html").read_text()
+    assert 'class="judges"' in html and "blazepose" in html

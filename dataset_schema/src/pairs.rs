@@ -49,7 +49,7 @@ uint32 frame_index
 int64 stamp_ns
 uint8 status
 string reason
-string people_json          # detections: box, score, relevant, reason, ground, path_distance, ground_source, lidar_distance, camera_distance, disagreement, feet_visible, contact_px, contact_source
+string people_json          # detections: box, score, relevant, reason, ground, path_distance, ground_source, lidar_distance, camera_distance, disagreement, feet_visible, contact_px, contact_source, judged
 uint32 pairs_made
 uint32 pairs_verified
 string dropped_json         # [{variant, reason}] of the pairs that failed verification

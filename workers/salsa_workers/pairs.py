@@ -22,6 +22,7 @@ import numpy as np
 
 from . import _codec
 from .models.editor import CATEGORIES, Prompts
+from .models.judge import DetectorJudge
 from .relevance import CameraModel, Decision, RelevanceConfig, RelevanceFilter
 
 # The verification rule's thresholds, as dataset_schema/src/definitions.rs defines them.
@@ -43,14 +44,6 @@ def pair_id(bag: str, frame_index: int, stamp_ns: int, variant: str, backends: d
     """SPEC.md, "Pairs": the orchestrator recomputes it from the result and refuses a pair
     whose id differs."""
     return _codec.pair_id(bag, frame_index, stamp_ns, variant, dataset_seed, json.dumps(backends, sort_keys=True))
-
-
-def iou(a, b) -> float:
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return inter / union if union > 0 else 0.0
 
 
 def psnr_outside(original: np.ndarray, edited: np.ndarray, mask: np.ndarray) -> float:
@@ -108,6 +101,8 @@ class Pair:
     psnr_outside_mask: float = 0.0
     verified: bool = False
     drop_reason: str | None = None
+    # Per judge (the detector's name first), per edited person: [found a person, score].
+    judged: dict = field(default_factory=dict)
 
     def meta(self) -> dict:
         return {
@@ -118,6 +113,7 @@ class Pair:
             "saliency": {k: round(float(v), 3) for k, v in self.saliency.items()},
             "prompt_id": self.prompt_id, "prompt_version": self.prompt_version, "seed": self.seed,
             "psnr_outside_mask": round(self.psnr_outside_mask, 3), "verified": self.verified, "drop_reason": self.drop_reason,
+            "judged": self.judged,
         }
 
 
@@ -132,8 +128,12 @@ class FrameResult:
 
 class PairGenerator:
     def __init__(self, detector, segmenter, editor, prompts: Prompts, relevance: RelevanceConfig | None = None,
-                 bank: list | None = None, dilate_px: int = 6):
+                 bank: list | None = None, dilate_px: int = 6, judge=None):
         self.detector, self.segmenter, self.editor, self.prompts = detector, segmenter, editor, prompts
+        # Verification asks the detector that found the people and, where configured, a
+        # judge of another model family (SPEC.md, "Pairs").
+        self.judge = judge
+        self.judges = [DetectorJudge(detector, VERIFY_SCORE, VERIFY_IOU)] + ([judge] if judge is not None else [])
         self.relevance = relevance or RelevanceConfig()
         self.bank = bank or []  # (crop BGR, mask) of other real people
         self.dilate_px = dilate_px
@@ -249,6 +249,12 @@ class PairGenerator:
         for pr in pairs:
             self._verify(image, pr)
             (verified if pr.verified else dropped).append(pr)
+            # Each person's record carries the judges' verdicts on the pairs that edit them.
+            for k, i in enumerate(pr.people):
+                if pr.judged:
+                    decisions[i].judged[pr.variant] = {
+                        j.name: {"role": "detector" if j is self.judges[0] else "judge", "person": pr.judged[j.name][k][0],
+                                 "score": pr.judged[j.name][k][1]} for j in self.judges}
         timings["verify"] = time.perf_counter() - t
         timings["total"] = time.perf_counter() - t0
         return FrameResult(decisions, verified, dropped, None, timings)
@@ -358,15 +364,19 @@ class PairGenerator:
             pr.drop_reason = "outside_mask_changed"
             return
         if pr.kind in ("object", "appearance"):
-            for b in pr.boxes:
-                found = [d.box for d in self.detector.detect_around(pr.edited, b, min_score=VERIFY_SCORE)]
-                hit = any(iou(b, f) >= VERIFY_IOU for f in found)
-                if pr.kind == "object" and hit:
-                    pr.drop_reason = "person_still_detected"
-                    return
-                if pr.kind == "appearance" and not hit:
-                    pr.drop_reason = "person_not_detected"
-                    return
+            for j in self.judges:
+                pr.judged[j.name] = [[v.person, v.score] for v in (j.judge(pr.edited, b) for b in pr.boxes)]
+            detector, *others = (pr.judged[j.name] for j in self.judges)
+            if pr.kind == "object" and any(found for found, _ in detector):
+                pr.drop_reason = "person_still_detected"
+            elif pr.kind == "object" and any(found for verdicts in others for found, _ in verdicts):
+                pr.drop_reason = "person_found_by_judge"
+            elif pr.kind == "appearance" and not all(found for found, _ in detector):
+                pr.drop_reason = "person_not_detected"
+            elif pr.kind == "appearance" and not all(found for verdicts in others for found, _ in verdicts):
+                pr.drop_reason = "person_not_found_by_judge"
+            if pr.drop_reason:
+                return
         pr.verified = True
 
 

@@ -1,4 +1,4 @@
-"""Builds the worker's pipeline (detector, segmenter, editor, relevance, person bank) from a
+"""Builds the worker's pipeline (detector, segmenter, editor, judge, relevance, person bank) from a
 config dict, by backend name. Unknown names and missing weights are errors that name the
 config key."""
 
@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from .models.interfaces import Detector, Editor, Segmenter
+from .models.interfaces import Detector, Editor, Judge, Segmenter
 from .relevance import RelevanceConfig
 
 DEFAULTS: dict[str, dict[str, Any]] = {
@@ -18,11 +18,16 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     # video at `path` (or $SALSA_PERSON_BANK); without one, or with "none", identity
     # variants are dropped as no_bank_person.
     "bank": {"source": "video", "path": None},
+    # The second opinion of verification (SPEC.md, "Pairs"): "blazepose" (embedded),
+    # "ssdlite" or "yolov8" (a detector of another family than the build's, with its
+    # `weights` and `score_threshold`), or "none".
+    "judge": {"name": "blazepose"},
 }
 
 DETECTORS = ("ssdlite", "yolov8")
 SEGMENTERS = ("mediapipe-pose", "grabcut", "sam2")
 EDITORS = ("patchmatch", "flux-fill")
+JUDGES = ("blazepose", "ssdlite", "yolov8", "none")
 
 
 def merged(config: dict | None) -> dict[str, dict[str, Any]]:
@@ -34,27 +39,32 @@ def merged(config: dict | None) -> dict[str, dict[str, Any]]:
     return out
 
 
+def make_detector(d: dict[str, Any]) -> Detector:
+    """The detector backend of a `[detector]` (or detector `[judge]`) section."""
+    detector: Detector
+    if d["name"] == "ssdlite":
+        from .models.ssdlite import SSDLiteDetector
+
+        detector = SSDLiteDetector(score_threshold=float(d.get("score_threshold", 0.3)), weights=d.get("weights"), tile_px=int(d.get("tile_px", 384)),
+                                   tile_overlap=float(d.get("tile_overlap", 0.5)), tile_overlap_x=float(d.get("tile_overlap_x", 0.2)))
+    elif d["name"] == "yolov8":
+        from .models.production import YOLOv8Detector
+
+        detector = YOLOv8Detector(weights=d.get("weights"), score_threshold=float(d.get("score_threshold", 0.3)), imgsz=int(d.get("imgsz", 640)),
+                                  device=d.get("device", "cpu"))
+    else:
+        raise ValueError(f"config detector.name = {d['name']!r}: available {', '.join(DETECTORS)}")
+    return detector
+
+
 def build(config: dict | None = None):
     from .models.editor import PatchMatchEditor, Prompts
     from .pairs import PairGenerator
 
     c = merged(config)
-    detector: Detector
     segmenter: Segmenter
     editor: Editor
-    d = c["detector"]
-    if d["name"] == "ssdlite":
-        from .models.ssdlite import SSDLiteDetector
-
-        detector = SSDLiteDetector(score_threshold=float(d["score_threshold"]), weights=d.get("weights"), tile_px=int(d.get("tile_px", 384)),
-                                   tile_overlap=float(d.get("tile_overlap", 0.5)), tile_overlap_x=float(d.get("tile_overlap_x", 0.2)))
-    elif d["name"] == "yolov8":
-        from .models.production import YOLOv8Detector
-
-        detector = YOLOv8Detector(weights=d.get("weights"), score_threshold=float(d["score_threshold"]), imgsz=int(d.get("imgsz", 640)),
-                                  device=d.get("device", "cpu"))
-    else:
-        raise ValueError(f"config detector.name = {d['name']!r}: available {', '.join(DETECTORS)}")
+    detector = make_detector(c["detector"])
     s = c["segmenter"]
     if s["name"] == "mediapipe-pose":
         from .models.segment import PoseSegmenter
@@ -91,4 +101,19 @@ def build(config: dict | None = None):
             bank = list(person_bank(video))
     elif c["bank"].get("source") not in (None, "none"):
         raise ValueError(f"config bank.source = {c['bank']['source']!r}: available video, none")
-    return PairGenerator(detector, segmenter, editor, prompts, relevance=RelevanceConfig(**c["relevance"]), bank=bank)
+    j = c["judge"]
+    judge: Judge | None = None
+    if j["name"] == "blazepose":
+        from .models.judge import BlazePoseJudge
+
+        judge = BlazePoseJudge(min_landmarks=int(j.get("min_landmarks", 8)), min_visibility=float(j.get("min_visibility", 0.5)))
+    elif j["name"] in ("ssdlite", "yolov8"):
+        from .models.judge import DetectorJudge
+        from .pairs import VERIFY_IOU, VERIFY_SCORE
+
+        if j["name"] == detector.name.split("-")[0]:
+            raise ValueError(f"config judge.name = {j['name']!r}: the judge must be another model than the detector")
+        judge = DetectorJudge(make_detector(j), float(j.get("min_score", VERIFY_SCORE)), VERIFY_IOU)
+    elif j["name"] != "none":
+        raise ValueError(f"config judge.name = {j['name']!r}: available {', '.join(JUDGES)}")
+    return PairGenerator(detector, segmenter, editor, prompts, relevance=RelevanceConfig(**c["relevance"]), bank=bank, judge=judge)

@@ -132,6 +132,9 @@ class Decision:
     feet_visible: bool | None = None  # None: not looked at (rejected before segmentation)
     contact_px: tuple[float, float] | None = None  # the ground contact in the image (u, v)
     contact_source: str | None = None  # "landmarks", "mask" or "box"
+    # Per pair variant that edits this person: per judge (its name), its role ("detector",
+    # the one that found the people, or "judge"), whether it found a person and its score.
+    judged: dict = field(default_factory=dict)
 
     def to_json(self) -> dict:
         r4 = lambda v: None if v is None else round(v, 4)  # noqa: E731
@@ -141,7 +144,7 @@ class Decision:
                 "path_distance": r4(self.path_distance), "ground_source": self.ground_source, "lidar_distance": r4(self.lidar_distance),
                 "camera_distance": r4(self.camera_distance), "feet_visible": self.feet_visible,
                 "contact_px": None if self.contact_px is None else [round(self.contact_px[0], 2), round(self.contact_px[1], 2)],
-                "contact_source": self.contact_source,
+                "contact_source": self.contact_source, **({"judged": self.judged} if self.judged else {}),
                 "disagreement": r4(abs(self.lidar_distance - self.camera_distance)) if both else None}  # type: ignore[operator]
 
 

@@ -93,7 +93,8 @@ class Worker:
 def _with_relevance(gen, relevance):
     from .pairs import PairGenerator
 
-    return PairGenerator(gen.detector, gen.segmenter, gen.editor, gen.prompts, relevance=relevance, bank=gen.bank, dilate_px=gen.dilate_px)
+    return PairGenerator(gen.detector, gen.segmenter, gen.editor, gen.prompts, relevance=relevance, bank=gen.bank, dilate_px=gen.dilate_px,
+                         judge=gen.judge)
 
 
 def scale_camera(c: CameraModel, width: int, height: int) -> CameraModel:

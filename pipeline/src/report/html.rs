@@ -238,6 +238,23 @@ svg .bar{{fill:#4c78a8}} svg .pt{{fill:#4c78a8;opacity:.6}} svg polyline.profile
         r.person_gone_rate.map_or("-".into(), |v| format!("{:.1}%", 100.0 * v)),
         r.object_pairs_checked
     );
+    if !r.judges.is_empty() {
+        let share = |n: u64, of: u64| if of == 0 { "-".to_owned() } else { format!("{:.1}% of {of}", 100.0 * n as f64 / of as f64) };
+        h.push_str(
+            r#"<table class="judges"><tr><th>judge</th><th>role</th><th>person gone (object pairs)</th><th>person present (appearance pairs)</th></tr>"#,
+        );
+        for (name, j) in &r.judges {
+            let _ = write!(
+                h,
+                "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+                escape(name),
+                escape(&j.role),
+                share(j.object_person_gone, j.object_checked),
+                share(j.appearance_person_present, j.appearance_checked)
+            );
+        }
+        let _ = write!(h, "</table><p>The detector and the independent judge disagree on {} (pair, person) verdicts; a pair verifies only where every judge agrees it should.</p>", r.judge_disagreements);
+    }
 
     if !r.camera_mounts.is_empty() {
         h.push_str(r#"<h2>Camera mount</h2><p>The feet of the people the LiDAR placed, against their distance: on the profile's curve when the camera is where the profile assumes it; <code>salsa calibrate</code> fits the other curve.</p><div class="plots">"#);

@@ -166,10 +166,55 @@ pub struct Report {
     /// detected.
     pub person_gone_rate: Option<f64>,
     pub object_pairs_checked: u64,
+    /// Per verification judge (the detector that found the people, and the independent
+    /// judge), what it said of every object and appearance pair the workers made.
+    pub judges: BTreeMap<String, JudgeRates>,
+    /// (pair, person) verdicts on which the detector and an independent judge disagree.
+    pub judge_disagreements: u64,
     pub checks: Vec<Check>,
     pub camera_mounts: Vec<MountPlot>,
     pub samples: BTreeMap<String, Vec<PairRef>>,
     pub worst: BTreeMap<String, Vec<PairRef>>,
+}
+
+/// What one judge said in verification (SPEC.md, "Pairs"): over object pairs, how often it
+/// found the replaced person gone; over appearance pairs, how often still there.
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct JudgeRates {
+    /// `detector` (found the people) or `judge` (another model family).
+    pub role: String,
+    pub object_checked: u64,
+    pub object_person_gone: u64,
+    pub appearance_checked: u64,
+    pub appearance_person_present: u64,
+}
+
+/// One judge's verdict on one person of one pair, from a `people_json` record's `judged`.
+struct Verdict {
+    variant: String,
+    judge: String,
+    role: String,
+    person: bool,
+    score: f64,
+}
+
+fn verdicts(p: &FramePeople) -> Vec<Verdict> {
+    let v: serde_json::Value = serde_json::from_str(&p.people_json).unwrap_or(serde_json::Value::Null);
+    let mut out = Vec::new();
+    for d in v.as_array().into_iter().flatten() {
+        for (variant, judges) in d.get("judged").and_then(|j| j.as_object()).into_iter().flatten() {
+            for (judge, verdict) in judges.as_object().into_iter().flatten() {
+                out.push(Verdict {
+                    variant: variant.clone(),
+                    judge: judge.clone(),
+                    role: verdict["role"].as_str().unwrap_or("judge").to_owned(),
+                    person: verdict["person"].as_bool().unwrap_or(false),
+                    score: verdict["score"].as_f64().unwrap_or(0.0),
+                });
+            }
+        }
+    }
+    out
 }
 
 fn people_decisions(p: &FramePeople) -> Vec<(bool, String)> {
@@ -251,6 +296,11 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
     let mut by_mask: Vec<PairRef> = Vec::new();
     let mut by_saliency: Vec<PairRef> = Vec::new();
     let mut build_status = None;
+    let mut judges: BTreeMap<String, JudgeRates> = BTreeMap::new();
+    let mut judge_disagreements = 0u64;
+    // (bag, frame, variant) -> the independent judges' highest person score on an object pair.
+    let mut judge_scores: BTreeMap<(String, u32, String), f64> = BTreeMap::new();
+    let mut by_judge: Vec<PairRef> = Vec::new();
 
     if ds.is_built() {
         build_status = ds.build_metadata().and_then(|m| m.get("status").cloned());
@@ -286,11 +336,31 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
             funnel.pairs_verified += p.pairs_verified as u64;
             row.pairs_generated += p.pairs_made as u64;
             row.pairs_verified += p.pairs_verified as u64;
+            let said = verdicts(p);
+            for v in &said {
+                let rates = judges.entry(v.judge.clone()).or_insert_with(|| JudgeRates { role: v.role.clone(), ..Default::default() });
+                if v.variant.starts_with("object") {
+                    rates.object_checked += 1;
+                    rates.object_person_gone += u64::from(!v.person);
+                    if v.role != "detector" {
+                        let best = judge_scores.entry((p.bag.clone(), p.frame_index, v.variant.clone())).or_insert(f64::NEG_INFINITY);
+                        *best = best.max(v.score);
+                    }
+                } else if v.variant.starts_with("appearance") {
+                    rates.appearance_checked += 1;
+                    rates.appearance_person_present += u64::from(v.person);
+                }
+            }
+            // Verdicts of one person in one pair come together, the detector's among them.
+            for v in said.iter().filter(|v| v.role != "detector") {
+                let detector = said.iter().find(|d| d.role == "detector" && d.variant == v.variant);
+                judge_disagreements += u64::from(detector.is_some_and(|d| d.person != v.person));
+            }
             let dropped: serde_json::Value = serde_json::from_str(&p.dropped_json).unwrap_or(serde_json::Value::Null);
             for d in dropped.as_array().into_iter().flatten() {
                 let reason = d.get("reason").and_then(|r| r.as_str()).unwrap_or("unknown").to_owned();
                 let variant = d.get("variant").and_then(|r| r.as_str()).unwrap_or("");
-                if variant.starts_with("object") && reason == "person_still_detected" {
+                if variant.starts_with("object") && (reason == "person_still_detected" || reason == "person_found_by_judge") {
                     object_still += 1;
                 }
                 *drops.entry(reason).or_default() += 1;
@@ -319,6 +389,9 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
                         s.push(r(pair.category.clone(), pair.saliency_edited));
                     }
                     by_saliency.push(r(format!("{}: object saliency", pair.category), pair.saliency_edited));
+                    if let Some(score) = judge_scores.get(&(rec.bag.clone(), rec.frame_index, pair.variant.clone())) {
+                        by_judge.push(r(format!("{}: independent judge's person score", pair.category), *score));
+                    }
                 }
                 "appearance" => {
                     for a in &pair.attributes {
@@ -354,6 +427,9 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
     worst.insert("lowest outside-mask PSNR".to_owned(), sort_take(by_psnr, true));
     worst.insert("largest edit masks".to_owned(), sort_take(by_mask, false));
     worst.insert("least salient objects".to_owned(), sort_take(by_saliency, true));
+    if !by_judge.is_empty() {
+        worst.insert("most person-like to the independent judge".to_owned(), sort_take(by_judge, false));
+    }
 
     let built = ds.is_built();
     let mut checks = Vec::new();
@@ -430,6 +506,8 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
         leaking_pairs: leaking,
         person_gone_rate,
         object_pairs_checked: object_checked,
+        judges,
+        judge_disagreements,
         checks,
         samples,
         worst,

@@ -33,3 +33,12 @@ class Editor(Protocol):
     def remove(self, bgr: np.ndarray, mask: np.ndarray, seed: int) -> np.ndarray: ...
 
     def place_object(self, bgr: np.ndarray, category: str, foot_uv: tuple[float, float], px_per_m: float, rng: np.random.Generator) -> Any: ...
+
+
+class Judge(Protocol):
+    """A second opinion in verification: is there a person at `box`? (models/judge.py)"""
+
+    name: str
+    version: str
+
+    def judge(self, bgr: np.ndarray, box: Any) -> Any: ...

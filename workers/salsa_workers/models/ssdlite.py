@@ -21,6 +21,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..boxes import inside_share, iou
 from . import textgraph as tg
 
 INPUT_SIZE = 300
@@ -165,30 +166,14 @@ def tile_origins(length: int, tile: int, overlap: float) -> list[int]:
     return [round(i * (length - tile) / (n - 1)) for i in range(n)]
 
 
-def box_iou(a, b) -> float:
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return inter / union if union > 0 else 0.0
-
-
-def inside_share(a, b) -> float:
-    """The share of box a's area that lies inside box b."""
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    area = (a[2] - a[0]) * (a[3] - a[1])
-    return ix * iy / area if area > 0 else 0.0
-
-
-def merge(dets: list[Detection], iou: float, inside: float) -> list[Detection]:
+def merge(dets: list[Detection], max_iou: float, max_inside: float) -> list[Detection]:
     """Non-maximum suppression over detections of several views, highest score first (ties by
     box, so the result does not depend on the order the views ran in). A box mostly inside a
-    better one (`inside` of its area) goes too: a tile that sees only a person's legs or torso
+    better one (`max_inside` of its area) goes too: a tile that sees only a person's legs or torso
     calls that a person."""
     keep: list[Detection] = []
     for d in sorted(dets, key=lambda d: (-d.score, d.box)):
-        if all(box_iou(d.box, k.box) < iou and inside_share(d.box, k.box) < inside for k in keep):
+        if all(iou(d.box, k.box) < max_iou and inside_share(d.box, k.box) < max_inside for k in keep):
             keep.append(d)
     return keep
 

@@ -135,6 +135,32 @@ def test_verification_asks_the_detector_and_an_independent_judge(results, genera
     assert all(not generator.judge.judge(p.edited, b).person for b in p.boxes)
 
 
+def test_removal_covers_the_whole_person_and_their_shadow(generator):
+    """The hole removal fills: the mask's convex hull (the gap between striding legs, an arm
+    held out), grown by 5% of the person's height, and an ellipse under the contact pixel."""
+    from salsa_workers.relevance import Decision
+
+    mask = np.zeros((480, 640), np.uint8)
+    cv2.rectangle(mask, (300, 100), (340, 300), 255, -1)  # body, 200 px tall
+    cv2.line(mask, (310, 300), (280, 400), 255, 12)  # legs apart
+    cv2.line(mask, (330, 300), (360, 400), 255, 12)
+    d = Decision((274.0, 100.0, 366.0, 406.0), 0.9, True, None, contact_px=(320.0, 406.0))
+    hole = generator._removal_hole(mask, d)
+    assert (hole[mask > 0] == 255).all()
+    assert hole[390, 320] == 255 and mask[390, 320] == 0  # between the feet: the hull
+    grow = round(0.05 * 306)  # near the head the hull is the body's edge, at x 340-341
+    assert hole[105, 340 + grow - 1] == 255 and hole[105, 341 + grow + 2] == 0
+    assert hole[406 + 10, 320 - 50] == 255  # the contact shadow, below and beside the feet
+    plain = PairGenerator_with(generator, removal_grow=0.0)._removal_hole(mask, d)
+    assert (plain == generator._dilate(mask)).all()
+
+
+def PairGenerator_with(g, **kw):
+    from salsa_workers.pairs import PairGenerator
+
+    return PairGenerator(g.detector, g.segmenter, g.editor, g.prompts, relevance=g.relevance, bank=g.bank, judge=g.judge, **kw)
+
+
 def test_contrast_variants_are_ordered_by_saliency(results):
     for r in results.values():
         c = {p.contrast: p for p in r.pairs + r.dropped if p.kind == "contrast"}

@@ -47,29 +47,31 @@ def pair_id(bag: str, frame_index: int, stamp_ns: int, variant: str, backends: d
 
 
 def psnr_outside(original: np.ndarray, edited: np.ndarray, mask: np.ndarray) -> float:
-    outside = mask == 0
-    n = int(np.count_nonzero(outside))
+    n = mask.size - cv2.countNonZero(mask)
     if n == 0:
         return PSNR_IDENTICAL
     # Only the pixels that differ add to the error: the exact integer sum of their squares.
     diff = cv2.absdiff(original, edited)
-    changed = np.bitwise_or.reduce(diff, axis=2) > 0 if diff.ndim == 3 else diff > 0
-    changed &= outside
-    d = diff[changed].astype(np.int64)
-    mse = float((d * d).sum()) / (n * (original.shape[2] if original.ndim == 3 else 1))
+    channels = cv2.split(diff) if diff.ndim == 3 else [diff]
+    changed = channels[0]
+    for c in channels[1:]:
+        changed = cv2.bitwise_or(changed, c)
+    changed[mask > 0] = 0
+    d = diff[changed > 0].astype(np.int64)
+    mse = float((d * d).sum()) / (n * len(channels))
     return PSNR_IDENTICAL if mse == 0 else min(PSNR_IDENTICAL, 10 * math.log10(255.0 ** 2 / mse))
 
 
 def saliency(bgr: np.ndarray, mask: np.ndarray, ring_px: int = 12) -> float:
     """Contrast of a region against its surroundings: CIELAB distance (delta E 1976) between
     the mean colour of the region and of a ring `ring_px` wide around it."""
-    ys, xs = np.nonzero(mask)
-    if len(ys) == 0:
+    bx, by, bw, bh = cv2.boundingRect(mask)
+    if bw == 0:
         return 0.0
     # Only the region and its ring matter: work on their bounding rectangle.
     H, W = mask.shape[:2]
-    y0, y1 = max(0, int(ys.min()) - ring_px - 1), min(H, int(ys.max()) + ring_px + 2)
-    x0, x1 = max(0, int(xs.min()) - ring_px - 1), min(W, int(xs.max()) + ring_px + 2)
+    y0, y1 = max(0, by - ring_px - 1), min(H, by + bh + ring_px + 1)
+    x0, x1 = max(0, bx - ring_px - 1), min(W, bx + bw + ring_px + 1)
     m = mask[y0:y1, x0:x1] > 0
     ring = cv2.dilate(m.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1,) * 2)) > 0
     ring &= ~m
@@ -103,6 +105,9 @@ class Pair:
     drop_reason: str | None = None
     # Per judge (the detector's name first), per edited person: [found a person, score].
     judged: dict = field(default_factory=dict)
+    # What the independent judge looks at, when not `edited`: an object pair's scene with the
+    # people removed, before the objects are drawn.
+    removed: np.ndarray | None = None
 
     def meta(self) -> dict:
         return {
@@ -128,7 +133,7 @@ class FrameResult:
 
 class PairGenerator:
     def __init__(self, detector, segmenter, editor, prompts: Prompts, relevance: RelevanceConfig | None = None,
-                 bank: list | None = None, dilate_px: int = 6, judge=None):
+                 bank: list | None = None, dilate_px: int = 6, judge=None, removal_grow: float = 0.05):
         self.detector, self.segmenter, self.editor, self.prompts = detector, segmenter, editor, prompts
         # Verification asks the detector that found the people and, where configured, a
         # judge of another model family (SPEC.md, "Pairs").
@@ -137,6 +142,9 @@ class PairGenerator:
         self.relevance = relevance or RelevanceConfig()
         self.bank = bank or []  # (crop BGR, mask) of other real people
         self.dilate_px = dilate_px
+        # Removal grows a person's hole by this share of their height (at least dilate_px);
+        # 0: the mask dilated by dilate_px only, as before issue 15.
+        self.removal_grow = removal_grow
 
     def backends(self) -> dict:
         out = {}
@@ -147,13 +155,13 @@ class PairGenerator:
     def _dilate(self, m: np.ndarray, px: int | None = None) -> np.ndarray:
         px = self.dilate_px if px is None else px
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1, 2 * px + 1))
-        ys, xs = np.nonzero(m)
-        if len(ys) == 0:
+        bx, by, bw, bh = cv2.boundingRect(m)
+        if bw == 0:
             return m.copy()
         # Only the mask's rectangle grown by px can change: dilate that (the same pixels).
         H, W = m.shape[:2]
-        y0, y1 = max(0, int(ys.min()) - px), min(H, int(ys.max()) + px + 1)
-        x0, x1 = max(0, int(xs.min()) - px), min(W, int(xs.max()) + px + 1)
+        y0, y1 = max(0, by - px), min(H, by + bh + px)
+        x0, x1 = max(0, bx - px), min(W, bx + bw + px)
         out = np.zeros_like(m)
         out[y0:y1, x0:x1] = cv2.dilate(np.ascontiguousarray(m[y0:y1, x0:x1]), k, borderType=cv2.BORDER_CONSTANT, borderValue=0)
         return out
@@ -213,7 +221,7 @@ class PairGenerator:
             if people not in removed:
                 hole = np.zeros(image.shape[:2], np.uint8)
                 for i in people:
-                    hole |= self._dilate(masks[i])
+                    hole |= self._removal_hole(masks[i], decisions[i])
                 removed[people] = (self.editor.remove(image, hole, seed("remove/" + ",".join(map(str, people)))), hole)
             return removed[people]
 
@@ -233,6 +241,7 @@ class PairGenerator:
             pairs.append(new_pair(variant, "object", list(people), edited, mask, category=category, prompt_id=category,
                                   prompt_version=self.prompts.objects_version,
                                   saliency={"person": saliency(image, masks[people[0]]), "edited": saliency(edited, om)}))
+            pairs[-1].removed = base
         timings["object"] = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -246,8 +255,9 @@ class PairGenerator:
         t = time.perf_counter()
         verified: list[Pair] = []
         dropped: list[Pair] = []
+        verdicts: dict = {}  # (judge, image, box) -> Verdict: object pairs of one removal share one
         for pr in pairs:
-            self._verify(image, pr)
+            self._verify(image, pr, verdicts)
             (verified if pr.verified else dropped).append(pr)
             # Each person's record carries the judges' verdicts on the pairs that edit them.
             for k, i in enumerate(pr.people):
@@ -355,7 +365,23 @@ class PairGenerator:
                                 saliency={"person": saliency(image, mask), "edited": saliency(edited, mask)}))
         return out
 
-    def _verify(self, original, pr: Pair):
+    def _removal_hole(self, mask: np.ndarray, decision: Decision) -> np.ndarray:
+        """What removal fills for one person (SPEC.md, "Pairs"): the mask and its convex hull
+        (arms, the gap between the legs), grown in proportion to the person's height, and the
+        contact shadow under the feet."""
+        ys, xs = np.nonzero(mask)
+        if len(ys) == 0 or self.removal_grow <= 0:
+            return self._dilate(mask)
+        x0, y0, x1, y1 = decision.box
+        h, w = y1 - y0, x1 - x0
+        hull = np.zeros_like(mask)
+        cv2.fillConvexPoly(hull, cv2.convexHull(np.stack([xs, ys], axis=1).astype(np.int32)), 255)
+        hole = self._dilate(mask | hull, max(self.dilate_px, int(round(self.removal_grow * h))))
+        u, v = decision.contact_px if decision.contact_px is not None else ((x0 + x1) / 2.0, y1)
+        cv2.ellipse(hole, (int(round(u)), int(round(v))), (int(round(0.6 * w)), max(2, int(round(0.04 * h)))), 0, 0, 360, 255, -1)
+        return hole
+
+    def _verify(self, original, pr: Pair, verdicts: dict):
         if pr.drop_reason:
             return
         check = self._dilate(pr.mask, _codec.VERIFY_DILATE_PX) if pr.mask.any() else pr.mask
@@ -365,7 +391,15 @@ class PairGenerator:
             return
         if pr.kind in ("object", "appearance"):
             for j in self.judges:
-                pr.judged[j.name] = [[v.person, v.score] for v in (j.judge(pr.edited, b) for b in pr.boxes)]
+                # The detector judges the pair as it is; the independent judge an object pair's
+                # scene before its objects: a fire hydrant has a body's shape to a pose model,
+                # and the object is there on purpose.
+                seen = pr.edited if j is self.judges[0] or pr.removed is None else pr.removed
+                for b in pr.boxes:
+                    key = (j.name, id(seen), tuple(b))
+                    if key not in verdicts:
+                        verdicts[key] = j.judge(seen, b)
+                pr.judged[j.name] = [[verdicts[(j.name, id(seen), tuple(b))].person, verdicts[(j.name, id(seen), tuple(b))].score] for b in pr.boxes]
             detector, *others = (pr.judged[j.name] for j in self.judges)
             if pr.kind == "object" and any(found for found, _ in detector):
                 pr.drop_reason = "person_still_detected"

@@ -12,7 +12,9 @@ from .relevance import RelevanceConfig
 DEFAULTS: dict[str, dict[str, Any]] = {
     "detector": {"name": "ssdlite", "score_threshold": 0.3, "weights": None, "tile_px": 384, "tile_overlap": 0.5, "tile_overlap_x": 0.2},
     "segmenter": {"name": "mediapipe-pose"},
-    "editor": {"name": "patchmatch", "patch_size": 3},
+    # removal_grow: a removed person's hole is their mask and its convex hull grown by this
+    # share of their height, with the contact shadow under the feet (0: the mask grown 6 px).
+    "editor": {"name": "patchmatch", "patch_size": 3, "removal_grow": 0.05},
     "relevance": {},
     # Where identity variants take other people from: "video" cuts them from a fixed-camera
     # video at `path` (or $SALSA_PERSON_BANK); without one, or with "none", identity
@@ -106,7 +108,8 @@ def build(config: dict | None = None):
     if j["name"] == "blazepose":
         from .models.judge import BlazePoseJudge
 
-        judge = BlazePoseJudge(min_landmarks=int(j.get("min_landmarks", 8)), min_visibility=float(j.get("min_visibility", 0.5)))
+        judge = BlazePoseJudge(min_landmarks=int(j.get("min_landmarks", 8)), min_visibility=float(j.get("min_visibility", 0.5)),
+                               min_iou=float(j.get("min_iou", 0.3)))
     elif j["name"] in ("ssdlite", "yolov8"):
         from .models.judge import DetectorJudge
         from .pairs import VERIFY_IOU, VERIFY_SCORE
@@ -116,4 +119,5 @@ def build(config: dict | None = None):
         judge = DetectorJudge(make_detector(j), float(j.get("min_score", VERIFY_SCORE)), VERIFY_IOU)
     elif j["name"] != "none":
         raise ValueError(f"config judge.name = {j['name']!r}: available {', '.join(JUDGES)}")
-    return PairGenerator(detector, segmenter, editor, prompts, relevance=RelevanceConfig(**c["relevance"]), bank=bank, judge=judge)
+    return PairGenerator(detector, segmenter, editor, prompts, relevance=RelevanceConfig(**c["relevance"]), bank=bank, judge=judge,
+                         removal_grow=float(e.get("removal_grow", 0.05)))

@@ -46,7 +46,7 @@ def main():
     stages = ["detect", "segment", "object", "appearance", "contrast", "verify", "total"]
     print(f"frame: 1280x720, 2 relevant people; {a.repeat} runs on one core (median, ms):")
     print(f"  {'detector':<22}" + "".join(f"{s:>11}" for s in stages) + f"{'pairs':>8}{'frames/s':>10}")
-    for label, tile_px in (("whole frame (before)", 0), ("tiles 384 px (now)", 384)):
+    for label, tile_px in (("whole frame only", 0), ("tiles 384 px (default)", 384)):
         gen = build({"relevance": {"max_path_distance_m": 5.0, "max_range_m": 1000.0}, "detector": {"tile_px": tile_px}})
         gen.run(frame, wps, camera, "vtest.avi", 0, 0, 1)  # warm-up (model initialisation)
         runs = []

@@ -86,18 +86,13 @@ def generated_set(seconds: float, frames: int) -> list[tuple[np.ndarray, list, l
         boxes = sorted(camera.person_boxes(t), key=lambda b: b[0])  # nearest first
         for i, (_, box) in enumerate(boxes):
             x0, y0, x1, y1 = box
-            area = (x1 - x0) * (y1 - y0)
-            hidden = max((_overlap(box, nearer) / area for _, nearer in boxes[:i]), default=0.0)
+            hidden = max((inside_share(box, nearer) for _, nearer in boxes[:i]), default=0.0)
             cut = x0 < 0 or y0 < 0 or x1 > camera.w or y1 > camera.h
             if x1 <= 0 or y1 <= 0 or x0 >= camera.w or y0 >= camera.h:
                 continue
             (ignore if cut or hidden > 0.3 else people).append([max(0.0, x0), max(0.0, y0), min(camera.w, x1), min(camera.h, y1)])
         out.append((img, people, ignore))
     return out
-
-
-def _overlap(a, b) -> float:
-    return max(0.0, min(a[2], b[2]) - max(a[0], b[0])) * max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
 
 
 def score(found: list[list], truth, min_height: float) -> tuple[int, int, int, int]:

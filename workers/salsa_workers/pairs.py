@@ -395,11 +395,13 @@ class PairGenerator:
                 # scene before its objects: a fire hydrant has a body's shape to a pose model,
                 # and the object is there on purpose.
                 seen = pr.edited if j is self.judges[0] or pr.removed is None else pr.removed
+                said = []
                 for b in pr.boxes:
                     key = (j.name, id(seen), tuple(b))
                     if key not in verdicts:
                         verdicts[key] = j.judge(seen, b)
-                pr.judged[j.name] = [[verdicts[(j.name, id(seen), tuple(b))].person, verdicts[(j.name, id(seen), tuple(b))].score] for b in pr.boxes]
+                    said.append([verdicts[key].person, verdicts[key].score])
+                pr.judged[j.name] = said
             detector, *others = (pr.judged[j.name] for j in self.judges)
             if pr.kind == "object" and any(found for found, _ in detector):
                 pr.drop_reason = "person_still_detected"

@@ -60,18 +60,18 @@ pub struct BagCalibration {
 /// Fits each bag's camera to the first pass's journaled people and gives that bag's items
 /// the fit when at least `min_people` matches were used. `first` are the first pass's items.
 pub fn calibrate_bags(first: &Frames, journal: &Journal, config: &Config, build: &mut Frames) -> SalsaResult<BTreeMap<String, BagCalibration>> {
-    let mut matches: BTreeMap<String, Vec<FootMatch>> = BTreeMap::new();
+    // Per bag: the camera its items carry, and the matches of its people.
+    let mut matches: BTreeMap<String, (&ItemCamera, Vec<FootMatch>)> = BTreeMap::new();
     for it in &first.items {
-        let entry = matches.entry(it.bag.clone()).or_default();
+        let cam = it.camera();
+        let (_, entry) = matches.entry(it.bag.clone()).or_insert_with(|| (cam, Vec::new()));
         let Some(e) = journal.get(&it.bag, it.index)? else { continue };
-        let cam = first.camera(&it.bag).expect("the item's own bag");
         let found = people_matches(&e.result.people_json, cam.width, cam.height)
             .map_err(|what| SalsaError::Dataset { path: journal.dir().to_owned(), what: format!("people of {} #{}: {what}", it.bag, it.index) })?;
         entry.extend(found);
     }
     let mut out = BTreeMap::new();
-    for (bag, m) in matches {
-        let item = first.camera(&bag).expect("a bag with items").clone();
+    for (bag, (item, m)) in matches {
         let profile = CameraModel {
             width: item.width,
             height: item.height,

@@ -24,6 +24,10 @@ impl ItemSpec {
     pub fn item_id(&self) -> String {
         format!("{}/{}", self.bag, self.index)
     }
+    /// The camera model the item carries (its profile's unless a calibration changed it).
+    pub fn camera(&self) -> &CameraModel {
+        &self.camera
+    }
 }
 
 pub struct Frames {
@@ -63,11 +67,6 @@ impl Frames {
     /// Keeps only the items `keep` says (a first pass over some of the frames).
     pub fn retain(&mut self, keep: impl FnMut(&ItemSpec) -> bool) {
         self.items.retain(keep);
-    }
-
-    /// The camera model the items of `bag` carry (the profile's unless a calibration changed it).
-    pub fn camera(&self, bag: &str) -> Option<&CameraModel> {
-        self.items.iter().find(|it| it.bag == bag).map(|it| &it.camera)
     }
 
     /// Gives every item of `bag` this camera model (a per-bag calibration's).

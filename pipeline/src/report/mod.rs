@@ -7,7 +7,6 @@ pub mod svg;
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use dataset_schema::pairs::FramePeople;
 use dataset_schema::work::{STATUS_ERROR, STATUS_NO_PEOPLE, STATUS_NO_RELEVANT_PEOPLE, STATUS_PAIRS};
 use serde::Serialize;
 
@@ -191,6 +190,8 @@ pub struct JudgeRates {
 
 /// One judge's verdict on one person of one pair, from a `people_json` record's `judged`.
 struct Verdict {
+    /// The person's position in the frame's records.
+    person_index: usize,
     variant: String,
     judge: String,
     role: String,
@@ -198,13 +199,13 @@ struct Verdict {
     score: f64,
 }
 
-fn verdicts(p: &FramePeople) -> Vec<Verdict> {
-    let v: serde_json::Value = serde_json::from_str(&p.people_json).unwrap_or(serde_json::Value::Null);
+fn verdicts(people: &serde_json::Value) -> Vec<Verdict> {
     let mut out = Vec::new();
-    for d in v.as_array().into_iter().flatten() {
+    for (person_index, d) in people.as_array().into_iter().flatten().enumerate() {
         for (variant, judges) in d.get("judged").and_then(|j| j.as_object()).into_iter().flatten() {
             for (judge, verdict) in judges.as_object().into_iter().flatten() {
                 out.push(Verdict {
+                    person_index,
                     variant: variant.clone(),
                     judge: judge.clone(),
                     role: verdict["role"].as_str().unwrap_or("judge").to_owned(),
@@ -217,9 +218,9 @@ fn verdicts(p: &FramePeople) -> Vec<Verdict> {
     out
 }
 
-fn people_decisions(p: &FramePeople) -> Vec<(bool, String)> {
-    let v: serde_json::Value = serde_json::from_str(&p.people_json).unwrap_or(serde_json::Value::Null);
-    v.as_array()
+fn people_decisions(people: &serde_json::Value) -> Vec<(bool, String)> {
+    people
+        .as_array()
         .map(|a| {
             a.iter()
                 .map(|d| {
@@ -324,7 +325,8 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
                 STATUS_ERROR => *drops.entry("worker_error".into()).or_default() += 1,
                 _ => *drops.entry(format!("status_{}", p.status)).or_default() += 1,
             }
-            for (relevant, reason) in people_decisions(p) {
+            let people: serde_json::Value = serde_json::from_str(&p.people_json).unwrap_or(serde_json::Value::Null);
+            for (relevant, reason) in people_decisions(&people) {
                 detections += 1;
                 if relevant {
                     detections_relevant += 1;
@@ -336,7 +338,7 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
             funnel.pairs_verified += p.pairs_verified as u64;
             row.pairs_generated += p.pairs_made as u64;
             row.pairs_verified += p.pairs_verified as u64;
-            let said = verdicts(p);
+            let said = verdicts(&people);
             for v in &said {
                 let rates = judges.entry(v.judge.clone()).or_insert_with(|| JudgeRates { role: v.role.clone(), ..Default::default() });
                 if v.variant.starts_with("object") {
@@ -351,9 +353,9 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
                     rates.appearance_person_present += u64::from(v.person);
                 }
             }
-            // Verdicts of one person in one pair come together, the detector's among them.
+            // An independent judge against the detector, on the same person of the same pair.
             for v in said.iter().filter(|v| v.role != "detector") {
-                let detector = said.iter().find(|d| d.role == "detector" && d.variant == v.variant);
+                let detector = said.iter().find(|d| d.role == "detector" && d.variant == v.variant && d.person_index == v.person_index);
                 judge_disagreements += u64::from(detector.is_some_and(|d| d.person != v.person));
             }
             let dropped: serde_json::Value = serde_json::from_str(&p.dropped_json).unwrap_or(serde_json::Value::Null);

@@ -39,6 +39,10 @@ SALSA = ROOT / "target" / "release" / "salsa"
 PY = ROOT / ".venv" / "bin" / "python"
 
 
+# The pair channels of either format: 2.0 stores patches, 1.x whole edited images.
+IMAGE_TOPICS = ("/salsa/pairs/patch", "/salsa/pairs/edited")
+PAIR_TOPICS = ["/salsa/pairs", *IMAGE_TOPICS, "/salsa/pairs/mask"]
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -120,15 +124,21 @@ def stock_sequential(ds: Path) -> tuple[int, float]:
     originals = {seq_key[s]: j for s, j in jpegs.items()}
     parts, n = {}, 0
     with open(ds / "pairs.mcap", "rb") as f:
-        for _, ch, m, d in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=["/salsa/pairs", "/salsa/pairs/edited", "/salsa/pairs/mask"]):
+        for _, ch, m, d in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=PAIR_TOPICS):
             p = parts.setdefault(m.sequence, {})
-            p[ch.topic] = d
+            p["image" if ch.topic in IMAGE_TOPICS else ch.topic] = d
             if len(p) == 3:
                 rec = p["/salsa/pairs"]
                 o = cv2.cvtColor(cv2.imdecode(np.frombuffer(originals[(rec.bag, rec.frame_index)], np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-                e = cv2.cvtColor(cv2.imdecode(np.frombuffer(bytes(p["/salsa/pairs/edited"].data), np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+                patch = cv2.cvtColor(cv2.imdecode(np.frombuffer(bytes(p["image"].data), np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
                 k = cv2.imdecode(np.frombuffer(bytes(p["/salsa/pairs/mask"].data), np.uint8), cv2.IMREAD_UNCHANGED)
-                assert o.shape[:2] == e.shape[:2] == k.shape
+                # SPEC.md, "Patches": the edited scene is the original with the patch pasted
+                # (a 1.x record has no patch fields: its image is the whole frame).
+                x, y = getattr(rec, "patch_x", 0), getattr(rec, "patch_y", 0)
+                e, mask = o.copy(), np.zeros(o.shape[:2], np.uint8)
+                e[y:y + patch.shape[0], x:x + patch.shape[1]] = patch
+                mask[y:y + k.shape[0], x:x + k.shape[1]] = k
+                assert o.shape == e.shape
                 n += 1
                 del parts[m.sequence]
     return n, time.perf_counter() - t
@@ -143,7 +153,7 @@ def stock_by_id(ds: Path, pair_id: str) -> float:
     t = time.perf_counter()
     found, seq = None, None
     with open(ds / "pairs.mcap", "rb") as f:
-        for _, ch, m, d in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=["/salsa/pairs", "/salsa/pairs/edited", "/salsa/pairs/mask"]):
+        for _, ch, m, d in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=PAIR_TOPICS):
             if ch.topic == "/salsa/pairs" and d.pair_id == pair_id:
                 found, seq, imgs = d, m.sequence, {}
             elif seq is not None and m.sequence == seq:

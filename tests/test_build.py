@@ -20,22 +20,35 @@ from test_worker import free_port
 BAG = dict(robot="jackal", scenario="sidewalk", seconds=8.0, camera_rate=10.0, compression="lz4")
 
 
-def pair_content(dataset) -> dict[str, tuple[str, str]]:
-    """pair_id -> (sha256 of edited.png, sha256 of mask.png), read with the stock reader."""
-    ids, edited, masks = {}, {}, {}
+def stored_pairs(dataset, image_topic="/salsa/pairs/patch") -> dict[str, tuple[bytes, bytes]]:
+    """pair_id -> (the stored patch PNG, or the whole edited PNG of a 1.x file; the mask PNG),
+    read with the stock reader."""
+    ids, images, masks = {}, {}, {}
     with open(dataset / "pairs.mcap", "rb") as f:
         for _, ch, m in make_reader(f).iter_messages():
             if ch.topic == "/salsa/pairs":
                 # The record's first field: a uint32 length, then the pair id.
                 n = int.from_bytes(m.data[:4], "little")
                 ids[m.sequence] = m.data[4:4 + n].decode()
-            elif ch.topic in ("/salsa/pairs/edited", "/salsa/pairs/mask"):
-                png = m.data[m.data.index(b"\x89PNG"):]
-                (edited if ch.topic.endswith("edited") else masks)[m.sequence] = hashlib.sha256(png).hexdigest()
-    assert set(ids) == set(edited) == set(masks)
-    out = {ids[s]: (edited[s], masks[s]) for s in ids}
+            elif ch.topic in (image_topic, "/salsa/pairs/mask"):
+                png = bytes(m.data[m.data.index(b"\x89PNG"):])
+                (masks if ch.topic.endswith("mask") else images)[m.sequence] = png
+    assert set(ids) == set(images) == set(masks)
+    out = {ids[s]: (images[s], masks[s]) for s in ids}
     assert len(out) == len(ids), "a pair id appears twice"
     return out
+
+
+def pair_content(dataset) -> dict[str, tuple[str, str]]:
+    """pair_id -> (sha256 of the patch PNG, sha256 of the mask PNG)."""
+    return {k: (hashlib.sha256(p).hexdigest(), hashlib.sha256(m).hexdigest()) for k, (p, m) in stored_pairs(dataset).items()}
+
+
+def decoded(png: bytes, flags):
+    import cv2
+    import numpy as np
+
+    return cv2.imdecode(np.frombuffer(png, np.uint8), flags)
 
 
 def config(tmp_path, **build) -> str:
@@ -114,16 +127,24 @@ def test_clean_build_writes_pairs_people_and_export(clean, tmp_path):
     dirs = sorted(exp.iterdir())
     assert len(dirs) == 5
     import cv2
+    import numpy as np
 
+    stored = stored_pairs(out)
     for d in dirs:
         meta = json.loads((d / "pair.json").read_text())
         assert meta["kind"] == "object" and meta["pair_id"] == d.name
         o, e, m = (cv2.imread(str(d / f), cv2.IMREAD_UNCHANGED) for f in ("original.png", "edited.png", "mask.png"))
         assert o.shape == e.shape == (720, 1280, 3) and m.shape == (720, 1280)
-        assert hashlib.sha256((d / "edited.png").read_bytes()).hexdigest() == content[d.name][0]
-        # Outside the (dilated) mask the edited image is the original.
-        grown = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7)))
-        assert (abs(o.astype(int) - e.astype(int))[grown == 0] <= 12).mean() > 0.999  # JPEG-decoder differences only
+        # SPEC.md, "Patches": inside the patch the stored pixels (decoded by OpenCV, not by
+        # salsa), outside it the original exactly; the mask likewise.
+        x, y, w, h = (meta["patch"][k] for k in ("x", "y", "width", "height"))
+        patch, patch_mask = decoded(stored[d.name][0], cv2.IMREAD_COLOR), decoded(stored[d.name][1], cv2.IMREAD_GRAYSCALE)
+        assert patch.shape[:2] == (h, w) and w * h < 0.25 * 1280 * 720
+        assert np.array_equal(e[y:y + h, x:x + w], patch) and np.array_equal(m[y:y + h, x:x + w], patch_mask)
+        outside = np.ones((720, 1280), bool)
+        outside[y:y + h, x:x + w] = False
+        assert np.array_equal(o[outside], e[outside]) and not m[outside].any()
+        assert m.any() and not np.array_equal(o, e)
 
 
 def test_same_build_with_one_worker_gives_the_same_pairs(bag, clean, tmp_path):
@@ -138,6 +159,59 @@ def test_same_build_with_one_worker_gives_the_same_pairs(bag, clean, tmp_path):
     fresh = tmp_path / "fresh"
     run_salsa("build", bag, "--out", fresh, "--workers", "1")
     assert (fresh / "pairs.mcap").read_bytes() == before
+
+
+def test_a_1_1_build_stores_whole_frames_and_the_same_pairs(bag, clean, tmp_path):
+    """Issue 12: the 1.x layout (`pair_format = "1.1"`) and 2.0 of the same bag have the same
+    pair ids; exported, the same original.png, the same edited.png inside every patch, and
+    2.0's edited.png is its original outside the patch. Read with the stock reader and
+    OpenCV as well as salsa's own readers."""
+    import cv2
+    import numpy as np
+
+    from salsa_workers.reader import open_dataset
+
+    out = tmp_path / "v1"
+    run_salsa("build", bag, "--out", out, "--workers", "1", "--config", config(tmp_path, pair_format="1.1"))
+    with open(out / "pairs.mcap", "rb") as f:
+        r = make_reader(f)
+        topics = {ch.topic for ch in r.get_summary().channels.values()}
+        build = {m.name: m.metadata for m in r.iter_metadata()}["salsa.build"]
+    assert "/salsa/pairs/edited" in topics and "/salsa/pairs/patch" not in topics and build["format_version"] == "1.1"
+    v1, v2 = stored_pairs(out, image_topic="/salsa/pairs/edited"), stored_pairs(clean[0])
+    assert set(v1) == set(v2)
+    exports = {}
+    for name, ds in (("v1", out), ("v2", clean[0])):
+        run_salsa("export", ds, "--out", tmp_path / f"export-{name}")
+        exports[name] = tmp_path / f"export-{name}"
+    for pid in sorted(v2):
+        d1, d2 = exports["v1"] / pid, exports["v2"] / pid
+        meta = json.loads((d2 / "pair.json").read_text())
+        x, y, w, h = (meta["patch"][k] for k in ("x", "y", "width", "height"))
+        assert json.loads((d1 / "pair.json").read_text())["patch"] is None
+        o1, o2 = (cv2.imread(str(d / "original.png"), cv2.IMREAD_COLOR) for d in (d1, d2))
+        e1, e2 = (cv2.imread(str(d / "edited.png"), cv2.IMREAD_COLOR) for d in (d1, d2))
+        m1, m2 = (cv2.imread(str(d / "mask.png"), cv2.IMREAD_GRAYSCALE) for d in (d1, d2))
+        assert np.array_equal(o1, o2), pid
+        assert np.array_equal(e1[y:y + h, x:x + w], e2[y:y + h, x:x + w]) and np.array_equal(m1, m2), pid
+        # 1.x stored the whole edited image as it was: the very pixels the export writes.
+        assert np.array_equal(e1, decoded(v1[pid][0], cv2.IMREAD_COLOR)), pid
+        outside = np.ones(o2.shape[:2], bool)
+        outside[y:y + h, x:x + w] = False
+        assert np.array_equal(e2[outside], o2[outside]), pid
+        # 1.x's edited image outside the patch is the worker's decode of the JPEG.
+        assert np.abs(e1[outside].astype(int) - o1[outside].astype(int)).max() <= 12, pid
+    # The Python reader rebuilds both alike.
+    a, b = open_dataset(out).pairs(), open_dataset(clean[0]).pairs()
+    for pid in sorted(v2)[:4]:
+        pa, pb = a.by_id(pid), b.by_id(pid)
+        assert np.array_equal(pa["original"], pb["original"]) and np.array_equal(pa["mask"], pb["mask"])
+        x, y, w, h = (pb["meta"]["patch"][k] for k in ("x", "y", "width", "height"))
+        assert np.array_equal(pa["edited"][y:y + h, x:x + w], pb["edited"][y:y + h, x:x + w])
+    total = {name: sum(len(p) + len(m) for p, m in pairs.values()) for name, pairs in (("v1", v1), ("v2", v2))}
+    # Bytes follow the patch's area (bench/patch_bench.py measures it): these close people's
+    # patches cover about a tenth of the frame.
+    assert total["v2"] < 0.4 * total["v1"], total
 
 
 def test_worker_killed_mid_build(bag, clean, tmp_path):

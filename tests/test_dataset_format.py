@@ -71,7 +71,7 @@ def test_stock_reader_decodes_every_channel(make_bag, tmp_path):
             assert d.tier == {"NORMAL": 0, "SLOW_AVOID": 1, "STOP": 2, None: -1}[j["tier"]]
 
     m = meta["salsa.dataset"]
-    assert m["format_version"] == "1.1" and m["status"] == "complete" and m["tool_version"].startswith("salsa ")
+    assert m["format_version"] == "2.0" and m["status"] == "complete" and m["tool_version"].startswith("salsa ")
     bags = json.loads(m["bags"])
     assert bags[0]["name"] == bag.name and bags[0]["size"] == bag.stat().st_size
     import blake3  # noqa: F401  (installed with the test extras)
@@ -95,8 +95,13 @@ def test_stock_reader_decodes_every_channel_of_a_built_dataset(built_dataset):
             for _, ch, _m, msg in reader.iter_decoded_messages():
                 seen.setdefault(ch.topic, []).append(msg)
             assert channels == {t for t in seen if t in channels}, (name, channels - set(seen))
-    assert set(seen) == {"/salsa/camera/compressed", "/salsa/frames", "/salsa/obstacles", "/salsa/pairs", "/salsa/pairs/edited", "/salsa/pairs/mask", "/salsa/people"}
-    assert all(bytes(m.data[:8]) == b"\x89PNG\r\n\x1a\n" for m in seen["/salsa/pairs/edited"] + seen["/salsa/pairs/mask"])
-    assert {m.header.frame_id for m in seen["/salsa/pairs/edited"]} == {p.pair_id for p in seen["/salsa/pairs"]}
+    assert set(seen) == {"/salsa/camera/compressed", "/salsa/frames", "/salsa/obstacles", "/salsa/pairs", "/salsa/pairs/patch", "/salsa/pairs/mask", "/salsa/people"}
+    assert all(bytes(m.data[:8]) == b"\x89PNG\r\n\x1a\n" for m in seen["/salsa/pairs/patch"] + seen["/salsa/pairs/mask"])
+    assert {m.header.frame_id for m in seen["/salsa/pairs/patch"]} == {p.pair_id for p in seen["/salsa/pairs"]}
+    # The patch fields, decoded from the schema in the file: a rectangle inside the frame,
+    # the size of the patch PNG (IHDR: width and height, big-endian, at bytes 16..24).
+    for p, patch in zip(seen["/salsa/pairs"], seen["/salsa/pairs/patch"]):
+        size = (int.from_bytes(bytes(patch.data[16:20]), "big"), int.from_bytes(bytes(patch.data[20:24]), "big"))
+        assert (p.patch_width, p.patch_height) == size and p.patch_x + p.patch_width <= 1280 and p.patch_y + p.patch_height <= 720
     assert all(p.kind in ("object", "appearance", "contrast") and p.verified for p in seen["/salsa/pairs"])
     assert len(seen["/salsa/people"]) == len(seen["/salsa/frames"])

@@ -48,10 +48,19 @@ def pair_record(stored: bytes, pair_id: str, bag: str | None = None) -> bytes:
     return enc(pair_id) + enc(bag if bag is not None else old_bag) + rest
 
 
+def with_patch(stored: bytes, x: int, y: int, w: int, h: int) -> bytes:
+    """A stored PairRecord (2.0) with another patch rectangle: its last 16 bytes."""
+    return stored[:-16] + struct.pack("<4I", x, y, w, h)
+
+
 def frame_record(stored: bytes, bag: str | None = None, index: int | None = None) -> bytes:
     (old_bag,), rest = split_strings(stored, 1)
     (old_index,) = struct.unpack_from("<I", rest)
     return enc(bag if bag is not None else old_bag) + struct.pack("<I", old_index if index is None else index) + rest[4:]
+
+
+def np_png(w: int, h: int) -> bytes:
+    return cv2.imencode(".png", np.zeros((h, w, 3), np.uint8))[1].tobytes()
 
 
 def forged_png(w: int, h: int) -> bytes:
@@ -80,14 +89,14 @@ def real(built_dataset):
         "pair_id": pid.decode(), "bag": bag.decode(), "index": index, "record": rec,
         "frame": by_topic["/salsa/frames"][frame_seq],
         "jpeg": image_data(by_topic["/salsa/camera/compressed"][frame_seq]),
-        "edited": image_data(by_topic["/salsa/pairs/edited"][seq]),
+        "patch": image_data(by_topic["/salsa/pairs/patch"][seq]),
         "mask": image_data(by_topic["/salsa/pairs/mask"][seq]),
     }
 
 
-def pair_bundle(real, record=None, frame=None, original=None, edited=None, mask=None) -> bytes:
+def pair_bundle(real, record=None, frame=None, original=None, patch=None, mask=None) -> bytes:
     return b"".join([enc(record or real["record"]), enc(frame or real["frame"]), enc("jpeg"), enc(original or real["jpeg"]),
-                     enc(edited or real["edited"]), enc(mask or real["mask"])])
+                     enc(patch or real["patch"]), enc(mask or real["mask"])])
 
 
 def frame_bundle(real, frame=None, image_format="jpeg", image=None) -> bytes:
@@ -156,7 +165,10 @@ def test_hostile_pair_replies_write_nothing_outside_or_of_themselves(real, tmp_p
             ("salsa/evil/pairs", pair_bundle(real, record=pair_record(real["record"], CLIMBING_ID))),
             ("salsa/evil/pairs", pair_bundle(real, record=pair_record(real["record"], str(tmp_path / "abs")))),
             ("salsa/evil/pairs", pair_bundle(real, record=pair_record(real["record"], GOOD_ID, bag="../../../"), frame=frame_record(real["frame"], bag="../../../"))),
-            ("salsa/evil/pairs", pair_bundle(real, edited=forged_png(100_000, 100_000))),
+            ("salsa/evil/pairs", pair_bundle(real, patch=forged_png(100_000, 100_000))),
+            # A patch that would be pasted outside the frame, or over a rectangle not its size.
+            ("salsa/evil/pairs", pair_bundle(real, record=with_patch(good, 2**32 - 8, 0, 16, 16), patch=np_png(16, 16), mask=np_png(16, 16))),
+            ("salsa/evil/pairs", pair_bundle(real, record=with_patch(good, 0, 0, 16, 16), patch=np_png(17, 16), mask=np_png(16, 16))),
             ("salsa/evil/pairs", pair_bundle(real, mask=real["mask"][: len(real["mask"]) // 2])),
             ("salsa/evil/pairs", pair_bundle(real, original=b"not a jpeg at all")),
             ("salsa/evil/pairs", pair_bundle(real, frame=frame_record(real["frame"], index=real["index"] + 1))),
@@ -168,9 +180,10 @@ def test_hostile_pair_replies_write_nothing_outside_or_of_themselves(real, tmp_p
     try:
         before = tree(tmp_path, out_dir)
         r = fetch(server, "salsa/evil/pairs", out_dir)
-        assert "fetched 1 pairs" in r.stdout and "7 replies rejected" in r.stdout, r.stdout
+        assert "fetched 1 pairs" in r.stdout and "9 replies rejected" in r.stdout, r.stdout
         for says in [f"pair id {CLIMBING_ID!r}".replace("'", '"') + " is not a pair id", "is not a pair id", "bag name \"../../../\" is not a bag name",
-                     "edited image: ", "mask: ", "original image is not an image", "but comes with frame"]:
+                     "patch: ", "mask: ", "original image is not an image", "but comes with frame", "does not lie inside the",
+                     "comes with a 17x16 image"]:
             assert says in r.stderr, (says, r.stderr)
         assert sorted(p.name for p in out_dir.iterdir()) == [real["pair_id"]]
         assert sorted(p.name for p in (out_dir / real["pair_id"]).iterdir()) == ["edited.png", "mask.png", "original.png", "pair.json"]
@@ -270,7 +283,7 @@ def test_export_limit_1_reads_only_its_own_frames_image(built_dataset, tmp_path)
 
 
 def test_a_dataset_of_an_unknown_major_version_is_refused_by_every_reader(built_dataset, tmp_path):
-    """frames.mcap with format_version 2.0 written into its metadata (same length, in place):
+    """frames.mcap with format_version 3.0 written into its metadata (same length, in place):
     the verbs and the Python reader refuse it, naming the file and both versions."""
     from salsa_workers import _codec
     from salsa_workers.reader import open_dataset
@@ -281,9 +294,9 @@ def test_a_dataset_of_an_unknown_major_version_is_refused_by_every_reader(built_
     assert frames.count(old) == 1
     ds = tmp_path / "future"
     ds.mkdir()
-    (ds / "frames.mcap").write_bytes(frames.replace(old, old[:-len(value)] + b"2.0"))
+    (ds / "frames.mcap").write_bytes(frames.replace(old, old[:-len(value)] + b"3.0"))
     for verb in (["inspect", "frames", ds], ["inspect", "meta", ds], ["report", ds, "--out", tmp_path / "r"]):
         r = run_salsa(*verb, check=False)
-        assert r.returncode != 0 and 'format version "2.0"' in r.stderr and _codec.FORMAT_VERSION in r.stderr and "frames.mcap" in r.stderr, (verb, r.stderr)
-    with pytest.raises(_codec.SchemaError, match=r'format version "2.0"'):
+        assert r.returncode != 0 and 'format version "3.0"' in r.stderr and _codec.FORMAT_VERSION in r.stderr and "frames.mcap" in r.stderr, (verb, r.stderr)
+    with pytest.raises(_codec.SchemaError, match=r'format version "3.0"'):
         open_dataset(ds)

@@ -22,7 +22,7 @@ def inspected(built_dataset):
 
 
 def stored_images(built_dataset):
-    """pair id -> (edited PNG, mask PNG) bytes, and (bag, index) -> JPEG, with the stock reader."""
+    """pair id -> (patch PNG, mask PNG) bytes, and (bag, index) -> JPEG, with the stock reader."""
     def data(msg):  # CompressedImage: seq, stamp (8), frame_id, format, data
         at = 12
         for _ in range(2):
@@ -36,7 +36,7 @@ def stored_images(built_dataset):
     for s in seqs.values():
         if "/salsa/pairs" in s:
             n = int.from_bytes(s["/salsa/pairs"][:4], "little")
-            pngs[s["/salsa/pairs"][4:4 + n].decode()] = (data(s["/salsa/pairs/edited"]), data(s["/salsa/pairs/mask"]))
+            pngs[s["/salsa/pairs"][4:4 + n].decode()] = (data(s["/salsa/pairs/patch"]), data(s["/salsa/pairs/mask"]))
     with open(built_dataset / "frames.mcap", "rb") as f:
         seqs = {}
         for _, ch, m in make_reader(f).iter_messages():
@@ -68,9 +68,14 @@ def test_pairs_by_position_id_and_filter(built_dataset, inspected):
         q = every.by_id(pairs[i]["pair_id"])
         assert p["pair_id"] == q["pair_id"] == pairs[i]["pair_id"] and p["meta"] == q["meta"]
         assert {k: v for k, v in p["meta"].items() if k != "worker_id"} == {k: v for k, v in pairs[i].items() if k != "worker_id"}
-        edited = cv2.cvtColor(cv2.imdecode(np.frombuffer(pngs[p["pair_id"]][0], np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        patch = cv2.cvtColor(cv2.imdecode(np.frombuffer(pngs[p["pair_id"]][0], np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
         mask = cv2.imdecode(np.frombuffer(pngs[p["pair_id"]][1], np.uint8), cv2.IMREAD_UNCHANGED)
-        assert np.array_equal(p["edited"], edited) and np.array_equal(p["mask"], mask)
+        x, y, w, h = (p["meta"]["patch"][k] for k in ("x", "y", "width", "height"))
+        assert np.array_equal(p["edited"][y:y + h, x:x + w], patch) and np.array_equal(p["mask"][y:y + h, x:x + w], mask)
+        outside = np.ones(p["mask"].shape, bool)
+        outside[y:y + h, x:x + w] = False
+        # SPEC.md, "Patches": outside the patch the edited scene is the reader's original.
+        assert np.array_equal(p["edited"][outside], p["original"][outside]) and not p["mask"][outside].any()
         original = cv2.cvtColor(cv2.imdecode(np.frombuffer(jpegs[(p["bag"], p["frame_index"])], np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
         assert p["original"].shape == original.shape == (720, 1280, 3)
         assert np.abs(p["original"].astype(int) - original).mean() < 1.0  # two JPEG decoders

@@ -42,7 +42,7 @@ def image_data(msg: bytes) -> bytes:
 @pytest.fixture(scope="module")
 def stored(built_dataset):
     """What the files hold, read with the stock reader: pair id -> (record bytes, frame key,
-    edited, mask); frame key -> (frame record bytes, jpeg)."""
+    patch, mask); frame key -> (frame record bytes, jpeg)."""
     pairs, frames = {}, {}
     with open(built_dataset / "pairs.mcap", "rb") as f:
         by_seq = {}
@@ -50,7 +50,7 @@ def stored(built_dataset):
             by_seq.setdefault(ch.topic, {})[m.sequence] = bytes(m.data)
     for seq, rec in by_seq["/salsa/pairs"].items():
         pid = fields(rec[: 4 + struct.unpack_from("<I", rec)[0]], 1)[0].decode()
-        pairs[pid] = (rec, image_data(by_seq["/salsa/pairs/edited"][seq]), image_data(by_seq["/salsa/pairs/mask"][seq]))
+        pairs[pid] = (rec, image_data(by_seq["/salsa/pairs/patch"][seq]), image_data(by_seq["/salsa/pairs/mask"][seq]))
     with open(built_dataset / "frames.mcap", "rb") as f:
         by_seq = {}
         for _, ch, m in make_reader(f).iter_messages():
@@ -283,8 +283,16 @@ def test_python_client(server, stored, built_dataset):
         assert [g["meta"]["pair_id"] for g in got] == reader.ids()[:3]
         one = c.pair("ds", got[0]["meta"]["pair_id"])
         local = reader.by_id(got[0]["meta"]["pair_id"])
-        assert one["meta"] == local["meta"] and np.array_equal(one["edited_rgb"], local["edited"]) and np.array_equal(one["mask"], local["mask"])
-        assert one["edited_png"] == stored[0][one["meta"]["pair_id"]][1]
+        assert one["meta"] == local["meta"] and np.array_equal(one["mask"], local["mask"])
+        assert one["patch_png"] == stored[0][one["meta"]["pair_id"]][1]
+        # The client pastes the patch onto its own (OpenCV) decode of the JPEG, the reader onto
+        # its own: the same pixels inside the patch, each its own original outside it.
+        x, y, w, h = (one["meta"]["patch"][k] for k in ("x", "y", "width", "height"))
+        assert np.array_equal(one["edited_rgb"][y:y + h, x:x + w], local["edited"][y:y + h, x:x + w])
+        outside = np.ones(one["mask"].shape, bool)
+        outside[y:y + h, x:x + w] = False
+        assert np.array_equal(one["edited_rgb"][outside], one["original_rgb"][outside])
+        assert np.array_equal(local["edited"][outside], local["original"][outside])
         f = c.frame("ds", local["bag"], local["frame_index"])
         assert f["frame"]["index"] == local["frame_index"] and f["image"] == stored[1][(local["bag"], local["frame_index"])][1]
         with pytest.raises(ServeError, match="no pair"):

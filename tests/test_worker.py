@@ -109,9 +109,14 @@ def test_worker_makes_pairs_survives_bad_items_and_its_token_dies_with_it(hub, w
         verified = [p for p in r["pairs"] if p["verified"]]
         assert len(verified) >= 7
         for p in verified:
-            edited = cv2.imdecode(np.frombuffer(p["edited_png"], np.uint8), cv2.IMREAD_COLOR)
+            patch = cv2.imdecode(np.frombuffer(p["patch_png"], np.uint8), cv2.IMREAD_COLOR)
             mask = cv2.imdecode(np.frombuffer(p["mask_png"], np.uint8), cv2.IMREAD_GRAYSCALE)
-            assert edited.shape == (720, 1280, 3) and mask.shape == (720, 1280) and set(np.unique(mask)) <= {0, 255}
+            x, y, w, h = p["patch"]
+            assert patch.shape == (h, w, 3) and mask.shape == (h, w) and set(np.unique(mask)) <= {0, 255}
+            assert 0 <= x and x + w <= 1280 and 0 <= y and y + h <= 720 and w * h < 1280 * 720 / 4
+            # The patch holds every edited person's box.
+            for x0, y0, x1, y1 in p["boxes"]:
+                assert x <= x0 and y <= y0 and x1 <= x + w and y1 <= y + h
         for p in r["pairs"]:
             assert p["verified"] or p["drop_reason"]
         people = json.loads(r["people_json"])
@@ -129,7 +134,7 @@ def test_worker_makes_pairs_survives_bad_items_and_its_token_dies_with_it(hub, w
         again = ask(session, "w1", _codec.encode_work_item(work_items[4 + results.index(r)]))
         assert again["status"] == 0 and [p["pair_id"] for p in again["pairs"]] == [p["pair_id"] for p in r["pairs"]]
         # Same item, same pixels.
-        assert [p["edited_png"] for p in again["pairs"]] == [p["edited_png"] for p in r["pairs"]]
+        assert [(p["patch"], p["patch_png"]) for p in again["pairs"]] == [(p["patch"], p["patch_png"]) for p in r["pairs"]]
         assert proc.poll() is None
     finally:
         proc.send_signal(signal.SIGKILL)
@@ -164,3 +169,20 @@ def test_local_mode_writes_pairs_for_a_video_frame(tmp_path):
         assert meta["pair_id"] == d.name and meta["verified"]
         for f in ("original.png", "edited.png", "mask.png"):
             assert cv2.imread(str(d / f)) is not None
+
+
+def test_a_patch_holds_every_changed_pixel_the_mask_and_the_boxes():
+    """SPEC.md, "Patches": the stored rectangle is the bounding box of the changed pixels (a
+    single channel's change counts), of the mask grown by verification's dilation, and of the
+    edited people's boxes, clipped to the frame."""
+    from salsa_workers.worker import patch_rect
+
+    original = np.random.default_rng(0).integers(0, 255, (72, 128, 3), dtype=np.uint8)
+    edited = original.copy()
+    edited[10:20, 30:35] = 0
+    edited[15, 70, 2] ^= 1  # one channel of one pixel, far right of the rest
+    mask = np.zeros((72, 128), np.uint8)
+    mask[11:19, 31:34] = 255
+    assert patch_rect(original, edited, mask, [[30.5, 10.2, 34.0, 19.0]]) == (27, 7, 47, 16)
+    # Nothing changed (the contrast variant "original"): the person's box.
+    assert patch_rect(original, original, np.zeros_like(mask), [[100.2, 60.5, 140.0, 80.0]]) == (100, 60, 28, 12)

@@ -9,8 +9,8 @@ uint8[] pair            # salsa_msgs/PairRecord, as stored in pairs.mcap
 uint8[] frame           # salsa_msgs/Frame of the pair's frame, as stored in frames.mcap
 string original_format  # the camera image's format (jpeg)
 uint8[] original        # the frame's camera image, as stored
-uint8[] edited_png
-uint8[] mask_png        # 8-bit grey, 255 inside the edit
+uint8[] patch_png       # the edit: the patch (2.0) or the whole edited image (1.x), PNG as stored
+uint8[] mask_png        # 8-bit grey over the same rectangle, 255 inside the edit
 ";
 
 pub const FRAME_BUNDLE_SCHEMA_NAME: &str = "salsa_msgs/FrameBundle";
@@ -28,19 +28,19 @@ pub struct PairBundle<'a> {
     pub frame: &'a [u8],
     pub original_format: &'a str,
     pub original: &'a [u8],
-    pub edited_png: &'a [u8],
+    pub patch_png: &'a [u8],
     pub mask_png: &'a [u8],
 }
 
 impl<'a> PairBundle<'a> {
     pub fn encode(&self) -> Vec<u8> {
-        let n = self.pair.len() + self.frame.len() + self.original.len() + self.edited_png.len() + self.mask_png.len();
+        let n = self.pair.len() + self.frame.len() + self.original.len() + self.patch_png.len() + self.mask_png.len();
         let mut w = Ros1Writer::with_capacity(n + 64);
         w.bytes(self.pair);
         w.bytes(self.frame);
         w.string(self.original_format);
         w.bytes(self.original);
-        w.bytes(self.edited_png);
+        w.bytes(self.patch_png);
         w.bytes(self.mask_png);
         w.into_inner()
     }
@@ -52,7 +52,7 @@ impl<'a> PairBundle<'a> {
             frame: r.bytes("frame")?,
             original_format: r.string("original_format")?,
             original: r.bytes("original")?,
-            edited_png: r.bytes("edited_png")?,
+            patch_png: r.bytes("patch_png")?,
             mask_png: r.bytes("mask_png")?,
         };
         r.finish()?;
@@ -100,7 +100,7 @@ mod tests {
 
     #[test]
     fn bundles_round_trip_and_truncation_is_an_error() {
-        let p = PairBundle { pair: b"rec", frame: b"frame", original_format: "jpeg", original: b"\xff\xd8", edited_png: b"png", mask_png: b"m" };
+        let p = PairBundle { pair: b"rec", frame: b"frame", original_format: "jpeg", original: b"\xff\xd8", patch_png: b"png", mask_png: b"m" };
         let bytes = p.encode();
         assert_eq!(PairBundle::decode(&bytes).unwrap(), p);
         assert!(PairBundle::decode(&bytes[..bytes.len() - 1]).is_err());

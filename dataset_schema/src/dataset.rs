@@ -44,7 +44,8 @@ impl std::ops::Deref for Mapped {
 /// Refuses a `format_version` whose major this reader does not know (SPEC.md, "Versioning").
 pub fn check_format_version(file: &Path, found: &str) -> SchemaResult<()> {
     let major = |v: &str| v.split('.').next().and_then(|m| m.parse::<u32>().ok());
-    if major(found).is_some() && major(found) == major(FORMAT_VERSION) {
+    // 2.0 changed only how pairs are stored; every reader here still reads 1.x.
+    if matches!((major(found), major(FORMAT_VERSION)), (Some(m), Some(known)) if (1..=known).contains(&m)) {
         Ok(())
     } else {
         Err(SchemaError::UnknownVersion { file: file.to_owned(), found: found.to_owned(), known: FORMAT_VERSION })
@@ -183,10 +184,11 @@ impl Dataset {
     pub fn pair_record_bytes(&self, p: &PairEntry) -> &[u8] {
         slice(self.pairs_map(), p.record_at)
     }
-    /// The pair's edited image and edit mask, PNG bytes as stored.
+    /// The pair's patch (2.0; the whole edited image in 1.x) and the edit mask over it, PNG
+    /// bytes as stored; `p.record.pair.patch` says where the patch lies.
     pub fn pair_images(&self, p: &PairEntry) -> SchemaResult<(&[u8], &[u8])> {
         let map = self.pairs_map();
-        let edited = image_data(map, p.edited_at).map_err(|e| self.in_pairs(e))?.1;
+        let edited = image_data(map, p.patch_at).map_err(|e| self.in_pairs(e))?.1;
         let mask = image_data(map, p.mask_at).map_err(|e| self.in_pairs(e))?.1;
         Ok((edited, mask))
     }
@@ -212,7 +214,8 @@ mod tests {
         let f = Path::new("/d/frames.mcap");
         assert!(check_format_version(f, "1.0").is_ok());
         assert!(check_format_version(f, "1.7").is_ok());
-        for v in ["2.0", "0.9", "", "x.1"] {
+        assert!(check_format_version(f, "2.0").is_ok());
+        for v in ["3.0", "0.9", "", "x.1"] {
             let e = check_format_version(f, v).unwrap_err().to_string();
             assert!(e.contains("/d/frames.mcap") && e.contains(&format!("{v:?}")) && e.contains(FORMAT_VERSION), "{e}");
         }

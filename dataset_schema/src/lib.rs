@@ -12,6 +12,7 @@ pub mod metadata;
 pub mod names;
 pub mod obstacles;
 pub mod pairs;
+pub mod patch;
 pub mod reader;
 pub mod work;
 
@@ -51,7 +52,7 @@ pub enum SchemaError {
     Io { path: std::path::PathBuf, source: std::io::Error },
     #[error("{path}: {why}")]
     NotADataset { path: std::path::PathBuf, why: &'static str },
-    #[error("{file}: format version {found:?}: this reader reads format {known} and refuses another major version")]
+    #[error("{file}: format version {found:?}: this reader reads formats 1.x to {known} and refuses another major version")]
     UnknownVersion { file: std::path::PathBuf, found: String, known: &'static str },
     #[error("{file}: byte {offset}: {what}")]
     BadIndex { file: std::path::PathBuf, offset: usize, what: String },
@@ -63,12 +64,14 @@ pub enum SchemaError {
 
 pub type SchemaResult<T> = Result<T, SchemaError>;
 
-/// Every schema of the format, by name: the text written into the MCAP files and on the wire.
-pub const SCHEMAS: [(&str, &str); 9] = [
+/// Every schema of the format, by name: the text written into the MCAP files and on the wire
+/// (and the 1.x pair record, which a 1.1 build still writes).
+pub const SCHEMAS: [(&str, &str); 10] = [
     (frame::FRAME_SCHEMA_NAME, frame::FRAME_SCHEMA),
     (image::IMAGE_SCHEMA_NAME, image::IMAGE_SCHEMA),
     (obstacles::OBSTACLES_SCHEMA_NAME, obstacles::OBSTACLES_SCHEMA),
     (pairs::PAIR_SCHEMA_NAME, pairs::PAIR_SCHEMA),
+    ("salsa_msgs/PairRecord (1.x)", pairs::PAIR_SCHEMA_1X),
     (pairs::PEOPLE_SCHEMA_NAME, pairs::PEOPLE_SCHEMA),
     (work::WORK_ITEM_SCHEMA_NAME, work::WORK_ITEM_SCHEMA),
     (work::WORK_RESULT_SCHEMA_NAME, work::WORK_RESULT_SCHEMA),

@@ -1,5 +1,6 @@
 //! `pairs.mcap`: the pairs a build made, and the people of every frame sent to the workers.
 
+use crate::patch::PatchRect;
 use crate::work::Pair;
 use crate::{Ros1Reader, Ros1Writer, SchemaResult};
 
@@ -7,15 +8,17 @@ pub const PAIR_SCHEMA_NAME: &str = "salsa_msgs/PairRecord";
 pub const PEOPLE_SCHEMA_NAME: &str = "salsa_msgs/FramePeople";
 
 pub const TOPIC_PAIRS: &str = "/salsa/pairs";
+pub const TOPIC_PAIR_PATCH: &str = "/salsa/pairs/patch";
+/// Format 1.x: the edited image, the whole frame.
 pub const TOPIC_PAIR_EDITED: &str = "/salsa/pairs/edited";
 pub const TOPIC_PAIR_MASK: &str = "/salsa/pairs/mask";
 pub const TOPIC_PEOPLE: &str = "/salsa/people";
 pub const BUILD_METADATA_NAME: &str = "salsa.build";
 
-pub const PAIR_SCHEMA: &str = "\
-# One verified counterfactual pair (dataset_schema/SPEC.md, \"Pairs\"). Its edited image and
-# edit mask are the /salsa/pairs/edited and /salsa/pairs/mask messages of the same sequence;
-# the original is the frame's image in frames.mcap (same bag and frame index).
+/// The fields a pair record has in every format version.
+macro_rules! pair_record_fields {
+    () => {
+        "\
 string pair_id
 string bag
 uint32 frame_index
@@ -36,7 +39,35 @@ float64 psnr_outside_mask   # dB, 100 when identical
 bool verified
 string backends_json        # detector, segmenter, editor: name, version, weights hash
 string worker_id
-";
+"
+    };
+}
+
+pub const PAIR_SCHEMA: &str = concat!(
+    "\
+# One verified counterfactual pair (dataset_schema/SPEC.md, \"Pairs\"). Its edit is the patch
+# (the /salsa/pairs/patch image) and the mask over it (/salsa/pairs/mask) of the same
+# sequence; the original is the frame's image in frames.mcap (same bag and frame index), and
+# the edited scene is that image, decoded, with the patch pasted at (patch_x, patch_y).
+",
+    pair_record_fields!(),
+    "\
+uint32 patch_x              # pixels, the patch's top left corner in the frame
+uint32 patch_y
+uint32 patch_width          # the patch PNG's size
+uint32 patch_height
+"
+);
+
+/// The record as format 1.x wrote it: no patch, the edited image is the whole frame.
+pub const PAIR_SCHEMA_1X: &str = concat!(
+    "\
+# One verified counterfactual pair (dataset_schema/SPEC.md, \"Pairs\"). Its edited image and
+# edit mask are the /salsa/pairs/edited and /salsa/pairs/mask messages of the same sequence;
+# the original is the frame's image in frames.mcap (same bag and frame index).
+",
+    pair_record_fields!()
+);
 
 pub const PEOPLE_SCHEMA: &str = "\
 # What the workers found in one frame.
@@ -69,7 +100,22 @@ pub struct PairRecord {
 }
 
 impl PairRecord {
+    /// The record as format 2.0 stores it, with its patch.
     pub fn encode(&self) -> Vec<u8> {
+        let mut w = self.encode_fields();
+        let r = self.pair.patch;
+        for v in [r.x, r.y, r.width, r.height] {
+            w.u32(v);
+        }
+        w.into_inner()
+    }
+
+    /// The record as format 1.x stored it (`PAIR_SCHEMA_1X`): the pair's image is the frame.
+    pub fn encode_1x(&self) -> Vec<u8> {
+        self.encode_fields().into_inner()
+    }
+
+    fn encode_fields(&self) -> Ros1Writer {
         let p = &self.pair;
         let mut w = Ros1Writer::with_capacity(512);
         w.string(&p.pair_id);
@@ -99,9 +145,11 @@ impl PairRecord {
         w.u8(p.verified as u8);
         w.string(&self.backends_json);
         w.string(&self.worker_id);
-        w.into_inner()
+        w
     }
 
+    /// A record of either format: one without the patch fields (1.x) has an all-zero
+    /// `patch`, which `PatchRect::on_frame` reads as the whole frame.
     pub fn decode(data: &[u8]) -> SchemaResult<Self> {
         let mut r = Ros1Reader::new(data, PAIR_SCHEMA_NAME);
         let pair_id = r.string("pair_id")?.to_owned();
@@ -129,6 +177,11 @@ impl PairRecord {
         let verified = r.u8("verified")? != 0;
         let backends_json = r.string("backends_json")?.to_owned();
         let worker_id = r.string("worker_id")?.to_owned();
+        let patch = if r.remaining() == 0 {
+            PatchRect::default()
+        } else {
+            PatchRect { x: r.u32("patch_x")?, y: r.u32("patch_y")?, width: r.u32("patch_width")?, height: r.u32("patch_height")? }
+        };
         r.finish()?;
         Ok(Self {
             bag,
@@ -153,7 +206,8 @@ impl PairRecord {
                 psnr_outside_mask,
                 verified,
                 drop_reason: String::new(),
-                edited_png: Vec::new(),
+                patch,
+                patch_png: Vec::new(),
                 mask_png: Vec::new(),
             },
         })
@@ -182,6 +236,11 @@ impl PairRecord {
             "backends": backends,
             "seed": p.seed,
             "psnr_outside_mask": p.psnr_outside_mask,
+            "patch": if p.patch == PatchRect::default() {
+                serde_json::Value::Null
+            } else {
+                serde_json::json!({"x": p.patch.x, "y": p.patch.y, "width": p.patch.width, "height": p.patch.height})
+            },
             "verified": p.verified,
             "worker_id": self.worker_id,
         })
@@ -260,10 +319,16 @@ mod tests {
                 path_distance: vec![0.3],
                 seed: 7,
                 verified: true,
+                patch: PatchRect { x: 3, y: 4, width: 5, height: 6 },
                 ..Default::default()
             },
         };
         assert_eq!(PairRecord::decode(&p.encode()).unwrap(), p);
+        // A 1.x record has no patch: it reads back with none, the rest the same.
+        let mut v1 = p.clone();
+        v1.pair.patch = PatchRect::default();
+        assert_eq!(PairRecord::decode(&p.encode_1x()).unwrap(), v1);
+        assert_eq!(p.encode().len(), p.encode_1x().len() + 16);
         let f = FramePeople {
             bag: "a.bag".into(),
             frame_index: 2,

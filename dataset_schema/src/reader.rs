@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use crate::index::{message_ranges, MessageAt};
-use crate::pairs::{FramePeople, PairRecord, TOPIC_PAIRS, TOPIC_PAIR_EDITED, TOPIC_PAIR_MASK, TOPIC_PEOPLE};
+use crate::pairs::{FramePeople, PairRecord, TOPIC_PAIRS, TOPIC_PAIR_EDITED, TOPIC_PAIR_MASK, TOPIC_PAIR_PATCH, TOPIC_PEOPLE};
 use crate::{CompressedImage, FrameRecord, SchemaError, SchemaResult, TOPIC_CAMERA, TOPIC_FRAMES, TOPIC_OBSTACLES};
 
 /// A byte range (start, length) of a file, checked against it when the index was built.
@@ -29,7 +29,8 @@ impl FrameEntry {
 pub struct PairEntry {
     pub record: PairRecord,
     pub record_at: Range,
-    pub edited_at: Range,
+    /// The patch image (2.0), or the whole edited image (1.x).
+    pub patch_at: Range,
     pub mask_at: Range,
 }
 
@@ -81,7 +82,9 @@ impl DatasetIndex {
         let mut pairs = Vec::new();
         if let Some((map, summary, path)) = pairs_file {
             let at = message_ranges(map, summary, path)?;
-            let edited = by_sequence(at.get(TOPIC_PAIR_EDITED));
+            // 1.x stored whole edited images on their own topic; 2.0 stores patches.
+            let patches = at.get(TOPIC_PAIR_PATCH);
+            let edited = by_sequence(patches.or(at.get(TOPIC_PAIR_EDITED)));
             let masks = by_sequence(at.get(TOPIC_PAIR_MASK));
             for m in at.get(TOPIC_PEOPLE).into_iter().flatten() {
                 let p = FramePeople::decode(slice(map, m.data)).map_err(|e| in_file(path, e))?;
@@ -94,7 +97,10 @@ impl DatasetIndex {
             for m in recs {
                 let record = PairRecord::decode(slice(map, m.data)).map_err(|e| in_file(path, e))?;
                 let missing = |what: &str| inconsistent(path, format!("pair {} has no {what}", record.pair.pair_id));
-                let edited_at = *edited.get(&m.sequence).ok_or_else(|| missing("edited image"))?;
+                let patch_at = *edited.get(&m.sequence).ok_or_else(|| missing("patch image"))?;
+                if patches.is_some() && record.pair.patch == crate::patch::PatchRect::default() {
+                    return Err(missing("patch rectangle (a 1.x record among 2.0 patches)"));
+                }
                 let mask_at = *masks.get(&m.sequence).ok_or_else(|| missing("mask"))?;
                 if !index.contains_key(&(record.bag.clone(), record.frame_index)) {
                     return Err(inconsistent(
@@ -102,7 +108,7 @@ impl DatasetIndex {
                         format!("pair {} is of frame {} #{}, which frames.mcap does not have", record.pair.pair_id, record.bag, record.frame_index),
                     ));
                 }
-                pairs.push(PairEntry { record, record_at: m.data, edited_at, mask_at });
+                pairs.push(PairEntry { record, record_at: m.data, patch_at, mask_at });
             }
         }
         let pair_by_id = pairs.iter().enumerate().map(|(i, p)| (p.record.pair.pair_id.clone(), i)).collect();

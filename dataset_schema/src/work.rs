@@ -2,6 +2,7 @@
 //! labelled frame to edit) and its result (the frame's people and pairs). ros1msg-encoded
 //! like the dataset, with the schemas below, so one codec serves both ends.
 
+use crate::patch::PatchRect;
 use crate::{Ros1Reader, Ros1Writer, SchemaError, SchemaResult, Waypoint, WAYPOINTS};
 
 pub const WORK_ITEM_SCHEMA_NAME: &str = "salsa_msgs/WorkItem";
@@ -71,8 +72,12 @@ uint64 seed
 float64 psnr_outside_mask         # dB, 100 when identical
 bool verified
 string drop_reason
-uint8[] edited_png                # lossless, full resolution; empty when dropped
-uint8[] mask_png                  # edit mask, 255 inside; empty when dropped
+uint32 patch_x                    # the patch: the rectangle of the frame holding every
+uint32 patch_y                    # pixel the edit changed (SPEC.md, \"Pairs\")
+uint32 patch_width
+uint32 patch_height
+uint8[] patch_png                 # the edited pixels of the patch, lossless; empty when dropped
+uint8[] mask_png                  # edit mask over the patch, 255 inside; empty when dropped
 ";
 
 #[derive(Debug, Clone, PartialEq)]
@@ -123,7 +128,8 @@ pub struct Pair {
     pub psnr_outside_mask: f64,
     pub verified: bool,
     pub drop_reason: String,
-    pub edited_png: Vec<u8>,
+    pub patch: PatchRect,
+    pub patch_png: Vec<u8>,
     pub mask_png: Vec<u8>,
 }
 
@@ -273,7 +279,10 @@ impl Pair {
         w.f64(self.psnr_outside_mask);
         w.u8(self.verified as u8);
         w.string(&self.drop_reason);
-        w.bytes(&self.edited_png);
+        for v in [self.patch.x, self.patch.y, self.patch.width, self.patch.height] {
+            w.u32(v);
+        }
+        w.bytes(&self.patch_png);
         w.bytes(&self.mask_png);
     }
 
@@ -307,7 +316,13 @@ impl Pair {
             psnr_outside_mask: r.f64("pairs.psnr_outside_mask")?,
             verified: r.u8("pairs.verified")? != 0,
             drop_reason: r.string("pairs.drop_reason")?.to_owned(),
-            edited_png: r.bytes("pairs.edited_png")?.to_vec(),
+            patch: PatchRect {
+                x: r.u32("pairs.patch_x")?,
+                y: r.u32("pairs.patch_y")?,
+                width: r.u32("pairs.patch_width")?,
+                height: r.u32("pairs.patch_height")?,
+            },
+            patch_png: r.bytes("pairs.patch_png")?.to_vec(),
             mask_png: r.bytes("pairs.mask_png")?.to_vec(),
         })
     }
@@ -315,7 +330,7 @@ impl Pair {
 
 impl WorkResult {
     pub fn encode(&self) -> Vec<u8> {
-        let size: usize = self.pairs.iter().map(|p| p.edited_png.len() + p.mask_png.len() + 512).sum();
+        let size: usize = self.pairs.iter().map(|p| p.patch_png.len() + p.mask_png.len() + 512).sum();
         let mut w = Ros1Writer::with_capacity(size + 1024);
         w.string(&self.item_id);
         w.string(&self.worker_id);
@@ -404,7 +419,8 @@ mod tests {
                 path_distance: vec![0.5],
                 attributes: vec!["pose".into()],
                 verified: true,
-                edited_png: vec![9; 10],
+                patch: PatchRect { x: 1, y: 2, width: 3, height: 4 },
+                patch_png: vec![9; 10],
                 seed: u64::MAX,
                 ..Default::default()
             }],

@@ -196,6 +196,16 @@ pub struct BuildConfig {
     pub calibrate_per_bag: bool,
     pub calibration_frames: usize,
     pub calibration_min_people: usize,
+    /// The format of `pairs.mcap`: "2.0", edits stored as patches, or "1.1", each edited
+    /// image whole (for readers of 1.x, and to compare the two).
+    pub pair_format: String,
+}
+
+impl BuildConfig {
+    /// Whether the workers return, and `pairs.mcap` stores, each edited image whole (1.1).
+    pub fn whole_frame_patches(&self) -> bool {
+        self.pair_format == "1.1"
+    }
 }
 
 impl Default for BuildConfig {
@@ -221,6 +231,7 @@ impl Default for BuildConfig {
             calibrate_per_bag: false,
             calibration_frames: 100,
             calibration_min_people: 10,
+            pair_format: dataset_schema::FORMAT_VERSION.into(),
         }
     }
 }
@@ -309,6 +320,9 @@ impl Config {
         }
         if b.calibrate_per_bag && (b.calibration_frames == 0 || b.calibration_min_people < 5) {
             return err("build.calibration_frames must be positive and build.calibration_min_people at least 5 (the fit's minimum)".into());
+        }
+        if ![dataset_schema::FORMAT_VERSION, "1.1"].contains(&b.pair_format.as_str()) {
+            return err(format!("build.pair_format {:?}: expected {:?} or \"1.1\"", b.pair_format, dataset_schema::FORMAT_VERSION));
         }
         let positive = [b.bench_secs, b.bench_max_secs, b.stop_grace_secs, b.wait_notice_secs];
         if positive.iter().any(|v| !(v.is_finite() && *v > 0.0)) || b.tick_ms == 0 || b.strikes_to_bench == 0 || b.bench_max_secs < b.bench_secs {

@@ -11,8 +11,9 @@ use std::path::{Path, PathBuf};
 
 use dataset_schema::names::{check_bag_name, check_pair_id};
 use dataset_schema::pairs::PairRecord;
+use dataset_schema::patch::PatchRect;
 use dataset_schema::FrameRecord;
-use image::{ImageFormat, ImageReader, Limits};
+use image::{GrayImage, ImageBuffer, ImageFormat, ImageReader, Limits, RgbImage};
 
 use crate::error::{SalsaError, SalsaResult};
 
@@ -50,42 +51,75 @@ pub fn decode_image(bytes: &[u8], what: &str) -> Result<(image::DynamicImage, Im
     Ok((r.decode().map_err(|e| format!("{what}: {e}"))?, format))
 }
 
-/// The camera image as a lossless PNG of the same pixels, and its size.
-pub fn original_png(image: &[u8], what: &str) -> Result<(Vec<u8>, (u32, u32)), String> {
-    let (img, _) = decode_image(image, what)?;
+/// A frame's camera image decoded once, for each of its pairs, and as the lossless PNG the
+/// export layout writes.
+pub struct Original {
+    pub pixels: RgbImage,
+    pub png: Vec<u8>,
+}
+
+impl Original {
+    pub fn decode(image: &[u8], what: &str) -> Result<Self, String> {
+        let (img, _) = decode_image(image, what)?;
+        let pixels = img.into_rgb8();
+        Ok(Self { png: encode_png(&pixels, what)?, pixels })
+    }
+
+    pub fn size(&self) -> (u32, u32) {
+        self.pixels.dimensions()
+    }
+}
+
+fn encode_png<P: image::PixelWithColorType, C: std::ops::Deref<Target = [P::Subpixel]>>(img: &ImageBuffer<P, C>, what: &str) -> Result<Vec<u8>, String>
+where
+    [P::Subpixel]: image::EncodableLayout,
+{
     let mut png = Vec::new();
     img.write_to(&mut Cursor::new(&mut png), ImageFormat::Png).map_err(|e| format!("{what}: {e}"))?;
-    Ok((png, (img.width(), img.height())))
+    Ok(png)
 }
 
-/// How thoroughly a pair's PNGs are checked: headers only (a dataset salsa wrote, whose
-/// images its own build decoded), or decoded in full (bytes from the network).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ImageCheck {
-    Headers,
-    Decode,
+/// A pair's scenes as SPEC.md defines them: the edited scene is the original with the patch
+/// pasted, the mask is the patch's mask on an otherwise empty frame.
+pub struct PairPixels {
+    pub edited: RgbImage,
+    pub mask: GrayImage,
 }
 
-/// A pair that passed every rule of the export layout, ready to be written.
+/// Decodes a pair's patch and mask (within the limits) and pastes them onto the original,
+/// after checking that the patch lies inside the frame and both images are its size.
+pub fn rebuild_pair(original: &RgbImage, rect: PatchRect, patch_png: &[u8], mask_png: &[u8], what: &str) -> Result<PairPixels, String> {
+    let frame = original.dimensions();
+    let decoded = |png: &[u8], part: &str| -> Result<image::DynamicImage, String> {
+        let what = format!("{what} {part}");
+        let (img, format) = decode_image(png, &what)?;
+        if format != ImageFormat::Png {
+            return Err(format!("{what} is {format:?}, expected PNG"));
+        }
+        rect.check(frame, (img.width(), img.height())).map_err(|e| format!("{what}: {e}"))?;
+        Ok(img)
+    };
+    let patch = decoded(patch_png, "patch")?.into_rgb8();
+    let mask = decoded(mask_png, "mask")?.into_luma8();
+    let at = rect.on_frame(frame);
+    let mut edited = original.clone();
+    dataset_schema::patch::paste(&mut edited, frame.0, 3, &patch, at);
+    let mask = GrayImage::from_raw(frame.0, frame.1, dataset_schema::patch::whole_mask(frame, &mask, at)).expect("whole_mask is the frame's size");
+    Ok(PairPixels { edited, mask })
+}
+
+/// A pair that passed every rule of the export layout, with its whole-frame images encoded.
 #[derive(Debug)]
-pub struct CheckedPair<'a> {
+pub struct CheckedPair {
     pub record: PairRecord,
-    pub original_png: &'a [u8],
-    pub edited_png: &'a [u8],
-    pub mask_png: &'a [u8],
+    pub edited_png: Vec<u8>,
+    pub mask_png: Vec<u8>,
 }
 
 /// Checks a pair before anything of it is written: its id and bag name have the SPEC's
-/// form, its frame (when the source gives one) is the pair's own, and its edited image and
-/// mask are PNGs of the original's size.
-pub fn check_pair<'a>(
-    record: PairRecord,
-    frame: Option<&FrameRecord>,
-    original: (&'a [u8], (u32, u32)),
-    edited_png: &'a [u8],
-    mask_png: &'a [u8],
-    check: ImageCheck,
-) -> Result<CheckedPair<'a>, String> {
+/// form, its frame (when the source gives one) is the pair's own, and its patch and mask
+/// are PNGs of the patch's size inside the original; then rebuilds its edited scene.
+pub fn check_pair(record: PairRecord, frame: Option<&FrameRecord>, original: &Original, patch_png: &[u8], mask_png: &[u8]) -> Result<CheckedPair, String> {
     check_pair_id(&record.pair.pair_id).map_err(|e| e.to_string())?;
     check_bag_name(&record.bag).map_err(|e| e.to_string())?;
     if let Some(f) = frame {
@@ -96,23 +130,9 @@ pub fn check_pair<'a>(
             ));
         }
     }
-    for (what, png) in [("edited image", edited_png), ("mask", mask_png)] {
-        let what = format!("pair {} {what}", record.pair.pair_id);
-        let size = match check {
-            ImageCheck::Headers => image_size(png, &what)?,
-            ImageCheck::Decode => {
-                let (img, format) = decode_image(png, &what)?;
-                if format != ImageFormat::Png {
-                    return Err(format!("{what} is {format:?}, expected PNG"));
-                }
-                (img.width(), img.height())
-            }
-        };
-        if size != original.1 {
-            return Err(format!("{what} is {}x{}, the original {}x{}", size.0, size.1, original.1 .0, original.1 .1));
-        }
-    }
-    Ok(CheckedPair { record, original_png: original.0, edited_png, mask_png })
+    let what = format!("pair {}", record.pair.pair_id);
+    let pixels = rebuild_pair(&original.pixels, record.pair.patch, patch_png, mask_png, &what)?;
+    Ok(CheckedPair { edited_png: encode_png(&pixels.edited, &what)?, mask_png: encode_png(&pixels.mask, &what)?, record })
 }
 
 fn write_all(dir: &Path, files: &[(&str, &[u8])]) -> SalsaResult<PathBuf> {
@@ -124,10 +144,10 @@ fn write_all(dir: &Path, files: &[(&str, &[u8])]) -> SalsaResult<PathBuf> {
     Ok(dir.to_owned())
 }
 
-pub fn write_pair_dir(root: &Path, pair: &CheckedPair<'_>) -> SalsaResult<PathBuf> {
+pub fn write_pair_dir(root: &Path, original: &Original, pair: &CheckedPair) -> SalsaResult<PathBuf> {
     let json = serde_json::to_string_pretty(&pair.record.to_json()).expect("json");
     let dir = root.join(&pair.record.pair.pair_id);
-    write_all(&dir, &[("original.png", pair.original_png), ("edited.png", pair.edited_png), ("mask.png", pair.mask_png), ("pair.json", json.as_bytes())])
+    write_all(&dir, &[("original.png", &original.png), ("edited.png", &pair.edited_png), ("mask.png", &pair.mask_png), ("pair.json", json.as_bytes())])
 }
 
 /// Writes DIR/frames/<bag>/<index>/ after checking the bag name and decoding the image.
@@ -163,21 +183,35 @@ mod tests {
         assert!(decode_image(b"GIF89a....", "x").is_err());
     }
 
+    fn rgb_png(w: u32, h: u32, v: u8) -> Vec<u8> {
+        encode_png(&RgbImage::from_pixel(w, h, image::Rgb([v, v, v])), "x").unwrap()
+    }
+
     #[test]
-    fn pairs_with_bad_names_or_sizes_are_refused() {
-        let (o, m) = (png(8, 6), png(8, 6));
+    fn pairs_with_bad_names_or_patches_are_refused() {
+        let original = Original::decode(&rgb_png(8, 6, 10), "x").unwrap();
+        let (patch, mask) = (rgb_png(3, 2, 200), encode_png(&GrayImage::from_pixel(3, 2, image::Luma([255])), "x").unwrap());
         let mut rec = PairRecord { bag: "a.bag".into(), frame_index: 1, ..Default::default() };
         rec.pair.pair_id = "0123456789abcdef0123".into();
-        assert!(check_pair(rec.clone(), None, (&o, (8, 6)), &m, &m, ImageCheck::Decode).is_ok());
-        let small = png(4, 6);
-        assert!(check_pair(rec.clone(), None, (&o, (8, 6)), &small, &m, ImageCheck::Headers).unwrap_err().contains("4x6"));
+        rec.pair.patch = PatchRect { x: 4, y: 3, width: 3, height: 2 };
+        let ok = check_pair(rec.clone(), None, &original, &patch, &mask).unwrap();
+        let (edited, _) = decode_image(&ok.edited_png, "x").unwrap();
+        let edited = edited.into_rgb8();
+        assert_eq!(edited.get_pixel(4, 3).0, [200; 3]);
+        assert_eq!(edited.get_pixel(3, 3).0, [10; 3]);
+        assert_eq!(edited.get_pixel(6, 4).0, [200; 3]);
+        assert_eq!(edited.get_pixel(7, 5).0, [10; 3]);
+        let mut outside = rec.clone();
+        outside.pair.patch.x = 6;
+        assert!(check_pair(outside, None, &original, &patch, &mask).unwrap_err().contains("inside"));
+        assert!(check_pair(rec.clone(), None, &original, &rgb_png(4, 2, 0), &mask).unwrap_err().contains("4x2"));
         let other = FrameRecord { bag: "a.bag".into(), index: 2, ..Default::default() };
-        assert!(check_pair(rec.clone(), Some(&other), (&o, (8, 6)), &m, &m, ImageCheck::Headers).is_err());
+        assert!(check_pair(rec.clone(), Some(&other), &original, &patch, &mask).is_err());
         let mut climbing = rec.clone();
         climbing.pair.pair_id = "../../../../PPPPPPPP".into();
-        assert!(check_pair(climbing, None, (&o, (8, 6)), &m, &m, ImageCheck::Headers).unwrap_err().contains("is not a pair id"));
+        assert!(check_pair(climbing, None, &original, &patch, &mask).unwrap_err().contains("is not a pair id"));
         let mut bag = rec;
         bag.bag = "../".into();
-        assert!(check_pair(bag, None, (&o, (8, 6)), &m, &m, ImageCheck::Headers).unwrap_err().contains("is not a bag name"));
+        assert!(check_pair(bag, None, &original, &patch, &mask).unwrap_err().contains("is not a bag name"));
     }
 }

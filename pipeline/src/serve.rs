@@ -63,8 +63,8 @@ impl Served {
         let p = &self.ds.pairs()[i];
         let f = self.ds.frame_of(p);
         let (fmt, original) = self.ds.image(f).map_err(|e| e.to_string())?;
-        let (edited_png, mask_png) = self.ds.pair_images(p).map_err(|e| e.to_string())?;
-        Ok(PairBundle { pair: self.ds.pair_record_bytes(p), frame: self.ds.frame_record_bytes(f), original_format: fmt, original, edited_png, mask_png }
+        let (patch_png, mask_png) = self.ds.pair_images(p).map_err(|e| e.to_string())?;
+        Ok(PairBundle { pair: self.ds.pair_record_bytes(p), frame: self.ds.frame_record_bytes(f), original_format: fmt, original, patch_png, mask_png }
             .encode())
     }
 

@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 
 use dataset_schema::bundle::{FrameBundle, PairBundle};
 use dataset_schema::pairs::{FramePeople, PairRecord};
+use dataset_schema::patch::PatchRect;
 use dataset_schema::work::{Pair, WorkItem, WorkResult};
 use dataset_schema::{BagRecord, CompressedImage, Dataset, DatasetMetadata, FrameRecord, Waypoint, FORMAT_VERSION};
 use fuzzing::{apply, largest_allocation, mutation};
@@ -84,8 +85,9 @@ fn real_dataset() -> PathBuf {
                 kind: "object".into(),
                 verified: true,
                 boxes: vec![1.0, 2.0, 8.0, 10.0],
-                edited_png: png(16, 12),
-                mask_png: png(16, 12),
+                patch: PatchRect { x: 1, y: 2, width: 8, height: 9 },
+                patch_png: png(8, 9),
+                mask_png: png(8, 9),
                 ..Default::default()
             }]
         } else {
@@ -117,7 +119,12 @@ fn read_everything(dir: &Path) {
         let _ = FrameRecord::decode(ds.frame_record_bytes(f));
     }
     for p in ds.pairs() {
-        let _ = ds.pair_images(p);
+        // As export, fetch and the report do: the edited scene rebuilt from the patch.
+        if let (Ok((_, jpeg)), Ok((patch, mask))) = (ds.image(ds.frame_of(p)), ds.pair_images(p)) {
+            if let Ok(original) = salsa::export::Original::decode(jpeg, "original") {
+                let _ = salsa::export::rebuild_pair(&original.pixels, p.record.pair.patch, patch, mask, "pair");
+            }
+        }
         let _ = PairRecord::decode(ds.pair_record_bytes(p));
         let _ = ds.frame_of(p);
     }
@@ -152,7 +159,7 @@ proptest! {
         let frame = FrameRecord { bag: "a.bag".into(), index: 3, ..Default::default() }.encode();
         let pair = PairRecord { bag: "a.bag".into(), frame_index: 3, ..Default::default() }.encode();
         let people = FramePeople { bag: "a.bag".into(), people_json: "[]".into(), ..Default::default() }.encode();
-        let result = WorkResult { item_id: "a.bag/3".into(), pairs: vec![Pair { pair_id: "x".into(), boxes: vec![0.0; 4], edited_png: png(4, 4), ..Default::default() }], ..Default::default() };
+        let result = WorkResult { item_id: "a.bag/3".into(), pairs: vec![Pair { pair_id: "x".into(), boxes: vec![0.0; 4], patch_png: png(4, 4), ..Default::default() }], ..Default::default() };
         let item = WorkItem {
             item_id: "a.bag/3".into(),
             bag: "a.bag".into(),
@@ -168,7 +175,7 @@ proptest! {
             obstacles_y: vec![-1.0, 0.5],
         };
         let good = match which {
-            0 => PairBundle { pair: &pair, frame: &frame, original_format: "jpeg", original: &img, edited_png: &[], mask_png: &[] }.encode(),
+            0 => PairBundle { pair: &pair, frame: &frame, original_format: "jpeg", original: &img, patch_png: &[], mask_png: &[] }.encode(),
             1 => FrameBundle { frame: &frame, image_format: "jpeg", image: &img, obstacles: &[], people: &people }.encode(),
             2 => result.encode(),
             _ => item.encode(),
@@ -192,8 +199,9 @@ fn the_unmutated_dataset_reads_whole() {
     let ds = Dataset::open(&real_dataset()).unwrap();
     assert_eq!((ds.index().frames.len(), ds.pairs().len()), (2, 1));
     let p = &ds.pairs()[0];
-    let (edited, mask) = ds.pair_images(p).unwrap();
-    assert_eq!((edited, mask), (png(16, 12).as_slice(), png(16, 12).as_slice()));
+    let (patch, mask) = ds.pair_images(p).unwrap();
+    assert_eq!((patch, mask), (png(8, 9).as_slice(), png(8, 9).as_slice()));
+    assert_eq!(p.record.pair.patch, PatchRect { x: 1, y: 2, width: 8, height: 9 });
     assert!(ds.obstacles(ds.frame_of(p)).unwrap().is_some() && ds.people(ds.frame_of(p)).unwrap().is_some());
 }
 

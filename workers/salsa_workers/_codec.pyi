@@ -69,8 +69,9 @@ class Pair(TypedDict):
     psnr_outside_mask: float
     verified: bool
     drop_reason: str
-    edited_png: bytes
-    mask_png: bytes
+    patch: tuple[int, int, int, int]  # x, y, width, height of the stored edit in the frame
+    patch_png: bytes  # the edited pixels of the patch
+    mask_png: bytes  # the edit mask over the patch
 
 class WorkResult(TypedDict):
     item_id: str
@@ -87,7 +88,7 @@ class PairBundle(TypedDict):
     frame: dict[str, Any]
     original_format: str
     original: bytes
-    edited_png: bytes
+    patch_png: bytes  # where meta["patch"] says; the whole frame when it is None (1.x)
     mask_png: bytes
 
 class FrameBundle(TypedDict):

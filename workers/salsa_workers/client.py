@@ -33,10 +33,29 @@ def _rgb(data: bytes) -> np.ndarray:
 def _pair(payload: bytes, decode_images: bool) -> dict:
     b: dict[str, Any] = dict(_codec.decode_pair_bundle(payload))
     if decode_images:
-        b["original_rgb"] = _rgb(b["original"])
-        b["edited_rgb"] = _rgb(b["edited_png"])
-        b["mask"] = cv2.imdecode(np.frombuffer(b["mask_png"], np.uint8), cv2.IMREAD_UNCHANGED)
+        b["original_rgb"], b["edited_rgb"], b["mask"] = rebuild_pair(b["original"], b["patch_png"], b["mask_png"], b["meta"]["patch"])
     return b
+
+
+def rebuild_pair(original: bytes, patch_png: bytes, mask_png: bytes, patch: dict | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A pair's scenes as SPEC.md defines them, from a bundle's bytes: the original decoded
+    (RGB), the edited scene (the original with the patch pasted) and the mask on the whole
+    frame. `patch` is the record's rectangle; None (a 1.x pair): the patch is the frame."""
+    rgb = _rgb(original)
+    patch_rgb = _rgb(patch_png)
+    mask = cv2.imdecode(np.frombuffer(mask_png, np.uint8), cv2.IMREAD_GRAYSCALE)
+    if mask is None:
+        raise ServeError("a reply's mask does not decode")
+    height, width = rgb.shape[:2]
+    x, y, w, h = (patch["x"], patch["y"], patch["width"], patch["height"]) if patch else (0, 0, width, height)
+    if w < 1 or h < 1 or x + w > width or y + h > height or patch_rgb.shape[:2] != (h, w) or mask.shape[:2] != (h, w):
+        raise ServeError(f"a reply's patch ({w}x{h} at {x}, {y}; image {patch_rgb.shape[1]}x{patch_rgb.shape[0]}) does not fit its "
+                         f"{width}x{height} frame")
+    edited = rgb.copy()
+    edited[y:y + h, x:x + w] = patch_rgb
+    whole = np.zeros((height, width), np.uint8)
+    whole[y:y + h, x:x + w] = mask
+    return rgb, edited, whole
 
 
 class Client:

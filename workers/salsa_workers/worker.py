@@ -79,7 +79,7 @@ class Worker:
             points = np.stack([np.asarray(item["obstacles_x"], np.float64), np.asarray(item["obstacles_y"], np.float64)], axis=1)
             r = gen.run(img, item["waypoints"], camera, item["bag"], item["frame_index"], item["stamp_ns"], item["dataset_seed"], points,
                         people_only=bool(options.get("people_only")))
-            result = result_dict(item_id, self.worker_id, r, gen.backends())
+            result = result_dict(item_id, self.worker_id, r, gen.backends(), img, whole_frame=bool(options.get("whole_frame_patches")))
             # `handle`: all of this item's time in the worker but the final encode, for the
             # orchestrator's account of its own overhead (bench/build_bench.py).
             timings = json.loads(result["timings_json"])
@@ -109,16 +109,47 @@ def png(img: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def result_dict(item_id: str, worker_id: str, r, backends: dict) -> _codec.WorkResult:
+def patch_rect(original: np.ndarray, edited: np.ndarray, mask: np.ndarray, boxes) -> tuple[int, int, int, int]:
+    """The rectangle a pair's edit is stored in (SPEC.md, "Pairs"): it holds every pixel the
+    edit changed, the edit mask grown by verification's dilation and the edited people's
+    boxes, clipped to the image. (x, y, width, height)."""
+    height, width = mask.shape[:2]
+    grow = _codec.VERIFY_DILATE_PX
+    rects = []
+    diff = cv2.absdiff(original, edited)
+    # The changed pixels' columns from one pass over the channels side by side.
+    channels = diff.shape[2] if diff.ndim == 3 else 1
+    bx, by, bw, bh = cv2.boundingRect(np.ascontiguousarray(diff).reshape(height, width * channels))
+    if bw and bh:
+        rects.append((bx // channels - grow, by - grow, (bx + bw - 1) // channels + 1 + grow, by + bh + grow))
+    mx, my, mw, mh = cv2.boundingRect(mask)
+    if mw and mh:
+        rects.append((mx - grow, my - grow, mx + mw + grow, my + mh + grow))
+    for x0, y0, x1, y1 in boxes:
+        rects.append((int(np.floor(x0)), int(np.floor(y0)), int(np.ceil(x1)), int(np.ceil(y1))))
+    x0, y0 = max(0, min(r[0] for r in rects)), max(0, min(r[1] for r in rects))
+    x1, y1 = min(width, max(r[2] for r in rects)), min(height, max(r[3] for r in rects))
+    return x0, y0, max(1, x1 - x0), max(1, y1 - y0)
+
+
+def result_dict(item_id: str, worker_id: str, r, backends: dict, original: np.ndarray, whole_frame: bool = False) -> _codec.WorkResult:
+    """The work result of a generator's run on `original`: each verified pair's edit as its
+    patch (the whole frame with `whole_frame`, for a 1.1 build)."""
     pairs: list[_codec.Pair] = []
     for p in r.pairs + r.dropped:
+        patch, patch_png, mask_png = (0, 0, 0, 0), b"", b""
+        if p.verified:
+            height, width = p.mask.shape[:2]
+            patch = (0, 0, width, height) if whole_frame else patch_rect(original, p.edited, p.mask, p.boxes)
+            x, y, w, h = patch
+            patch_png, mask_png = png(p.edited[y:y + h, x:x + w]), png(p.mask[y:y + h, x:x + w])
         pairs.append({
             "pair_id": p.pair_id, "variant": p.variant, "kind": p.kind, "category": p.category or "", "attributes": list(p.attributes),
             "contrast": p.contrast or "", "boxes": [[float(v) for v in b] for b in p.boxes], "path_distance": [float(d) for d in p.path_distance],
             "saliency_person": float(p.saliency.get("person", 0.0)), "saliency_edited": float(p.saliency.get("edited", 0.0)),
             "prompt_id": p.prompt_id or "", "prompt_version": p.prompt_version or "", "seed": int(p.seed),
             "psnr_outside_mask": float(p.psnr_outside_mask), "verified": bool(p.verified), "drop_reason": p.drop_reason or "",
-            "edited_png": png(p.edited) if p.verified else b"", "mask_png": png(p.mask) if p.verified else b"",
+            "patch": patch, "patch_png": patch_png, "mask_png": mask_png,
         })
     status = STATUS["pairs"] if r.reason is None else STATUS[r.reason]
     return {"item_id": item_id, "worker_id": worker_id, "status": status, "reason": r.reason or "",

@@ -2,6 +2,7 @@
 //! items and encodes results with the code the orchestrator uses. Records cross as dicts
 //! whose keys are the Rust field names; byte fields are `bytes`.
 
+use dataset_schema::patch::PatchRect;
 use dataset_schema::work::{CameraModel, Pair, WorkItem, WorkResult};
 use dataset_schema::{FrameRecord, Waypoint, WAYPOINTS};
 use pyo3::exceptions::{PyKeyError, PyValueError};
@@ -136,7 +137,8 @@ fn pair_to<'py>(py: Python<'py>, p: &Pair) -> PyResult<Bound<'py, PyDict>> {
     d.set_item("psnr_outside_mask", p.psnr_outside_mask)?;
     d.set_item("verified", p.verified)?;
     d.set_item("drop_reason", &p.drop_reason)?;
-    d.set_item("edited_png", PyBytes::new(py, &p.edited_png))?;
+    d.set_item("patch", (p.patch.x, p.patch.y, p.patch.width, p.patch.height))?;
+    d.set_item("patch_png", PyBytes::new(py, &p.patch_png))?;
     d.set_item("mask_png", PyBytes::new(py, &p.mask_png))?;
     Ok(d)
 }
@@ -163,7 +165,11 @@ fn pair_from(d: &Bound<'_, PyDict>) -> PyResult<Pair> {
         psnr_outside_mask: get(d, "psnr_outside_mask")?,
         verified: get(d, "verified")?,
         drop_reason: get(d, "drop_reason")?,
-        edited_png: get_bytes(d, "edited_png")?,
+        patch: {
+            let (x, y, width, height): (u32, u32, u32, u32) = get(d, "patch")?;
+            PatchRect { x, y, width, height }
+        },
+        patch_png: get_bytes(d, "patch_png")?,
         mask_png: get_bytes(d, "mask_png")?,
     })
 }
@@ -259,88 +265,31 @@ fn decode_image(data: &[u8], format: image::ImageFormat, what: &str) -> Result<P
     })
 }
 
-/// One image to decode: its bytes, format and size (from its header).
-struct DecodeJob<'a> {
-    data: &'a [u8],
-    format: image::ImageFormat,
-    what: String,
-    shape: (u32, u32, u8),
+/// A frame's camera image decoded to RGB, for each of its pairs.
+fn decode_original(ds: &dataset_schema::Dataset, key: &(String, u32)) -> Result<image::RgbImage, String> {
+    let (_, jpeg) = ds.image(&ds.index().frames[key]).map_err(|e| e.to_string())?;
+    let img = image::load_from_memory_with_format(jpeg, image::ImageFormat::Jpeg).map_err(|e| format!("frame {} #{} image: {e}", key.0, key.1))?;
+    Ok(img.into_rgb8())
 }
 
-impl<'a> DecodeJob<'a> {
-    fn new(data: &'a [u8], format: image::ImageFormat, what: String) -> Result<Self, String> {
-        use image::ImageDecoder;
-        let cursor = std::io::Cursor::new(data);
-        let (dims, color) = match format {
-            image::ImageFormat::Png => {
-                let d = image::codecs::png::PngDecoder::new(cursor).map_err(|e| format!("{what}: {e}"))?;
-                (d.dimensions(), d.color_type())
-            }
-            _ => {
-                let d = image::codecs::jpeg::JpegDecoder::new(cursor).map_err(|e| format!("{what}: {e}"))?;
-                (d.dimensions(), d.color_type())
-            }
-        };
-        let channels = match color {
-            image::ColorType::L8 => 1,
-            image::ColorType::Rgb8 => 3,
-            other => return Err(format!("{what}: {other:?} images are not what salsa stores (8-bit grey or RGB)")),
-        };
-        Ok(Self { data, format, what, shape: (dims.1, dims.0, channels) })
-    }
-
-    fn len(&self) -> usize {
-        self.shape.0 as usize * self.shape.1 as usize * self.shape.2 as usize
-    }
-
-    fn decode_into(&self, buf: &mut [u8]) -> Result<(), String> {
-        use image::ImageDecoder;
-        let cursor = std::io::Cursor::new(self.data);
-        let r = match self.format {
-            image::ImageFormat::Png => image::codecs::png::PngDecoder::new(cursor).and_then(|d| d.read_image(buf)),
-            _ => image::codecs::jpeg::JpegDecoder::new(cursor).and_then(|d| d.read_image(buf)),
-        };
-        r.map_err(|e| format!("{}: {e}", self.what))
-    }
+/// A pair's patch and mask decoded, checked against its frame's size, with where they go.
+struct DecodedPatch {
+    patch: image::RgbImage,
+    mask: image::GrayImage,
+    at: dataset_schema::patch::PatchRect,
 }
 
-/// Decodes every job straight into a new Python bytes object of its own, in parallel and
-/// without the GIL, so the pixels are never copied after decoding. `PyBytes::new_with` lends
-/// a new object's buffer only to its closure, so the objects are made one inside another and
-/// the innermost closure decodes into all the buffers at once.
-fn decode_into_bytes(py: Python<'_>, jobs: &[DecodeJob<'_>]) -> PyResult<Vec<PyPixels>> {
-    fn nest(py: Python<'_>, jobs: &[DecodeJob<'_>], bufs: &mut Vec<&mut [u8]>, made: &mut Vec<Py<PyBytes>>) -> PyResult<()> {
-        let k = bufs.len();
-        if k == jobs.len() {
-            let failures: Vec<String> = py.detach(|| {
-                let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(jobs.len().max(1));
-                let chunk = jobs.len().div_ceil(threads).max(1);
-                std::thread::scope(|s| {
-                    let handles: Vec<_> = jobs
-                        .chunks(chunk)
-                        .zip(bufs.chunks_mut(chunk))
-                        .map(|(js, bs)| s.spawn(move || js.iter().zip(bs.iter_mut()).filter_map(|(j, b)| j.decode_into(b).err()).collect::<Vec<String>>()))
-                        .collect();
-                    handles.into_iter().flat_map(|h| h.join().expect("decoder thread")).collect()
-                })
-            });
-            return match failures.into_iter().next() {
-                Some(e) => Err(SchemaError::new_err(e)),
-                None => Ok(()),
-            };
-        }
-        let obj = PyBytes::new_with(py, jobs[k].len(), |buf| {
-            let mut inner: Vec<&mut [u8]> = bufs.iter_mut().map(|b| &mut **b).collect();
-            inner.push(buf);
-            nest(py, jobs, &mut inner, made)
-        })?;
-        made.push(obj.unbind());
-        Ok(())
+fn decode_patch(ds: &dataset_schema::Dataset, p: &dataset_schema::reader::PairEntry, frame: (u32, u32)) -> Result<DecodedPatch, String> {
+    let id = &p.record.pair.pair_id;
+    let (patch_png, mask_png) = ds.pair_images(p).map_err(|e| e.to_string())?;
+    let load = |data: &[u8], what: &str| image::load_from_memory_with_format(data, image::ImageFormat::Png).map_err(|e| format!("pair {id} {what}: {e}"));
+    let patch = load(patch_png, "patch")?.into_rgb8();
+    let mask = load(mask_png, "mask")?.into_luma8();
+    let rect = p.record.pair.patch;
+    for (what, size) in [("patch", patch.dimensions()), ("mask", mask.dimensions())] {
+        rect.check(frame, size).map_err(|e| format!("pair {id} {what}: {e}"))?;
     }
-    let mut made = Vec::with_capacity(jobs.len());
-    nest(py, jobs, &mut Vec::new(), &mut made)?;
-    made.reverse(); // the objects were finished innermost (the last job) first
-    Ok(made.into_iter().zip(jobs).map(|(b, j)| (b, j.shape)).collect())
+    Ok(DecodedPatch { patch, mask, at: rect.on_frame(frame) })
 }
 
 /// Runs `f` over `items` on every core; results in order.
@@ -429,32 +378,58 @@ impl Dataset {
     }
 
     /// The pixels of pairs: per index (original RGB, edited RGB, mask), each as (bytes,
-    /// (height, width, channels)), decoded on every core.
+    /// (height, width, channels)), decoded on every core; the edited scene and the mask are
+    /// the patch pasted onto the original and onto an empty frame (SPEC.md, "Pairs").
     #[allow(clippy::type_complexity)]
     fn pair_pixels(&self, py: Python<'_>, indices: Vec<usize>) -> PyResult<Vec<[PyPixels; 3]>> {
         let n = self.ds.index().pairs.len();
         if let Some(bad) = indices.iter().find(|i| **i >= n) {
             return Err(pyo3::exceptions::PyIndexError::new_err(format!("pair {bad} of {n}")));
         }
-        // The stored images of every pair, and their sizes from their headers.
-        let mut jobs: Vec<DecodeJob<'_>> = Vec::with_capacity(3 * indices.len());
-        for &i in &indices {
-            let p = &self.ds.pairs()[i];
-            let (_, original) = self.ds.image(self.ds.frame_of(p)).map_err(schema_err)?;
-            let (edited, mask) = self.ds.pair_images(p).map_err(schema_err)?;
-            let id = &p.record.pair.pair_id;
-            for (what, data, format) in
-                [("original", original, image::ImageFormat::Jpeg), ("edited", edited, image::ImageFormat::Png), ("mask", mask, image::ImageFormat::Png)]
-            {
-                jobs.push(DecodeJob::new(data, format, format!("pair {id} {what}")).map_err(SchemaError::new_err)?);
-            }
+        let ds = &self.ds;
+        let frame_key = |i: usize| ds.index().frame_of(&ds.pairs()[i]).key();
+        // The pairs of one frame share its original: each frame is decoded once, and its
+        // pixels are handed to Python once (read-only arrays over the same bytes).
+        let keys: Vec<(String, u32)> = indices.iter().map(|&i| frame_key(i)).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
+        let (originals, patches) = py.detach(|| {
+            let originals: Vec<Result<image::RgbImage, String>> = parallel(&keys, |k| decode_original(ds, k));
+            let sizes: std::collections::BTreeMap<&(String, u32), (u32, u32)> =
+                keys.iter().zip(&originals).filter_map(|(k, o)| Some((k, o.as_ref().ok()?.dimensions()))).collect();
+            let patches: Vec<Result<DecodedPatch, String>> = parallel(&indices, |&i| match sizes.get(&frame_key(i)) {
+                Some(&size) => decode_patch(ds, &ds.pairs()[i], size),
+                None => Err(String::new()), // the frame's own error is reported
+            });
+            (originals, patches)
+        });
+        let mut shared = std::collections::BTreeMap::new();
+        for (k, o) in keys.iter().zip(originals) {
+            let o = o.map_err(SchemaError::new_err)?;
+            shared.insert(k.clone(), o);
         }
-        let out = decode_into_bytes(py, &jobs)?;
-        let mut it = out.into_iter();
-        Ok(indices.iter().map(|_| std::array::from_fn(|_| it.next().expect("three images a pair"))).collect())
+        let mut out = Vec::with_capacity(indices.len());
+        let mut as_py: std::collections::BTreeMap<(String, u32), Py<PyBytes>> = std::collections::BTreeMap::new();
+        for (&i, patch) in indices.iter().zip(patches) {
+            let key = frame_key(i);
+            let original = &shared[&key];
+            let d = patch.map_err(SchemaError::new_err)?;
+            let (w, h) = original.dimensions();
+            let o = as_py.entry(key).or_insert_with(|| PyBytes::new(py, original.as_raw()).unbind()).clone_ref(py);
+            let edited = PyBytes::new_with(py, original.as_raw().len(), |buf| {
+                buf.copy_from_slice(original.as_raw());
+                dataset_schema::patch::paste(buf, w, 3, &d.patch, d.at);
+                Ok(())
+            })?;
+            let mask = PyBytes::new_with(py, w as usize * h as usize, |buf| {
+                dataset_schema::patch::paste(buf, w, 1, &d.mask, d.at);
+                Ok(())
+            })?;
+            out.push([(o, (h, w, 3)), (edited.unbind(), (h, w, 3)), (mask.unbind(), (h, w, 1))]);
+        }
+        Ok(out)
     }
 
-    /// A pair's stored bytes, undecoded: (original JPEG, edited PNG, mask PNG).
+    /// A pair's stored bytes, undecoded: (original JPEG, patch PNG, mask PNG); the pair's
+    /// `patch` says where the patch lies (none: a 1.x pair, whose patch is the whole frame).
     fn pair_raw<'py>(&self, py: Python<'py>, i: usize) -> PyResult<(Bound<'py, PyBytes>, Bound<'py, PyBytes>, Bound<'py, PyBytes>)> {
         let p = self.ds.index().pairs.get(i).ok_or_else(|| pyo3::exceptions::PyIndexError::new_err(format!("pair {i} of {}", self.ds.index().pairs.len())))?;
         let (_, original) = self.ds.image(self.ds.frame_of(p)).map_err(schema_err)?;
@@ -494,7 +469,8 @@ fn pair_id(bag: &str, frame_index: u32, stamp_ns: i64, variant: &str, dataset_se
 }
 
 /// A `salsa serve` pair reply: {"meta": the pair's fields as in `salsa inspect pairs`,
-/// "frame": its frame's fields, "original_format", "original", "edited_png", "mask_png"}.
+/// "frame": its frame's fields, "original_format", "original", "patch_png", "mask_png"}; the
+/// patch lies where `meta["patch"]` says (None: a 1.x pair, whose patch is the whole frame).
 #[pyfunction]
 fn decode_pair_bundle<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyDict>> {
     let b = dataset_schema::bundle::PairBundle::decode(data).map_err(schema_err)?;
@@ -505,7 +481,7 @@ fn decode_pair_bundle<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, 
     d.set_item("frame", json_to_py(py, &frame.to_json())?)?;
     d.set_item("original_format", b.original_format)?;
     d.set_item("original", PyBytes::new(py, b.original))?;
-    d.set_item("edited_png", PyBytes::new(py, b.edited_png))?;
+    d.set_item("patch_png", PyBytes::new(py, b.patch_png))?;
     d.set_item("mask_png", PyBytes::new(py, b.mask_png))?;
     Ok(d)
 }

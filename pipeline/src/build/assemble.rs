@@ -1,5 +1,7 @@
 //! `pairs.mcap` from the journal: frames in (bag, index) order, each frame's pairs in the
-//! order the worker made them; written to `pairs.mcap.partial`, renamed when whole.
+//! order the worker made them; written to `pairs.mcap.partial`, renamed when whole. Format
+//! 2.0 stores each edit as a patch; a 1.1 build (`[build] pair_format`), whose workers
+//! returned whole frames, stores the 1.x layout.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -47,12 +49,15 @@ pub fn assemble(
     let mc = |e: mcap::McapError| err(&partial, e);
     let mut w =
         mcap::WriteOptions::new().profile("ros1").library(crate::TOOL_VERSION).compression(None).create(BufWriter::with_capacity(1 << 20, file)).map_err(mc)?;
-    let pair_schema = w.add_schema(PAIR_SCHEMA_NAME, "ros1msg", PAIR_SCHEMA.as_bytes()).map_err(mc)?;
+    let v1 = frames.whole_frame_patches;
+    let (version, pair_schema_text, edited_topic) =
+        if v1 { ("1.1", PAIR_SCHEMA_1X, TOPIC_PAIR_EDITED) } else { (dataset_schema::FORMAT_VERSION, PAIR_SCHEMA, TOPIC_PAIR_PATCH) };
+    let pair_schema = w.add_schema(PAIR_SCHEMA_NAME, "ros1msg", pair_schema_text.as_bytes()).map_err(mc)?;
     let people_schema = w.add_schema(PEOPLE_SCHEMA_NAME, "ros1msg", PEOPLE_SCHEMA.as_bytes()).map_err(mc)?;
     let image_schema = w.add_schema(IMAGE_SCHEMA_NAME, "ros1msg", IMAGE_SCHEMA.as_bytes()).map_err(mc)?;
     let none = BTreeMap::new();
     let ch_pairs = w.add_channel(pair_schema, TOPIC_PAIRS, "ros1", &none).map_err(mc)?;
-    let ch_edited = w.add_channel(image_schema, TOPIC_PAIR_EDITED, "ros1", &none).map_err(mc)?;
+    let ch_edited = w.add_channel(image_schema, edited_topic, "ros1", &none).map_err(mc)?;
     let ch_mask = w.add_channel(image_schema, TOPIC_PAIR_MASK, "ros1", &none).map_err(mc)?;
     let ch_people = w.add_channel(people_schema, TOPIC_PEOPLE, "ros1", &none).map_err(mc)?;
 
@@ -99,8 +104,8 @@ pub fn assemble(
                 pair: p.clone(),
             };
             let header = |channel_id| mcap::records::MessageHeader { channel_id, sequence: pair_seq, log_time: t, publish_time: t };
-            w.write_to_known_channel(&header(ch_pairs), &rec.encode()).map_err(mc)?;
-            for (ch, png) in [(ch_edited, &p.edited_png), (ch_mask, &p.mask_png)] {
+            w.write_to_known_channel(&header(ch_pairs), &if v1 { rec.encode_1x() } else { rec.encode() }).map_err(mc)?;
+            for (ch, png) in [(ch_edited, &p.patch_png), (ch_mask, &p.mask_png)] {
                 let img = CompressedImage { seq: pair_seq, stamp_ns: it.stamp_ns, frame_id: &p.pair_id, format: "png", data: png }.encode();
                 w.write_to_known_channel(&header(ch), &img).map_err(mc)?;
             }
@@ -123,7 +128,7 @@ pub fn assemble(
         w.write_to_known_channel(&header, &people.encode()).map_err(mc)?;
     }
     let mut meta = build_meta.clone();
-    meta.insert("format_version".into(), dataset_schema::FORMAT_VERSION.into());
+    meta.insert("format_version".into(), version.into());
     meta.insert("counts".into(), serde_json::to_string(&counts).expect("serializable"));
     let failed: u64 = counts.values().map(|c| c.failed_frames).sum();
     meta.insert("status".into(), if failed == 0 { "complete" } else { "partial" }.into());

@@ -2,6 +2,7 @@
 //! the mapped file until the item is sent.
 
 use dataset_schema::names::{backend_parts, derive_seed, pair_id};
+use dataset_schema::patch::PatchRect;
 use dataset_schema::work::{CameraModel, WorkItem, WorkResult};
 use dataset_schema::{Dataset, FrameRecord};
 
@@ -33,6 +34,8 @@ impl ItemSpec {
 pub struct Frames {
     dataset: Dataset,
     pub items: Vec<ItemSpec>,
+    /// `[build] pair_format = "1.1"`: each pair's patch must be the whole frame.
+    pub whole_frame_patches: bool,
 }
 
 impl Frames {
@@ -61,7 +64,7 @@ impl Frames {
         }
         // The dataset's frames come in (bag, index) order already; the assembly relies on it.
         debug_assert!(items.windows(2).all(|w| w[0].key() < w[1].key()));
-        Ok(Self { dataset, items })
+        Ok(Self { dataset, items, whole_frame_patches: config.build.whole_frame_patches() })
     }
 
     /// Keeps only the items `keep` says (a first pass over some of the frames).
@@ -101,8 +104,9 @@ impl Frames {
 
     /// Checks a worker's result against what the orchestrator knows of the frame: each pair's
     /// id and seed are SPEC.md's derivation for this frame, this dataset seed and the
-    /// backends the result names; no variant comes twice; a verified pair's edited image and
-    /// mask are PNGs of the frame's size. A result that fails is malformed.
+    /// backends the result names; no variant comes twice; a verified pair's patch lies inside
+    /// the frame (is the whole frame, for a 1.1 build), and its image and mask are PNGs of the
+    /// patch's size. A result that fails is malformed.
     pub fn check_result(&self, i: usize, r: &WorkResult, dataset_seed: u64) -> Result<(), String> {
         if r.pairs.is_empty() {
             return Ok(());
@@ -125,11 +129,15 @@ impl Frames {
                 return Err(format!("pair {id}: seed {} where SPEC.md gives {seed}", p.seed));
             }
             if p.verified {
-                for (what, png) in [("edited image", &p.edited_png), ("mask", &p.mask_png)] {
+                if p.patch == PatchRect::default() {
+                    return Err(format!("pair {id} has no patch rectangle"));
+                }
+                if self.whole_frame_patches && !p.patch.is_whole(size) {
+                    return Err(format!("pair {id}: patch {} where this build stores whole frames ({}x{})", p.patch, size.0, size.1));
+                }
+                for (what, png) in [("patch", &p.patch_png), ("mask", &p.mask_png)] {
                     let got = crate::export::image_size(png, &format!("pair {id} {what}"))?;
-                    if got != size {
-                        return Err(format!("pair {id} {what} is {}x{}, the frame {}x{}", got.0, got.1, size.0, size.1));
-                    }
+                    p.patch.check(size, got).map_err(|e| format!("pair {id} {what}: {e}"))?;
                 }
             }
         }

@@ -44,6 +44,9 @@ pub fn inputs(config: &Config) -> String {
     if b.calibrate_per_bag {
         inputs["calibration"] = serde_json::json!({"frames": b.calibration_frames, "min_people": b.calibration_min_people});
     }
+    if b.whole_frame_patches() {
+        inputs["pair_format"] = serde_json::json!(b.pair_format);
+    }
     inputs.to_string()
 }
 

@@ -128,7 +128,7 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
         worker_config,
         worker_log_dir: logs,
         dataset_seed: config.build.seed,
-        options_json: "{}".into(),
+        options_json: if config.build.whole_frame_patches() { r#"{"whole_frame_patches":true}"#.into() } else { "{}".into() },
         lease: Duration::from_secs_f64(config.build.lease_secs),
         tick: Duration::from_millis(config.build.tick_ms),
         policy: salsa::build::scheduler::Policy {

@@ -7,13 +7,14 @@ use std::process::ExitCode;
 use anyhow::{bail, Context};
 use clap::Args;
 use salsa::dataset::Dataset;
-use salsa::export::{check_pair, original_png, write_pair_dir, ImageCheck};
+use salsa::export::{check_pair, write_pair_dir, Original};
 
 /// Write each pair as DIR/<pair_id>/ with original.png, edited.png, mask.png (lossless, full
-/// resolution; the mask is 255 inside the edit) and pair.json (what `inspect pairs` prints).
+/// resolution: the edited scene is the original with the pair's patch pasted; the mask is 255
+/// inside the edit) and pair.json (what `inspect pairs` prints, the patch's rectangle included).
 ///
-/// A pair whose id or bag name is not of the form SPEC.md gives them, or whose images are
-/// not of its frame's size, is reported and not written; the exit status is then 1.
+/// A pair whose id or bag name is not of the form SPEC.md gives them, or whose patch does
+/// not lie inside its frame, is reported and not written; the exit status is then 1.
 #[derive(Debug, Args)]
 pub struct ExportArgs {
     pub dataset: PathBuf,
@@ -39,27 +40,22 @@ pub fn run(a: ExportArgs) -> anyhow::Result<ExitCode> {
     }
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let (mut written, mut refused) = (0usize, 0usize);
-    // Pairs come frame by frame: one frame's original is converted once.
-    struct Original {
-        frame: (String, u32),
-        png: Vec<u8>,
-        size: (u32, u32),
-    }
-    let mut original: Option<Original> = None;
+    // Pairs come frame by frame: one frame's original is decoded once.
+    let mut original: Option<((String, u32), Original)> = None;
     let wanted = ds.pairs().iter().filter(|p| a.kind.as_ref().is_none_or(|k| k == &p.record.pair.kind));
     for p in wanted.take(a.limit.unwrap_or(usize::MAX)) {
         let frame = ds.frame_of(p);
-        if original.as_ref().is_none_or(|o| o.frame != frame.key()) {
+        if original.as_ref().is_none_or(|(key, _)| *key != frame.key()) {
             let (_, jpeg) = ds.image(frame)?;
-            let (png, size) = original_png(jpeg, &format!("{} frame {} #{}", ds.frames_path().display(), frame.record.bag, frame.record.index))
+            let decoded = Original::decode(jpeg, &format!("{} frame {} #{}", ds.frames_path().display(), frame.record.bag, frame.record.index))
                 .map_err(anyhow::Error::msg)?;
-            original = Some(Original { frame: frame.key(), png, size });
+            original = Some((frame.key(), decoded));
         }
-        let Original { png, size, .. } = original.as_ref().expect("set above");
-        let (edited, mask) = ds.pair_images(p)?;
-        match check_pair(p.record.clone(), Some(&frame.record), (png, *size), edited, mask, ImageCheck::Headers) {
+        let (_, o) = original.as_ref().expect("set above");
+        let (patch, mask) = ds.pair_images(p)?;
+        match check_pair(p.record.clone(), Some(&frame.record), o, patch, mask) {
             Ok(checked) => {
-                write_pair_dir(&a.out, &checked)?;
+                write_pair_dir(&a.out, o, &checked)?;
                 written += 1;
             }
             Err(why) => {

@@ -10,7 +10,7 @@ use dataset_schema::bundle::{FrameBundle, PairBundle};
 use dataset_schema::names::{check_bag_name, check_pair_id, parse_frame_index};
 use dataset_schema::pairs::PairRecord;
 use dataset_schema::FrameRecord;
-use salsa::export::{check_pair, original_png, write_frame_dir, write_pair_dir, ImageCheck};
+use salsa::export::{check_pair, write_frame_dir, write_pair_dir, Original};
 
 /// Fetch KEYEXPR (e.g. salsa/NAME/pair/ID, 'salsa/NAME/pairs?kind=object;limit=10',
 /// salsa/NAME/frame/BAG/INDEX) into DIR: pairs as DIR/<pair_id>/{original,edited,mask}.png and
@@ -71,9 +71,9 @@ fn take_reply(out: &Path, key: &str, bytes: &[u8]) -> Result<bool, String> {
                     return Err(format!("the key names pair {id}, the record inside is pair {:?}", rec.pair.pair_id));
                 }
             }
-            let (png, size) = original_png(b.original, "original image")?;
-            let checked = check_pair(rec, Some(&frame), (&png, size), b.edited_png, b.mask_png, ImageCheck::Decode)?;
-            write_pair_dir(out, &checked).map_err(|e| e.to_string())?;
+            let original = Original::decode(b.original, "original image")?;
+            let checked = check_pair(rec, Some(&frame), &original, b.patch_png, b.mask_png)?;
+            write_pair_dir(out, &original, &checked).map_err(|e| e.to_string())?;
             Ok(true)
         }
         ReplyKey::Frame(bag, index) => {

@@ -11,6 +11,7 @@ use super::svg::{bars, escape, funnel, histogram, scatter};
 use super::{report_err, PairRef, Report};
 use crate::dataset::Dataset;
 use crate::error::SalsaResult;
+use crate::export::{rebuild_pair, PairPixels};
 
 const THUMB_H: u32 = 150;
 
@@ -66,10 +67,9 @@ fn thumbnails(dataset: &Path, report: &Report, img_dir: &Path) -> SalsaResult<BT
         dataset_schema::names::check_pair_id(id).map_err(|e| bad(e.to_string()))?;
         let p = &ds.pairs()[ds.pair_position(id).ok_or_else(|| bad("not in pairs.mcap".into()))?];
         let (_, jpeg) = ds.image(ds.frame_of(p))?;
-        let (edited_png, mask_png) = ds.pair_images(p)?;
+        let (patch_png, mask_png) = ds.pair_images(p)?;
         let original = image::load_from_memory_with_format(jpeg, image::ImageFormat::Jpeg).map_err(|e| bad(e.to_string()))?.into_rgb8();
-        let edited = image::load_from_memory_with_format(edited_png, image::ImageFormat::Png).map_err(|e| bad(e.to_string()))?.into_rgb8();
-        let mask = image::load_from_memory_with_format(mask_png, image::ImageFormat::Png).map_err(|e| bad(e.to_string()))?.into_luma8();
+        let PairPixels { edited, mask } = rebuild_pair(&original, p.record.pair.patch, patch_png, mask_png, "").map_err(bad)?;
         let boxes = &p.record.pair.boxes;
         save_jpeg(&crop(&original, boxes), &img_dir.join(format!("{id}-original.jpg")))?;
         save_jpeg(&crop(&edited, boxes), &img_dir.join(format!("{id}-edited.jpg")))?;

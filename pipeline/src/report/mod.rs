@@ -231,10 +231,11 @@ fn people_decisions(people: &serde_json::Value) -> Vec<(bool, String)> {
         .unwrap_or_default()
 }
 
-/// Decoded PNG size and the share of its pixels that are set.
-fn mask_share(png: &[u8]) -> Option<f64> {
+/// The share of the frame's pixels that the mask (over the patch, or the whole frame in 1.x)
+/// sets.
+fn mask_share(png: &[u8], frame: (u32, u32)) -> Option<f64> {
     let img = image::load_from_memory_with_format(png, image::ImageFormat::Png).ok()?.into_luma8();
-    let n = (img.width() as u64 * img.height() as u64).max(1);
+    let n = (frame.0 as u64 * frame.1 as u64).max(1);
     Some(img.pixels().filter(|p| p.0[0] > 127).count() as f64 / n as f64)
 }
 
@@ -408,7 +409,8 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
                 leaking += 1;
             }
             by_psnr.push(r(format!("{}: outside-mask PSNR", pair.variant), pair.psnr_outside_mask));
-            if let Some(m) = mask_share(ds.pair_images(p)?.1) {
+            let frame = crate::export::image_size(ds.image(ds.frame_of(p))?.1, "the frame's image").ok();
+            if let Some(m) = frame.and_then(|size| mask_share(ds.pair_images(p).ok()?.1, size)) {
                 masks.push(m);
                 by_mask.push(r(format!("{}: mask area", pair.variant), m));
             }

@@ -46,6 +46,19 @@ def _array(pixels) -> np.ndarray:
     return a[:, :, 0] if c == 1 else a
 
 
+def people_ground(boxes, people: list[dict] | None) -> list[list[float]]:
+    """The ground points [x, y] (m, robot frame) of a pair's edited people: each box matched
+    to the frame's detection with the same box (within 1 px, as `salsa eval` matches them);
+    people without a ground point are left out."""
+    out = []
+    for b in boxes:
+        best = min(((max(abs(p - q) for p, q in zip(d["box"], b)), d) for d in people or [] if len(d.get("box") or []) == 4),
+                   key=lambda t: t[0], default=None)
+        if best is not None and best[0] < 1.0 and best[1].get("ground") is not None:
+            out.append(list(best[1]["ground"]))
+    return out
+
+
 def _trajectories(prefix: str, traj, spacing_m: float) -> dict:
     if traj is None:
         return {f"{prefix}": None, f"{prefix}_omnivla": None, f"{prefix}_deltas": None}
@@ -148,8 +161,11 @@ class Pairs(_View):
             frame = frame_sample(h.frame_meta(meta["bag"], meta["frame_index"]), None, self.ds.spacing_m)
             del frame["image"]
             frame["frame_index"] = frame.pop("index")
+            # The scenes' advantage labels (issue 11): +1 where a person is, -1 for an object scene.
+            edited_advantage = -1.0 if meta["kind"] == "object" else 1.0
             out.append({"pair_id": meta["pair_id"], "kind": meta["kind"], "meta": meta, "original": _array(original), "edited": _array(edited),
-                        "mask": _array(mask), **frame})
+                        "mask": _array(mask), "people_ground": people_ground(meta["boxes"], h.frame_people(meta["bag"], meta["frame_index"])),
+                        "advantage_original": 1.0, "advantage_edited": edited_advantage, **frame})
         return out
 
 

@@ -19,7 +19,7 @@ from .reader import SCAND_WAYPOINT_SPACING_M, Dataset
 # Fields that become tensors; the others (ids, metadata) stay lists in a batch.
 _IMAGE_KEYS = ("original", "edited", "mask", "image")
 _ARRAY_KEYS = ("waypoints", "waypoints_omnivla", "waypoints_deltas", "target", "target_omnivla", "target_deltas")
-_NUMBER_KEYS = ("tier_id", "clearance", "future_min_clearance", "weight", "oracle_index")
+_NUMBER_KEYS = ("tier_id", "clearance", "future_min_clearance", "weight", "oracle_index", "advantage_original", "advantage_edited")
 
 
 def _tensors(sample: dict) -> dict:
@@ -81,3 +81,36 @@ def collate(samples: list[dict]) -> dict:
         else:
             out[k] = vals
     return out
+
+
+class AppearanceGroups(torch.utils.data.Sampler):
+    """A batch sampler over a PairDataset: each batch is the appearance variants of one frame
+    (at least two), for L_inv; frames in dataset order, or shuffled by `generator`."""
+
+    def __init__(self, pairs: PairDataset, generator: torch.Generator | None = None):
+        h = pairs.ds.handle
+        groups: dict[tuple[str, int], list[int]] = {}
+        for position, i in enumerate(pairs.view.indices):
+            meta = h.pair_meta(i)
+            if meta["kind"] == "appearance":
+                groups.setdefault((meta["bag"], meta["frame_index"]), []).append(position)
+        self.groups = [g for _, g in sorted(groups.items()) if len(g) >= 2]
+        self.generator = generator
+
+    def __len__(self) -> int:
+        return len(self.groups)
+
+    def __iter__(self):
+        order = torch.randperm(len(self.groups), generator=self.generator).tolist() if self.generator is not None else range(len(self.groups))
+        for g in order:
+            yield list(self.groups[g])
+
+
+def tier_balanced_sampler(frames: FrameDataset, generator: torch.Generator | None = None) -> torch.utils.data.WeightedRandomSampler:
+    """Draws frames with replacement so that each tier (NORMAL, SLOW_AVOID, STOP, unknown)
+    comes as often as the others, len(frames) draws an epoch."""
+    h = frames.ds.handle
+    tiers = [h.frame_meta(bag, index)["tier"] for bag, index in frames.view.entries]
+    counts = {t: tiers.count(t) for t in set(tiers)}
+    weights = [1.0 / counts[t] for t in tiers]
+    return torch.utils.data.WeightedRandomSampler(weights, num_samples=len(tiers), replacement=True, generator=generator)

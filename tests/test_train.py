@@ -1,0 +1,147 @@
+"""The SALSA objective's losses (issue 11), each against a value worked out by hand."""
+
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from salsa_workers.train.losses import (  # noqa: E402
+    ObjectiveConfig,
+    bc_loss,
+    clearance_to_people,
+    counterfactual_loss,
+    invariance_loss,
+    stage1_loss,
+    stage2_loss,
+)
+
+
+def straight(y: float) -> "torch.Tensor":
+    """8 waypoints at x = 1..8 m, all at lateral offset y, heading 0."""
+    return torch.tensor([[float(i), y, 0.0] for i in range(1, 9)])
+
+
+def test_bc_is_the_mean_squared_error_over_every_component():
+    recorded = torch.zeros(1, 8, 3)
+    assert bc_loss(torch.ones(1, 8, 3), recorded).item() == pytest.approx(1.0)
+    one_off = recorded.clone()
+    one_off[0, 3, 1] = 2.0  # one of 24 numbers off by 2: 4 / 24
+    assert bc_loss(one_off, recorded).item() == pytest.approx(4 / 24)
+
+
+def test_clearance_is_the_least_waypoint_distance_to_a_present_person():
+    traj = torch.stack([straight(0.0), straight(0.0)])
+    people = torch.tensor([[[3.0, 1.0], [0.0, 0.0]], [[4.5, 2.0], [0.0, 0.0]]])
+    present = torch.tensor([[True, False], [True, False]])
+    # (3, 1) is 1 m from the waypoint (3, 0); (4.5, 2) is sqrt(0.25 + 4) from (4, 0) and (5, 0).
+    assert clearance_to_people(traj, people, present).tolist() == pytest.approx([1.0, 4.25 ** 0.5])
+    # The padding person at the origin (0.0 m from nothing, 1 m from (1, 0)) is not counted.
+    assert clearance_to_people(traj, people, torch.tensor([[True, True], [False, False]])).tolist() == [1.0, float("inf")]
+
+
+def test_counterfactual_hinge_asks_for_the_margin_more_room_from_the_person():
+    people = torch.tensor([[[3.0, 1.0]], [[3.0, 1.0]]])
+    present = torch.ones(2, 1, dtype=torch.bool)
+    # Sample 1: person scene at y = 0 (1.0 m), object scene at y = 0.5 (0.5 m): 0.5 >= 0.15, no loss.
+    # Sample 2: person scene at y = 0.9 (0.1 m), object scene at y = 0 (1.0 m): 0.15 - (0.1 - 1.0) = 1.05.
+    person = torch.stack([straight(0.0), straight(0.9)])
+    obj = torch.stack([straight(0.5), straight(0.0)])
+    assert counterfactual_loss(person, obj, people, present, margin_m=0.15).item() == pytest.approx((0.0 + 1.05) / 2)
+    # Exactly the margin apart: zero.
+    assert counterfactual_loss(straight(0.0)[None], straight(0.15)[None], people[:1], present[:1]).item() == pytest.approx(0.0, abs=1e-6)
+
+
+def test_invariance_is_the_mse_between_two_appearance_variants():
+    # y differs by 0.3 at all 8 waypoints: 8 * 0.09 / 24.
+    assert invariance_loss(straight(0.0)[None], straight(0.3)[None]).item() == pytest.approx(8 * 0.09 / 24)
+
+
+def test_stage1_sums_the_terms_with_their_lambdas():
+    config = ObjectiveConfig(lambda_cf=2.0, lambda_inv=0.5)
+    recorded = straight(0.0)[None]
+    person, obj = straight(0.9)[None], straight(0.0)[None]
+    people, present = torch.tensor([[[3.0, 1.0]]]), torch.ones(1, 1, dtype=torch.bool)
+    total, terms = stage1_loss(predicted_person=person, recorded=recorded, predicted_object=obj, people=people, present=present,
+                               appearance=(straight(0.0)[None], straight(0.3)[None]), config=config)
+    bc = 8 * 0.81 / 24  # y off by 0.9 at every waypoint
+    cf = 0.15 - (0.1 - 1.0)
+    inv = 8 * 0.09 / 24
+    assert terms == pytest.approx({"bc": bc, "cf": cf, "inv": inv})
+    assert total.item() == pytest.approx(bc + 2.0 * cf + 0.5 * inv)
+    # The semantic hook counts only with a lambda.
+    hooked, t2 = stage1_loss(predicted_person=person, recorded=recorded, config=ObjectiveConfig(lambda_sem=0.25), semantic=lambda: torch.tensor(4.0))
+    assert t2 == pytest.approx({"bc": bc, "sem": 4.0}) and hooked.item() == pytest.approx(bc + 1.0)
+
+
+def test_stage2_weights_each_frames_error():
+    predicted = torch.zeros(2, 8, 3)
+    target = torch.stack([torch.ones(8, 3), torch.zeros(8, 3)])
+    # Frame 1 is off by 1 everywhere (error 1) with weight 2; frame 2 is exact with weight 1.
+    assert stage2_loss(predicted, target, torch.tensor([2.0, 1.0])).item() == pytest.approx((2.0 * 1.0 + 1.0 * 0.0) / 2)
+
+
+def test_reference_trainer_runs_both_stages_resumes_and_salsa_eval_scores_it(built_dataset, tmp_path):
+    """Issue 11: `python -m salsa_workers.train` on a built dataset: both stages logged, a
+    checkpoint that --resume carries on from (and refuses to reuse with other settings), and
+    predictions that `salsa eval` scores for the held-out frames and object pairs."""
+    import json
+    import subprocess
+    import sys
+
+    from conftest import run_salsa
+
+    run = tmp_path / "run"
+    train = [sys.executable, "-m", "salsa_workers.train", str(built_dataset), "--out", str(run), "--stage1-epochs", "1", "--stage2-epochs", "1"]
+    r = subprocess.run(train, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    log = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [(m["stage"], m["epoch"]) for m in log] == [(1, 0), (2, 0)]
+    assert {"bc", "cf", "total"} <= set(log[0]) and all(v >= 0 for v in log[0].values()) and log[1]["stage2"] >= 0
+    # A second epoch of each stage from the checkpoint: only the new epochs run.
+    more = [a if a != "1" else "2" for a in train] + ["--resume"]
+    r = subprocess.run(more, capture_output=True, text=True, timeout=600)
+    assert r.returncode != 0 and "another configuration" in r.stderr  # epochs are part of the configuration
+    r = subprocess.run(train + ["--resume"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0 and "2 epochs done" in r.stderr, r.stderr[-2000:]
+    assert len((run / "metrics.jsonl").read_text().splitlines()) == 2
+    predictions = [json.loads(line) for line in (run / "predictions.jsonl").read_text().splitlines()]
+    frames = [p for p in predictions if "index" in p]
+    pairs = [p for p in predictions if "pair_id" in p]
+    assert frames and all(len(p["waypoints"]) == 8 and len(p["waypoints"][0]) == 3 for p in frames)
+    out = tmp_path / "eval.json"
+    r = run_salsa("eval", "--dataset", built_dataset, "--predictions", run / "predictions.jsonl", "--out", out)
+    scored = json.loads(out.read_text())
+    # Frames without a scan, and pairs whose people have no ground point, are not scored.
+    assert 0 < scored["frames"] <= len(frames) and scored["frames"] + scored["frames_without_scan"] >= len(frames), scored
+    assert scored["pairs"] <= len(pairs), scored
+    assert "predictions" in r.stdout
+
+
+def test_pairs_carry_their_peoples_ground_and_advantage_and_the_samplers_group_and_balance(built_dataset):
+    import json
+    from collections import Counter
+
+    from conftest import run_salsa
+
+    from salsa_workers.torch_data import AppearanceGroups, FrameDataset, PairDataset, tier_balanced_sampler
+
+    objects = PairDataset(built_dataset, kind="object")
+    sample = objects[0]
+    assert sample["advantage_original"].item() == 1.0 and sample["advantage_edited"].item() == -1.0
+    # The ground points are the frame's detections' whose boxes the pair edited.
+    frame = next(f for f in (json.loads(line) for line in run_salsa("inspect", "frames", built_dataset, "--json").stdout.splitlines())
+                 if (f["bag"], f["index"]) == (sample["bag"], sample["frame_index"]))
+    grounds = [d["ground"] for d in frame["people"] if any(max(abs(p - q) for p, q in zip(d["box"], b)) < 1.0 for b in sample["meta"]["boxes"])]
+    assert sample["people_ground"] == [g for g in grounds if g is not None] and sample["people_ground"]
+    pairs = PairDataset(built_dataset)
+    groups = list(AppearanceGroups(pairs))
+    assert groups and all(len(g) >= 2 for g in groups)
+    for g in groups:
+        metas = [pairs.view.ds.handle.pair_meta(pairs.view.indices[i]) for i in g]
+        assert {m["kind"] for m in metas} == {"appearance"} and len({(m["bag"], m["frame_index"]) for m in metas}) == 1
+    frames = FrameDataset(built_dataset)
+    tiers = [frames.ds.handle.frame_meta(b, i)["tier"] for b, i in frames.view.entries]
+    drawn = Counter(tiers[i] for i in tier_balanced_sampler(frames, torch.Generator().manual_seed(0)))
+    present = set(tiers)
+    if len(present) > 1:
+        # Rare tiers come up far more often than their share; each near an equal share.
+        assert all(abs(drawn[t] / len(tiers) - 1 / len(present)) < 0.25 for t in present), (Counter(tiers), drawn)

@@ -1,0 +1,55 @@
+"""python -m salsa_workers.train DATASET --out RUN [--resume]: the reference trainer of the
+SALSA objective (stage 1 on pairs, then stage 2 on frames), on a CPU. RUN gets
+checkpoint.pt, metrics.jsonl, config.json and predictions.jsonl, which `salsa eval
+--dataset DATASET --predictions RUN/predictions.jsonl` scores."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+from .losses import ObjectiveConfig
+from .trainer import TrainConfig, Trainer, load
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m salsa_workers.train", description=__doc__)
+    ap.add_argument("dataset")
+    ap.add_argument("--out", required=True, help="the run's folder")
+    ap.add_argument("--resume", action="store_true", help="carry on from RUN/checkpoint.pt")
+    ap.add_argument("--stage1-epochs", type=int, default=TrainConfig.stage1_epochs)
+    ap.add_argument("--stage2-epochs", type=int, default=TrainConfig.stage2_epochs)
+    ap.add_argument("--batch-size", type=int, default=TrainConfig.batch_size)
+    ap.add_argument("--lr", type=float, default=TrainConfig.learning_rate)
+    ap.add_argument("--seed", type=int, default=TrainConfig.seed)
+    ap.add_argument("--margin", type=float, default=ObjectiveConfig.margin_m, help="L_cf's margin m, metres")
+    ap.add_argument("--lambda-cf", type=float, default=ObjectiveConfig.lambda_cf)
+    ap.add_argument("--lambda-inv", type=float, default=ObjectiveConfig.lambda_inv)
+    ap.add_argument("--recipe", choices=["both", "bc", "stage1", "stage2"], default="both",
+                    help="both stages; behaviour cloning only (stage 1's L_bc); stage 1 only; or L_bc then stage 2")
+    a = ap.parse_args(argv)
+    recipe = {"both": (True, True, True), "bc": (True, False, False), "stage1": (True, False, True), "stage2": (True, True, False)}[a.recipe]
+    config = TrainConfig(objective=ObjectiveConfig(margin_m=a.margin, lambda_cf=a.lambda_cf, lambda_inv=a.lambda_inv),
+                         stage1_epochs=a.stage1_epochs, stage2_epochs=a.stage2_epochs, batch_size=a.batch_size, learning_rate=a.lr,
+                         seed=a.seed, stage1=recipe[0], stage2=recipe[1], counterfactual=recipe[2])
+    run = Path(a.out)
+    if run.exists() and any(run.iterdir()) and not a.resume:
+        print(f"{run} is not empty: pass --resume to carry on, or another --out", file=sys.stderr)
+        return 2
+    run.mkdir(parents=True, exist_ok=True)
+    (run / "config.json").write_text(json.dumps({"dataset": str(a.dataset), **asdict(config)}, indent=2, sort_keys=True) + "\n")
+    print(f"loading {a.dataset}", file=sys.stderr)
+    data = load(a.dataset)
+    print(f"{len(data.frames)} frames ({len(data.held_out)} held out), {len(data.object_pairs)} object pairs, "
+          f"{len(data.appearance_groups)} frames with appearance variants", file=sys.stderr)
+    trainer = Trainer(data, config, run)
+    trainer.fit(resume=a.resume)
+    print(f"predictions: {trainer.predict()}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,251 @@
+"""The reference trainer of the SALSA objective (issue 11): a small CNN policy over the camera
+image, conditioned on an advantage label, predicting 8 waypoints [x, y, yaw]; stage 1 on
+person-object and appearance pairs, then stage 2 on frames; checkpoints after every epoch,
+a JSONL metrics log, and `salsa eval` predictions for the held-out frames and pairs.
+
+Held out (deterministic): the last quarter of the bags by name (at least one); with a single
+bag, the last quarter of its frames in time, so that a demo dataset can be scored too.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..reader import open_dataset
+from .losses import ObjectiveConfig, stage1_loss, stage2_loss
+
+IMAGE_HW = (96, 160)  # the policy's input: the 1280x720 frame scaled down 7.5x (keeps 16:9)
+HOLDOUT_SHARE = 0.25
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
+    stage1_epochs: int = 3
+    stage2_epochs: int = 3
+    batch_size: int = 8
+    learning_rate: float = 1e-3
+    seed: int = 0
+    # Which parts of the objective run: behaviour cloning alone is stage 1 with cf and inv off
+    # and no stage 2 (the closed-loop experiment's rows).
+    stage1: bool = True
+    stage2: bool = True
+    counterfactual: bool = True
+
+
+class Policy(nn.Module):
+    """Camera image (B, 3, 96, 160) in [0, 1] and advantage (B,) -> (B, 8, 3) waypoints."""
+
+    def __init__(self):
+        super().__init__()
+        chans = [3, 16, 32, 64, 64]
+        self.features = nn.Sequential(*[m for i in range(4) for m in (nn.Conv2d(chans[i], chans[i + 1], 3, stride=2, padding=1), nn.ReLU())])
+        self.head = nn.Sequential(nn.Linear(64 + 1, 128), nn.ReLU(), nn.Linear(128, 8 * 3))
+
+    def forward(self, image: torch.Tensor, advantage: torch.Tensor) -> torch.Tensor:
+        f = self.features(image).mean(dim=(2, 3))
+        return self.head(torch.cat([f, advantage[:, None]], dim=1)).view(-1, 8, 3)
+
+
+def _small(rgb: np.ndarray) -> torch.Tensor:
+    t = torch.from_numpy(np.array(rgb)).permute(2, 0, 1)[None].float() / 255.0  # a writable copy of the read-only pixels
+    return F.interpolate(t, size=IMAGE_HW, mode="area")[0]
+
+
+def split(frames: list[dict]) -> set[tuple[str, int]]:
+    """The held-out frames' (bag, index): the last quarter of the bags, or of a single bag's
+    frames in time."""
+    bags = sorted({f["bag"] for f in frames})
+    if len(bags) > 1:
+        held = set(bags[len(bags) - max(1, math.ceil(HOLDOUT_SHARE * len(bags))):])
+        return {(f["bag"], f["index"]) for f in frames if f["bag"] in held}
+    ordered = sorted(frames, key=lambda f: f["stamp_ns"])
+    return {(f["bag"], f["index"]) for f in ordered[len(ordered) - max(1, math.ceil(HOLDOUT_SHARE * len(ordered))):]}
+
+
+@dataclass
+class Data:
+    """Everything training reads, decoded once at the policy's resolution."""
+
+    frames: dict[tuple[str, int], dict]  # key -> {image, waypoints, target, weight, tier_id}
+    object_pairs: list[dict]  # {pair_id, key, original, edited, people}
+    appearance_groups: list[list[torch.Tensor]]  # per frame: the edited images of its appearance variants
+    held_out: set[tuple[str, int]]
+
+
+def load(dataset: str) -> Data:
+    ds = open_dataset(dataset)
+    view = ds.frames()
+    frames, metas = {}, []
+    for start in range(0, len(view), 32):
+        for f in view.batch(range(start, min(start + 32, len(view)))):
+            key = (f["bag"], f["index"])
+            metas.append({"bag": f["bag"], "index": f["index"], "stamp_ns": f["stamp_ns"]})
+            frames[key] = {"image": _small(f["image"]), "waypoints": torch.tensor(f["waypoints"], dtype=torch.float32),
+                           "target": None if f["target"] is None else torch.tensor(f["target"], dtype=torch.float32),
+                           "weight": float(f["weight"] or 0.0), "tier_id": f["tier_id"]}
+    held = split(metas)
+    objects: list[dict] = []
+    groups: dict[tuple[str, int], list[torch.Tensor]] = {}
+    pairs = ds.pairs()
+    for start in range(0, len(pairs), 16):
+        for p in pairs.batch(range(start, min(start + 16, len(pairs)))):
+            key = (p["bag"], p["frame_index"])
+            if p["kind"] == "object":
+                objects.append({"pair_id": p["pair_id"], "key": key, "original": _small(p["original"]), "edited": _small(p["edited"]),
+                                "people": torch.tensor(p["people_ground"], dtype=torch.float32).reshape(-1, 2)})
+            elif p["kind"] == "appearance" and key not in held:
+                groups.setdefault(key, []).append(_small(p["edited"]))
+    return Data(frames, objects, [g for _, g in sorted(groups.items()) if len(g) >= 2], held)
+
+
+def _people(batch: list[dict]) -> tuple[torch.Tensor, torch.Tensor]:
+    n = max(1, max(len(b["people"]) for b in batch))
+    people, present = torch.zeros(len(batch), n, 2), torch.zeros(len(batch), n, dtype=torch.bool)
+    for i, b in enumerate(batch):
+        people[i, :len(b["people"])] = b["people"]
+        present[i, :len(b["people"])] = True
+    return people, present
+
+
+class Trainer:
+    def __init__(self, data: Data, config: TrainConfig, run: Path):
+        self.data, self.config, self.run = data, config, run
+        torch.manual_seed(config.seed)
+        self.policy = Policy()
+        self.optim = torch.optim.Adam(self.policy.parameters(), lr=config.learning_rate)
+        self.done: list[tuple[int, int]] = []  # (stage, epoch) finished
+
+    def plan(self) -> list[tuple[int, int]]:
+        c = self.config
+        return [(1, e) for e in range(c.stage1_epochs if c.stage1 else 0)] + [(2, e) for e in range(c.stage2_epochs if c.stage2 else 0)]
+
+    def checkpoint(self) -> Path:
+        return self.run / "checkpoint.pt"
+
+    def save(self):
+        tmp = self.checkpoint().with_suffix(".tmp")
+        torch.save({"policy": self.policy.state_dict(), "optim": self.optim.state_dict(), "done": self.done, "config": asdict(self.config)}, tmp)
+        tmp.replace(self.checkpoint())
+
+    def resume(self) -> bool:
+        if not self.checkpoint().exists():
+            return False
+        state = torch.load(self.checkpoint(), weights_only=False)
+        if state["config"] != asdict(self.config):
+            raise SystemExit(f"{self.checkpoint()}: made with another configuration; start a new --out or drop --resume")
+        self.policy.load_state_dict(state["policy"])
+        self.optim.load_state_dict(state["optim"])
+        self.done = [tuple(d) for d in state["done"]]
+        return True
+
+    def log(self, record: dict):
+        with open(self.run / "metrics.jsonl", "a") as f:
+            f.write(json.dumps(record, sort_keys=True) + "\n")
+
+    def step(self, loss: torch.Tensor):
+        self.optim.zero_grad()
+        loss.backward()
+        self.optim.step()
+
+    def stage1_epoch(self, epoch: int, rng: np.random.Generator, progress) -> dict:
+        c, d = self.config, self.data
+        train = [p for p in d.object_pairs if p["key"] not in d.held_out and p["key"] in d.frames]
+        if not train:
+            return {}
+        order = rng.permutation(len(train))
+        sums: dict[str, float] = {}
+        steps = 0
+        for s in range(0, len(order), c.batch_size):
+            batch = [train[i] for i in order[s:s + c.batch_size]]
+            recorded = torch.stack([d.frames[b["key"]]["waypoints"] for b in batch])
+            plus = torch.full((len(batch),), c.objective.advantage_person)
+            person = self.policy(torch.stack([b["original"] for b in batch]), plus)
+            kwargs: dict = {}
+            if c.counterfactual:
+                people, present = _people(batch)
+                minus = torch.full((len(batch),), c.objective.advantage_object)
+                kwargs = {"predicted_object": self.policy(torch.stack([b["edited"] for b in batch]), minus), "people": people, "present": present}
+                if d.appearance_groups:
+                    group = d.appearance_groups[(steps + epoch) % len(d.appearance_groups)]
+                    pred = self.policy(torch.stack(group[:2]), torch.full((2,), c.objective.advantage_person))
+                    kwargs["appearance"] = (pred[:1], pred[1:])
+            loss, terms = stage1_loss(predicted_person=person, recorded=recorded, config=c.objective, **kwargs)
+            self.step(loss)
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + v
+            sums["total"] = sums.get("total", 0.0) + float(loss.detach())
+            steps += 1
+            progress.update(1)
+        return {k: v / steps for k, v in sums.items()}
+
+    def stage2_epoch(self, epoch: int, rng: np.random.Generator, progress) -> dict:
+        c, d = self.config, self.data
+        train = [k for k, f in sorted(d.frames.items()) if k not in d.held_out and f["target"] is not None]
+        if not train:
+            return {}
+        # Tier-balanced: each tier drawn as often as the others, with replacement.
+        tiers = np.array([d.frames[k]["tier_id"] for k in train])
+        counts = {t: int((tiers == t).sum()) for t in set(tiers.tolist())}
+        p = np.array([1.0 / counts[t] for t in tiers.tolist()])
+        order = rng.choice(len(train), size=len(train), p=p / p.sum())
+        total, steps = 0.0, 0
+        for s in range(0, len(order), c.batch_size):
+            keys = [train[i] for i in order[s:s + c.batch_size]]
+            image = torch.stack([d.frames[k]["image"] for k in keys])
+            pred = self.policy(image, torch.full((len(keys),), c.objective.advantage_person))
+            target = torch.stack([d.frames[k]["target"] for k in keys])
+            weight = torch.tensor([d.frames[k]["weight"] for k in keys])
+            loss = stage2_loss(pred, target, weight)
+            self.step(loss)
+            total += float(loss.detach())
+            steps += 1
+            progress.update(1)
+        return {"stage2": total / steps}
+
+    def fit(self, resume: bool = False):
+        from tqdm import tqdm
+
+        if resume and self.resume():
+            print(f"resumed from {self.checkpoint()}: {len(self.done)} epochs done", file=sys.stderr)
+        todo = [e for e in self.plan() if e not in self.done]
+        c, d = self.config, self.data
+        n1 = math.ceil(sum(p["key"] not in d.held_out for p in d.object_pairs) / c.batch_size)
+        n2 = math.ceil(sum(k not in d.held_out and f["target"] is not None for k, f in d.frames.items()) / c.batch_size)
+        with tqdm(total=sum(n1 if s == 1 else n2 for s, _ in todo), desc="training", unit="step") as progress:
+            for stage, epoch in todo:
+                # Each epoch's order from (seed, stage, epoch) alone: a resumed run draws as an uninterrupted one.
+                rng = np.random.default_rng([c.seed, stage, epoch])
+                terms = (self.stage1_epoch if stage == 1 else self.stage2_epoch)(epoch, rng, progress)
+                self.done.append((stage, epoch))
+                self.log({"stage": stage, "epoch": epoch, **{k: round(v, 6) for k, v in terms.items()}})
+                self.save()
+
+    @torch.no_grad()
+    def predict(self) -> Path:
+        """`salsa eval`'s JSONL for the held-out frames and object pairs (advantage +1: how the
+        policy is run)."""
+        d, plus = self.data, self.config.objective.advantage_person
+        out = self.run / "predictions.jsonl"
+        self.policy.eval()
+        with open(out, "w") as f:
+            held = sorted(k for k in d.frames if k in d.held_out)
+            for s in range(0, len(held), 32):
+                keys = held[s:s + 32]
+                pred = self.policy(torch.stack([d.frames[k]["image"] for k in keys]), torch.full((len(keys),), plus))
+                for (bag, index), w in zip(keys, pred.tolist()):
+                    f.write(json.dumps({"bag": bag, "index": index, "waypoints": w}) + "\n")
+            for p in (p for p in d.object_pairs if p["key"] in d.held_out):
+                both = self.policy(torch.stack([p["original"], p["edited"]]), torch.full((2,), plus)).tolist()
+                f.write(json.dumps({"pair_id": p["pair_id"], "original": both[0], "edited": both[1]}) + "\n")
+        self.policy.train()
+        return out

@@ -350,6 +350,20 @@ impl Dataset {
         json_to_py(py, &f.record.to_json())
     }
 
+    /// The frame's camera image, bytes as stored (JPEG in SCAND), and its format.
+    fn frame_raw<'py>(&self, py: Python<'py>, bag: &str, index: u32) -> PyResult<(String, Bound<'py, PyBytes>)> {
+        let f = self.ds.index().frames.get(&(bag.to_owned(), index)).ok_or_else(|| PyKeyError::new_err(format!("no frame {bag} #{index} in {}", self.path)))?;
+        let (format, data) = self.ds.image(f).map_err(schema_err)?;
+        Ok((format.to_owned(), PyBytes::new(py, data)))
+    }
+
+    /// The frame's odometry pose (x, y, yaw) in the odometry frame, at its stamp.
+    fn frame_pose(&self, bag: &str, index: u32) -> PyResult<(f64, f64, f64)> {
+        let f = self.ds.index().frames.get(&(bag.to_owned(), index)).ok_or_else(|| PyKeyError::new_err(format!("no frame {bag} #{index} in {}", self.path)))?;
+        let p = &f.record.pose;
+        Ok((p.x, p.y, p.yaw))
+    }
+
     /// The frame's people (detections and their relevance decisions), or None when the
     /// dataset is not built.
     fn frame_people<'py>(&self, py: Python<'py>, bag: &str, index: u32) -> PyResult<Option<Bound<'py, PyAny>>> {

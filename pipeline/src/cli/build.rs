@@ -13,7 +13,6 @@ use salsa::build::assemble::{assemble, BuildCounts, PAIRS_FILE};
 use salsa::build::items::Frames;
 use salsa::build::journal::Journal;
 use salsa::build::{calibration, orchestrator, resume, BuildOptions};
-use salsa::config::Config;
 use salsa::dataset::{Dataset, FRAMES_FILE};
 
 use super::label::{label_bags, print_summary, RobotChoice};
@@ -53,25 +52,6 @@ pub struct BuildArgs {
 fn free_loopback_endpoint() -> anyhow::Result<String> {
     let l = std::net::TcpListener::bind("127.0.0.1:0")?;
     Ok(format!("tcp/127.0.0.1:{}", l.local_addr()?.port()))
-}
-
-fn worker_python(config: &Config) -> PathBuf {
-    if !config.build.python.is_empty() {
-        return config.build.python.clone().into();
-    }
-    if let Ok(p) = std::env::var("SALSA_PYTHON") {
-        return p.into();
-    }
-    // target/release/salsa -> the project's .venv
-    if let Ok(exe) = std::env::current_exe() {
-        if let Some(root) = exe.parent().and_then(Path::parent).and_then(Path::parent) {
-            let venv = root.join(".venv/bin/python");
-            if venv.exists() {
-                return venv;
-            }
-        }
-    }
-    "python3".into()
 }
 
 pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
@@ -124,7 +104,7 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
         mode: config.build.mode.clone(),
         zenoh_config: (!config.build.zenoh_config.is_empty()).then(|| config.build.zenoh_config.clone().into()),
         workers: a.workers,
-        python: worker_python(&config),
+        python: super::python(&config),
         worker_config,
         worker_log_dir: logs,
         dataset_seed: config.build.seed,

@@ -15,11 +15,18 @@ use salsa::export::{check_pair, write_pair_dir, Original};
 ///
 /// A pair whose id or bag name is not of the form SPEC.md gives them, or whose patch does
 /// not lie inside its frame, is reported and not written; the exit status is then 1.
+///
+/// `--format gnm` writes the GNM / ViNT / NoMaD training layout instead (numbered JPEGs and
+/// traj_data.pkl per trajectory, every bag and every pair a trajectory, index.json), through
+/// `python -m salsa_workers.gnm_export` (the layout is pickled numpy arrays).
 #[derive(Debug, Args)]
 pub struct ExportArgs {
     pub dataset: PathBuf,
     #[arg(long)]
     pub out: PathBuf,
+    /// pairs: a folder of PNGs per pair; gnm: visualnav-transformer's trajectory folders.
+    #[arg(long, default_value = "pairs", value_parser = ["pairs", "gnm"])]
+    pub format: String,
     /// Only pairs of this kind: object, appearance or contrast.
     #[arg(long)]
     pub kind: Option<String>,
@@ -33,6 +40,22 @@ pub fn run(a: ExportArgs) -> anyhow::Result<ExitCode> {
         if !dataset_schema::definitions::PAIR_KINDS.contains(&k.as_str()) {
             bail!("--kind {k:?}: expected object, appearance or contrast");
         }
+    }
+    if a.format == "gnm" {
+        if a.kind.is_some() || a.limit.is_some() {
+            bail!("--kind and --limit apply to --format pairs; the GNM layout holds every bag and pair");
+        }
+        // The dataset must open here first: the same error, whoever reads it.
+        Dataset::open(&a.dataset)?;
+        let python = super::python(&super::load_config(None)?);
+        let status = std::process::Command::new(&python)
+            .args(["-m", "salsa_workers.gnm_export"])
+            .arg(&a.dataset)
+            .arg("--out")
+            .arg(&a.out)
+            .status()
+            .with_context(|| format!("running {} -m salsa_workers.gnm_export (set SALSA_PYTHON to a Python with salsa_workers)", python.display()))?;
+        return Ok(if status.success() { ExitCode::SUCCESS } else { ExitCode::from(status.code().map_or(1, |c| c.clamp(1, 255) as u8)) });
     }
     let ds = Dataset::open(&a.dataset)?;
     if !ds.is_built() {

@@ -66,3 +66,24 @@ pub fn load_config(path: Option<&std::path::Path>) -> anyhow::Result<salsa::conf
         }
     })
 }
+
+/// The Python interpreter that has `salsa_workers`: `[build] python`, else `$SALSA_PYTHON`,
+/// else the project's `.venv` beside this binary, else `python3`.
+pub fn python(config: &salsa::config::Config) -> std::path::PathBuf {
+    if !config.build.python.is_empty() {
+        return config.build.python.clone().into();
+    }
+    if let Ok(p) = std::env::var("SALSA_PYTHON") {
+        return p.into();
+    }
+    // target/release/salsa -> the project's .venv
+    if let Ok(exe) = std::env::current_exe() {
+        if let Some(root) = exe.parent().and_then(std::path::Path::parent).and_then(std::path::Path::parent) {
+            let venv = root.join(".venv/bin/python");
+            if venv.exists() {
+                return venv;
+            }
+        }
+    }
+    "python3".into()
+}

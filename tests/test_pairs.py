@@ -193,3 +193,20 @@ def test_frames_without_relevant_people_say_why(generator, camera, frames):
     assert r.reason == "no_relevant_people" and r.pairs == [] and {d.reason for d in r.people} <= {"off_path", "out_of_range"}
     empty = np.full((480, 640, 3), 128, np.uint8)
     assert generator.run(empty, WAYPOINTS, camera, "x", 0, 0, 7).reason == "no_people"
+
+
+def test_the_seam_measure_sees_a_flat_fill_in_texture_and_not_a_seamless_one():
+    """SPEC.md, "Pairs": border gradient over the surroundings'. Where the region holds the
+    image's own texture there is no seam (about 1); a flat fill in texture has a border far
+    sharper than its surroundings; an empty mask (no edit) gives 0."""
+    from salsa_workers.pairs import seam_ratio
+
+    rng = np.random.default_rng(3)
+    texture = cv2.GaussianBlur(rng.integers(0, 255, (200, 200, 3), dtype=np.uint8), (0, 0), 1.5)
+    mask = np.zeros((200, 200), np.uint8)
+    cv2.circle(mask, (100, 100), 40, 255, -1)
+    assert 0.8 < seam_ratio(texture, mask) < 1.25
+    flat = texture.copy()
+    flat[mask > 0] = 255
+    assert seam_ratio(flat, mask) > 2.0
+    assert seam_ratio(texture, np.zeros_like(mask)) == 0.0

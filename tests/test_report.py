@@ -57,6 +57,11 @@ def test_report_json_matches_the_files(built_dataset, report):
         drops.update({1: ["no_people"], 2: ["no_relevant_people"], 3: ["worker_error"]}.get(p.status, []))
         drops.update(d["reason"] for d in json.loads(p.dropped_json))
     assert rep["drops"] == dict(drops)
+    # The seam measure, per kind, from the records as the stock decoder reads them.
+    for kind in ("object", "appearance", "contrast"):
+        seams = sorted(p.seam for p in pairs if p.kind == kind and p.seam > 0)
+        if seams:
+            assert rep["seam_by_kind"][kind]["n"] == len(seams) and rep["seam_by_kind"][kind]["max"] == pytest.approx(seams[-1])
     clear = sorted(f.clearance for f in frames if f.clearance == f.clearance)
     assert rep["clearance"]["n"] == len(clear) and rep["clearance"]["min"] == pytest.approx(clear[0])
     assert sum(rep["clearance_hist"]["counts"]) == len(clear)

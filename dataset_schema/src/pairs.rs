@@ -56,6 +56,7 @@ uint32 patch_x              # pixels, the patch's top left corner in the frame
 uint32 patch_y
 uint32 patch_width          # the patch PNG's size
 uint32 patch_height
+float64 seam                # gradient along the edit's border over its surroundings' (SPEC.md, \"Pairs\")
 "
 );
 
@@ -107,6 +108,7 @@ impl PairRecord {
         for v in [r.x, r.y, r.width, r.height] {
             w.u32(v);
         }
+        w.f64(self.pair.seam);
         w.into_inner()
     }
 
@@ -177,10 +179,11 @@ impl PairRecord {
         let verified = r.u8("verified")? != 0;
         let backends_json = r.string("backends_json")?.to_owned();
         let worker_id = r.string("worker_id")?.to_owned();
-        let patch = if r.remaining() == 0 {
-            PatchRect::default()
+        // A 1.x record ends here: no patch (the whole frame) and no seam measure.
+        let (patch, seam) = if r.remaining() == 0 {
+            (PatchRect::default(), f64::NAN)
         } else {
-            PatchRect { x: r.u32("patch_x")?, y: r.u32("patch_y")?, width: r.u32("patch_width")?, height: r.u32("patch_height")? }
+            (PatchRect { x: r.u32("patch_x")?, y: r.u32("patch_y")?, width: r.u32("patch_width")?, height: r.u32("patch_height")? }, r.f64("seam")?)
         };
         r.finish()?;
         Ok(Self {
@@ -206,6 +209,7 @@ impl PairRecord {
                 psnr_outside_mask,
                 verified,
                 drop_reason: String::new(),
+                seam,
                 patch,
                 patch_png: Vec::new(),
                 mask_png: Vec::new(),
@@ -236,6 +240,7 @@ impl PairRecord {
             "backends": backends,
             "seed": p.seed,
             "psnr_outside_mask": p.psnr_outside_mask,
+            "seam": if p.seam.is_finite() { serde_json::json!(p.seam) } else { serde_json::Value::Null },
             "patch": if p.patch == PatchRect::default() {
                 serde_json::Value::Null
             } else {
@@ -320,15 +325,19 @@ mod tests {
                 seed: 7,
                 verified: true,
                 patch: PatchRect { x: 3, y: 4, width: 5, height: 6 },
+                seam: 1.25,
                 ..Default::default()
             },
         };
         assert_eq!(PairRecord::decode(&p.encode()).unwrap(), p);
         // A 1.x record has no patch: it reads back with none, the rest the same.
-        let mut v1 = p.clone();
-        v1.pair.patch = PatchRect::default();
-        assert_eq!(PairRecord::decode(&p.encode_1x()).unwrap(), v1);
-        assert_eq!(p.encode().len(), p.encode_1x().len() + 16);
+        let v1 = PairRecord::decode(&p.encode_1x()).unwrap();
+        assert!(v1.pair.seam.is_nan());
+        let mut expected = p.clone();
+        expected.pair.patch = PatchRect::default();
+        expected.pair.seam = v1.pair.seam;
+        assert_eq!(format!("{v1:?}"), format!("{expected:?}"));
+        assert_eq!(p.encode().len(), p.encode_1x().len() + 24);
         let f = FramePeople {
             bag: "a.bag".into(),
             frame_index: 2,

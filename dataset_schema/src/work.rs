@@ -70,6 +70,7 @@ string prompt_id
 string prompt_version
 uint64 seed
 float64 psnr_outside_mask         # dB, 100 when identical
+float64 seam                      # gradient along the edit's border over its surroundings'; 0: no edit
 bool verified
 string drop_reason
 uint32 patch_x                    # the patch: the rectangle of the frame holding every
@@ -126,6 +127,8 @@ pub struct Pair {
     pub prompt_version: String,
     pub seed: u64,
     pub psnr_outside_mask: f64,
+    /// The gradient energy along the edit mask's boundary over the image's own around it.
+    pub seam: f64,
     pub verified: bool,
     pub drop_reason: String,
     pub patch: PatchRect,
@@ -277,6 +280,7 @@ impl Pair {
         w.string(&self.prompt_version);
         u64_write(w, self.seed);
         w.f64(self.psnr_outside_mask);
+        w.f64(self.seam);
         w.u8(self.verified as u8);
         w.string(&self.drop_reason);
         for v in [self.patch.x, self.patch.y, self.patch.width, self.patch.height] {
@@ -314,6 +318,7 @@ impl Pair {
             prompt_version: r.string("pairs.prompt_version")?.to_owned(),
             seed: u64_read(r, "pairs.seed")?,
             psnr_outside_mask: r.f64("pairs.psnr_outside_mask")?,
+            seam: r.f64("pairs.seam")?,
             verified: r.u8("pairs.verified")? != 0,
             drop_reason: r.string("pairs.drop_reason")?.to_owned(),
             patch: PatchRect {

@@ -67,6 +67,7 @@ class Pair(TypedDict):
     prompt_version: str
     seed: int
     psnr_outside_mask: float
+    seam: float  # gradient along the edit's border over its surroundings'
     verified: bool
     drop_reason: str
     patch: tuple[int, int, int, int]  # x, y, width, height of the stored edit in the frame

@@ -83,6 +83,32 @@ def saliency(bgr: np.ndarray, mask: np.ndarray, ring_px: int = 12) -> float:
     return float(np.linalg.norm(lab[m].mean(axis=0) - lab[ring].mean(axis=0)))
 
 
+SEAM_BAND_PX = 2  # the boundary band: the mask's edge, this many pixels either side
+SEAM_RING_PX = (4, 12)  # the image's own texture: a ring this far outside the mask
+
+
+def seam_ratio(bgr: np.ndarray, mask: np.ndarray) -> float:
+    """How visible an edit's border is (SPEC.md, "Pairs"): the mean grey-level gradient
+    magnitude (Sobel) in a band along the edit mask's boundary, over the same in a ring just
+    outside it (the image's own texture there). About 1: the border is as busy as its
+    surroundings; well above 1: a seam. 0 when the pair changes nothing."""
+    bx, by, bw, bh = cv2.boundingRect(mask)
+    if bw == 0:
+        return 0.0
+    pad = SEAM_RING_PX[1] + 2
+    H, W = mask.shape[:2]
+    y0, y1, x0, x1 = max(0, by - pad), min(H, by + bh + pad), max(0, bx - pad), min(W, bx + bw + pad)
+    m = (mask[y0:y1, x0:x1] > 0).astype(np.uint8)
+    disc = lambda r: cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))  # noqa: E731
+    band = (cv2.dilate(m, disc(SEAM_BAND_PX)) > 0) & ~(cv2.erode(m, disc(SEAM_BAND_PX)) > 0)
+    ring = (cv2.dilate(m, disc(SEAM_RING_PX[1])) > 0) & ~(cv2.dilate(m, disc(SEAM_RING_PX[0])) > 0)
+    if not band.any() or not ring.any():
+        return 0.0
+    grey = cv2.cvtColor(np.ascontiguousarray(bgr[y0:y1, x0:x1]), cv2.COLOR_BGR2GRAY).astype(np.float32)
+    magnitude = cv2.magnitude(cv2.Sobel(grey, cv2.CV_32F, 1, 0), cv2.Sobel(grey, cv2.CV_32F, 0, 1))
+    return float(magnitude[band].mean() / max(float(magnitude[ring].mean()), 1.0))
+
+
 @dataclass
 class Pair:
     pair_id: str
@@ -101,6 +127,7 @@ class Pair:
     edited: np.ndarray
     mask: np.ndarray
     psnr_outside_mask: float = 0.0
+    seam: float = 0.0  # seam_ratio of the edited image along the edit mask
     verified: bool = False
     drop_reason: str | None = None
     # Per judge (the detector's name first), per edited person: [found a person, score].
@@ -117,7 +144,8 @@ class Pair:
             "path_distance": [round(float(d), 4) for d in self.path_distance],
             "saliency": {k: round(float(v), 3) for k, v in self.saliency.items()},
             "prompt_id": self.prompt_id, "prompt_version": self.prompt_version, "seed": self.seed,
-            "psnr_outside_mask": round(self.psnr_outside_mask, 3), "verified": self.verified, "drop_reason": self.drop_reason,
+            "psnr_outside_mask": round(self.psnr_outside_mask, 3), "seam": round(self.seam, 4), "verified": self.verified,
+            "drop_reason": self.drop_reason,
             "judged": self.judged,
         }
 
@@ -386,6 +414,7 @@ class PairGenerator:
             return
         check = self._dilate(pr.mask, _codec.VERIFY_DILATE_PX) if pr.mask.any() else pr.mask
         pr.psnr_outside_mask = psnr_outside(original, pr.edited, check)
+        pr.seam = seam_ratio(pr.edited, pr.mask)
         if pr.psnr_outside_mask < MIN_PSNR_OUTSIDE:
             pr.drop_reason = "outside_mask_changed"
             return

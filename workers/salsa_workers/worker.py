@@ -148,7 +148,7 @@ def result_dict(item_id: str, worker_id: str, r, backends: dict, original: np.nd
             "contrast": p.contrast or "", "boxes": [[float(v) for v in b] for b in p.boxes], "path_distance": [float(d) for d in p.path_distance],
             "saliency_person": float(p.saliency.get("person", 0.0)), "saliency_edited": float(p.saliency.get("edited", 0.0)),
             "prompt_id": p.prompt_id or "", "prompt_version": p.prompt_version or "", "seed": int(p.seed),
-            "psnr_outside_mask": float(p.psnr_outside_mask), "verified": bool(p.verified), "drop_reason": p.drop_reason or "",
+            "psnr_outside_mask": float(p.psnr_outside_mask), "seam": float(p.seam), "verified": bool(p.verified), "drop_reason": p.drop_reason or "",
             "patch": patch, "patch_png": patch_png, "mask_png": mask_png,
         })
     status = STATUS["pairs"] if r.reason is None else STATUS[r.reason]

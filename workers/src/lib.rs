@@ -135,6 +135,7 @@ fn pair_to<'py>(py: Python<'py>, p: &Pair) -> PyResult<Bound<'py, PyDict>> {
     d.set_item("prompt_version", &p.prompt_version)?;
     d.set_item("seed", p.seed)?;
     d.set_item("psnr_outside_mask", p.psnr_outside_mask)?;
+    d.set_item("seam", p.seam)?;
     d.set_item("verified", p.verified)?;
     d.set_item("drop_reason", &p.drop_reason)?;
     d.set_item("patch", (p.patch.x, p.patch.y, p.patch.width, p.patch.height))?;
@@ -163,6 +164,7 @@ fn pair_from(d: &Bound<'_, PyDict>) -> PyResult<Pair> {
         prompt_version: get(d, "prompt_version")?,
         seed: get(d, "seed")?,
         psnr_outside_mask: get(d, "psnr_outside_mask")?,
+        seam: get(d, "seam")?,
         verified: get(d, "verified")?,
         drop_reason: get(d, "drop_reason")?,
         patch: {

@@ -238,6 +238,15 @@ svg .bar{{fill:#4c78a8}} svg .pt{{fill:#4c78a8;opacity:.6}} svg polyline.profile
         r.person_gone_rate.map_or("-".into(), |v| format!("{:.1}%", 100.0 * v)),
         r.object_pairs_checked
     );
+    if !r.seam_by_kind.is_empty() {
+        // SPEC.md, "Pairs": about 1 where an edit's border is as busy as its surroundings.
+        h.push_str(r#"<table class="seams"><tr><th>seam (border gradient / surroundings')</th><th>pairs</th><th>median</th><th>max</th></tr>"#);
+        let rows = r.seam_by_kind.iter().map(|(k, v)| (k.clone(), v)).chain(r.seam_by_category.iter().map(|(c, v)| (format!("object: {c}"), v)));
+        for (name, st) in rows {
+            let _ = write!(h, "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>", escape(&name), st.n, opt(st.median, 2), opt(st.max, 2));
+        }
+        h.push_str("</table>");
+    }
     if !r.judges.is_empty() {
         let share = |n: u64, of: u64| if of == 0 { "-".to_owned() } else { format!("{:.1}% of {of}", 100.0 * n as f64 / of as f64) };
         h.push_str(

@@ -159,6 +159,10 @@ pub struct Report {
     pub mask_area: Stats,
     pub mask_area_hist: Histogram,
     pub psnr_outside_mask: Stats,
+    /// Seam measure (gradient along the edit's border over its surroundings'), per pair kind
+    /// and per object category, over the pairs that have it (format 2.0).
+    pub seam_by_kind: BTreeMap<String, Stats>,
+    pub seam_by_category: BTreeMap<String, Stats>,
     /// Pairs whose outside-mask PSNR is below LEAK_PSNR_DB.
     pub leaking_pairs: u64,
     /// Object pairs that passed the outside-mask check: share with the person no longer
@@ -295,6 +299,8 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
     let mut object_still = 0u64;
     let mut samples: BTreeMap<String, Vec<PairRef>> = BTreeMap::new();
     let mut by_psnr: Vec<PairRef> = Vec::new();
+    let mut by_seam: Vec<PairRef> = Vec::new();
+    let (mut seam_kind, mut seam_category): (BTreeMap<String, Vec<f64>>, BTreeMap<String, Vec<f64>>) = (BTreeMap::new(), BTreeMap::new());
     let mut by_mask: Vec<PairRef> = Vec::new();
     let mut by_saliency: Vec<PairRef> = Vec::new();
     let mut build_status = None;
@@ -409,6 +415,13 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
                 leaking += 1;
             }
             by_psnr.push(r(format!("{}: outside-mask PSNR", pair.variant), pair.psnr_outside_mask));
+            if pair.seam.is_finite() && pair.seam > 0.0 {
+                seam_kind.entry(pair.kind.clone()).or_default().push(pair.seam);
+                if pair.kind == "object" {
+                    seam_category.entry(pair.category.clone()).or_default().push(pair.seam);
+                }
+                by_seam.push(r(format!("{}: seam", pair.variant), pair.seam));
+            }
             let frame = crate::export::image_size(ds.image(ds.frame_of(p))?.1, "the frame's image").ok();
             if let Some(m) = frame.and_then(|size| mask_share(ds.pair_images(p).ok()?.1, size)) {
                 masks.push(m);
@@ -430,6 +443,9 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
     let mut worst = BTreeMap::new();
     worst.insert("lowest outside-mask PSNR".to_owned(), sort_take(by_psnr, true));
     worst.insert("largest edit masks".to_owned(), sort_take(by_mask, false));
+    if !by_seam.is_empty() {
+        worst.insert("most visible seams".to_owned(), sort_take(by_seam, false));
+    }
     worst.insert("least salient objects".to_owned(), sort_take(by_saliency, true));
     if !by_judge.is_empty() {
         worst.insert("most person-like to the independent judge".to_owned(), sort_take(by_judge, false));
@@ -507,6 +523,8 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
         mask_area: Stats::of(&masks),
         mask_area_hist: Histogram::new(0.0, 0.2, 20, masks.iter().copied()),
         psnr_outside_mask: Stats::of(&psnr),
+        seam_by_kind: seam_kind.iter().map(|(k, v)| (k.clone(), Stats::of(v))).collect(),
+        seam_by_category: seam_category.iter().map(|(k, v)| (k.clone(), Stats::of(v))).collect(),
         leaking_pairs: leaking,
         person_gone_rate,
         object_pairs_checked: object_checked,

@@ -104,9 +104,12 @@ def seam_ratio(bgr: np.ndarray, mask: np.ndarray) -> float:
     ring = (cv2.dilate(m, disc(SEAM_RING_PX[1])) > 0) & ~(cv2.dilate(m, disc(SEAM_RING_PX[0])) > 0)
     if not band.any() or not ring.any():
         return 0.0
-    grey = cv2.cvtColor(np.ascontiguousarray(bgr[y0:y1, x0:x1]), cv2.COLOR_BGR2GRAY).astype(np.float32)
-    magnitude = cv2.magnitude(cv2.Sobel(grey, cv2.CV_32F, 1, 0), cv2.Sobel(grey, cv2.CV_32F, 0, 1))
-    return float(magnitude[band].mean() / max(float(magnitude[ring].mean()), 1.0))
+    # Integer Sobel and float64 after it: OpenCV's float32 SIMD paths round by the buffer's
+    # alignment, which would make the same pair's figure differ between runs.
+    grey = cv2.cvtColor(np.ascontiguousarray(bgr[y0:y1, x0:x1]), cv2.COLOR_BGR2GRAY)
+    gx, gy = (cv2.Sobel(grey, cv2.CV_16S, dx, dy).astype(np.float64) for dx, dy in ((1, 0), (0, 1)))
+    magnitude = np.hypot(gx, gy)
+    return round(float(magnitude[band].mean() / max(float(magnitude[ring].mean()), 1.0)), 6)
 
 
 @dataclass

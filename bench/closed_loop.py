@@ -22,6 +22,7 @@ import tempfile
 from pathlib import Path
 
 from salsa_testkit.people import default_video
+from salsa_testkit.scandgen import generate
 
 # Identity variants take people from the test kit's vtest person bank, as in the tests.
 os.environ.setdefault("SALSA_PERSON_BANK", str(default_video()))
@@ -61,8 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     for seed in range(1, a.bags + 1):
         bag = work / f"sidewalk-{seed:02d}.bag"
         if not bag.exists():
-            run([PY, "-m", "salsa_testkit.scandgen", bag, "--robot", "jackal", "--scenario", "sidewalk", "--seconds", a.seconds,
-                 "--compression", "lz4", "--camera-rate", "10", "--seed", seed])
+            generate(bag, robot="jackal", scenario="sidewalk", seconds=a.seconds, compression="lz4", camera_rate=10.0, seed=seed)
         bags.append(bag)
     ds = work / "dataset"
     subprocess.run([str(SALSA), "build", *map(str, bags), "--out", str(ds), "--workers", "2"], check=True, stdout=subprocess.DEVNULL,

@@ -37,13 +37,13 @@ from pathlib import Path
 import numpy as np
 
 from salsa_testkit.people import default_video
+from salsa_testkit.scandgen import generate
 
 # Identity variants take people from the test kit's vtest person bank, as in the tests.
 os.environ.setdefault("SALSA_PERSON_BANK", str(default_video()))
 
 ROOT = Path(__file__).resolve().parents[1]
 SALSA = ROOT / "target" / "release" / "salsa"
-PY = ROOT / ".venv" / "bin" / "python"
 FORMATS = ("1.1", "2.0")
 PAIR_TOPICS = ("/salsa/pairs", "/salsa/pairs/patch", "/salsa/pairs/edited", "/salsa/pairs/mask")
 
@@ -164,8 +164,7 @@ def main():
     work.mkdir(parents=True, exist_ok=True)
     bag = work / "bench.bag"
     if not bag.exists():
-        subprocess.run([str(PY), "-m", "salsa_testkit.scandgen", str(bag), "--robot", "jackal", "--scenario", "sidewalk",
-                        "--seconds", str(a.seconds), "--compression", "lz4", "--camera-rate", "10"], check=True, stdout=subprocess.DEVNULL)
+        generate(bag, robot="jackal", scenario="sidewalk", seconds=a.seconds, compression="lz4", camera_rate=10.0)
     rows = {}
     for fmt in FORMATS:
         ds = work / f"ds-{fmt}"

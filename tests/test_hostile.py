@@ -250,6 +250,25 @@ def test_export_refuses_a_climbing_pair_id_from_the_dataset_file(built_dataset, 
     assert not (tmp_path / "w" / "PPPPPPPP").exists()
 
 
+def test_gnm_export_refuses_a_climbing_pair_id_from_the_dataset_file(built_dataset, tmp_path, out_dir):
+    """The same patched pairs.mcap through `salsa export --format gnm`: the pair is named and
+    left out, every other trajectory is written, nothing lands outside the folder."""
+    ds = tmp_path / "patched"
+    ds.mkdir()
+    (ds / "frames.mcap").write_bytes((built_dataset / "frames.mcap").read_bytes())
+    pairs = (built_dataset / "pairs.mcap").read_bytes()
+    victim = json.loads(run_salsa("inspect", "pairs", built_dataset, "--json").stdout.splitlines()[0])["pair_id"]
+    (ds / "pairs.mcap").write_bytes(pairs.replace(victim.encode(), CLIMBING_ID.encode()))
+    before = tree(tmp_path, out_dir)
+    r = run_salsa("export", ds, "--format", "gnm", "--out", out_dir, check=False)
+    assert r.returncode == 1 and "is not a pair id" in r.stderr and "1 refused" in r.stdout, (r.stdout, r.stderr)
+    n = len(run_salsa("inspect", "pairs", built_dataset, "--json").stdout.splitlines())
+    names = [t["name"] for t in json.loads((out_dir / "index.json").read_text())["trajectories"] if t["kind"] == "pair"]
+    assert len(names) == n - 1 and not any(victim in x or "PPPPPPPP" in x for x in names)
+    assert tree(tmp_path, out_dir) == before
+    assert not (tmp_path / "w" / "PPPPPPPP").exists()
+
+
 def test_export_limit_1_reads_only_its_own_frames_image(built_dataset, tmp_path):
     """Every camera message of frames.mcap but the first pair's frame is overwritten in place
     with bytes that do not decode as a CompressedImage: `export --limit 1` must still work, so

@@ -12,7 +12,9 @@ trajectory of its own (`<bag stem>__<pair_id>/`): the frames from `context` befo
 frame to `horizon` after it, with the same positions, the pair's frame replaced by its edited
 scene (the original with the patch pasted, SPEC.md "Patches"; JPEG quality 95, the layout has
 only JPEGs). `index.json` says which trajectory is which: the bag, the pair, its kind,
-category, attributes, the frame that was edited, and the frame's labels.
+category, attributes, the frame that was edited, and the frame's labels. A bag name or pair
+id from the files that is not of the SPEC's form ("Names") names no folder: it is reported,
+the rest is exported, and the exit status is 1.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from . import _codec
 from .reader import open_dataset
 
 EDITED_JPEG_QUALITY = 95
@@ -44,39 +47,59 @@ def _write_trajectory(folder: Path, jpegs: list[bytes], poses: list[tuple[float,
         pickle.dump(traj, f)
 
 
-def export(dataset: str | Path, out: str | Path, context: int = 5, horizon: int = 8) -> dict:
+def _named(check, value: str, what: str, refused: list[str]) -> bool:
+    """Whether a name from the dataset file has the SPEC's form and may name a folder."""
+    try:
+        check(value)
+        return True
+    except _codec.SchemaError as e:
+        refused.append(f"{what} not exported: {e}")
+        return False
+
+
+def export(dataset: str | Path, out: str | Path, context: int = 5, horizon: int = 8) -> tuple[dict, list[str]]:
+    """Writes the layout; returns index.json's content and what was refused (bags or pairs
+    whose names would not be one path component)."""
     ds = open_dataset(dataset)
     h = ds.handle
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    by_bag: dict[str, list[int]] = {}
+    stamps: dict[str, list[tuple[int, int]]] = {}
     for bag, index in h.frame_keys():
-        by_bag.setdefault(bag, []).append(index)
-    trajectories, frames_of = [], {}
-    for bag in sorted(by_bag):
-        indices = sorted(by_bag[bag], key=lambda i: h.frame_meta(bag, i)["stamp_ns"])
-        stamps = [h.frame_meta(bag, i)["stamp_ns"] for i in indices]
-        raw = [h.frame_raw(bag, i) for i in indices]
-        if any(fmt.lower() not in ("jpeg", "jpg") for fmt, _ in raw):
-            raise SystemExit(f"{dataset}: bag {bag} has images that are not JPEG; the GNM layout holds JPEGs")
-        jpegs = [data for _, data in raw]
+        stamps.setdefault(bag, []).append((h.frame_meta(bag, index)["stamp_ns"], index))
+    trajectories: list[dict] = []
+    refused: list[str] = []
+    # Per bag, its frames in time order and their poses; the JPEGs stay in the mapped file
+    # until written.
+    frames_of: dict[str, tuple[list[int], list[tuple[float, float, float]]]] = {}
+    jpeg = lambda bag, index: h.frame_raw(bag, index)[1]  # noqa: E731
+    for bag in sorted(stamps):
+        if not _named(_codec.check_bag_name, bag, f"bag {bag!r}", refused):
+            continue
+        ordered = sorted(stamps[bag])
+        indices = [i for _, i in ordered]
+        formats = {h.frame_raw(bag, i)[0].lower() for i in indices}
+        if not formats <= {"jpeg", "jpg"}:
+            raise SystemExit(f"{dataset}: bag {bag} has images that are not JPEG ({sorted(formats)}); the GNM layout holds JPEGs")
         poses = [h.frame_pose(bag, i) for i in indices]
-        _write_trajectory(out / _stem(bag), jpegs, poses)
-        rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) * 1e-9) if len(stamps) > 1 and stamps[-1] > stamps[0] else None
+        _write_trajectory(out / _stem(bag), [jpeg(bag, i) for i in indices], poses)
+        span = (ordered[-1][0] - ordered[0][0]) * 1e-9
+        rate = (len(ordered) - 1) / span if span > 0 else None
         trajectories.append({"name": _stem(bag), "kind": "recorded", "bag": bag, "frames": len(indices), "frame_indices": indices,
                              "rate_hz": None if rate is None else round(rate, 4)})
-        frames_of[bag] = (indices, jpegs, poses)
+        frames_of[bag] = (indices, poses)
     pairs = ds.pairs()
     for start in range(0, len(pairs), 16):
         for p in pairs.batch(range(start, min(start + 16, len(pairs)))):
             bag, index = p["bag"], p["frame_index"]
-            indices, jpegs, poses = frames_of[bag]
+            if bag not in frames_of or not _named(_codec.check_pair_id, p["pair_id"], f"pair {p['pair_id']!r}", refused):
+                continue
+            indices, poses = frames_of[bag]
             position = indices.index(index)
             lo, hi = max(0, position - context), min(len(indices), position + horizon + 1)
             ok, edited = cv2.imencode(".jpg", cv2.cvtColor(p["edited"], cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, EDITED_JPEG_QUALITY])
             assert ok
-            window = list(jpegs[lo:hi])
-            window[position - lo] = edited.tobytes()
+            window = [edited.tobytes() if i == index else jpeg(bag, i) for i in indices[lo:hi]]
             name = f"{_stem(bag)}__{p['pair_id']}"
             _write_trajectory(out / name, window, poses[lo:hi])
             meta = p["meta"]
@@ -87,7 +110,7 @@ def export(dataset: str | Path, out: str | Path, context: int = 5, horizon: int 
                                  "people_ground": p["people_ground"]})
     listing = {"layout": "gnm", "dataset": str(dataset), "context": context, "horizon": horizon, "trajectories": trajectories}
     (out / "index.json").write_text(json.dumps(listing, indent=1, sort_keys=True) + "\n")
-    return listing
+    return listing, refused
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -101,10 +124,13 @@ def main(argv: list[str] | None = None) -> int:
     if out.exists() and any(out.iterdir()):
         print(f"{out} is not empty: export into a new folder", file=sys.stderr)
         return 2
-    index = export(a.dataset, out, a.context, a.horizon)
-    kinds = [t["kind"] for t in index["trajectories"]]
-    print(f"exported {kinds.count('recorded')} recorded and {kinds.count('pair')} counterfactual trajectories to {out} (GNM layout)")
-    return 0
+    listing, refused = export(a.dataset, out, a.context, a.horizon)
+    for why in refused:
+        print(f"{a.dataset}: {why}", file=sys.stderr)
+    kinds = [t["kind"] for t in listing["trajectories"]]
+    print(f"exported {kinds.count('recorded')} recorded and {kinds.count('pair')} counterfactual trajectories to {out} (GNM layout)"
+          + (f"; {len(refused)} refused" if refused else ""))
+    return 1 if refused else 0
 
 
 if __name__ == "__main__":

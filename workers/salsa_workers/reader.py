@@ -156,15 +156,19 @@ class Pairs(_View):
         h = self.ds.handle
         pixels = h.pair_pixels(indices)
         out = []
+        people: dict[tuple[str, int], list[dict] | None] = {}  # a frame's people, read once for all its pairs
         for i, (original, edited, mask) in zip(indices, pixels):
             meta = h.pair_meta(i)
+            key = (meta["bag"], meta["frame_index"])
+            if key not in people:
+                people[key] = h.frame_people(*key)
             frame = frame_sample(h.frame_meta(meta["bag"], meta["frame_index"]), None, self.ds.spacing_m)
             del frame["image"]
             frame["frame_index"] = frame.pop("index")
             # The scenes' advantage labels (issue 11): +1 where a person is, -1 for an object scene.
             edited_advantage = -1.0 if meta["kind"] == "object" else 1.0
             out.append({"pair_id": meta["pair_id"], "kind": meta["kind"], "meta": meta, "original": _array(original), "edited": _array(edited),
-                        "mask": _array(mask), "people_ground": people_ground(meta["boxes"], h.frame_people(meta["bag"], meta["frame_index"])),
+                        "mask": _array(mask), "people_ground": people_ground(meta["boxes"], people[key]),
                         "advantage_original": 1.0, "advantage_edited": edited_advantage, **frame})
         return out
 

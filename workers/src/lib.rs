@@ -471,6 +471,19 @@ impl Dataset {
     }
 }
 
+/// Raises SchemaError unless `name` is a bag name of the SPEC's form ("Names"): one path
+/// component, so that it may name a folder.
+#[pyfunction]
+fn check_bag_name(name: &str) -> PyResult<()> {
+    dataset_schema::names::check_bag_name(name).map(|_| ()).map_err(schema_err)
+}
+
+/// Raises SchemaError unless `id` is a pair id of the SPEC's form (20 lowercase hex digits).
+#[pyfunction]
+fn check_pair_id(id: &str) -> PyResult<()> {
+    dataset_schema::names::check_pair_id(id).map(|_| ()).map_err(schema_err)
+}
+
 /// The seed of one variant's randomness (SPEC.md, "Pairs").
 #[pyfunction]
 fn derive_seed(dataset_seed: u64, bag: &str, frame_index: u32, variant: &str) -> u64 {
@@ -524,8 +537,8 @@ fn decode_frame_bundle<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py,
 mod _codec {
     #[pymodule_export]
     use super::{
-        decode_frame, decode_frame_bundle, decode_pair_bundle, decode_work_item, decode_work_result, derive_seed, encode_work_item, encode_work_result,
-        pair_id, Dataset, SchemaError,
+        check_bag_name, check_pair_id, decode_frame, decode_frame_bundle, decode_pair_bundle, decode_work_item, decode_work_result, derive_seed,
+        encode_work_item, encode_work_result, pair_id, Dataset, SchemaError,
     };
 
     #[pymodule_export]

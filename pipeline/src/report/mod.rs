@@ -423,7 +423,8 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
                 by_seam.push(r(format!("{}: seam", pair.variant), pair.seam));
             }
             let frame = crate::export::image_size(ds.image(ds.frame_of(p))?.1, "the frame's image").ok();
-            if let Some(m) = frame.and_then(|size| mask_share(ds.pair_images(p).ok()?.1, size)) {
+            let mask = ds.pair_images(p)?.1;
+            if let Some(m) = frame.and_then(|size| mask_share(mask, size)) {
                 masks.push(m);
                 by_mask.push(r(format!("{}: mask area", pair.variant), m));
             }

@@ -93,3 +93,29 @@ def test_their_object_pairs_pass_the_independent_judge(pipeline):
         assert not any(found for found, _ in p.judged["blazepose"]), p.judged
     for p in (p for p in r.pairs if p.kind == "appearance"):
         assert all(found for found, _ in p.judged["blazepose"]), p.judged
+
+
+def test_removal_copies_nothing_from_the_other_people(pipeline):
+    """bus.jpg's people stand shoulder to shoulder. Each is removed from a copy of the photo
+    whose other people are painted magenta: PatchMatch left to itself copies magenta into the
+    hole, and the removal told where the others are never does."""
+    from salsa_workers.pairs import _people_boxes
+
+    img = photo("bus.jpg")
+    people = annotated("bus.jpg")["people"]
+    leaked = []
+    for k, box in enumerate(people):
+        x0, y0, x1, y1 = (int(round(v)) for v in box)
+        hole = np.zeros(img.shape[:2], np.uint8)
+        cv2.rectangle(hole, (x0 - 4, y0 - 4), (x1 + 4, y1 + 4), 255, -1)
+        others = _people_boxes(img.shape[:2], [b for j, b in enumerate(people) if j != k])
+        painted = img.copy()
+        painted[(others > 0) & (hole == 0)] = (255, 0, 255)
+
+        leaked.append(_magenta(pipeline.editor.remove(painted, hole, 1), hole))
+        assert _magenta(pipeline.editor.remove(painted, hole, 1, exclude=others), hole) == 0, box
+    assert max(leaked) > 1000, f"the control: unrestricted PatchMatch copies the neighbour ({leaked})"
+
+
+def _magenta(img: np.ndarray, where: np.ndarray) -> int:
+    return int(((img[..., 0] > 240) & (img[..., 1] < 15) & (img[..., 2] > 240) & (where > 0)).sum())

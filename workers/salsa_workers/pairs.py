@@ -253,7 +253,8 @@ class PairGenerator:
                 hole = np.zeros(image.shape[:2], np.uint8)
                 for i in people:
                     hole |= self._removal_hole(masks[i], decisions[i])
-                removed[people] = (self.editor.remove(image, hole, seed("remove/" + ",".join(map(str, people)))), hole)
+                others = _people_boxes(image.shape[:2], [d.box for k, d in enumerate(decisions) if k not in people])
+                removed[people] = (self.editor.remove(image, hole, seed("remove/" + ",".join(map(str, people))), exclude=others), hole)
             return removed[people]
 
         pairs = []
@@ -446,6 +447,18 @@ class PairGenerator:
             if pr.drop_reason:
                 return
         pr.verified = True
+
+
+def _people_boxes(shape: tuple, boxes, grow: float = 0.1) -> np.ndarray | None:
+    """A mask of `boxes` each grown by `grow` of its size: where removal's fill may not copy
+    from, so that no other person reappears in the hole. None without boxes."""
+    if not boxes:
+        return None
+    out = np.zeros(shape, np.uint8)
+    for x0, y0, x1, y1 in boxes:
+        gx, gy = grow * (x1 - x0), grow * (y1 - y0)
+        cv2.rectangle(out, (int(np.floor(x0 - gx)), int(np.floor(y0 - gy))), (int(np.ceil(x1 + gx)), int(np.ceil(y1 + gy))), 255, -1)
+    return out
 
 
 def _recolour(bgr: np.ndarray, region: np.ndarray, rgb: tuple) -> np.ndarray:

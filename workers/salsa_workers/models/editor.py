@@ -140,9 +140,11 @@ class PatchMatchEditor:
         self.version = importlib.metadata.version("PyPatchMatch")
         self.weights_hash = None
 
-    def remove(self, bgr: np.ndarray, mask: np.ndarray, seed: int) -> np.ndarray:
+    def remove(self, bgr: np.ndarray, mask: np.ndarray, seed: int, exclude: np.ndarray | None = None) -> np.ndarray:
         """The image with the masked pixels filled from the rest of the image (a crop around
-        the hole, for speed). Pixels outside the mask are returned unchanged."""
+        the hole, for speed). `exclude`: pixels the fill may not copy from (other people, so
+        that none of them is cloned into the hole). Pixels outside the mask are returned
+        unchanged."""
         from patchmatch import patch_match
 
         ys, xs = np.nonzero(mask)
@@ -151,12 +153,26 @@ class PatchMatchEditor:
         x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
         mw, mh = x1 - x0, y1 - y0
         pad_x, pad_y = max(32, int(1.2 * mw)), max(32, int(0.6 * mh))
-        cx0, cy0 = max(0, x0 - pad_x), max(0, y0 - pad_y)
-        cx1, cy1 = min(bgr.shape[1], x1 + pad_x), min(bgr.shape[0], y1 + pad_y)
+        crops = [(max(0, x0 - pad_x), max(0, y0 - pad_y), min(bgr.shape[1], x1 + pad_x), min(bgr.shape[0], y1 + pad_y))]
+        if exclude is not None:
+            crops.append((0, 0, bgr.shape[1], bgr.shape[0]))  # when the crop is mostly other people
+        for cx0, cy0, cx1, cy1 in crops:
+            hole = np.ascontiguousarray((mask[cy0:cy1, cx0:cx1] > 0).astype(np.uint8) * 255)
+            banned = None
+            if exclude is not None:
+                # PatchMatch neither fills nor copies from its global mask: the hole stays out of it.
+                banned = np.ascontiguousarray(((exclude[cy0:cy1, cx0:cx1] > 0) & (hole == 0)).astype(np.uint8) * 255)
+                # Enough of the crop must stay a source, or PatchMatch has little to copy.
+                if cv2.countNonZero(banned) > 0.6 * (banned.size - cv2.countNonZero(hole)):
+                    banned = None
+                    continue
+            break
         crop = np.ascontiguousarray(bgr[cy0:cy1, cx0:cx1, ::-1])
-        hole = np.ascontiguousarray((mask[cy0:cy1, cx0:cx1] > 0).astype(np.uint8) * 255)
         patch_match.set_random_seed(int(seed) & 0x7FFFFFFF)
-        filled = patch_match.inpaint(crop, hole, patch_size=self.patch_size)
+        if banned is not None and banned.any():
+            filled = patch_match.inpaint(crop, hole, global_mask=banned, patch_size=self.patch_size)
+        else:
+            filled = patch_match.inpaint(crop, hole, patch_size=self.patch_size)
         out = bgr.copy()
         region = out[cy0:cy1, cx0:cx1]
         sel = hole > 0

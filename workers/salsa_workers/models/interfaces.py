@@ -30,7 +30,8 @@ class Editor(Protocol):
     name: str
     version: str
 
-    def remove(self, bgr: np.ndarray, mask: np.ndarray, seed: int) -> np.ndarray: ...
+    # `exclude`: pixels the fill must not copy from (the frame's other people).
+    def remove(self, bgr: np.ndarray, mask: np.ndarray, seed: int, exclude: np.ndarray | None = None) -> np.ndarray: ...
 
     def place_object(self, bgr: np.ndarray, category: str, foot_uv: tuple[float, float], px_per_m: float, rng: np.random.Generator) -> Any: ...
 

@@ -182,7 +182,8 @@ class FluxFillEditor:
         region[sel] = filled[sel]
         return result
 
-    def remove(self, bgr: np.ndarray, mask: np.ndarray, seed: int) -> np.ndarray:
+    def remove(self, bgr: np.ndarray, mask: np.ndarray, seed: int, exclude: np.ndarray | None = None) -> np.ndarray:
+        """`exclude` does not apply: the model draws the fill, it copies nothing."""
         return self._fill(bgr, mask, "empty pavement, nothing standing there, photorealistic", seed)
 
     def edit_person(self, bgr: np.ndarray, mask: np.ndarray, prompt: str, seed: int) -> np.ndarray:

@@ -117,7 +117,7 @@ def test_flux_fill_adapter_changes_only_the_mask_and_is_seeded(flux, frame):
     assert np.array_equal(flux.remove(frame, mask, seed=5), a)
     assert not np.array_equal(flux.remove(frame, mask, seed=6), a)
     rng = np.random.default_rng(0)
-    edited, om = flux.place_object(a, "stone_bollard", ((x0 + x1) / 2, y1), px_per_m=60.0, rng=rng)
+    edited, om, _ = flux.place_object(a, "stone_bollard", ((x0 + x1) / 2, y1), px_per_m=60.0, rng=rng)
     ys, xs = np.nonzero(om)
     # The object's region stands on the foot point with the bollard's real size (0.8 m at 60 px/m).
     assert abs(ys.max() - y1) <= 0.06 * 0.8 * 60 + 2 and abs((ys.max() - ys.min()) - 1.15 * 0.8 * 60) < 6

@@ -62,6 +62,15 @@ def test_report_json_matches_the_files(built_dataset, report):
         seams = sorted(p.seam for p in pairs if p.kind == kind and p.seam > 0)
         if seams:
             assert rep["seam_by_kind"][kind]["n"] == len(seams) and rep["seam_by_kind"][kind]["max"] == pytest.approx(seams[-1])
+    # The edit's statistics against its surroundings (SPEC.md, "Pairs"), per object category:
+    # the drawn objects are blurred and noised to their surroundings, so their sharpness is
+    # near the ring's (a flat render's plant read 1.9, its bin 1.6).
+    det = rep["detectability_by_category"]
+    assert set(det) == {c for c in CATEGORIES if rep["categories"][c] > 0}
+    for c, d in det.items():
+        assert d["sharpness_ratio"]["n"] <= rep["categories"][c] and d["noise_ratio"]["n"] <= rep["categories"][c]
+        if d["sharpness_ratio"]["n"]:
+            assert 0.5 <= d["sharpness_ratio"]["median"] <= 1.6, (c, d)
     clear = sorted(f.clearance for f in frames if f.clearance == f.clearance)
     assert rep["clearance"]["n"] == len(clear) and rep["clearance"]["min"] == pytest.approx(clear[0])
     assert sum(rep["clearance_hist"]["counts"]) == len(clear)

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import cv2
 
+from .models import scene
 from .profiles import PROFILES
 from .relevance import CameraModel
 from .worker import scale_camera
@@ -41,7 +42,9 @@ def run_local(path, *, frame=0, out: Path, robot="jackal", camera_json=None, way
         camera = scale_camera(camera, img.shape[1], img.shape[0])
     waypoints = json.loads(waypoints_json) if waypoints_json else [[0.4 * i, 0.0, 0.0] for i in range(1, 9)]
     gen = build(config)
-    r = gen.run(img, waypoints, camera, Path(path).name, frame, 0, seed)
+    # A JPEG photo's quality, for the objects drawn into it; video frames have none.
+    quality = scene.jpeg_quality(Path(path).read_bytes()) if Path(path).suffix.lower() in (".jpg", ".jpeg") else None
+    r = gen.run(img, waypoints, camera, Path(path).name, frame, 0, seed, jpeg_quality=quality)
     out.mkdir(parents=True, exist_ok=True)
     for p in r.pairs:
         d = out / p.pair_id

@@ -23,6 +23,7 @@ import numpy as np
 from . import _codec
 from .models.editor import CATEGORIES, Prompts
 from .models.judge import DetectorJudge
+from .models.scene import person_side_light
 from .relevance import CameraModel, Decision, RelevanceConfig, RelevanceFilter
 
 # The verification rule's thresholds, as dataset_schema/src/definitions.rs defines them.
@@ -221,9 +222,11 @@ class PairGenerator:
         return decisions, masks, timings
 
     def run(self, image: np.ndarray, waypoints, camera: CameraModel, bag: str, frame_index: int, stamp_ns: int, dataset_seed: int,
-            points: np.ndarray | None = None, people_only: bool = False) -> FrameResult:
+            points: np.ndarray | None = None, people_only: bool = False, jpeg_quality: int | None = None) -> FrameResult:
         """`points`: the frame's kept LiDAR points (N x 2, base_link), for ground contacts.
-        `people_only`: the decisions without any pair (a build's calibration pass)."""
+        `people_only`: the decisions without any pair (a build's calibration pass).
+        `jpeg_quality`: the quality the frame was compressed at (scene.jpeg_quality), which
+        drawn objects are compressed to match; None leaves them uncompressed."""
         t0 = time.perf_counter()
         decisions, masks, timings = self.people(image, waypoints, camera, points)
         if not decisions:
@@ -258,6 +261,7 @@ class PairGenerator:
             return removed[people]
 
         pairs = []
+        light_sides: dict = {}  # per replaced person: the side they were lit from
         for k in range(7):
             variant = f"object/{k}"
             rng = np.random.default_rng(seed(variant))
@@ -268,7 +272,10 @@ class PairGenerator:
             base, hole = remove(people)
             edited, mask = base, hole.copy()
             for i in people:
-                edited, om = self._place(edited, decisions[i], camera, category, rng)
+                if i not in light_sides:
+                    light_sides[i] = person_side_light(image, masks[i])
+                edited, om, drawn = self._place(edited, decisions[i], camera, category, rng, jpeg_quality, light_sides[i])
+                decisions[i].objects[variant] = drawn
                 mask |= om
             pairs.append(new_pair(variant, "object", list(people), edited, mask, category=category, prompt_id=category,
                                   prompt_version=self.prompts.objects_version,
@@ -301,7 +308,9 @@ class PairGenerator:
         timings["total"] = time.perf_counter() - t0
         return FrameResult(decisions, verified, dropped, None, timings)
 
-    def _place(self, image, decision: Decision, camera: CameraModel, category: str, rng):
+    def _place(self, image, decision: Decision, camera: CameraModel, category: str, rng, jpeg_quality: int | None, light_side: float | None):
+        """The object drawn at the person's ground contact, its real height through the camera
+        model at that distance; and the record of it (SPEC.md, "Pairs": `objects`)."""
         assert decision.ground is not None, "relevant people have a ground contact"
         gx, gy = decision.ground
         p = np.array([gx, gy, -camera.base_height_m])
@@ -309,7 +318,11 @@ class PairGenerator:
         px_per_m = camera.fy / max(pc[0], 0.3)
         x0, _, x1, y1 = decision.box
         foot = decision.contact_px if decision.contact_px is not None else ((x0 + x1) / 2.0, y1)
-        return self.editor.place_object(image, category, foot, px_per_m, rng)
+        edited, mask, drawn = self.editor.place_object(image, category, foot, px_per_m, rng, jpeg_quality, light_side)
+        height_m = float(drawn.get("height_m", self.prompts.objects[category]["height_m"]))
+        record = {"category": category, "height_m": round(height_m, 4), "height_px": round(height_m * px_per_m, 2),
+                  "distance_m": round(float(pc[0]), 4), **{k: v for k, v in drawn.items() if k != "height_m"}}
+        return edited, mask, record
 
     def _generative_appearance(self, image, p, mask, seed, new_pair):
         """With a generative editor: the person redrawn under each attribute's prompt."""

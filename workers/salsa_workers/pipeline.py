@@ -14,7 +14,10 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "segmenter": {"name": "mediapipe-pose"},
     # removal_grow: a removed person's hole is their mask and its convex hull grown by this
     # share of their height, with the contact shadow under the feet (0: the mask grown 6 px).
-    "editor": {"name": "patchmatch", "patch_size": 3, "removal_grow": 0.05},
+    # "exemplar": objects from the RGBA cutouts of real objects in the folder `exemplars`
+    # (`<category>/<name>.png` and a manifest.toml of their sources and licences; none ship),
+    # the renderer for categories without any.
+    "editor": {"name": "patchmatch", "patch_size": 3, "removal_grow": 0.05, "exemplars": None},
     "relevance": {},
     # Where identity variants take other people from: "video" cuts them from a fixed-camera
     # video at `path` (or $SALSA_PERSON_BANK); without one, or with "none", identity
@@ -28,7 +31,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
 
 DETECTORS = ("ssdlite", "yolov8")
 SEGMENTERS = ("mediapipe-pose", "grabcut", "sam2")
-EDITORS = ("patchmatch", "flux-fill")
+EDITORS = ("patchmatch", "exemplar", "flux-fill")
 JUDGES = ("blazepose", "ssdlite", "yolov8", "none")
 
 
@@ -87,6 +90,12 @@ def build(config: dict | None = None):
     prompts = Prompts.load()
     if e["name"] == "patchmatch":
         editor = PatchMatchEditor(prompts, patch_size=int(e["patch_size"]))
+    elif e["name"] == "exemplar":
+        from .models.editor import ExemplarEditor
+
+        if not e.get("exemplars"):
+            raise ValueError("config editor.exemplars is not set: the exemplar editor needs a folder of <category>/<name>.png cutouts and their manifest.toml")
+        editor = ExemplarEditor(e["exemplars"], prompts, patch_size=int(e["patch_size"]))
     elif e["name"] == "flux-fill":
         from .models.production import FluxFillEditor
 

@@ -135,6 +135,9 @@ class Decision:
     # Per pair variant that edits this person: per judge (its name), its role ("detector",
     # the one that found the people, or "judge"), whether it found a person and its score.
     judged: dict = field(default_factory=dict)
+    # Per object pair variant that replaces this person: what was drawn there (category, real
+    # height and its height in pixels at the contact's distance, and the drawing's source).
+    objects: dict = field(default_factory=dict)
 
     def to_json(self) -> dict:
         r4 = lambda v: None if v is None else round(v, 4)  # noqa: E731
@@ -145,6 +148,7 @@ class Decision:
                 "camera_distance": r4(self.camera_distance), "feet_visible": self.feet_visible,
                 "contact_px": None if self.contact_px is None else [round(self.contact_px[0], 2), round(self.contact_px[1], 2)],
                 "contact_source": self.contact_source, **({"judged": self.judged} if self.judged else {}),
+                **({"objects": self.objects} if self.objects else {}),
                 "disagreement": r4(abs(self.lidar_distance - self.camera_distance)) if both else None}  # type: ignore[operator]
 
 

@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from . import _codec
+from .models import scene
 from .relevance import CameraModel, RelevanceConfig
 
 STATUS = {name: code for code, name in enumerate(_codec.STATUS_NAMES)}
@@ -78,7 +79,7 @@ class Worker:
                 gen = _with_relevance(gen, RelevanceConfig(**options["relevance"]))
             points = np.stack([np.asarray(item["obstacles_x"], np.float64), np.asarray(item["obstacles_y"], np.float64)], axis=1)
             r = gen.run(img, item["waypoints"], camera, item["bag"], item["frame_index"], item["stamp_ns"], item["dataset_seed"], points,
-                        people_only=bool(options.get("people_only")))
+                        people_only=bool(options.get("people_only")), jpeg_quality=scene.jpeg_quality(item["image"]))
             result = result_dict(item_id, self.worker_id, r, gen.backends(), img, whole_frame=bool(options.get("whole_frame_patches")))
             # `handle`: all of this item's time in the worker but the final encode, for the
             # orchestrator's account of its own overhead (bench/build_bench.py).

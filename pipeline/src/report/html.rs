@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use image::{imageops, Rgb, RgbImage};
 
 use super::svg::{bars, escape, funnel, histogram, scatter};
-use super::{report_err, PairRef, Report};
+use super::{report_err, PairRef, Report, Stats};
 use crate::dataset::Dataset;
 use crate::error::SalsaResult;
 use crate::export::{rebuild_pair, PairPixels};
@@ -244,6 +244,25 @@ svg .bar{{fill:#4c78a8}} svg .pt{{fill:#4c78a8;opacity:.6}} svg polyline.profile
         let rows = r.seam_by_kind.iter().map(|(k, v)| (k.clone(), v)).chain(r.seam_by_category.iter().map(|(c, v)| (format!("object: {c}"), v)));
         for (name, st) in rows {
             let _ = write!(h, "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>", escape(&name), st.n, opt(st.median, 2), opt(st.max, 2));
+        }
+        h.push_str("</table>");
+    }
+    if !r.detectability_by_category.is_empty() {
+        // SPEC.md, "Pairs": about 1 where an object's edit has its surroundings' statistics.
+        h.push_str(concat!(
+            r#"<table class="detectability"><tr><th>object category</th><th>pairs</th>"#,
+            r#"<th>noise inside / around, median (min-max)</th><th>sharpness inside / around, median (min-max)</th></tr>"#
+        ));
+        let cell = |s: &Stats| format!("{} ({}-{})", opt(s.median, 2), opt(s.min, 2), opt(s.max, 2));
+        for (category, d) in &r.detectability_by_category {
+            let _ = write!(
+                h,
+                "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+                escape(category),
+                d.noise_ratio.n.max(d.sharpness_ratio.n),
+                cell(&d.noise_ratio),
+                cell(&d.sharpness_ratio)
+            );
         }
         h.push_str("</table>");
     }

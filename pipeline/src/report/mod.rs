@@ -1,6 +1,7 @@
 //! `salsa report`: every figure of a dataset's QA report, computed from the dataset alone
 //! (`figures`), then drawn as a static HTML page with SVG plots and sample images (`html`).
 
+pub mod detectability;
 pub mod html;
 pub mod svg;
 
@@ -42,6 +43,12 @@ impl Histogram {
 }
 
 #[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct DetectabilityStats {
+    pub noise_ratio: Stats,
+    pub sharpness_ratio: Stats,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct Stats {
     pub n: usize,
     pub mean: Option<f64>,
@@ -163,6 +170,9 @@ pub struct Report {
     /// and per object category, over the pairs that have it (format 2.0).
     pub seam_by_kind: BTreeMap<String, Stats>,
     pub seam_by_category: BTreeMap<String, Stats>,
+    /// Per object category: the edit's noise and sharpness inside its mask over a ring around
+    /// it (detectability.rs; about 1 when the edit has its surroundings' statistics).
+    pub detectability_by_category: BTreeMap<String, DetectabilityStats>,
     /// Pairs whose outside-mask PSNR is below LEAK_PSNR_DB.
     pub leaking_pairs: u64,
     /// Object pairs that passed the outside-mask check: share with the person no longer
@@ -302,6 +312,9 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
     let mut by_seam: Vec<PairRef> = Vec::new();
     let (mut seam_kind, mut seam_category): (BTreeMap<String, Vec<f64>>, BTreeMap<String, Vec<f64>>) = (BTreeMap::new(), BTreeMap::new());
     let mut by_mask: Vec<PairRef> = Vec::new();
+    let mut detectability: BTreeMap<String, (Vec<f64>, Vec<f64>)> = BTreeMap::new();
+    // The last frame decoded, for its other object pairs (a frame's pairs come together).
+    let mut decoded: Option<((String, u32), image::RgbImage)> = None;
     let mut by_saliency: Vec<PairRef> = Vec::new();
     let mut build_status = None;
     let mut judges: BTreeMap<String, JudgeRates> = BTreeMap::new();
@@ -400,6 +413,22 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
                     by_saliency.push(r(format!("{}: object saliency", pair.category), pair.saliency_edited));
                     if let Some(score) = judge_scores.get(&(rec.bag.clone(), rec.frame_index, pair.variant.clone())) {
                         by_judge.push(r(format!("{}: independent judge's person score", pair.category), *score));
+                    }
+                    let key = (rec.bag.clone(), rec.frame_index);
+                    if decoded.as_ref().is_none_or(|(k, _)| *k != key) {
+                        let what = format!("frame {} #{}", rec.bag, rec.frame_index);
+                        let image = crate::export::decode_image(ds.image(ds.frame_of(p))?.1, &what)
+                            .map_err(|what| SalsaError::Dataset { path: dataset.to_owned(), what })?;
+                        decoded = Some((key, image.0.into_rgb8()));
+                    }
+                    let original = &decoded.as_ref().expect("decoded just above").1;
+                    let (patch, mask) = ds.pair_images(p)?;
+                    let pixels = crate::export::rebuild_pair(original, pair.patch, patch, mask, &format!("pair {}", pair.pair_id))
+                        .map_err(|what| SalsaError::Dataset { path: dataset.to_owned(), what })?;
+                    if let Some(d) = detectability::measure(&pixels.edited, &pixels.mask) {
+                        let (noise, sharpness) = detectability.entry(pair.category.clone()).or_default();
+                        noise.extend(d.noise_ratio);
+                        sharpness.extend(d.sharpness_ratio);
                     }
                 }
                 "appearance" => {
@@ -526,6 +555,10 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
         psnr_outside_mask: Stats::of(&psnr),
         seam_by_kind: seam_kind.iter().map(|(k, v)| (k.clone(), Stats::of(v))).collect(),
         seam_by_category: seam_category.iter().map(|(k, v)| (k.clone(), Stats::of(v))).collect(),
+        detectability_by_category: detectability
+            .iter()
+            .map(|(k, (n, s))| (k.clone(), DetectabilityStats { noise_ratio: Stats::of(n), sharpness_ratio: Stats::of(s) }))
+            .collect(),
         leaking_pairs: leaking,
         person_gone_rate,
         object_pairs_checked: object_checked,

@@ -1,9 +1,11 @@
-"""The embedded CPU editor: PatchMatch hole filling (PyPatchMatch) to take a person out, and
-a renderer that draws one of the seven static objects at the person's ground contact, sized
-by its real-world dimensions through the camera model and shaded to the region's light."""
+"""The embedded CPU editors: PatchMatch hole filling (PyPatchMatch) to take a person out, and
+an object at the person's ground contact, sized by its real-world height through the camera
+model: drawn by a renderer, or cut from a real photo of one (the exemplar editor). Either is
+lit, shadowed, blurred, noised and compressed as the frame is at that place (`composite`)."""
 
 from __future__ import annotations
 
+import hashlib
 import importlib.metadata
 import math
 import os
@@ -15,6 +17,8 @@ import cv2
 import numpy as np
 
 from .. import _codec
+from . import scene
+from .scene import Light
 
 # The seven categories, as dataset_schema/src/definitions.rs defines them.
 CATEGORIES: tuple[str, ...] = tuple(_codec.OBJECT_CATEGORIES)
@@ -82,8 +86,11 @@ class ObjectRenderer:
     def __init__(self, prompts: Prompts):
         self.prompts = prompts
 
-    def render(self, category: str, px_per_m: float, rng: np.random.Generator, light: float = 1.0):
-        """The object as (BGR float image, alpha 0..1), bottom centre at the bottom middle."""
+    def render(self, category: str, px_per_m: float, rng: np.random.Generator, light: Light | None = None):
+        """The object as (BGR float image, alpha 0..1), bottom centre at the bottom middle, lit
+        from `light`'s side with its strength and level. No noise, blur or compression yet:
+        `composite` matches those to the frame."""
+        light = light or Light()
         spec = self.prompts.objects[category]
         h = max(4, int(round(spec["height_m"] * px_per_m)))
         w = max(3, int(round(spec["width_m"] * px_per_m * 1.25)))  # room for outlets and rims
@@ -113,17 +120,122 @@ class ObjectRenderer:
             colour[(t > 0.94) | (t < 0.04)] = band
         elif shape == "hydrant":
             colour[(t > 0.76) & (t < 0.8)] = band
-        # Light from the upper left: a cylinder's cosine falloff across the width, darker low.
+        # A round body's cosine falloff across its width, brightest on the light's side, with
+        # less ambient light the harder the light; a little darker low down.
+        side = float(np.clip(light.direction[0], -1, 1))
+        ambient = 1.0 - 0.6 * light.strength
         rel = np.clip(xn / np.maximum(r, 1e-3), -1, 1)
-        shade = 0.62 + 0.38 * np.cos(np.clip(rel + 0.35, -1.5, 1.5) * math.pi / 2)
+        shade = ambient + (1 - ambient) * np.cos(np.clip(rel - 0.6 * side, -1.5, 1.5) * math.pi / 2)
         shade *= 0.85 + 0.15 * t
         if shape == "box":
-            shade = np.where(rel < 0.15, 0.95, 0.72)
-        colour *= shade[..., None] * light
-        colour += rng.normal(0, 3.0, colour.shape).astype(np.float32)
+            lit = rel * side > -0.15
+            shade = np.where(lit, 0.95, ambient + 0.1).astype(np.float32)
+        colour *= shade[..., None] * light.level
         # Soft edges.
         alpha = cv2.GaussianBlur(alpha, (3, 3), 0) * inside.astype(np.float32) + cv2.GaussianBlur(alpha, (3, 3), 0) * (~inside) * 0.5
         return np.clip(colour, 0, 255), np.clip(alpha, 0, 1)
+
+
+# The Gaussian blurs an object may get to match the blur around it (sigma, pixels).
+BLUR_SIGMAS = (0.0, 0.5, 0.8, 1.2, 1.7, 2.4, 3.2)
+
+
+def composite(bgr: np.ndarray, colour: np.ndarray, alpha: np.ndarray, foot_uv: tuple[float, float], light: Light, rng: np.random.Generator,
+              jpeg_quality: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Puts an object (BGR float `colour`, `alpha` 0..1, its bottom centre at `foot_uv`) into
+    the frame so that it belongs there: a soft contact shadow cast away from the light, the
+    blur of its surroundings (the Gaussian whose result has their blur measure), their noise
+    (white noise making up the difference in Immerkaer's estimate), and the frame's JPEG
+    quality (the object's blocks compressed on the frame's 8x8 grid). Returns the image and
+    the mask of every pixel it changed (0/255)."""
+    h_img, w_img = bgr.shape[:2]
+    oh, ow = alpha.shape
+    u, v = foot_uv
+    x0, y0 = int(round(u - ow / 2)), int(round(v - oh))
+    # Everything happens in a window around the object and its shadow (frame coordinates
+    # minus wx0, wy0); the rest of the frame is not touched.
+    pad = max(8, ow // 2)
+    wx0, wy0 = max(0, min(x0, int(u - ow)) - pad), max(0, y0 - pad)
+    wx1, wy1 = min(w_img, max(x0 + ow, int(u + ow) + 1) + pad), min(h_img, int(v + 0.3 * ow) + 1 + pad)
+    if wx1 <= wx0 or wy1 <= wy0:
+        return bgr.copy(), np.zeros((h_img, w_img), np.uint8)
+    # float64 throughout: OpenCV's float32 filters may round by the buffer's alignment, and
+    # the same pair must get the same bytes in every worker.
+    window: np.ndarray = bgr[wy0:wy1, wx0:wx1].astype(np.float64)
+    # The contact shadow: darker and crisper the harder the light, offset away from it.
+    side = float(np.clip(light.direction[0], -1, 1))
+    shadow: np.ndarray = np.zeros(window.shape[:2], np.float64)
+    centre = (int(round(u - side * 0.3 * ow)) - wx0, int(round(v)) - wy0)
+    axes = (max(2, int(ow * (0.55 + 0.25 * light.strength))), max(1, int(ow * 0.14)))
+    cv2.ellipse(shadow, centre, axes, 0, 0, 360, 0.15 + 0.45 * light.strength, -1)
+    shadow = cv2.GaussianBlur(shadow, (0, 0), max(1.0, ow * 0.06 * (1.6 - light.strength)))
+    np.multiply(window, (1 - shadow)[..., None], out=window)
+    changed = shadow > 0.02
+    ix0, iy0, ix1, iy1 = max(wx0, x0), max(wy0, y0), min(wx1, x0 + ow), min(wy1, y0 + oh)
+    a_full = np.zeros(window.shape[:2], np.float64)
+    c_full = np.zeros(window.shape, np.float64)
+    if ix1 > ix0 and iy1 > iy0:
+        a_full[iy0 - wy0:iy1 - wy0, ix0 - wx0:ix1 - wx0] = alpha[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0]
+        c_full[iy0 - wy0:iy1 - wy0, ix0 - wx0:ix1 - wx0] = colour[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0]
+    footprint = cv2.dilate((a_full > 0.02).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    around = ~footprint
+    if footprint.any() and around.sum() > 64:
+        scene_grey = scene.grey(np.clip(window, 0, 255).astype(np.uint8))
+        target_blur, target_noise = scene.blur_effect(scene_grey, around), scene.noise_sigma(scene_grey, around)
+    else:
+        target_blur, target_noise = None, 0.0
+    coverage = (a_full > 0).astype(np.float64)
+
+    def put(sigma: float) -> tuple[np.ndarray, np.ndarray]:
+        c: np.ndarray
+        a: np.ndarray
+        if sigma == 0:
+            c, a = c_full, a_full
+        else:
+            # Blurring the colour with zeros outside the object would darken its rim: the
+            # blurred colour is normalised by the blurred coverage.
+            a = cv2.GaussianBlur(a_full, (0, 0), sigma)
+            c = cv2.GaussianBlur(c_full, (0, 0), sigma) / np.maximum(cv2.GaussianBlur(coverage, (0, 0), sigma), 1e-3)[..., None]
+        return a[..., None] * c + (1 - a[..., None]) * window, a
+
+    def blur_at(sigma: float) -> float:
+        return scene.blur_effect(scene.grey(np.clip(put(sigma)[0], 0, 255).astype(np.uint8)), footprint)
+
+    sigma = 0.0
+    if target_blur is not None:
+        # The blur measure grows with sigma: a bisection over the candidates, then the nearer
+        # of the two it ends between.
+        lo, hi = 0, len(BLUR_SIGMAS) - 1
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            lo, hi = (mid, hi) if blur_at(BLUR_SIGMAS[mid]) < target_blur else (lo, mid)
+        sigma = min((BLUR_SIGMAS[lo], BLUR_SIGMAS[hi]), key=lambda s: (round(abs(blur_at(s) - target_blur), 6), s))
+    placed, a = put(sigma)
+    inside = a > 0.5
+    own = scene.noise_sigma(scene.grey(np.clip(placed, 0, 255).astype(np.uint8)), inside) if inside.sum() > 16 else target_noise
+    extra = math.sqrt(max(0.0, target_noise ** 2 - own ** 2))
+    placed = placed + (a * rng.normal(0.0, 1.0, a.shape) * extra)[..., None]
+    changed |= a > 0.02
+    result = bgr.copy()
+    region = result[wy0:wy1, wx0:wx1]
+    region[changed] = np.clip(np.round(placed[changed]), 0, 255).astype(np.uint8)
+    if jpeg_quality is not None and changed.any():
+        # The frame's own blocks: a region on its 16-pixel grid (8x8 blocks, 2x2 chroma).
+        ys, xs = np.nonzero(changed)
+        bx0, by0 = ((xs.min() + wx0) // 16) * 16, ((ys.min() + wy0) // 16) * 16
+        bx1, by1 = min(w_img, -(-(xs.max() + 1 + wx0) // 16) * 16), min(h_img, -(-(ys.max() + 1 + wy0) // 16) * 16)
+        ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(result[by0:by1, bx0:bx1]), [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
+        decoded = cv2.imdecode(buf, cv2.IMREAD_COLOR) if ok else None
+        if decoded is not None:
+            sel = np.zeros((by1 - by0, bx1 - bx0), bool)
+            cy0, cx0 = max(by0, wy0), max(bx0, wx0)
+            cy1, cx1 = min(by1, wy1), min(bx1, wx1)
+            sel[cy0 - by0:cy1 - by0, cx0 - bx0:cx1 - bx0] = changed[cy0 - wy0:cy1 - wy0, cx0 - wx0:cx1 - wx0]
+            block = result[by0:by1, bx0:bx1]
+            block[sel] = decoded[sel]
+    mask = np.zeros((h_img, w_img), np.uint8)
+    mask[wy0:wy1, wx0:wx1][changed] = 255
+    return result, mask
 
 
 class PatchMatchEditor:
@@ -179,30 +291,113 @@ class PatchMatchEditor:
         region[sel] = filled[..., ::-1][sel]
         return out
 
-    def place_object(self, bgr: np.ndarray, category: str, foot_uv: tuple[float, float], px_per_m: float, rng: np.random.Generator):
-        """Draws `category` standing at pixel `foot_uv`. Returns (image, object mask 0/255)."""
-        h_img, w_img = bgr.shape[:2]
-        u, v = foot_uv
-        # Shade to the region: the light of the pavement around the foot point.
-        ry0, ry1 = int(max(0, v - 40)), int(min(h_img, v + 10))
-        rx0, rx1 = int(max(0, u - 60)), int(min(w_img, u + 60))
-        region = bgr[ry0:ry1, rx0:rx1]
-        lum = float(cv2.cvtColor(region, cv2.COLOR_BGR2GRAY).mean()) if region.size else 128.0
-        light = float(np.clip((lum / 128.0) ** 0.5, 0.6, 1.3))
+    def place_object(self, bgr: np.ndarray, category: str, foot_uv: tuple[float, float], px_per_m: float, rng: np.random.Generator,
+                     jpeg_quality: int | None = None, light_side: float | None = None):
+        """Draws `category` standing at pixel `foot_uv`, lit (from `light_side`, see
+        scene.person_side_light, when given), shadowed, blurred, noised and compressed as the
+        frame is there. Returns (image, object mask 0/255, what was drawn)."""
+        spec = self.prompts.objects[category]
+        light = scene.estimate_light(bgr, foot_uv, spec["height_m"] * px_per_m, light_side)
         colour, alpha = self.renderer.render(category, px_per_m, rng, light)
-        oh, ow = alpha.shape
-        x0, y0 = int(round(u - ow / 2)), int(round(v - oh))
-        out = bgr.astype(np.float32)
-        # A contact shadow under the object.
-        shadow = np.zeros((h_img, w_img), np.float32)
-        cv2.ellipse(shadow, (int(round(u)), int(round(v))), (max(2, int(ow * 0.6)), max(1, int(ow * 0.14))), 0, 0, 360, 0.35, -1)
-        shadow = cv2.GaussianBlur(shadow, (0, 0), max(1.0, ow * 0.06))
-        np.multiply(out, (1 - shadow)[..., None], out=out)
-        ix0, iy0, ix1, iy1 = max(0, x0), max(0, y0), min(w_img, x0 + ow), min(h_img, y0 + oh)
-        mask = (shadow > 0.02).astype(np.uint8) * 255
-        if ix1 > ix0 and iy1 > iy0:
-            a = alpha[iy0 - y0 : iy1 - y0, ix0 - x0 : ix1 - x0, None]
-            c = colour[iy0 - y0 : iy1 - y0, ix0 - x0 : ix1 - x0]
-            out[iy0:iy1, ix0:ix1] = a * c + (1 - a) * out[iy0:iy1, ix0:ix1]
-            mask[iy0:iy1, ix0:ix1] |= ((a[..., 0] > 0.02) * 255).astype(np.uint8)
-        return np.clip(np.round(out), 0, 255).astype(np.uint8), mask
+        image, mask = composite(bgr, colour, alpha, foot_uv, light, rng, jpeg_quality)
+        return image, mask, {"source": "renderer"}
+
+
+@dataclass(frozen=True)
+class Exemplar:
+    file: str  # relative to the exemplars folder: <category>/<name>.png
+    category: str
+    source: str
+    licence: str
+    height_m: float | None  # the object's real height, when it is not its category's
+
+
+def load_exemplars(root: Path) -> dict[str, list[tuple[Exemplar, np.ndarray]]]:
+    """The cutouts of `root` (`<category>/<name>.png`, RGBA) that its `manifest.toml` lists with
+    their source and licence, per category, in the manifest's order. A cutout the manifest does
+    not list, a listed file that is missing or has no alpha, an unknown category or an entry
+    without its source or licence is an error that names the file."""
+    manifest = root / "manifest.toml"
+    if not manifest.exists():
+        raise FileNotFoundError(f"{manifest}: no manifest (config key editor.exemplars names a folder of <category>/<name>.png and manifest.toml)")
+    entries = tomllib.loads(manifest.read_text()).get("exemplar", [])
+    out: dict[str, list[tuple[Exemplar, np.ndarray]]] = {}
+    listed = set()
+    for k, e in enumerate(entries):
+        where = f"{manifest} exemplar {k + 1}"
+        for key in ("file", "category", "source", "licence"):
+            if not str(e.get(key, "")).strip():
+                raise ValueError(f"{where}: `{key}` is missing (every cutout says where it comes from and under which licence)")
+        if e["category"] not in CATEGORIES:
+            raise ValueError(f"{where}: unknown category {e['category']!r} (known: {', '.join(CATEGORIES)})")
+        if Path(e["file"]).parts[0] != e["category"] or ".." in Path(e["file"]).parts:
+            raise ValueError(f"{where}: {e['file']!r} is not inside the folder of its category {e['category']!r}")
+        path = root / e["file"]
+        rgba = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if rgba is None:
+            raise FileNotFoundError(f"{path}: missing or not an image ({where})")
+        if rgba.ndim != 3 or rgba.shape[2] != 4:
+            raise ValueError(f"{path}: no alpha channel; an exemplar is an RGBA cutout ({where})")
+        ys, xs = np.nonzero(rgba[..., 3] > 8)
+        if len(xs) == 0:
+            raise ValueError(f"{path}: the alpha channel is empty ({where})")
+        rgba = rgba[ys.min():ys.max() + 1, xs.min():xs.max() + 1]
+        height = e.get("height_m")
+        out.setdefault(e["category"], []).append((Exemplar(e["file"], e["category"], e["source"], e["licence"], None if height is None else float(height)), rgba))
+        listed.add(path.resolve())
+    for png in sorted(root.glob("*/*.png")):
+        if png.resolve() not in listed:
+            raise ValueError(f"{png}: not in {manifest} (each cutout needs its source and licence there)")
+    return out
+
+
+def exemplars_digest(root: Path) -> str:
+    """A digest of the manifest and every cutout it lists: pairs made from other exemplars
+    get other ids."""
+    h = hashlib.blake2b(digest_size=8)
+    h.update((root / "manifest.toml").read_bytes())
+    for png in sorted(root.glob("*/*.png")):
+        h.update(png.relative_to(root).as_posix().encode() + b"\0" + png.read_bytes())
+    return h.hexdigest()
+
+
+class ExemplarEditor(PatchMatchEditor):
+    """Removes people as PatchMatchEditor does; draws each object from a real photo of one
+    (an RGBA cutout of its category, chosen at random) where the category has any, else with
+    the renderer. A cutout is scaled to its real height through the camera model, mirrored so
+    that its lit side faces the frame's light, brought to the frame's light level, and then
+    shadowed, blurred, noised and compressed as a rendered object is (`composite`)."""
+
+    name = "exemplar"
+
+    def __init__(self, root: str | Path, prompts: Prompts | None = None, patch_size: int = 3):
+        super().__init__(prompts, patch_size)
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise FileNotFoundError(f"{self.root}: no such folder (config key editor.exemplars)")
+        self.exemplars = load_exemplars(self.root)
+        self.version = f"{self.version}+{exemplars_digest(self.root)}"
+
+    def place_object(self, bgr: np.ndarray, category: str, foot_uv: tuple[float, float], px_per_m: float, rng: np.random.Generator,
+                     jpeg_quality: int | None = None, light_side: float | None = None):
+        choices = self.exemplars.get(category)
+        if not choices:
+            return super().place_object(bgr, category, foot_uv, px_per_m, rng, jpeg_quality, light_side)
+        exemplar, rgba = choices[int(rng.integers(len(choices)))]
+        height_m = exemplar.height_m or float(self.prompts.objects[category]["height_m"])
+        h = max(4, int(round(height_m * px_per_m)))
+        w = max(2, int(round(rgba.shape[1] * h / rgba.shape[0])))
+        scaled = cv2.resize(rgba, (w, h), interpolation=cv2.INTER_AREA if h < rgba.shape[0] else cv2.INTER_LINEAR)
+        colour, alpha = scaled[..., :3].astype(np.float32), scaled[..., 3].astype(np.float32) / 255.0
+        light = scene.estimate_light(bgr, foot_uv, h, light_side)
+        g = scene.grey(scaled[..., :3]).astype(np.float64)
+        solid = alpha > 0.5
+        if solid.any():
+            # Its own light: the mean brightness gradient over the cutout, like the frame's.
+            lit = float(np.gradient(g, axis=1)[solid].sum())
+            if lit * light.direction[0] < 0:
+                colour, alpha = colour[:, ::-1].copy(), alpha[:, ::-1].copy()
+            own = float(np.clip((g[solid].mean() / 128.0) ** 0.5, 0.6, 1.3))
+            colour *= light.level / own
+        image, mask = composite(bgr, np.clip(colour, 0, 255), alpha, foot_uv, light, rng, jpeg_quality)
+        return image, mask, {"source": f"exemplar:{exemplar.file}", "height_m": height_m}

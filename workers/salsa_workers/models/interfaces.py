@@ -33,7 +33,9 @@ class Editor(Protocol):
     # `exclude`: pixels the fill must not copy from (the frame's other people).
     def remove(self, bgr: np.ndarray, mask: np.ndarray, seed: int, exclude: np.ndarray | None = None) -> np.ndarray: ...
 
-    def place_object(self, bgr: np.ndarray, category: str, foot_uv: tuple[float, float], px_per_m: float, rng: np.random.Generator) -> Any: ...
+    # (image, object mask 0/255, a dict saying what was drawn: at least its "source").
+    def place_object(self, bgr: np.ndarray, category: str, foot_uv: tuple[float, float], px_per_m: float, rng: np.random.Generator,
+                     jpeg_quality: int | None = None, light_side: float | None = None) -> Any: ...
 
 
 class Judge(Protocol):

@@ -190,11 +190,14 @@ class FluxFillEditor:
         """The person under `mask` redrawn as `prompt` says (appearance variants)."""
         return self._fill(bgr, mask, prompt, seed)
 
-    def place_object(self, bgr: np.ndarray, category: str, foot_uv, px_per_m: float, rng: np.random.Generator):
+    def place_object(self, bgr: np.ndarray, category: str, foot_uv, px_per_m: float, rng: np.random.Generator, jpeg_quality: int | None = None,
+                     light_side: float | None = None):
+        """The model draws the object into a box of its real size; it matches light, noise and
+        compression itself, so `jpeg_quality` and `light_side` are not used."""
         spec = self.prompts.objects[category]
         h = max(8, int(round(spec["height_m"] * px_per_m * 1.1)))
         w = max(8, int(round(spec["width_m"] * px_per_m * 1.4)))
         u, v = foot_uv
         mask = np.zeros(bgr.shape[:2], np.uint8)
         cv2.rectangle(mask, (int(u - w / 2), int(v - h)), (int(u + w / 2), int(v + 0.05 * h)), 255, -1)
-        return self._fill(bgr, mask, spec["prompt"], int(rng.integers(1 << 31))), mask
+        return self._fill(bgr, mask, spec["prompt"], int(rng.integers(1 << 31))), mask, {"source": "flux-fill"}

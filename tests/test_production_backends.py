@@ -50,7 +50,7 @@ def test_yolov8_adapter_filters_converts_and_sorts(frame):
 def test_sam2_adapter_keeps_the_mask_in_its_box_and_encodes_once(frame):
     from salsa_workers.models.production import SAM2Segmenter
 
-    seg = SAM2Segmenter(random_init=True)
+    seg = SAM2Segmenter(random_init=True, crop_context=0)
     calls = []
     real = seg.predictor.set_image
     seg.predictor.set_image = lambda img: (calls.append(img.shape), real(img))[1]
@@ -64,46 +64,14 @@ def test_sam2_adapter_keeps_the_mask_in_its_box_and_encodes_once(frame):
         assert xs.min() >= box[0] - 0.3 * (box[2] - box[0]) and xs.max() <= box[2] + 0.3 * (box[2] - box[0])
 
 
-def tiny_flux_fill():
-    """A FluxFillPipeline of tiny random components, built from configs alone."""
-    from diffusers import AutoencoderKL, FlowMatchEulerDiscreteScheduler, FluxFillPipeline, FluxTransformer2DModel
-    from tokenizers import Tokenizer, models, pre_tokenizers
-    from transformers import CLIPTextConfig, CLIPTextModel, PreTrainedTokenizerFast, T5Config, T5EncoderModel
-
-    torch.manual_seed(0)
-    words = ["<pad>", "<unk>", "<s>", "</s>"] + sorted({w for w in "a an the empty pavement nothing standing there photorealistic grey stone "
-                                                         "bollard with rounded top on matching scene's light and perspective , .".split()})
-    vocab = {w: i for i, w in enumerate(words)}
-
-    def tokenizer(max_len):
-        t = Tokenizer(models.WordLevel(vocab, unk_token="<unk>"))
-        t.pre_tokenizer = pre_tokenizers.Whitespace()
-        return PreTrainedTokenizerFast(tokenizer_object=t, pad_token="<pad>", unk_token="<unk>", bos_token="<s>", eos_token="</s>",
-                                       model_max_length=max_len)
-
-    clip = CLIPTextModel(CLIPTextConfig(vocab_size=len(vocab), hidden_size=32, intermediate_size=37, num_hidden_layers=1, num_attention_heads=4,
-                                        max_position_embeddings=77, projection_dim=32, eos_token_id=vocab["</s>"], pad_token_id=0, bos_token_id=2))
-    t5 = T5EncoderModel(T5Config(vocab_size=len(vocab), d_model=32, d_ff=37, d_kv=8, num_layers=1, num_heads=4, pad_token_id=0,
-                                 decoder_start_token_id=0))
-    vae = AutoencoderKL(in_channels=3, out_channels=3, down_block_types=("DownEncoderBlock2D", "DownEncoderBlock2D"),
-                        up_block_types=("UpDecoderBlock2D", "UpDecoderBlock2D"), block_out_channels=(8, 16), layers_per_block=1,
-                        latent_channels=4, norm_num_groups=4, use_quant_conv=False, use_post_quant_conv=False, shift_factor=0.0609,
-                        scaling_factor=1.5035)
-    # Packed latents: 4 channels x 2 x 2 = 16; the fill input adds 16 of masked image latents
-    # and 2 x 2 (the VAE's scale) x 4 of mask.
-    transformer = FluxTransformer2DModel(patch_size=1, in_channels=48, out_channels=16, num_layers=1, num_single_layers=1,
-                                         attention_head_dim=16, num_attention_heads=2, joint_attention_dim=32, pooled_projection_dim=32,
-                                         guidance_embeds=True, axes_dims_rope=[4, 4, 8])
-    return FluxFillPipeline(scheduler=FlowMatchEulerDiscreteScheduler(), vae=vae, text_encoder=clip, tokenizer=tokenizer(77),
-                            text_encoder_2=t5, tokenizer_2=tokenizer(32), transformer=transformer)
-
-
 @pytest.fixture(scope="module")
 def flux():
     from salsa_workers.models.editor import Prompts
     from salsa_workers.models.production import FluxFillEditor
 
-    return FluxFillEditor(Prompts.load(), pipeline=tiny_flux_fill(), steps=2, size=64, max_sequence_length=32)
+    from salsa_testkit.random_models import flux_fill
+
+    return FluxFillEditor(Prompts.load(), pipeline=flux_fill("tiny"), steps=2, size=64, max_sequence_length=32)
 
 
 def test_flux_fill_adapter_changes_only_the_mask_and_is_seeded(flux, frame):
@@ -123,6 +91,26 @@ def test_flux_fill_adapter_changes_only_the_mask_and_is_seeded(flux, frame):
     assert abs(ys.max() - y1) <= 0.06 * 0.8 * 60 + 2 and abs((ys.max() - ys.min()) - 1.15 * 0.8 * 60) < 6
     assert abs((xs.min() + xs.max()) / 2 - (x0 + x1) / 2) <= 1.5
     assert np.array_equal(edited[om == 0], a[om == 0])
+
+
+def test_sam2_on_crops_sees_each_person_in_a_square_around_them(frame):
+    """The default: the encoder gets a square 1.5 times the box's longer side around each
+    person, and the mask comes back in frame coordinates inside the box's neighbourhood."""
+    from salsa_workers.models.production import SAM2Segmenter
+
+    seg = SAM2Segmenter(random_init=True)
+    assert seg.version.endswith("+crop1.5")
+    calls = []
+    real = seg.predictor.set_image
+    seg.predictor.set_image = lambda img: (calls.append(img.shape), real(img))[1]
+    other = (400.0, 150.0, 430.0, 230.0)
+    for box in (PERSON, other):
+        m = seg.segment(frame, box)
+        assert m.mask.shape == frame.shape[:2] and m.mask.any()
+        ys, xs = np.nonzero(m.mask)
+        assert xs.min() >= box[0] - 0.3 * (box[2] - box[0]) and xs.max() <= box[2] + 0.3 * (box[2] - box[0])
+    side = lambda b: int(round(max(b[2] - b[0], b[3] - b[1]) * 1.5))  # noqa: E731
+    assert calls == [(side(PERSON), side(PERSON), 3), (side(other), side(other), 3)], "one square crop per person"
 
 
 def test_missing_weights_name_the_file_and_the_config_key(tmp_path):

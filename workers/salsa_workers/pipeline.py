@@ -83,7 +83,7 @@ def build(config: dict | None = None):
         from .models.production import SAM2Segmenter
 
         segmenter = SAM2Segmenter(checkpoint=s.get("checkpoint"), model_cfg=s.get("model_cfg", "configs/sam2.1/sam2.1_hiera_t.yaml"),
-                                  device=s.get("device", "cpu"))
+                                  device=s.get("device", "cpu"), crop_context=float(s.get("crop_context", 1.5)))
     else:
         raise ValueError(f"config segmenter.name = {s['name']!r}: available {', '.join(SEGMENTERS)}")
     e = c["editor"]

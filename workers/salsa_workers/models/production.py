@@ -80,12 +80,17 @@ class YOLOv8Detector:
 
 class SAM2Segmenter:
     """Person masks from SAM2 prompted with the person's box; GrabCut when SAM2 gives nothing
-    inside the box."""
+    inside the box.
+
+    `crop_context` > 0: the encoder sees a square around each person, that many times the
+    box's longer side (clipped to the frame), so a pedestrian 100 px tall in a 1280x720 frame
+    fills a fifth of SAM2's 1024 px input instead of a twelfth; one encoder run per person.
+    0: the whole frame once, every person's mask from the same embedding."""
 
     name = "sam2"
 
     def __init__(self, checkpoint: str | None = None, model_cfg: str = "configs/sam2.1/sam2.1_hiera_t.yaml", device: str = "cpu",
-                 random_init: bool = False):
+                 random_init: bool = False, crop_context: float = 1.5):
         from sam2.build_sam import build_sam2
         from sam2.sam2_image_predictor import SAM2ImagePredictor
 
@@ -96,7 +101,8 @@ class SAM2Segmenter:
             model, self.weights_hash = build_sam2(model_cfg, ckpt_path=str(p), device=device), _file_hash(p)
         self.predictor = SAM2ImagePredictor(model)
         self.fallback = GrabCutSegmenter()
-        self.version = importlib.metadata.version("sam2")
+        self.crop_context = crop_context
+        self.version = importlib.metadata.version("sam2") + (f"+crop{crop_context:g}" if crop_context > 0 else "")
         self._image_key: tuple | None = None
 
     def _set_image(self, bgr: np.ndarray):
@@ -107,9 +113,17 @@ class SAM2Segmenter:
             self._image_key = key
 
     def segment(self, bgr: np.ndarray, box) -> PersonMask:
-        self._set_image(bgr)
-        masks, scores, _ = self.predictor.predict(box=np.asarray(box, np.float32), multimask_output=False)
-        m = (masks[0] > 0).astype(np.uint8) * 255
+        H, W = bgr.shape[:2]
+        left, top, side_w, side_h = 0, 0, W, H
+        if self.crop_context > 0:
+            side_w = side_h = min(H, W, max(16, int(round(max(box[2] - box[0], box[3] - box[1]) * self.crop_context))))
+            left = int(np.clip(round((box[0] + box[2]) / 2 - side_w / 2), 0, W - side_w))
+            top = int(np.clip(round((box[1] + box[3]) / 2 - side_h / 2), 0, H - side_h))
+        self._set_image(np.ascontiguousarray(bgr[top:top + side_h, left:left + side_w]))
+        shifted = np.asarray([box[0] - left, box[1] - top, box[2] - left, box[3] - top], np.float32)
+        masks, scores, _ = self.predictor.predict(box=shifted, multimask_output=False)
+        m = np.zeros((H, W), np.uint8)
+        m[top:top + side_h, left:left + side_w] = (masks[0] > 0).astype(np.uint8) * 255
         x0, y0, x1, y1 = [int(round(v)) for v in box]
         keep = np.zeros_like(m)
         keep[max(0, y0):y1, max(0, x0):x1] = 255

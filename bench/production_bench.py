@@ -67,6 +67,7 @@ def main() -> None:
     args = ap.parse_args()
 
     import torch
+
     from salsa_testkit.random_models import flux_fill, sam2_config, yolov8_config
     from salsa_workers.models.editor import Prompts
     from salsa_workers.models.production import FluxFillEditor, SAM2Segmenter, YOLOv8Detector

@@ -8,8 +8,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-# Identity variants take other real people from this video (see README, "Workers").
-export SALSA_PERSON_BANK=${SALSA_PERSON_BANK:-${SALSA_VTEST:-../shared/data/vtest.avi}}
 out=${SALSA_DEMO_OUT:-demo-out}
 seconds=${SALSA_DEMO_SECONDS:-10}
 mkdir -p "$out"
@@ -20,7 +18,7 @@ if [ ! -f "$bag" ]; then
     --compression lz4 --camera-rate 30 --noise 0.01 >/dev/null
 fi
 echo "demo: salsa build with 2 local workers (CPU models; about a minute)" >&2
-./target/release/salsa build "$bag" --out "$out/dataset" --workers 2
+./target/release/salsa build "$bag" --out "$out/dataset" --workers 2 --config scripts/demo.toml
 rm -rf "$out/export"
 ./target/release/salsa export "$out/dataset" --out "$out/export" >/dev/null
 echo

@@ -115,7 +115,7 @@ def test_verification_asks_the_detector_and_an_independent_judge(results, genera
     judged = 0
     for r in results.values():
         for p in r.pairs + r.dropped:
-            if p.kind == "contrast" or p.drop_reason in ("no_bank_person", "outside_mask_changed"):
+            if p.kind == "contrast" or p.drop_reason in ("no_bank_person", "no_bank_person_at_scale", "outside_mask_changed"):
                 continue
             assert set(p.judged) == {"ssdlite-mobilenetv2", "blazepose"}, p.judged
             detector, judge = ([found for found, _ in p.judged[n]] for n in ("ssdlite-mobilenetv2", "blazepose"))

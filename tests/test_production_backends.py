@@ -14,7 +14,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-import torch  # noqa: E402  (scripts/setup.sh --production installs it; the tests need it)
 
 # torch and the production packages (scripts/setup.sh --production).
 pytestmark = pytest.mark.slow
@@ -66,10 +65,9 @@ def test_sam2_adapter_keeps_the_mask_in_its_box_and_encodes_once(frame):
 
 @pytest.fixture(scope="module")
 def flux():
+    from salsa_testkit.random_models import flux_fill
     from salsa_workers.models.editor import Prompts
     from salsa_workers.models.production import FluxFillEditor
-
-    from salsa_testkit.random_models import flux_fill
 
     return FluxFillEditor(Prompts.load(), pipeline=flux_fill("tiny"), steps=2, size=64, max_sequence_length=32)
 

@@ -1,12 +1,18 @@
-"""The person bank of identity variants: real people cut from a video of a fixed camera (a
-median background over the whole video, foreground masks by difference from it, and the
-person-shaped blobs kept as (BGR crop, mask) pairs). The video is configured
-(`[bank] path`, or $SALSA_PERSON_BANK); nothing here knows where a test's video lies."""
+"""The person bank of identity variants, as (BGR crop, mask) pairs of real people. Three
+sources, configured in `[bank]`: `folder`, RGBA cutouts with a manifest of their sources and
+licences (`python -m salsa_workers.bank DATASET --out DIR` writes one from the dataset's own
+people, by the bank rule, before a build); `video`, people cut from a fixed camera's video (a
+median background over the video, foreground masks by difference from it, person-shaped
+blobs; `path`, or $SALSA_PERSON_BANK; the tests' vtest.avi); `none`. Nothing here knows where
+a test's video lies."""
 
 from __future__ import annotations
 
 import functools
+import json
 import os
+import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -80,3 +86,180 @@ def person_bank(video: Path, count: int = 12) -> tuple[tuple[np.ndarray, np.ndar
     if len(found) < count:
         raise ValueError(f"{video}: found only {len(found)} pedestrians, wanted {count}")
     return tuple(found)
+
+
+# A bank person stands in for someone at most this much taller than themselves: scaled up
+# further, a cutout is blocky and its edges hard (SPEC.md, "Pairs").
+MAX_UPSCALE = 1.25
+
+
+# Bhattacharyya distance between hue-saturation histograms below which a bank person counts
+# as the person replaced (the same clothes): 0 identical, 1 disjoint.
+MIN_LOOK_DISTANCE = 0.3
+
+
+def look_of(bgr: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """A person's colours: the normalised hue-saturation histogram (18 x 16 bins) inside their mask."""
+    bx, by, bw, bh = cv2.boundingRect(mask)
+    hsv = cv2.cvtColor(np.ascontiguousarray(bgr[by:by + bh, bx:bx + bw]), cv2.COLOR_BGR2HSV)
+    hist = cv2.calcHist([hsv], [0, 1], np.ascontiguousarray(mask[by:by + bh, bx:bx + bw]), [18, 16], [0, 180, 0, 256])
+    total = float(hist.sum())
+    return hist / total if total > 0 else hist
+
+
+def folder_bank(root: Path) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """The people of a bank folder: RGBA cutouts (`<name>.png`) that its `manifest.toml` lists
+    as `[[person]]` entries with `file`, `source` and `licence`, in the manifest's order, as
+    (crop BGR, mask 0/255). An unlisted cutout, a missing file, one without alpha or an entry
+    without its source or licence is an error that names it."""
+    import tomllib
+
+    manifest = root / "manifest.toml"
+    if not manifest.exists():
+        raise FileNotFoundError(f"{manifest}: no manifest (config key bank.path names a folder of person cutouts and manifest.toml)")
+    out, listed = [], set()
+    for k, e in enumerate(tomllib.loads(manifest.read_text()).get("person", [])):
+        where = f"{manifest} person {k + 1}"
+        for key in ("file", "source", "licence"):
+            if not str(e.get(key, "")).strip():
+                raise ValueError(f"{where}: `{key}` is missing (every cutout says where it comes from and under which licence)")
+        path = root / e["file"]
+        if path.parent.resolve() != root.resolve():
+            raise ValueError(f"{where}: {e['file']!r} is not a file of the bank folder itself")
+        rgba = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if rgba is None:
+            raise FileNotFoundError(f"{path}: missing or not an image ({where})")
+        if rgba.ndim != 3 or rgba.shape[2] != 4:
+            raise ValueError(f"{path}: no alpha channel; a bank person is an RGBA cutout ({where})")
+        mask = np.where(rgba[..., 3] > 127, 255, 0).astype(np.uint8)
+        if not mask.any():
+            raise ValueError(f"{path}: the alpha channel is empty ({where})")
+        out.append((np.ascontiguousarray(rgba[..., :3]), mask))
+        listed.add(path.resolve())
+    for png in sorted(root.glob("*.png")):
+        if png.resolve() not in listed:
+            raise ValueError(f"{png}: not in {manifest} (each cutout needs its source and licence there)")
+    if not out:
+        raise ValueError(f"{manifest}: lists no person")
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class BankRule:
+    """Which of a dataset's people may stand in for others (SPEC.md, "Pairs": the bank rule)."""
+
+    min_score: float = 0.7
+    min_height_px: int = 60
+    edge_px: int = 4  # the box this far from every edge of the image
+    min_fill: float = 0.3  # the mask's share of the box
+    min_extent: float = 0.85  # the mask's height as a share of the box's: head to feet
+    max_overlap: float = 0.05  # of the box's area, by any other detection's box
+
+
+def candidates(generator, image: np.ndarray, rule: BankRule) -> list[tuple[tuple, np.ndarray, float]]:
+    """The people of one frame that the rule admits, as (box, mask, score): high-score, whole
+    (off every edge), unoccluded (no other detection over their box), feet visible (the pose
+    model's foot landmarks inside the image), and a mask that fills enough of the box and
+    spans most of its height."""
+    h, w = image.shape[:2]
+    dets = generator.detector.detect(image)
+    out = []
+    for i, d in enumerate(dets):
+        x0, y0, x1, y1 = d.box
+        if d.score < rule.min_score or y1 - y0 < rule.min_height_px:
+            continue
+        if x0 < rule.edge_px or y0 < rule.edge_px or x1 > w - rule.edge_px or y1 > h - rule.edge_px:
+            continue
+        area = (x1 - x0) * (y1 - y0)
+        covered = max((max(0.0, min(x1, o.box[2]) - max(x0, o.box[0])) * max(0.0, min(y1, o.box[3]) - max(y0, o.box[1])) for j, o in enumerate(dets) if j != i),
+                      default=0.0)
+        if covered > rule.max_overlap * area:
+            continue
+        person = generator.segmenter.segment(image, d.box)
+        feet = [f for f in (person.feet or ()) if f[2] >= 0.5 and 0 <= f[0] < w and 0 <= f[1] < h]
+        if person.method != "pose" or not feet:
+            continue
+        if cv2.countNonZero(person.mask) < rule.min_fill * area:
+            continue
+        rows = np.nonzero(person.mask.any(axis=1))[0]
+        if len(rows) == 0 or rows[-1] - rows[0] + 1 < rule.min_extent * (y1 - y0):
+            continue
+        out.append((tuple(float(v) for v in d.box), person.mask, float(d.score)))
+    return out
+
+
+def build_from_dataset(dataset: Path, out: Path, generator, count: int = 16, frames: int = 60, rule: BankRule | None = None) -> list[dict]:
+    """Writes a bank folder of the dataset's own people: `frames` frames evenly spread over
+    the dataset in its frame order (time), the rule's people of each, and of those, tallest
+    first (ties by bag, frame, box), each that does not look like one already taken (the
+    same walker in another frame), up to `count`; cut out as RGBA with their manifest. The
+    same dataset and models give the same folder, so a build's pairs do not depend on when
+    or where the bank was made."""
+    from .reader import open_dataset
+
+    rule = rule or BankRule()
+    ds = open_dataset(dataset)
+    keys = ds.frames().keys
+    step = max(1, len(keys) // max(1, frames))
+    found = []
+    view = ds.frames()
+    for pos in range(0, len(keys), step):
+        f = view[pos]
+        image = f["image"]
+        image = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR) if image.ndim == 3 else image
+        for box, mask, score in candidates(generator, image, rule):
+            found.append((-(box[3] - box[1]), f["bag"], f["index"], box, image, mask, score))
+    found.sort(key=lambda c: c[:4])
+    taken: list = []
+    looks: list = []
+    for c in found:
+        look = look_of(c[4], c[5])
+        if all(cv2.compareHist(look, other, cv2.HISTCMP_BHATTACHARYYA) >= MIN_LOOK_DISTANCE for other in looks):
+            taken.append(c)
+            looks.append(look)
+        if len(taken) == count:
+            break
+    out.mkdir(parents=True, exist_ok=True)
+    for old in out.glob("*.png"):
+        old.unlink()
+    entries = []
+    for k, (_, bag, index, box, image, mask, score) in enumerate(taken):
+        ys, xs = np.nonzero(mask)
+        x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+        rgba = np.dstack([image[y0:y1, x0:x1], mask[y0:y1, x0:x1]])
+        name = f"person-{k:03d}.png"
+        cv2.imwrite(str(out / name), rgba)
+        entries.append({"file": name, "source": f"{bag} frame {index}, box [{', '.join(f'{v:.1f}' for v in box)}], score {score:.3f}",
+                        "licence": "that of the recording it was cut from"})
+    lines = ["# The person bank of identity variants, cut from the dataset's own people by", "# python -m salsa_workers.bank (the bank rule of SPEC.md, \"Pairs\").", ""]
+    for e in entries:
+        lines += ["[[person]]", *(f"{k} = {json.dumps(v)}" for k, v in e.items()), ""]
+    (out / "manifest.toml").write_text("\n".join(lines))
+    return entries
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+    import tomllib
+
+    from .pipeline import build
+
+    ap = argparse.ArgumentParser(prog="python -m salsa_workers.bank", description="Writes a person bank folder from a dataset's own people.")
+    ap.add_argument("dataset", type=Path, help="a dataset folder with frames.mcap (salsa label)")
+    ap.add_argument("--out", type=Path, required=True, help="the bank folder to write (cutouts and manifest.toml)")
+    ap.add_argument("--config", type=Path, help="the worker config (TOML) whose detector and segmenter to use")
+    ap.add_argument("--count", type=int, default=16)
+    ap.add_argument("--frames", type=int, default=60, help="frames looked at, evenly spread")
+    a = ap.parse_args(argv)
+    config = tomllib.loads(a.config.read_text()) if a.config else {}
+    config = {**config, "bank": {"source": "none"}, "judge": {"name": "none"}}
+    entries = build_from_dataset(a.dataset, a.out, build(config), a.count, a.frames)
+    print(json.dumps({"out": str(a.out), "people": len(entries)}))
+    if not entries:
+        print(f"{a.dataset}: no person meets the bank rule in the frames looked at", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

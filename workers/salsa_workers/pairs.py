@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from . import _codec
+from .bank import MAX_UPSCALE, MIN_LOOK_DISTANCE, look_of
 from .models.editor import CATEGORIES, Prompts
 from .models.judge import DetectorJudge
 from .models.scene import person_side_light
@@ -173,6 +174,7 @@ class PairGenerator:
         self.judges = [DetectorJudge(detector, VERIFY_SCORE, VERIFY_IOU)] + ([judge] if judge is not None else [])
         self.relevance = relevance or RelevanceConfig()
         self.bank = bank or []  # (crop BGR, mask) of other real people
+        self._looks: list | None = None  # each bank person's colour histogram, when first needed
         self.dilate_px = dilate_px
         # Removal grows a person's hole by this share of their height (at least dilate_px);
         # 0: the mask dilated by dilate_px only, as before issue 15.
@@ -377,18 +379,29 @@ class PairGenerator:
         for slot in ("a", "b"):
             variant = f"appearance/identity-{slot}"
             rng = np.random.default_rng(seed(variant))
-            if not self.bank:
+            # Only people who need not be scaled up by more than MAX_UPSCALE may stand in, and
+            # only those who do not look like the person replaced: a bank cut from the
+            # dataset holds the same walker in other frames.
+            at_scale = [k for k, (_, m) in enumerate(self.bank) if _height(m) * MAX_UPSCALE >= y1 - y0]
+            own = look_of(image, mask)
+            usable = [k for k in at_scale if cv2.compareHist(own, self._bank_looks()[k], cv2.HISTCMP_BHATTACHARYYA) >= MIN_LOOK_DISTANCE]
+            if not usable:
                 dummy = image.copy()
                 pr = new_pair(variant, "appearance", [p], dummy, np.zeros_like(mask), attributes=["identity"], prompt_id="identity")
-                pr.drop_reason = "no_bank_person"
+                pr.drop_reason = "no_bank_person" if not self.bank else "no_bank_person_at_scale" if not at_scale else "no_other_bank_person"
                 out.append(pr)
                 continue
-            crop, cmask = self.bank[int(rng.integers(len(self.bank)))]
+            crop, cmask = self.bank[usable[int(rng.integers(len(usable)))]]
             edited, pm = _paste_person(base, crop, cmask, decision.box, flip=bool(rng.integers(2)), source_box=None)
             out.append(new_pair(variant, "appearance", [p], edited, hole | pm, attributes=["identity"], prompt_id="identity",
                                 prompt_version=self.prompts.appearance_version,
                                 saliency={"person": saliency(image, mask), "edited": saliency(edited, pm)}))
         return out
+
+    def _bank_looks(self) -> list:
+        if self._looks is None:
+            self._looks = [look_of(crop, m) for crop, m in self.bank]
+        return self._looks
 
     def _contrast(self, image, p, mask, new_pair):
         out = []
@@ -490,6 +503,12 @@ def _recolour(bgr: np.ndarray, region: np.ndarray, rgb: tuple) -> np.ndarray:
     return out
 
 
+def _height(mask: np.ndarray) -> int:
+    """The rows a mask spans."""
+    rows = np.nonzero(mask.any(axis=1))[0]
+    return int(rows[-1] - rows[0] + 1) if len(rows) else 0
+
+
 def _paste_person(base, source, source_mask, box, flip: bool, source_box=None):
     """Pastes the person of `source`/`source_mask` (a full frame, or a crop when source_box is
     None and the mask spans it) so that it stands at `box`'s bottom centre with its height."""
@@ -504,7 +523,7 @@ def _paste_person(base, source, source_mask, box, flip: bool, source_box=None):
     x0, y0, x1, y1 = box
     th = max(2, int(round(y1 - y0)))
     tw = max(2, int(round(crop.shape[1] * th / crop.shape[0])))
-    crop = cv2.resize(np.ascontiguousarray(crop), (tw, th), interpolation=cv2.INTER_LINEAR)
+    crop = cv2.resize(np.ascontiguousarray(crop), (tw, th), interpolation=cv2.INTER_AREA if th < crop.shape[0] else cv2.INTER_LINEAR)
     cm = cv2.resize(np.ascontiguousarray(cm), (tw, th), interpolation=cv2.INTER_NEAREST)
     px0 = int(round((x0 + x1) / 2 - tw / 2))
     py0 = int(round(y1 - th))

@@ -19,9 +19,12 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     # the renderer for categories without any.
     "editor": {"name": "patchmatch", "patch_size": 3, "removal_grow": 0.05, "exemplars": None},
     "relevance": {},
-    # Where identity variants take other people from: "video" cuts them from a fixed-camera
-    # video at `path` (or $SALSA_PERSON_BANK); without one, or with "none", identity
-    # variants are dropped as no_bank_person.
+    # Where identity variants take other people from (bank.py): "folder", the RGBA cutouts and
+    # manifest.toml at `path`; "dataset", the dataset's own people, which `salsa build` cuts
+    # into such a folder before the pairs; "video", people cut from a fixed-camera video at
+    # `path` (or $SALSA_PERSON_BANK; a test fixture); without any, or with "none", identity
+    # variants are dropped as no_bank_person, and as no_bank_person_at_scale where no bank
+    # person is within 1.25x of the replaced person's height.
     "bank": {"source": "video", "path": None},
     # The second opinion of verification (SPEC.md, "Pairs"): "blazepose" (embedded),
     # "ssdlite" or "yolov8" (a detector of another family than the build's, with its
@@ -104,14 +107,26 @@ def build(config: dict | None = None):
     else:
         raise ValueError(f"config editor.name = {e['name']!r}: available {', '.join(EDITORS)}")
     bank: list = []
-    if c["bank"].get("source") == "video":
+    source = c["bank"].get("source")
+    if source == "video":
         from .bank import configured_video, person_bank
 
         video = configured_video(c["bank"].get("path"))
         if video is not None:
             bank = list(person_bank(video))
-    elif c["bank"].get("source") not in (None, "none"):
-        raise ValueError(f"config bank.source = {c['bank']['source']!r}: available video, none")
+    elif source == "folder":
+        from pathlib import Path
+
+        from .bank import folder_bank
+
+        if not c["bank"].get("path"):
+            raise ValueError("config bank.path is not set: bank.source = \"folder\" reads the person cutouts and manifest.toml there")
+        bank = list(folder_bank(Path(c["bank"]["path"])))
+    elif source == "dataset":
+        raise ValueError("config bank.source = \"dataset\" is made by `salsa build` before the pairs (or `python -m salsa_workers.bank "
+                         "DATASET --out DIR`); a worker reads the result as bank.source = \"folder\", bank.path = DIR")
+    elif source not in (None, "none"):
+        raise ValueError(f"config bank.source = {source!r}: available folder, dataset, video, none")
     j = c["judge"]
     judge: Judge | None = None
     if j["name"] == "blazepose":

@@ -49,6 +49,44 @@ pub struct BuildArgs {
     pub verbose: bool,
 }
 
+/// `[worker.bank] source = "dataset"` (SPEC.md, "Pairs": the bank rule): the person bank is cut
+/// from this dataset's own people before any pair is made (`python -m salsa_workers.bank`,
+/// with the workers' detector and segmenter), once per build (it is kept in the build's
+/// folder, so a resumed build uses the same one), and the workers read it as a folder bank.
+/// Workers on other hosts need a copy of that folder at the same path. Returns the bank's
+/// manifest, which the dataset's build metadata keeps.
+fn dataset_bank(config: &mut salsa::config::Config, dataset: &Path, build_dir: &Path) -> anyhow::Result<Option<String>> {
+    let python = super::python(config);
+    let mut without_bank = config.worker.clone();
+    without_bank.remove("bank");
+    let Some(bank) = config.worker.get_mut("bank").and_then(toml::Value::as_table_mut) else { return Ok(None) };
+    if bank.get("source").and_then(toml::Value::as_str) != Some("dataset") {
+        return Ok(None);
+    }
+    let dir = std::path::absolute(build_dir.join("bank"))?;
+    if !dir.join("manifest.toml").exists() {
+        let partial = build_dir.join("bank.partial");
+        let _ = std::fs::remove_dir_all(&partial);
+        let models = build_dir.join("bank-models.toml");
+        std::fs::write(&models, toml::to_string(&without_bank)?)?;
+        eprintln!("bank: cutting the person bank from {}'s own people", dataset.display());
+        let status = std::process::Command::new(&python)
+            .args(["-m", "salsa_workers.bank"])
+            .arg(dataset)
+            .arg("--out")
+            .arg(&partial)
+            .arg("--config")
+            .arg(&models)
+            .status()
+            .with_context(|| format!("running {} -m salsa_workers.bank (set SALSA_PYTHON to a Python with salsa_workers)", python.display()))?;
+        anyhow::ensure!(status.success(), "the person bank pass failed ({status}); see its message above");
+        std::fs::rename(&partial, &dir).with_context(|| format!("moving the bank into {}", dir.display()))?;
+    }
+    bank.insert("source".into(), "folder".into());
+    bank.insert("path".into(), dir.display().to_string().into());
+    Ok(Some(std::fs::read_to_string(dir.join("manifest.toml")).with_context(|| format!("reading {}", dir.join("manifest.toml").display()))?))
+}
+
 fn free_loopback_endpoint() -> anyhow::Result<String> {
     let l = std::net::TcpListener::bind("127.0.0.1:0")?;
     Ok(format!("tcp/127.0.0.1:{}", l.local_addr()?.port()))
@@ -86,6 +124,8 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
     let build_dir = resume::build_dir(&a.out);
     let logs = build_dir.join("logs");
     std::fs::create_dir_all(&logs)?;
+    let worker_config_json = serde_json::to_string(&config.worker)?;
+    let bank_manifest = dataset_bank(&mut config, &a.out, &build_dir)?;
     let worker_config = if config.worker.is_empty() {
         None
     } else {
@@ -177,7 +217,12 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
     let mut build_meta = BTreeMap::new();
     build_meta.insert("job".into(), opts.job.clone());
     build_meta.insert("seed".into(), opts.dataset_seed.to_string());
-    build_meta.insert("worker_config".into(), serde_json::to_string(&config.worker)?);
+    build_meta.insert("worker_config".into(), worker_config_json);
+    if let Some(manifest) = bank_manifest {
+        // The build folder goes when the build completes: the dataset keeps where its
+        // identity variants' people came from.
+        build_meta.insert("bank_manifest".into(), manifest);
+    }
     build_meta.insert("tool_version".into(), salsa::TOOL_VERSION.into());
     build_meta.insert("inputs".into(), inputs);
     if let Some(fits) = &calibration {

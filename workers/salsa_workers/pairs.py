@@ -166,7 +166,7 @@ class FrameResult:
 
 class PairGenerator:
     def __init__(self, detector, segmenter, editor, prompts: Prompts, relevance: RelevanceConfig | None = None,
-                 bank: list | None = None, dilate_px: int = 6, judge=None, removal_grow: float = 0.05):
+                 bank: list | None = None, dilate_px: int = 6, judge=None, removal_grow: float = 0.05, removal_min_px: int = 8):
         self.detector, self.segmenter, self.editor, self.prompts = detector, segmenter, editor, prompts
         # Verification asks the detector that found the people and, where configured, a
         # judge of another model family (SPEC.md, "Pairs").
@@ -179,6 +179,9 @@ class PairGenerator:
         # Removal grows a person's hole by this share of their height (at least dilate_px);
         # 0: the mask dilated by dilate_px only, as before issue 15.
         self.removal_grow = removal_grow
+        # ... and by at least this many pixels: at a distance, the halo that a mask misses
+        # (blur, compression, the pose model's coarse mask) is a few pixels whatever the height.
+        self.removal_min_px = removal_min_px
 
     def backends(self) -> dict:
         out = {}
@@ -424,9 +427,9 @@ class PairGenerator:
         return out
 
     def _removal_hole(self, mask: np.ndarray, decision: Decision) -> np.ndarray:
-        """What removal fills for one person (SPEC.md, "Pairs"): the mask and its convex hull
-        (arms, the gap between the legs), grown in proportion to the person's height, and the
-        contact shadow under the feet."""
+        """What removal fills for one person (SPEC.md, "Pairs"): the mask, its convex hull
+        (arms, the gap between the legs) and a box prior, grown in proportion to the person's
+        height, and the contact shadow under the feet."""
         ys, xs = np.nonzero(mask)
         if len(ys) == 0 or self.removal_grow <= 0:
             return self._dilate(mask)
@@ -434,7 +437,10 @@ class PairGenerator:
         h, w = y1 - y0, x1 - x0
         hull = np.zeros_like(mask)
         cv2.fillConvexPoly(hull, cv2.convexHull(np.stack([xs, ys], axis=1).astype(np.int32)), 255)
-        hole = self._dilate(mask | hull, max(self.dilate_px, int(round(self.removal_grow * h))))
+        # A box prior: the middle 70% of the box's width, top to bottom, is the person whatever
+        # the mask says (a segmenter given a crop of several people may outline a neighbour).
+        cv2.rectangle(hull, (int(round(x0 + 0.15 * w)), int(round(y0))), (int(round(x1 - 0.15 * w)) - 1, int(round(y1)) - 1), 255, -1)
+        hole = self._dilate(mask | hull, max(self.dilate_px, self.removal_min_px, int(round(self.removal_grow * h))))
         u, v = decision.contact_px if decision.contact_px is not None else ((x0 + x1) / 2.0, y1)
         cv2.ellipse(hole, (int(round(u)), int(round(v))), (int(round(0.6 * w)), max(2, int(round(0.04 * h)))), 0, 0, 360, 255, -1)
         return hole

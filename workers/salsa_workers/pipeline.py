@@ -13,11 +13,12 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "detector": {"name": "ssdlite", "score_threshold": 0.3, "weights": None, "tile_px": 384, "tile_overlap": 0.5, "tile_overlap_x": 0.2},
     "segmenter": {"name": "mediapipe-pose"},
     # removal_grow: a removed person's hole is their mask and its convex hull grown by this
-    # share of their height, with the contact shadow under the feet (0: the mask grown 6 px).
+    # share of their height, and by removal_min_px at least, with the contact shadow under the
+    # feet (removal_grow 0: the mask grown 6 px).
     # "exemplar": objects from the RGBA cutouts of real objects in the folder `exemplars`
     # (`<category>/<name>.png` and a manifest.toml of their sources and licences; none ship),
     # the renderer for categories without any.
-    "editor": {"name": "patchmatch", "patch_size": 3, "removal_grow": 0.05, "exemplars": None},
+    "editor": {"name": "patchmatch", "patch_size": 3, "removal_grow": 0.05, "removal_min_px": 8, "exemplars": None},
     "relevance": {},
     # Where identity variants take other people from (bank.py): "folder", the RGBA cutouts and
     # manifest.toml at `path`; "dataset", the dataset's own people, which `salsa build` cuts
@@ -144,4 +145,4 @@ def build(config: dict | None = None):
     elif j["name"] != "none":
         raise ValueError(f"config judge.name = {j['name']!r}: available {', '.join(JUDGES)}")
     return PairGenerator(detector, segmenter, editor, prompts, relevance=RelevanceConfig(**c["relevance"]), bank=bank, judge=judge,
-                         removal_grow=float(e.get("removal_grow", 0.05)))
+                         removal_grow=float(e.get("removal_grow", 0.05)), removal_min_px=int(e.get("removal_min_px", 8)))

@@ -95,7 +95,7 @@ def _with_relevance(gen, relevance):
     from .pairs import PairGenerator
 
     return PairGenerator(gen.detector, gen.segmenter, gen.editor, gen.prompts, relevance=relevance, bank=gen.bank, dilate_px=gen.dilate_px,
-                         judge=gen.judge, removal_grow=gen.removal_grow)
+                         judge=gen.judge, removal_grow=gen.removal_grow, removal_min_px=gen.removal_min_px)
 
 
 def scale_camera(c: CameraModel, width: int, height: int) -> CameraModel:

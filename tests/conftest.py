@@ -76,8 +76,11 @@ def make_bag(bag_dir) -> BagFactory:
 
 @pytest.fixture(scope="session")
 def built_dataset(make_bag, tmp_path_factory) -> Path:
-    """An 8 s Jackal sidewalk bag built with two local CPU workers (for report and eval)."""
+    """An 8 s Jackal sidewalk bag built with two local CPU workers (for report and eval), its
+    identity variants from a bank of its own people (as the demo builds)."""
     bag = make_bag("built", robot="jackal", scenario="sidewalk", seconds=8.0, camera_rate=10.0, compression="lz4")
     out = tmp_path_factory.mktemp("built") / "ds"
-    run_salsa("build", bag, "--out", out, "--workers", "2")
+    config = out.parent / "salsa.toml"
+    config.write_text('[worker.bank]\nsource = "dataset"\n')
+    run_salsa("build", bag, "--out", out, "--workers", "2", "--config", config)
     return out

@@ -151,9 +151,16 @@ def test_only_workers_may_declare_a_worker(certs, make_bag, built_dataset, tmp_p
     (tmp_path / "build.toml").write_text(
         f'[build]\njob = "farm"\nmode = "client"\nzenoh_config = "{conf_file(certs, "orchestrator")}"\nmax_in_flight = 1\nlease_secs = 60.0\n')
 
+    # Hand-started workers read the bank the reference build cut from its own people as a
+    # folder: the same bank, cut again by the same rule from the same frames.
+    bank = tmp_path / "bank"
+    subprocess.run([sys.executable, "-m", "salsa_workers.bank", str(built_dataset), "--out", str(bank)], check=True, capture_output=True, timeout=600)
+    (tmp_path / "worker.toml").write_text(f'[bank]\nsource = "folder"\npath = "{bank}"\n')
+
     def worker(role, wid):
         return subprocess.Popen([sys.executable, "-m", "salsa_workers", "worker", "--mode", "client", "--connect", endpoint, "--job", "farm",
-                                 "--id", wid, "--zenoh-config", str(conf_file(certs, role))], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                 "--id", wid, "--zenoh-config", str(conf_file(certs, role)), "--config", str(tmp_path / "worker.toml")],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
     workers = [worker("worker", "good"), worker("intruder", "intruder")]
     try:

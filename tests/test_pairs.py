@@ -137,7 +137,8 @@ def test_verification_asks_the_detector_and_an_independent_judge(results, genera
 
 def test_removal_covers_the_whole_person_and_their_shadow(generator):
     """The hole removal fills: the mask's convex hull (the gap between striding legs, an arm
-    held out), grown by 5% of the person's height, and an ellipse under the contact pixel."""
+    held out) and the middle 70% of the box, grown by 5% of the person's height, and an
+    ellipse under the contact pixel."""
     from salsa_workers.relevance import Decision
 
     mask = np.zeros((480, 640), np.uint8)
@@ -148,8 +149,11 @@ def test_removal_covers_the_whole_person_and_their_shadow(generator):
     hole = generator._removal_hole(mask, d)
     assert (hole[mask > 0] == 255).all()
     assert hole[390, 320] == 255 and mask[390, 320] == 0  # between the feet: the hull
-    grow = round(0.05 * 306)  # near the head the hull is the body's edge, at x 340-341
-    assert hole[105, 340 + grow - 1] == 255 and hole[105, 341 + grow + 2] == 0
+    grow = round(0.05 * 306)
+    # Near the head the hull is the body's edge (x 340); the box prior reaches further, to
+    # x 351 (the box's 366 less 15% of its 92 px width).
+    assert hole[105, 351 + grow] == 255 and hole[105, 351 + grow + 2] == 0
+    assert hole[105, 288 - grow] == 255 and hole[105, 288 - grow - 2] == 0
     assert hole[406 + 10, 320 - 50] == 255  # the contact shadow, below and beside the feet
     plain = PairGenerator_with(generator, removal_grow=0.0)._removal_hole(mask, d)
     assert (plain == generator._dilate(mask)).all()

@@ -61,8 +61,13 @@ def test_a_worker_from_the_wheel_serves_a_build(fresh_venv, make_bag, built_data
     bag = make_bag("built", **BAG)  # the bag of built_dataset
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    worker = subprocess.Popen([str(py), "-m", "salsa_workers", "worker", "--connect", endpoint, "--job", "wheel", "--id", "gpu-host"],
-                              cwd=d, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # The bank built_dataset cut from its own people, cut again as a folder for this host.
+    bank = tmp_path / "bank"
+    subprocess.run([str(py), "-m", "salsa_workers.bank", str(built_dataset), "--out", str(bank)], check=True, capture_output=True, cwd=d, env=env,
+                   timeout=600)
+    (tmp_path / "worker.toml").write_text(f'[bank]\nsource = "folder"\npath = "{bank}"\n')
+    worker = subprocess.Popen([str(py), "-m", "salsa_workers", "worker", "--connect", endpoint, "--job", "wheel", "--id", "gpu-host",
+                               "--config", str(tmp_path / "worker.toml")], cwd=d, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         r = subprocess.run([str(salsa_bin()), "build", str(bag), "--out", str(tmp_path / "ds"), "--workers", "0", "--listen", endpoint,
                             "--config", config(tmp_path, job="wheel")], capture_output=True, text=True, timeout=900)

@@ -18,6 +18,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .boxes import inside_share
+from .cutouts import read_cutouts
+
 ENV = "SALSA_PERSON_BANK"
 
 
@@ -107,40 +110,29 @@ def look_of(bgr: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return hist / total if total > 0 else hist
 
 
+def mask_height(mask: np.ndarray) -> int:
+    """The rows a mask spans."""
+    rows = np.nonzero(mask.any(axis=1))[0]
+    return int(rows[-1] - rows[0] + 1) if len(rows) else 0
+
+
 def folder_bank(root: Path) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
     """The people of a bank folder: RGBA cutouts (`<name>.png`) that its `manifest.toml` lists
     as `[[person]]` entries with `file`, `source` and `licence`, in the manifest's order, as
     (crop BGR, mask 0/255). An unlisted cutout, a missing file, one without alpha or an entry
     without its source or licence is an error that names it."""
-    import tomllib
-
-    manifest = root / "manifest.toml"
-    if not manifest.exists():
-        raise FileNotFoundError(f"{manifest}: no manifest (config key bank.path names a folder of person cutouts and manifest.toml)")
-    out, listed = [], set()
-    for k, e in enumerate(tomllib.loads(manifest.read_text()).get("person", [])):
-        where = f"{manifest} person {k + 1}"
-        for key in ("file", "source", "licence"):
-            if not str(e.get(key, "")).strip():
-                raise ValueError(f"{where}: `{key}` is missing (every cutout says where it comes from and under which licence)")
-        path = root / e["file"]
-        if path.parent.resolve() != root.resolve():
+    def check(e: dict, where: str) -> None:
+        if (root / e["file"]).parent.resolve() != root.resolve():
             raise ValueError(f"{where}: {e['file']!r} is not a file of the bank folder itself")
-        rgba = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if rgba is None:
-            raise FileNotFoundError(f"{path}: missing or not an image ({where})")
-        if rgba.ndim != 3 or rgba.shape[2] != 4:
-            raise ValueError(f"{path}: no alpha channel; a bank person is an RGBA cutout ({where})")
+
+    out = []
+    for _, path, where, rgba in read_cutouts(root, "person", ("file", "source", "licence"), "*.png", "bank.path", "a bank person", check):
         mask = np.where(rgba[..., 3] > 127, 255, 0).astype(np.uint8)
         if not mask.any():
             raise ValueError(f"{path}: the alpha channel is empty ({where})")
         out.append((np.ascontiguousarray(rgba[..., :3]), mask))
-        listed.add(path.resolve())
-    for png in sorted(root.glob("*.png")):
-        if png.resolve() not in listed:
-            raise ValueError(f"{png}: not in {manifest} (each cutout needs its source and licence there)")
     if not out:
-        raise ValueError(f"{manifest}: lists no person")
+        raise ValueError(f"{root / 'manifest.toml'}: lists no person")
     return tuple(out)
 
 
@@ -170,19 +162,15 @@ def candidates(generator, image: np.ndarray, rule: BankRule) -> list[tuple[tuple
             continue
         if x0 < rule.edge_px or y0 < rule.edge_px or x1 > w - rule.edge_px or y1 > h - rule.edge_px:
             continue
-        area = (x1 - x0) * (y1 - y0)
-        covered = max((max(0.0, min(x1, o.box[2]) - max(x0, o.box[0])) * max(0.0, min(y1, o.box[3]) - max(y0, o.box[1])) for j, o in enumerate(dets) if j != i),
-                      default=0.0)
-        if covered > rule.max_overlap * area:
+        if max((inside_share(d.box, o.box) for j, o in enumerate(dets) if j != i), default=0.0) > rule.max_overlap:
             continue
         person = generator.segmenter.segment(image, d.box)
         feet = [f for f in (person.feet or ()) if f[2] >= 0.5 and 0 <= f[0] < w and 0 <= f[1] < h]
         if person.method != "pose" or not feet:
             continue
-        if cv2.countNonZero(person.mask) < rule.min_fill * area:
+        if cv2.countNonZero(person.mask) < rule.min_fill * (x1 - x0) * (y1 - y0):
             continue
-        rows = np.nonzero(person.mask.any(axis=1))[0]
-        if len(rows) == 0 or rows[-1] - rows[0] + 1 < rule.min_extent * (y1 - y0):
+        if mask_height(person.mask) < rule.min_extent * (y1 - y0):
             continue
         out.append((tuple(float(v) for v in d.box), person.mask, float(d.score)))
     return out
@@ -198,17 +186,18 @@ def build_from_dataset(dataset: Path, out: Path, generator, count: int = 16, fra
     from .reader import open_dataset
 
     rule = rule or BankRule()
-    ds = open_dataset(dataset)
-    keys = ds.frames().keys
-    step = max(1, len(keys) // max(1, frames))
+    view = open_dataset(dataset).frames()
+    step = max(1, len(view) // max(1, frames))
     found = []
-    view = ds.frames()
-    for pos in range(0, len(keys), step):
+    for pos in range(0, len(view), step):
         f = view[pos]
         image = f["image"]
         image = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR) if image.ndim == 3 else image
         for box, mask, score in candidates(generator, image, rule):
-            found.append((-(box[3] - box[1]), f["bag"], f["index"], box, image, mask, score))
+            # Only the cutout is kept, not the frame.
+            ys, xs = np.nonzero(mask)
+            x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+            found.append((-(box[3] - box[1]), f["bag"], f["index"], box, image[y0:y1, x0:x1].copy(), mask[y0:y1, x0:x1].copy(), score))
     found.sort(key=lambda c: c[:4])
     taken: list = []
     looks: list = []
@@ -223,10 +212,8 @@ def build_from_dataset(dataset: Path, out: Path, generator, count: int = 16, fra
     for old in out.glob("*.png"):
         old.unlink()
     entries = []
-    for k, (_, bag, index, box, image, mask, score) in enumerate(taken):
-        ys, xs = np.nonzero(mask)
-        x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
-        rgba = np.dstack([image[y0:y1, x0:x1], mask[y0:y1, x0:x1]])
+    for k, (_, bag, index, box, crop, mask, score) in enumerate(taken):
+        rgba = np.dstack([crop, mask])
         name = f"person-{k:03d}.png"
         cv2.imwrite(str(out / name), rgba)
         entries.append({"file": name, "source": f"{bag} frame {index}, box [{', '.join(f'{v:.1f}' for v in box)}], score {score:.3f}",

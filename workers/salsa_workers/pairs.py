@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from . import _codec
-from .bank import MAX_UPSCALE, MIN_LOOK_DISTANCE, look_of
+from .bank import MAX_UPSCALE, MIN_LOOK_DISTANCE, look_of, mask_height
 from .models.editor import CATEGORIES, Prompts
 from .models.judge import DetectorJudge
 from .models.scene import person_side_light
@@ -385,7 +385,7 @@ class PairGenerator:
             # Only people who need not be scaled up by more than MAX_UPSCALE may stand in, and
             # only those who do not look like the person replaced: a bank cut from the
             # dataset holds the same walker in other frames.
-            at_scale = [k for k, (_, m) in enumerate(self.bank) if _height(m) * MAX_UPSCALE >= y1 - y0]
+            at_scale = [k for k, (_, m) in enumerate(self.bank) if mask_height(m) * MAX_UPSCALE >= y1 - y0]
             own = look_of(image, mask)
             usable = [k for k in at_scale if cv2.compareHist(own, self._bank_looks()[k], cv2.HISTCMP_BHATTACHARYYA) >= MIN_LOOK_DISTANCE]
             if not usable:
@@ -507,12 +507,6 @@ def _recolour(bgr: np.ndarray, region: np.ndarray, rgb: tuple) -> np.ndarray:
     out = bgr.copy()
     out[region] = cv2.cvtColor(np.clip(lab, 0, 255).astype(np.uint8), cv2.COLOR_LAB2BGR)[region]
     return out
-
-
-def _height(mask: np.ndarray) -> int:
-    """The rows a mask spans."""
-    rows = np.nonzero(mask.any(axis=1))[0]
-    return int(rows[-1] - rows[0] + 1) if len(rows) else 0
 
 
 def _paste_person(base, source, source_mask, box, flip: bool, source_box=None):

@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from .. import _codec
+from ..cutouts import read_cutouts
 from . import scene
 from .scene import Light
 
@@ -317,37 +318,21 @@ def load_exemplars(root: Path) -> dict[str, list[tuple[Exemplar, np.ndarray]]]:
     their source and licence, per category, in the manifest's order. A cutout the manifest does
     not list, a listed file that is missing or has no alpha, an unknown category or an entry
     without its source or licence is an error that names the file."""
-    manifest = root / "manifest.toml"
-    if not manifest.exists():
-        raise FileNotFoundError(f"{manifest}: no manifest (config key editor.exemplars names a folder of <category>/<name>.png and manifest.toml)")
-    entries = tomllib.loads(manifest.read_text()).get("exemplar", [])
-    out: dict[str, list[tuple[Exemplar, np.ndarray]]] = {}
-    listed = set()
-    for k, e in enumerate(entries):
-        where = f"{manifest} exemplar {k + 1}"
-        for key in ("file", "category", "source", "licence"):
-            if not str(e.get(key, "")).strip():
-                raise ValueError(f"{where}: `{key}` is missing (every cutout says where it comes from and under which licence)")
+    def check(e: dict, where: str) -> None:
         if e["category"] not in CATEGORIES:
             raise ValueError(f"{where}: unknown category {e['category']!r} (known: {', '.join(CATEGORIES)})")
         if Path(e["file"]).parts[0] != e["category"] or ".." in Path(e["file"]).parts:
             raise ValueError(f"{where}: {e['file']!r} is not inside the folder of its category {e['category']!r}")
-        path = root / e["file"]
-        rgba = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if rgba is None:
-            raise FileNotFoundError(f"{path}: missing or not an image ({where})")
-        if rgba.ndim != 3 or rgba.shape[2] != 4:
-            raise ValueError(f"{path}: no alpha channel; an exemplar is an RGBA cutout ({where})")
+
+    out: dict[str, list[tuple[Exemplar, np.ndarray]]] = {}
+    for e, path, where, rgba in read_cutouts(root, "exemplar", ("file", "category", "source", "licence"), "*/*.png", "editor.exemplars",
+                                             "an exemplar", check):
         ys, xs = np.nonzero(rgba[..., 3] > 8)
         if len(xs) == 0:
             raise ValueError(f"{path}: the alpha channel is empty ({where})")
         rgba = rgba[ys.min():ys.max() + 1, xs.min():xs.max() + 1]
         height = e.get("height_m")
         out.setdefault(e["category"], []).append((Exemplar(e["file"], e["category"], e["source"], e["licence"], None if height is None else float(height)), rgba))
-        listed.add(path.resolve())
-    for png in sorted(root.glob("*/*.png")):
-        if png.resolve() not in listed:
-            raise ValueError(f"{png}: not in {manifest} (each cutout needs its source and licence there)")
     return out
 
 

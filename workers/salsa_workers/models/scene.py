@@ -165,7 +165,7 @@ def estimate_light(bgr: np.ndarray, foot_uv: tuple[float, float], size_px: float
     if x1 - x0 < 8 or y1 - y0 < 8:
         return Light()
     g = grey(bgr[y0:y1, x0:x1]).astype(np.float64)
-    gx, gy = np.gradient(g)[1], np.gradient(g)[0]
+    gy, gx = np.gradient(g)
     mag = float(np.hypot(gx, gy).sum())
     mean = np.array([gx.sum(), gy.sum()]) / max(mag, 1e-9)
     norm = float(np.hypot(*mean))

@@ -148,14 +148,15 @@ def test_only_the_serving_host_may_answer(certs, built_dataset, tmp_path, policy
 @pytest.mark.parametrize("policy", [False, True], ids=["no-policy", "policy"])
 def test_only_workers_may_declare_a_worker(certs, make_bag, built_dataset, tmp_path, policy):
     router, endpoint = start_router(certs, policy)
-    (tmp_path / "build.toml").write_text(
-        f'[build]\njob = "farm"\nmode = "client"\nzenoh_config = "{conf_file(certs, "orchestrator")}"\nmax_in_flight = 1\nlease_secs = 60.0\n')
-
     # Hand-started workers read the bank the reference build cut from its own people as a
-    # folder: the same bank, cut again by the same rule from the same frames.
+    # folder: the same bank, cut again by the same rule from the same frames. The build is
+    # told the workers' configuration, which is part of its identity (SPEC.md, "Builds").
     bank = tmp_path / "bank"
     subprocess.run([sys.executable, "-m", "salsa_workers.bank", str(built_dataset), "--out", str(bank)], check=True, capture_output=True, timeout=600)
     (tmp_path / "worker.toml").write_text(f'[bank]\nsource = "folder"\npath = "{bank}"\n')
+    (tmp_path / "build.toml").write_text(
+        f'[build]\njob = "farm"\nmode = "client"\nzenoh_config = "{conf_file(certs, "orchestrator")}"\nmax_in_flight = 1\n'
+        f'[worker.bank]\nsource = "folder"\npath = "{bank}"\n')
 
     def worker(role, wid):
         return subprocess.Popen([sys.executable, "-m", "salsa_workers", "worker", "--mode", "client", "--connect", endpoint, "--job", "farm",

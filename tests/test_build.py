@@ -1,12 +1,16 @@
-"""`salsa build` with real worker processes over zenoh on loopback, and its faults: a worker
-killed with SIGKILL mid-build, a worker that hangs, one that answers malformed bytes, results
-delivered twice, the orchestrator killed and started again. Each build must end with the same
-pair ids and content hashes as a clean build of the same bag: nothing lost, nothing doubled."""
+"""`salsa build` with real worker processes over zenoh on loopback, and its faults: workers
+killed with SIGKILL mid-build (once, and again and again), a worker that freezes, one that
+answers malformed bytes, results delivered twice, workers three times slower than the
+heartbeat timeout, the orchestrator killed and started again. Each build must end with the
+same pair ids and content hashes as a clean build of the same bag: nothing lost, nothing
+doubled. The fault tests run with every core kept busy by other processes (`busy_machine`):
+no test depends on a frame finishing within a fixed time."""
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -61,6 +65,24 @@ def config(tmp_path, **build) -> str:
 def start_build(bag, out, *args, env=None):
     return subprocess.Popen([str(salsa_bin()), "build", str(bag), "--out", str(out), *map(str, args)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+
+@pytest.fixture
+def busy_machine():
+    """Every core kept busy by another process for the test's length (each stops by itself
+    after 20 minutes at the latest): what a shared CI machine or a training host looks like."""
+    burn = "import time\nend = time.time() + 1200\nwhile time.time() < end:\n    pass\n"
+    burners = [subprocess.Popen([sys.executable, "-c", burn]) for _ in range(os.cpu_count() or 2)]
+    try:
+        yield
+    finally:
+        for b in burners:
+            b.kill()
+            b.wait()
+
+
+def events_of(stderr: str) -> list[dict]:
+    return [json.loads(line) for line in stderr.splitlines() if line.startswith("{")]
 
 
 def hand_worker(endpoint, job, wid, fault):
@@ -214,7 +236,7 @@ def test_a_1_1_build_stores_whole_frames_and_the_same_pairs(bag, clean, tmp_path
     assert total["v2"] < 0.4 * total["v1"], total
 
 
-def test_worker_killed_mid_build(bag, clean, tmp_path):
+def test_worker_killed_mid_build(bag, clean, tmp_path, busy_machine):
     out = tmp_path / "killed"
     proc = start_build(bag, out, "--workers", "2", "--config", config(tmp_path, job="kill"))
     wait_journaled(out, 2, proc)
@@ -224,7 +246,7 @@ def test_worker_killed_mid_build(bag, clean, tmp_path):
 
 
 @pytest.mark.parametrize("fault", ["hang-after:1", "garbage-after:0", "duplicate", "wrong-ids"])
-def test_faulty_hand_started_worker(bag, clean, tmp_path, fault):
+def test_faulty_hand_started_worker(bag, clean, tmp_path, fault, busy_machine):
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     job = "fault" + fault.split("-")[0].split(":")[0]
@@ -232,18 +254,26 @@ def test_faulty_hand_started_worker(bag, clean, tmp_path, fault):
     # The faulty worker first: it waits for the orchestrator's endpoint and is ready before
     # the good local worker, so for a while it is the only worker there is.
     bad = hand_worker(endpoint, job, "bad", fault)
-    proc = start_build(bag, out, "--workers", "1", "--listen", endpoint, "-v", "--config", config(tmp_path, job=job, lease_secs=20.0))
+    # A short heartbeat timeout, so that the frozen worker's items come back soon; the good
+    # worker's frames, slow on a busy machine, stay its own however long they take.
+    proc = start_build(bag, out, "--workers", "1", "--listen", endpoint, "-v", "--config", config(tmp_path, job=job, heartbeat_timeout_secs=8.0))
     try:
         stdout, stderr = finish(proc)
     finally:
         bad.kill()
         bad.wait()
     assert pair_content(out) == clean[1]
-    events = [json.loads(l) for l in stderr.splitlines() if l.startswith("{")]
+    events = events_of(stderr)
     kinds = {e["event"] for e in events if e.get("worker") == "bad"}
     assert "worker_ready" in kinds, kinds
+    good = [e for e in events if e.get("worker", "bad") != "bad" and e["event"] in ("lost", "worker_benched", "malformed")]
+    assert not good, f"the good worker lost items or was benched: {good}"
+    assert "frames 14 (" in stdout and "failed 0" in stdout, stdout
     if fault.startswith("hang"):
-        assert "lost" in kinds, kinds
+        # Its heartbeats stopped with its item: taken back within the timeout, the item it
+        # was working on charged one death, the queued one nothing.
+        lost = [e for e in events if e.get("worker") == "bad" and e["event"] == "lost"]
+        assert lost and {e["cause"] for e in lost} == {"heartbeat_stopped"}, lost
     elif fault.startswith("garbage"):
         assert "malformed" in kinds, kinds
     elif fault == "wrong-ids":
@@ -252,6 +282,70 @@ def test_faulty_hand_started_worker(bag, clean, tmp_path, fault):
         assert any("by SPEC.md" in e.get("reason", "") for e in events if e.get("worker") == "bad" and e["event"] == "malformed")
     else:
         assert "duplicate" in kinds or "duplicate replies 0" not in stdout, stdout
+
+
+def test_workers_killed_again_and_again_lose_no_frame(bag, clean, tmp_path, busy_machine):
+    """Issue 27: two local workers, one SIGKILLed every few seconds, four times (within the
+    default restarts). Every frame is there and the pairs are a clean build's: an item lost
+    with its worker goes back for free, and a frame fails only when three workers died on it."""
+    out = tmp_path / "killed-often"
+    job = "killmany"
+    proc = start_build(bag, out, "--workers", "2", "-v", "--config", config(tmp_path, job=job))
+    kills = 0
+    try:
+        for k in range(4):
+            # Each kill once the build has made progress since the last: the victim had work.
+            wait_journaled(out, 2 + 2 * k, proc)
+            if proc.poll() is not None:
+                break
+            time.sleep(1.0)
+            slot = k % 2
+            r = subprocess.run(["pkill", "-KILL", "-f", f"--id {job}-w{slot}"], check=False)
+            kills += r.returncode == 0
+        stdout, stderr = finish(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert kills >= 4 or journaled(out) == 0, f"only {kills} kills landed before the build ended"
+    assert "frames 14 (" in stdout and "failed 0" in stdout, stdout
+    assert pair_content(out) == clean[1]
+    events = events_of(stderr)
+    assert not [e for e in events if e["event"] == "gave_up"]
+    lost = [e for e in events if e["event"] == "lost"]
+    assert {e["cause"] for e in lost} <= {"worker_died", "heartbeat_stopped"}, lost
+    # Each kill charges at most the item in progress.
+    assert sum(e["charged"] for e in lost) <= kills, lost
+
+
+@pytest.fixture(scope="module")
+def short_bag(make_bag):
+    return make_bag("short", robot="jackal", scenario="sidewalk", seconds=4.0, camera_rate=10.0, compression="lz4")
+
+
+def test_workers_three_times_slower_than_the_heartbeat_timeout_lose_nothing(short_bag, tmp_path, busy_machine):
+    """Issue 27: every worker takes three heartbeat timeouts over each frame, heartbeating all
+    the while: the build completes with every frame, no item lost and no strike."""
+    want = tmp_path / "want"
+    run_salsa("build", short_bag, "--out", want, "--workers", "1", "--config", config(tmp_path, job="slowref"))
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    job = "slow"
+    slow = [hand_worker(endpoint, job, f"slow{n}", "slow:24") for n in range(2)]
+    out = tmp_path / "ds"
+    proc = start_build(short_bag, out, "--workers", "0", "--listen", endpoint, "-v", "--config",
+                       config(tmp_path, job=job, heartbeat_timeout_secs=8.0))
+    try:
+        stdout, stderr = finish(proc, timeout=900)
+    finally:
+        for w in slow:
+            w.kill()
+            w.wait()
+    assert pair_content(out) == pair_content(want)
+    assert "items lost 0 (none)" in stdout and "strikes 0" in stdout and "failed 0" in stdout, stdout
+    events = events_of(stderr)
+    results = [e for e in events if e["event"] == "result"]
+    assert results and min(e["round_trip_s"] for e in results) >= 24.0, "each item took longer than 3 timeouts"
+    assert not [e for e in events if e["event"] in ("lost", "worker_benched", "requeue")]
 
 
 def test_orchestrator_killed_and_restarted(bag, clean, tmp_path):
@@ -288,20 +382,92 @@ def test_ctrl_c_stops_cleanly_and_the_rerun_carries_on(bag, clean, tmp_path):
     assert 3 <= kept < 14
     assert subprocess.run(["pgrep", "-f", "--job sigint "], capture_output=True).returncode != 0, "workers left running"
     r = run_salsa("build", bag, "--out", out, "--workers", "2", "--config", cfg)
+    assert "resuming: the journal" in r.stderr, r.stderr
     assert pair_content(out) == clean[1]
     assert "retries 0" in r.stdout
 
 
+def interrupted_build(bag, out, cfg, n=3):
+    """A build stopped with Ctrl-C once n frames are journaled; the journal's entries."""
+    proc = start_build(bag, out, "--workers", "2", "--config", cfg)
+    wait_journaled(out, n, proc)
+    proc.send_signal(signal.SIGINT)
+    proc.communicate(timeout=120)
+    return {p.name: p.read_bytes() for p in (out / ".build" / "results").glob("*.result")}
+
+
+def test_an_unreadable_frames_file_mid_build_keeps_every_journaled_result(bag, clean, tmp_path):
+    """Issue 22: an error reading the dataset while resuming is a located error; the journal
+    (hours of GPU time on a real build) stays as it was, and the build carries on once the
+    file is back."""
+    out = tmp_path / "damaged"
+    cfg = config(tmp_path, job="damaged")
+    kept = interrupted_build(bag, out, cfg)
+    assert len(kept) >= 3
+    frames = out / "frames.mcap"
+    good = frames.read_bytes()
+    frames.write_bytes(good[: len(good) // 2])
+    r = run_salsa("build", bag, "--out", out, "--workers", "2", "--config", cfg, check=False)
+    assert r.returncode != 0
+    assert str(frames) in r.stderr and "nothing was removed" in r.stderr, r.stderr
+    assert {p.name: p.read_bytes() for p in (out / ".build" / "results").glob("*.result")} == kept
+    frames.write_bytes(good)
+    r = run_salsa("build", bag, "--out", out, "--workers", "2", "--config", cfg)
+    assert "resuming: the journal" in r.stderr, r.stderr
+    assert pair_content(out) == clean[1]
+
+
+def test_a_changed_worker_setting_is_reported_and_rebuilt_under_new_ids(bag, clean, tmp_path):
+    """Issue 22: the effective configuration is the build's identity. Resuming with another
+    removal growth says what changed and starts over, and every pair id derives from the new
+    identity, so no pair of the old settings can pass as one of the new."""
+    out = tmp_path / "changed"
+    kept = interrupted_build(bag, out, config(tmp_path, job="changed"))
+    assert kept
+    changed = tmp_path / "changed.toml"
+    changed.write_text('[build]\njob = "changed"\n[worker.editor]\nremoval_grow = 0.06\n')
+    r = run_salsa("build", bag, "--out", out, "--workers", "2", "--config", changed)
+    assert "starting the pairs over: workers.config.editor.removal_grow: 0.05 -> 0.06" in r.stderr, r.stderr
+    new = pair_content(out)
+    assert new and set(new).isdisjoint(clean[1])
+    with open(out / "pairs.mcap", "rb") as f:
+        meta = next(m.metadata for m in make_reader(f).iter_metadata() if m.name == "salsa.build")
+    assert json.loads(meta["identity"])["workers"]["config"]["editor"]["removal_grow"] == 0.06
+
+
 def test_local_workers_that_cannot_start_fail_the_build_with_their_error(bag, tmp_path):
     """As a new user would: `cargo build --release`, then `salsa build` with a Python that has
-    no salsa_workers. Each worker dies at once; the build must end (not wait forever), quote
-    the worker's own error and say how to fix it."""
+    no salsa_workers. The build must end at once (its workers' identity cannot be computed
+    with that Python, before any labelling), quote Python's own error and say how to fix it.
+    (When the workers start and then die, the scheduler's unit tests show the build ending
+    with their log.)"""
     bare = tmp_path / "bare-venv"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(bare)], check=True)
     cfg = config(tmp_path, job="nomodule", python=str(bare / "bin" / "python"), max_restarts=1)
     r = subprocess.run([str(salsa_bin()), "build", str(bag), "--out", str(tmp_path / "ds"), "--workers", "2", "--config", cfg],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode != 0
-    assert "No module named salsa_workers" in r.stderr, r.stderr[-3000:]
-    assert "scripts/setup.sh" in r.stderr and "no local worker could start" in r.stderr, r.stderr[-3000:]
+    assert "No module named 'salsa_workers'" in r.stderr, r.stderr[-3000:]
+    assert "scripts/setup.sh" in r.stderr and str(bare / "bin" / "python") in r.stderr, r.stderr[-3000:]
     assert not (tmp_path / "ds" / "pairs.mcap").exists()
+
+
+def test_a_misspelt_worker_key_fails_the_build_naming_it_and_salsa_config_prints_every_worker_default(bag, tmp_path):
+    """Issue 22: the workers' sections are checked like the others, before any work."""
+    typo = tmp_path / "typo.toml"
+    typo.write_text('[worker.detector]\nscor_threshold = 0.4\n')
+    r = subprocess.run([str(salsa_bin()), "build", str(bag), "--out", str(tmp_path / "ds"), "--config", str(typo)], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode != 0
+    assert "unknown key detector.scor_threshold" in r.stderr and "score_threshold" in r.stderr, r.stderr[-2000:]
+    assert not (tmp_path / "ds" / ".build" / "results").exists()
+    import tomllib
+
+    from salsa_workers.identity import effective_config
+
+    printed = tomllib.loads(run_salsa("config").stdout)["worker"]
+    want = {s: {k: v for k, v in keys.items() if v is not None} for s, keys in effective_config(None).items()}
+    assert printed == json.loads(json.dumps(want)), "salsa config prints what the workers resolve"
+    assert printed["detector"]["tile_px"] == 384 and printed["editor"]["removal_grow"] == 0.05
+    r = run_salsa("config", "--config", typo, check=False)
+    assert r.returncode != 0 and "unknown key detector.scor_threshold" in r.stderr

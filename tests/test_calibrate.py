@@ -65,6 +65,7 @@ def test_a_build_calibrates_each_bag_in_a_first_pass(make_bag, tmp_path):
     fit = json.loads(build_metadata(calibrated)["calibration"])[bag.name]
     assert fit["applied"] and fit["used"] >= 8, fit
     assert abs(math.degrees(fit["pitch_rad"]) - TRUE_PITCH_DEG) < 0.5 and abs(fit["mount_z_m"] - (z + 0.10)) < 0.08, fit
-    assert json.loads(build_metadata(calibrated)["inputs"])["calibration"] == {"frames": 60, "min_people": 8}
+    build = json.loads(build_metadata(calibrated)["identity"])["build"]
+    assert (build["calibrate_per_bag"], build["calibration_frames"], build["calibration_min_people"]) == (True, 60, 8), build
     before, after = camera_disagreement(plain), camera_disagreement(calibrated)
     assert after < 0.5 * before, (before, after)

@@ -105,3 +105,34 @@ def test_stock_reader_decodes_every_channel_of_a_built_dataset(built_dataset):
         assert (p.patch_width, p.patch_height) == size and p.patch_x + p.patch_width <= 1280 and p.patch_y + p.patch_height <= 720
     assert all(p.kind in ("object", "appearance", "contrast") and p.verified for p in seen["/salsa/pairs"])
     assert len(seen["/salsa/people"]) == len(seen["/salsa/frames"])
+
+
+def test_a_flipped_byte_in_a_chunk_is_located_by_every_reader_path(built_dataset, tmp_path):
+    """Issue 22: the chunks' CRC32s are checked. A byte flipped in the middle of a chunk of
+    either file (found by the stock mcap reader's chunk index) stops every reader (the CLI
+    verbs and the Python reader, all through Dataset::open) with the file and the chunk's
+    byte; the same files unflipped read."""
+    import shutil
+
+    from salsa_workers.reader import open_dataset
+
+    for name in ("frames.mcap", "pairs.mcap"):
+        ds = tmp_path / name.split(".")[0]
+        shutil.copytree(built_dataset, ds, ignore=shutil.ignore_patterns(".build"))
+        with open(ds / name, "rb") as f:
+            chunk = make_reader(f).get_summary().chunk_indexes[0]
+        data = bytearray((ds / name).read_bytes())
+        data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0x01
+        (ds / name).write_bytes(bytes(data))
+        where = f"byte {chunk.chunk_start_offset}: the chunk's CRC32"
+        for verb in (["inspect", "frames", ds], ["inspect", "pairs", ds], ["export", ds, "--out", tmp_path / f"export-{name}"]):
+            r = run_salsa(*verb, check=False)
+            assert r.returncode != 0 and str(ds / name) in r.stderr and where in r.stderr, (verb, r.stderr[-1000:])
+        try:
+            open_dataset(ds)
+            raise AssertionError("the Python reader read a damaged file")
+        except ValueError as e:
+            assert where in str(e) and name in str(e), e
+        data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0x01
+        (ds / name).write_bytes(bytes(data))
+        assert open_dataset(ds) is not None and run_salsa("inspect", "frames", ds).returncode == 0

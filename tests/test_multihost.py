@@ -106,9 +106,9 @@ def test_build_across_hosts_through_a_router(hosts, local_build, tmp_path, cut):
         time.sleep(0.5)
         assert router.poll() is None, router.stderr.read()
         out = tmp_path / "ds"
-        # A short lease, so that items on the cut host come back soon (the zenoh session's
-        # own lease of 10 s ends the worker's liveliness token even sooner).
-        cfg = config(tmp_path, job=job, lease_secs=40.0, mode="client")
+        # Items on the cut host come back once its heartbeats stop (the zenoh session's own
+        # lease of 10 s ends the worker's liveliness token even sooner).
+        cfg = config(tmp_path, job=job, heartbeat_timeout_secs=20.0, mode="client")
         orch = hosts.popen("orch", [salsa_bin(), "build", bag, "--out", out, "--workers", "0", "-v", "--config", cfg,
                                     "--connect", f"tcp/{hosts.hub_addr['orch']}:7447"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -12,7 +12,7 @@ import sys
 
 import pytest
 from conftest import ROOT, salsa_bin
-from test_build import BAG, config, pair_content
+from test_build import BAG, pair_content
 from test_worker import free_port
 
 # A fresh environment from the package registry: minutes, so not in the fast tier.
@@ -69,8 +69,12 @@ def test_a_worker_from_the_wheel_serves_a_build(fresh_venv, make_bag, built_data
     worker = subprocess.Popen([str(py), "-m", "salsa_workers", "worker", "--connect", endpoint, "--job", "wheel", "--id", "gpu-host",
                                "--config", str(tmp_path / "worker.toml")], cwd=d, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
+        # The build knows its workers' configuration (their identity is part of its own); the
+        # bank it names here is this host's copy, and only its content counts.
+        build_toml = tmp_path / "build.toml"
+        build_toml.write_text(f'[build]\njob = "wheel"\n[worker.bank]\nsource = "folder"\npath = "{bank}"\n')
         r = subprocess.run([str(salsa_bin()), "build", str(bag), "--out", str(tmp_path / "ds"), "--workers", "0", "--listen", endpoint,
-                            "--config", config(tmp_path, job="wheel")], capture_output=True, text=True, timeout=900)
+                            "--config", build_toml], capture_output=True, text=True, timeout=900)
         assert r.returncode == 0, r.stderr[-3000:]
         assert "workers seen 1" in r.stdout, r.stdout
     finally:

@@ -121,9 +121,24 @@ def test_worker_makes_pairs_survives_bad_items_and_its_token_dies_with_it(hub, w
             assert p["verified"] or p["drop_reason"]
         people = json.loads(r["people_json"])
         assert any(d["relevant"] for d in people)
-        assert {"detector", "segmenter", "editor"} == set(json.loads(r["backends_json"]))
+        # The worker's identity, as `python -m salsa_workers.identity` computes it for the same
+        # (default) configuration, is among its backends: every pair id derives from it.
+        mine = json.loads(subprocess.run([sys.executable, "-m", "salsa_workers.identity"], capture_output=True, text=True, check=True).stdout)
+        backends = json.loads(r["backends_json"])
+        assert {"detector", "segmenter", "editor", "identity"} == set(backends)
+        assert backends["identity"] == {"name": "worker", "version": mine["digest"], "weights": None}
         no = [x for x in results if x["status"] in (1, 2)]
         assert all(x["reason"] in ("no_people", "no_relevant_people") and x["pairs"] == [] for x in no)
+
+        # An item of a build whose workers grow the hole by another share: refused, naming the
+        # key, rather than answered with this worker's pixels.
+        other = json.loads(json.dumps(mine["identity"]))
+        other["config"]["editor"]["removal_grow"] = 0.1
+        refused = ask(session, "w1", _codec.encode_work_item({**work_items[5], "options_json": json.dumps({"identity": other})}))
+        assert refused["status"] == 3 and refused["reason"].startswith(_codec.IDENTITY_MISMATCH), refused["reason"]
+        assert "config.editor.removal_grow: 0.05 here, 0.1 in the build" in refused["reason"], refused["reason"]
+        same = ask(session, "w1", _codec.encode_work_item({**work_items[5], "options_json": json.dumps({"identity": mine["identity"]})}))
+        assert same["status"] != 3, same["reason"]
 
         # Malformed bytes, then an undecodable image: error results, and the worker goes on.
         bad = ask(session, "w1", b"\x00\x01garbage")
@@ -143,6 +158,36 @@ def test_worker_makes_pairs_survives_bad_items_and_its_token_dies_with_it(hub, w
     while "w1" in alive(session) and time.time() < deadline:
         time.sleep(0.2)
     assert "w1" not in alive(session)
+
+
+def test_worker_heartbeats_name_the_item_in_progress_and_stop_with_the_worker(hub, work_items):
+    """SPEC.md, "Work protocol": beats every HEARTBEAT_SECS on salsa/J/progress/W, naming the
+    item while it is processed and nothing between items; none once the worker is killed."""
+    session, endpoint = hub
+    beats: list[tuple[float, str]] = []
+    sub = session.declare_subscriber(f"salsa/{JOB}/progress/w2", lambda s: beats.append((time.time(), s.payload.to_bytes().decode())))
+    proc = start_worker(endpoint, "w2")
+    try:
+        wait_alive(session, "w2", proc)
+        time.sleep(2.5 * _codec.HEARTBEAT_SECS)
+        idle = [b for _, b in beats]
+        assert idle and set(idle) == {""}, idle
+        item = work_items[5]
+        ask(session, "w2", _codec.encode_work_item(item))
+        named = [b for _, b in beats if b]
+        assert named and set(named) == {item["item_id"]}, named
+        time.sleep(1.5 * _codec.HEARTBEAT_SECS)
+        assert beats[-1][1] == "", "between items the beats name nothing"
+        gaps = [b - a for (a, _), (b, _) in zip(beats, beats[1:])]
+        assert max(gaps) < 3 * _codec.HEARTBEAT_SECS, gaps
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    time.sleep(0.5)
+    n = len(beats)
+    time.sleep(2.5 * _codec.HEARTBEAT_SECS)
+    assert len(beats) == n, "a killed worker does not beat"
+    sub.undeclare()
 
 
 def test_worker_needs_an_endpoint():

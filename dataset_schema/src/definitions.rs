@@ -28,6 +28,16 @@ pub const VERIFY_DILATE_PX: u32 = 3;
 pub const VERIFY_SCORE: f64 = 0.15;
 pub const VERIFY_IOU: f64 = 0.3;
 
+/// A worker says it is alive (and which item it works on) this often, in seconds, on
+/// `salsa/J/progress/W` ("Work protocol"); an orchestrator takes an item back only after
+/// several beats are missed (`[build] heartbeat_timeout_secs`, at least 4 beats).
+pub const HEARTBEAT_SECS: f64 = 2.0;
+
+/// How an error reply begins when the worker refuses an item because its identity is not
+/// the one the build expects (the item's `identity` option): the worker's fault, not the
+/// frame's.
+pub const IDENTITY_MISMATCH: &str = "identity mismatch";
+
 /// Settings every zenoh session of salsa gets on top of its mode and endpoints: no
 /// multicast or gossip scouting, so a session reaches exactly the endpoints it is given.
 pub const ZENOH_SESSION_SETTINGS: [(&str, &str); 2] = [("scouting/multicast/enabled", "false"), ("scouting/gossip/enabled", "false")];

@@ -7,7 +7,10 @@
 //! The records are parsed here (https://mcap.dev/spec) rather than by the mcap crate's
 //! reader, which sizes allocations from lengths in the file: here every offset and length is
 //! checked against the file before it is used, nothing is allocated ahead of what the bytes
-//! hold, and a damaged or hostile file gives an error naming the byte, never a panic.
+//! hold, and a damaged or hostile file gives an error naming the byte, never a panic. The
+//! summary's and every chunk's CRC32 are checked where the file has them (a CRC of 0 means
+//! none, as the spec says), so a flipped byte anywhere in the records is a located error
+//! before anything is decoded from them.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -135,6 +138,14 @@ pub fn summary(map: &[u8], file: &Path) -> SchemaResult<Summary> {
     if summary_start < MAGIC.len() || summary_start > footer {
         return Err(index_err(file, footer, format!("the footer puts the summary at byte {summary_start}, outside the file")));
     }
+    // The summary CRC covers the summary section and the footer up to the CRC itself.
+    let expected = read_u32(body, 16).ok_or_else(bad_footer)?;
+    if expected != 0 {
+        let found = crc32fast::hash(&map[summary_start..footer + RECORD_PREFIX_LEN + 16]);
+        if found != expected {
+            return Err(SchemaError::BadChecksum { file: file.to_owned(), offset: summary_start, what: "summary section", expected, found });
+        }
+    }
     let mut out = Summary::default();
     let mut at = summary_start;
     while at < footer {
@@ -214,11 +225,18 @@ pub fn message_ranges(map: &[u8], summary: &Summary, file: &Path) -> SchemaResul
         // compression string, the records' length, the records.
         let past_end = || index_err(file, chunk, "chunk runs past the end of the file");
         let (_, body, _) = record(map, chunk).ok_or_else(past_end)?;
+        let expected = read_u32(body, CHUNK_FIXED_LEN - 4).ok_or_else(past_end)?;
         let mut b = Body { bytes: body, pos: CHUNK_FIXED_LEN };
         b.string().ok_or_else(past_end)?;
         let records_len = usize::try_from(b.u64().ok_or_else(past_end)?).map_err(|_| past_end())?;
         let records = chunk + RECORD_PREFIX_LEN + b.pos;
         let records_end = records.checked_add(records_len).filter(|&e| e <= chunk + RECORD_PREFIX_LEN + body.len()).ok_or_else(past_end)?;
+        if expected != 0 {
+            let found = crc32fast::hash(&map[records..records_end]);
+            if found != expected {
+                return Err(SchemaError::BadChecksum { file: file.to_owned(), offset: chunk, what: "chunk", expected, found });
+            }
+        }
         for &(channel, index_at) in &ci.message_index_offsets {
             let index_at = usize::try_from(index_at).unwrap_or(usize::MAX);
             let bad_index = || index_err(file, index_at, "no message index where the chunk index says");

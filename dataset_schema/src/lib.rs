@@ -58,6 +58,8 @@ pub enum SchemaError {
     BadIndex { file: std::path::PathBuf, offset: usize, what: String },
     #[error("{file}: {what}")]
     Inconsistent { file: std::path::PathBuf, what: String },
+    #[error("{file}: byte {offset}: the {what}'s CRC32 is {found:#010x} where the file records {expected:#010x}: its bytes are damaged")]
+    BadChecksum { file: std::path::PathBuf, offset: usize, what: &'static str, expected: u32, found: u32 },
     #[error("{file}: {source}")]
     InFile { file: std::path::PathBuf, source: Box<SchemaError> },
 }

@@ -173,9 +173,20 @@ pub struct BuildConfig {
     pub mode: String,
     /// A zenoh JSON5 configuration file (TLS, authentication); empty: none.
     pub zenoh_config: String,
-    pub lease_secs: f64,
+    /// An in-flight item is lost when its worker has not heartbeated for this long
+    /// (SPEC.md, "Builds": workers beat every `HEARTBEAT_SECS` while they live).
+    pub heartbeat_timeout_secs: f64,
+    /// The hard limit of one work item, heartbeats or not.
+    pub item_ceiling_secs: f64,
+    /// An item in flight this long, its worker still heartbeating, is reported as slow.
+    pub slow_item_secs: f64,
     pub max_in_flight: usize,
+    /// The frame's own faults (malformed results, error replies about it, the ceiling)
+    /// before it is given up.
     pub max_attempts: u32,
+    /// Workers that died or stopped heartbeating while this frame was their item in
+    /// progress, before it is given up.
+    pub max_worker_deaths: u32,
     pub max_restarts: u32,
     /// Consecutive lost or malformed items that bench a worker...
     pub strikes_to_bench: u32,
@@ -184,7 +195,7 @@ pub struct BuildConfig {
     pub bench_max_secs: f64,
     /// How often the orchestrator looks at its local workers and the clock.
     pub tick_ms: u64,
-    /// After Ctrl-C, in-flight items may finish for at most this long (and the lease).
+    /// After Ctrl-C, in-flight items may finish for at most this long (and the ceiling).
     pub stop_grace_secs: f64,
     /// While no worker is ready, say so this often.
     pub wait_notice_secs: f64,
@@ -217,9 +228,12 @@ impl Default for BuildConfig {
             connect: vec![],
             mode: "peer".into(),
             zenoh_config: String::new(),
-            lease_secs: 300.0,
+            heartbeat_timeout_secs: 20.0,
+            item_ceiling_secs: 3600.0,
+            slow_item_secs: 120.0,
             max_in_flight: 2,
             max_attempts: 3,
+            max_worker_deaths: 3,
             max_restarts: 3,
             strikes_to_bench: 2,
             bench_secs: 5.0,
@@ -315,8 +329,20 @@ impl Config {
             return err("label.stop_m must not exceed label.slow_avoid_m".into());
         }
         let b = &self.build;
-        if b.lease_secs.is_nan() || b.lease_secs <= 0.0 || b.max_in_flight == 0 || b.max_attempts == 0 {
-            return err("build.lease_secs, build.max_in_flight and build.max_attempts must be positive".into());
+        let timings = [b.heartbeat_timeout_secs, b.item_ceiling_secs, b.slow_item_secs];
+        if timings.iter().any(|v| !(v.is_finite() && *v > 0.0)) || b.max_in_flight == 0 || b.max_attempts == 0 || b.max_worker_deaths == 0 {
+            return err(
+                "build.heartbeat_timeout_secs, item_ceiling_secs, slow_item_secs, max_in_flight, max_attempts and max_worker_deaths must be positive".into()
+            );
+        }
+        // A worker beats every HEARTBEAT_SECS: a timeout of fewer beats than that would lose
+        // the items of healthy workers whose beat is a little late.
+        if b.heartbeat_timeout_secs < 4.0 * dataset_schema::definitions::HEARTBEAT_SECS {
+            return err(format!(
+                "build.heartbeat_timeout_secs = {} must be at least {} (four of the workers' heartbeats)",
+                b.heartbeat_timeout_secs,
+                4.0 * dataset_schema::definitions::HEARTBEAT_SECS
+            ));
         }
         if b.calibrate_per_bag && (b.calibration_frames == 0 || b.calibration_min_people < 5) {
             return err("build.calibration_frames must be positive and build.calibration_min_people at least 5 (the fit's minimum)".into());

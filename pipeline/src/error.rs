@@ -34,6 +34,8 @@ pub enum SalsaError {
     Config(String),
     #[error("dataset {path}: {what}")]
     Dataset { path: PathBuf, what: String },
+    #[error("the workers' identity (`{python} -m salsa_workers.identity`): {what}")]
+    WorkerIdentity { python: PathBuf, what: String },
     #[error(transparent)]
     Schema(#[from] dataset_schema::SchemaError),
 }

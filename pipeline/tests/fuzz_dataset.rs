@@ -43,12 +43,15 @@ fn jpeg(w: u32, h: u32) -> Vec<u8> {
     out
 }
 
-/// A built dataset of two frames and a pair, written by salsa's writers: its folder.
+/// A built dataset of two frames and a pair, written by salsa's writers: its folder, written
+/// once per test process (the tests run on several threads).
 fn real_dataset() -> PathBuf {
+    static DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(write_real_dataset).clone()
+}
+
+fn write_real_dataset() -> PathBuf {
     let dir = std::env::temp_dir().join(format!("salsa-fuzz-dataset-{}", std::process::id()));
-    if dir.join("pairs.mcap").exists() {
-        return dir;
-    }
     let config = Config::default();
     let mut writer = DatasetWriter::create(&dir).unwrap();
     let mut spool = writer.spool(config.label.obstacle_radius_m, config.label.obstacle_grid_m).unwrap();
@@ -226,4 +229,44 @@ fn a_corrupt_metadata_map_length_allocates_nothing_big() {
         assert!(e.contains("pairs.mcap") && e.contains("salsa.build"), "{e}");
     });
     assert!(largest < 1 << 20, "largest allocation {largest} bytes");
+}
+
+/// Issue 22: a flipped byte in any chunk of either file, or in the summary, is an error that
+/// names the file and the damaged record's byte, from `Dataset::open` (the one reader every
+/// verb, the server and the Python reader go through). The chunks are found by the mcap
+/// crate's own summary reader, not ours.
+#[test]
+fn a_flipped_byte_in_any_chunk_or_the_summary_is_a_located_crc_error() {
+    let good = real_dataset();
+    let dir = std::env::temp_dir().join(format!("salsa-crc-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut checked = 0;
+    for file in ["frames.mcap", "pairs.mcap"] {
+        let bytes = std::fs::read(good.join(file)).unwrap();
+        let summary = mcap::read::Summary::read(&bytes).unwrap().expect("salsa's files have a summary");
+        assert!(!summary.chunk_indexes.is_empty());
+        let mut places: Vec<(usize, usize, &str)> = summary
+            .chunk_indexes
+            .iter()
+            // The middle of the chunk's records (well past its header).
+            .map(|c| (c.chunk_start_offset as usize, (c.chunk_start_offset + c.chunk_length / 2 + 30) as usize, "chunk"))
+            .collect();
+        let footer_at = bytes.len() - 8 - 9 - 20;
+        let summary_start = u64::from_le_bytes(bytes[footer_at + 9..footer_at + 17].try_into().unwrap()) as usize;
+        places.push((summary_start, summary_start + 12, "summary section"));
+        for (record_at, flip_at, what) in places {
+            for other in ["frames.mcap", "pairs.mcap"] {
+                std::fs::copy(good.join(other), dir.join(other)).unwrap();
+            }
+            let mut damaged = bytes.clone();
+            damaged[flip_at] ^= 0x10;
+            std::fs::write(dir.join(file), &damaged).unwrap();
+            let e = Dataset::open(&dir).err().unwrap_or_else(|| panic!("{file}: a flipped byte at {flip_at} went unnoticed"));
+            let text = e.to_string();
+            assert!(matches!(e, dataset_schema::SchemaError::BadChecksum { .. }), "{file} {what}: {text}");
+            assert!(text.contains(file) && text.contains(&format!("byte {record_at}:")) && text.contains(what), "{text}");
+            checked += 1;
+        }
+    }
+    assert!(checked >= 4);
 }

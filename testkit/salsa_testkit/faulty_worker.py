@@ -3,9 +3,14 @@ zenoh worker loop, answering wrongly on purpose.
 
     python -m salsa_testkit.faulty_worker FAULT [worker options]
 
-FAULT is `hang-after:N` (stop answering after N items, staying alive), `garbage-after:N`
-(answer malformed bytes from item N+1 on), `duplicate` (answer every item twice) or
-`wrong-ids` (well-formed results whose pair ids are not SPEC.md's: the hex reversed)."""
+FAULT is one of
+- `hang-after:N`: after N items, freeze: no answer and no more heartbeats, the process and its
+  liveliness token staying (a worker stopped in a debugger, or deadlocked with the GIL held);
+- `lie-after:N`: after N items, never answer, its heartbeats naming the item the whole time;
+- `slow:SECONDS`: take SECONDS longer over every item, heartbeating all the while (a busy GPU);
+- `garbage-after:N`: answer malformed bytes from item N+1 on;
+- `duplicate`: answer every item twice;
+- `wrong-ids`: well-formed results whose pair ids are not SPEC.md's (the hex reversed)."""
 
 from __future__ import annotations
 
@@ -13,32 +18,39 @@ import sys
 import time
 from collections.abc import Callable
 
-FAULTS = ("hang-after", "garbage-after", "duplicate", "wrong-ids")
+FAULTS = ("hang-after", "lie-after", "slow", "garbage-after", "duplicate", "wrong-ids")
 
 
-def parse_fault(spec: str) -> tuple[str, int]:
+def parse_fault(spec: str) -> tuple[str, float]:
     kind, _, n = spec.partition(":")
     if kind not in FAULTS:
-        raise ValueError(f"fault {spec!r}: expected hang-after:N, garbage-after:N, duplicate or wrong-ids")
-    return kind, int(n or 0)
+        raise ValueError(f"fault {spec!r}: expected hang-after:N, lie-after:N, slow:SECONDS, garbage-after:N, duplicate or wrong-ids")
+    return kind, float(n or 0)
 
 
-def faulty(process: Callable[[bytes], bytes], spec: str) -> Callable[[bytes], list[bytes]]:
-    """The answers of a worker with this fault, item by item."""
+def faulty(worker, spec: str) -> Callable[[bytes], list[bytes]]:
+    """The answers of `worker` (a salsa_workers.worker.Worker) with this fault, item by item."""
+    from salsa_workers import _codec
+
     kind, n = parse_fault(spec)
     done = 0
 
     def respond(payload: bytes) -> list[bytes]:
         nonlocal done
-        if kind == "hang-after" and done >= n:
+        if kind in ("hang-after", "lie-after") and done >= n:
+            if kind == "hang-after":
+                worker.heartbeat.pause()
+            else:
+                worker.heartbeat.working_on(_codec.decode_work_item(payload)["item_id"])
             while True:  # alive, never answering
                 time.sleep(3600)
-        out = process(payload)
+        if kind == "slow":
+            worker.heartbeat.working_on(_codec.decode_work_item(payload)["item_id"])
+            time.sleep(n)
+        out = worker.process(payload)
         if kind == "garbage-after" and done >= n:
             out = b"\x00garbage" + out[:16]
         if kind == "wrong-ids":
-            from salsa_workers import _codec
-
             r = _codec.decode_work_result(out)
             for p in r["pairs"]:
                 p["pair_id"] = p["pair_id"][::-1]
@@ -65,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     parse_fault(spec)
     from salsa_workers.__main__ import main as worker_main
 
-    return worker_main(["worker", *argv], respond_wrapper=lambda process: faulty(process, spec))
+    return worker_main(["worker", *argv], respond_wrapper=lambda worker: faulty(worker, spec))
 
 
 if __name__ == "__main__":

@@ -32,8 +32,8 @@ def set_threads(n: int) -> None:
 
 
 def main(argv=None, respond_wrapper=None):
-    """`respond_wrapper` (tests only: salsa_testkit.faulty_worker) wraps how the worker turns
-    an item into its replies."""
+    """`respond_wrapper` (tests only: salsa_testkit.faulty_worker) is given the worker and
+    returns how it turns an item into its replies."""
     ap = argparse.ArgumentParser(prog="python -m salsa_workers", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
     w = sub.add_parser("worker", help="serve work items over zenoh")
@@ -63,11 +63,13 @@ def main(argv=None, respond_wrapper=None):
             ap.error("worker: give --connect ENDPOINT (or --listen ENDPOINT)")
         if a.threads:
             set_threads(a.threads)
+        from .identity import worker_identity
         from .pipeline import build
         from .worker import Worker, default_worker_id, serve
 
-        worker = Worker(build(_config(a.config)), a.id or default_worker_id())
-        respond = respond_wrapper(worker.process) if respond_wrapper else None
+        config = _config(a.config)
+        worker = Worker(build(config), a.id or default_worker_id(), identity=worker_identity(config))
+        respond = respond_wrapper(worker) if respond_wrapper else None
         serve(worker, job=a.job, connect=a.connect, listen=a.listen, mode=a.mode, max_items=a.max_items, exit_with_parent=a.exit_with_parent,
               zenoh_config_file=a.zenoh_config, respond=respond)
         return 0

@@ -19,6 +19,8 @@ PSNR_IDENTICAL_DB: float
 VERIFY_DILATE_PX: int
 VERIFY_SCORE: float
 VERIFY_IOU: float
+HEARTBEAT_SECS: float
+IDENTITY_MISMATCH: str
 ZENOH_SESSION_SETTINGS: list[tuple[str, str]]
 # dataset_schema/robots.toml, prompts/*.toml
 ROBOT_PROFILES_TOML: str

@@ -182,11 +182,16 @@ class PairGenerator:
         # ... and by at least this many pixels: at a distance, the halo that a mask misses
         # (blur, compression, the pose model's coarse mask) is a few pixels whatever the height.
         self.removal_min_px = removal_min_px
+        # The digest of the worker's identity (identity.py), set by the worker: part of
+        # every pair id, as the `identity` entry of the backends.
+        self.identity: str | None = None
 
     def backends(self) -> dict:
         out = {}
         for role, b in (("detector", self.detector), ("segmenter", self.segmenter), ("editor", self.editor)):
             out[role] = {"name": b.name, "version": str(b.version), "weights": b.weights_hash}
+        if self.identity:
+            out["identity"] = {"name": "worker", "version": self.identity, "weights": None}
         return out
 
     def _dilate(self, m: np.ndarray, px: int | None = None) -> np.ndarray:

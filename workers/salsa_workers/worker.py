@@ -5,6 +5,9 @@ Key expressions (dataset_schema/SPEC.md, "Work protocol"), for a job name J and 
   ready, and it disappears when the worker's session ends (exit, crash, lost link);
 - `salsa/J/worker/W/work`: a queryable; a query's payload is an encoded `WorkItem`, the reply
   an encoded `WorkResult`. Items are processed one at a time, in arrival order.
+- `salsa/J/progress/W`: heartbeats, every `HEARTBEAT_SECS` while the worker lives and at the
+  start of each item; the payload is the id of the item in progress (empty between items).
+  The orchestrator keeps an item's lease while they come, so a slow frame is not a lost one.
 
 A bad item (bytes that do not decode, an image that does not decode, a failure in a model)
 gets a `WorkResult` with status ERROR and the reason; the worker goes on.
@@ -16,6 +19,7 @@ import json
 import os
 import socket
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable
@@ -47,10 +51,66 @@ def zenoh_config(connect=(), listen=(), mode: str = "peer", file: str | None = N
     return conf
 
 
+class Heartbeat:
+    """Says that the worker is alive, and which item it is working on, every `interval_s` on
+    its progress key (from a thread of its own, so a long model call does not silence it)."""
+
+    def __init__(self, interval_s: float = _codec.HEARTBEAT_SECS):
+        self.interval_s = interval_s
+        self.item = ""
+        self._lock = threading.Lock()
+        self._stopped = threading.Event()
+        self._paused = False
+        self._publisher = None
+        self._thread: threading.Thread | None = None
+
+    def start(self, session, key: str) -> None:
+        self._publisher = session.declare_publisher(key)
+        self._thread = threading.Thread(target=self._run, name="heartbeat", daemon=True)
+        self._thread.start()
+
+    def working_on(self, item_id: str) -> None:
+        """Names the item in progress ('' between items), and says so at once."""
+        self.item = item_id
+        self.beat()
+
+    def beat(self) -> None:
+        with self._lock:
+            if self._publisher is not None and not self._paused:
+                self._publisher.put(self.item.encode())
+
+    def pause(self) -> None:
+        """No more beats: what a frozen process looks like (salsa_testkit.faulty_worker)."""
+        with self._lock:
+            self._paused = True
+
+    def _run(self) -> None:
+        while not self._stopped.wait(self.interval_s):
+            self.beat()
+
+    def stop(self) -> None:
+        self._stopped.set()
+        if self._thread is not None:
+            self._thread.join()
+        with self._lock:
+            if self._publisher is not None:
+                self._publisher.undeclare()
+                self._publisher = None
+
+
 class Worker:
-    def __init__(self, generator, worker_id: str):
+    """`identity` (identity.worker_identity of the worker's config) goes into every pair id,
+    and an item whose build expects another identity is refused, saying what differs."""
+
+    def __init__(self, generator, worker_id: str, identity: dict | None = None):
+        from . import identity as ident
+
         self.generator = generator
         self.worker_id = worker_id
+        self.heartbeat = Heartbeat()
+        self.identity = identity
+        self.identity_digest = ident.digest(identity) if identity is not None else None
+        generator.identity = self.identity_digest
 
     def _error(self, item_id: str, reason: str) -> bytes:
         return _codec.encode_work_result({"item_id": item_id, "worker_id": self.worker_id, "status": STATUS["error"], "reason": reason,
@@ -64,6 +124,7 @@ class Worker:
         except Exception as e:  # noqa: BLE001  (any bad input becomes an error result)
             return self._error("", f"malformed work item ({len(payload)} bytes): {e}")
         item_id = item["item_id"]
+        self.heartbeat.working_on(item_id)
         try:
             img = cv2.imdecode(np.frombuffer(item["image"], np.uint8), cv2.IMREAD_COLOR)
             if img is None:
@@ -74,6 +135,13 @@ class Worker:
             if (img.shape[1], img.shape[0]) != (camera.width, camera.height):
                 camera = scale_camera(camera, img.shape[1], img.shape[0])
             options = json.loads(item["options_json"] or "{}")
+            expected = options.get("identity")
+            if expected is not None and self.identity is not None:
+                from . import identity as ident
+
+                if ident.digest(expected) != self.identity_digest:
+                    what = "; ".join(ident.differences(expected, self.identity)[:8])
+                    return self._error(item_id, f"{_codec.IDENTITY_MISMATCH}: this worker would make other pixels than the build's workers: {what}")
             gen = self.generator
             if options.get("relevance"):
                 gen = _with_relevance(gen, RelevanceConfig(**options["relevance"]))
@@ -94,8 +162,10 @@ class Worker:
 def _with_relevance(gen, relevance):
     from .pairs import PairGenerator
 
-    return PairGenerator(gen.detector, gen.segmenter, gen.editor, gen.prompts, relevance=relevance, bank=gen.bank, dilate_px=gen.dilate_px,
-                         judge=gen.judge, removal_grow=gen.removal_grow, removal_min_px=gen.removal_min_px)
+    out = PairGenerator(gen.detector, gen.segmenter, gen.editor, gen.prompts, relevance=relevance, bank=gen.bank, dilate_px=gen.dilate_px,
+                        judge=gen.judge, removal_grow=gen.removal_grow, removal_min_px=gen.removal_min_px)
+    out.identity = gen.identity
+    return out
 
 
 def scale_camera(c: CameraModel, width: int, height: int) -> CameraModel:
@@ -168,6 +238,7 @@ def serve(worker: Worker, *, job: str, connect=(), listen=(), mode: str = "peer"
     session = open_session(lambda: zenoh_config(connect, listen, mode, zenoh_config_file), connect, connect_timeout_s)
     queryable = session.declare_queryable(f"salsa/{job}/worker/{worker.worker_id}/work")
     token = session.liveliness().declare_token(f"salsa/{job}/alive/{worker.worker_id}")
+    worker.heartbeat.start(session, f"salsa/{job}/progress/{worker.worker_id}")
     print(json.dumps({"ready": worker.worker_id, "job": job, "zid": str(session.zid())}), flush=True)
     done = 0
     try:
@@ -183,10 +254,12 @@ def serve(worker: Worker, *, job: str, connect=(), listen=(), mode: str = "peer"
             for out in respond(payload):
                 q.reply(q.key_expr, out)
             q.drop()
+            worker.heartbeat.working_on("")
             done += 1
     except KeyboardInterrupt:
         pass
     finally:
+        worker.heartbeat.stop()
         token.undeclare()
         queryable.undeclare()
         session.close()

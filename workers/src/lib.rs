@@ -562,6 +562,10 @@ mod _codec {
     #[pymodule_export]
     const VERIFY_IOU: f64 = dataset_schema::definitions::VERIFY_IOU;
     #[pymodule_export]
+    const IDENTITY_MISMATCH: &str = dataset_schema::definitions::IDENTITY_MISMATCH;
+    #[pymodule_export]
+    const HEARTBEAT_SECS: f64 = dataset_schema::definitions::HEARTBEAT_SECS;
+    #[pymodule_export]
     const ZENOH_SESSION_SETTINGS: [(&str, &str); 2] = dataset_schema::definitions::ZENOH_SESSION_SETTINGS;
     #[pymodule_export]
     const ROBOT_PROFILES_TOML: &str = dataset_schema::ROBOT_PROFILES_TOML;

@@ -15,8 +15,13 @@ use crate::calibrate::{fit, people_matches, FootMatch};
 use crate::config::{CameraModel, Config, Mount};
 use crate::error::{SalsaError, SalsaResult};
 
-/// The work options of the first pass: relevance decisions only, no pairs.
-pub const PEOPLE_ONLY_OPTIONS: &str = r#"{"people_only":true}"#;
+/// The work options of the first pass: the build's, asking for the relevance decisions only
+/// and no pairs.
+pub fn people_only(options: &serde_json::Value) -> String {
+    let mut first = options.clone();
+    first["people_only"] = true.into();
+    first.to_string()
+}
 
 /// The first pass's journal, beside the build's own.
 pub fn journal_dir(dataset: &Path) -> PathBuf {

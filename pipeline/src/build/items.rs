@@ -36,6 +36,9 @@ pub struct Frames {
     pub items: Vec<ItemSpec>,
     /// `[build] pair_format = "1.1"`: each pair's patch must be the whole frame.
     pub whole_frame_patches: bool,
+    /// The digest of the workers' identity this build expects (`salsa_workers.identity`):
+    /// every result must name it among its backends, and so every pair id derives from it.
+    pub worker_identity: Option<String>,
 }
 
 impl Frames {
@@ -64,7 +67,7 @@ impl Frames {
         }
         // The dataset's frames come in (bag, index) order already; the assembly relies on it.
         debug_assert!(items.windows(2).all(|w| w[0].key() < w[1].key()));
-        Ok(Self { dataset, items, whole_frame_patches: config.build.whole_frame_patches() })
+        Ok(Self { dataset, items, whole_frame_patches: config.build.whole_frame_patches(), worker_identity: None })
     }
 
     /// Keeps only the items `keep` says (a first pass over some of the frames).
@@ -112,6 +115,13 @@ impl Frames {
             return Ok(());
         }
         let it = &self.items[i];
+        if let Some(want) = &self.worker_identity {
+            let named =
+                serde_json::from_str::<serde_json::Value>(&r.backends_json).ok().and_then(|b| Some(b.get("identity")?.get("version")?.as_str()?.to_owned()));
+            if named.as_deref() != Some(want.as_str()) {
+                return Err(format!("the result's worker identity is {named:?}, the build's {want}"));
+            }
+        }
         let parts = backend_parts(&r.backends_json).map_err(|e| e.to_string())?;
         let (_, jpeg) = self.image_of(i).map_err(|e| e.to_string())?;
         let size = crate::export::image_size(jpeg, "the frame's image")?;

@@ -62,7 +62,11 @@ impl Journal {
 
     pub fn get(&self, bag: &str, index: u32) -> SalsaResult<Option<Entry>> {
         let path = self.path(bag, index);
-        let Ok(bytes) = std::fs::read(&path) else { return Ok(None) };
+        let bytes = match std::fs::read(&path) {
+            Ok(b) => b,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(err(&path, format!("cannot read the journaled result: {e}"))),
+        };
         if bytes.len() < 4 {
             return Err(err(&path, "journal entry shorter than its header"));
         }
@@ -86,12 +90,16 @@ impl Journal {
     }
 
     /// Drops the entries of frames the build gave up on, so that the next run tries them again.
+    /// An entry that does not decode is an error naming it, never taken for a failure.
     pub fn remove_failed(&self) -> SalsaResult<usize> {
         let mut removed = 0;
         for path in self.done()?.into_values() {
             let bytes = std::fs::read(&path).map_err(|e| err(&path, e))?;
-            let failed = bytes.len() < 4 || WorkResult::decode(&bytes[4..]).map_or(true, |r| r.status == dataset_schema::work::STATUS_ERROR);
-            if failed {
+            if bytes.len() < 4 {
+                return Err(err(&path, "journal entry shorter than its header"));
+            }
+            let result = WorkResult::decode(&bytes[4..]).map_err(|e| err(&path, e))?;
+            if result.status == dataset_schema::work::STATUS_ERROR {
                 std::fs::remove_file(&path).map_err(|e| err(&path, e))?;
                 removed += 1;
             }

@@ -4,8 +4,9 @@
 //!
 //! Fault tolerance comes from three rules. Every result is written once, atomically, to the
 //! journal (`DATASET/.build/results/`), keyed by its frame: a duplicate is ignored, a rerun
-//! skips what is there. Every work item has a lease (the query's timeout): an item whose
-//! worker dies, hangs, answers garbage or misses the deadline goes back to the queue. The
+//! skips what is there. Every work item has a lease that its worker's heartbeats renew: an
+//! item whose worker dies, hangs or answers garbage goes back to the queue, and only the
+//! frame's own faults count against it (`scheduler.rs`). The
 //! final file is assembled from the journal in (bag, frame) order: whatever the number of
 //! workers and the order of replies, the same inputs give the same pairs.
 

@@ -7,6 +7,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use dataset_schema::definitions::IDENTITY_MISMATCH;
 use dataset_schema::work::{WorkResult, STATUS_ERROR};
 use indicatif::ProgressBar;
 use tokio::sync::mpsc;
@@ -32,8 +33,10 @@ pub struct BuildOptions {
     pub worker_log_dir: PathBuf,
     pub dataset_seed: u64,
     pub options_json: String,
-    /// A work item's lease: the deadline of its query.
-    pub lease: Duration,
+    /// The hard limit of one work item (its lease otherwise follows its worker's heartbeats,
+    /// `policy.heartbeat_timeout`); its query's deadline is a little later, so the scheduler's
+    /// own ceiling decides.
+    pub item_ceiling: Duration,
     pub tick: Duration,
     /// What the scheduler decides by (its `local_slots` is `workers`).
     pub policy: Policy,
@@ -50,9 +53,31 @@ pub struct BuildReport {
     pub retries: BTreeMap<String, u32>,
     pub duplicates: u64,
     pub malformed: u64,
-    pub lost: u64,
+    /// In-flight items that came back without a result, by cause (`worker_died`,
+    /// `heartbeat_stopped`, `ceiling`).
+    pub lost: BTreeMap<String, u64>,
+    /// Items in flight longer than `build.slow_item_secs` while their worker heartbeated.
+    pub slow: u64,
+    pub strikes: u64,
     pub workers_seen: BTreeSet<String>,
+    /// Per item that was lost or slow, what happened to it, in order.
+    pub item_events: BTreeMap<String, Vec<String>>,
 }
+
+impl BuildReport {
+    pub fn lost_total(&self) -> u64 {
+        self.lost.values().sum()
+    }
+
+    /// The build metadata's `scheduling` record (SPEC.md, "Builds").
+    pub fn scheduling_json(&self) -> serde_json::Value {
+        serde_json::json!({"lost": self.lost, "slow": self.slow, "strikes": self.strikes, "items": self.item_events})
+    }
+}
+
+/// How much later than the item's ceiling its query times out: the scheduler's ceiling, on
+/// its clock, ends the item first.
+const QUERY_MARGIN: Duration = Duration::from_secs(10);
 
 struct Completion {
     worker: String,
@@ -157,10 +182,11 @@ fn last_lines(path: &Path, n: usize) -> String {
 fn classify(frames: &Frames, c: &Completion, dataset_seed: u64) -> (Outcome, Option<WorkResult>) {
     let it = &frames.items[c.item];
     match &c.outcome {
-        Err(why) => (Outcome::Lost(why.clone()), None),
+        Err(why) => (Outcome::Unanswered(why.clone()), None),
         Ok(bytes) => match WorkResult::decode(bytes) {
             Err(e) => (Outcome::Malformed(e.to_string()), None),
             Ok(r) if r.item_id != it.item_id() => (Outcome::Refused(format!("result for {} instead of {}", r.item_id, it.item_id())), None),
+            Ok(r) if r.status == STATUS_ERROR && r.reason.starts_with(IDENTITY_MISMATCH) => (Outcome::NotThisBuild(r.reason), None),
             Ok(r) if r.status == STATUS_ERROR => (Outcome::Refused(r.reason), None),
             Ok(r) => match frames.check_result(c.item, &r, dataset_seed) {
                 Ok(()) => (Outcome::Done, Some(r)),
@@ -188,6 +214,9 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
     let alive_key = format!("salsa/{}/alive/*", opts.job);
     let liveliness =
         session.liveliness().declare_subscriber(&alive_key).history(true).await.map_err(|e| anyhow::anyhow!("liveliness subscriber on {alive_key}: {e}"))?;
+    let progress_key = format!("salsa/{}/progress/*", opts.job);
+    let heartbeats = session.declare_subscriber(&progress_key).await.map_err(|e| anyhow::anyhow!("heartbeat subscriber on {progress_key}: {e}"))?;
+    let item_index: std::collections::HashMap<String, usize> = frames.items.iter().enumerate().map(|(i, it)| (it.item_id(), i)).collect();
     let mut local = LocalWorkers { children: Vec::new(), logs: Vec::new() };
     for slot in 0..opts.workers {
         local.spawn(opts, slot, 0)?;
@@ -197,6 +226,8 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
     let mut ticker = tokio::time::interval(opts.tick);
     let mut interrupts = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
     let mut pairs_written: u64 = 0;
+    // Workers that refused items as not of this build, said once each.
+    let mut refusing = BTreeSet::new();
     let mut next = vec![Happened::Event(Event::Tick)];
     let outcome = 'run: loop {
         for happened in std::mem::take(&mut next) {
@@ -210,13 +241,22 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
                     let it = &frames.items[c.item];
                     match &outcome {
                         Outcome::Done => {}
+                        Outcome::NotThisBuild(why) => {
+                            log(opts, started, serde_json::json!({"event": "not_this_build", "worker": worker, "item": it.item_id(), "reason": why}));
+                            if refusing.insert(worker.clone()) {
+                                progress.suspend(|| eprintln!("worker {worker} refuses this build's items: {why}"));
+                            }
+                        }
                         Outcome::Refused(why) => {
                             log(opts, started, serde_json::json!({"event": "error", "worker": worker, "item": it.item_id(), "reason": why}))
                         }
                         Outcome::Malformed(why) => {
                             log(opts, started, serde_json::json!({"event": "malformed", "worker": worker, "item": it.item_id(), "reason": why}))
                         }
-                        Outcome::Lost(why) => log(opts, started, serde_json::json!({"event": "lost", "worker": worker, "item": it.item_id(), "reason": why})),
+                        // Whether it counts, and against whom, is the scheduler's `Lost` action.
+                        Outcome::Unanswered(why) => {
+                            log(opts, started, serde_json::json!({"event": "unanswered", "worker": worker, "item": it.item_id(), "reason": why}))
+                        }
                     }
                     held = result.map(|r| {
                         let handle = serde_json::from_str::<serde_json::Value>(&r.timings_json).ok().and_then(|t| t.get("handle")?.as_f64());
@@ -269,6 +309,21 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
                         journal.put(&it.bag, it.index, attempts, &r)?;
                         log(opts, started, serde_json::json!({"event": "gave_up", "item": it.item_id(), "reason": r.reason}));
                     }
+                    Action::Lost { worker, item, cause, charged, reason } => {
+                        let id = frames.items[item].item_id();
+                        let charge = if charged { "charged to the frame" } else { "not charged" };
+                        report.item_events.entry(id.clone()).or_default().push(format!("lost on {worker}: {} ({charge}): {reason}", cause.name()));
+                        log(
+                            opts,
+                            started,
+                            serde_json::json!({"event": "lost", "worker": worker, "item": id, "cause": cause.name(), "charged": charged, "reason": reason}),
+                        )
+                    }
+                    Action::Slow { worker, item, seconds } => {
+                        let id = frames.items[item].item_id();
+                        report.item_events.entry(id.clone()).or_default().push(format!("slow on {worker}: {seconds:.0} s in flight, still heartbeating"));
+                        log(opts, started, serde_json::json!({"event": "slow", "worker": worker, "item": id, "seconds": seconds}))
+                    }
                     Action::Requeued { item, reason } => log(opts, started, serde_json::json!({"event": "requeue", "item": frames.items[item].item_id(), "reason": reason})),
                     Action::Benched { worker, strikes, seconds } => log(opts, started, serde_json::json!({"event": "worker_benched", "worker": worker, "strikes": strikes, "seconds": seconds})),
                     Action::Restart { slot, generation } => {
@@ -307,6 +362,13 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
                     }
                 }
             }
+            Ok(sample) = heartbeats.recv_async() => {
+                let worker = sample.key_expr().as_str().rsplit('/').next().unwrap_or_default().to_owned();
+                // The payload names the item in progress (empty between items); an item of
+                // another pass or build is no item of this one.
+                let named = String::from_utf8_lossy(&sample.payload().to_bytes()).into_owned();
+                next.push(Happened::Event(Event::Heartbeat { worker, item: item_index.get(&named).copied() }));
+            }
             _ = interrupts.recv() => next.push(Happened::Event(Event::Interrupt)),
             _ = ticker.tick() => {
                 for (slot, last_error) in local.exited() {
@@ -318,6 +380,7 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
         }
     };
     drop(liveliness);
+    drop(heartbeats);
     if let Err(e) = session.close().await {
         log(opts, started, serde_json::json!({"event": "session_close_failed", "reason": e.to_string()}));
     }
@@ -326,7 +389,9 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
     report.done = sched.stats.done;
     report.interrupted = sched.interrupted();
     report.malformed = sched.stats.malformed;
-    report.lost = sched.stats.lost;
+    report.lost = sched.stats.lost.iter().map(|(cause, n)| (cause.name().to_owned(), *n)).collect();
+    report.slow = sched.stats.slow;
+    report.strikes = sched.stats.strikes;
     report.workers_seen = sched.stats.workers_seen.clone();
     for (item, n) in &sched.stats.retries_by_item {
         *report.retries.entry(frames.items[*item].bag.clone()).or_default() += n;
@@ -334,11 +399,11 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
     Ok(report)
 }
 
-/// Sends one work item as a zenoh query whose timeout is its lease; the first reply (or
-/// its absence) comes back on `tx`, later ones are counted.
+/// Sends one work item as a zenoh query whose timeout is a little past the item's ceiling;
+/// the first reply (or its absence) comes back on `tx`, later ones are counted.
 fn send(session: &zenoh::Session, opts: &BuildOptions, tx: mpsc::UnboundedSender<Completion>, worker: String, item: usize, payload: Vec<u8>, encode: Duration) {
     let key = format!("salsa/{}/worker/{worker}/work", opts.job);
-    let (session, lease, sent_bytes) = (session.clone(), opts.lease, payload.len());
+    let (session, lease, sent_bytes) = (session.clone(), opts.item_ceiling + QUERY_MARGIN, payload.len());
     tokio::spawn(async move {
         let mut first: Option<Result<Vec<u8>, String>> = None;
         let mut extra_replies = 0u32;
@@ -361,7 +426,7 @@ fn send(session: &zenoh::Session, opts: &BuildOptions, tx: mpsc::UnboundedSender
                 }
             }
         }
-        let outcome = first.unwrap_or_else(|| Err(format!("no reply within the lease of {} s", lease.as_secs_f64())));
+        let outcome = first.unwrap_or_else(|| Err(format!("the query ended without a reply after {:.1} s", sent.elapsed().as_secs_f64())));
         // The receiver is gone only once the build has ended; this late reply is moot then.
         let _ = tx.send(Completion { worker, item, outcome, extra_replies, encode, round_trip, sent_bytes });
     });

@@ -1,8 +1,15 @@
 //! The policy of a build, without I/O: which worker gets which frame, when an item is lost,
-//! when a worker is benched, when local workers are restarted, when the build is done or
-//! cannot go on. Events go in with the time they happened; actions come out for the
-//! adapters (`orchestrator.rs`: zenoh queries, the journal, child processes, the terminal)
-//! to carry out. Time is passed in, so tests run it on a simulated clock.
+//! whose fault a loss is, when a worker is benched, when local workers are restarted, when
+//! the build is done or cannot go on. Events go in with the time they happened; actions come
+//! out for the adapters (`orchestrator.rs`: zenoh queries, the journal, child processes, the
+//! terminal) to carry out. Time is passed in, so tests run it on a simulated clock.
+//!
+//! An item's lease follows its worker's heartbeats (SPEC.md, "Builds"): it is lost when they
+//! stop, not when a fixed time has passed, and only a hard ceiling bounds one item. A frame
+//! uses up its attempts only through its own faults (a malformed result, an error reply about
+//! it, passing the ceiling); an item whose worker died, was killed or stopped heartbeating goes
+//! back to the queue for free, and the frame is given up only when it was the item in progress
+//! on `max_worker_deaths` workers that died.
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::time::Duration;
@@ -12,8 +19,18 @@ use std::time::Duration;
 pub struct Policy {
     /// Items sent to one worker and not yet answered.
     pub max_in_flight: usize,
-    /// Work items sent for one frame before it is given up as failed.
+    /// The frame's own faults (malformed results, error replies, the ceiling) before it is
+    /// given up as failed.
     pub max_attempts: u32,
+    /// Workers that died (or stopped heartbeating) while this frame was their item in
+    /// progress, before it is given up as failed.
+    pub max_worker_deaths: u32,
+    /// An in-flight item is lost when its worker has not said it is alive for this long.
+    pub heartbeat_timeout: Duration,
+    /// The hard limit of one item, heartbeats or not.
+    pub item_ceiling: Duration,
+    /// An item in flight this long (its worker still heartbeating) is reported as slow.
+    pub slow_item: Duration,
     /// Consecutive lost or malformed items that bench a worker.
     pub strikes_to_bench: u32,
     /// The first bench, doubling with each further strike up to `bench_max`.
@@ -34,6 +51,10 @@ impl Default for Policy {
         Self {
             max_in_flight: 2,
             max_attempts: 3,
+            max_worker_deaths: 3,
+            heartbeat_timeout: Duration::from_secs(20),
+            item_ceiling: Duration::from_secs(3600),
+            slow_item: Duration::from_secs(120),
             strikes_to_bench: 2,
             bench_first: Duration::from_secs(5),
             bench_max: Duration::from_secs(60),
@@ -50,18 +71,28 @@ impl Default for Policy {
 pub enum Outcome {
     /// A result for this item that decoded and is not an error.
     Done,
-    /// The worker answered, but with an error status or another item's result.
+    /// The worker answered about this frame with an error status: the frame's fault.
     Refused(String),
-    /// Bytes that do not decode as a result, or a result that does not check out.
+    /// Bytes that do not decode as a result, or a result that does not check out (another
+    /// item's, ids not by SPEC.md).
     Malformed(String),
-    /// No reply within the lease, or the query failed.
-    Lost(String),
+    /// The query ended without a reply before the ceiling: the worker's session went (it
+    /// died or was killed), or it dropped the query.
+    Unanswered(String),
+    /// The worker refused the item because its identity is not the build's: the worker's
+    /// fault, not the frame's.
+    NotThisBuild(String),
 }
 
 #[derive(Debug, Clone, PartialEq)]
 pub enum Event {
     WorkerReady(String),
     WorkerGone(String),
+    /// Worker W is alive; `item` is the item it is working on, if any.
+    Heartbeat {
+        worker: String,
+        item: Option<usize>,
+    },
     Reply {
         worker: String,
         item: usize,
@@ -74,6 +105,27 @@ pub enum Event {
     },
     Tick,
     Interrupt,
+}
+
+/// Why an in-flight item came back without a result.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum LossCause {
+    /// Its worker's liveliness token went, or its query ended unanswered.
+    WorkerDied,
+    /// Its worker stopped heartbeating for `heartbeat_timeout`.
+    HeartbeatStopped,
+    /// It ran past `item_ceiling` (its worker may have gone on heartbeating).
+    Ceiling,
+}
+
+impl LossCause {
+    pub fn name(self) -> &'static str {
+        match self {
+            LossCause::WorkerDied => "worker_died",
+            LossCause::HeartbeatStopped => "heartbeat_stopped",
+            LossCause::Ceiling => "ceiling",
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -98,6 +150,21 @@ pub enum Action {
         item: usize,
         attempts: u32,
         reason: String,
+    },
+    /// An in-flight item came back without a result; `charged` says whether it used one
+    /// of the frame's attempts or deaths.
+    Lost {
+        worker: String,
+        item: usize,
+        cause: LossCause,
+        charged: bool,
+        reason: String,
+    },
+    /// An item has been in flight for `seconds` while its worker kept heartbeating.
+    Slow {
+        worker: String,
+        item: usize,
+        seconds: f64,
     },
     Requeued {
         item: usize,
@@ -131,17 +198,44 @@ pub struct Stats {
     pub retries_by_item: BTreeMap<usize, u32>,
     pub duplicates: u64,
     pub malformed: u64,
-    pub lost: u64,
+    /// In-flight items that came back without a result, by cause.
+    pub lost: BTreeMap<LossCause, u64>,
+    /// Items reported slow.
+    pub slow: u64,
+    pub strikes: u64,
     pub workers_seen: BTreeSet<String>,
+}
+
+impl Stats {
+    pub fn lost_total(&self) -> u64 {
+        self.lost.values().sum()
+    }
+}
+
+/// One item on one worker.
+#[derive(Debug, Clone)]
+struct Lease {
+    sent_at: Duration,
+    slow_said: bool,
 }
 
 pub struct Scheduler {
     policy: Policy,
-    attempts: Vec<u32>,
+    /// Work items sent per frame (the journal's count of who did the work).
+    sends: Vec<u32>,
+    /// The frame's own faults, against `max_attempts`.
+    faults: Vec<u32>,
+    /// Deaths of workers while this frame was their item in progress.
+    deaths: Vec<u32>,
     done: Vec<bool>,
     pending: VecDeque<usize>,
     alive: BTreeSet<String>,
-    in_flight: BTreeMap<String, BTreeSet<usize>>,
+    in_flight: BTreeMap<String, BTreeMap<usize, Lease>>,
+    last_beat: BTreeMap<String, Duration>,
+    /// The item each worker last said it was working on.
+    working_on: BTreeMap<String, usize>,
+    /// Workers whose heartbeats stopped: no work until they beat again.
+    silent: BTreeSet<String>,
     strikes: BTreeMap<String, u32>,
     benched_until: BTreeMap<String, Duration>,
     failed_on: BTreeMap<usize, String>,
@@ -159,13 +253,19 @@ impl Scheduler {
         let pending = (0..done.len()).filter(|&i| !done[i]).collect();
         let stats = Stats { done: done.iter().filter(|d| **d).count(), ..Default::default() };
         let restarts = vec![0; policy.local_slots];
+        let n = done.len();
         Self {
             policy,
-            attempts: vec![0; done.len()],
+            sends: vec![0; n],
+            faults: vec![0; n],
+            deaths: vec![0; n],
             done,
             pending,
             alive: BTreeSet::new(),
             in_flight: BTreeMap::new(),
+            last_beat: BTreeMap::new(),
+            working_on: BTreeMap::new(),
+            silent: BTreeSet::new(),
             strikes: BTreeMap::new(),
             benched_until: BTreeMap::new(),
             failed_on: BTreeMap::new(),
@@ -182,7 +282,7 @@ impl Scheduler {
         self.done.len()
     }
     pub fn in_flight(&self) -> usize {
-        self.in_flight.values().map(BTreeSet::len).sum()
+        self.in_flight.values().map(BTreeMap::len).sum()
     }
     pub fn alive(&self) -> usize {
         self.alive.len()
@@ -190,8 +290,13 @@ impl Scheduler {
     pub fn interrupted(&self) -> bool {
         self.stopping_since.is_some()
     }
+    /// Work items sent for this frame so far.
     pub fn attempts(&self, item: usize) -> u32 {
-        self.attempts[item]
+        self.sends[item]
+    }
+    /// The frame's own faults and the worker deaths charged to it.
+    pub fn charges(&self, item: usize) -> (u32, u32) {
+        (self.faults[item], self.deaths[item])
     }
 
     /// Handles one event at time `now` (since the build started) and returns what to do.
@@ -207,10 +312,19 @@ impl Scheduler {
             }
             Event::WorkerGone(w) => {
                 self.alive.remove(&w);
-                // Its items go back now, not when their leases run out.
-                for i in self.in_flight.remove(&w).unwrap_or_default() {
-                    self.requeue(i, format!("worker {w} went away"), &mut out);
+                // Its items go back now, not when their heartbeats are missed.
+                for item in self.in_flight.get(&w).map(|m| m.keys().copied().collect::<Vec<_>>()).unwrap_or_default() {
+                    self.lose(&w, item, LossCause::WorkerDied, format!("worker {w} went away"), &mut out);
                 }
+                self.working_on.remove(&w);
+            }
+            Event::Heartbeat { worker, item } => {
+                self.last_beat.insert(worker.clone(), now);
+                self.silent.remove(&worker);
+                match item {
+                    Some(i) => self.working_on.insert(worker, i),
+                    None => self.working_on.remove(&worker),
+                };
             }
             Event::Reply { worker, item, outcome } => self.reply(now, worker, item, outcome, &mut out),
             Event::LocalExited { slot, last_error } => self.local_exited(slot, last_error, &mut out),
@@ -229,49 +343,103 @@ impl Scheduler {
         if self.finished {
             return out;
         }
+        self.check_leases(now, &mut out);
         self.dispatch(now, &mut out);
         self.check_end(now, &mut out);
         out
     }
 
     fn reply(&mut self, now: Duration, worker: String, item: usize, outcome: Outcome, out: &mut Vec<Action>) {
-        if let Some(s) = self.in_flight.get_mut(&worker) {
-            s.remove(&item);
-        }
-        match outcome {
+        let malformed = matches!(outcome, Outcome::Malformed(_));
+        let why = match outcome {
             Outcome::Done => {
+                if let Some(m) = self.in_flight.get_mut(&worker) {
+                    m.remove(&item);
+                }
                 self.strikes.insert(worker.clone(), 0);
                 self.benched_until.remove(&worker);
                 if self.done[item] {
                     self.stats.duplicates += 1;
                     out.push(Action::Duplicate { worker, item });
                 } else {
+                    // A good result counts even when it comes after its item was taken back.
                     self.done[item] = true;
                     self.stats.done += 1;
                     self.pending.retain(|&i| i != item);
-                    out.push(Action::Journal { item, attempts: self.attempts[item] });
+                    out.push(Action::Journal { item, attempts: self.sends[item] });
                 }
+                return;
             }
-            Outcome::Refused(why) => self.requeue(item, why, out),
-            Outcome::Malformed(why) => {
-                self.stats.malformed += 1;
-                self.strike(now, &worker, out);
-                self.failed_on.insert(item, worker.clone());
-                self.requeue(item, format!("malformed result from {worker}: {why}"), out);
+            Outcome::Unanswered(why) => {
+                // The worker's session went, or it dropped the query: lost as a death (the
+                // strike is moot for a dead worker, and benches one that drops queries).
+                if self.in_flight.get(&worker).is_some_and(|m| m.contains_key(&item)) {
+                    self.lose(&worker, item, LossCause::WorkerDied, why, out);
+                    self.strike(now, &worker, out);
+                }
+                return;
             }
-            Outcome::Lost(why) => {
-                self.stats.lost += 1;
-                self.strike(now, &worker, out);
-                self.failed_on.insert(item, worker);
-                self.requeue(item, why, out);
+            Outcome::NotThisBuild(why) => {
+                if self.in_flight.get_mut(&worker).and_then(|m| m.remove(&item)).is_some() {
+                    self.strike(now, &worker, out);
+                    self.failed_on.insert(item, worker.clone());
+                    self.requeue(item, format!("{worker} is not of this build: {why}"), false, out);
+                }
+                return;
             }
+            Outcome::Refused(why) | Outcome::Malformed(why) => why,
+        };
+        if self.in_flight.get_mut(&worker).and_then(|m| m.remove(&item)).is_none() {
+            // The item was already taken back (its heartbeats stopped, or the ceiling) and
+            // charged then: its query's end says nothing new.
+            return;
         }
+        self.faults[item] += 1;
+        if malformed {
+            self.stats.malformed += 1;
+            self.strike(now, &worker, out);
+            self.failed_on.insert(item, worker.clone());
+            self.requeue(item, format!("malformed result from {worker}: {why}"), false, out);
+        } else {
+            self.requeue(item, why, false, out);
+        }
+    }
+
+    /// An in-flight item comes back without a result. A death or a stop of heartbeats costs
+    /// the frame nothing unless it was the worker's item in progress (then one of its
+    /// `max_worker_deaths`); the ceiling is one of its attempts. Heartbeats that stop and
+    /// the ceiling are strikes against the worker; a death is moot for it.
+    fn lose(&mut self, worker: &str, item: usize, cause: LossCause, reason: String, out: &mut Vec<Action>) {
+        if self.in_flight.get_mut(worker).and_then(|m| m.remove(&item)).is_none() {
+            return;
+        }
+        *self.stats.lost.entry(cause).or_default() += 1;
+        let in_progress = self.working_on.get(worker) == Some(&item);
+        let charged = match cause {
+            LossCause::Ceiling => {
+                self.faults[item] += 1;
+                true
+            }
+            LossCause::WorkerDied | LossCause::HeartbeatStopped => {
+                if in_progress {
+                    self.deaths[item] += 1;
+                    self.working_on.remove(worker);
+                }
+                in_progress
+            }
+        };
+        self.failed_on.insert(item, worker.to_owned());
+        out.push(Action::Lost { worker: worker.to_owned(), item, cause, charged, reason: reason.clone() });
+        // A frame that was in progress when its worker died goes to the back of the queue:
+        // if it is what kills workers, the others' frames are done first.
+        self.requeue(item, reason, charged && cause != LossCause::Ceiling, out);
     }
 
     /// From `strikes_to_bench` consecutive losses on, a worker gets no work for a while that
     /// doubles with each strike, then one item at a time until one succeeds: a broken worker,
     /// even alone, cannot burn through the items' attempts before a good one joins.
     fn strike(&mut self, now: Duration, worker: &str, out: &mut Vec<Action>) {
+        self.stats.strikes += 1;
         let s = self.strikes.entry(worker.to_owned()).or_default();
         *s += 1;
         if *s >= self.policy.strikes_to_bench {
@@ -282,18 +450,72 @@ impl Scheduler {
         }
     }
 
-    fn requeue(&mut self, item: usize, reason: String, out: &mut Vec<Action>) {
+    fn requeue(&mut self, item: usize, reason: String, to_back: bool, out: &mut Vec<Action>) {
         if self.done[item] {
             return;
         }
-        if self.attempts[item] >= self.policy.max_attempts {
+        let (faults, deaths) = (self.faults[item], self.deaths[item]);
+        if faults >= self.policy.max_attempts || deaths >= self.policy.max_worker_deaths {
             self.done[item] = true;
             self.stats.done += 1;
-            out.push(Action::GiveUp { item, attempts: self.attempts[item], reason: format!("gave up after {} work items: {reason}", self.attempts[item]) });
-        } else {
+            let why = if faults >= self.policy.max_attempts {
+                format!("gave up after {faults} faults of the frame in {} work items: {reason}", self.sends[item])
+            } else {
+                format!("gave up after {deaths} workers died while working on it ({} work items): {reason}", self.sends[item])
+            };
+            out.push(Action::GiveUp { item, attempts: self.sends[item], reason: why });
+        } else if !self.pending.contains(&item) {
             *self.stats.retries_by_item.entry(item).or_default() += 1;
-            self.pending.push_front(item);
+            if to_back {
+                self.pending.push_back(item);
+            } else {
+                self.pending.push_front(item);
+            }
             out.push(Action::Requeued { item, reason });
+        }
+    }
+
+    /// Items whose worker has been silent for `heartbeat_timeout` (counted from the later of
+    /// its last heartbeat and the item's sending) are lost, and the worker gets no more work
+    /// until it beats again; items past the ceiling are lost whatever their worker says.
+    fn check_leases(&mut self, now: Duration, out: &mut Vec<Action>) {
+        let mut lost = Vec::new();
+        for (w, items) in &mut self.in_flight {
+            let beat = self.last_beat.get(w).copied();
+            for (&item, lease) in items.iter_mut() {
+                let heard = beat.map_or(lease.sent_at, |b| b.max(lease.sent_at));
+                if now >= lease.sent_at + self.policy.item_ceiling {
+                    lost.push((
+                        w.clone(),
+                        item,
+                        LossCause::Ceiling,
+                        format!("no result within the ceiling of {} s (build.item_ceiling_secs)", self.policy.item_ceiling.as_secs_f64()),
+                    ));
+                } else if now >= heard + self.policy.heartbeat_timeout {
+                    let silent_for = (now - heard).as_secs_f64();
+                    lost.push((
+                        w.clone(),
+                        item,
+                        LossCause::HeartbeatStopped,
+                        format!("no heartbeat from {w} for {silent_for:.1} s (build.heartbeat_timeout_secs)"),
+                    ));
+                } else if !lease.slow_said && now >= lease.sent_at + self.policy.slow_item {
+                    lease.slow_said = true;
+                    self.stats.slow += 1;
+                    out.push(Action::Slow { worker: w.clone(), item, seconds: (now - lease.sent_at).as_secs_f64() });
+                }
+            }
+        }
+        let mut struck = BTreeSet::new();
+        for (w, item, cause, reason) in lost {
+            if cause == LossCause::HeartbeatStopped {
+                self.silent.insert(w.clone());
+            }
+            self.lose(&w, item, cause, reason, out);
+            // One strike per worker per silence, however many items it held.
+            if struck.insert(w.clone()) {
+                self.strike(now, &w, out);
+            }
         }
     }
 
@@ -324,7 +546,8 @@ impl Scheduler {
         if self.stopping_since.is_some() {
             return;
         }
-        let usable: Vec<String> = self.alive.iter().filter(|w| self.benched_until.get(*w).is_none_or(|t| *t <= now)).cloned().collect();
+        let usable: Vec<String> =
+            self.alive.iter().filter(|w| self.benched_until.get(*w).is_none_or(|t| *t <= now) && !self.silent.contains(*w)).cloned().collect();
         for w in &usable {
             let on_probation = self.strikes.get(w).copied().unwrap_or(0) >= self.policy.strikes_to_bench;
             // Near the end a second item queued behind a worker's current one would keep
@@ -335,9 +558,9 @@ impl Scheduler {
                 // An item goes back to the worker it failed on only when no other can take it.
                 let pick = self.pending.iter().position(|i| self.failed_on.get(i) != Some(w) || usable.len() == 1);
                 let Some(item) = pick.and_then(|k| self.pending.remove(k)) else { break };
-                self.attempts[item] += 1;
-                slots.insert(item);
-                out.push(Action::Send { worker: w.clone(), item, attempt: self.attempts[item] });
+                self.sends[item] += 1;
+                slots.insert(item, Lease { sent_at: now, slow_said: false });
+                out.push(Action::Send { worker: w.clone(), item, attempt: self.sends[item] });
             }
         }
     }
@@ -400,14 +623,16 @@ mod tests {
         let a = sch.handle(s(0.0), Event::WorkerReady("a".into()));
         assert_eq!(sends(&a), vec![("a".into(), 0)]);
         assert!(sends(&sch.handle(s(0.0), Event::WorkerReady("b".into()))).is_empty());
-        // a's lease runs out: the item goes to b, not back to a.
-        let a = sch.handle(s(300.0), Event::Reply { worker: "a".into(), item: 0, outcome: Outcome::Lost("no reply within the lease".into()) });
+        // a says nothing for the heartbeat timeout: the item goes to b, not back to a.
+        sch.handle(s(0.0), Event::Heartbeat { worker: "b".into(), item: None });
+        assert!(sends(&sch.handle(s(19.9), Event::Heartbeat { worker: "b".into(), item: None })).is_empty());
+        let a = sch.handle(s(20.0), Event::Tick);
         assert_eq!(sends(&a), vec![("b".into(), 0)]);
-        let a = sch.handle(s(301.0), Event::Reply { worker: "b".into(), item: 0, outcome: Outcome::Done });
+        let a = sch.handle(s(21.0), Event::Reply { worker: "b".into(), item: 0, outcome: Outcome::Done });
         assert_eq!(a, vec![Action::Journal { item: 0, attempts: 2 }, Action::Finish]);
         // a's reply shows up after all: nothing more happens, the build is finished.
-        assert!(sch.handle(s(302.0), Event::Reply { worker: "a".into(), item: 0, outcome: Outcome::Done }).is_empty());
-        assert_eq!(sch.stats.lost, 1);
+        assert!(sch.handle(s(22.0), Event::Reply { worker: "a".into(), item: 0, outcome: Outcome::Done }).is_empty());
+        assert_eq!(sch.stats.lost[&LossCause::HeartbeatStopped], 1);
     }
 
     #[test]
@@ -415,14 +640,16 @@ mod tests {
         let mut sch = Scheduler::new(policy(), vec![false, false]);
         sch.handle(s(0.0), Event::WorkerReady("a".into()));
         sch.handle(s(0.0), Event::WorkerReady("b".into()));
-        let a = sch.handle(s(300.0), Event::Reply { worker: "a".into(), item: 0, outcome: Outcome::Lost("lease".into()) });
-        // Item 0 failed on a and b can take it, so it waits for b (busy with item 1).
+        sch.handle(s(19.0), Event::Heartbeat { worker: "b".into(), item: Some(1) });
+        let a = sch.handle(s(20.0), Event::Tick);
+        // Item 0's worker fell silent and b can take it, so it waits for b (busy with item 1).
+        assert!(matches!(&a[0], Action::Lost { worker, item: 0, cause: LossCause::HeartbeatStopped, charged: false, .. } if worker == "a"), "{a:?}");
         assert!(sends(&a).is_empty());
-        let a = sch.handle(s(300.5), Event::Reply { worker: "b".into(), item: 1, outcome: Outcome::Done });
+        let a = sch.handle(s(20.5), Event::Reply { worker: "b".into(), item: 1, outcome: Outcome::Done });
         assert_eq!(sends(&a), vec![("b".into(), 0)]);
-        let a = sch.handle(s(301.0), Event::Reply { worker: "a".into(), item: 0, outcome: Outcome::Done });
+        let a = sch.handle(s(21.0), Event::Reply { worker: "a".into(), item: 0, outcome: Outcome::Done });
         assert_eq!(a, vec![Action::Journal { item: 0, attempts: 2 }]);
-        let a = sch.handle(s(302.0), Event::Reply { worker: "b".into(), item: 0, outcome: Outcome::Done });
+        let a = sch.handle(s(22.0), Event::Reply { worker: "b".into(), item: 0, outcome: Outcome::Done });
         assert_eq!(a, vec![Action::Duplicate { worker: "b".into(), item: 0 }, Action::Finish]);
         assert_eq!(sch.stats.duplicates, 1);
     }
@@ -436,19 +663,21 @@ mod tests {
         assert_eq!(sends(&a), vec![("b".into(), 0)], "not back to the worker it failed on");
         let a = sch.handle(s(2.0), Event::Reply { worker: "b".into(), item: 0, outcome: Outcome::Malformed("garbage".into()) });
         assert_eq!(sends(&a), vec![("a".into(), 0)]);
-        let a = sch.handle(s(3.0), Event::Reply { worker: "a".into(), item: 0, outcome: Outcome::Lost("lease".into()) });
-        assert!(matches!(&a[0], Action::Benched { worker, strikes: 2, .. } if worker == "a"), "{a:?}");
-        assert!(matches!(&a[1], Action::GiveUp { item: 0, attempts: 3, reason } if reason.starts_with("gave up after 3 work items")), "{a:?}");
+        let a = sch.handle(s(3.0), Event::Reply { worker: "a".into(), item: 0, outcome: Outcome::Refused("image does not decode".into()) });
+        assert!(
+            matches!(&a[0], Action::GiveUp { item: 0, attempts: 3, reason } if reason.starts_with("gave up after 3 faults of the frame in 3 work items")),
+            "{a:?}"
+        );
         assert_eq!(a.last(), Some(&Action::Finish));
-        assert_eq!((sch.stats.malformed, sch.stats.lost, sch.stats.retries_by_item[&0]), (2, 1, 2));
+        assert_eq!((sch.stats.malformed, sch.stats.lost_total(), sch.stats.retries_by_item[&0]), (2, 0, 2));
     }
 
     #[test]
     fn a_benched_worker_gets_nothing_until_its_bench_ends_then_one_at_a_time() {
         let mut sch = Scheduler::new(Policy { max_attempts: 9, ..Policy::default() }, vec![false; 6]);
         sch.handle(s(0.0), Event::WorkerReady("a".into()));
-        sch.handle(s(1.0), Event::Reply { worker: "a".into(), item: 0, outcome: Outcome::Lost("x".into()) });
-        let a = sch.handle(s(2.0), Event::Reply { worker: "a".into(), item: 1, outcome: Outcome::Lost("x".into()) });
+        sch.handle(s(1.0), Event::Reply { worker: "a".into(), item: 0, outcome: Outcome::Malformed("x".into()) });
+        let a = sch.handle(s(2.0), Event::Reply { worker: "a".into(), item: 1, outcome: Outcome::Malformed("x".into()) });
         assert!(matches!(&a[0], Action::Benched { seconds, .. } if *seconds == 5.0), "{a:?}");
         assert!(sends(&a).is_empty());
         assert!(sends(&sch.handle(s(6.9), Event::Tick)).is_empty());
@@ -470,7 +699,8 @@ mod tests {
         assert_eq!(a.iter().filter(|x| matches!(x, Action::Requeued { .. })).count(), 2);
         let a = sch.handle(s(2.0), Event::WorkerReady("b".into()));
         assert_eq!(sends(&a), vec![("b".into(), 1), ("b".into(), 0)]);
-        assert_eq!(sch.stats.lost, 0);
+        assert_eq!((sch.stats.lost[&LossCause::WorkerDied], sch.stats.strikes), (2, 0));
+        assert_eq!(sch.charges(0), (0, 0), "a death costs a frame that was only queued nothing");
     }
 
     #[test]
@@ -488,7 +718,7 @@ mod tests {
 
     #[test]
     fn an_interrupt_gives_in_flight_items_the_grace_and_a_second_one_stops_at_once() {
-        let mut sch = Scheduler::new(Policy::default(), vec![false; 4]);
+        let mut sch = Scheduler::new(Policy { heartbeat_timeout: s(100.0), ..Policy::default() }, vec![false; 4]);
         sch.handle(s(0.0), Event::WorkerReady("a".into()));
         sch.handle(s(1.0), Event::Interrupt);
         assert!(sch.handle(s(30.9), Event::Tick).is_empty());
@@ -531,5 +761,123 @@ mod tests {
         assert_eq!(sch.handle(s(60.0), Event::Tick), vec![Action::Waiting { for_s: 60.0 }]);
         let a = sch.handle(s(61.0), Event::WorkerReady("a".into()));
         assert_eq!(sends(&a), vec![("a".into(), 0)]);
+    }
+
+    /// Runs the clock from `from` to `to` in steps of `every`: at each step the events
+    /// `at(t)` gives, then a tick. Returns each step's time and actions.
+    fn run(sch: &mut Scheduler, from: f64, to: f64, every: f64, at: impl Fn(f64) -> Vec<Event>) -> Vec<(f64, Action)> {
+        let mut out = Vec::new();
+        let mut t = from;
+        while t <= to + 1e-9 {
+            for e in at(t).into_iter().chain([Event::Tick]) {
+                out.extend(sch.handle(s(t), e).into_iter().map(|a| (t, a)));
+            }
+            t += every;
+        }
+        out
+    }
+
+    fn beat(w: &str, item: Option<usize>) -> Event {
+        Event::Heartbeat { worker: w.into(), item }
+    }
+
+    #[test]
+    fn a_slow_item_is_kept_while_its_worker_heartbeats_and_said_to_be_slow() {
+        let p = Policy { heartbeat_timeout: s(20.0), slow_item: s(60.0), ..policy() };
+        let mut sch = Scheduler::new(p, vec![false]);
+        sch.handle(s(0.0), Event::WorkerReady("a".into()));
+        sch.handle(s(0.0), Event::WorkerReady("b".into()));
+        // 15 times the heartbeat timeout on one item, b idle beside it the whole time.
+        let during = run(&mut sch, 0.0, 300.0, 2.0, |_| vec![beat("a", Some(0)), beat("b", None)]);
+        assert!(!during.iter().any(|(_, x)| matches!(x, Action::Lost { .. } | Action::Benched { .. } | Action::Send { .. })), "{during:?}");
+        let slow: Vec<f64> = during.iter().filter(|(_, x)| matches!(x, Action::Slow { item: 0, .. })).map(|(t, _)| *t).collect();
+        assert_eq!(slow, vec![60.0]);
+        let a = sch.handle(s(301.0), Event::Reply { worker: "a".into(), item: 0, outcome: Outcome::Done });
+        assert_eq!(a, vec![Action::Journal { item: 0, attempts: 1 }, Action::Finish]);
+        assert_eq!((sch.stats.lost_total(), sch.stats.strikes, sch.stats.slow), (0, 0, 1));
+    }
+
+    #[test]
+    fn a_worker_whose_heartbeats_stop_loses_its_items_within_the_timeout_and_gets_no_more_until_it_beats() {
+        let p = Policy { heartbeat_timeout: s(20.0), max_in_flight: 2, ..Policy::default() };
+        let mut sch = Scheduler::new(p, vec![false; 6]);
+        let first = sch.handle(s(0.0), Event::WorkerReady("a".into()));
+        assert_eq!(sends(&first), vec![("a".into(), 0), ("a".into(), 1)]);
+        sch.handle(s(0.0), Event::WorkerReady("b".into()));
+        // a works on item 0 (item 1 queued behind it) and freezes after t=10; b works on.
+        let steps = run(&mut sch, 0.0, 40.0, 1.0, |t| if t <= 10.0 { vec![beat("a", Some(0)), beat("b", Some(2))] } else { vec![beat("b", Some(2))] });
+        let lost: Vec<(f64, usize, bool)> = steps
+            .iter()
+            .filter_map(
+                |(t, x)| if let Action::Lost { item, cause: LossCause::HeartbeatStopped, charged, .. } = x { Some((*t, *item, *charged)) } else { None },
+            )
+            .collect();
+        assert_eq!(lost, vec![(30.0, 0, true), (30.0, 1, false)], "the item in progress is charged a death, the queued one nothing");
+        assert_eq!(sch.stats.strikes, 1, "one strike for one silence");
+        assert_eq!((sch.charges(0), sch.charges(1)), ((0, 1), (0, 0)));
+        assert!(!steps.iter().any(|(t, x)| *t > 30.0 && matches!(x, Action::Send { worker, .. } if worker == "a")), "a is silent: no work");
+        // a beats again (its bench is over): it works again.
+        let a = sch.handle(s(41.0), beat("a", None));
+        let b_done = sch.handle(s(41.5), Event::Reply { worker: "b".into(), item: 2, outcome: Outcome::Done });
+        assert!(sends(&a).iter().chain(sends(&b_done).iter()).any(|(w, _)| w == "a"), "{a:?} {b_done:?}");
+    }
+
+    #[test]
+    fn a_worker_whose_heartbeats_lie_about_an_item_it_never_answers_loses_it_at_the_ceiling() {
+        let p = Policy { heartbeat_timeout: s(20.0), item_ceiling: s(100.0), ..policy() };
+        let mut sch = Scheduler::new(p, vec![false]);
+        assert_eq!(sends(&sch.handle(s(0.0), Event::WorkerReady("liar".into()))), vec![("liar".into(), 0)]);
+        sch.handle(s(0.0), Event::WorkerReady("b".into()));
+        let steps = run(&mut sch, 0.0, 100.0, 1.0, |_| vec![beat("liar", Some(0)), beat("b", None)]);
+        let lost: Vec<(f64, LossCause, bool)> =
+            steps.iter().filter_map(|(t, x)| if let Action::Lost { cause, charged, .. } = x { Some((*t, *cause, *charged)) } else { None }).collect();
+        assert_eq!(lost, vec![(100.0, LossCause::Ceiling, true)]);
+        assert!(steps.iter().any(|(t, x)| *t == 100.0 && matches!(x, Action::Send { worker, item: 0, .. } if worker == "b")), "{steps:?}");
+        assert_eq!(sch.charges(0), (1, 0), "the ceiling is one of the frame's attempts");
+        assert_eq!(sch.stats.strikes, 1);
+    }
+
+    #[test]
+    fn killed_workers_cost_a_queued_frame_nothing_and_one_in_progress_a_death_each() {
+        // One attempt: any fault of the frame would give it up at once.
+        let p = Policy { max_attempts: 1, max_worker_deaths: 3, max_in_flight: 2, ..Policy::default() };
+        let mut sch = Scheduler::new(p, vec![false; 2]);
+        // Six workers die in turn, each saying it works on item 0 (item 1 queued behind it,
+        // then alone): item 0 is given up after the third, item 1 never.
+        let mut given_up = Vec::new();
+        for k in 0..6 {
+            let w = format!("w{k}");
+            let t = k as f64 * 10.0;
+            let held = sends(&sch.handle(s(t), Event::WorkerReady(w.clone())));
+            assert!(!held.is_empty(), "round {k}");
+            sch.handle(s(t + 1.0), Event::Heartbeat { worker: w.clone(), item: Some(0) });
+            // The query ends unanswered first, then the liveliness token goes.
+            let mut a = sch.handle(s(t + 2.0), Event::Reply { worker: w.clone(), item: held[0].1, outcome: Outcome::Unanswered("no reply".into()) });
+            a.extend(sch.handle(s(t + 2.1), Event::WorkerGone(w.clone())));
+            given_up.extend(a.iter().filter_map(|x| if let Action::GiveUp { item, reason, .. } = x { Some((*item, reason.clone())) } else { None }));
+        }
+        assert_eq!(given_up.len(), 1, "{given_up:?}");
+        assert_eq!(given_up[0].0, 0);
+        assert!(given_up[0].1.starts_with("gave up after 3 workers died while working on it"), "{given_up:?}");
+        assert_eq!(sch.charges(1), (0, 0));
+        assert!(sch.attempts(1) >= 6, "sent to each of the six workers");
+        assert_eq!(sch.stats.done, 1, "only the frame that was in progress at three deaths is ended");
+    }
+
+    #[test]
+    fn a_frame_that_was_in_progress_at_a_death_goes_to_the_back_of_the_queue() {
+        let mut sch = Scheduler::new(Policy { max_in_flight: 1, ..Policy::default() }, vec![false; 4]);
+        sch.handle(s(0.0), Event::WorkerReady("a".into()));
+        sch.handle(s(0.5), beat("a", Some(0)));
+        sch.handle(s(1.0), Event::WorkerGone("a".into()));
+        let mut order = Vec::new();
+        let mut next = sends(&sch.handle(s(2.0), Event::WorkerReady("b".into())));
+        let mut now = 2.0;
+        while let Some((w, item)) = next.pop() {
+            order.push(item);
+            now += 1.0;
+            next.extend(sends(&sch.handle(s(now), Event::Reply { worker: w, item, outcome: Outcome::Done })));
+        }
+        assert_eq!(order, vec![1, 2, 3, 0]);
     }
 }

@@ -33,7 +33,7 @@ pub struct BuildArgs {
     /// Local worker processes to start.
     #[arg(long, default_value_t = 2)]
     pub workers: usize,
-    /// TOML: [label], [robot.*], [build] (seed, job, listen, connect, mode, zenoh_config, lease_secs, max_in_flight, ...), [worker.*].
+    /// TOML: [label], [robot.*], [build] (seed, job, listen, connect, mode, zenoh_config, heartbeat_timeout_secs, item_ceiling_secs, max_in_flight, ...), [worker.*].
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Zenoh endpoint to listen on (default: a free port on 127.0.0.1).
@@ -47,6 +47,10 @@ pub struct BuildArgs {
     /// Structured logs (JSON lines on stderr).
     #[arg(short, long)]
     pub verbose: bool,
+    /// Throw away the results journaled by earlier runs and build the pairs from scratch
+    /// (without it, only a changed build identity does, and says what changed).
+    #[arg(long)]
+    pub restart: bool,
 }
 
 /// `[worker.bank] source = "dataset"` (SPEC.md, "Pairs": the bank rule): the person bank is cut
@@ -101,24 +105,35 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
         config.build.connect = vec![c.clone()];
     }
     config.validate()?;
+    // The workers' configuration is checked (and its identity computed) before any work.
+    let python = super::python(&config);
+    let workers = resume::worker_identity(&python, &config.worker)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
 
-    if resume::frames_up_to_date(&a.out, &a.bags, &config) {
-        eprintln!("frames: {} is up to date", a.out.join(FRAMES_FILE).display());
-    } else {
-        // New frames: earlier results belong to other frames.
-        resume::start_over(&a.out)?;
-        let outcome = label_bags(&a.bags, &config, a.robot, &a.out)?;
-        print_summary(&outcome.summaries, &outcome.failed, &outcome.file);
+    match resume::frames_state(&a.out, &a.bags, &config)? {
+        resume::FramesState::UpToDate => eprintln!("frames: {} is up to date", a.out.join(FRAMES_FILE).display()),
+        state => {
+            if let resume::FramesState::Stale(changes) = &state {
+                // Other frames: the pairs and the journal are of those, and go.
+                eprintln!("frames: labelled from other bags or settings ({}); labelling again and starting the pairs over", changes.join("; "));
+                resume::start_over(&a.out)?;
+            }
+            let outcome = label_bags(&a.bags, &config, a.robot, &a.out)?;
+            print_summary(&outcome.summaries, &outcome.failed, &outcome.file);
+        }
     }
-    // Results of an earlier run count only when they came from the same inputs; anything
-    // else would mix two builds in one dataset.
-    let inputs = resume::inputs(&config);
-    if resume::pairs_up_to_date(&a.out, &inputs) {
+    // Results of an earlier run count only under the same identity; anything else would mix
+    // two builds in one dataset.
+    let identity = resume::identity(&config, &resume::bag_sizes(&a.bags)?, &workers.record);
+    if !a.restart && resume::pairs_up_to_date(&a.out, &identity)? {
         eprintln!("pairs: {} is up to date", a.out.join(PAIRS_FILE).display());
         return Ok(ExitCode::SUCCESS);
     }
-    resume::keep_or_start_over(&a.out, &inputs)?;
+    match resume::keep_or_start_over(&a.out, &identity, a.restart)? {
+        resume::Resumed::Fresh => {}
+        resume::Resumed::Kept => eprintln!("resuming: the journal in {} is of this build's identity", resume::build_dir(&a.out).display()),
+        resume::Resumed::StartedOver(changes) => eprintln!("starting the pairs over: {}", changes.join("; ")),
+    }
     let mut frames = Frames::open(Dataset::open(&a.out)?, &config)?;
 
     let build_dir = resume::build_dir(&a.out);
@@ -126,6 +141,13 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
     std::fs::create_dir_all(&logs)?;
     let worker_config_json = serde_json::to_string(&config.worker)?;
     let bank_manifest = dataset_bank(&mut config, &a.out, &build_dir)?;
+    // The workers read a cut bank as a folder: their identity is that folder's content.
+    let workers = if bank_manifest.is_some() { resume::worker_identity(&python, &config.worker)? } else { workers };
+    frames.worker_identity = Some(workers.digest.clone());
+    let mut options = serde_json::json!({"identity": workers.record});
+    if config.build.whole_frame_patches() {
+        options["whole_frame_patches"] = true.into();
+    }
     let worker_config = if config.worker.is_empty() {
         None
     } else {
@@ -148,19 +170,23 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
         worker_config,
         worker_log_dir: logs,
         dataset_seed: config.build.seed,
-        options_json: if config.build.whole_frame_patches() { r#"{"whole_frame_patches":true}"#.into() } else { "{}".into() },
-        lease: Duration::from_secs_f64(config.build.lease_secs),
+        options_json: options.to_string(),
+        item_ceiling: Duration::from_secs_f64(config.build.item_ceiling_secs),
         tick: Duration::from_millis(config.build.tick_ms),
         policy: salsa::build::scheduler::Policy {
             max_in_flight: config.build.max_in_flight,
             max_attempts: config.build.max_attempts,
+            max_worker_deaths: config.build.max_worker_deaths,
+            heartbeat_timeout: Duration::from_secs_f64(config.build.heartbeat_timeout_secs),
+            item_ceiling: Duration::from_secs_f64(config.build.item_ceiling_secs),
+            slow_item: Duration::from_secs_f64(config.build.slow_item_secs),
             strikes_to_bench: config.build.strikes_to_bench,
             bench_first: Duration::from_secs_f64(config.build.bench_secs),
             bench_max: Duration::from_secs_f64(config.build.bench_max_secs),
             max_restarts: config.build.max_restarts,
             local_slots: a.workers,
-            // In-flight items finish within their lease anyway.
-            stop_grace: Duration::from_secs_f64(config.build.stop_grace_secs.min(config.build.lease_secs)),
+            // In-flight items finish within their ceiling anyway.
+            stop_grace: Duration::from_secs_f64(config.build.stop_grace_secs.min(config.build.item_ceiling_secs)),
             wait_notice: Duration::from_secs_f64(config.build.wait_notice_secs),
         },
         verbose: a.verbose,
@@ -175,9 +201,10 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     let calibration = if config.build.calibrate_per_bag {
         let mut first = Frames::open(Dataset::open(&a.out)?, &config)?;
+        first.worker_identity = frames.worker_identity.clone();
         calibration::select_frames(&mut first, config.build.calibration_frames);
         let first_journal = Journal::open_dir(&calibration::journal_dir(&a.out))?;
-        let first_opts = BuildOptions { options_json: calibration::PEOPLE_ONLY_OPTIONS.into(), ..opts.clone() };
+        let first_opts = BuildOptions { options_json: calibration::people_only(&options), ..opts.clone() };
         let progress = progress_bar(first.items.len(), "calibration frames");
         let report = runtime.block_on(orchestrator::run(&first, &first_journal, &first_opts, &progress))?;
         progress.finish_and_clear();
@@ -224,7 +251,9 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
         build_meta.insert("bank_manifest".into(), manifest);
     }
     build_meta.insert("tool_version".into(), salsa::TOOL_VERSION.into());
-    build_meta.insert("inputs".into(), inputs);
+    build_meta.insert("identity".into(), identity.to_string());
+    build_meta.insert("scheduling".into(), report.scheduling_json().to_string());
+    build_meta.insert("worker_identity".into(), workers.digest.clone());
     if let Some(fits) = &calibration {
         build_meta.insert("calibration".into(), serde_json::to_string(fits)?);
     }
@@ -275,14 +304,17 @@ fn print_build_summary(counts: &BTreeMap<String, BuildCounts>, report: &orchestr
         total.failed_frames += c.failed_frames;
     }
     println!(
-        "total: frames {} (relevant {}, failed {}), pairs {} verified of {}; workers seen {}, items lost {}, malformed results {}, duplicate replies {}",
+        "total: frames {} (relevant {}, failed {}), pairs {} verified of {}; workers seen {}, items lost {} ({}), slow items {}, strikes {}, malformed results {}, duplicate replies {}",
         total.frames,
         total.relevant_frames,
         total.failed_frames,
         total.pairs_verified,
         total.pairs_generated,
         report.workers_seen.len(),
-        report.lost,
+        report.lost_total(),
+        if report.lost.is_empty() { "none".to_owned() } else { fmt(&report.lost) },
+        report.slow,
+        report.strikes,
         report.malformed,
         report.duplicates
     );

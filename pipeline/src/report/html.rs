@@ -192,6 +192,24 @@ svg .bar{{fill:#4c78a8}} svg .pt{{fill:#4c78a8;opacity:.6}} svg polyline.profile
     }
     h.push_str("</table>");
 
+    if let Some(sch) = &r.scheduling {
+        let lost: u64 = sch.lost.values().sum();
+        let causes =
+            if sch.lost.is_empty() { "none".to_owned() } else { sch.lost.iter().map(|(k, v)| format!("{} {v}", escape(k))).collect::<Vec<_>>().join(", ") };
+        let _ = write!(
+            h,
+            "<h2>Scheduling</h2><p>Work items lost and sent again: {lost} ({causes}); slow items (kept while their worker heartbeated): {}; strikes against workers: {}.</p>",
+            sch.slow, sch.strikes
+        );
+        if !sch.items.is_empty() {
+            h.push_str("<table><tr><th>item</th><th>what happened</th></tr>");
+            for (item, events) in &sch.items {
+                let _ = write!(h, "<tr><td>{}</td><td>{}</td></tr>", escape(item), events.iter().map(|e| escape(e)).collect::<Vec<_>>().join("<br>"));
+            }
+            h.push_str("</table>");
+        }
+    }
+
     let oracle_labels: Vec<String> = (0..r.oracle_hist.len()).map(|i| i.to_string()).collect();
     let oracle_values: Vec<f64> = r.oracle_hist.iter().map(|v| *v as f64).collect();
     let _ = write!(

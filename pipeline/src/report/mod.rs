@@ -126,6 +126,18 @@ pub struct MountPlot {
     pub fit: Option<crate::calibrate::Fit>,
 }
 
+/// What the build's scheduling did besides delivering results (SPEC.md, "Builds").
+#[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scheduling {
+    /// Items that came back without a result, by cause.
+    pub lost: BTreeMap<String, u64>,
+    pub slow: u64,
+    pub strikes: u64,
+    /// Per item that was lost or slow, what happened to it.
+    pub items: BTreeMap<String, Vec<String>>,
+}
+
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct Report {
     pub dataset: String,
@@ -133,6 +145,8 @@ pub struct Report {
     pub tool_version: String,
     pub built: bool,
     pub build_status: Option<String>,
+    /// The last build run's record of lost and slow items (`salsa.build` key `scheduling`).
+    pub scheduling: Option<Scheduling>,
     pub funnel: Funnel,
     /// Why frames gave no pairs (`no_people`, `no_relevant_people`, `worker_error`) and why
     /// generated pairs were dropped (their `drop_reason`).
@@ -317,6 +331,7 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
     let mut decoded: Option<((String, u32), image::RgbImage)> = None;
     let mut by_saliency: Vec<PairRef> = Vec::new();
     let mut build_status = None;
+    let mut scheduling = None;
     let mut judges: BTreeMap<String, JudgeRates> = BTreeMap::new();
     let mut judge_disagreements = 0u64;
     // (bag, frame, variant) -> the independent judges' highest person score on an object pair.
@@ -325,6 +340,13 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
 
     if ds.is_built() {
         build_status = ds.build_metadata().and_then(|m| m.get("status").cloned());
+        if let Some(text) = ds.build_metadata().and_then(|m| m.get("scheduling")) {
+            let s: Scheduling = serde_json::from_str(text).map_err(|e| SalsaError::Dataset {
+                path: ds.pairs_path().to_owned(),
+                what: format!("the `salsa.build` key `scheduling` is not the scheduling record: {e}"),
+            })?;
+            scheduling = Some(s);
+        }
         for f in ds.frames() {
             let Some(p) = ds.people(f)? else { continue };
             let p = &p;
@@ -528,6 +550,7 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
         tool_version: meta.tool_version.clone(),
         built,
         build_status,
+        scheduling,
         funnel,
         drops,
         detections,

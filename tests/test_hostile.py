@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from conftest import run_salsa
 from mcap.reader import make_reader
+from mcaptools import with_chunk_crcs
 from test_serve import image_data
 from test_worker import free_port
 
@@ -240,7 +241,7 @@ def test_export_refuses_a_climbing_pair_id_from_the_dataset_file(built_dataset, 
     pairs = (built_dataset / "pairs.mcap").read_bytes()
     victim = json.loads(run_salsa("inspect", "pairs", built_dataset, "--json").stdout.splitlines()[0])["pair_id"]
     assert pairs.count(victim.encode()) >= 1
-    (ds / "pairs.mcap").write_bytes(pairs.replace(victim.encode(), CLIMBING_ID.encode()))
+    (ds / "pairs.mcap").write_bytes(with_chunk_crcs(pairs.replace(victim.encode(), CLIMBING_ID.encode())))
     before = tree(tmp_path, out_dir)
     r = run_salsa("export", ds, "--out", out_dir, check=False)
     assert r.returncode == 1 and "is not a pair id" in r.stderr and "1 refused" in r.stdout, (r.stdout, r.stderr)
@@ -258,7 +259,7 @@ def test_gnm_export_refuses_a_climbing_pair_id_from_the_dataset_file(built_datas
     (ds / "frames.mcap").write_bytes((built_dataset / "frames.mcap").read_bytes())
     pairs = (built_dataset / "pairs.mcap").read_bytes()
     victim = json.loads(run_salsa("inspect", "pairs", built_dataset, "--json").stdout.splitlines()[0])["pair_id"]
-    (ds / "pairs.mcap").write_bytes(pairs.replace(victim.encode(), CLIMBING_ID.encode()))
+    (ds / "pairs.mcap").write_bytes(with_chunk_crcs(pairs.replace(victim.encode(), CLIMBING_ID.encode())))
     before = tree(tmp_path, out_dir)
     r = run_salsa("export", ds, "--format", "gnm", "--out", out_dir, check=False)
     assert r.returncode == 1 and "is not a pair id" in r.stderr and "1 refused" in r.stdout, (r.stdout, r.stderr)
@@ -292,7 +293,7 @@ def test_export_limit_1_reads_only_its_own_frames_image(built_dataset, tmp_path)
     assert poisoned >= 10
     ds = tmp_path / "poisoned"
     ds.mkdir()
-    (ds / "frames.mcap").write_bytes(bytes(frames))
+    (ds / "frames.mcap").write_bytes(with_chunk_crcs(bytes(frames)))
     (ds / "pairs.mcap").write_bytes((built_dataset / "pairs.mcap").read_bytes())
     r = run_salsa("export", ds, "--out", tmp_path / "one", "--limit", "1")
     assert "exported 1 pairs" in r.stdout

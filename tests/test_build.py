@@ -240,7 +240,8 @@ def test_worker_killed_mid_build(bag, clean, tmp_path, busy_machine):
     out = tmp_path / "killed"
     proc = start_build(bag, out, "--workers", "2", "--config", config(tmp_path, job="kill"))
     wait_journaled(out, 2, proc)
-    subprocess.run(["pkill", "-KILL", "-f", "--id kill-w0 "], check=False)
+    killed = subprocess.run(["pkill", "-KILL", "-f", "--", "--id kill-w0 "], check=False)
+    assert killed.returncode == 0, "no worker process matched"
     stdout, _ = finish(proc)
     assert pair_content(out) == clean[1]
 
@@ -300,16 +301,17 @@ def test_workers_killed_again_and_again_lose_no_frame(bag, clean, tmp_path, busy
                 break
             time.sleep(1.0)
             slot = k % 2
-            r = subprocess.run(["pkill", "-KILL", "-f", f"--id {job}-w{slot}"], check=False)
+            r = subprocess.run(["pkill", "-KILL", "-f", "--", f"--id {job}-w{slot}"], check=False)
             kills += r.returncode == 0
         stdout, stderr = finish(proc)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert kills >= 4 or journaled(out) == 0, f"only {kills} kills landed before the build ended"
+    assert kills == 4, f"only {kills} kills landed before the build ended"
     assert "frames 14 (" in stdout and "failed 0" in stdout, stdout
     assert pair_content(out) == clean[1]
     events = events_of(stderr)
+    assert len([e for e in events if e["event"] == "worker_restart"]) >= 4, "every kill took a live worker"
     assert not [e for e in events if e["event"] == "gave_up"]
     lost = [e for e in events if e["event"] == "lost"]
     assert {e["cause"] for e in lost} <= {"worker_died", "heartbeat_stopped"}, lost
@@ -359,9 +361,9 @@ def test_orchestrator_killed_and_restarted(bag, clean, tmp_path):
     assert kept >= 4
     # Its workers notice and exit.
     deadline = time.time() + 20
-    while time.time() < deadline and subprocess.run(["pgrep", "-f", "--job restart "], capture_output=True).returncode == 0:
+    while time.time() < deadline and subprocess.run(["pgrep", "-f", "--", "--job restart "], capture_output=True).returncode == 0:
         time.sleep(0.2)
-    assert subprocess.run(["pgrep", "-f", "--job restart "], capture_output=True).returncode != 0, "orphaned workers"
+    assert subprocess.run(["pgrep", "-f", "--", "--job restart "], capture_output=True).returncode != 0, "orphaned workers"
     r = run_salsa("build", bag, "--out", out, "--workers", "2", "--config", config(tmp_path, job="restart"))
     assert "up to date" in r.stderr
     assert pair_content(out) == clean[1]
@@ -380,7 +382,7 @@ def test_ctrl_c_stops_cleanly_and_the_rerun_carries_on(bag, clean, tmp_path):
     assert not (out / "pairs.mcap").exists() and not (out / "pairs.mcap.partial").exists()
     kept = journaled(out)
     assert 3 <= kept < 14
-    assert subprocess.run(["pgrep", "-f", "--job sigint "], capture_output=True).returncode != 0, "workers left running"
+    assert subprocess.run(["pgrep", "-f", "--", "--job sigint "], capture_output=True).returncode != 0, "workers left running"
     r = run_salsa("build", bag, "--out", out, "--workers", "2", "--config", cfg)
     assert "resuming: the journal" in r.stderr, r.stderr
     assert pair_content(out) == clean[1]

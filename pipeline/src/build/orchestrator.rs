@@ -14,7 +14,7 @@ use tokio::sync::mpsc;
 
 use super::items::Frames;
 use super::journal::Journal;
-use super::scheduler::{Action, Event, Outcome, Policy, Scheduler};
+use super::scheduler::{Action, Event, LossCause, Outcome, Policy, Scheduler};
 
 #[derive(Debug, Clone)]
 pub struct BuildOptions {
@@ -228,6 +228,8 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
     let mut pairs_written: u64 = 0;
     // Workers that refused items as not of this build, said once each.
     let mut refusing = BTreeSet::new();
+    // Workers whose heartbeats stopped, said once each.
+    let mut silenced = BTreeSet::new();
     let mut next = vec![Happened::Event(Event::Tick)];
     let outcome = 'run: loop {
         for happened in std::mem::take(&mut next) {
@@ -311,6 +313,14 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
                     }
                     Action::Lost { worker, item, cause, charged, reason } => {
                         let id = frames.items[item].item_id();
+                        if cause == LossCause::HeartbeatStopped && silenced.insert(worker.clone()) {
+                            progress.suspend(|| {
+                                eprintln!(
+                                    "worker {worker}: {reason}; its items go to other workers and it gets none until it beats again (its heartbeats on salsa/{}/progress/{worker} must reach this orchestrator: a router's access control must allow them)",
+                                    opts.job
+                                )
+                            });
+                        }
                         let charge = if charged { "charged to the frame" } else { "not charged" };
                         report.item_events.entry(id.clone()).or_default().push(format!("lost on {worker}: {} ({charge}): {reason}", cause.name()));
                         log(

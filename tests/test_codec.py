@@ -57,6 +57,20 @@ def test_bad_bytes_and_bad_dicts_give_clear_errors():
     bad["waypoints"] = bad["waypoints"][:3]
     with pytest.raises(ValueError, match="waypoints"):
         _codec.encode_work_item(bad)
+    # A misspelt key is refused, naming it and the keys there are.
+    bad = result()
+    bad["pairs"][0]["drop_reson"] = bad["pairs"][0].pop("drop_reason")
+    with pytest.raises(KeyError, match="unknown key .drop_reson.*drop_reason"):
+        _codec.encode_work_result(bad)
+    # The record's own rules hold on this side too: two coordinate arrays of one length.
+    bad = item()
+    bad["obstacles_y"] = [0.5]
+    with pytest.raises(_codec.SchemaError, match="obstacles_y"):
+        _codec.encode_work_item(bad)
+    bad = result()
+    bad["pairs"][0]["boxes"] = [[1.0, 2.0, 3.0]]
+    with pytest.raises(ValueError, match="boxes"):
+        _codec.encode_work_result(bad)
 
 
 def test_frames_decode_as_inspect_prints_them(make_bag, tmp_path):
@@ -94,3 +108,28 @@ def test_stubs_match_the_module():
     decoded = _codec.decode_work_item(_codec.encode_work_item(item()))
     assert set(decoded) == fields["WorkItem"] and set(decoded["camera"]) == fields["CameraModel"]
     assert "salsa_msgs/Pair" in _codec.WORK_RESULT_SCHEMA and json.dumps(_codec.WORK_ITEM_SCHEMA)
+
+
+def test_the_stubs_typed_dicts_are_generated_from_the_declaration():
+    """One declaration (dataset_schema/src/work.rs) gives the Rust structs, the wire format,
+    the dict conversion and these stubs: the file holds the generated block as it is."""
+    generated = _codec.typed_dict_stubs()
+    assert generated.startswith("class CameraModel(TypedDict):") and "class WorkResult(TypedDict):" in generated
+    assert generated in STUBS.read_text(), "regenerate the block in _codec.pyi from _codec.typed_dict_stubs():\n" + generated
+    # The dicts the codec gives have the stubs' keys, nested ones included.
+    decoded = _codec.decode_work_result(_codec.encode_work_result(result()))
+    fields = {c.name: [a.target.id for a in c.body if isinstance(a, ast.AnnAssign)] for c in ast.parse(generated).body if isinstance(c, ast.ClassDef)}
+    assert list(decoded) == fields["WorkResult"] and list(decoded["pairs"][0]) == fields["Pair"]
+
+
+def test_the_workers_people_records_have_the_keys_every_reader_types():
+    """relevance.Decision.to_json writes what dataset_schema's `Person` reads, key for key."""
+    from salsa_workers.relevance import Decision
+
+    d = Decision((1.0, 2.0, 30.0, 80.0), 0.9, True, "on_path", ground=(4.0, 0.5), path_distance=0.2, ground_source="lidar",
+                 lidar_distance=4.0, camera_distance=4.3, feet_visible=True, contact_px=(15.0, 79.0), contact_source="landmarks",
+                 judged={"object/0": {"ssdlite": {"role": "detector", "person": False, "score": 0.1}}},
+                 objects={"object/0": {"category": "trash_can"}})
+    assert list(d.to_json()) and set(d.to_json()) == set(_codec.PERSON_KEYS)
+    # Without verdicts or objects those two keys are left out, and nothing else is.
+    assert set(Decision((1.0, 2.0, 30.0, 80.0), 0.5, False, "too_small").to_json()) == set(_codec.PERSON_KEYS) - {"judged", "objects"}

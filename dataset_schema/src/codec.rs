@@ -28,6 +28,9 @@ impl Ros1Writer {
     pub fn i64(&mut self, v: i64) {
         self.buf.extend_from_slice(&v.to_le_bytes());
     }
+    pub fn u64(&mut self, v: u64) {
+        self.buf.extend_from_slice(&v.to_le_bytes());
+    }
     pub fn f64(&mut self, v: f64) {
         self.buf.extend_from_slice(&v.to_le_bytes());
     }
@@ -75,6 +78,10 @@ impl<'a> Ros1Reader<'a> {
     pub fn new(data: &'a [u8], context: &'static str) -> Self {
         Self { data, pos: 0, context }
     }
+    /// What is being read (a message type), for errors.
+    pub fn context(&self) -> &'static str {
+        self.context
+    }
     pub fn position(&self) -> usize {
         self.pos
     }
@@ -108,6 +115,10 @@ impl<'a> Ros1Reader<'a> {
     pub fn i64(&mut self, field: &'static str) -> SchemaResult<i64> {
         let b = self.take(8, field)?;
         Ok(i64::from_le_bytes(b.try_into().expect("8 bytes")))
+    }
+    pub fn u64(&mut self, field: &'static str) -> SchemaResult<u64> {
+        let b = self.take(8, field)?;
+        Ok(u64::from_le_bytes(b.try_into().expect("8 bytes")))
     }
     pub fn f64(&mut self, field: &'static str) -> SchemaResult<f64> {
         let b = self.take(8, field)?;

@@ -50,8 +50,9 @@ mod tests {
     fn status_names_match_the_work_result_schema_constants() {
         for (code, name) in STATUS_NAMES.iter().enumerate() {
             let line = format!("uint8 STATUS_{}={code}", name.to_uppercase());
-            assert!(crate::work::WORK_RESULT_SCHEMA.contains(&line), "{line}");
-            assert!(crate::pairs::PEOPLE_SCHEMA.contains(&line), "{line}");
+            use crate::record::Message;
+            assert!(crate::work::WorkResult::schema().contains(&line), "{line}");
+            assert!(crate::pairs::FramePeople::schema().contains(&line), "{line}");
         }
         assert_eq!(crate::work::STATUS_ERROR as usize, STATUS_NAMES.iter().position(|n| *n == "error").unwrap());
     }

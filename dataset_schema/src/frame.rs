@@ -40,24 +40,21 @@ float64 y
 float64 yaw
 ";
 
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-pub struct Waypoint {
-    pub x: f64,
-    pub y: f64,
-    pub yaw: f64,
+crate::ros1_records! {
+    /// A pose in the plane: m, m, rad.
+    #[derive(Copy, Serialize, Deserialize)]
+    message Waypoint ("salsa_msgs/Waypoint", align 0) {
+        x: f64,
+        y: f64,
+        yaw: f64,
+    }
 }
+
+impl crate::record::Invariants for Waypoint {}
 
 impl Waypoint {
     pub fn new(x: f64, y: f64, yaw: f64) -> Self {
         Self { x, y, yaw }
-    }
-    fn encode(&self, w: &mut Ros1Writer) {
-        w.f64(self.x);
-        w.f64(self.y);
-        w.f64(self.yaw);
-    }
-    fn decode(r: &mut Ros1Reader) -> SchemaResult<Self> {
-        Ok(Self { x: r.f64("x")?, y: r.f64("y")?, yaw: r.f64("yaw")? })
     }
 }
 
@@ -133,9 +130,9 @@ impl FrameRecord {
         w.i64(self.stamp_ns);
         w.string(self.scan_topic.as_deref().unwrap_or(""));
         w.i64(self.scan_stamp_ns.unwrap_or(-1));
-        self.pose.encode(&mut w);
+        crate::record::Ros1Field::write(&self.pose, &mut w);
         for p in &self.waypoints {
-            p.encode(&mut w);
+            crate::record::Ros1Field::write(p, &mut w);
         }
         w.f64(self.clearance.unwrap_or(f64::NAN));
         w.f64(self.future_min_clearance.unwrap_or(f64::NAN));
@@ -151,7 +148,7 @@ impl FrameRecord {
             Some(t) => {
                 w.u32(WAYPOINTS as u32);
                 for p in t {
-                    p.encode(&mut w);
+                    crate::record::Ros1Field::write(p, &mut w);
                 }
             }
         }
@@ -168,10 +165,10 @@ impl FrameRecord {
         let scan_topic = r.string("scan_topic")?;
         let scan_topic = (!scan_topic.is_empty()).then(|| scan_topic.to_owned());
         let scan_stamp_ns = r.i64("scan_stamp_ns")?;
-        let pose = Waypoint::decode(&mut r)?;
+        let pose = <Waypoint as crate::record::Ros1Field>::read(&mut r, "waypoint")?;
         let mut waypoints = [Waypoint::default(); WAYPOINTS];
         for p in waypoints.iter_mut() {
-            *p = Waypoint::decode(&mut r)?;
+            *p = <Waypoint as crate::record::Ros1Field>::read(&mut r, "waypoint")?;
         }
         let clearance = opt_f64(r.f64("clearance")?);
         let future_min_clearance = opt_f64(r.f64("future_min_clearance")?);
@@ -190,7 +187,7 @@ impl FrameRecord {
             WAYPOINTS => {
                 let mut t = [Waypoint::default(); WAYPOINTS];
                 for p in t.iter_mut() {
-                    *p = Waypoint::decode(&mut r)?;
+                    *p = <Waypoint as crate::record::Ros1Field>::read(&mut r, "waypoint")?;
                 }
                 Some(t)
             }

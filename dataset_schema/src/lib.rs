@@ -13,7 +13,9 @@ pub mod names;
 pub mod obstacles;
 pub mod pairs;
 pub mod patch;
+pub mod people;
 pub mod reader;
+pub mod record;
 pub mod work;
 
 pub use codec::{Ros1Reader, Ros1Writer};
@@ -46,6 +48,8 @@ pub enum SchemaError {
     BadLength { context: &'static str, field: &'static str, expected: usize, found: usize },
     #[error("{context}: field `{field}` has value {value}, expected {expected}")]
     BadValue { context: &'static str, field: &'static str, value: String, expected: &'static str },
+    #[error("{frame}: field `{field}` does not parse: {why}")]
+    BadJson { frame: String, field: &'static str, why: String },
     #[error("{what} {value:?} is not a {what}: expected {expected}")]
     BadName { what: &'static str, value: String, expected: &'static str },
     #[error("{path}: {source}")]
@@ -68,18 +72,22 @@ pub type SchemaResult<T> = Result<T, SchemaError>;
 
 /// Every schema of the format, by name: the text written into the MCAP files and on the wire
 /// (and the 1.x pair record, which a 1.1 build still writes).
-pub const SCHEMAS: [(&str, &str); 10] = [
-    (frame::FRAME_SCHEMA_NAME, frame::FRAME_SCHEMA),
-    (image::IMAGE_SCHEMA_NAME, image::IMAGE_SCHEMA),
-    (obstacles::OBSTACLES_SCHEMA_NAME, obstacles::OBSTACLES_SCHEMA),
-    (pairs::PAIR_SCHEMA_NAME, pairs::PAIR_SCHEMA),
-    ("salsa_msgs/PairRecord (1.x)", pairs::PAIR_SCHEMA_1X),
-    (pairs::PEOPLE_SCHEMA_NAME, pairs::PEOPLE_SCHEMA),
-    (work::WORK_ITEM_SCHEMA_NAME, work::WORK_ITEM_SCHEMA),
-    (work::WORK_RESULT_SCHEMA_NAME, work::WORK_RESULT_SCHEMA),
-    (bundle::PAIR_BUNDLE_SCHEMA_NAME, bundle::PAIR_BUNDLE_SCHEMA),
-    (bundle::FRAME_BUNDLE_SCHEMA_NAME, bundle::FRAME_BUNDLE_SCHEMA),
-];
+pub fn schemas() -> [(&'static str, std::borrow::Cow<'static, str>); 10] {
+    use record::Message;
+    use std::borrow::Cow::{Borrowed, Owned};
+    [
+        (frame::FRAME_SCHEMA_NAME, Borrowed(frame::FRAME_SCHEMA)),
+        (image::IMAGE_SCHEMA_NAME, Borrowed(image::IMAGE_SCHEMA)),
+        (obstacles::OBSTACLES_SCHEMA_NAME, Borrowed(obstacles::OBSTACLES_SCHEMA)),
+        (pairs::PAIR_SCHEMA_NAME, Borrowed(pairs::PAIR_SCHEMA)),
+        ("salsa_msgs/PairRecord (1.x)", Borrowed(pairs::PAIR_SCHEMA_1X)),
+        (pairs::PEOPLE_SCHEMA_NAME, Owned(pairs::FramePeople::schema())),
+        (work::WORK_ITEM_SCHEMA_NAME, Owned(work::WorkItem::schema())),
+        (work::WORK_RESULT_SCHEMA_NAME, Owned(work::WorkResult::schema())),
+        (bundle::PAIR_BUNDLE_SCHEMA_NAME, Borrowed(bundle::PAIR_BUNDLE_SCHEMA)),
+        (bundle::FRAME_BUNDLE_SCHEMA_NAME, Borrowed(bundle::FRAME_BUNDLE_SCHEMA)),
+    ]
+}
 
 #[cfg(test)]
 mod spec_tests {
@@ -89,10 +97,10 @@ mod spec_tests {
     fn spec_md_has_every_schema_as_the_code_writes_it() {
         let spec = include_str!("../SPEC.md");
         let mut wrong = Vec::new();
-        for (name, text) in super::SCHEMAS {
+        for (name, text) in super::schemas() {
             let open = format!("```msg {name}\n");
             let found = spec.split_once(&open).and_then(|(_, rest)| rest.split_once("```\n")).map(|(block, _)| block);
-            if found != Some(text) {
+            if found != Some(&*text) {
                 wrong.push(format!("{open}{text}```\n"));
             }
         }

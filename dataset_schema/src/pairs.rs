@@ -1,7 +1,8 @@
 //! `pairs.mcap`: the pairs a build made, and the people of every frame sent to the workers.
 
 use crate::patch::PatchRect;
-use crate::work::Pair;
+use crate::record::Ros1Field;
+use crate::work::{Boxes, Pair};
 use crate::{Ros1Reader, Ros1Writer, SchemaResult};
 
 pub const PAIR_SCHEMA_NAME: &str = "salsa_msgs/PairRecord";
@@ -70,25 +71,6 @@ pub const PAIR_SCHEMA_1X: &str = concat!(
     pair_record_fields!()
 );
 
-pub const PEOPLE_SCHEMA: &str = "\
-# What the workers found in one frame.
-uint8 STATUS_PAIRS=0
-uint8 STATUS_NO_PEOPLE=1
-uint8 STATUS_NO_RELEVANT_PEOPLE=2
-uint8 STATUS_ERROR=3
-string bag
-uint32 frame_index
-int64 stamp_ns
-uint8 status
-string reason
-string people_json          # detections: box, score, relevant, reason, ground, path_distance, ground_source, lidar_distance, camera_distance, disagreement, feet_visible, contact_px, contact_source, judged
-uint32 pairs_made
-uint32 pairs_verified
-string dropped_json         # [{variant, reason}] of the pairs that failed verification
-string worker_id
-uint32 attempts             # work items sent for this frame (1 unless a worker failed)
-";
-
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct PairRecord {
     pub bag: String,
@@ -132,12 +114,8 @@ impl PairRecord {
             w.string(a);
         }
         w.string(&p.contrast);
-        for v in [&p.boxes, &p.path_distance] {
-            w.u32(v.len() as u32);
-            for x in v.iter() {
-                w.f64(*x);
-            }
-        }
+        Ros1Field::write(&p.boxes, &mut w);
+        Ros1Field::write(&p.path_distance, &mut w);
         w.f64(p.saliency_person);
         w.f64(p.saliency_edited);
         w.string(&p.prompt_id);
@@ -164,12 +142,8 @@ impl PairRecord {
         let n = r.array_len("attributes", 4)?;
         let attributes = (0..n).map(|_| r.string("attributes").map(str::to_owned)).collect::<SchemaResult<_>>()?;
         let contrast = r.string("contrast")?.to_owned();
-        let mut arrays = [Vec::new(), Vec::new()];
-        for (a, field) in arrays.iter_mut().zip(["boxes", "path_distance"]) {
-            let n = r.array_len(field, 8)?;
-            *a = (0..n).map(|_| r.f64(field)).collect::<SchemaResult<_>>()?;
-        }
-        let [boxes, path_distance] = arrays;
+        let boxes = Boxes::read(&mut r, "boxes")?;
+        let path_distance = Vec::<f64>::read(&mut r, "path_distance")?;
         let saliency_person = r.f64("saliency_person")?;
         let saliency_edited = r.f64("saliency_edited")?;
         let prompt_id = r.string("prompt_id")?.to_owned();
@@ -232,7 +206,7 @@ impl PairRecord {
             "category": none_if_empty(&p.category),
             "attributes": p.attributes,
             "contrast": none_if_empty(&p.contrast),
-            "boxes": p.boxes.chunks(4).map(|b| b.to_vec()).collect::<Vec<_>>(),
+            "boxes": p.boxes.0,
             "path_distance": p.path_distance,
             "saliency": {"person": p.saliency_person, "edited": p.saliency_edited},
             "prompt_id": none_if_empty(&p.prompt_id),
@@ -252,57 +226,31 @@ impl PairRecord {
     }
 }
 
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct FramePeople {
-    pub bag: String,
-    pub frame_index: u32,
-    pub stamp_ns: i64,
-    pub status: u8,
-    pub reason: String,
-    pub people_json: String,
-    pub pairs_made: u32,
-    pub pairs_verified: u32,
-    pub dropped_json: String,
-    pub worker_id: String,
-    pub attempts: u32,
-}
-
-impl FramePeople {
-    pub fn encode(&self) -> Vec<u8> {
-        let mut w = Ros1Writer::with_capacity(256 + self.people_json.len());
-        w.string(&self.bag);
-        w.u32(self.frame_index);
-        w.i64(self.stamp_ns);
-        w.u8(self.status);
-        w.string(&self.reason);
-        w.string(&self.people_json);
-        w.u32(self.pairs_made);
-        w.u32(self.pairs_verified);
-        w.string(&self.dropped_json);
-        w.string(&self.worker_id);
-        w.u32(self.attempts);
-        w.into_inner()
-    }
-
-    pub fn decode(data: &[u8]) -> SchemaResult<Self> {
-        let mut r = Ros1Reader::new(data, PEOPLE_SCHEMA_NAME);
-        let v = Self {
-            bag: r.string("bag")?.to_owned(),
-            frame_index: r.u32("frame_index")?,
-            stamp_ns: r.i64("stamp_ns")?,
-            status: r.u8("status")?,
-            reason: r.string("reason")?.to_owned(),
-            people_json: r.string("people_json")?.to_owned(),
-            pairs_made: r.u32("pairs_made")?,
-            pairs_verified: r.u32("pairs_verified")?,
-            dropped_json: r.string("dropped_json")?.to_owned(),
-            worker_id: r.string("worker_id")?.to_owned(),
-            attempts: r.u32("attempts")?,
-        };
-        r.finish()?;
-        Ok(v)
+crate::ros1_records! {
+    /// What the workers found in one frame.
+    message FramePeople ("salsa_msgs/FramePeople", align 28) {
+        @const "uint8 STATUS_PAIRS=0";
+        @const "uint8 STATUS_NO_PEOPLE=1";
+        @const "uint8 STATUS_NO_RELEVANT_PEOPLE=2";
+        @const "uint8 STATUS_ERROR=3";
+        bag: String,
+        frame_index: u32,
+        stamp_ns: i64,
+        status: u8,
+        reason: String,
+        /// detections: box, score, relevant, reason, ground, path_distance, ground_source, lidar_distance, camera_distance, disagreement, feet_visible, contact_px, contact_source, judged
+        people_json: String,
+        pairs_made: u32,
+        pairs_verified: u32,
+        /// [{variant, reason}] of the pairs that failed verification
+        dropped_json: String,
+        worker_id: String,
+        /// work items sent for this frame (1 unless a worker failed)
+        attempts: u32,
     }
 }
+
+impl crate::record::Invariants for FramePeople {}
 
 #[cfg(test)]
 mod tests {
@@ -320,7 +268,7 @@ mod tests {
                 pair_id: "x".into(),
                 kind: "object".into(),
                 category: "trash_can".into(),
-                boxes: vec![1.0, 2.0, 3.0, 4.0],
+                boxes: Boxes(vec![[1.0, 2.0, 3.0, 4.0]]),
                 path_distance: vec![0.3],
                 seed: 7,
                 verified: true,

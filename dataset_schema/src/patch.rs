@@ -5,15 +5,19 @@
 //! `channels` a pixel, so that every reader (Rust, the Python extension) rebuilds them with
 //! the same code without this crate decoding images.
 
-/// Where a patch lies in its frame, in pixels. A record of format 1.x has none (all zero):
-/// its stored image is the whole frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct PatchRect {
-    pub x: u32,
-    pub y: u32,
-    pub width: u32,
-    pub height: u32,
+crate::ros1_records! {
+    /// Where a patch lies in its frame, in pixels. A record of format 1.x has none (all
+    /// zero): its stored image is the whole frame.
+    #[derive(Copy, Eq)]
+    message PatchRect ("salsa_msgs/PatchRect", align 0) {
+        x: u32,
+        y: u32,
+        width: u32,
+        height: u32,
+    }
 }
+
+impl crate::record::Invariants for PatchRect {}
 
 impl PatchRect {
     pub fn whole(width: u32, height: u32) -> Self {

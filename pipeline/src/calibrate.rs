@@ -7,9 +7,11 @@ use std::collections::BTreeMap;
 
 use serde::Serialize;
 
+use dataset_schema::people::Person;
+
 use crate::config::{CameraModel, Config};
 use crate::dataset::Dataset;
-use crate::error::{SalsaError, SalsaResult};
+use crate::error::SalsaResult;
 
 /// One match: the foot point of a person's box (pixels) and the ground contact the LiDAR gave
 /// (base_link, m).
@@ -182,28 +184,24 @@ pub fn fit(cam: &CameraModel, base_height_m: f64, matches: &[FootMatch]) -> Opti
     })
 }
 
-/// The LiDAR-placed people of one frame's people records (`people_json`) whose boxes the
+/// The LiDAR-placed people of one frame's people whose boxes the
 /// edges of a `width` x `height` image do not cut, each with their ground contact pixel.
-pub fn people_matches(people_json: &str, width: u32, height: u32) -> Result<Vec<FootMatch>, String> {
-    let list: serde_json::Value = serde_json::from_str(people_json).map_err(|e| e.to_string())?;
+pub fn people_matches(people: &[Person], width: u32, height: u32) -> Vec<FootMatch> {
     let mut out = Vec::new();
-    for person in list.as_array().into_iter().flatten() {
-        if person["ground_source"] != "lidar" {
+    for person in people {
+        if person.ground_source.as_deref() != Some("lidar") {
             continue;
         }
-        let (Some(b), Some(g)) = (person["box"].as_array(), person["ground"].as_array()) else { continue };
-        let n: Vec<f64> = b.iter().filter_map(|v| v.as_f64()).collect();
-        let g: Vec<f64> = g.iter().filter_map(|v| v.as_f64()).collect();
-        if n.len() != 4 || g.len() != 2 || n[3] >= height as f64 - 2.0 || n[0] <= 1.0 || n[2] >= width as f64 - 1.0 {
+        let (n, Some(g)) = (person.bbox, person.ground) else { continue };
+        if n[3] >= height as f64 - 2.0 || n[0] <= 1.0 || n[2] >= width as f64 - 1.0 {
             continue;
         }
         // The contact pixel the worker found (the feet); datasets from before it had only the
         // box, whose bottom detectors place a few percent of a person's height off the feet.
-        let contact: Vec<f64> = person["contact_px"].as_array().into_iter().flatten().filter_map(|v| v.as_f64()).collect();
-        let (u, v) = if contact.len() == 2 { (contact[0], contact[1]) } else { ((n[0] + n[2]) / 2.0, n[3]) };
-        out.push(FootMatch { u, v, ground: [g[0], g[1]] });
+        let (u, v) = person.contact_px.map_or(((n[0] + n[2]) / 2.0, n[3]), |c| (c[0], c[1]));
+        out.push(FootMatch { u, v, ground: g });
     }
-    Ok(out)
+    out
 }
 
 /// Per robot, the LiDAR-placed people of a built dataset (`people_matches` of every frame).
@@ -214,8 +212,7 @@ pub fn lidar_matches(ds: &Dataset, config: &Config) -> SalsaResult<BTreeMap<Stri
         let Some(people) = ds.people(f)? else { continue };
         let robot = robots.get(f.record.bag.as_str()).copied().unwrap_or("");
         let Some(p) = config.profile(robot) else { continue };
-        let found = people_matches(&people.people_json, p.camera.width, p.camera.height)
-            .map_err(|e| SalsaError::Dataset { path: ds.frames_path().to_owned(), what: format!("people of {} #{}: {e}", f.record.bag, f.record.index) })?;
+        let found = people_matches(&people.people()?, p.camera.width, p.camera.height);
         matches.entry(robot.to_owned()).or_default().extend(found);
     }
     Ok(matches)

@@ -132,26 +132,12 @@ pub struct Evaluation {
 
 /// Ground points (base_link, m) of the pair's replaced people: each box matched to the
 /// frame's detection with the same box.
-fn pair_people(boxes: &[f64], people_json: &str) -> Vec<(f64, f64)> {
-    let v: serde_json::Value = serde_json::from_str(people_json).unwrap_or(serde_json::Value::Null);
-    type Detection = (Vec<f64>, Option<(f64, f64)>);
-    let dets: Vec<Detection> = v
-        .as_array()
-        .into_iter()
-        .flatten()
-        .map(|d| {
-            let b = d.get("box").and_then(|b| b.as_array()).map(|b| b.iter().filter_map(|x| x.as_f64()).collect()).unwrap_or_default();
-            let g = d.get("ground").and_then(|g| g.as_array()).and_then(|g| Some((g.first()?.as_f64()?, g.get(1)?.as_f64()?)));
-            (b, g)
-        })
-        .collect();
+fn pair_people(boxes: &[[f64; 4]], people: &[dataset_schema::people::Person]) -> Vec<(f64, f64)> {
+    type Detection = ([f64; 4], Option<(f64, f64)>);
+    let dets: Vec<Detection> = people.iter().map(|d| (d.bbox, d.ground.map(|g| (g[0], g[1])))).collect();
     let mut out = Vec::new();
-    for b in boxes.chunks(4).filter(|b| b.len() == 4) {
-        let best = dets
-            .iter()
-            .filter(|(db, _)| db.len() == 4)
-            .map(|(db, g)| (db.iter().zip(b).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max), g))
-            .min_by(|a, b| a.0.total_cmp(&b.0));
+    for b in boxes {
+        let best = dets.iter().map(|(db, g)| (db.iter().zip(b).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max), g)).min_by(|a, b| a.0.total_cmp(&b.0));
         if let Some((d, Some(g))) = best {
             if d < 1.0 {
                 out.push(*g);
@@ -255,7 +241,10 @@ pub fn evaluate(dataset: &Path, predictions: &Predictions) -> SalsaResult<Evalua
             continue;
         }
         {
-            let p = ds.people(ds.frame_of(entry))?.map(|f| pair_people(&rec.pair.boxes, &f.people_json)).unwrap_or_default();
+            let p = match ds.people(ds.frame_of(entry))? {
+                Some(f) => pair_people(&rec.pair.boxes, &f.people()?),
+                None => Vec::new(),
+            };
             pair_frames.insert(rec.pair.pair_id.clone(), (rec.bag.clone(), rec.frame_index));
             people.insert(rec.pair.pair_id.clone(), p);
         }
@@ -287,10 +276,12 @@ mod tests {
 
     #[test]
     fn pair_people_match_boxes_to_detections() {
-        let json = r#"[{"box":[10.0,20.0,30.0,60.0],"ground":[2.0,0.5]},{"box":[100.0,20.0,130.0,90.0],"ground":null}]"#;
-        assert_eq!(pair_people(&[10.004, 20.0, 30.0, 60.0], json), vec![(2.0, 0.5)]);
-        assert!(pair_people(&[100.0, 20.0, 130.0, 90.0], json).is_empty());
-        assert!(pair_people(&[400.0, 20.0, 430.0, 90.0], json).is_empty());
+        let json = r#"[{"box":[10.0,20.0,30.0,60.0],"score":0.9,"relevant":true,"reason":null,"ground":[2.0,0.5]},
+            {"box":[100.0,20.0,130.0,90.0],"score":0.8,"relevant":false,"reason":"off_path","ground":null}]"#;
+        let json = &dataset_schema::people::parse_people(json, "test").unwrap();
+        assert_eq!(pair_people(&[[10.004, 20.0, 30.0, 60.0]], json), vec![(2.0, 0.5)]);
+        assert!(pair_people(&[[100.0, 20.0, 130.0, 90.0]], json).is_empty());
+        assert!(pair_people(&[[400.0, 20.0, 430.0, 90.0]], json).is_empty());
     }
 
     #[test]

@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 use dataset_schema::bundle::{FrameBundle, PairBundle};
 use dataset_schema::pairs::{FramePeople, PairRecord};
 use dataset_schema::patch::PatchRect;
-use dataset_schema::work::{Pair, WorkItem, WorkResult};
+use dataset_schema::work::{Boxes, Pair, WorkItem, WorkResult};
 use dataset_schema::{BagRecord, CompressedImage, Dataset, DatasetMetadata, FrameRecord, Waypoint, FORMAT_VERSION};
 use fuzzing::{apply, largest_allocation, mutation};
 use proptest::prelude::*;
@@ -87,7 +87,7 @@ fn write_real_dataset() -> PathBuf {
                 pair_id: "0123456789abcdef0123".into(),
                 kind: "object".into(),
                 verified: true,
-                boxes: vec![1.0, 2.0, 8.0, 10.0],
+                boxes: Boxes(vec![[1.0, 2.0, 8.0, 10.0]]),
                 patch: PatchRect { x: 1, y: 2, width: 8, height: 9 },
                 patch_png: png(8, 9),
                 mask_png: png(8, 9),
@@ -162,7 +162,7 @@ proptest! {
         let frame = FrameRecord { bag: "a.bag".into(), index: 3, ..Default::default() }.encode();
         let pair = PairRecord { bag: "a.bag".into(), frame_index: 3, ..Default::default() }.encode();
         let people = FramePeople { bag: "a.bag".into(), people_json: "[]".into(), ..Default::default() }.encode();
-        let result = WorkResult { item_id: "a.bag/3".into(), pairs: vec![Pair { pair_id: "x".into(), boxes: vec![0.0; 4], patch_png: png(4, 4), ..Default::default() }], ..Default::default() };
+        let result = WorkResult { item_id: "a.bag/3".into(), pairs: vec![Pair { pair_id: "x".into(), boxes: Boxes(vec![[0.0; 4]]), patch_png: png(4, 4), ..Default::default() }], ..Default::default() };
         let item = WorkItem {
             item_id: "a.bag/3".into(),
             bag: "a.bag".into(),

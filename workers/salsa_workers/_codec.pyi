@@ -2,7 +2,8 @@
 tests/test_codec.py checks them against the built module.
 
 The TypedDicts are the shapes of the dicts the codec takes and gives (the fields of the
-schemas in dataset_schema/src/work.rs and bundle.rs); they exist for type checkers only."""
+schemas in dataset_schema/src/work.rs and bundle.rs); they exist for type checkers only.
+The work records' dicts take exactly their keys: a missing or unknown key is an error."""
 
 from typing import Any, TypedDict
 
@@ -21,6 +22,8 @@ VERIFY_SCORE: float
 VERIFY_IOU: float
 HEARTBEAT_SECS: float
 IDENTITY_MISMATCH: str
+# dataset_schema/src/people.rs
+PERSON_KEYS: list[str]
 ZENOH_SESSION_SETTINGS: list[tuple[str, str]]
 # dataset_schema/robots.toml, prompts/*.toml
 ROBOT_PROFILES_TOML: str
@@ -29,6 +32,8 @@ PROMPTS_APPEARANCE_TOML: str
 
 class SchemaError(ValueError): ...
 
+# Generated from the declaration of the work records (dataset_schema/src/work.rs): this block
+# is `_codec.typed_dict_stubs()`, and tests/test_codec.py checks it is.
 class CameraModel(TypedDict):
     width: int
     height: int
@@ -36,55 +41,55 @@ class CameraModel(TypedDict):
     fy: float
     cx: float
     cy: float
-    mount_xyz: list[float]
-    mount_rpy: list[float]
-    base_height_m: float
+    mount_xyz: list[float]  # camera body in base_link, m
+    mount_rpy: list[float]  # rad
+    base_height_m: float  # base_link above the ground plane
 
 class WorkItem(TypedDict):
-    item_id: str
+    item_id: str  # stable: <bag>/<frame index>
     bag: str
     frame_index: int
     stamp_ns: int
     dataset_seed: int
-    waypoints: list[list[float]]
+    waypoints: list[list[float]]  # robot frame at stamp_ns, m and rad
     camera: CameraModel
-    image_format: str
-    image: bytes
-    options_json: str
-    obstacles_x: list[float]
+    image_format: str  # as the source bag says (jpeg)
+    image: bytes  # the camera bytes, untouched
+    options_json: str  # worker options (relevance thresholds, the build's identity), JSON object
+    obstacles_x: list[float]  # the frame's kept LiDAR points (as /salsa/obstacles), base_link at stamp_ns, m
     obstacles_y: list[float]
 
 class Pair(TypedDict):
     pair_id: str
     variant: str
-    kind: str
-    category: str
-    attributes: list[str]
-    contrast: str
-    boxes: list[list[float]]  # one [x0, y0, x1, y1] per edited person
-    path_distance: list[float]
-    saliency_person: float
-    saliency_edited: float
+    kind: str  # object, appearance, contrast
+    category: str  # object category, empty otherwise
+    attributes: list[str]  # what changed (appearance)
+    contrast: str  # low, original, high; empty otherwise
+    boxes: list[list[float]]  # one [x0, y0, x1, y1] per edited person, pixels
+    path_distance: list[float]  # m, per edited person
+    saliency_person: float  # delta E of the person against its surroundings
+    saliency_edited: float  # the same of the edited region
     prompt_id: str
     prompt_version: str
     seed: int
-    psnr_outside_mask: float
-    seam: float  # gradient along the edit's border over its surroundings'
+    psnr_outside_mask: float  # dB, 100 when identical
+    seam: float  # gradient along the edit's border over its surroundings'; 0: no edit
     verified: bool
     drop_reason: str
-    patch: tuple[int, int, int, int]  # x, y, width, height of the stored edit in the frame
-    patch_png: bytes  # the edited pixels of the patch
-    mask_png: bytes  # the edit mask over the patch
+    patch: tuple[int, int, int, int]  # the rectangle of the frame holding every pixel the edit changed (SPEC.md, "Pairs")
+    patch_png: bytes  # the edited pixels of the patch, lossless; empty when dropped
+    mask_png: bytes  # edit mask over the patch, 255 inside; empty when dropped
 
 class WorkResult(TypedDict):
     item_id: str
     worker_id: str
     status: int
     reason: str
-    people_json: str
-    backends_json: str
-    timings_json: str
-    pairs: list[Pair]
+    people_json: str  # every detection with its relevance decision, JSON list
+    backends_json: str  # detector, segmenter, editor: name, version, weights hash
+    timings_json: str  # seconds per stage
+    pairs: list[Pair]  # verified and dropped pairs (see verified, drop_reason)
 
 class PairBundle(TypedDict):
     meta: dict[str, Any]
@@ -110,6 +115,7 @@ def check_pair_id(id: str) -> None: ...
 def derive_seed(dataset_seed: int, bag: str, frame_index: int, variant: str) -> int: ...
 def pair_id(bag: str, frame_index: int, stamp_ns: int, variant: str, dataset_seed: int, backends_json: str) -> str: ...
 def decode_pair_bundle(data: bytes) -> PairBundle: ...
+def typed_dict_stubs() -> str: ...
 def decode_frame_bundle(data: bytes) -> FrameBundle: ...
 
 class Dataset:

@@ -3,11 +3,12 @@
 //! whose keys are the Rust field names; byte fields are `bytes`.
 
 use dataset_schema::patch::PatchRect;
-use dataset_schema::work::{CameraModel, Pair, WorkItem, WorkResult};
-use dataset_schema::{FrameRecord, Waypoint, WAYPOINTS};
+use dataset_schema::work::{Boxes, CameraModel, Pair, WorkItem, WorkResult};
+use dataset_schema::{FrameRecord, Waypoint};
 use pyo3::exceptions::{PyKeyError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyList};
+use pyo3::IntoPyObjectExt;
 
 pyo3::create_exception!(_codec, SchemaError, PyValueError, "Bytes that do not decode as the named salsa record.");
 
@@ -25,200 +26,225 @@ fn open_err(e: dataset_schema::SchemaError) -> PyErr {
     }
 }
 
-fn field<'py>(d: &Bound<'py, PyDict>, k: &str) -> PyResult<Bound<'py, PyAny>> {
-    d.get_item(k)?.ok_or_else(|| PyKeyError::new_err(format!("missing key {k:?}")))
-}
-
-fn get<'py, T: for<'a> FromPyObject<'a, 'py>>(d: &Bound<'py, PyDict>, k: &str) -> PyResult<T> {
-    field(d, k)?.extract::<T>().map_err(|e| {
-        let e: PyErr = e.into();
-        PyValueError::new_err(format!("key {k:?}: {e}"))
-    })
-}
-
-fn get_bytes(d: &Bound<'_, PyDict>, k: &str) -> PyResult<Vec<u8>> {
-    let v = field(d, k)?;
-    let b = v.cast::<PyBytes>().map_err(|_| PyValueError::new_err(format!("key {k:?}: expected bytes")))?;
-    Ok(b.as_bytes().to_vec())
-}
-
-fn waypoints_from(v: Vec<Vec<f64>>, k: &str) -> PyResult<[Waypoint; WAYPOINTS]> {
-    if v.len() != WAYPOINTS || v.iter().any(|w| w.len() != 3) {
-        return Err(PyValueError::new_err(format!("key {k:?}: expected {WAYPOINTS} x [x, y, yaw]")));
+/// A Rust value as Python sees it, and back; `key` names the dict key in errors.
+trait PyField: Sized {
+    fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>>;
+    fn from_py(v: &Bound<'_, PyAny>, key: &str) -> PyResult<Self>;
+    /// The type in `_codec.pyi`.
+    fn py_type() -> String;
+    /// Hooks for a list of these (`uint8[]` overrides them to be `bytes`).
+    fn list_to_py<'py>(values: &[Self], py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let list = PyList::empty(py);
+        for v in values {
+            list.append(v.to_py(py)?)?;
+        }
+        Ok(list.into_any())
     }
-    Ok(std::array::from_fn(|i| Waypoint::new(v[i][0], v[i][1], v[i][2])))
-}
-
-fn waypoints_to(w: &[Waypoint; WAYPOINTS]) -> Vec<[f64; 3]> {
-    w.iter().map(|p| [p.x, p.y, p.yaw]).collect()
-}
-
-#[pyfunction]
-fn decode_work_item<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyDict>> {
-    let i = WorkItem::decode(data).map_err(schema_err)?;
-    let d = PyDict::new(py);
-    d.set_item("item_id", i.item_id)?;
-    d.set_item("bag", i.bag)?;
-    d.set_item("frame_index", i.frame_index)?;
-    d.set_item("stamp_ns", i.stamp_ns)?;
-    d.set_item("dataset_seed", i.dataset_seed)?;
-    d.set_item("waypoints", waypoints_to(&i.waypoints))?;
-    let c = PyDict::new(py);
-    let m = &i.camera;
-    c.set_item("width", m.width)?;
-    c.set_item("height", m.height)?;
-    c.set_item("fx", m.fx)?;
-    c.set_item("fy", m.fy)?;
-    c.set_item("cx", m.cx)?;
-    c.set_item("cy", m.cy)?;
-    c.set_item("mount_xyz", m.mount_xyz.to_vec())?;
-    c.set_item("mount_rpy", m.mount_rpy.to_vec())?;
-    c.set_item("base_height_m", m.base_height_m)?;
-    d.set_item("camera", c)?;
-    d.set_item("image_format", i.image_format)?;
-    d.set_item("image", PyBytes::new(py, &i.image))?;
-    d.set_item("options_json", i.options_json)?;
-    d.set_item("obstacles_x", i.obstacles_x)?;
-    d.set_item("obstacles_y", i.obstacles_y)?;
-    Ok(d)
-}
-
-#[pyfunction]
-fn encode_work_item<'py>(py: Python<'py>, item: &Bound<'py, PyDict>) -> PyResult<Bound<'py, PyBytes>> {
-    let c = field(item, "camera")?;
-    let c = c.cast::<PyDict>().map_err(|_| PyValueError::new_err("key \"camera\": expected a dict"))?;
-    let xyz: Vec<f64> = get(c, "mount_xyz")?;
-    let rpy: Vec<f64> = get(c, "mount_rpy")?;
-    if xyz.len() != 3 || rpy.len() != 3 {
-        return Err(PyValueError::new_err("camera mount_xyz and mount_rpy take 3 values each"));
+    fn list_from_py(v: &Bound<'_, PyAny>, key: &str) -> PyResult<Vec<Self>> {
+        let list = v.cast::<PyList>().map_err(|_| PyValueError::new_err(format!("key {key:?}: expected a list")))?;
+        list.iter().map(|x| Self::from_py(&x, key)).collect()
     }
-    let i = WorkItem {
-        item_id: get(item, "item_id")?,
-        bag: get(item, "bag")?,
-        frame_index: get(item, "frame_index")?,
-        stamp_ns: get(item, "stamp_ns")?,
-        dataset_seed: get(item, "dataset_seed")?,
-        waypoints: waypoints_from(get(item, "waypoints")?, "waypoints")?,
-        camera: CameraModel {
-            width: get(c, "width")?,
-            height: get(c, "height")?,
-            fx: get(c, "fx")?,
-            fy: get(c, "fy")?,
-            cx: get(c, "cx")?,
-            cy: get(c, "cy")?,
-            mount_xyz: [xyz[0], xyz[1], xyz[2]],
-            mount_rpy: [rpy[0], rpy[1], rpy[2]],
-            base_height_m: get(c, "base_height_m")?,
-        },
-        image_format: get(item, "image_format")?,
-        image: get_bytes(item, "image")?,
-        options_json: get(item, "options_json")?,
-        obstacles_x: get(item, "obstacles_x")?,
-        obstacles_y: get(item, "obstacles_y")?,
+    fn list_py_type() -> String {
+        format!("list[{}]", Self::py_type())
+    }
+}
+
+fn bad_key(key: &str, e: impl std::fmt::Display) -> PyErr {
+    PyValueError::new_err(format!("key {key:?}: {e}"))
+}
+
+macro_rules! py_primitive {
+    ($($t:ty => $py:literal),* $(,)?) => {$(
+        impl PyField for $t {
+            fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+                self.clone().into_bound_py_any(py)
+            }
+            fn from_py(v: &Bound<'_, PyAny>, key: &str) -> PyResult<Self> {
+                v.extract::<$t>().map_err(|e| bad_key(key, PyErr::from(e)))
+            }
+            fn py_type() -> String {
+                $py.to_owned()
+            }
+        }
+    )*};
+}
+
+py_primitive!(u32 => "int", i64 => "int", u64 => "int", f32 => "float", f64 => "float", bool => "bool", String => "str");
+
+impl PyField for u8 {
+    fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.into_bound_py_any(py)
+    }
+    fn from_py(v: &Bound<'_, PyAny>, key: &str) -> PyResult<Self> {
+        v.extract::<u8>().map_err(|e| bad_key(key, e))
+    }
+    fn py_type() -> String {
+        "int".to_owned()
+    }
+    fn list_to_py<'py>(values: &[Self], py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        Ok(PyBytes::new(py, values).into_any())
+    }
+    fn list_from_py(v: &Bound<'_, PyAny>, key: &str) -> PyResult<Vec<Self>> {
+        Ok(v.cast::<PyBytes>().map_err(|_| bad_key(key, "expected bytes"))?.as_bytes().to_vec())
+    }
+    fn list_py_type() -> String {
+        "bytes".to_owned()
+    }
+}
+
+impl<T: PyField> PyField for Vec<T> {
+    fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        T::list_to_py(self, py)
+    }
+    fn from_py(v: &Bound<'_, PyAny>, key: &str) -> PyResult<Self> {
+        T::list_from_py(v, key)
+    }
+    fn py_type() -> String {
+        T::list_py_type()
+    }
+}
+
+impl<T: PyField, const N: usize> PyField for [T; N] {
+    fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        T::list_to_py(self, py)
+    }
+    fn from_py(v: &Bound<'_, PyAny>, key: &str) -> PyResult<Self> {
+        T::list_from_py(v, key)?.try_into().map_err(|v: Vec<T>| bad_key(key, format!("expected {N} values, got {}", v.len())))
+    }
+    fn py_type() -> String {
+        T::list_py_type()
+    }
+}
+
+/// A waypoint is `[x, y, yaw]` to Python, as trajectories are everywhere in the package.
+impl PyField for Waypoint {
+    fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        [self.x, self.y, self.yaw].to_py(py)
+    }
+    fn from_py(v: &Bound<'_, PyAny>, key: &str) -> PyResult<Self> {
+        let [x, y, yaw] = <[f64; 3]>::from_py(v, key)?;
+        Ok(Waypoint::new(x, y, yaw))
+    }
+    fn py_type() -> String {
+        "list[float]".to_owned()
+    }
+}
+
+/// A patch's place is `(x, y, width, height)` to Python.
+impl PyField for PatchRect {
+    fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        (self.x, self.y, self.width, self.height).into_bound_py_any(py)
+    }
+    fn from_py(v: &Bound<'_, PyAny>, key: &str) -> PyResult<Self> {
+        let (x, y, width, height) = v.extract::<(u32, u32, u32, u32)>().map_err(|e| bad_key(key, e))?;
+        Ok(PatchRect { x, y, width, height })
+    }
+    fn py_type() -> String {
+        "tuple[int, int, int, int]".to_owned()
+    }
+}
+
+impl PyField for Boxes {
+    fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.0.to_py(py)
+    }
+    fn from_py(v: &Bound<'_, PyAny>, key: &str) -> PyResult<Self> {
+        Ok(Boxes(Vec::<[f64; 4]>::from_py(v, key)?))
+    }
+    fn py_type() -> String {
+        "list[list[float]]".to_owned()
+    }
+}
+
+/// The work records as dicts (keys: the declaration's field names, in its order) and as
+/// `_codec.pyi` TypedDicts, from the declaration in dataset_schema's `work.rs`.
+macro_rules! py_records {
+    ($(
+        $(#[doc = $doc:literal])*
+        $(#[derive($($derive:ident),*)])?
+        message $name:ident ($ros_name:literal, align $align:literal) {
+            $(@const $const_line:literal $(# $const_comment:literal)?;)*
+            $(
+                $(#[doc = $field_doc:literal])*
+                $field:ident : $ty:ty,
+            )*
+        }
+    )*) => {
+        $(
+            impl PyField for $name {
+                fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+                    let d = PyDict::new(py);
+                    $(d.set_item(stringify!($field), PyField::to_py(&self.$field, py)?)?;)*
+                    Ok(d.into_any())
+                }
+                fn from_py(v: &Bound<'_, PyAny>, key: &str) -> PyResult<Self> {
+                    let d = v.cast::<PyDict>().map_err(|_| bad_key(key, concat!("expected a ", stringify!($name), " dict")))?;
+                    let known: &[&str] = $name::FIELDS;
+                    for k in d.keys() {
+                        let k: String = k.extract()?;
+                        if !known.contains(&k.as_str()) {
+                            return Err(PyKeyError::new_err(format!("{}: unknown key {k:?}; the keys are {}", stringify!($name), known.join(", "))));
+                        }
+                    }
+                    let record = $name {
+                        $($field: {
+                            let item = d.get_item(stringify!($field))?
+                                .ok_or_else(|| PyKeyError::new_err(format!("{}: missing key {:?}", stringify!($name), stringify!($field))))?;
+                            <$ty as PyField>::from_py(&item, stringify!($field))?
+                        },)*
+                    };
+                    dataset_schema::record::Invariants::check(&record).map_err(schema_err)?;
+                    Ok(record)
+                }
+                fn py_type() -> String {
+                    stringify!($name).to_owned()
+                }
+            }
+        )*
+
+        /// The TypedDicts of `_codec.pyi` for the work records.
+        fn work_typed_dicts() -> String {
+            let mut s = String::new();
+            $(
+                s.push_str(concat!("class ", stringify!($name), "(TypedDict):\n"));
+                $(
+                    let comment = dataset_schema::record::doc_text(&[$($field_doc),*]);
+                    let line = format!("    {}: {}", stringify!($field), <$ty as PyField>::py_type());
+                    s.push_str(&if comment.is_empty() { format!("{line}\n") } else { format!("{line}  # {comment}\n") });
+                )*
+                s.push('\n');
+            )*
+            s
+        }
     };
-    Ok(PyBytes::new(py, &i.encode()))
 }
 
-fn pair_to<'py>(py: Python<'py>, p: &Pair) -> PyResult<Bound<'py, PyDict>> {
-    let d = PyDict::new(py);
-    d.set_item("pair_id", &p.pair_id)?;
-    d.set_item("variant", &p.variant)?;
-    d.set_item("kind", &p.kind)?;
-    d.set_item("category", &p.category)?;
-    d.set_item("attributes", &p.attributes)?;
-    d.set_item("contrast", &p.contrast)?;
-    d.set_item("boxes", p.boxes.chunks(4).map(|b| b.to_vec()).collect::<Vec<_>>())?;
-    d.set_item("path_distance", &p.path_distance)?;
-    d.set_item("saliency_person", p.saliency_person)?;
-    d.set_item("saliency_edited", p.saliency_edited)?;
-    d.set_item("prompt_id", &p.prompt_id)?;
-    d.set_item("prompt_version", &p.prompt_version)?;
-    d.set_item("seed", p.seed)?;
-    d.set_item("psnr_outside_mask", p.psnr_outside_mask)?;
-    d.set_item("seam", p.seam)?;
-    d.set_item("verified", p.verified)?;
-    d.set_item("drop_reason", &p.drop_reason)?;
-    d.set_item("patch", (p.patch.x, p.patch.y, p.patch.width, p.patch.height))?;
-    d.set_item("patch_png", PyBytes::new(py, &p.patch_png))?;
-    d.set_item("mask_png", PyBytes::new(py, &p.mask_png))?;
-    Ok(d)
-}
+dataset_schema::work_records!(py_records);
 
-fn pair_from(d: &Bound<'_, PyDict>) -> PyResult<Pair> {
-    let boxes: Vec<Vec<f64>> = get(d, "boxes")?;
-    if boxes.iter().any(|b| b.len() != 4) {
-        return Err(PyValueError::new_err("key \"boxes\": expected [x0, y0, x1, y1] each"));
-    }
-    Ok(Pair {
-        pair_id: get(d, "pair_id")?,
-        variant: get(d, "variant")?,
-        kind: get(d, "kind")?,
-        category: get(d, "category")?,
-        attributes: get(d, "attributes")?,
-        contrast: get(d, "contrast")?,
-        boxes: boxes.concat(),
-        path_distance: get(d, "path_distance")?,
-        saliency_person: get(d, "saliency_person")?,
-        saliency_edited: get(d, "saliency_edited")?,
-        prompt_id: get(d, "prompt_id")?,
-        prompt_version: get(d, "prompt_version")?,
-        seed: get(d, "seed")?,
-        psnr_outside_mask: get(d, "psnr_outside_mask")?,
-        seam: get(d, "seam")?,
-        verified: get(d, "verified")?,
-        drop_reason: get(d, "drop_reason")?,
-        patch: {
-            let (x, y, width, height): (u32, u32, u32, u32) = get(d, "patch")?;
-            PatchRect { x, y, width, height }
-        },
-        patch_png: get_bytes(d, "patch_png")?,
-        mask_png: get_bytes(d, "mask_png")?,
-    })
+/// The TypedDicts the work records are to Python, as `_codec.pyi` must hold them.
+#[pyfunction]
+fn typed_dict_stubs() -> String {
+    work_typed_dicts()
 }
 
 #[pyfunction]
-fn decode_work_result<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyDict>> {
-    let r = WorkResult::decode(data).map_err(schema_err)?;
-    let d = PyDict::new(py);
-    d.set_item("item_id", &r.item_id)?;
-    d.set_item("worker_id", &r.worker_id)?;
-    d.set_item("status", r.status)?;
-    d.set_item("reason", &r.reason)?;
-    d.set_item("people_json", &r.people_json)?;
-    d.set_item("backends_json", &r.backends_json)?;
-    d.set_item("timings_json", &r.timings_json)?;
-    let pairs = PyList::empty(py);
-    for p in &r.pairs {
-        pairs.append(pair_to(py, p)?)?;
-    }
-    d.set_item("pairs", pairs)?;
-    Ok(d)
+fn decode_work_item<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyAny>> {
+    WorkItem::decode(data).map_err(schema_err)?.to_py(py)
 }
 
 #[pyfunction]
-fn encode_work_result<'py>(py: Python<'py>, result: &Bound<'py, PyDict>) -> PyResult<Bound<'py, PyBytes>> {
-    let status: u8 = get(result, "status")?;
-    if status > dataset_schema::work::STATUS_ERROR {
-        return Err(PyValueError::new_err(format!("key \"status\": {status} is not 0..3")));
-    }
-    let list = field(result, "pairs")?;
-    let list = list.cast::<PyList>().map_err(|_| PyValueError::new_err("key \"pairs\": expected a list"))?;
-    let mut pairs = Vec::with_capacity(list.len());
-    for p in list.iter() {
-        let p = p.cast::<PyDict>().map_err(|_| PyValueError::new_err("key \"pairs\": expected dicts"))?.clone();
-        pairs.push(pair_from(&p)?);
-    }
-    let r = WorkResult {
-        item_id: get(result, "item_id")?,
-        worker_id: get(result, "worker_id")?,
-        status,
-        reason: get(result, "reason")?,
-        people_json: get(result, "people_json")?,
-        backends_json: get(result, "backends_json")?,
-        timings_json: get(result, "timings_json")?,
-        pairs,
-    };
-    Ok(PyBytes::new(py, &r.encode()))
+fn encode_work_item<'py>(py: Python<'py>, item: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyBytes>> {
+    Ok(PyBytes::new(py, &WorkItem::from_py(item, "item")?.encode()))
+}
+
+#[pyfunction]
+fn decode_work_result<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyAny>> {
+    WorkResult::decode(data).map_err(schema_err)?.to_py(py)
+}
+
+#[pyfunction]
+fn encode_work_result<'py>(py: Python<'py>, result: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyBytes>> {
+    Ok(PyBytes::new(py, &WorkResult::from_py(result, "result")?.encode()))
 }
 
 /// A `salsa_msgs/Frame` as the JSON object of `salsa inspect frames --json`, as a dict.
@@ -538,8 +564,18 @@ mod _codec {
     #[pymodule_export]
     use super::{
         check_bag_name, check_pair_id, decode_frame, decode_frame_bundle, decode_pair_bundle, decode_work_item, decode_work_result, derive_seed,
-        encode_work_item, encode_work_result, pair_id, Dataset, SchemaError,
+        encode_work_item, encode_work_result, pair_id, typed_dict_stubs, Dataset, SchemaError,
     };
+
+    /// The work records' schemas, generated from their declaration.
+    #[pymodule_init]
+    fn init(m: &pyo3::Bound<'_, pyo3::types::PyModule>) -> pyo3::PyResult<()> {
+        use dataset_schema::record::Message;
+        use pyo3::types::PyModuleMethods;
+        m.add("WORK_ITEM_SCHEMA", dataset_schema::work::WorkItem::schema())?;
+        m.add("WORK_RESULT_SCHEMA", dataset_schema::work::WorkResult::schema())?;
+        Ok(())
+    }
 
     #[pymodule_export]
     const FORMAT_VERSION: &str = dataset_schema::FORMAT_VERSION;
@@ -562,6 +598,8 @@ mod _codec {
     #[pymodule_export]
     const VERIFY_IOU: f64 = dataset_schema::definitions::VERIFY_IOU;
     #[pymodule_export]
+    const PERSON_KEYS: [&str; 15] = dataset_schema::people::PERSON_KEYS;
+    #[pymodule_export]
     const IDENTITY_MISMATCH: &str = dataset_schema::definitions::IDENTITY_MISMATCH;
     #[pymodule_export]
     const HEARTBEAT_SECS: f64 = dataset_schema::definitions::HEARTBEAT_SECS;
@@ -574,8 +612,4 @@ mod _codec {
     const PROMPTS_OBJECTS_TOML: &str = include_str!("../../prompts/objects.toml");
     #[pymodule_export]
     const PROMPTS_APPEARANCE_TOML: &str = include_str!("../../prompts/appearance.toml");
-    #[pymodule_export]
-    const WORK_ITEM_SCHEMA: &str = dataset_schema::work::WORK_ITEM_SCHEMA;
-    #[pymodule_export]
-    const WORK_RESULT_SCHEMA: &str = dataset_schema::work::WORK_RESULT_SCHEMA;
 }

@@ -53,7 +53,9 @@ pub fn assemble(
     let (version, pair_schema_text, edited_topic) =
         if v1 { ("1.1", PAIR_SCHEMA_1X, TOPIC_PAIR_EDITED) } else { (dataset_schema::FORMAT_VERSION, PAIR_SCHEMA, TOPIC_PAIR_PATCH) };
     let pair_schema = w.add_schema(PAIR_SCHEMA_NAME, "ros1msg", pair_schema_text.as_bytes()).map_err(mc)?;
-    let people_schema = w.add_schema(PEOPLE_SCHEMA_NAME, "ros1msg", PEOPLE_SCHEMA.as_bytes()).map_err(mc)?;
+    let people_schema = w
+        .add_schema(PEOPLE_SCHEMA_NAME, "ros1msg", <dataset_schema::pairs::FramePeople as dataset_schema::record::Message>::schema().as_bytes())
+        .map_err(mc)?;
     let image_schema = w.add_schema(IMAGE_SCHEMA_NAME, "ros1msg", IMAGE_SCHEMA.as_bytes()).map_err(mc)?;
     let none = BTreeMap::new();
     let ch_pairs = w.add_channel(pair_schema, TOPIC_PAIRS, "ros1", &none).map_err(mc)?;

@@ -71,8 +71,9 @@ pub fn calibrate_bags(first: &Frames, journal: &Journal, config: &Config, build:
         let cam = it.camera();
         let (_, entry) = matches.entry(it.bag.clone()).or_insert_with(|| (cam, Vec::new()));
         let Some(e) = journal.get(&it.bag, it.index)? else { continue };
-        let found = people_matches(&e.result.people_json, cam.width, cam.height)
-            .map_err(|what| SalsaError::Dataset { path: journal.dir().to_owned(), what: format!("people of {} #{}: {what}", it.bag, it.index) })?;
+        let people = dataset_schema::people::parse_people(&e.result.people_json, &format!("{} #{}", it.bag, it.index))
+            .map_err(|what| SalsaError::Dataset { path: journal.dir().to_owned(), what: what.to_string() })?;
+        let found = people_matches(&people, cam.width, cam.height);
         entry.extend(found);
     }
     let mut out = BTreeMap::new();

@@ -91,7 +91,11 @@ pub fn run(a: InspectArgs) -> anyhow::Result<ExitCode> {
                     // Detections and their relevance decisions, once the dataset is built.
                     let p = ds.people(ds.frame(&f.bag, f.index).expect("a frame of the dataset"))?;
                     j["people"] = match p {
-                        Some(p) => serde_json::from_str(&p.people_json).unwrap_or(serde_json::Value::Null),
+                        // As the worker wrote them, once they read as people.
+                        Some(p) => {
+                            p.people()?;
+                            serde_json::from_str(&p.people_json)?
+                        }
                         None => serde_json::Value::Null,
                     };
                     writeln!(out, "{j}")?;

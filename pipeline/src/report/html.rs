@@ -16,10 +16,10 @@ use crate::export::{rebuild_pair, PairPixels};
 const THUMB_H: u32 = 150;
 
 /// A crop around the pair's boxes (half their size again on each side), scaled to THUMB_H.
-fn crop(img: &RgbImage, boxes: &[f64]) -> RgbImage {
+fn crop(img: &RgbImage, boxes: &[[f64; 4]]) -> RgbImage {
     let (w, h) = (img.width() as f64, img.height() as f64);
     let (mut x0, mut y0, mut x1, mut y1) = (w, h, 0.0f64, 0.0f64);
-    for b in boxes.chunks(4).filter(|b| b.len() == 4) {
+    for b in boxes {
         x0 = x0.min(b[0]);
         y0 = y0.min(b[1]);
         x1 = x1.max(b[2]);

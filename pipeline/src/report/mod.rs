@@ -8,6 +8,7 @@ pub mod svg;
 use std::collections::BTreeMap;
 use std::path::Path;
 
+use dataset_schema::people::Person;
 use dataset_schema::work::{STATUS_ERROR, STATUS_NO_PEOPLE, STATUS_NO_RELEVANT_PEOPLE, STATUS_PAIRS};
 use serde::Serialize;
 
@@ -216,7 +217,7 @@ pub struct JudgeRates {
     pub appearance_person_present: u64,
 }
 
-/// One judge's verdict on one person of one pair, from a `people_json` record's `judged`.
+/// One judge's verdict on one person of one pair, from a person's `judged`.
 struct Verdict {
     /// The person's position in the frame's records.
     person_index: usize,
@@ -227,36 +228,23 @@ struct Verdict {
     score: f64,
 }
 
-fn verdicts(people: &serde_json::Value) -> Vec<Verdict> {
+fn verdicts(people: &[Person]) -> Vec<Verdict> {
     let mut out = Vec::new();
-    for (person_index, d) in people.as_array().into_iter().flatten().enumerate() {
-        for (variant, judges) in d.get("judged").and_then(|j| j.as_object()).into_iter().flatten() {
-            for (judge, verdict) in judges.as_object().into_iter().flatten() {
+    for (person_index, d) in people.iter().enumerate() {
+        for (variant, judges) in &d.judged {
+            for (judge, verdict) in judges {
                 out.push(Verdict {
                     person_index,
                     variant: variant.clone(),
                     judge: judge.clone(),
-                    role: verdict["role"].as_str().unwrap_or("judge").to_owned(),
-                    person: verdict["person"].as_bool().unwrap_or(false),
-                    score: verdict["score"].as_f64().unwrap_or(0.0),
+                    role: verdict.role.clone(),
+                    person: verdict.person,
+                    score: verdict.score,
                 });
             }
         }
     }
     out
-}
-
-fn people_decisions(people: &serde_json::Value) -> Vec<(bool, String)> {
-    people
-        .as_array()
-        .map(|a| {
-            a.iter()
-                .map(|d| {
-                    (d.get("relevant").and_then(|r| r.as_bool()).unwrap_or(false), d.get("reason").and_then(|r| r.as_str()).unwrap_or("unknown").to_owned())
-                })
-                .collect()
-        })
-        .unwrap_or_default()
 }
 
 /// The share of the frame's pixels that the mask (over the patch, or the whole frame in 1.x)
@@ -367,13 +355,13 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
                 STATUS_ERROR => *drops.entry("worker_error".into()).or_default() += 1,
                 _ => *drops.entry(format!("status_{}", p.status)).or_default() += 1,
             }
-            let people: serde_json::Value = serde_json::from_str(&p.people_json).unwrap_or(serde_json::Value::Null);
-            for (relevant, reason) in people_decisions(&people) {
+            let people = p.people()?;
+            for person in &people {
                 detections += 1;
-                if relevant {
+                if person.relevant {
                     detections_relevant += 1;
                 } else {
-                    *detections_rejected.entry(reason).or_default() += 1;
+                    *detections_rejected.entry(person.reason.clone().unwrap_or_else(|| "unknown".into())).or_default() += 1;
                 }
             }
             funnel.pairs_generated += p.pairs_made as u64;
@@ -400,14 +388,11 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
                 let detector = said.iter().find(|d| d.role == "detector" && d.variant == v.variant && d.person_index == v.person_index);
                 judge_disagreements += u64::from(detector.is_some_and(|d| d.person != v.person));
             }
-            let dropped: serde_json::Value = serde_json::from_str(&p.dropped_json).unwrap_or(serde_json::Value::Null);
-            for d in dropped.as_array().into_iter().flatten() {
-                let reason = d.get("reason").and_then(|r| r.as_str()).unwrap_or("unknown").to_owned();
-                let variant = d.get("variant").and_then(|r| r.as_str()).unwrap_or("");
-                if variant.starts_with("object") && (reason == "person_still_detected" || reason == "person_found_by_judge") {
+            for d in p.dropped()? {
+                if d.variant.starts_with("object") && (d.reason == "person_still_detected" || d.reason == "person_found_by_judge") {
                     object_still += 1;
                 }
-                *drops.entry(reason).or_default() += 1;
+                *drops.entry(d.reason).or_default() += 1;
             }
         }
         for p in ds.pairs() {

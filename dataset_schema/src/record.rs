@@ -1,0 +1,370 @@
+//! Records declared once. A record's declaration (a `ros1_records!` block) is the struct, its
+//! ros1msg encoding and decoding, its schema text and the field list other generators read:
+//! the Python extension derives its dict conversion and `_codec.pyi`'s TypedDicts from the
+//! same tokens (`work_records!` hands them to any macro), so a field added to a declaration
+//! is added everywhere, and a test fails where the written schemas (SPEC.md's appendix, the
+//! stubs) have not followed.
+//!
+//! A field's type says how it is encoded ([`Ros1Field`]); a field's doc comment is its
+//! comment in the schema. Invariants a decoder must refuse (two arrays of one length, a
+//! status in range) are each record's [`Invariants`].
+
+use crate::{Ros1Reader, Ros1Writer, SchemaError, SchemaResult};
+
+/// A message type a schema uses, written as its `MSG:` section.
+#[derive(Debug, Clone, Copy)]
+pub struct Nested {
+    pub name: &'static str,
+    pub definition: fn() -> String,
+}
+
+/// A type that can be a field of a ros1msg record.
+pub trait Ros1Field: Sized {
+    /// The field's type as a schema writes it (`uint32`, `salsa_msgs/Waypoint[8]`).
+    fn ros_type() -> String;
+    /// The fewest bytes an encoded value takes: bounds what a corrupt array length may ask.
+    fn min_size() -> usize;
+    fn write(&self, w: &mut Ros1Writer);
+    fn read(r: &mut Ros1Reader<'_>, field: &'static str) -> SchemaResult<Self>;
+    /// The message types this one is or uses, each before the types it uses (depth first).
+    fn nested(_out: &mut Vec<Nested>) {}
+    /// Many values one after another (`uint8[]` overrides it to copy bytes at once).
+    fn write_all(values: &[Self], w: &mut Ros1Writer) {
+        for v in values {
+            v.write(w);
+        }
+    }
+    fn read_n(r: &mut Ros1Reader<'_>, n: usize, field: &'static str) -> SchemaResult<Vec<Self>> {
+        (0..n).map(|_| Self::read(r, field)).collect()
+    }
+}
+
+/// What a decoded record must satisfy beyond its bytes; checked on decoding and by every
+/// other constructor from outside data (the Python conversion).
+pub trait Invariants {
+    fn check(&self) -> SchemaResult<()> {
+        Ok(())
+    }
+}
+
+/// A record that is a message of its own: its name, its full schema text, and its encoding.
+pub trait Message: Ros1Field + Invariants {
+    const NAME: &'static str;
+    /// The schema's own lines (constants, fields), without its header or nested types.
+    fn definition() -> String;
+    /// The schema as written into MCAP files and SPEC.md: the header comment, the
+    /// definition, then each nested type's `MSG:` section.
+    fn schema() -> String;
+}
+
+macro_rules! primitive {
+    ($($t:ty => $ros:literal, $size:literal, $write:ident, $read:ident;)*) => {$(
+        impl Ros1Field for $t {
+            fn ros_type() -> String {
+                $ros.to_owned()
+            }
+            fn min_size() -> usize {
+                $size
+            }
+            fn write(&self, w: &mut Ros1Writer) {
+                w.$write(*self);
+            }
+            fn read(r: &mut Ros1Reader<'_>, field: &'static str) -> SchemaResult<Self> {
+                r.$read(field)
+            }
+        }
+    )*};
+}
+
+primitive! {
+    i8 => "int8", 1, i8, i8;
+    u32 => "uint32", 4, u32, u32;
+    i64 => "int64", 8, i64, i64;
+    u64 => "uint64", 8, u64, u64;
+    f32 => "float32", 4, f32, f32;
+    f64 => "float64", 8, f64, f64;
+}
+
+impl Ros1Field for u8 {
+    fn ros_type() -> String {
+        "uint8".to_owned()
+    }
+    fn min_size() -> usize {
+        1
+    }
+    fn write(&self, w: &mut Ros1Writer) {
+        w.u8(*self);
+    }
+    fn read(r: &mut Ros1Reader<'_>, field: &'static str) -> SchemaResult<Self> {
+        r.u8(field)
+    }
+    fn write_all(values: &[Self], w: &mut Ros1Writer) {
+        w.buf.extend_from_slice(values);
+    }
+    fn read_n(r: &mut Ros1Reader<'_>, n: usize, field: &'static str) -> SchemaResult<Vec<Self>> {
+        Ok(r.take(n, field)?.to_vec())
+    }
+}
+
+impl Ros1Field for bool {
+    fn ros_type() -> String {
+        "bool".to_owned()
+    }
+    fn min_size() -> usize {
+        1
+    }
+    fn write(&self, w: &mut Ros1Writer) {
+        w.u8(*self as u8);
+    }
+    fn read(r: &mut Ros1Reader<'_>, field: &'static str) -> SchemaResult<Self> {
+        Ok(r.u8(field)? != 0)
+    }
+}
+
+impl Ros1Field for String {
+    fn ros_type() -> String {
+        "string".to_owned()
+    }
+    fn min_size() -> usize {
+        4
+    }
+    fn write(&self, w: &mut Ros1Writer) {
+        w.string(self);
+    }
+    fn read(r: &mut Ros1Reader<'_>, field: &'static str) -> SchemaResult<Self> {
+        Ok(r.string(field)?.to_owned())
+    }
+}
+
+/// A variable-length array: its length, then the values.
+impl<T: Ros1Field> Ros1Field for Vec<T> {
+    fn ros_type() -> String {
+        format!("{}[]", T::ros_type())
+    }
+    fn min_size() -> usize {
+        4
+    }
+    fn write(&self, w: &mut Ros1Writer) {
+        w.u32(self.len() as u32);
+        T::write_all(self, w);
+    }
+    fn read(r: &mut Ros1Reader<'_>, field: &'static str) -> SchemaResult<Self> {
+        let n = r.array_len(field, T::min_size())?;
+        T::read_n(r, n, field)
+    }
+    fn nested(out: &mut Vec<Nested>) {
+        T::nested(out);
+    }
+}
+
+/// A fixed-length array: the values, no length.
+impl<T: Ros1Field, const N: usize> Ros1Field for [T; N] {
+    fn ros_type() -> String {
+        format!("{}[{N}]", T::ros_type())
+    }
+    fn min_size() -> usize {
+        N * T::min_size()
+    }
+    fn write(&self, w: &mut Ros1Writer) {
+        T::write_all(self, w);
+    }
+    fn read(r: &mut Ros1Reader<'_>, field: &'static str) -> SchemaResult<Self> {
+        let values = T::read_n(r, N, field)?;
+        values.try_into().map_err(|v: Vec<T>| SchemaError::BadLength { context: r.context(), field, expected: N, found: v.len() })
+    }
+    fn nested(out: &mut Vec<Nested>) {
+        T::nested(out);
+    }
+}
+
+/// `out` with `nested` appended unless a type of its name is there already.
+pub fn push_nested(out: &mut Vec<Nested>, nested: Nested) {
+    if !out.iter().any(|n| n.name == nested.name) {
+        out.push(nested);
+    }
+}
+
+/// One line of a schema: `type name`, and its comment from `align` on.
+pub fn schema_line(declaration: &str, comment: &str, align: usize) -> String {
+    let comment = comment.trim();
+    if comment.is_empty() {
+        return format!("{declaration}\n");
+    }
+    let pad = align.saturating_sub(declaration.len()).max(1);
+    format!("{declaration}{:pad$}# {comment}\n", "")
+}
+
+/// A doc comment's lines as one comment.
+pub fn doc_text(lines: &[&str]) -> String {
+    lines.iter().map(|l| l.trim()).collect::<Vec<_>>().join(" ")
+}
+
+/// Full schema text: a header of comment lines, the definition, the nested types.
+pub fn schema_text(header: &[&str], definition: &str, nested: &[Nested]) -> String {
+    let mut s: String = header.iter().map(|l| format!("#{}\n", l.trim_end())).collect();
+    s.push_str(definition);
+    for n in nested {
+        s.push_str("================================================================================\n");
+        s.push_str(&format!("MSG: {}\n", n.name));
+        s.push_str(&(n.definition)());
+    }
+    s
+}
+
+/// Declares records: each is a struct (Debug, Clone, PartialEq, Default) whose fields are
+/// ros1msg fields in order, a [`Message`] with its schema, and `encode`/`decode`. The form:
+///
+/// ```text
+/// /// Header comment of the schema.
+/// #[derive(Copy)]                 // optional, beyond those four
+/// message Name ("salsa_msgs/Name", align 34) {
+///     @const "uint8 STATUS_X=0" # "comment";
+///     /// the field's comment
+///     field: Type,
+/// }
+/// ```
+#[macro_export]
+macro_rules! ros1_records {
+    ($(
+        $(#[doc = $doc:literal])*
+        $(#[derive($($derive:ident),*)])?
+        message $name:ident ($ros_name:literal, align $align:literal) {
+            $(@const $const_line:literal $(# $const_comment:literal)?;)*
+            $(
+                $(#[doc = $field_doc:literal])*
+                $field:ident : $ty:ty,
+            )*
+        }
+    )*) => {$(
+        $(#[doc = $doc])*
+        #[derive(Debug, Clone, PartialEq, Default $($(, $derive)*)?)]
+        pub struct $name {
+            $(
+                $(#[doc = $field_doc])*
+                pub $field: $ty,
+            )*
+        }
+
+        #[allow(dead_code)]
+        impl $name {
+            /// The field names in their order on the wire.
+            pub const FIELDS: &'static [&'static str] = &[$(stringify!($field)),*];
+
+            pub fn encode(&self) -> Vec<u8> {
+                let mut w = $crate::Ros1Writer::with_capacity(256);
+                $crate::record::Ros1Field::write(self, &mut w);
+                w.into_inner()
+            }
+
+            pub fn decode(data: &[u8]) -> $crate::SchemaResult<Self> {
+                let mut r = $crate::Ros1Reader::new(data, $ros_name);
+                let v = <Self as $crate::record::Ros1Field>::read(&mut r, $ros_name)?;
+                r.finish()?;
+                Ok(v)
+            }
+        }
+
+        impl $crate::record::Ros1Field for $name {
+            fn ros_type() -> String {
+                $ros_name.to_owned()
+            }
+            fn min_size() -> usize {
+                0 $(+ <$ty as $crate::record::Ros1Field>::min_size())*
+            }
+            fn write(&self, _w: &mut $crate::Ros1Writer) {
+                $($crate::record::Ros1Field::write(&self.$field, _w);)*
+            }
+            fn read(_r: &mut $crate::Ros1Reader<'_>, _field: &'static str) -> $crate::SchemaResult<Self> {
+                let v = Self { $($field: <$ty as $crate::record::Ros1Field>::read(_r, stringify!($field))?,)* };
+                $crate::record::Invariants::check(&v)?;
+                Ok(v)
+            }
+            fn nested(out: &mut Vec<$crate::record::Nested>) {
+                $crate::record::push_nested(out, $crate::record::Nested { name: $ros_name, definition: <Self as $crate::record::Message>::definition });
+                $(<$ty as $crate::record::Ros1Field>::nested(out);)*
+            }
+        }
+
+        impl $crate::record::Message for $name {
+            const NAME: &'static str = $ros_name;
+            fn definition() -> String {
+                let mut s = String::new();
+                $(s.push_str(&$crate::record::schema_line($const_line, concat!("", $($const_comment)?), $align));)*
+                $(
+                    let declaration = format!("{} {}", <$ty as $crate::record::Ros1Field>::ros_type(), stringify!($field));
+                    s.push_str(&$crate::record::schema_line(&declaration, &$crate::record::doc_text(&[$($field_doc),*]), $align));
+                )*
+                s
+            }
+            fn schema() -> String {
+                let mut nested = Vec::new();
+                $(<$ty as $crate::record::Ros1Field>::nested(&mut nested);)*
+                $crate::record::schema_text(&[$($doc),*], &<Self as $crate::record::Message>::definition(), &nested)
+            }
+        }
+    )*};
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    crate::ros1_records! {
+        /// A test record.
+        message Inner ("test/Inner", align 20) {
+            /// metres
+            x: f64,
+            flag: bool,
+        }
+        message Outer ("test/Outer", align 20) {
+            @const "uint8 A=1" # "the first";
+            id: String,
+            inner: [Inner; 2],
+            many: Vec<Inner>,
+            data: Vec<u8>,
+        }
+    }
+    impl Invariants for Inner {}
+    impl Invariants for Outer {
+        fn check(&self) -> SchemaResult<()> {
+            if self.id == "bad" {
+                return Err(SchemaError::BadValue { context: "test/Outer", field: "id", value: self.id.clone(), expected: "not bad" });
+            }
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn a_declaration_gives_encoding_schema_and_checks() {
+        let o =
+            Outer { id: "a".into(), inner: [Inner { x: 1.5, flag: true }, Inner::default()], many: vec![Inner { x: -2.0, flag: false }], data: vec![1, 2, 3] };
+        let bytes = o.encode();
+        // 4+1 (id), 2 * 9 (inner), 4 + 9 (many), 4 + 3 (data)
+        assert_eq!(bytes.len(), 5 + 18 + 13 + 7);
+        assert_eq!(Outer::decode(&bytes).unwrap(), o);
+        assert!(Outer::decode(&bytes[..bytes.len() - 1]).is_err());
+        let bad = Outer { id: "bad".into(), ..o };
+        assert!(Outer::decode(&bad.encode()).unwrap_err().to_string().contains("not bad"));
+        assert_eq!(
+            Outer::schema(),
+            "uint8 A=1           # the first\nstring id\ntest/Inner[2] inner\ntest/Inner[] many\nuint8[] data\n\
+             ================================================================================\nMSG: test/Inner\n\
+             float64 x           # metres\nbool flag\n"
+        );
+        assert_eq!(Inner::schema(), "# A test record.\nfloat64 x           # metres\nbool flag\n");
+        assert_eq!(Outer::FIELDS, ["id", "inner", "many", "data"]);
+    }
+
+    #[test]
+    fn a_corrupt_array_length_is_refused_before_allocating() {
+        let mut w = Ros1Writer::new();
+        w.string("a");
+        for _ in 0..2 {
+            w.f64(0.0);
+            w.u8(0);
+        }
+        w.u32(u32::MAX);
+        let err = Outer::decode(&w.into_inner()).unwrap_err();
+        assert!(err.to_string().contains("`many`"), "{err}");
+    }
+}

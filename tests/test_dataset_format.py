@@ -136,3 +136,24 @@ def test_a_flipped_byte_in_a_chunk_is_located_by_every_reader_path(built_dataset
         data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0x01
         (ds / name).write_bytes(bytes(data))
         assert open_dataset(ds) is not None and run_salsa("inspect", "frames", ds).returncode == 0
+
+
+def test_a_bag_s_camera_info_is_recorded_with_its_bag(make_bag, tmp_path):
+    """Issue 24: the camera's own intrinsics, where the bag has `sensor_msgs/CameraInfo`, are
+    the dataset's record of that bag (a build prefers them over the profile's model; the
+    Rust test build_items.rs checks the items carry them). Read back with the stock reader
+    and compared with what rosbags wrote."""
+    info = {"width": 1280, "height": 720, "fx": 905.5, "fy": 903.25, "cx": 652.0, "cy": 371.5, "d": [-0.31, 0.11, 0.0, 0.001, 0.0]}
+    bag = make_bag("fmt-camera-info", robot="jackal", seconds=3.0, camera_info=info)
+    with Reader(bag) as r:
+        [conn] = [c for c in r.connections if c.msgtype == "sensor_msgs/msg/CameraInfo"]
+        assert conn.topic == "/camera/rgb/camera_info"
+    plain = make_bag("fmt-plain-info", robot="jackal", seconds=3.0)
+    run_salsa("label", bag, plain, "--out", tmp_path / "ds")
+    with open(tmp_path / "ds" / "frames.mcap", "rb") as f:
+        meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+    bags = {b["name"]: b for b in json.loads(meta["salsa.dataset"]["bags"])}
+    got = bags[bag.name]["camera_info"]
+    assert got["topic"] == "/camera/rgb/camera_info" and got["distortion_model"] == "plumb_bob"
+    assert {k: got[k] for k in info} == info
+    assert "camera_info" not in bags[plain.name]

@@ -13,6 +13,7 @@ from conftest import run_salsa
 from mcap.reader import make_reader
 from mcap_ros1.decoder import DecoderFactory
 
+from salsa_testkit.bodies import body_points, walker
 from salsa_testkit.scandgen.profiles import PROFILES
 from salsa_workers.relevance import CameraModel, RelevanceConfig, RelevanceFilter, distance_to_path
 
@@ -231,3 +232,48 @@ def test_lidar_ignores_what_is_not_person_shaped():
     # Points outside the box's bearings do not count.
     moved = points[:15] + np.array([0.0, 3.0])
     assert RelevanceFilter(cam).decide(box, 0.9, wps, moved).ground_source == "camera"
+
+
+def person_box(cam: CameraModel, at, height: float = 1.7, half_width: float = 0.4):
+    feet = cam.project(np.array([at[0], at[1], -cam.base_height_m]))
+    head = cam.project(np.array([at[0], at[1], height - cam.base_height_m]))
+    assert feet is not None and head is not None
+    w = half_width * (feet[1] - head[1]) / height
+    return (feet[0] - w, head[1], feet[0] + w, feet[1])
+
+
+@pytest.mark.parametrize("case", ["stride-oblique", "stride-across", "pair-abreast", "child", "far-20m"])
+def test_lidar_places_real_walking_bodies_at_sidewalk_ranges(case):
+    """Issue 24: bodies as a LiDAR sees them (legs mid-stride, swinging arms, two people
+    abreast, a child, 20 m away) are placed by the LiDAR within 0.25 m of their centre; the
+    diagonal-extent rule of before refused the stride and the pair."""
+    cam = CameraModel.from_profile(PROFILES["jackal"])
+    at = {"stride-oblique": (8.6, 1.0), "stride-across": (12.0, -1.0), "pair-abreast": (10.0, 0.6), "child": (9.0, 0.4), "far-20m": (19.5, 1.5)}[case]
+    if case == "stride-oblique":
+        parts = walker(*at, heading=math.radians(135))
+    elif case == "stride-across":
+        parts = walker(*at, heading=math.radians(90))
+    elif case == "pair-abreast":
+        parts = walker(at[0], at[1] - 0.4, math.radians(100)) + walker(at[0], at[1] + 0.4, math.radians(100))
+    elif case == "child":
+        parts = walker(*at, heading=math.radians(60), child=True)
+    else:
+        parts = walker(*at, heading=math.radians(180))
+    points = body_points(cam.mount_xyz, parts)
+    height = 1.1 if case == "child" else 1.7
+    box = person_box(cam, at, height, half_width=0.8 if case == "pair-abreast" else 0.4)
+    wps = [[1.0 * i, 0.0, 0.0] for i in range(1, 9)]
+    d = RelevanceFilter(cam).decide(box, 0.9, wps, points)
+    assert d.ground_source == "lidar", (case, d.to_json())
+    assert math.hypot(d.ground[0] - at[0], d.ground[1] - at[1]) < 0.25, (case, d.ground, at)
+
+
+def test_lidar_does_not_take_a_fence_along_the_line_of_sight_for_a_person():
+    """Across the line of sight the box's own bearings bound what is seen; along it, a fence
+    or a parked car's side is deeper than any stride and is refused."""
+    cam = CameraModel.from_profile(PROFILES["jackal"])
+    at = (10.0, 0.0)
+    fence = [(x, 0.1, 0.06) for x in np.arange(9.0, 12.0, 0.15)]
+    wps = [[1.0 * i, 0.0, 0.0] for i in range(1, 9)]
+    d = RelevanceFilter(cam).decide(person_box(cam, at), 0.9, wps, body_points(cam.mount_xyz, fence))
+    assert d.ground_source == "camera", d.to_json()

@@ -19,6 +19,25 @@ pub struct BagRecord {
     /// Why frames or points were skipped (reason -> count).
     pub skipped: BTreeMap<String, u64>,
     pub warnings: Vec<String>,
+    /// The camera's intrinsics as the bag records them (`sensor_msgs/CameraInfo`), which a
+    /// build prefers over the robot profile's; none where the bag has no such topic.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera_info: Option<CameraInfo>,
+}
+
+/// A `sensor_msgs/CameraInfo`'s image size, pinhole model (from K) and distortion, and the
+/// topic it came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CameraInfo {
+    pub topic: String,
+    pub width: u32,
+    pub height: u32,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub distortion_model: String,
+    pub d: Vec<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -30,7 +30,8 @@ pub struct LabelConfig {
     pub normal_weight: f64,
     /// Weight of SLOW_AVOID and STOP frames (5 to 10).
     pub danger_weight: f64,
-    /// The frame's obstacle points are stored within this range of the robot...
+    /// The frame's obstacle points are stored within this range of the robot (the range at
+    /// which the workers place people with them)...
     pub obstacle_radius_m: f64,
     /// ...thinned to one point per cell of this size (0: all points).
     pub obstacle_grid_m: f64,
@@ -52,7 +53,7 @@ impl Default for LabelConfig {
             slow_avoid_scale: 0.3,
             normal_weight: 1.0,
             danger_weight: 5.0,
-            obstacle_radius_m: 10.0,
+            obstacle_radius_m: 20.0,
             obstacle_grid_m: 0.02,
         }
     }

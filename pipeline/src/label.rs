@@ -35,6 +35,43 @@ pub struct BagSummary {
     /// points that were not kept.
     pub skipped: BTreeMap<String, u64>,
     pub warnings: Vec<String>,
+    /// The camera's own intrinsics, where the bag records them (`sensor_msgs/CameraInfo`).
+    pub camera_info: Option<msgs::CameraInfo>,
+}
+
+/// The `sensor_msgs/CameraInfo` topic of the camera on `camera_topic`: of the topics of that
+/// type, the one whose namespace is the longest prefix of the camera topic's
+/// (`/camera/rgb/image_raw/compressed` has `/camera/rgb/camera_info`).
+pub fn camera_info_topic(bag: &Bag, camera_topic: &str) -> Option<String> {
+    let namespace = |t: &str| t.rsplit_once('/').map_or(String::new(), |(ns, _)| ns.to_owned());
+    bag.connections
+        .iter()
+        .filter(|c| c.msg_type == msgs::CAMERA_INFO)
+        .map(|c| (namespace(&c.topic), c.topic.clone()))
+        .filter(|(ns, _)| camera_topic.starts_with(&format!("{ns}/")))
+        .max_by_key(|(ns, topic)| (ns.len(), std::cmp::Reverse(topic.clone())))
+        .map(|(_, topic)| topic)
+}
+
+/// The first message of the camera's CameraInfo topic, decoded; an error names the bag,
+/// topic and offset.
+fn read_camera_info(bag: &Bag, topic: &str) -> SalsaResult<Option<msgs::CameraInfo>> {
+    let conns: Vec<u32> = bag.connections.iter().filter(|c| c.topic == topic).map(|c| c.id).collect();
+    let Some(first) = entries_of(bag, &conns).into_iter().min_by_key(|e| (e.time_ns, e.chunk, e.offset)) else { return Ok(None) };
+    let mut info = None;
+    bag.read_messages(&[first], |_, e, data| {
+        let decoded = msgs::decode_camera_info(data, topic).map_err(|err| SalsaError::BadMessage {
+            bag: bag.path.clone(),
+            topic: topic.to_owned(),
+            msg_type: msgs::CAMERA_INFO.to_owned(),
+            stamp_ns: e.time_ns,
+            chunk_offset: bag.chunks[e.chunk as usize].offset,
+            what: err.to_string(),
+        })?;
+        info = Some(decoded);
+        Ok(())
+    })?;
+    Ok(info)
 }
 
 /// Picks the profile from the bag's topics: Jackal's odometry topic is unique to it.
@@ -300,6 +337,9 @@ impl<'a> Labeller<'a> {
         }
 
         let mut summary = BagSummary { robot: p.name.clone(), ..Default::default() };
+        if let Some(topic) = camera_info_topic(bag, &camera.topic) {
+            summary.camera_info = read_camera_info(bag, &topic)?;
+        }
         if lidar.is_none() {
             summary.warnings.push(format!("no LiDAR topic ({}): every frame is unlabelled", p.lidar_topics.join(", ")));
         }

@@ -112,6 +112,7 @@ fn label_one(path: &Path, config: &Config, robot: RobotChoice, writer: &mut Data
                 frames: summary.frames,
                 skipped: summary.skipped.clone(),
                 warnings: summary.warnings.clone(),
+                camera_info: summary.camera_info.clone(),
             };
             Ok((rec, summary))
         }

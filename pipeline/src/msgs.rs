@@ -12,6 +12,7 @@ pub const TF1_MESSAGE: &str = "tf/tfMessage";
 pub const POINT_CLOUD2: &str = "sensor_msgs/PointCloud2";
 pub const COMPRESSED_IMAGE: &str = "sensor_msgs/CompressedImage";
 pub const VELODYNE_SCAN: &str = "velodyne_msgs/VelodyneScan";
+pub const CAMERA_INFO: &str = "sensor_msgs/CameraInfo";
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Header<'a> {
@@ -94,6 +95,35 @@ pub struct Image<'a> {
 pub fn decode_compressed_image(data: &[u8]) -> SchemaResult<Image<'_>> {
     let m = dataset_schema::CompressedImage::decode(data)?;
     Ok(Image { format: m.format, data: m.data })
+}
+
+pub use dataset_schema::metadata::CameraInfo;
+
+/// The camera's size, K and distortion from a `sensor_msgs/CameraInfo` (published on `topic`).
+pub fn decode_camera_info(data: &[u8], topic: &str) -> SchemaResult<CameraInfo> {
+    let mut r = Ros1Reader::new(data, CAMERA_INFO);
+    header(&mut r)?;
+    let height = r.u32("height")?;
+    let width = r.u32("width")?;
+    let distortion_model = r.string("distortion_model")?.to_owned();
+    let n = r.array_len("D", 8)?;
+    let d = (0..n).map(|_| r.f64("D")).collect::<SchemaResult<Vec<f64>>>()?;
+    let mut k = [0.0; 9];
+    for v in k.iter_mut() {
+        *v = r.f64("K")?;
+    }
+    r.skip(9 * 8 + 12 * 8, "R, P")?;
+    r.skip(2 * 4 + 4 * 4 + 1, "binning, roi")?;
+    r.finish()?;
+    if !(k[0].is_finite() && k[0] > 0.0 && k[4].is_finite() && k[4] > 0.0 && k[2].is_finite() && k[5].is_finite()) || width == 0 || height == 0 {
+        return Err(dataset_schema::SchemaError::BadValue {
+            context: CAMERA_INFO,
+            field: "K",
+            value: format!("{k:?} for {width}x{height}"),
+            expected: "positive focal lengths and a non-empty image (an uncalibrated camera has K all zero)",
+        });
+    }
+    Ok(CameraInfo { topic: topic.to_owned(), width, height, fx: k[0], fy: k[4], cx: k[2], cy: k[5], distortion_model, d })
 }
 
 /// A decoded point cloud: points in the sensor frame, in f32 as they are recorded.
@@ -385,4 +415,46 @@ pub fn decode_velodyne_scan(data: &[u8]) -> SchemaResult<Cloud> {
     let mut points = Vec::new();
     let frame_id = decode_velodyne_returns(data, |ret| points.push(ret.point))?;
     Ok(Cloud { frame_id, points })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dataset_schema::Ros1Writer;
+
+    /// A `sensor_msgs/CameraInfo` as rosbag writes it: header, height, width, the distortion
+    /// model and D, then K, R, P, binning and the ROI.
+    fn camera_info(k: [f64; 9]) -> Vec<u8> {
+        let mut w = Ros1Writer::new();
+        w.u32(7);
+        w.time(1_000_000_000);
+        w.string("camera");
+        w.u32(370);
+        w.u32(1224);
+        w.string("plumb_bob");
+        w.u32(5);
+        for v in [-0.37, 0.2, 0.0, 0.0, 0.0] {
+            w.f64(v);
+        }
+        for v in k.iter().chain(&[0.0; 9]).chain(&[0.0; 12]) {
+            w.f64(*v);
+        }
+        for _ in 0..6 {
+            w.u32(0);
+        }
+        w.u8(0);
+        w.into_inner()
+    }
+
+    #[test]
+    fn camera_info_gives_its_size_k_and_distortion() {
+        let info = decode_camera_info(&camera_info([707.05, 0.0, 604.08, 0.0, 707.05, 180.51, 0.0, 0.0, 1.0]), "/cam/camera_info").unwrap();
+        assert_eq!((info.width, info.height, info.fx, info.fy, info.cx, info.cy), (1224, 370, 707.05, 707.05, 604.08, 180.51));
+        assert_eq!((info.distortion_model.as_str(), info.d.len(), info.topic.as_str()), ("plumb_bob", 5, "/cam/camera_info"));
+        // An uncalibrated camera publishes K all zero: that is no model.
+        let e = decode_camera_info(&camera_info([0.0; 9]), "/cam/camera_info").unwrap_err().to_string();
+        assert!(e.contains("`K`") && e.contains("uncalibrated"), "{e}");
+        let full = camera_info([707.05, 0.0, 604.08, 0.0, 707.05, 180.51, 0.0, 0.0, 1.0]);
+        assert!(decode_camera_info(&full[..full.len() - 1], "/cam/camera_info").is_err());
+    }
 }

@@ -43,6 +43,21 @@ fn jpeg(w: u32, h: u32) -> Vec<u8> {
     out
 }
 
+/// The bag's own camera, for its 16x12 images (the profile's model is 16:9).
+fn camera_info() -> dataset_schema::metadata::CameraInfo {
+    dataset_schema::metadata::CameraInfo {
+        topic: "/camera/rgb/camera_info".into(),
+        width: 16,
+        height: 12,
+        fx: 10.0,
+        fy: 10.0,
+        cx: 8.0,
+        cy: 6.0,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+    }
+}
+
 /// A built dataset of two frames and a pair, written by salsa's writers: its folder, written
 /// once per test process (the tests run on several threads).
 fn real_dataset() -> PathBuf {
@@ -69,7 +84,16 @@ fn write_real_dataset() -> PathBuf {
         spool.push(&LabelledFrame { record, image_format: "jpeg".into(), image: jpeg(16, 12), obstacles }).unwrap();
     }
     writer.commit(spool).unwrap();
-    let bag = BagRecord { name: "a.bag".into(), size: 1, blake3: "0".into(), robot: "jackal".into(), frames: 2, skipped: BTreeMap::new(), warnings: vec![] };
+    let bag = BagRecord {
+        name: "a.bag".into(),
+        size: 1,
+        blake3: "0".into(),
+        robot: "jackal".into(),
+        frames: 2,
+        skipped: BTreeMap::new(),
+        warnings: vec![],
+        camera_info: Some(camera_info()),
+    };
     let meta = DatasetMetadata {
         format_version: FORMAT_VERSION.into(),
         tool_version: salsa::TOOL_VERSION.into(),

@@ -104,12 +104,15 @@ class RelevanceConfig:
     max_range_m: float = 30.0
     # Ground contact from the frame's LiDAR points where they see the person (SPEC.md,
     # "Relevance"): points whose bearing from the camera is inside the box, linked into
-    # clusters at this spacing; the nearest cluster whose width and implied height (the box's
-    # pixel height at the cluster's distance) are a person's.
+    # clusters at this spacing; the nearest cluster whose extents across and along the line
+    # of sight and implied height (the box's pixel height at the cluster's distance) are a
+    # person's. Across: one child partly hidden to two adults abreast with their arms and
+    # bags; along: a stride with its feet and swinging arms (SPEC.md says where each comes from).
     lidar_grounding: bool = True
     lidar_link_m: float = 0.3
     lidar_min_points: int = 3
-    lidar_person_width_m: tuple[float, float] = (0.1, 1.2)
+    lidar_person_width_m: tuple[float, float] = (0.1, 1.6)
+    lidar_person_depth_m: float = 1.2
     lidar_person_height_m: tuple[float, float] = (0.9, 2.3)
     # The LiDAR sees the near side of a body: the contact is this much farther from the
     # camera than the cluster's mean (about half a torso's depth).
@@ -199,10 +202,15 @@ class RelevanceFilter:
             if len(members) < c.lidar_min_points:
                 continue
             q = pts[members]
-            width = float(np.hypot(*(q.max(axis=0) - q.min(axis=0))))
+            # Extents across and along the line of sight to the cluster's centre: a walker's
+            # stride lies along it as often as across, two people abreast across it.
+            sight = q.mean(axis=0) / max(float(np.hypot(*q.mean(axis=0))), 1e-6)
+            along, across = q @ sight, q @ np.array([-sight[1], sight[0]])
+            width, depth = float(np.ptp(across)), float(np.ptp(along))
             near_d = float(dist[members].min())
             height = box_h * near_d / cam.fy
-            if c.lidar_person_width_m[0] <= width <= c.lidar_person_width_m[1] and c.lidar_person_height_m[0] <= height <= c.lidar_person_height_m[1]:
+            if (c.lidar_person_width_m[0] <= width <= c.lidar_person_width_m[1] and depth <= c.lidar_person_depth_m
+                    and c.lidar_person_height_m[0] <= height <= c.lidar_person_height_m[1]):
                 candidates.append((near_d, q.mean(axis=0)))
         if not candidates:
             return None

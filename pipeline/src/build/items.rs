@@ -31,6 +31,49 @@ impl ItemSpec {
     }
 }
 
+/// Degrees beyond the image's edges that points in view keep: a box at the edge of the image
+/// looks along the edge, and a point on it stays.
+pub const VIEW_MARGIN_DEG: f64 = 5.0;
+
+/// The points (base_link, m) whose bearing from the camera lies within its horizontal field
+/// of view, widened by [`VIEW_MARGIN_DEG`] each side; bearings need only the camera's
+/// position and yaw, as the workers' LiDAR search does.
+pub fn in_view(camera: &CameraModel, xs: &[f32], ys: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    let margin = VIEW_MARGIN_DEG.to_radians();
+    let left = (camera.cx / camera.fx).atan() + margin;
+    let right = -((camera.width as f64 - camera.cx) / camera.fx).atan() - margin;
+    let yaw = camera.mount_rpy[2];
+    let (mut out_x, mut out_y) = (Vec::new(), Vec::new());
+    for (&x, &y) in xs.iter().zip(ys) {
+        let (dx, dy) = (x as f64 - camera.mount_xyz[0], y as f64 - camera.mount_xyz[1]);
+        let bearing = crate::geometry::wrap_angle(dy.atan2(dx) - yaw);
+        if (right..=left).contains(&bearing) {
+            out_x.push(x);
+            out_y.push(y);
+        }
+    }
+    (out_x, out_y)
+}
+
+/// The camera model for images of `size`: the model itself at its own size, scaled where
+/// only the resolution differs (the same aspect ratio within 1%), and an error otherwise,
+/// since stretching a pinhole model unevenly makes every distance wrong.
+pub fn fitted(camera: CameraModel, size: (u32, u32), robot: &str) -> Result<CameraModel, String> {
+    let (w, h) = size;
+    if (w, h) == (camera.width, camera.height) {
+        return Ok(camera);
+    }
+    let (sx, sy) = (w as f64 / camera.width as f64, h as f64 / camera.height as f64);
+    if w == 0 || h == 0 || (sx / sy - 1.0).abs() > 0.01 {
+        return Err(format!(
+            "the image is {w}x{h} and the {robot} profile's camera model is {}x{}: their aspect ratios differ, so no scaling of the model \
+             fits; give the camera's own intrinsics for this size ([robots.{robot}.camera] in the config)",
+            camera.width, camera.height
+        ));
+    }
+    Ok(CameraModel { width: w, height: h, fx: camera.fx * sx, fy: camera.fy * sy, cx: camera.cx * sx, cy: camera.cy * sy, ..camera })
+}
+
 pub struct Frames {
     dataset: Dataset,
     pub items: Vec<ItemSpec>,
@@ -46,22 +89,31 @@ impl Frames {
     pub fn open(dataset: Dataset, config: &Config) -> SalsaResult<Self> {
         let err = |what: String| SalsaError::Dataset { path: dataset.frames_path().to_owned(), what };
         let robots: std::collections::BTreeMap<&str, &str> = dataset.metadata().bags.iter().map(|b| (b.name.as_str(), b.robot.as_str())).collect();
+        let infos: std::collections::BTreeMap<&str, &dataset_schema::metadata::CameraInfo> =
+            dataset.metadata().bags.iter().filter_map(|b| Some((b.name.as_str(), b.camera_info.as_ref()?))).collect();
         let mut items = Vec::with_capacity(dataset.index().frames.len());
+        // Each bag's image size, from its first frame: a bag's camera has one.
+        let mut sizes: std::collections::BTreeMap<String, (u32, u32)> = std::collections::BTreeMap::new();
         for f in dataset.frames() {
             let frame = f.record.clone();
             let robot = robots.get(frame.bag.as_str()).ok_or_else(|| err(format!("bag {} is not in the metadata", frame.bag)))?;
             let p = config.profile(robot).ok_or_else(|| err(format!("unknown robot {robot}")))?;
             let c = &p.camera;
-            let camera = CameraModel {
-                width: c.width,
-                height: c.height,
-                fx: c.fx,
-                fy: c.fy,
-                cx: c.cx,
-                cy: c.cy,
-                mount_xyz: c.mount.xyz,
-                mount_rpy: c.mount.rpy,
-                base_height_m: p.base_height_m,
+            // The bag's own intrinsics where it records them; the profile's mount either way.
+            let (width, height, fx, fy, cx, cy) = match infos.get(frame.bag.as_str()) {
+                Some(i) => (i.width, i.height, i.fx, i.fy, i.cx, i.cy),
+                None => (c.width, c.height, c.fx, c.fy, c.cx, c.cy),
+            };
+            let camera = CameraModel { width, height, fx, fy, cx, cy, mount_xyz: c.mount.xyz, mount_rpy: c.mount.rpy, base_height_m: p.base_height_m };
+            let camera = match sizes.get(&frame.bag) {
+                Some(&size) => fitted(camera, size, robot).map_err(err)?,
+                None => {
+                    let (_, image) = dataset.image(f)?;
+                    let what = format!("bag {}, topic {}, frame {}", frame.bag, frame.camera_topic, frame.index);
+                    let size = crate::export::image_size(image, &what).map_err(err)?;
+                    sizes.insert(frame.bag.clone(), size);
+                    fitted(camera, size, robot).map_err(|e| err(format!("{what}: {e}")))?
+                }
             };
             items.push(ItemSpec { bag: frame.bag.clone(), index: frame.index, stamp_ns: frame.stamp_ns, frame, camera });
         }
@@ -82,12 +134,15 @@ impl Frames {
         }
     }
 
-    /// The encoded work item of `items[i]`.
+    /// The encoded work item of `items[i]`: its LiDAR points are the frame's stored ones in
+    /// the camera's horizontal field of view (SPEC.md, "Work protocol"), the only ones a
+    /// person's box can look along.
     pub fn work_item(&self, i: usize, dataset_seed: u64, options_json: &str) -> SalsaResult<Vec<u8>> {
         let it = &self.items[i];
         let (format, image) = self.image_of(i)?;
         let f = self.dataset.frame(&it.bag, it.index).expect("items are the dataset's frames");
         let obstacles = self.dataset.obstacles(f)?.unwrap_or_default();
+        let (obstacles_x, obstacles_y) = in_view(&it.camera, &obstacles.xs, &obstacles.ys);
         Ok(WorkItem {
             item_id: it.item_id(),
             bag: it.bag.clone(),
@@ -99,8 +154,8 @@ impl Frames {
             image_format: format.to_owned(),
             image: image.to_vec(),
             options_json: options_json.to_owned(),
-            obstacles_x: obstacles.xs,
-            obstacles_y: obstacles.ys,
+            obstacles_x,
+            obstacles_y,
         }
         .encode())
     }
@@ -158,5 +213,48 @@ impl Frames {
         let it = &self.items[i];
         let f = self.dataset.frame(&it.bag, it.index).expect("items are the dataset's frames");
         Ok(self.dataset.image(f)?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn camera() -> CameraModel {
+        CameraModel {
+            width: 1280,
+            height: 720,
+            fx: 640.0,
+            fy: 640.0,
+            cx: 640.0,
+            cy: 360.0,
+            mount_xyz: [0.2, 0.0, 0.5],
+            mount_rpy: [0.0, 0.0, 0.0],
+            base_height_m: 0.06,
+        }
+    }
+
+    #[test]
+    fn points_in_view_are_those_within_the_image_s_bearings_and_the_margin() {
+        // Half the field of view: atan(640 / 640) = 45 degrees, and 5 more.
+        let at = |deg: f64, r: f64| ((0.2 + r * deg.to_radians().cos()) as f32, (r * deg.to_radians().sin()) as f32);
+        let pts = [at(0.0, 15.0), at(44.0, 18.0), at(49.0, 3.0), at(-49.5, 12.0), at(51.0, 5.0), at(-60.0, 5.0), at(180.0, 2.0)];
+        let (xs, ys): (Vec<f32>, Vec<f32>) = pts.iter().copied().unzip();
+        let (kx, ky) = in_view(&camera(), &xs, &ys);
+        assert_eq!(kx, xs[..4].to_vec());
+        assert_eq!(ky, ys[..4].to_vec());
+        // A camera looking left keeps the points to the left.
+        let left = CameraModel { mount_rpy: [0.0, 0.0, 90f64.to_radians()], ..camera() };
+        let (kx, _) = in_view(&left, &[0.2, 0.2, 5.0], &[5.0, -5.0, 0.0]);
+        assert_eq!(kx, vec![0.2]);
+    }
+
+    #[test]
+    fn a_model_fits_another_resolution_only_at_its_aspect_ratio() {
+        let half = fitted(camera(), (640, 360), "jackal").unwrap();
+        assert_eq!((half.width, half.height, half.fx, half.fy, half.cx, half.cy), (640, 360, 320.0, 320.0, 320.0, 180.0));
+        assert_eq!(fitted(camera(), (1280, 720), "jackal").unwrap(), camera());
+        let e = fitted(camera(), (1224, 370), "jackal").unwrap_err();
+        assert!(e.contains("1224x370") && e.contains("1280x720") && e.contains("[robots.jackal.camera]"), "{e}");
     }
 }

@@ -81,6 +81,17 @@ class Msgs:
         m = self.T["sensor_msgs/msg/CompressedImage"](header=self.header(ns, frame, seq), format=format, data=np.frombuffer(jpeg, np.uint8))
         return self.ser(m, "sensor_msgs/msg/CompressedImage")
 
+    def camera_info(self, ns, info: dict, frame="camera"):
+        """A `sensor_msgs/CameraInfo` of a pinhole camera (K from fx, fy, cx, cy; P = [K | 0])."""
+        fx, fy, cx, cy = info["fx"], info["fy"], info["cx"], info["cy"]
+        k = np.array([fx, 0, cx, 0, fy, cy, 0, 0, 1], np.float64)
+        p = np.array([fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0], np.float64)
+        roi = self.T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+        m = self.T["sensor_msgs/msg/CameraInfo"](header=self.header(ns, frame), height=info["height"], width=info["width"],
+                                                 distortion_model="plumb_bob", D=np.asarray(info.get("d", [0.0] * 5), np.float64), K=k,
+                                                 R=np.eye(3).ravel(), P=p, binning_x=0, binning_y=0, roi=roi)
+        return self.ser(m, "sensor_msgs/msg/CameraInfo")
+
     def cloud(self, ns, seq, pts: np.ndarray, ring: np.ndarray, frame="velodyne"):
         """PointCloud2 as the velodyne driver writes it: x y z intensity (float32), ring
         (uint16), time (float32): 22-byte points."""
@@ -164,6 +175,7 @@ def generate(
     camera_connections: int = 1,
     late_odometry_s: float = 0.0,
     camera_mount: dict | None = None,
+    camera_info: dict | None = None,
 ) -> dict:
     """Writes the bag at ``out`` and its ground truth at ``out + '.world.json'``; returns the
     ground truth (profile, topics, start time, world). ``odom_stamp_jump_at`` (seconds) makes
@@ -179,9 +191,16 @@ def generate(
     ``camera_mount`` (``{"xyz": [x, y, z], "rpy": [roll, pitch, yaw]}``, base_link, m and rad)
     is where the camera really is, when it is not where the profile assumes: the images are
     rendered from it and the ground truth records it (``camera_mount``), so a test can measure
-    what the profile's guess costs."""
+    what the profile's guess costs.
+
+    ``camera_info`` (``{"width", "height", "fx", "fy", "cx", "cy"}``, optionally ``"d"``) is the
+    camera's own model where it is not the profile's: the images are rendered with it, and the
+    bag records it on ``<camera namespace>/camera_info`` (``sensor_msgs/CameraInfo``), once at
+    the start as a latched topic is recorded."""
     out = Path(out)
     profile = PROFILES[robot]
+    if camera_info is not None:
+        profile = {**profile, "camera": {**profile["camera"], **{k: camera_info[k] for k in ("width", "height", "fx", "fy", "cx", "cy")}}}
     world = make_scenario(scenario, seconds) if isinstance(scenario, str) else scenario
     rng = np.random.default_rng(seed)
     ts = typestore()
@@ -234,6 +253,10 @@ def generate(
         if lidar_topic:
             typ = "sensor_msgs/msg/PointCloud2" if lidar == "points" else "velodyne_msgs/msg/VelodyneScan"
             conns["lidar"] = writer.add_connection(lidar_topic, typ, typestore=ts)
+        if camera_info is not None:
+            info_topic = cam_topic.rsplit("/", 2)[0] + "/camera_info"  # /camera/rgb/image_raw/compressed -> /camera/rgb/camera_info
+            conns["camera_info"] = writer.add_connection(info_topic, "sensor_msgs/msg/CameraInfo", typestore=ts, latching=1)
+            writer.write(conns["camera_info"], START_NS, M.camera_info(START_NS, camera_info))
         if tf:
             tf_msgtype = {"tf2_msgs/TFMessage": "tf2_msgs/msg/TFMessage", "tf/tfMessage": "tf/msg/tfMessage"}[tf_type]
             conns["tf_static"] = writer.add_connection("/tf_static", tf_msgtype, typestore=ts, latching=1)

@@ -1,0 +1,96 @@
+//! Work items' camera models: the bag's own intrinsics where its metadata records them, the
+//! profile's scaled to another resolution of the same aspect ratio, and a located error for
+//! an image the model cannot fit. Real datasets written by salsa's writer, real JPEGs.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use dataset_schema::metadata::CameraInfo;
+use dataset_schema::{BagRecord, Dataset, DatasetMetadata, FrameRecord, Waypoint, FORMAT_VERSION};
+use salsa::build::items::Frames;
+use salsa::config::Config;
+use salsa::dataset::DatasetWriter;
+use salsa::label::LabelledFrame;
+
+fn jpeg(w: u32, h: u32) -> Vec<u8> {
+    let mut out = Vec::new();
+    image::RgbImage::from_pixel(w, h, image::Rgb([90, 120, 150])).write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Jpeg).unwrap();
+    out
+}
+
+/// A labelled dataset of one jackal bag whose two frames have `size` images.
+fn dataset(name: &str, size: (u32, u32), camera_info: Option<CameraInfo>) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("salsa-items-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let config = Config::default();
+    let mut writer = DatasetWriter::create(&dir).unwrap();
+    let mut spool = writer.spool(config.label.obstacle_radius_m, config.label.obstacle_grid_m).unwrap();
+    for index in 0..2u32 {
+        let record = FrameRecord {
+            bag: "a.bag".into(),
+            index,
+            camera_topic: "/camera/rgb/image_raw/compressed".into(),
+            stamp_ns: 1_000_000_000 + index as i64,
+            waypoints: std::array::from_fn(|i| Waypoint::new(0.4 * i as f64, 0.0, 0.0)),
+            ..Default::default()
+        };
+        spool.push(&LabelledFrame { record, image_format: "jpeg".into(), image: jpeg(size.0, size.1), obstacles: None }).unwrap();
+    }
+    writer.commit(spool).unwrap();
+    let bag = BagRecord {
+        name: "a.bag".into(),
+        size: 1,
+        blake3: "0".into(),
+        robot: "jackal".into(),
+        frames: 2,
+        skipped: BTreeMap::new(),
+        warnings: vec![],
+        camera_info,
+    };
+    let meta = DatasetMetadata {
+        format_version: FORMAT_VERSION.into(),
+        tool_version: salsa::TOOL_VERSION.into(),
+        status: "complete".into(),
+        config: serde_json::to_value(&config).unwrap(),
+        bags: vec![bag],
+        failed_bags: vec![],
+    };
+    writer.finish(&meta).unwrap();
+    dir
+}
+
+#[test]
+fn items_carry_the_bag_s_own_intrinsics_where_it_has_them() {
+    let info = CameraInfo {
+        topic: "/camera/rgb/camera_info".into(),
+        width: 1224,
+        height: 370,
+        fx: 707.05,
+        fy: 707.05,
+        cx: 604.08,
+        cy: 180.51,
+        distortion_model: "plumb_bob".into(),
+        d: vec![-0.37, 0.2, 0.0, 0.0, 0.0],
+    };
+    let config = Config::default();
+    let frames = Frames::open(Dataset::open(&dataset("info", (1224, 370), Some(info))).unwrap(), &config).unwrap();
+    let c = frames.items[0].camera();
+    assert_eq!((c.width, c.height, c.fx, c.fy, c.cx, c.cy), (1224, 370, 707.05, 707.05, 604.08, 180.51));
+    // The mount stays the profile's: CameraInfo says nothing of where the camera is.
+    assert_eq!(c.mount_xyz, config.robot.jackal.camera.mount.xyz);
+}
+
+#[test]
+fn another_resolution_scales_the_profile_only_at_its_aspect_ratio() {
+    let config = Config::default();
+    let p = &config.robot.jackal.camera;
+    let (w, h) = (p.width / 2, p.height / 2);
+    let frames = Frames::open(Dataset::open(&dataset("half", (w, h), None)).unwrap(), &config).unwrap();
+    let c = frames.items[1].camera();
+    assert_eq!((c.width, c.height, c.fx, c.cy), (w, h, p.fx / 2.0, p.cy / 2.0));
+    // KITTI's 1224x370 under a 16:9 model: stretching it would make fx and fy disagree.
+    let err = Frames::open(Dataset::open(&dataset("kitti", (1224, 370), None)).unwrap(), &config).err().expect("an error").to_string();
+    for said in ["a.bag", "/camera/rgb/image_raw/compressed", "frame 0", "1224x370", &format!("{}x{}", p.width, p.height)] {
+        assert!(err.contains(said), "{said} not in: {err}");
+    }
+}

@@ -14,7 +14,9 @@ release, reproduced here, on the points it was given (those within 10 m of the r
 old `label.obstacle_radius_m`): the points' mean of the nearest cluster whose diagonal extent
 is 0.1 to 1.2 m. "now" is the current rule on the points within 20 m. Prints per case and rule: the share placed by the LiDAR, and the median and
 90th percentile of the error to the body's centre (the torso; for a pair, the nearer
-person's).
+person's). A last row does the same for the real walker of KITTI 000000 (its real returns,
+tests/fixtures/kitti/), the label's box, against its label (one person: both columns are its
+error).
 """
 
 from __future__ import annotations
@@ -22,10 +24,13 @@ from __future__ import annotations
 import argparse
 import math
 import statistics
+from pathlib import Path
 
 import numpy as np
 
 from salsa_testkit.bodies import body_points, walker
+from salsa_testkit.kitti import camera as kitti_camera
+from salsa_testkit.kitti import load as kitti_load
 from salsa_testkit.scandgen.profiles import PROFILES
 from salsa_workers.relevance import CameraModel, RelevanceFilter
 
@@ -92,6 +97,25 @@ def box_of(cam: CameraModel, at, height: float, half_width: float):
     return (feet[0] - w, head[1], feet[0] + w, feet[1])
 
 
+def kitti_row(print_row) -> None:
+    """The real walker of KITTI 000000 (tests/fixtures/kitti/): its real returns and the
+    background, in base_link and the labelling's height band (0.05 to 2 m), the label's box."""
+    folder = Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "kitti"
+    sample = kitti_load(folder)
+    c = kitti_camera(sample, PROFILES["jackal"]["base_height_m"])
+    cam = CameraModel(c["width"], c["height"], c["fx"], c["fy"], c["cx"], c["cy"], tuple(c["mount"]["xyz"]), tuple(c["mount"]["rpy"]),
+                      PROFILES["jackal"]["base_height_m"])
+    pts = np.concatenate([sample["background"], sample["person"]])[:, :3].astype(np.float64)
+    above = pts[:, 2] - sample["bottom"][2]
+    points = pts[(above >= 0.05) & (above <= 2.0)][:, :2]
+    truth = sample["bottom"][:2]
+    box = tuple(sample["meta"]["label"]["bbox"])
+    filt = RelevanceFilter(cam)
+    for rule, g in (("before", before(filt, box, points)), ("now", filt.lidar_ground(box, points))):
+        e = None if g is None else math.hypot(g[0] - truth[0], g[1] - truth[1])
+        print_row("KITTI 000000 walker", rule, 0.0 if g is None else 1.0, e, e)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--per-case", type=int, default=200)
@@ -101,6 +125,11 @@ def main():
     filt = RelevanceFilter(cam)
     rng = np.random.default_rng(a.seed)
     half_fov = math.atan2(cam.cx, cam.fx) * 0.8
+    def row(name, rule, share, median, p90):
+        med = f"{median:9.3f}" if median is not None else f"{'-':>9s}"
+        high = f"{p90:7.3f}" if p90 is not None else f"{'-':>7s}"
+        print(f"{name:22s} {rule:7s} {share:6.0%} {med} {high}")
+
     print(f"{'case':22s} {'rule':7s} {'lidar':>6s} {'median m':>9s} {'p90 m':>7s}")
     for name, (r0, r1, kind) in CASES.items():
         errors: dict[str, list[float]] = {"before": [], "now": []}
@@ -127,9 +156,8 @@ def main():
                     errors[rule].append(min(math.hypot(g[0] - c[0], g[1] - c[1]) for c in centres))
         for rule in ("before", "now"):
             e = sorted(errors[rule])
-            med = f"{statistics.median(e):9.3f}" if e else f"{'-':>9s}"
-            p90 = f"{e[int(0.9 * (len(e) - 1))]:7.3f}" if e else f"{'-':>7s}"
-            print(f"{name:22s} {rule:7s} {placed[rule] / a.per_case:6.0%} {med} {p90}")
+            row(name, rule, placed[rule] / a.per_case, statistics.median(e) if e else None, e[int(0.9 * (len(e) - 1))] if e else None)
+    kitti_row(row)
 
 
 if __name__ == "__main__":

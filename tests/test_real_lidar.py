@@ -1,0 +1,69 @@
+"""Issue 24 on a real recording: KITTI's object sample 000000 (tests/fixtures/kitti/: the real
+image, the real returns of a pedestrian 8.7 m ahead in mid-stride, the real calibration and
+its 3D label), written into a Jackal-profile bag and built with the embedded CPU pipeline.
+The pedestrian is placed by the LiDAR within 0.25 m of the label, with the camera's own
+mount and with the profile's; without the bag's CameraInfo the 16:9 profile model does not
+fit the 1224x370 image and the build says so, where before it stretched the model."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+from conftest import inspect_frames, run_salsa
+
+from salsa_testkit.kitti import write_bag
+
+FIXTURE = Path(__file__).resolve().parent / "fixtures" / "kitti"
+
+
+def iou(a, b) -> float:
+    w, h = min(a[2], b[2]) - max(a[0], b[0]), min(a[3], b[3]) - max(a[1], b[1])
+    inter = max(0.0, w) * max(0.0, h)
+    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+
+
+def the_pedestrian(dataset: Path, label_box) -> list[dict]:
+    """The people records, one per frame, of the detection that is the labelled pedestrian."""
+    found = []
+    for f in inspect_frames(dataset):
+        matches = [p for p in f["people"] or [] if iou(p["box"], label_box) > 0.6]
+        assert len(matches) == 1, (f["index"], f["people"])
+        found.append(matches[0])
+    return found
+
+
+@pytest.mark.parametrize("mount", ["calibrated", "profile"])
+def test_a_real_walker_is_placed_by_the_lidar_within_a_quarter_metre(tmp_path, mount):
+    bag = tmp_path / "kitti-000000.bag"
+    truth = write_bag(FIXTURE, bag)
+    args = ["build", bag, "--out", tmp_path / "ds", "--workers", "1"]
+    if mount == "calibrated":
+        cfg = tmp_path / "mount.toml"
+        m = truth["camera"]["mount"]
+        cfg.write_text(f"[robot.jackal.camera.mount]\nxyz = {json.dumps(m['xyz'])}\nrpy = {json.dumps(m['rpy'])}\n")
+        args += ["--config", cfg]
+    run_salsa(*args)
+    people = the_pedestrian(tmp_path / "ds", truth["box"])
+    assert len(people) >= 3
+    for p in people:
+        assert p["ground_source"] == "lidar", p
+        error = math.hypot(p["ground"][0] - truth["ground"][0], p["ground"][1] - truth["ground"][1])
+        assert error <= 0.25, (error, p["ground"], truth["ground"])
+    # The intrinsics the build used are the bag's: the camera distance of the feet is within
+    # half a metre of the label with the right mount (the profile's puts the camera 1.4 m low).
+    if mount == "calibrated":
+        assert all(abs(p["camera_distance"] - p["lidar_distance"]) < 0.5 for p in people), people
+
+
+def test_without_its_camera_info_the_image_does_not_fit_the_profile_and_the_build_says_so(tmp_path):
+    bag = tmp_path / "kitti-000000-no-info.bag"
+    write_bag(FIXTURE, bag, camera_info=False)
+    r = run_salsa("build", bag, "--out", tmp_path / "ds", "--workers", "1", check=False)
+    assert r.returncode != 0
+    for said in (bag.name, "/camera/rgb/image_raw/compressed", "1224x370", "1280x720", "aspect ratios differ"):
+        assert said in r.stderr, (said, r.stderr)
+    # The labelled frames are kept: only the build refused.
+    assert (tmp_path / "ds" / "frames.mcap").exists()

@@ -3,7 +3,7 @@
 # (the CLI end to end on generated and recorded bags, against independent implementations).
 #
 #   bash scripts/test.sh          every test (installs torch and the production packages)
-#   bash scripts/test.sh --fast   the fast tier: no torch, no network namespaces, no fresh
+#   bash scripts/test.sh --fast   the fast tier: no torch, no npm, no network namespaces, no fresh
 #                                 virtual environment (a few minutes less to set up and run)
 # Other arguments go to pytest.
 set -euo pipefail

@@ -23,7 +23,7 @@ os.environ.setdefault("SALSA_PERSON_BANK", str(default_video()))
 
 
 def pytest_configure(config):
-    config.addinivalue_line("markers", "slow: torch, the production backends, network namespaces or a fresh virtual environment "
+    config.addinivalue_line("markers", "slow: torch, the production backends, network namespaces, a fresh virtual environment or npm "
                             "(left out by `bash scripts/test.sh --fast`)")
 
 

@@ -17,6 +17,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ["@mcap/core@2.2.2", "@foxglove/rosmsg@5.0.5", "@foxglove/rosmsg-serialization@2.0.4"]
 
+# The readers come from npm on first use: the fast tier stays off the network.
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def node_readers() -> Path:

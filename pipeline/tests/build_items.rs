@@ -2,6 +2,9 @@
 //! profile's scaled to another resolution of the same aspect ratio, and a located error for
 //! an image the model cannot fit. Real datasets written by salsa's writer, real JPEGs.
 
+// Helpers of a test crate unwrap like its tests (clippy.toml allows it in #[test] only).
+#![allow(clippy::unwrap_used)]
+
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 

@@ -3,6 +3,8 @@
 //! result, never a panic, never a hang, and never an allocation far beyond the bag's size.
 //! Bounded: a fixed number of cases, each on a bag of a few KB.
 
+// Helpers of a test crate unwrap like its tests (clippy.toml allows it in #[test] only).
+#![allow(clippy::unwrap_used)]
 // A counting global allocator needs `unsafe impl GlobalAlloc`; it only forwards to System.
 #![allow(unsafe_code)]
 

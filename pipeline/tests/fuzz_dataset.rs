@@ -4,6 +4,8 @@
 //! result when read, never a panic, a hang, or an allocation sized from a corrupt count.
 //! Bounded: a fixed number of cases, each on files of a few KB.
 
+// Helpers of a test crate unwrap like its tests (clippy.toml allows it in #[test] only).
+#![allow(clippy::unwrap_used)]
 // The counting global allocator needs `unsafe impl GlobalAlloc`; it only forwards to System.
 #![allow(unsafe_code)]
 

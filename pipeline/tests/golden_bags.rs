@@ -2,6 +2,9 @@
 //! compressions: salsa's reader and decoders must produce what `rosbags` decoded
 //! (`expected.json`, made by `tests/fixtures/make_fixtures.py`).
 
+// Helpers of a test crate unwrap like its tests (clippy.toml allows it in #[test] only).
+#![allow(clippy::unwrap_used)]
+
 use std::path::PathBuf;
 
 use salsa::bag::Bag;

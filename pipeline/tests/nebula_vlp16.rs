@@ -17,6 +17,9 @@
 //! Everything else must agree within 5 mm, and every return must pair up one to one: nebula
 //! writes an identical pair of returns once, as salsa does.
 
+// Helpers of a test crate unwrap like its tests (clippy.toml allows it in #[test] only).
+#![allow(clippy::unwrap_used)]
+
 use std::path::PathBuf;
 
 use salsa::bag::Bag;

@@ -1,6 +1,9 @@
 //! salsa's reader and decoders on recorded bags from other projects (`../shared/data/real/`,
 //! see its README): counts and values from what the README says they hold.
 
+// Helpers of a test crate unwrap like its tests (clippy.toml allows it in #[test] only).
+#![allow(clippy::unwrap_used)]
+
 use std::path::PathBuf;
 
 use salsa::bag::Bag;

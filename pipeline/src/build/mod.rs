@@ -15,6 +15,7 @@ pub mod calibration;
 pub mod items;
 pub mod journal;
 pub mod orchestrator;
+pub mod plan;
 pub mod resume;
 pub mod scheduler;
 

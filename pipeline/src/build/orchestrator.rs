@@ -7,7 +7,6 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use dataset_schema::definitions::IDENTITY_MISMATCH;
 use dataset_schema::work::{WorkResult, STATUS_ERROR};
 use indicatif::ProgressBar;
 use tokio::sync::mpsc;
@@ -177,23 +176,10 @@ fn last_lines(path: &Path, n: usize) -> String {
     }
 }
 
-/// What became of a reply: the outcome the scheduler decides on, and the result to journal
-/// if it is the first good one.
+/// What became of a reply (`plan::classify`), with the frame's own checks.
 fn classify(frames: &Frames, c: &Completion, dataset_seed: u64) -> (Outcome, Option<WorkResult>) {
-    let it = &frames.items[c.item];
-    match &c.outcome {
-        Err(why) => (Outcome::Unanswered(why.clone()), None),
-        Ok(bytes) => match WorkResult::decode(bytes) {
-            Err(e) => (Outcome::Malformed(e.to_string()), None),
-            Ok(r) if r.item_id != it.item_id() => (Outcome::Refused(format!("result for {} instead of {}", r.item_id, it.item_id())), None),
-            Ok(r) if r.status == STATUS_ERROR && r.reason.starts_with(IDENTITY_MISMATCH) => (Outcome::NotThisBuild(r.reason), None),
-            Ok(r) if r.status == STATUS_ERROR => (Outcome::Refused(r.reason), None),
-            Ok(r) => match frames.check_result(c.item, &r, dataset_seed) {
-                Ok(()) => (Outcome::Done, Some(r)),
-                Err(why) => (Outcome::Malformed(why), None),
-            },
-        },
-    }
+    let reply = c.outcome.as_ref().map(Vec::as_slice).map_err(String::as_str);
+    super::plan::classify(&frames.items[c.item].item_id(), reply, |r| frames.check_result(c.item, r, dataset_seed))
 }
 
 pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progress: &ProgressBar) -> anyhow::Result<BuildReport> {

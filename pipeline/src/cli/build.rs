@@ -12,6 +12,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use salsa::build::assemble::{assemble, BuildCounts, PAIRS_FILE};
 use salsa::build::items::Frames;
 use salsa::build::journal::Journal;
+use salsa::build::plan::{self, CleanUp, Pass};
 use salsa::build::{calibration, orchestrator, resume, BuildOptions};
 use salsa::dataset::{Dataset, FRAMES_FILE};
 
@@ -64,9 +65,6 @@ fn dataset_bank(config: &mut salsa::config::Config, dataset: &Path, build_dir: &
     let mut without_bank = config.worker.clone();
     without_bank.remove("bank");
     let Some(bank) = config.worker.get_mut("bank").and_then(toml::Value::as_table_mut) else { return Ok(None) };
-    if bank.get("source").and_then(toml::Value::as_str) != Some("dataset") {
-        return Ok(None);
-    }
     let dir = std::path::absolute(build_dir.join("bank"))?;
     if !dir.join("manifest.toml").exists() {
         let partial = build_dir.join("bank.partial");
@@ -140,7 +138,8 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
     let logs = build_dir.join("logs");
     std::fs::create_dir_all(&logs)?;
     let worker_config_json = serde_json::to_string(&config.worker)?;
-    let bank_manifest = dataset_bank(&mut config, &a.out, &build_dir)?;
+    let passes = plan::passes(&config);
+    let bank_manifest = if passes.contains(&Pass::Bank) { dataset_bank(&mut config, &a.out, &build_dir)? } else { None };
     // The workers read a cut bank as a folder: their identity is that folder's content.
     let workers = if bank_manifest.is_some() { resume::worker_identity(&python, &config.worker)? } else { workers };
     frames.worker_identity = Some(workers.digest.clone());
@@ -173,22 +172,7 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
         options_json: options.to_string(),
         item_ceiling: Duration::from_secs_f64(config.build.item_ceiling_secs),
         tick: Duration::from_millis(config.build.tick_ms),
-        policy: salsa::build::scheduler::Policy {
-            max_in_flight: config.build.max_in_flight,
-            max_attempts: config.build.max_attempts,
-            max_worker_deaths: config.build.max_worker_deaths,
-            heartbeat_timeout: Duration::from_secs_f64(config.build.heartbeat_timeout_secs),
-            item_ceiling: Duration::from_secs_f64(config.build.item_ceiling_secs),
-            slow_item: Duration::from_secs_f64(config.build.slow_item_secs),
-            strikes_to_bench: config.build.strikes_to_bench,
-            bench_first: Duration::from_secs_f64(config.build.bench_secs),
-            bench_max: Duration::from_secs_f64(config.build.bench_max_secs),
-            max_restarts: config.build.max_restarts,
-            local_slots: a.workers,
-            // In-flight items finish within their ceiling anyway.
-            stop_grace: Duration::from_secs_f64(config.build.stop_grace_secs.min(config.build.item_ceiling_secs)),
-            wait_notice: Duration::from_secs_f64(config.build.wait_notice_secs),
-        },
+        policy: plan::policy(&config, a.workers),
         verbose: a.verbose,
     };
     if a.workers == 0 {
@@ -199,7 +183,7 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
         );
     }
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
-    let calibration = if config.build.calibrate_per_bag {
+    let calibration = if passes.contains(&Pass::Calibration) {
         let mut first = Frames::open(Dataset::open(&a.out)?, &config)?;
         first.worker_identity = frames.worker_identity.clone();
         calibration::select_frames(&mut first, config.build.calibration_frames);
@@ -241,32 +225,30 @@ pub fn run(a: BuildArgs) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::from(130));
     }
 
-    let mut build_meta = BTreeMap::new();
-    build_meta.insert("job".into(), opts.job.clone());
-    build_meta.insert("seed".into(), opts.dataset_seed.to_string());
-    build_meta.insert("worker_config".into(), worker_config_json);
-    if let Some(manifest) = bank_manifest {
-        // The build folder goes when the build completes: the dataset keeps where its
-        // identity variants' people came from.
-        build_meta.insert("bank_manifest".into(), manifest);
+    let build_meta = plan::BuildRecord {
+        job: &opts.job,
+        seed: opts.dataset_seed,
+        worker_config_json,
+        bank_manifest,
+        identity: &identity,
+        worker_identity: &workers.digest,
+        scheduling: report.scheduling_json(),
+        calibration: calibration.as_ref().map(serde_json::to_string).transpose()?,
     }
-    build_meta.insert("tool_version".into(), salsa::TOOL_VERSION.into());
-    build_meta.insert("identity".into(), identity.to_string());
-    build_meta.insert("scheduling".into(), report.scheduling_json().to_string());
-    build_meta.insert("worker_identity".into(), workers.digest.clone());
-    if let Some(fits) = &calibration {
-        build_meta.insert("calibration".into(), serde_json::to_string(fits)?);
-    }
+    .metadata();
     let (file, counts) = assemble(&a.out, &frames, &journal, &build_meta)?;
-    let failed: u64 = counts.values().map(|c| c.failed_frames).sum();
-    if failed == 0 {
-        journal.remove_all()?;
-        if calibration.is_some() {
-            Journal::open_dir(&calibration::journal_dir(&a.out))?.remove_all()?;
+    let failed = plan::failed_frames(&counts);
+    match plan::clean_up(&counts) {
+        CleanUp::RemoveAll => {
+            journal.remove_all()?;
+            if calibration.is_some() {
+                Journal::open_dir(&calibration::journal_dir(&a.out))?.remove_all()?;
+            }
         }
-    } else {
         // The frames that made it stay journaled; the next run retries only the others.
-        journal.remove_failed()?;
+        CleanUp::RemoveFailed => {
+            journal.remove_failed()?;
+        }
     }
     print_build_summary(&counts, &report, &file);
     Ok(if failed == 0 { ExitCode::SUCCESS } else { ExitCode::from(1) })

@@ -9,6 +9,8 @@ from salsa_workers.train.losses import (  # noqa: E402
     bc_loss,
     clearance_to_people,
     counterfactual_loss,
+    ewc_loss,
+    fisher_diagonal,
     invariance_loss,
     stage1_loss,
     stage2_loss,
@@ -145,3 +147,88 @@ def test_pairs_carry_their_peoples_ground_and_advantage_and_the_samplers_group_a
     if len(present) > 1:
         # Rare tiers come up far more often than their share; each near an equal share.
         assert all(abs(drawn[t] / len(tiers) - 1 / len(present)) < 0.25 for t in present), (Counter(tiers), drawn)
+
+
+def test_the_defaults_are_the_paper_s_lambdas():
+    c = ObjectiveConfig()
+    assert (c.lambda_cf, c.lambda_sem, c.lambda_inv, c.margin_m) == (1.0, 3.0, 0.3, 0.15)
+
+
+def test_ewc_is_half_lambda_times_the_fisher_weighted_squared_change():
+    p = [torch.tensor([1.0, 2.0]), torch.tensor([[0.5]])]
+    anchor = [torch.tensor([0.0, 2.0]), torch.tensor([[0.0]])]
+    fisher = [torch.tensor([2.0, 5.0]), torch.tensor([[4.0]])]
+    assert ewc_loss(p, anchor, fisher, 3.0).item() == pytest.approx(0.5 * 3.0 * (2.0 * 1.0 + 0.0 + 4.0 * 0.25))
+
+
+def test_the_fisher_is_the_mean_squared_gradient_normalized_and_ewc_keeps_what_safe_frames_need():
+    """Two weights; the safe frames' loss depends on the first only: its Fisher is all of it,
+    and under EWC a stage-2 loss pulling both weights moves the first far less."""
+    torch.manual_seed(0)
+    xs = [torch.tensor([1.0, 0.0]), torch.tensor([2.0, 0.0]), torch.tensor([-1.0, 0.0])]
+    w = torch.tensor([0.5, 0.5], requires_grad=True)
+    fisher = fisher_diagonal([w], lambda: [((x @ w) - 1.0) ** 2 for x in xs])
+    grads = [2 * ((x @ w) - 1.0) * x for x in xs]
+    expected = torch.stack([g.detach() ** 2 for g in grads]).mean(dim=0)
+    assert torch.allclose(fisher[0], expected / expected.mean()) and fisher[0][1] == 0.0
+
+    def stage2(with_ewc: bool) -> torch.Tensor:
+        v = w.detach().clone().requires_grad_(True)
+        opt = torch.optim.SGD([v], lr=0.05)
+        anchor = [w.detach().clone()]
+        for _ in range(200):
+            opt.zero_grad()
+            loss = ((v - torch.tensor([3.0, 3.0])) ** 2).sum()  # stage 2 wants both weights at 3
+            if with_ewc:
+                loss = loss + ewc_loss([v], anchor, fisher, 10.0)
+            loss.backward()
+            opt.step()
+        return v.detach() - anchor[0]
+
+    free, protected = stage2(False), stage2(True)
+    assert protected[0].abs() < 0.25 * free[0].abs()  # the weight safe frames need stays
+    assert protected[1] == pytest.approx(free[1].item(), rel=1e-4)  # the other is free to move
+
+
+def test_the_policy_reads_the_mid_layer_and_takes_no_label_unless_conditioned():
+    from salsa_workers.train.trainer import Policy
+
+    image = torch.rand(2, 3, 96, 160)
+    fused, last_only = Policy(mid_layer_fusion=True), Policy(mid_layer_fusion=False)
+    assert fused(image).shape == (2, 8, 3) and last_only(image).shape == (2, 8, 3)
+    assert fused.head[0].in_features == 64 + 32 and last_only.head[0].in_features == 64
+    assert [f.shape[1] for f in fused.layers(image)] == [16, 32, 64, 64]
+    conditioned = Policy(conditioned=True)
+    assert conditioned(image, torch.ones(2)).shape == (2, 8, 3)
+    with pytest.raises(ValueError, match="advantage"):
+        conditioned(image)
+
+
+def test_a_probe_tells_separable_scenes_apart_and_not_identical_ones():
+    from salsa_workers.train.probe import probe_accuracy
+
+    torch.manual_seed(0)
+    n = 40
+    train = torch.arange(n) % 2 == 0
+    base = torch.randn(n, 8)
+    shifted = base.clone()
+    shifted[:, 3] += 8.0  # one direction tells them apart
+    assert probe_accuracy(shifted, base, train) == 1.0
+    assert probe_accuracy(base, base.clone(), train) == pytest.approx(0.5, abs=0.1)
+
+
+def test_probe_cli_on_a_built_dataset_prints_each_layer(built_dataset, tmp_path):
+    """The layer-wise probe of an untrained network: the dataset check (every layer scored on
+    held-out pairs)."""
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "probe.json"
+    r = subprocess.run([sys.executable, "-m", "salsa_workers.train.probe", str(built_dataset), "--json", str(out)], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    result = json.loads(out.read_text())
+    layers = ["input", "block1", "block2", "block3", "block4"]
+    assert all(0.0 <= result[k] <= 1.0 for k in layers) and result["held_out_pairs"] > 0 and result["pairs"] >= 4
+    assert all(k in r.stdout for k in layers)

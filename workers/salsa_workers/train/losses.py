@@ -8,7 +8,9 @@ radians), as `salsa inspect frames` and `salsa eval` have them. People positions
 Stage 1, social behavioural alignment, on person-object pairs:
     L = L_bc + lambda_cf * L_cf + lambda_inv * L_inv (+ lambda_sem * L_sem)
 Stage 2, temporal safety alignment, on frames: regression to each frame's `target`
-weighted by its `weight`.
+weighted by its `weight`, plus elastic weight consolidation towards stage 1's parameters:
+    L = L_hindsight + lambda_ewc / 2 * sum_i F_i (theta_i - theta*_i)^2
+with F the diagonal Fisher information over safe (NORMAL) frames.
 """
 
 from __future__ import annotations
@@ -25,8 +27,14 @@ class ObjectiveConfig:
 
     margin_m: float = 0.15  # m of L_cf: the person must get this much more room than the object
     lambda_cf: float = 1.0
-    lambda_inv: float = 1.0
-    lambda_sem: float = 0.0  # L_sem belongs to a VLA's token head: a hook, off by default
+    lambda_inv: float = 0.3
+    # L_sem belongs to a VLA's token head: it counts only where the policy has one (a hook;
+    # the reference policy has none).
+    lambda_sem: float = 3.0
+    # Stage 2's EWC. The paper gives no value; the Fisher is normalized to a mean of 1 over the
+    # parameters (`fisher_diagonal`), so that lambda weighs a mean squared parameter change
+    # against the hindsight loss whatever the network's size.
+    lambda_ewc: float = 1.0
     # Advantage labels the policy is conditioned on in stage 1.
     advantage_person: float = 1.0
     advantage_object: float = -1.0
@@ -91,3 +99,26 @@ def stage2_loss(predicted: torch.Tensor, target: torch.Tensor, weight: torch.Ten
     frames (a frame's error is the mean over its waypoints and components)."""
     per_frame = ((predicted - target) ** 2).mean(dim=(1, 2))
     return (weight * per_frame).mean()
+
+
+def fisher_diagonal(params: list[torch.Tensor], per_sample_losses: Callable[[], list[torch.Tensor]]) -> list[torch.Tensor]:
+    """The diagonal empirical Fisher information F_i = E[(dL/dtheta_i)^2] over the samples
+    whose losses `per_sample_losses` gives (one gradient per sample), normalized to a mean of
+    1 over every parameter (see ObjectiveConfig.lambda_ewc)."""
+    sums = [torch.zeros_like(p) for p in params]
+    losses = per_sample_losses()
+    for loss in losses:
+        grads = torch.autograd.grad(loss, params, retain_graph=True, allow_unused=True)
+        for s, g in zip(sums, grads):
+            if g is not None:
+                s += g.detach() ** 2
+    n = max(1, len(losses))
+    fisher = [s / n for s in sums]
+    mean = torch.cat([f.flatten() for f in fisher]).mean()
+    return [f / mean if mean > 0 else f for f in fisher]
+
+
+def ewc_loss(params: list[torch.Tensor], anchor: list[torch.Tensor], fisher: list[torch.Tensor], lambda_ewc: float) -> torch.Tensor:
+    """L_EWC = lambda / 2 * sum_i F_i (theta_i - theta*_i)^2."""
+    total = sum(((f * (p - a) ** 2).sum() for p, a, f in zip(params, anchor, fisher)), torch.zeros(()))
+    return 0.5 * lambda_ewc * total

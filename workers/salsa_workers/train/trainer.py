@@ -1,7 +1,15 @@
-"""The reference trainer of the SALSA objective (issue 11): a small CNN policy over the camera
-image, conditioned on an advantage label, predicting 8 waypoints [x, y, yaw]; stage 1 on
-person-object and appearance pairs, then stage 2 on frames; checkpoints after every epoch,
-a JSONL metrics log, and `salsa eval` predictions for the held-out frames and pairs.
+"""The reference trainer of the SALSA objective (issues 11, 25): a small CNN policy over the
+camera image predicting 8 waypoints [x, y, yaw], whose head reads an intermediate feature map
+as well as the last (the paper's mid-layer fusion); stage 1 on person-object and appearance
+pairs, then stage 2 on frames with EWC towards stage 1's parameters (the diagonal Fisher over
+safe frames); checkpoints after every epoch, a JSONL metrics log, and `salsa eval`
+predictions for the held-out frames and pairs.
+
+The advantage: the paper conditions the policy on a label (+1 person scene, -1 object scene).
+A policy given the label can meet the hinge through the label rather than the image, and at
+deployment nobody knows which scene a frame is. By default the policy is given no label: the
+hinge between a person scene and its object scene can then be met only by what the images
+show. `advantage_conditioning=True` is the paper's scheme, for the ablation.
 
 Held out (deterministic): the last quarter of the bags by name (at least one); with a single
 bag, the last quarter of its frames in time, so that a demo dataset can be scored too.
@@ -20,8 +28,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..reader import open_dataset
-from .losses import ObjectiveConfig, stage1_loss, stage2_loss
+from ..reader import TIERS, open_dataset
+from .losses import ObjectiveConfig, bc_loss, ewc_loss, fisher_diagonal, stage1_loss, stage2_loss
 
 IMAGE_HW = (96, 160)  # the policy's input: the 1280x720 frame scaled down 7.5x (keeps 16:9)
 HOLDOUT_SHARE = 0.25
@@ -40,20 +48,45 @@ class TrainConfig:
     stage1: bool = True
     stage2: bool = True
     counterfactual: bool = True
+    # Each part of the objective can be switched off for the ablations.
+    mid_layer_fusion: bool = True
+    ewc: bool = True
+    ewc_frames: int = 64  # safe frames the Fisher is estimated over (one gradient each)
+    advantage_conditioning: bool = False
 
 
 class Policy(nn.Module):
-    """Camera image (B, 3, 96, 160) in [0, 1] and advantage (B,) -> (B, 8, 3) waypoints."""
+    """Camera image (B, 3, 96, 160) in [0, 1] (and, when conditioned, the advantage (B,)) ->
+    (B, 8, 3) waypoints. Four conv blocks; the head reads the last one's pooled features and,
+    with `mid_layer_fusion`, the second's (the intermediate map)."""
 
-    def __init__(self):
+    MID_LAYER = 1  # the block whose map is fused (0-based)
+    CHANNELS = (3, 16, 32, 64, 64)
+
+    def __init__(self, mid_layer_fusion: bool = True, conditioned: bool = False):
         super().__init__()
-        chans = [3, 16, 32, 64, 64]
-        self.features = nn.Sequential(*[m for i in range(4) for m in (nn.Conv2d(chans[i], chans[i + 1], 3, stride=2, padding=1), nn.ReLU())])
-        self.head = nn.Sequential(nn.Linear(64 + 1, 128), nn.ReLU(), nn.Linear(128, 8 * 3))
+        c = self.CHANNELS
+        self.blocks = nn.ModuleList([nn.Sequential(nn.Conv2d(c[i], c[i + 1], 3, stride=2, padding=1), nn.ReLU()) for i in range(4)])
+        self.mid_layer_fusion, self.conditioned = mid_layer_fusion, conditioned
+        width = c[-1] + (c[self.MID_LAYER + 1] if mid_layer_fusion else 0) + (1 if conditioned else 0)
+        self.head = nn.Sequential(nn.Linear(width, 128), nn.ReLU(), nn.Linear(128, 8 * 3))
 
-    def forward(self, image: torch.Tensor, advantage: torch.Tensor) -> torch.Tensor:
-        f = self.features(image).mean(dim=(2, 3))
-        return self.head(torch.cat([f, advantage[:, None]], dim=1)).view(-1, 8, 3)
+    def layers(self, image: torch.Tensor) -> list[torch.Tensor]:
+        """Each block's feature map, average-pooled: (B, channels) per layer (the probe's input)."""
+        out, x = [], image
+        for block in self.blocks:
+            x = block(x)
+            out.append(x.mean(dim=(2, 3)))
+        return out
+
+    def forward(self, image: torch.Tensor, advantage: torch.Tensor | None = None) -> torch.Tensor:
+        f = self.layers(image)
+        parts = [f[-1]] + ([f[self.MID_LAYER]] if self.mid_layer_fusion else [])
+        if self.conditioned:
+            if advantage is None:
+                raise ValueError("a conditioned policy needs the advantage")
+            parts.append(advantage[:, None])
+        return self.head(torch.cat(parts, dim=1)).view(-1, 8, 3)
 
 
 def _small(rgb: np.ndarray) -> torch.Tensor:
@@ -121,9 +154,38 @@ class Trainer:
     def __init__(self, data: Data, config: TrainConfig, run: Path):
         self.data, self.config, self.run = data, config, run
         torch.manual_seed(config.seed)
-        self.policy = Policy()
+        self.policy = Policy(config.mid_layer_fusion, config.advantage_conditioning)
         self.optim = torch.optim.Adam(self.policy.parameters(), lr=config.learning_rate)
         self.done: list[tuple[int, int]] = []  # (stage, epoch) finished
+        # Stage 1's parameters and their Fisher over safe frames, once stage 2 starts.
+        self.ewc: dict[str, list[torch.Tensor]] | None = None
+
+    def advantage(self, n: int, value: float) -> torch.Tensor | None:
+        return torch.full((n,), value) if self.config.advantage_conditioning else None
+
+    def safe_frames(self) -> list[tuple[str, int]]:
+        """The training frames labelled NORMAL, evenly spaced, at most `ewc_frames`."""
+        d = self.data
+        safe = [k for k, f in sorted(d.frames.items()) if k not in d.held_out and f["tier_id"] == TIERS["NORMAL"]]
+        step = max(1, math.ceil(len(safe) / max(1, self.config.ewc_frames)))
+        return safe[::step][:self.config.ewc_frames]
+
+    def consolidate(self):
+        """theta* and F over safe frames: the gradient of each safe frame's L_bc at stage 1's
+        parameters (EWC, the paper's "safe-frame" Fisher)."""
+        d, params = self.data, [p for p in self.policy.parameters()]
+        keys = self.safe_frames()
+
+        def losses() -> list[torch.Tensor]:
+            out = []
+            for k in keys:
+                f = d.frames[k]
+                pred = self.policy(f["image"][None], self.advantage(1, self.config.objective.advantage_person))
+                out.append(bc_loss(pred, f["waypoints"][None]))
+            return out
+
+        fisher = fisher_diagonal(params, losses) if keys else [torch.zeros_like(p) for p in params]
+        self.ewc = {"anchor": [p.detach().clone() for p in params], "fisher": fisher}
 
     def plan(self) -> list[tuple[int, int]]:
         c = self.config
@@ -134,7 +196,8 @@ class Trainer:
 
     def save(self):
         tmp = self.checkpoint().with_suffix(".tmp")
-        torch.save({"policy": self.policy.state_dict(), "optim": self.optim.state_dict(), "done": self.done, "config": asdict(self.config)}, tmp)
+        torch.save({"policy": self.policy.state_dict(), "optim": self.optim.state_dict(), "done": self.done, "config": asdict(self.config),
+                    "ewc": self.ewc}, tmp)
         tmp.replace(self.checkpoint())
 
     def resume(self) -> bool:
@@ -146,6 +209,7 @@ class Trainer:
         self.policy.load_state_dict(state["policy"])
         self.optim.load_state_dict(state["optim"])
         self.done = [tuple(d) for d in state["done"]]
+        self.ewc = state.get("ewc")
         return True
 
     def log(self, record: dict):
@@ -168,16 +232,16 @@ class Trainer:
         for s in range(0, len(order), c.batch_size):
             batch = [train[i] for i in order[s:s + c.batch_size]]
             recorded = torch.stack([d.frames[b["key"]]["waypoints"] for b in batch])
-            plus = torch.full((len(batch),), c.objective.advantage_person)
+            plus = self.advantage(len(batch), c.objective.advantage_person)
             person = self.policy(torch.stack([b["original"] for b in batch]), plus)
             kwargs: dict = {}
             if c.counterfactual:
                 people, present = _people(batch)
-                minus = torch.full((len(batch),), c.objective.advantage_object)
+                minus = self.advantage(len(batch), c.objective.advantage_object)
                 kwargs = {"predicted_object": self.policy(torch.stack([b["edited"] for b in batch]), minus), "people": people, "present": present}
                 if d.appearance_groups:
                     group = d.appearance_groups[(steps + epoch) % len(d.appearance_groups)]
-                    pred = self.policy(torch.stack(group[:2]), torch.full((2,), c.objective.advantage_person))
+                    pred = self.policy(torch.stack(group[:2]), self.advantage(2, c.objective.advantage_person))
                     kwargs["appearance"] = (pred[:1], pred[1:])
             loss, terms = stage1_loss(predicted_person=person, recorded=recorded, config=c.objective, **kwargs)
             self.step(loss)
@@ -198,19 +262,26 @@ class Trainer:
         counts = {t: int((tiers == t).sum()) for t in set(tiers.tolist())}
         p = np.array([1.0 / counts[t] for t in tiers.tolist()])
         order = rng.choice(len(train), size=len(train), p=p / p.sum())
-        total, steps = 0.0, 0
+        if c.ewc and c.stage1 and self.ewc is None:
+            self.consolidate()
+        params = list(self.policy.parameters())
+        total, ewc_total, steps = 0.0, 0.0, 0
         for s in range(0, len(order), c.batch_size):
             keys = [train[i] for i in order[s:s + c.batch_size]]
             image = torch.stack([d.frames[k]["image"] for k in keys])
-            pred = self.policy(image, torch.full((len(keys),), c.objective.advantage_person))
+            pred = self.policy(image, self.advantage(len(keys), c.objective.advantage_person))
             target = torch.stack([d.frames[k]["target"] for k in keys])
             weight = torch.tensor([d.frames[k]["weight"] for k in keys])
             loss = stage2_loss(pred, target, weight)
-            self.step(loss)
             total += float(loss.detach())
+            if c.ewc and self.ewc is not None:
+                protect = ewc_loss(params, self.ewc["anchor"], self.ewc["fisher"], c.objective.lambda_ewc)
+                ewc_total += float(protect.detach())
+                loss = loss + protect
+            self.step(loss)
             steps += 1
             progress.update(1)
-        return {"stage2": total / steps}
+        return {"stage2": total / steps, **({"ewc": ewc_total / steps} if c.ewc and self.ewc is not None else {})}
 
     def fit(self, resume: bool = False):
         from tqdm import tqdm
@@ -232,20 +303,20 @@ class Trainer:
 
     @torch.no_grad()
     def predict(self) -> Path:
-        """`salsa eval`'s JSONL for the held-out frames and object pairs (advantage +1: how the
-        policy is run)."""
-        d, plus = self.data, self.config.objective.advantage_person
+        """`salsa eval`'s JSONL for the held-out frames and object pairs (a conditioned policy
+        at advantage +1: how it is run)."""
+        d = self.data
         out = self.run / "predictions.jsonl"
         self.policy.eval()
         with open(out, "w") as f:
             held = sorted(k for k in d.frames if k in d.held_out)
             for s in range(0, len(held), 32):
                 keys = held[s:s + 32]
-                pred = self.policy(torch.stack([d.frames[k]["image"] for k in keys]), torch.full((len(keys),), plus))
+                pred = self.policy(torch.stack([d.frames[k]["image"] for k in keys]), self.advantage(len(keys), self.config.objective.advantage_person))
                 for (bag, index), w in zip(keys, pred.tolist()):
                     f.write(json.dumps({"bag": bag, "index": index, "waypoints": w}) + "\n")
             for p in (p for p in d.object_pairs if p["key"] in d.held_out):
-                both = self.policy(torch.stack([p["original"], p["edited"]]), torch.full((2,), plus)).tolist()
+                both = self.policy(torch.stack([p["original"], p["edited"]]), self.advantage(2, self.config.objective.advantage_person)).tolist()
                 f.write(json.dumps({"pair_id": p["pair_id"], "original": both[0], "edited": both[1]}) + "\n")
         self.policy.train()
         return out

@@ -232,3 +232,32 @@ def test_probe_cli_on_a_built_dataset_prints_each_layer(built_dataset, tmp_path)
     layers = ["input", "block1", "block2", "block3", "block4"]
     assert all(0.0 <= result[k] <= 1.0 for k in layers) and result["held_out_pairs"] > 0 and result["pairs"] >= 4
     assert all(k in r.stdout for k in layers)
+
+
+@pytest.mark.parametrize("ewc_on", ["safe", "counterfactual"])
+def test_stage2_consolidates_stage1_and_logs_its_ewc_term(tmp_path, ewc_on):
+    """On a small in-memory dataset: after stage 1 the trainer keeps theta* and a Fisher of
+    the chosen samples (NORMAL frames, or object pairs), stage 2 logs L_EWC, and the
+    checkpoint carries both for a resumed run."""
+    import json
+
+    from salsa_workers.train.trainer import Data, TrainConfig, Trainer
+
+    torch.manual_seed(0)
+    frames = {("a.bag", i): {"image": torch.rand(3, 96, 160), "waypoints": straight(0.1 * i), "target": straight(0.0), "weight": 1.0,
+                             "tier_id": 0 if i % 2 else 1} for i in range(8)}
+    pairs = [{"pair_id": f"p{i}", "key": ("a.bag", i), "original": torch.rand(3, 96, 160), "edited": torch.rand(3, 96, 160),
+              "people": torch.tensor([[3.0, 0.5]])} for i in range(6)]
+    data = Data(frames, pairs, [], set())
+    config = TrainConfig(stage1_epochs=1, stage2_epochs=1, batch_size=4, ewc_on=ewc_on, ewc_frames=3)
+    trainer = Trainer(data, config, tmp_path)
+    trainer.fit()
+    assert trainer.ewc is not None and len(trainer.ewc["fisher"]) == len(list(trainer.policy.parameters()))
+    assert torch.cat([f.flatten() for f in trainer.ewc["fisher"]]).mean().item() == pytest.approx(1.0, rel=1e-4)
+    log = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert log[-1]["stage"] == 2 and "ewc" in log[-1]
+    again = Trainer(data, config, tmp_path)
+    assert again.resume() and again.ewc is not None
+    assert all(torch.equal(a, b) for a, b in zip(again.ewc["anchor"], trainer.ewc["anchor"]))
+    with pytest.raises(ValueError, match="ewc_on"):
+        Trainer(data, TrainConfig(ewc_on="both"), tmp_path)

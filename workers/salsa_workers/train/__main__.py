@@ -30,6 +30,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lambda-inv", type=float, default=ObjectiveConfig.lambda_inv)
     ap.add_argument("--lambda-ewc", type=float, default=ObjectiveConfig.lambda_ewc, help="stage 2's EWC weight (the Fisher has mean 1)")
     ap.add_argument("--no-ewc", action="store_true", help="stage 2 without EWC (the ablation)")
+    ap.add_argument("--ewc-on", choices=["safe", "counterfactual"], default=TrainConfig.ewc_on,
+                    help="the Fisher over safe frames (the paper's L_EWC) or over object pairs (its ablation B4)")
     ap.add_argument("--no-mid-layer-fusion", action="store_true", help="the head reads the last feature map only (the ablation)")
     ap.add_argument("--advantage-conditioning", action="store_true",
                     help="the paper's +1/-1 advantage input (the policy can then meet the hinge through the label)")
@@ -40,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     objective = ObjectiveConfig(margin_m=a.margin, lambda_cf=a.lambda_cf, lambda_inv=a.lambda_inv, lambda_ewc=a.lambda_ewc)
     config = TrainConfig(objective=objective, stage1_epochs=a.stage1_epochs, stage2_epochs=a.stage2_epochs, batch_size=a.batch_size,
                          learning_rate=a.lr, seed=a.seed, stage1=recipe[0], stage2=recipe[1], counterfactual=recipe[2],
-                         ewc=not a.no_ewc, mid_layer_fusion=not a.no_mid_layer_fusion, advantage_conditioning=a.advantage_conditioning)
+                         ewc=not a.no_ewc, ewc_on=a.ewc_on, mid_layer_fusion=not a.no_mid_layer_fusion, advantage_conditioning=a.advantage_conditioning)
     run = Path(a.out)
     if run.exists() and any(run.iterdir()) and not a.resume:
         print(f"{run} is not empty: pass --resume to carry on, or another --out", file=sys.stderr)

@@ -51,7 +51,10 @@ class TrainConfig:
     # Each part of the objective can be switched off for the ablations.
     mid_layer_fusion: bool = True
     ewc: bool = True
-    ewc_frames: int = 64  # safe frames the Fisher is estimated over (one gradient each)
+    ewc_frames: int = 64  # samples the Fisher is estimated over (one gradient each)
+    # What the Fisher protects: "safe" (the paper's L_EWC: L_bc's gradient on NORMAL frames)
+    # or "counterfactual" (its ablation B4: the stage-1 loss's on training object pairs).
+    ewc_on: str = "safe"
     advantage_conditioning: bool = False
 
 
@@ -152,6 +155,8 @@ def _people(batch: list[dict]) -> tuple[torch.Tensor, torch.Tensor]:
 
 class Trainer:
     def __init__(self, data: Data, config: TrainConfig, run: Path):
+        if config.ewc_on not in ("safe", "counterfactual"):
+            raise ValueError(f"ewc_on = {config.ewc_on!r}: safe or counterfactual")
         self.data, self.config, self.run = data, config, run
         torch.manual_seed(config.seed)
         self.policy = Policy(config.mid_layer_fusion, config.advantage_conditioning)
@@ -171,20 +176,34 @@ class Trainer:
         return safe[::step][:self.config.ewc_frames]
 
     def consolidate(self):
-        """theta* and F over safe frames: the gradient of each safe frame's L_bc at stage 1's
-        parameters (EWC, the paper's "safe-frame" Fisher)."""
-        d, params = self.data, [p for p in self.policy.parameters()]
+        """theta* and F: the gradient at stage 1's parameters of each safe frame's L_bc (the
+        paper's safe-frame Fisher), or of each training pair's stage-1 loss (`ewc_on`)."""
+        d, c, params = self.data, self.config, [p for p in self.policy.parameters()]
         keys = self.safe_frames()
+        pairs = [p for p in d.object_pairs if p["key"] not in d.held_out and p["key"] in d.frames]
+        pairs = pairs[::max(1, math.ceil(len(pairs) / max(1, c.ewc_frames)))][:c.ewc_frames]
 
-        def losses() -> list[torch.Tensor]:
+        def safe_losses() -> list[torch.Tensor]:
             out = []
             for k in keys:
                 f = d.frames[k]
-                pred = self.policy(f["image"][None], self.advantage(1, self.config.objective.advantage_person))
+                pred = self.policy(f["image"][None], self.advantage(1, c.objective.advantage_person))
                 out.append(bc_loss(pred, f["waypoints"][None]))
             return out
 
-        fisher = fisher_diagonal(params, losses) if keys else [torch.zeros_like(p) for p in params]
+        def pair_losses() -> list[torch.Tensor]:
+            out = []
+            for p in pairs:
+                people, present = _people([p])
+                person = self.policy(p["original"][None], self.advantage(1, c.objective.advantage_person))
+                obj = self.policy(p["edited"][None], self.advantage(1, c.objective.advantage_object))
+                loss, _ = stage1_loss(predicted_person=person, recorded=d.frames[p["key"]]["waypoints"][None], predicted_object=obj,
+                                      people=people, present=present, config=c.objective)
+                out.append(loss)
+            return out
+
+        losses, samples = (safe_losses, keys) if c.ewc_on == "safe" else (pair_losses, pairs)
+        fisher = fisher_diagonal(params, losses) if samples else [torch.zeros_like(p) for p in params]
         self.ewc = {"anchor": [p.detach().clone() for p in params], "fisher": fisher}
 
     def plan(self) -> list[tuple[int, int]]:

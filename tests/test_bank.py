@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from salsa_workers import bank
+from salsa_workers.bank import rule
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -69,7 +70,7 @@ def test_the_bank_comes_from_the_datasets_people_by_the_rule(dataset_bank, built
     assert all(a >= b - 8 for a, b in zip(heights, heights[1:])), heights
     for entry, (crop, mask) in zip(manifest, people):
         assert entry["source"].startswith("built.bag frame ") and entry["licence"]
-        assert crop.shape[:2] == mask.shape and mask.shape[0] >= bank.BankRule().min_height_px
+        assert crop.shape[:2] == mask.shape and mask.shape[0] >= rule.BankRule().min_height_px
         # A cutout is a person's shape, not its box: the mask leaves the corners out.
         assert 0.3 <= (mask > 0).mean() < 0.95
 
@@ -104,7 +105,7 @@ def test_identity_variants_never_scale_a_person_up_more_than_the_rule(dataset_ba
     # 1.25x: the variants are dropped, not made from a blown-up cutout.
     small = [(cv2.resize(c, None, fx=0.3, fy=0.3, interpolation=cv2.INTER_AREA), cv2.resize(m, None, fx=0.3, fy=0.3, interpolation=cv2.INTER_NEAREST))
              for c, m in people]
-    small = [(c, m) for c, m in small if m.shape[0] * bank.MAX_UPSCALE < min(p.boxes[0][3] - p.boxes[0][1] for p in made)]
+    small = [(c, m) for c, m in small if m.shape[0] * rule.MAX_UPSCALE < min(p.boxes[0][3] - p.boxes[0][1] for p in made)]
     assert small
     dropped = identity(small)
     assert [p.drop_reason for p in dropped] == ["no_bank_person_at_scale"] * 2

@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from . import _codec
-from .bank import MAX_UPSCALE, MIN_LOOK_DISTANCE, look_of, mask_height
+from .bank.rule import MAX_UPSCALE, MIN_LOOK_DISTANCE, look_of, mask_height
 from .models.editor import CATEGORIES, Prompts
 from .models.judge import DetectorJudge
 from .models.scene import person_side_light

@@ -4,22 +4,23 @@ licences (`python -m salsa_workers.bank DATASET --out DIR` writes one from the d
 people, by the bank rule, before a build); `video`, people cut from a fixed camera's video (a
 median background over the video, foreground masks by difference from it, person-shaped
 blobs; `path`, or $SALSA_PERSON_BANK; the tests' vtest.avi); `none`. Nothing here knows where
-a test's video lies."""
+a test's video lies.
+
+Which of a dataset's people may join a bank is the bank rule (`rule.py`); `python -m
+salsa_workers.bank` is the command line (`__main__.py`)."""
 
 from __future__ import annotations
 
 import functools
 import json
 import os
-import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from .boxes import inside_share
-from .cutouts import read_cutouts
+from ..cutouts import read_cutouts
+from .rule import MIN_LOOK_DISTANCE, BankRule, candidates, look_of
 
 ENV = "SALSA_PERSON_BANK"
 
@@ -91,31 +92,6 @@ def person_bank(video: Path, count: int = 12) -> tuple[tuple[np.ndarray, np.ndar
     return tuple(found)
 
 
-# A bank person stands in for someone at most this much taller than themselves: scaled up
-# further, a cutout is blocky and its edges hard (SPEC.md, "Pairs").
-MAX_UPSCALE = 1.25
-
-
-# Bhattacharyya distance between hue-saturation histograms below which a bank person counts
-# as the person replaced (the same clothes): 0 identical, 1 disjoint.
-MIN_LOOK_DISTANCE = 0.3
-
-
-def look_of(bgr: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """A person's colours: the normalised hue-saturation histogram (18 x 16 bins) inside their mask."""
-    bx, by, bw, bh = cv2.boundingRect(mask)
-    hsv = cv2.cvtColor(np.ascontiguousarray(bgr[by:by + bh, bx:bx + bw]), cv2.COLOR_BGR2HSV)
-    hist = cv2.calcHist([hsv], [0, 1], np.ascontiguousarray(mask[by:by + bh, bx:bx + bw]), [18, 16], [0, 180, 0, 256])
-    total = float(hist.sum())
-    return hist / total if total > 0 else hist
-
-
-def mask_height(mask: np.ndarray) -> int:
-    """The rows a mask spans."""
-    rows = np.nonzero(mask.any(axis=1))[0]
-    return int(rows[-1] - rows[0] + 1) if len(rows) else 0
-
-
 def folder_bank(root: Path) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
     """The people of a bank folder: RGBA cutouts (`<name>.png`) that its `manifest.toml` lists
     as `[[person]]` entries with `file`, `source` and `licence`, in the manifest's order, as
@@ -136,46 +112,6 @@ def folder_bank(root: Path) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
     return tuple(out)
 
 
-@dataclass(frozen=True)
-class BankRule:
-    """Which of a dataset's people may stand in for others (SPEC.md, "Pairs": the bank rule)."""
-
-    min_score: float = 0.7
-    min_height_px: int = 60
-    edge_px: int = 4  # the box this far from every edge of the image
-    min_fill: float = 0.3  # the mask's share of the box
-    min_extent: float = 0.85  # the mask's height as a share of the box's: head to feet
-    max_overlap: float = 0.05  # of the box's area, by any other detection's box
-
-
-def candidates(generator, image: np.ndarray, rule: BankRule) -> list[tuple[tuple, np.ndarray, float]]:
-    """The people of one frame that the rule admits, as (box, mask, score): high-score, whole
-    (off every edge), unoccluded (no other detection over their box), feet visible (the pose
-    model's foot landmarks inside the image), and a mask that fills enough of the box and
-    spans most of its height."""
-    h, w = image.shape[:2]
-    dets = generator.detector.detect(image)
-    out = []
-    for i, d in enumerate(dets):
-        x0, y0, x1, y1 = d.box
-        if d.score < rule.min_score or y1 - y0 < rule.min_height_px:
-            continue
-        if x0 < rule.edge_px or y0 < rule.edge_px or x1 > w - rule.edge_px or y1 > h - rule.edge_px:
-            continue
-        if max((inside_share(d.box, o.box) for j, o in enumerate(dets) if j != i), default=0.0) > rule.max_overlap:
-            continue
-        person = generator.segmenter.segment(image, d.box)
-        feet = [f for f in (person.feet or ()) if f[2] >= 0.5 and 0 <= f[0] < w and 0 <= f[1] < h]
-        if person.method != "pose" or not feet:
-            continue
-        if cv2.countNonZero(person.mask) < rule.min_fill * (x1 - x0) * (y1 - y0):
-            continue
-        if mask_height(person.mask) < rule.min_extent * (y1 - y0):
-            continue
-        out.append((tuple(float(v) for v in d.box), person.mask, float(d.score)))
-    return out
-
-
 def build_from_dataset(dataset: Path, out: Path, generator, count: int = 16, frames: int = 60, rule: BankRule | None = None) -> list[dict]:
     """Writes a bank folder of the dataset's own people: `frames` frames evenly spread over
     the dataset in its frame order (time), the rule's people of each, and of those, tallest
@@ -183,7 +119,7 @@ def build_from_dataset(dataset: Path, out: Path, generator, count: int = 16, fra
     same walker in another frame), up to `count`; cut out as RGBA with their manifest. The
     same dataset and models give the same folder, so a build's pairs do not depend on when
     or where the bank was made."""
-    from .reader import open_dataset
+    from ..reader import open_dataset
 
     rule = rule or BankRule()
     view = open_dataset(dataset).frames()
@@ -223,30 +159,3 @@ def build_from_dataset(dataset: Path, out: Path, generator, count: int = 16, fra
         lines += ["[[person]]", *(f"{k} = {json.dumps(v)}" for k, v in e.items()), ""]
     (out / "manifest.toml").write_text("\n".join(lines))
     return entries
-
-
-def main(argv: list[str] | None = None) -> int:
-    import argparse
-    import tomllib
-
-    from .pipeline import build
-
-    ap = argparse.ArgumentParser(prog="python -m salsa_workers.bank", description="Writes a person bank folder from a dataset's own people.")
-    ap.add_argument("dataset", type=Path, help="a dataset folder with frames.mcap (salsa label)")
-    ap.add_argument("--out", type=Path, required=True, help="the bank folder to write (cutouts and manifest.toml)")
-    ap.add_argument("--config", type=Path, help="the worker config (TOML) whose detector and segmenter to use")
-    ap.add_argument("--count", type=int, default=16)
-    ap.add_argument("--frames", type=int, default=60, help="frames looked at, evenly spread")
-    a = ap.parse_args(argv)
-    config = tomllib.loads(a.config.read_text()) if a.config else {}
-    config = {**config, "bank": {"source": "none"}, "judge": {"name": "none"}}
-    entries = build_from_dataset(a.dataset, a.out, build(config), a.count, a.frames)
-    print(json.dumps({"out": str(a.out), "people": len(entries)}))
-    if not entries:
-        print(f"{a.dataset}: no person meets the bank rule in the frames looked at", file=sys.stderr)
-        return 1
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -32,7 +32,7 @@ from salsa_testkit.bodies import body_points, walker
 from salsa_testkit.kitti import camera as kitti_camera
 from salsa_testkit.kitti import load as kitti_load
 from salsa_testkit.scandgen.profiles import PROFILES
-from salsa_workers.relevance import CameraModel, RelevanceFilter
+from salsa_workers.relevance import CameraModel, RelevanceFilter, single_linkage
 
 CASES = {
     "adult 6-10 m": (6.0, 10.0, "adult"),
@@ -57,22 +57,7 @@ def before(filt: RelevanceFilter, box, points: np.ndarray):
     inside = (bearing <= left) & (bearing >= right) & (rng > 0.3)
     order = np.argsort(rng[inside], kind="stable")
     pts, dist = d[inside][order], rng[inside][order]
-    label = np.full(len(pts), -1)
-    clusters: list[list[int]] = []
-    for i in range(len(pts)):
-        near = np.nonzero((label[:i] >= 0) & (np.hypot(*(pts[:i] - pts[i]).T) <= 0.3))[0]
-        if len(near):
-            k = int(label[near].min())
-            for other in sorted(set(label[near].tolist()) - {k}):
-                for j in clusters[other]:
-                    label[j] = k
-                clusters[k].extend(clusters[other])
-                clusters[other] = []
-        else:
-            k = len(clusters)
-            clusters.append([])
-        label[i] = k
-        clusters[k].append(i)
+    clusters = single_linkage(pts, 0.3)
     found = []
     for members in clusters:
         if len(members) < 3:

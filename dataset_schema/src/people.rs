@@ -89,9 +89,8 @@ pub struct Dropped {
 }
 
 fn parse<T: for<'de> Deserialize<'de>>(json: &str, field: &'static str, frame: &str) -> SchemaResult<T> {
-    if json.is_empty() {
-        return serde_json::from_str("[]").map_err(|e| SchemaError::BadJson { frame: frame.to_owned(), field, why: e.to_string() });
-    }
+    // A record with no list at all (an error result's) has no people.
+    let json = if json.is_empty() { "[]" } else { json };
     serde_json::from_str(json).map_err(|e| SchemaError::BadJson { frame: frame.to_owned(), field, why: e.to_string() })
 }
 

@@ -155,6 +155,29 @@ class Decision:
                 "disagreement": r4(abs(self.lidar_distance - self.camera_distance)) if both else None}  # type: ignore[operator]
 
 
+def single_linkage(pts: np.ndarray, link_m: float) -> list[list[int]]:
+    """Clusters of points (N x 2, in range order) by single linkage: a point joins the cluster
+    of any earlier point within `link_m` (so a cluster grows outward), merging those it joins.
+    Indices into `pts`; merged-away clusters are left empty."""
+    label = np.full(len(pts), -1)
+    clusters: list[list[int]] = []
+    for i in range(len(pts)):
+        near = np.nonzero((label[:i] >= 0) & (np.hypot(*(pts[:i] - pts[i]).T) <= link_m))[0]
+        if len(near):
+            k = int(label[near].min())
+            for other in sorted(set(label[near].tolist()) - {k}):
+                for j in clusters[other]:
+                    label[j] = k
+                clusters[k].extend(clusters[other])
+                clusters[other] = []
+        else:
+            k = len(clusters)
+            clusters.append([])
+        label[i] = k
+        clusters[k].append(i)
+    return clusters
+
+
 @dataclass
 class RelevanceFilter:
     camera: CameraModel
@@ -178,24 +201,7 @@ class RelevanceFilter:
             return None
         order = np.argsort(rng[inside], kind="stable")
         pts, dist = d[inside][order], rng[inside][order]
-        # Clusters by single linkage, nearest first: a point joins the cluster of any point
-        # within the link distance (in range order, so a cluster grows outward).
-        label = np.full(len(pts), -1)
-        clusters: list[list[int]] = []
-        for i in range(len(pts)):
-            near = np.nonzero((label[:i] >= 0) & (np.hypot(*(pts[:i] - pts[i]).T) <= c.lidar_link_m))[0]
-            if len(near):
-                k = int(label[near].min())
-                for other in sorted(set(label[near].tolist()) - {k}):  # merge clusters this point joins
-                    for j in clusters[other]:
-                        label[j] = k
-                    clusters[k].extend(clusters[other])
-                    clusters[other] = []
-            else:
-                k = len(clusters)
-                clusters.append([])
-            label[i] = k
-            clusters[k].append(i)
+        clusters = single_linkage(pts, c.lidar_link_m)
         box_h = max(0.0, y1 - y0)
         candidates = []
         for members in clusters:

@@ -37,6 +37,8 @@ pub struct BagSummary {
     pub warnings: Vec<String>,
     /// The camera's own intrinsics, where the bag records them (`sensor_msgs/CameraInfo`).
     pub camera_info: Option<msgs::CameraInfo>,
+    /// BLAKE3 of the whole bag file (hex), taken from the same reads as the labels.
+    pub blake3: String,
 }
 
 /// The `sensor_msgs/CameraInfo` topic of the camera on `camera_topic`: of the topics of that
@@ -386,7 +388,7 @@ impl<'a> Labeller<'a> {
             odom_topic: odom.topic.clone(),
         };
         let mut i = 0usize;
-        bag.read_messages(&entries, |conn, e, data| {
+        let blake3 = bag.read_messages_and_hash(&entries, |conn, e, data| {
             let kind = kinds[i];
             i += 1;
             let chunk_offset = bag.chunks[e.chunk as usize].offset;
@@ -402,6 +404,7 @@ impl<'a> Labeller<'a> {
             state.flush_ready(&mut sink)
         })?;
         state.finish(&mut sink)?;
+        state.summary.blake3 = blake3;
         Ok(state.summary)
     }
 }

@@ -87,27 +87,22 @@ fn label_one(path: &Path, config: &Config, robot: RobotChoice, writer: &mut Data
         RobotChoice::Spot => &config.robot.spot,
     };
     let mut spool = writer.spool(config.label.obstacle_radius_m, config.label.obstacle_grid_m)?;
-    // The content hash runs on the other core while this one labels.
-    let (hash, result) = std::thread::scope(|s| {
-        let hasher = s.spawn(|| bag.content_hash());
-        let planned = |n: usize| {
-            progress.set_length(n as u64);
-            progress.set_position(0);
-        };
-        let result = Labeller::new(&bag, profile, &config.label).run_with_plan(planned, |f| {
-            spool.push(&f)?;
-            progress.inc(1);
-            Ok(())
-        });
-        (hasher.join().expect("hash thread"), result)
+    let planned = |n: usize| {
+        progress.set_length(n as u64);
+        progress.set_position(0);
+    };
+    let result = Labeller::new(&bag, profile, &config.label).run_with_plan(planned, |f| {
+        spool.push(&f)?;
+        progress.inc(1);
+        Ok(())
     });
-    match result.and_then(|s| Ok((s, hash?))) {
-        Ok((summary, hash)) => {
+    match result {
+        Ok(summary) => {
             writer.commit(spool)?;
             let rec = BagRecord {
                 name: bag.name.clone(),
                 size: bag.file_len(),
-                blake3: hash,
+                blake3: summary.blake3.clone(),
                 robot: summary.robot.clone(),
                 frames: summary.frames,
                 skipped: summary.skipped.clone(),

@@ -86,3 +86,48 @@ fn old_tf_messages_over_two_connections_decode() {
     .unwrap();
     assert_eq!(per_conn.len(), 2, "messages on both connections");
 }
+
+/// The hash taken alongside the reads is the file's BLAKE3, whatever the chunks' order and
+/// compression and however few of the messages are read: the same as hashing the file
+/// front to back (`content_hash`), which `tests/test_dataset_format.py` checks against the
+/// `blake3` package.
+#[test]
+fn hash_taken_while_reading_is_the_files_blake3() {
+    for name in [
+        "rosbagjs_example.bag",
+        "rosbagjs_example-bz2.bag",
+        "rosbagjs_example-lz4.bag",
+        "rosbagjs_example-unsorted-chunks.bag",
+        "embag_test.bag",
+        "nebula_vlp16_velodynescan.bag",
+    ] {
+        let bag = Bag::open(&real(name)).unwrap();
+        let whole = bag.content_hash().unwrap();
+        let all = bag.index.clone();
+        let first_conn = bag.index[0].conn;
+        let one_topic: Vec<_> = bag.index.iter().filter(|e| e.conn == first_conn).copied().collect();
+        let last_only = vec![*bag.index.last().unwrap()];
+        for (what, entries) in [("every message", &all), ("one connection", &one_topic), ("the last message", &last_only), ("no message", &vec![])] {
+            let mut seen = 0usize;
+            let hash = bag
+                .read_messages_and_hash(entries, |_, _, _| {
+                    seen += 1;
+                    Ok(())
+                })
+                .unwrap();
+            assert_eq!(seen, entries.len(), "{name}, {what}");
+            assert_eq!(hash, whole, "{name}, {what}");
+        }
+    }
+}
+
+/// A consumer that stops at the first message gets its own error back, with the hashing
+/// thread and the readers stopped, not left waiting on each other.
+#[test]
+fn stopping_early_while_hashing_returns_the_consumers_error() {
+    let bag = Bag::open(&real("embag_test.bag")).unwrap();
+    assert!(bag.chunks.len() > 3, "several chunks in flight");
+    let entries = bag.index.clone();
+    let err = bag.read_messages_and_hash(&entries, |_, _, _| Err(salsa::error::SalsaError::Config("stop here".into()))).unwrap_err();
+    assert!(err.to_string().contains("stop here"), "{err}");
+}

@@ -380,34 +380,95 @@ impl Bag {
     /// Calls `f` for each entry of `entries` (which must be sorted) with its message bytes.
     ///
     /// Chunks are read and decompressed ahead, in the order the messages will need them, on
-    /// one thread per core but one (at least one), while `f` runs on this thread: a bounded
-    /// number of chunks is in flight, so memory stays flat in the bag's length.
-    pub fn read_messages<F>(&self, entries: &[IndexEntry], mut f: F) -> SalsaResult<()>
+    /// one thread per core (decompressing and checking lz4 is the larger part of the work;
+    /// `f` runs on this thread and the scheduler shares the cores): a bounded number of
+    /// chunks is in flight, so memory stays flat in the bag's length.
+    pub fn read_messages<F>(&self, entries: &[IndexEntry], f: F) -> SalsaResult<()>
+    where
+        F: FnMut(&Connection, &IndexEntry, &[u8]) -> SalsaResult<()>,
+    {
+        self.read_messages_inner(entries, false, f).map(|_| ())
+    }
+
+    /// `read_messages`, and the BLAKE3 of the whole file (hex, what `content_hash` gives)
+    /// from the same reads: the compressed bytes of each chunk go to a hashing thread as
+    /// they are read, and that thread reads only what lies between them (record headers,
+    /// index records, chunks no entry needs), so each byte of the bag is read from the file
+    /// once. A chunk whose bytes come before those of a chunk loaded earlier (unsorted
+    /// chunks, or a chunk the cache loads twice) is not waited for: the hasher reads it
+    /// itself when it gets there, so at most `PREFETCH_DEPTH` pieces wait per reader.
+    pub fn read_messages_and_hash<F>(&self, entries: &[IndexEntry], f: F) -> SalsaResult<String>
+    where
+        F: FnMut(&Connection, &IndexEntry, &[u8]) -> SalsaResult<()>,
+    {
+        Ok(self.read_messages_inner(entries, true, f)?.expect("asked to hash"))
+    }
+
+    fn read_messages_inner<F>(&self, entries: &[IndexEntry], hash: bool, mut f: F) -> SalsaResult<Option<String>>
     where
         F: FnMut(&Connection, &IndexEntry, &[u8]) -> SalsaResult<()>,
     {
         let loads = load_sequence(entries);
-        let readers = std::thread::available_parallelism().map_or(1, |n| n.get().saturating_sub(1)).clamp(1, PREFETCH_THREADS_MAX).min(loads.len().max(1));
+        let readers = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, PREFETCH_THREADS_MAX).min(loads.len().max(1));
+        // For each load, whether its compressed bytes go on to the hasher: the loads whose
+        // data starts past everything handed on before, so the hasher takes them in order.
+        let handed_on: Vec<bool> = if hash {
+            let mut past = 0u64;
+            loads
+                .iter()
+                .map(|&c| {
+                    let data = self.chunks[c as usize].data;
+                    let take = data.0 >= past;
+                    if take {
+                        past = data.0 + data.1;
+                    }
+                    take
+                })
+                .collect()
+        } else {
+            vec![false; loads.len()]
+        };
         let free: std::sync::Mutex<Vec<Vec<u8>>> = Default::default();
+        let free_raw: std::sync::Mutex<Vec<Vec<u8>>> = Default::default();
         std::thread::scope(|scope| {
             let mut ready = Vec::with_capacity(readers);
+            let mut raw = Vec::with_capacity(readers);
             for k in 0..readers {
                 let (tx, rx) = std::sync::mpsc::sync_channel::<SalsaResult<Vec<u8>>>(PREFETCH_DEPTH);
+                let (raw_tx, raw_rx) = std::sync::mpsc::sync_channel::<Vec<u8>>(PREFETCH_DEPTH);
                 ready.push(rx);
-                let (loads, free) = (&loads, &free);
+                raw.push(raw_rx);
+                let (loads, free, free_raw, handed_on) = (&loads, &free, &free_raw, &handed_on);
                 scope.spawn(move || {
                     let mut scratch = Vec::new();
-                    for &c in loads.iter().skip(k).step_by(readers) {
+                    for i in (k..loads.len()).step_by(readers) {
+                        let chunk = &self.chunks[loads[i] as usize];
                         let mut out = free.lock().map(|mut v| v.pop()).ok().flatten().unwrap_or_default();
-                        let r = self.load_chunk(&self.chunks[c as usize], &mut out, &mut scratch).map(|_| out);
+                        if handed_on[i] && scratch.capacity() == 0 {
+                            scratch = free_raw.lock().map(|mut v| v.pop()).ok().flatten().unwrap_or_default();
+                        }
+                        let r = self.load_chunk(chunk, &mut out, &mut scratch);
                         let failed = r.is_err();
-                        // A closed channel means the reader stopped early: stop too.
-                        if tx.send(r).is_err() || failed {
+                        if !failed && handed_on[i] {
+                            if chunk.compression == Compression::None {
+                                // Read straight into `out`: the file's bytes are the chunk's.
+                                scratch.clear();
+                                scratch.extend_from_slice(&out);
+                            }
+                            // The hasher's piece goes first: the hasher takes pieces in load
+                            // order, and the consumer may be waiting on an earlier load. If
+                            // the hasher has stopped, on an error it reports, reading goes on.
+                            let _ = raw_tx.send(std::mem::take(&mut scratch));
+                        }
+                        // A closed channel means the consumer stopped early: stop too.
+                        if tx.send(r.map(|_| out)).is_err() || failed {
                             break;
                         }
                     }
                 });
             }
+            let plan = HashPlan { loads: &loads, handed_on: &handed_on, free_raw: &free_raw, raw, readers };
+            let hasher = hash.then(move || scope.spawn(move || self.hash_alongside(plan)));
             let mut next_load = 0usize;
             let mut cache = ChunkCache::new(CHUNK_CACHE_SLOTS);
             for e in entries {
@@ -440,9 +501,61 @@ impl Bag {
                 }
                 f(conn, e, &buf[span.data.0..span.data.1])?;
             }
-            Ok(())
+            drop(ready);
+            match hasher {
+                Some(h) => h.join().expect("hash thread").map(Some),
+                None => Ok(None),
+            }
         })
     }
+
+    /// The hashing thread of `read_messages_and_hash`: the file's bytes in order, the pieces
+    /// the readers hand on taken from them, the rest read here.
+    fn hash_alongside(&self, plan: HashPlan) -> SalsaResult<String> {
+        let HashPlan { loads, handed_on, free_raw, raw, readers } = plan;
+        let mut h = blake3::Hasher::new();
+        let mut buf = vec![0u8; 1 << 20];
+        let mut pos = 0u64;
+        let mut read_up_to = |h: &mut blake3::Hasher, pos: &mut u64, end: u64| -> SalsaResult<()> {
+            while *pos < end {
+                let n = ((end - *pos) as usize).min(buf.len());
+                self.read_exact_at(&mut buf[..n], *pos)?;
+                h.update(&buf[..n]);
+                *pos += n as u64;
+            }
+            Ok(())
+        };
+        for (i, &c) in loads.iter().enumerate() {
+            if !handed_on[i] {
+                continue;
+            }
+            let (start, len) = self.chunks[c as usize].data;
+            read_up_to(&mut h, &mut pos, start)?;
+            // A closed channel: the reader stopped on an error, which the caller reports.
+            let Ok(piece) = raw[i % readers].recv() else {
+                return Err(SalsaError::Io { bag: self.path.clone(), source: std::io::Error::other("reading stopped before the hash was complete") });
+            };
+            debug_assert_eq!(piece.len() as u64, len);
+            h.update(&piece);
+            pos = start + len;
+            if let Ok(mut v) = free_raw.lock() {
+                v.push(piece);
+            }
+        }
+        read_up_to(&mut h, &mut pos, self.len)?;
+        Ok(h.finalize().to_hex().to_string())
+    }
+}
+
+/// What the hashing thread of `read_messages_and_hash` works from: the planned loads,
+/// which of them the readers hand on, a channel from each reader, and where the handed-on
+/// buffers go back for reuse.
+struct HashPlan<'a> {
+    loads: &'a [u32],
+    handed_on: &'a [bool],
+    free_raw: &'a std::sync::Mutex<Vec<Vec<u8>>>,
+    raw: Vec<std::sync::mpsc::Receiver<Vec<u8>>>,
+    readers: usize,
 }
 
 /// Decompressed chunks kept for the messages still to read from them.

@@ -13,7 +13,8 @@ def main(argv=None):
     ap.add_argument("--robot", choices=["jackal", "spot"], default="jackal")
     ap.add_argument("--scenario", choices=["sidewalk", "corridor", "panel"], default="sidewalk")
     ap.add_argument("--seconds", type=float, default=12.0)
-    ap.add_argument("--compression", choices=["none", "bz2", "lz4"], default="none")
+    ap.add_argument("--compression", choices=["none", "bz2", "lz4", "lz4-rosbags"], default="none",
+                    help="lz4: as `rosbag record` writes it (independent 1 MiB blocks); lz4-rosbags: rosbags' own writer (linked 64 KiB blocks)")
     ap.add_argument("--lidar", choices=["points", "packets", "packets-dual", "none"], default="points")
     ap.add_argument("--camera-rate", type=float, default=30.0)
     ap.add_argument("--no-tf", action="store_true", help="record no /tf or /tf_static (the profile's mount applies)")

@@ -235,7 +235,8 @@ def generate(
         out.unlink()
     writer = Writer(out)
     if compression != "none":
-        writer.set_compression({"bz2": Writer.CompressionFormat.BZ2, "lz4": Writer.CompressionFormat.LZ4}[compression])
+        formats = {"bz2": Writer.CompressionFormat.BZ2, "lz4": Writer.CompressionFormat.LZ4, "lz4-rosbags": Writer.CompressionFormat.LZ4}
+        writer.set_compression(formats[compression])
     if compression == "lz4":
         # lz4 chunks as `rosbag record` (roslz4) writes them, seen in recorded bags: independent
         # 1 MiB blocks with a content checksum (rosbags' default links 64 KiB blocks).

@@ -32,6 +32,27 @@ impl Mapped {
         let map = unsafe { memmap2::Mmap::map(&file) }.map_err(io)?;
         Ok(Self(map))
     }
+
+    /// Drops the map's pages from this process's resident memory. They stay in the page
+    /// cache, and the next read of one maps it again: reading a file through a map otherwise
+    /// leaves every page it touched resident, so a process that reads each image of a large
+    /// dataset once (the open's checksums, a build, a report) would grow to the file's size.
+    fn release(&self) {
+        self.release_range(0, self.0.len());
+    }
+
+    /// `release` for the pages of `len` bytes at `offset` (and the pages they share with
+    /// their neighbours, which a later read maps again like any other).
+    fn release_range(&self, offset: usize, len: usize) {
+        if len == 0 || offset.saturating_add(len) > self.0.len() {
+            return;
+        }
+        // SAFETY: the map is read-only and shared, so MADV_DONTNEED only unmaps pages: a
+        // later read refaults the same bytes from the file (the contract above), and no
+        // reference into the map sees other data. A failure leaves the pages where they are.
+        #[allow(unsafe_code)]
+        let _ = unsafe { self.0.unchecked_advise_range(memmap2::UncheckedAdvice::DontNeed, offset, len) };
+    }
 }
 
 impl std::ops::Deref for Mapped {
@@ -96,11 +117,28 @@ impl Dataset {
         if let Some(v) = build_metadata.as_ref().and_then(|m| m.get("format_version")) {
             check_format_version(&pairs_path, v)?;
         }
+        // The checksums read every byte of both files: pages are let go once read.
+        let frames_done = |at, len| frames.release_range(at, len);
+        let pairs_done = |at, len| {
+            if let Some(p) = &pairs {
+                p.release_range(at, len);
+            }
+        };
         let index = DatasetIndex::build(
-            (&frames, &frames_summary, &frames_path),
-            pairs.as_deref().zip(pairs_summary.as_ref()).map(|(m, s)| (m, s, pairs_path.as_path())),
+            (&frames, &frames_summary, &frames_path, &frames_done),
+            pairs.as_deref().zip(pairs_summary.as_ref()).map(|(m, s)| (m, s, pairs_path.as_path(), &pairs_done as &dyn Fn(usize, usize))),
         )?;
         Ok(Self { dir, frames_path, pairs_path, frames, pairs, metadata, build_metadata, index })
+    }
+
+    /// Drops the pages of both files that reads so far made resident (the page cache keeps
+    /// them): what a long pass over the images calls now and then, so that its memory stays
+    /// flat in the dataset's size.
+    pub fn release_resident(&self) {
+        self.frames.release();
+        if let Some(p) = &self.pairs {
+            p.release();
+        }
     }
 
     pub fn dir(&self) -> &Path {

@@ -213,8 +213,10 @@ pub fn metadata_record(map: &[u8], summary: &Summary, name: &str, file: &Path) -
 }
 
 /// The messages of each topic, in log-time order (then file order). The error says what is
-/// wrong and at which byte.
-pub fn message_ranges(map: &[u8], summary: &Summary, file: &Path) -> SchemaResult<BTreeMap<String, Vec<MessageAt>>> {
+/// wrong and at which byte. `done_with` is told each chunk's byte range once its checksum and
+/// its messages have been read (a caller reading a map may let those pages go: see
+/// `Dataset::release_resident`).
+pub fn message_ranges(map: &[u8], summary: &Summary, file: &Path, done_with: &dyn Fn(usize, usize)) -> SchemaResult<BTreeMap<String, Vec<MessageAt>>> {
     let mut out: BTreeMap<String, Vec<MessageAt>> = BTreeMap::new();
     for ci in &summary.chunk_indexes {
         let chunk = usize::try_from(ci.chunk_start_offset).unwrap_or(usize::MAX);
@@ -268,6 +270,7 @@ pub fn message_ranges(map: &[u8], summary: &Summary, file: &Path) -> SchemaResul
                 list.push(MessageAt { sequence, log_time, data: (at + RECORD_PREFIX_LEN + MESSAGE_HEADER_LEN, body.len() - MESSAGE_HEADER_LEN) });
             }
         }
+        done_with(chunk, records_end - chunk);
     }
     for list in out.values_mut() {
         list.sort_by_key(|m| (m.log_time, m.data.0));

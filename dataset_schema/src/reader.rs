@@ -6,6 +6,13 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use crate::index::{message_ranges, MessageAt};
+
+/// Records decoded between two calls of a file's `done_with` over the whole file.
+const RELEASE_EVERY_RECORDS: usize = 256;
+
+/// A file as `DatasetIndex::build` reads it: bytes, summary, path, and what is told each
+/// (offset, length) of it the index has finished reading.
+pub type IndexedFile<'a> = (&'a [u8], &'a crate::index::Summary, &'a Path, &'a dyn Fn(usize, usize));
 use crate::pairs::{FramePeople, PairRecord, TOPIC_PAIRS, TOPIC_PAIR_EDITED, TOPIC_PAIR_MASK, TOPIC_PAIR_PATCH, TOPIC_PEOPLE};
 use crate::{CompressedImage, FrameRecord, SchemaError, SchemaResult, TOPIC_CAMERA, TOPIC_FRAMES, TOPIC_OBSTACLES};
 
@@ -67,21 +74,29 @@ fn inconsistent(file: &Path, what: String) -> SchemaError {
 impl DatasetIndex {
     /// From the bytes of frames.mcap and, for a built dataset, pairs.mcap, with their
     /// summaries; the paths name the files in errors.
-    pub fn build(frames: (&[u8], &crate::index::Summary, &Path), pairs_file: Option<(&[u8], &crate::index::Summary, &Path)>) -> SchemaResult<Self> {
-        let (frames_mcap, frames_summary, frames_path) = frames;
-        let at = message_ranges(frames_mcap, frames_summary, frames_path)?;
+    /// The index of `frames.mcap` and, when built, `pairs.mcap`: each a file's bytes, its
+    /// summary, its path, and what to tell of each range the index has finished reading
+    /// (every chunk after its checksum, the whole file now and then while records decode).
+    pub fn build(frames: IndexedFile, pairs_file: Option<IndexedFile>) -> SchemaResult<Self> {
+        let (frames_mcap, frames_summary, frames_path, frames_done) = frames;
+        let at = message_ranges(frames_mcap, frames_summary, frames_path, frames_done)?;
         let images = by_sequence(at.get(TOPIC_CAMERA));
         let obstacles = by_sequence(at.get(TOPIC_OBSTACLES));
         let mut index = BTreeMap::new();
-        for m in at.get(TOPIC_FRAMES).into_iter().flatten() {
+        for (n, m) in at.get(TOPIC_FRAMES).into_iter().flatten().enumerate() {
+            // Each record read maps the file's pages around it (the kernel faults in tens of
+            // KiB at once), so the pass lets them go as it goes.
+            if n % RELEASE_EVERY_RECORDS == RELEASE_EVERY_RECORDS - 1 {
+                frames_done(0, frames_mcap.len());
+            }
             let record = FrameRecord::decode(slice(frames_mcap, m.data)).map_err(|e| in_file(frames_path, e))?;
             let image_at = *images.get(&m.sequence).ok_or_else(|| inconsistent(frames_path, format!("frame {} #{} has no image", record.bag, record.index)))?;
             let key = (record.bag.clone(), record.index);
             index.insert(key, FrameEntry { record, record_at: m.data, image_at, obstacles_at: obstacles.get(&m.sequence).copied(), people_at: None });
         }
         let mut pairs = Vec::new();
-        if let Some((map, summary, path)) = pairs_file {
-            let at = message_ranges(map, summary, path)?;
+        if let Some((map, summary, path, done)) = pairs_file {
+            let at = message_ranges(map, summary, path, done)?;
             // 1.x stored whole edited images on their own topic; 2.0 stores patches.
             let patches = at.get(TOPIC_PAIR_PATCH);
             let edited = by_sequence(patches.or(at.get(TOPIC_PAIR_EDITED)));
@@ -94,7 +109,10 @@ impl DatasetIndex {
             }
             let mut recs: Vec<&MessageAt> = at.get(TOPIC_PAIRS).into_iter().flatten().collect();
             recs.sort_by_key(|m| m.sequence);
-            for m in recs {
+            for (n, m) in recs.into_iter().enumerate() {
+                if n % RELEASE_EVERY_RECORDS == RELEASE_EVERY_RECORDS - 1 {
+                    done(0, map.len());
+                }
                 let record = PairRecord::decode(slice(map, m.data)).map_err(|e| in_file(path, e))?;
                 let missing = |what: &str| inconsistent(path, format!("pair {} has no {what}", record.pair.pair_id));
                 let patch_at = *edited.get(&m.sequence).ok_or_else(|| missing("patch image"))?;
@@ -110,6 +128,10 @@ impl DatasetIndex {
                 }
                 pairs.push(PairEntry { record, record_at: m.data, patch_at, mask_at });
             }
+        }
+        frames_done(0, frames_mcap.len());
+        if let Some((map, _, _, done)) = pairs_file {
+            done(0, map.len());
         }
         let pair_by_id = pairs.iter().enumerate().map(|(i, p)| (p.record.pair.pair_id.clone(), i)).collect();
         Ok(Self { frames: index, pairs, pair_by_id })

@@ -97,3 +97,18 @@ fn another_resolution_scales_the_profile_only_at_its_aspect_ratio() {
         assert!(err.contains(said), "{said} not in: {err}");
     }
 }
+
+/// Letting the map's pages go changes nothing a reader sees: every image reads back the same
+/// bytes after `release_resident`, as often as it is called.
+#[test]
+fn released_pages_read_back_the_same_bytes() {
+    let ds = Dataset::open(&dataset("release", (640, 480), None)).unwrap();
+    let before: Vec<Vec<u8>> = ds.frames().map(|f| ds.image(f).unwrap().1.to_vec()).collect();
+    assert_eq!(before.len(), 2);
+    for _ in 0..3 {
+        ds.release_resident();
+        let after: Vec<Vec<u8>> = ds.frames().map(|f| ds.image(f).unwrap().1.to_vec()).collect();
+        assert_eq!(after, before);
+    }
+    assert_eq!(image::load_from_memory(&before[0]).unwrap().width(), 640);
+}

@@ -209,6 +209,11 @@ impl Frames {
         Ok(())
     }
 
+    /// See `Dataset::release_resident`.
+    pub fn release_resident(&self) {
+        self.dataset.release_resident();
+    }
+
     fn image_of(&self, i: usize) -> SalsaResult<(&str, &[u8])> {
         let it = &self.items[i];
         let f = self.dataset.frame(&it.bag, it.index).expect("items are the dataset's frames");

@@ -97,6 +97,10 @@ enum Happened {
 }
 
 /// One JSON line on stderr with `-v`; `t` is seconds since the orchestrator started.
+/// Items sent between two releases of the dataset's resident pages: each item reads its
+/// image from the map once, and a build's memory should not grow with the images it sent.
+const RELEASE_EVERY_SENDS: u64 = 256;
+
 fn log(opts: &BuildOptions, started: Instant, mut event: serde_json::Value) {
     if opts.verbose {
         let t = started.elapsed().as_secs_f64();
@@ -212,6 +216,7 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
     let mut ticker = tokio::time::interval(opts.tick);
     let mut interrupts = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
     let mut pairs_written: u64 = 0;
+    let mut sent: u64 = 0;
     // Workers that refused items as not of this build, said once each.
     let mut refusing = BTreeSet::new();
     // Workers whose heartbeats stopped, said once each.
@@ -265,6 +270,10 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
                         let encode = encode_started.elapsed();
                         log(opts, started, serde_json::json!({"event": "send", "worker": worker, "item": frames.items[item].item_id(), "attempt": attempt}));
                         send(&session, opts, tx.clone(), worker, item, payload, encode);
+                        sent += 1;
+                        if sent.is_multiple_of(RELEASE_EVERY_SENDS) {
+                            frames.release_resident();
+                        }
                     }
                     Action::Journal { item, attempts } => {
                         let it = &frames.items[item];

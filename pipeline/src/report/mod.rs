@@ -395,7 +395,11 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
                 *drops.entry(d.reason).or_default() += 1;
             }
         }
-        for p in ds.pairs() {
+        for (n, p) in ds.pairs().iter().enumerate() {
+            // Each pair's images are read once: keep the pages read from staying resident.
+            if n % 256 == 255 {
+                ds.release_resident();
+            }
             let rec = &p.record;
             let pair = &rec.pair;
             *kinds.entry(pair.kind.clone()).or_default() += 1;

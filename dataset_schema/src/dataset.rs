@@ -85,8 +85,22 @@ pub struct Dataset {
     index: DatasetIndex,
 }
 
-impl Dataset {
-    pub fn open(path: &Path) -> SchemaResult<Self> {
+/// A dataset's files mapped, with their summaries and metadata records: what is read before
+/// any chunk. Deciding whether a dataset is up to date needs no more (`Dataset::metadata_of`);
+/// `Dataset::open` goes on to check every chunk and index every message.
+struct Headers {
+    dir: PathBuf,
+    frames_path: PathBuf,
+    pairs_path: PathBuf,
+    frames: Mapped,
+    frames_summary: crate::index::Summary,
+    metadata: DatasetMetadata,
+    pairs: Option<(Mapped, crate::index::Summary)>,
+    build_metadata: Option<BTreeMap<String, String>>,
+}
+
+impl Headers {
+    fn read(path: &Path) -> SchemaResult<Self> {
         let (dir, frames_path) =
             if path.is_dir() { (path.to_owned(), path.join(FRAMES_FILE)) } else { (path.parent().unwrap_or(Path::new(".")).to_owned(), path.to_owned()) };
         if !frames_path.exists() {
@@ -108,15 +122,39 @@ impl Dataset {
 
         // A folder without pairs.mcap has no pairs, even if pairs.mcap.partial is there.
         let pairs_path = dir.join(PAIRS_FILE);
-        let pairs = if pairs_path.exists() { Some(Mapped::open(&pairs_path)?) } else { None };
-        let pairs_summary = pairs.as_ref().map(|m| summary(m, &pairs_path)).transpose()?;
-        let build_metadata = match (&pairs, &pairs_summary) {
-            (Some(m), Some(s)) => metadata_record(m, s, BUILD_METADATA_NAME, &pairs_path)?,
-            _ => None,
+        let pairs = if pairs_path.exists() {
+            let map = Mapped::open(&pairs_path)?;
+            let s = summary(&map, &pairs_path)?;
+            Some((map, s))
+        } else {
+            None
+        };
+        let build_metadata = match &pairs {
+            Some((m, s)) => metadata_record(m, s, BUILD_METADATA_NAME, &pairs_path)?,
+            None => None,
         };
         if let Some(v) = build_metadata.as_ref().and_then(|m| m.get("format_version")) {
             check_format_version(&pairs_path, v)?;
         }
+        Ok(Self { dir, frames_path, pairs_path, frames, frames_summary, metadata, pairs, build_metadata })
+    }
+}
+
+impl Dataset {
+    /// The metadata of `frames.mcap` and, where the dataset is built, `pairs.mcap`'s build
+    /// record, read from the files' summaries alone: no chunk is read, so this takes the
+    /// same time for any dataset (the summaries' own checksums are checked).
+    pub fn metadata_of(path: &Path) -> SchemaResult<(DatasetMetadata, Option<BTreeMap<String, String>>)> {
+        let h = Headers::read(path)?;
+        Ok((h.metadata, h.build_metadata))
+    }
+
+    pub fn open(path: &Path) -> SchemaResult<Self> {
+        let Headers { dir, frames_path, pairs_path, frames, frames_summary, metadata, pairs, build_metadata } = Headers::read(path)?;
+        let (pairs, pairs_summary) = match pairs {
+            Some((m, s)) => (Some(m), Some(s)),
+            None => (None, None),
+        };
         // The checksums read every byte of both files: pages are let go once read.
         let frames_done = |at, len| frames.release_range(at, len);
         let pairs_done = |at, len| {

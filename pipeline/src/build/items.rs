@@ -4,18 +4,20 @@
 use dataset_schema::names::{backend_parts, derive_seed, pair_id};
 use dataset_schema::patch::PatchRect;
 use dataset_schema::work::{CameraModel, WorkItem, WorkResult};
-use dataset_schema::{Dataset, FrameRecord};
+use dataset_schema::Dataset;
 
 use crate::config::Config;
 use crate::error::{SalsaError, SalsaResult};
 
+/// One work item: a frame of the dataset, named by its key (the frame's record stays in the
+/// dataset's index), and its camera model, shared by the items of a bag. A build holds one of
+/// these per frame, so it stays small.
 #[derive(Debug, Clone)]
 pub struct ItemSpec {
     pub bag: String,
     pub index: u32,
     pub stamp_ns: i64,
-    pub frame: FrameRecord,
-    camera: CameraModel,
+    camera: std::sync::Arc<CameraModel>,
 }
 
 impl ItemSpec {
@@ -92,10 +94,14 @@ impl Frames {
         let infos: std::collections::BTreeMap<&str, &dataset_schema::metadata::CameraInfo> =
             dataset.metadata().bags.iter().filter_map(|b| Some((b.name.as_str(), b.camera_info.as_ref()?))).collect();
         let mut items = Vec::with_capacity(dataset.index().frames.len());
-        // Each bag's image size, from its first frame: a bag's camera has one.
-        let mut sizes: std::collections::BTreeMap<String, (u32, u32)> = std::collections::BTreeMap::new();
+        // One camera model per bag, shared by its items.
+        let mut cameras: std::collections::BTreeMap<String, std::sync::Arc<CameraModel>> = std::collections::BTreeMap::new();
         for f in dataset.frames() {
-            let frame = f.record.clone();
+            let frame = &f.record;
+            if let Some(camera) = cameras.get(&frame.bag) {
+                items.push(ItemSpec { bag: frame.bag.clone(), index: frame.index, stamp_ns: frame.stamp_ns, camera: camera.clone() });
+                continue;
+            }
             let robot = robots.get(frame.bag.as_str()).ok_or_else(|| err(format!("bag {} is not in the metadata", frame.bag)))?;
             let p = config.profile(robot).ok_or_else(|| err(format!("unknown robot {robot}")))?;
             let c = &p.camera;
@@ -105,17 +111,12 @@ impl Frames {
                 None => (c.width, c.height, c.fx, c.fy, c.cx, c.cy),
             };
             let camera = CameraModel { width, height, fx, fy, cx, cy, mount_xyz: c.mount.xyz, mount_rpy: c.mount.rpy, base_height_m: p.base_height_m };
-            let camera = match sizes.get(&frame.bag) {
-                Some(&size) => fitted(camera, size, robot).map_err(err)?,
-                None => {
-                    let (_, image) = dataset.image(f)?;
-                    let what = format!("bag {}, topic {}, frame {}", frame.bag, frame.camera_topic, frame.index);
-                    let size = crate::export::image_size(image, &what).map_err(err)?;
-                    sizes.insert(frame.bag.clone(), size);
-                    fitted(camera, size, robot).map_err(|e| err(format!("{what}: {e}")))?
-                }
-            };
-            items.push(ItemSpec { bag: frame.bag.clone(), index: frame.index, stamp_ns: frame.stamp_ns, frame, camera });
+            let (_, image) = dataset.image(f)?;
+            let what = format!("bag {}, topic {}, frame {}", frame.bag, frame.camera_topic, frame.index);
+            let size = crate::export::image_size(image, &what).map_err(err)?;
+            let camera = std::sync::Arc::new(fitted(camera, size, robot).map_err(|e| err(format!("{what}: {e}")))?);
+            cameras.insert(frame.bag.clone(), camera.clone());
+            items.push(ItemSpec { bag: frame.bag.clone(), index: frame.index, stamp_ns: frame.stamp_ns, camera });
         }
         // The dataset's frames come in (bag, index) order already; the assembly relies on it.
         debug_assert!(items.windows(2).all(|w| w[0].key() < w[1].key()));
@@ -129,6 +130,7 @@ impl Frames {
 
     /// Gives every item of `bag` this camera model (a per-bag calibration's).
     pub fn set_camera(&mut self, bag: &str, camera: &CameraModel) {
+        let camera = std::sync::Arc::new(camera.clone());
         for it in self.items.iter_mut().filter(|it| it.bag == bag) {
             it.camera = camera.clone();
         }
@@ -149,8 +151,8 @@ impl Frames {
             frame_index: it.index,
             stamp_ns: it.stamp_ns,
             dataset_seed,
-            waypoints: it.frame.waypoints,
-            camera: it.camera.clone(),
+            waypoints: f.record.waypoints,
+            camera: (*it.camera).clone(),
             image_format: format.to_owned(),
             image: image.to_vec(),
             options_json: options_json.to_owned(),

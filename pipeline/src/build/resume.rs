@@ -52,8 +52,7 @@ pub fn frames_state(dataset: &Path, bags: &[PathBuf], config: &Config) -> SalsaR
     if !frames.exists() {
         return Ok(FramesState::Missing);
     }
-    let ds = Dataset::open(dataset).map_err(|e| unreadable(&frames, e))?;
-    let meta = ds.metadata();
+    let (meta, _) = Dataset::metadata_of(dataset).map_err(|e| unreadable(&frames, e))?;
     let mut changes = Vec::new();
     if meta.status != "complete" {
         changes.push(format!("frames.mcap is {}, not complete", meta.status));
@@ -157,8 +156,8 @@ pub fn pairs_up_to_date(dataset: &Path, identity: &serde_json::Value) -> SalsaRe
     if !dataset.join(PAIRS_FILE).exists() {
         return Ok(false);
     }
-    let ds = Dataset::open(dataset).map_err(|e| unreadable(&dataset.join(PAIRS_FILE), e))?;
-    let Some(m) = ds.build_metadata() else { return Ok(false) };
+    let (_, build) = Dataset::metadata_of(dataset).map_err(|e| unreadable(&dataset.join(PAIRS_FILE), e))?;
+    let Some(m) = build else { return Ok(false) };
     let stored = m.get("identity").and_then(|s| serde_json::from_str::<serde_json::Value>(s).ok());
     Ok(m.get("status").map(String::as_str) == Some("complete") && stored.as_ref() == Some(identity))
 }

@@ -15,6 +15,10 @@ use serde::Serialize;
 use crate::dataset::Dataset;
 use crate::error::{SalsaError, SalsaResult};
 
+/// Records read between two releases of the dataset's resident pages (`Dataset::release_resident`):
+/// the report reads every frame's people and every pair's images once.
+const RELEASE_EVERY: usize = 256;
+
 /// The seven object categories of the product; a category with no pair is a failed check.
 pub use dataset_schema::definitions::OBJECT_CATEGORIES as CATEGORIES;
 
@@ -335,7 +339,11 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
             })?;
             scheduling = Some(s);
         }
-        for f in ds.frames() {
+        for (n, f) in ds.frames().enumerate() {
+            // Reading each frame's people record maps the pages around it: let them go.
+            if n % RELEASE_EVERY == RELEASE_EVERY - 1 {
+                ds.release_resident();
+            }
             let Some(p) = ds.people(f)? else { continue };
             let p = &p;
             let row = bags.entry(p.bag.clone()).or_insert_with(|| BagRow { bag: p.bag.clone(), ..Default::default() });
@@ -397,7 +405,7 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
         }
         for (n, p) in ds.pairs().iter().enumerate() {
             // Each pair's images are read once: keep the pages read from staying resident.
-            if n % 256 == 255 {
+            if n % RELEASE_EVERY == RELEASE_EVERY - 1 {
                 ds.release_resident();
             }
             let rec = &p.record;

@@ -48,9 +48,12 @@ FORMATS = ("1.1", "2.0")
 PAIR_TOPICS = ("/salsa/pairs", "/salsa/pairs/patch", "/salsa/pairs/edited", "/salsa/pairs/mask")
 
 
-def build(bag: Path, out: Path, fmt: str) -> dict:
+def build(bag: Path, out: Path, fmt: str, all_relevant: bool = False) -> dict:
     cfg = out.parent / f"v{fmt}.toml"
-    cfg.write_text(f'[build]\njob = "patch{fmt.replace(".", "")}"\npair_format = "{fmt}"\n')
+    # Every person relevant: the path rule looks a few metres along the robot's next moves,
+    # so without it people 6-15 m ahead make no pairs to measure.
+    relevance = "[worker.relevance]\nmax_path_distance_m = 1000.0\nmax_range_m = 1000.0\n" if all_relevant else ""
+    cfg.write_text(f'[build]\njob = "patch{fmt.replace(".", "")}"\npair_format = "{fmt}"\n{relevance}')
     t0 = time.perf_counter()
     r = subprocess.run([str(SALSA), "build", str(bag), "--out", str(out), "--workers", "2", "-v", "--config", str(cfg)], capture_output=True, text=True)
     wall = time.perf_counter() - t0
@@ -63,34 +66,41 @@ def build(bag: Path, out: Path, fmt: str) -> dict:
             "result_bytes": statistics.mean(e["bytes_received"] for e in results)}
 
 
-def stored_bytes(ds: Path) -> dict[str, int]:
-    """pair id -> bytes of its messages in pairs.mcap (record, image, mask), with the stock reader."""
+def stored_bytes(ds: Path) -> tuple[dict[str, int], dict[str, int]]:
+    """pair id -> bytes of its messages in pairs.mcap (record, image, mask), with the stock
+    reader; and the bytes of each of those topics over all pairs."""
     from mcap.reader import make_reader
 
-    ids, total = {}, {}
+    ids, total, topics = {}, {}, {}
     with open(ds / "pairs.mcap", "rb") as f:
         for _, ch, m in make_reader(f).iter_messages(topics=list(PAIR_TOPICS)):
             total[m.sequence] = total.get(m.sequence, 0) + len(m.data)
+            topics[ch.topic] = topics.get(ch.topic, 0) + len(m.data)
             if ch.topic == "/salsa/pairs":
                 n = int.from_bytes(m.data[:4], "little")  # the record's first field: the pair id
                 ids[m.sequence] = m.data[4:4 + n].decode()
-    return {ids[s]: total[s] for s in ids}
+    return {ids[s]: total[s] for s in ids}, topics
 
 
-def by_person_height(ds: Path, old: dict[str, int], new: dict[str, int]) -> list[tuple[str, int, float]]:
-    """(tallest edited person's box height band, pairs, 2.0 bytes / 1.1 bytes): an edit's
-    bytes follow its area."""
+# Box heights (px) of the tallest edited person: SCAND's pedestrians that matter, 8-14 m ahead,
+# are 80-130 px tall at 1280x720.
+HEIGHT_BANDS = ((0, 80, "under 80 px"), (80, 130, "80-130 px"), (130, 200, "130-200 px"), (200, 350, "200-350 px"), (350, 10_000, "350 px and more"))
+
+
+def by_person_height(ds: Path, old: dict[str, int], new: dict[str, int]) -> list[tuple[str, int, float, float]]:
+    """(tallest edited person's box height band, pairs, 2.0 bytes a pair, 2.0 bytes / 1.1
+    bytes): an edit's bytes follow its area."""
     out = subprocess.run([str(SALSA), "inspect", "pairs", str(ds), "--json"], capture_output=True, text=True, check=True).stdout
     bands: dict[int, list[int]] = {}
     for line in out.splitlines():
         p = json.loads(line)
         tallest = max(b[3] - b[1] for b in p["boxes"])
-        band = bands.setdefault(min(int(tallest // 150), 3), [0, 0, 0])
+        k = next(i for i, (lo, hi, _) in enumerate(HEIGHT_BANDS) if lo <= tallest < hi)
+        band = bands.setdefault(k, [0, 0, 0])
         band[0] += 1
         band[1] += old[p["pair_id"]]
         band[2] += new[p["pair_id"]]
-    names = ["under 150 px", "150-300 px", "300-450 px", "450 px and more"]
-    return [(names[k], n, b / a) for k, (n, a, b) in sorted(bands.items())]
+    return [(HEIGHT_BANDS[k][2], n, b / n, b / a) for k, (n, a, b) in sorted(bands.items())]
 
 
 def reader_rate(ds: Path) -> tuple[float, int]:
@@ -157,6 +167,8 @@ def main():
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--fetches", type=int, default=20)
     ap.add_argument("--keep", help="keep the bag and datasets in this folder (an existing bag is reused)")
+    ap.add_argument("--scenario", default="sidewalk", help="scandgen world: sidewalk (people 2-5 m away) or scand (most 6-15 m ahead)")
+    ap.add_argument("--all-relevant", action="store_true", help="every detected person relevant (pairs of people far ahead of the path)")
     a = ap.parse_args()
     if not SALSA.exists():
         sys.exit(f"{SALSA} missing: run bash scripts/setup.sh")
@@ -164,13 +176,13 @@ def main():
     work.mkdir(parents=True, exist_ok=True)
     bag = work / "bench.bag"
     if not bag.exists():
-        generate(bag, robot="jackal", scenario="sidewalk", seconds=a.seconds, compression="lz4", camera_rate=10.0)
+        generate(bag, robot="jackal", scenario=a.scenario, seconds=a.seconds, compression="lz4", camera_rate=10.0)
     rows = {}
     for fmt in FORMATS:
         ds = work / f"ds-{fmt}"
         shutil.rmtree(ds, ignore_errors=True)
-        row = build(bag, ds, fmt)
-        row["stored"] = stored_bytes(ds)
+        row = build(bag, ds, fmt, a.all_relevant)
+        row["stored"], row["topics"] = stored_bytes(ds)
         row["pairs"], row["pair_bytes"] = len(row["stored"]), sum(row["stored"].values())
         row["file_bytes"] = (ds / "pairs.mcap").stat().st_size
         row["reader_pps"], _ = reader_rate(ds)
@@ -184,7 +196,7 @@ def main():
     compared, pixels = same_pixels(work / "ds-1.1", work / "ds-2.0")
 
     old, new = rows["1.1"], rows["2.0"]
-    print(f"bag {bag.name}: {a.seconds:g} s, 1280x720 at 10 Hz, {old['items']} frames; {new['pairs']} pairs in both formats")
+    print(f"bag {bag.name} ({a.scenario}{', every person relevant' if a.all_relevant else ''}): {a.seconds:g} s, 1280x720 at 10 Hz, {old['items']} frames; {new['pairs']} pairs in both formats")
     print(f"{'':28}{'format 1.1 (whole)':>20}{'format 2.0 (patch)':>20}{'2.0 / 1.1':>12}   target")
     table = [
         ("bytes per pair, messages", "pair_bytes_per", lambda r: r["pair_bytes"] / r["pairs"], lambda v: f"{v / 1e3:,.1f} kB", "<= 0.10"),
@@ -198,8 +210,14 @@ def main():
     for label, _, get, fmt_value, target in table:
         o, n = get(old), get(new)
         print(f"{label:28}{fmt_value(o):>20}{fmt_value(n):>20}{n / o:>12.3f}   {target}")
-    print("bytes per pair by the tallest edited person (box height):", "; ".join(
-        f"{name}: {n} pairs, 2.0 / 1.1 {ratio:.3f}" for name, n, ratio in by_person_height(work / "ds-2.0", old["stored"], new["stored"])))
+    print("bytes per pair by the tallest edited person (box height):")
+    for name, n, per, ratio in by_person_height(work / "ds-2.0", old["stored"], new["stored"]):
+        print(f"  {name:18}{n:6d} pairs   2.0: {per / 1e3:8.1f} kB a pair   2.0 / 1.1: {ratio:.3f}")
+    print("where a pair's bytes go (kB a pair):")
+    for topic in PAIR_TOPICS:
+        o, n = old["topics"].get(topic, 0) / old["pairs"], new["topics"].get(topic, 0) / new["pairs"]
+        if o or n:
+            print(f"  {topic:24}{o / 1e3:10.1f}{n / 1e3:10.1f}")
     print(f"checks: identical pair ids; rebuilt pixels identical inside every patch ({compared} pairs, {pixels / compared / 1e3:.1f} k pixels a patch "
           f"on average, {100 * pixels / compared / (1280 * 720):.1f}% of the frame); 2.0 edited = original outside every patch")
 

@@ -152,14 +152,17 @@ def scenario(name: str, seconds: float) -> World:
     a bollard, a bin and pedestrians who pass, stand near the path and cross it; ``corridor``:
     a straight path 1.0 m from a wall and nothing else (the clearance is known: 1.0 m);
     ``panel``: a straight path passing a 1 m fence panel 0.2 m to its right (x = 7.5 to 8.5),
-    whose face the LiDAR sees, so the clearance near it is known: 0.2 m."""
+    whose face the LiDAR sees, so the clearance near it is known: 0.2 m; ``scand``: the
+    sidewalk at SCAND's pedestrian distances, most people 6-15 m ahead and some close."""
     length = seconds * 1.2 + 40
     if name == "corridor":
         return World(walls=[Wall(-20, 1.0, length, 1.0, 2.0)])
     if name == "panel":
         return World(walls=[Wall(7.5, -0.2, 8.5, -0.2, 1.2)])
+    if name == "scand":
+        return _scand_distances(seconds, length)
     if name != "sidewalk":
-        raise ValueError(f"unknown scenario {name!r}: sidewalk, corridor or panel")
+        raise ValueError(f"unknown scenario {name!r}: sidewalk, scand, corridor or panel")
     w = World(sway=0.6, walls=[Wall(-20, 3.2, length, 3.2, 3.0), Wall(-20, -2.9, length, -2.9, 1.1, (90, 120, 90))])
     w.cylinders = [Cylinder(14.0, -1.3, 0.12, 1.0, (40, 200, 230)), Cylinder(27.0, 1.8, 0.3, 0.95, (60, 90, 60))]
     peds = []
@@ -176,6 +179,31 @@ def scenario(name: str, seconds: float) -> World:
             Pedestrian(x + 16, -2.4, vy=1.0, t0=(x + 13) / w.speed - 2.4, t1=(x + 13) / w.speed + 2.6, person=(5 * k + 2) % 12),
             # Far away, outside any clearance of interest.
             Pedestrian(x + 22, 2.6, vx=0.4, person=(5 * k + 3) % 12),
+        ]
+    w.pedestrians = peds
+    return w
+
+
+def _scand_distances(seconds: float, length: float) -> World:
+    """The sidewalk's walls and obstacles with pedestrians where SCAND's that matter are: most
+    6-15 m ahead of the robot (80-130 px tall at 1280x720), some close. Every 30 m of path, as
+    the robot reaches it: two people walk ahead the same way a little slower than the robot
+    (from 9 and 14 m ahead, closing at 0.2-0.3 m/s), one stands 0.5 m beside the path 12 m
+    ahead, one walks towards the robot from 16 m out 1.4 m to its left, and one crosses the
+    path 3 m ahead (the close one)."""
+    w = World(sway=0.3, walls=[Wall(-20, 3.6, length, 3.6, 3.0), Wall(-20, -3.2, length, -3.2, 1.1, (90, 120, 90))])
+    w.cylinders = [Cylinder(19.0, -2.0, 0.12, 1.0, (40, 200, 230))]
+    peds = []
+    for k, x in enumerate(np.arange(0.0, seconds * 1.2 + 10, 30.0)):
+        x = float(x)
+        t = x / w.speed  # when the robot is at x
+        side = w.pose((x + 12) / w.speed)[1]
+        peds += [
+            Pedestrian(x + 9, 0.25, vx=w.speed - 0.2, t0=t, person=(5 * k) % 12),
+            Pedestrian(x + 14, -0.7, vx=w.speed - 0.3, t0=t, person=(5 * k + 1) % 12),
+            Pedestrian(x + 12, side + 0.75, person=(5 * k + 2) % 12),
+            Pedestrian(x + 16, 1.4, vx=-1.0, t0=t, t1=t + 12, person=(5 * k + 3) % 12),
+            Pedestrian(x + 6, -2.4, vy=1.0, t0=t + 0.6, t1=t + 5.6, person=(5 * k + 4) % 12),
         ]
     w.pedestrians = peds
     return w

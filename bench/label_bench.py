@@ -14,6 +14,7 @@ Bags are cached in bench/out/.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -76,6 +77,7 @@ def main():
     OUT.mkdir(parents=True, exist_ok=True)
     ds = OUT / "bench-ds"
     _, floor_rss = run(["true"])
+    measured = {}
     for compression, how in [("lz4", "independent 1 MiB blocks, as `rosbag record`"), ("lz4-rosbags", "linked 64 KiB blocks, rosbags' writer")]:
         bag = bag_for(a.seconds, compression)
         mb = bag.stat().st_size / 1e6
@@ -98,9 +100,11 @@ def main():
             n = bytes_read(cmd) if cmd else 0
             read = f"{n / 1e6:9.0f}{n / bag.stat().st_size:7.2f}" if cmd else ""
             print(f"{name:28}{wall:9.3f}{mb / wall:9.0f}{rss / 1e6:13.0f}{read}")
+        measured[compression] = {"gb_per_s": mb / salsa_s / 1e3, "bag_mb_per_recorded_s": mb / a.seconds}
         print(f"speed-up of salsa over the python peer: {peer_s / salsa_s:.1f}x (target >= 10x); "
               f"salsa at {mb / salsa_s / 1e3:.2f} GB/s (target >= 1.2)\n")
 
+    (OUT / "label_bench.json").write_text(json.dumps(measured, indent=1))  # for bench/paper_scale.py
     print(f"(peak RSS as wait4 reports it; `true` measures {floor_rss / 1e6:.0f} MB here)")
     print("salsa peak RSS by bag length (target < 300 MB, not growing):")
     for secs in [float(x) for x in a.lengths.split(",") if x]:

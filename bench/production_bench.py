@@ -17,6 +17,7 @@ depend on the weights' values; the pixels do, and are not looked at.
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import sys
 import time
@@ -120,6 +121,12 @@ def main() -> None:
     print(f"{'total (crops; peers not counted)':48s} {'':5s} {total:10.3f}")
     if args.size == "tiny":
         print("tiny models on a CPU: these time the adapters' pre- and post-processing, not the production models")
+    elif args.device.startswith("cuda"):
+        # For bench/paper_scale.py: the production models' seconds for a frame with pairs.
+        out = Path(__file__).resolve().parents[1] / "bench" / "out" / "production_bench.json"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        detect = next(secs for name, _, secs in rows if name.startswith("detect"))
+        out.write_text(json.dumps({"frame_s": total, "detect_s": detect, "device": torch.cuda.get_device_name(), "steps": args.steps}, indent=1))
 
 
 if __name__ == "__main__":

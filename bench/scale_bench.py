@@ -236,6 +236,7 @@ def main():
             "assemble_s": full.wall - full.last("result"), "assemble_rss": full.peak["assemble"], "label_s": full.first("send"),
             "label_rss": full.peak["label"], "report_s": report_s, "report_rss": report_rss, "pairs_mcap": (ds / "pairs.mcap").stat().st_size,
             "open_s": reader["open_s"], "fetch_ms": reader["fetch_ms"], "pairs": reader["pairs"],
+            "frames_mcap": (ds / "frames.mcap").stat().st_size,
         })
         r = rows[-1]
         print(f"{size}: {items} items from {n_bags} bags, {r['pairs']} pairs; {r['items_per_s']:.0f} items/s, orchestrator {r['orch_rss'] / 1e6:.0f} MB, "
@@ -243,6 +244,7 @@ def main():
         for d in [bag_dir, work / f"half-{size}"] + ([] if a.keep else [ds, work / f"report-{size}"]):
             shutil.rmtree(d, ignore_errors=True)
 
+    (OUT / "scale_bench.json").write_text(json.dumps(rows, indent=1))  # for bench/paper_scale.py
     mb = 1e6
     print()
     print(f"{'items':>8}{'items/s':>9}{'cpu ms':>7}{'orch MB':>9}{'anon MB':>9}{'journal MB':>11}{'resume s':>9}{'assem s':>9}{'assem MB':>9}"

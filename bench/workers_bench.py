@@ -12,6 +12,7 @@ assumed camera 7 m up looking 0.5 rad down, with a path that makes both relevant
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
 import sys
@@ -46,6 +47,7 @@ def main():
     stages = ["detect", "segment", "object", "appearance", "contrast", "verify", "total"]
     print(f"frame: 1280x720, 2 relevant people; {a.repeat} runs on one core (median, ms):")
     print(f"  {'detector':<22}" + "".join(f"{s:>11}" for s in stages) + f"{'pairs':>8}{'frames/s':>10}")
+    measured = {}
     for label, tile_px in (("whole frame only", 0), ("tiles 384 px (default)", 384)):
         gen = build({"relevance": {"max_path_distance_m": 5.0, "max_range_m": 1000.0}, "detector": {"tile_px": tile_px}})
         gen.run(frame, wps, camera, "vtest.avi", 0, 0, 1)  # warm-up (model initialisation)
@@ -57,7 +59,13 @@ def main():
             runs.append((r.timings, len(r.pairs), len(r.dropped)))
         med = {s: statistics.median(t[s] for t, _, _ in runs) for s in stages}
         print(f"  {label:<22}" + "".join(f"{med[s] * 1000:11.0f}" for s in stages) + f"{runs[0][1]:>5}/14{1 / med['total']:10.2f}")
+        measured[label] = med
     print("target: >= 0.5 frames/s per core")
+    # For bench/paper_scale.py: a frame with pairs costs every stage, one without only detection.
+    out = ROOT / "bench" / "out" / "workers_bench.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    default = measured["tiles 384 px (default)"]
+    out.write_text(json.dumps({"frame_with_pairs_s": default["total"], "frame_without_s": default["detect"], "repeat": a.repeat}, indent=1))
 
 
 if __name__ == "__main__":

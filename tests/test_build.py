@@ -473,3 +473,50 @@ def test_a_misspelt_worker_key_fails_the_build_naming_it_and_salsa_config_prints
     assert printed["detector"]["tile_px"] == 384 and printed["editor"]["removal_grow"] == 0.05
     r = run_salsa("config", "--config", typo, check=False)
     assert r.returncode != 0 and "unknown key detector.scor_threshold" in r.stderr
+
+
+def instant_workers(endpoint, job, n=2, pairs_every=3, delay_s=0.1):
+    """Test-kit workers that answer without models (salsa_testkit.instant_worker), started by
+    hand; each item takes `delay_s`, so that a build can be stopped halfway."""
+    return [subprocess.Popen([sys.executable, "-m", "salsa_testkit.instant_worker", "--pairs-every", str(pairs_every), "--delay", str(delay_s),
+                              "--connect", endpoint,
+                              "--job", job, "--id", f"instant{k}"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for k in range(n)]
+
+
+def test_instant_workers_build_and_a_build_stopped_at_half_resumes_to_the_same_pairs(bag, tmp_path):
+    """The scale bench's path (issue 26): the orchestrator accepts the instant workers' results
+    as a real worker's (ids, seeds and patches SPEC.md's), every frame gets one, and a build
+    interrupted at half its frames carries on to the same pairs.mcap content as one that was
+    not, read with the stock mcap reader."""
+    run_salsa("label", bag, "--out", tmp_path / "labels")
+    frames = len(inspect_frames(tmp_path / "labels"))
+
+    def build(out, job, stop_at=None):
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        workers = instant_workers(endpoint, job)
+        proc = start_build(bag, out, "--workers", "0", "--listen", endpoint, "--config", config(tmp_path, job=job))
+        try:
+            if stop_at is None:
+                return finish(proc, timeout=300)
+            wait_journaled(out, stop_at, proc)
+            proc.send_signal(signal.SIGINT)
+            proc.communicate(timeout=120)
+            assert proc.returncode == 130, proc.returncode
+            return None
+        finally:
+            for w in workers:
+                w.kill()
+                w.wait()
+
+    whole = tmp_path / "whole"
+    stdout, _ = build(whole, "instantwhole")
+    content = pair_content(whole)
+    assert content and len(content) % 11 == 0, len(content)  # 11 pairs on each frame that has any
+    assert "failed 0" in stdout and "items lost 0" in stdout, stdout
+
+    halves = tmp_path / "halves"
+    build(halves, "instanthalf", stop_at=frames // 2)
+    kept = journaled(halves)
+    assert 0 < kept < frames, (kept, frames)
+    build(halves, "instanthalf")
+    assert pair_content(halves) == content

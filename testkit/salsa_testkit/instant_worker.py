@@ -3,18 +3,20 @@ worker identity and the real codec, with the models replaced by results made up 
 alone, of the size real ones have. It measures the orchestrator, zenoh, the journal and the
 assembly at a scale no model could feed on this machine.
 
-    python -m salsa_testkit.instant_worker [--pairs-every K] [--pairs N] [worker options]
+    python -m salsa_testkit.instant_worker [--pairs-every K] [--pairs N] [--delay S] [worker options]
 
 Results are deterministic in the item. As in the paper's dataset (3,809 frames with pairs
 among some 90,000 labelled ones, about 7 object and 4 appearance pairs each), one frame in K
 (default 24) gets N pairs (default 11); the others find no relevant people. Each pair's patch
 is a 1280x720 frame's person at 8-14 m: a 64 x 128 px rectangle (its PNG is noise, which
-compresses as badly as a real photo's pixels), and its mask; each frame names two people."""
+compresses as badly as a real photo's pixels), and its mask; each frame names two people.
+`--delay` waits that many seconds over each item (a test that stops a build halfway)."""
 
 from __future__ import annotations
 
 import json
 import sys
+import time
 import zlib
 from collections.abc import Callable
 
@@ -35,7 +37,7 @@ def _pngs() -> tuple[bytes, bytes]:
     return cv2.imencode(".png", patch)[1].tobytes(), cv2.imencode(".png", mask)[1].tobytes()
 
 
-def instant(worker, pairs_every: int = 24, pairs: int = 11) -> Callable[[bytes], list[bytes]]:
+def instant(worker, pairs_every: int = 24, pairs: int = 11, delay_s: float = 0.0) -> Callable[[bytes], list[bytes]]:
     """The answers of `worker` (a salsa_workers.worker.Worker), made up from each item."""
     from salsa_workers import _codec
     from salsa_workers.pairs import pair_id
@@ -46,6 +48,8 @@ def instant(worker, pairs_every: int = 24, pairs: int = 11) -> Callable[[bytes],
 
     def respond(payload: bytes) -> list[bytes]:
         item = _codec.decode_work_item(payload)
+        if delay_s:
+            time.sleep(delay_s)
         bag, index, stamp, seed = item["bag"], item["frame_index"], item["stamp_ns"], item["dataset_seed"]
         width, height = item["camera"]["width"], item["camera"]["height"]
         # Which frames have pairs: a hash of the item, not its index, so every bag gets some.
@@ -84,10 +88,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(add_help=False)
     ap.add_argument("--pairs-every", type=int, default=24)
     ap.add_argument("--pairs", type=int, default=11)
+    ap.add_argument("--delay", type=float, default=0.0)
     known, rest = ap.parse_known_args(sys.argv[1:] if argv is None else argv)
     from salsa_workers.__main__ import main as worker_main
 
-    return worker_main(["worker", *rest], respond_wrapper=lambda worker: instant(worker, known.pairs_every, known.pairs))
+    return worker_main(["worker", *rest], respond_wrapper=lambda worker: instant(worker, known.pairs_every, known.pairs, known.delay))
 
 
 if __name__ == "__main__":

@@ -2,8 +2,9 @@
 //!
 //! This module does the I/O (finding the files, mapping them, reading their metadata and
 //! refusing a format it does not know); the parsing is in `index.rs` and `reader.rs`, which
-//! work on bytes. A dataset opens in time independent of the size of its images: only the
-//! small records are decoded, and an image is read from the map when it is asked for.
+//! work on bytes. Opening a dataset reads its bytes once, for the chunks' checksums, and
+//! decodes only the small records; an image is read from the map when it is asked for, and
+//! the pages read are let go as the reading goes, so memory stays flat in the dataset's size.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

@@ -6,6 +6,8 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use crate::index::{message_ranges, MessageAt};
+use crate::pairs::{FramePeople, PairRecord, TOPIC_PAIRS, TOPIC_PAIR_EDITED, TOPIC_PAIR_MASK, TOPIC_PAIR_PATCH, TOPIC_PEOPLE};
+use crate::{CompressedImage, FrameRecord, SchemaError, SchemaResult, TOPIC_CAMERA, TOPIC_FRAMES, TOPIC_OBSTACLES};
 
 /// Records decoded between two calls of a file's `done_with` over the whole file.
 const RELEASE_EVERY_RECORDS: usize = 256;
@@ -13,8 +15,6 @@ const RELEASE_EVERY_RECORDS: usize = 256;
 /// A file as `DatasetIndex::build` reads it: bytes, summary, path, and what is told each
 /// (offset, length) of it the index has finished reading.
 pub type IndexedFile<'a> = (&'a [u8], &'a crate::index::Summary, &'a Path, &'a dyn Fn(usize, usize));
-use crate::pairs::{FramePeople, PairRecord, TOPIC_PAIRS, TOPIC_PAIR_EDITED, TOPIC_PAIR_MASK, TOPIC_PAIR_PATCH, TOPIC_PEOPLE};
-use crate::{CompressedImage, FrameRecord, SchemaError, SchemaResult, TOPIC_CAMERA, TOPIC_FRAMES, TOPIC_OBSTACLES};
 
 /// A byte range (start, length) of a file, checked against it when the index was built.
 pub type Range = (usize, usize);

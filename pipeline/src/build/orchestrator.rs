@@ -96,11 +96,11 @@ enum Happened {
     Event(Event),
 }
 
-/// One JSON line on stderr with `-v`; `t` is seconds since the orchestrator started.
 /// Items sent between two releases of the dataset's resident pages: each item reads its
 /// image from the map once, and a build's memory should not grow with the images it sent.
 const RELEASE_EVERY_SENDS: u64 = 256;
 
+/// One JSON line on stderr with `-v`; `t` is seconds since the orchestrator started.
 fn log(opts: &BuildOptions, started: Instant, mut event: serde_json::Value) {
     if opts.verbose {
         let t = started.elapsed().as_secs_f64();

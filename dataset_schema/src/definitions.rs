@@ -27,6 +27,38 @@ pub const VERIFY_DILATE_PX: u32 = 3;
 /// whose box has at least this IoU with the replaced person's box.
 pub const VERIFY_SCORE: f64 = 0.15;
 pub const VERIFY_IOU: f64 = 0.3;
+/// Edits of a person's own pixels (clothing, contrast, a generative redraw) change nothing
+/// outside the person's mask grown by this many pixels.
+pub const PERSON_EDGE_PX: u32 = 4;
+/// Removal keeps off every other person's mask grown by this many pixels.
+pub const BYSTANDER_MARGIN_PX: u32 = 4;
+/// A person the edit did not mean to touch is kept when the detector still finds them in the
+/// edited scene at the place it found them in the original, with at least this IoU.
+pub const BYSTANDER_IOU: f64 = 0.7;
+
+/// Every reason a generated pair is dropped (`drop_reason`, `dropped_json`; SPEC.md, "Pairs").
+pub const DROP_REASONS: [&str; 12] = [
+    // Pixels outside the edit mask changed.
+    "outside_mask_changed",
+    // A person-only edit changed pixels outside the person's mask grown by PERSON_EDGE_PX.
+    "outside_person_changed",
+    // A person-only edit of a person whose segmenter gave only their box (a rectangle).
+    "no_person_mask",
+    // Object pairs: the detector, or the judge, still finds the replaced person...
+    "person_still_detected",
+    "person_found_by_judge",
+    // ...or a second segmenter finds person pixels touching the hole (a leftover limb).
+    "person_remains",
+    // Appearance variants: the detector, or the judge, no longer finds the person.
+    "person_not_detected",
+    "person_not_found_by_judge",
+    // Another person in the scene is no longer found where they were.
+    "bystander_changed",
+    // Identity variants: no bank, none at the person's scale, or only people like them.
+    "no_bank_person",
+    "no_bank_person_at_scale",
+    "no_other_bank_person",
+];
 
 /// A worker says it is alive (and which item it works on) this often, in seconds, on
 /// `salsa/J/progress/W` ("Work protocol"); an orchestrator takes an item back only after

@@ -20,6 +20,10 @@ PSNR_IDENTICAL_DB: float
 VERIFY_DILATE_PX: int
 VERIFY_SCORE: float
 VERIFY_IOU: float
+PERSON_EDGE_PX: int
+BYSTANDER_MARGIN_PX: int
+BYSTANDER_IOU: float
+DROP_REASONS: list[str]
 HEARTBEAT_SECS: float
 IDENTITY_MISMATCH: str
 # dataset_schema/src/people.rs

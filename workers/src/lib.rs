@@ -598,6 +598,14 @@ mod _codec {
     #[pymodule_export]
     const VERIFY_IOU: f64 = dataset_schema::definitions::VERIFY_IOU;
     #[pymodule_export]
+    const PERSON_EDGE_PX: u32 = dataset_schema::definitions::PERSON_EDGE_PX;
+    #[pymodule_export]
+    const BYSTANDER_MARGIN_PX: u32 = dataset_schema::definitions::BYSTANDER_MARGIN_PX;
+    #[pymodule_export]
+    const BYSTANDER_IOU: f64 = dataset_schema::definitions::BYSTANDER_IOU;
+    #[pymodule_export]
+    const DROP_REASONS: [&str; 12] = dataset_schema::definitions::DROP_REASONS;
+    #[pymodule_export]
     const PERSON_KEYS: [&str; 15] = dataset_schema::people::PERSON_KEYS;
     #[pymodule_export]
     const IDENTITY_MISMATCH: &str = dataset_schema::definitions::IDENTITY_MISMATCH;

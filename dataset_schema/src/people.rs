@@ -74,7 +74,9 @@ pub struct Person {
 /// One judge's verdict on one person of one edited scene.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Verdict {
-    /// `detector` (the pipeline's own) or `judge` (a model of another family).
+    /// `detector` (the pipeline's own), `judge` (a model of another family), or `remains` (a
+    /// second segmenter looking for leftover person pixels at an object pair's hole; its
+    /// score is the share of the hole they make up).
     pub role: String,
     /// Whether it still saw a person there.
     pub person: bool,

@@ -7,7 +7,9 @@ variants (low, original, high) of the most relevant person. Every random choice 
 a seed derived from (dataset seed, bag, frame, variant), so the same inputs give the same
 pixels. Each pair is verified before it is returned: pixels outside the dilated edit mask
 unchanged, the detector no longer firing at a replaced person's place in object pairs and
-still firing there in appearance variants; a failing pair is dropped with its reason.
+still firing there in appearance variants, no person pixels left at a removal's hole, and every
+other person still found where they were; a failing pair is dropped with its reason
+(`_codec.DROP_REASONS`).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import numpy as np
 
 from . import _codec
 from .bank.rule import MAX_UPSCALE, MIN_LOOK_DISTANCE, look_of, mask_height
+from .boxes import iou
 from .models.editor import CATEGORIES, Prompts
 from .models.judge import DetectorJudge
 from .models.scene import person_side_light
@@ -35,6 +38,15 @@ VERIFY_IOU = _codec.VERIFY_IOU
 # IoU >= VERIFY_IOU. Low on purpose: strict for "the person is gone" (object pairs), lenient
 # for "a person is still there" (appearance variants).
 VERIFY_SCORE = _codec.VERIFY_SCORE
+PERSON_EDGE_PX = _codec.PERSON_EDGE_PX
+BYSTANDER_MARGIN_PX = _codec.BYSTANDER_MARGIN_PX
+BYSTANDER_IOU = _codec.BYSTANDER_IOU
+# A detection is another view of a person being edited, not a bystander, when this share of
+# its box lies inside theirs (a tile's detection of a torso, say).
+SAME_PERSON_INSIDE = 0.8
+# A bystander's place is looked at again in an edited scene when a changed pixel lies within
+# their box grown by this share of its size: the detector's own view of them.
+BYSTANDER_VIEW_GROW = 0.5
 
 
 def derive_seed(dataset_seed: int, bag: str, frame_index: int, variant: str) -> int:
@@ -140,6 +152,10 @@ class Pair:
     # What the independent judge looks at, when not `edited`: an object pair's scene with the
     # people removed, before the objects are drawn.
     removed: np.ndarray | None = None
+    # An object pair's removal hole, which no person pixels may touch afterwards.
+    hole: np.ndarray | None = None
+    # A person-only edit's person mask: nothing outside it grown by PERSON_EDGE_PX changes.
+    person_mask: np.ndarray | None = None
 
     def meta(self) -> dict:
         return {
@@ -166,12 +182,16 @@ class FrameResult:
 
 class PairGenerator:
     def __init__(self, detector, segmenter, editor, prompts: Prompts, relevance: RelevanceConfig | None = None,
-                 bank: list | None = None, dilate_px: int = 6, judge=None, removal_grow: float = 0.05, removal_min_px: int = 8):
+                 bank: list | None = None, dilate_px: int = 6, judge=None, removal_grow: float = 0.05, removal_min_px: int = 8,
+                 remains=None):
         self.detector, self.segmenter, self.editor, self.prompts = detector, segmenter, editor, prompts
         # Verification asks the detector that found the people and, where configured, a
         # judge of another model family (SPEC.md, "Pairs").
         self.judge = judge
         self.judges = [DetectorJudge(detector, VERIFY_SCORE, VERIFY_IOU)] + ([judge] if judge is not None else [])
+        # A person segmenter of another model than the one that made the masks, which looks
+        # for leftover person pixels at each removal's hole (SelfieRemainsJudge); None: no check.
+        self.remains = remains
         self.relevance = relevance or RelevanceConfig()
         self.bank = bank or []  # (crop BGR, mask) of other real people
         self._looks: list | None = None  # each bank person's colour histogram, when first needed
@@ -209,8 +229,8 @@ class PairGenerator:
         return out
 
     def people(self, image: np.ndarray, waypoints, camera: CameraModel, points: np.ndarray | None = None):
-        """The relevance decision of every detection, the masks of those segmented, and the
-        stages' timings. The box alone rejects some; the others are segmented, since whether
+        """The relevance decision of every detection, the masks (PersonMask) of those
+        segmented, and the stages' timings. The box alone rejects some; the others are segmented, since whether
         their feet are in view and where they touch the ground come from the mask and its
         landmarks."""
         t = time.perf_counter()
@@ -226,7 +246,7 @@ class PairGenerator:
                 decisions.append(screened)
                 continue
             person = self.segmenter.segment(image, d.box)
-            masks[i] = person.mask
+            masks[i] = person
             decisions.append(filt.decide(d.box, d.score, waypoints, points, person))
         timings["segment"] = time.perf_counter() - t
         return decisions, masks, timings
@@ -238,7 +258,7 @@ class PairGenerator:
         `jpeg_quality`: the quality the frame was compressed at (scene.jpeg_quality), which
         drawn objects are compressed to match; None leaves them uncompressed."""
         t0 = time.perf_counter()
-        decisions, masks, timings = self.people(image, waypoints, camera, points)
+        decisions, persons, timings = self.people(image, waypoints, camera, points)
         if not decisions:
             return FrameResult([], [], [], "no_people", timings)
         relevant = sorted((i for i, d in enumerate(decisions) if d.relevant), key=lambda i: (decisions[i].path_distance, decisions[i].box))
@@ -247,6 +267,8 @@ class PairGenerator:
         if people_only:
             return FrameResult(decisions, [], [], None, timings)
         backends = self.backends()
+        scene = _Scene(image, decisions, persons, self.segmenter, self.detector)
+        masks = scene.masks
 
         def seed(variant):
             return derive_seed(dataset_seed, bag, frame_index, variant)
@@ -266,6 +288,8 @@ class PairGenerator:
                 hole = np.zeros(image.shape[:2], np.uint8)
                 for i in people:
                     hole |= self._removal_hole(masks[i], decisions[i])
+                # The hole keeps off everyone else: a neighbour behind or in front keeps their legs.
+                hole &= ~scene.others(people, hole)
                 others = _people_boxes(image.shape[:2], [d.box for k, d in enumerate(decisions) if k not in people])
                 removed[people] = (self.editor.remove(image, hole, seed("remove/" + ",".join(map(str, people))), exclude=others), hole)
             return removed[people]
@@ -284,21 +308,27 @@ class PairGenerator:
             for i in people:
                 if i not in light_sides:
                     light_sides[i] = person_side_light(image, masks[i])
+                before = edited
                 edited, om, drawn = self._place(edited, decisions[i], camera, category, rng, jpeg_quality, light_sides[i])
+                # The object stands behind whoever stands nearer the camera than it.
+                front = scene.in_front(people, decisions[i], om)
+                if front is not None and (om & front).any():
+                    edited = np.where((front > 0)[..., None], before, edited)
+                    om &= ~front
                 decisions[i].objects[variant] = drawn
                 mask |= om
             pairs.append(new_pair(variant, "object", list(people), edited, mask, category=category, prompt_id=category,
                                   prompt_version=self.prompts.objects_version,
                                   saliency={"person": saliency(image, masks[people[0]]), "edited": saliency(edited, om)}))
-            pairs[-1].removed = base
+            pairs[-1].removed, pairs[-1].hole = base, hole
         timings["object"] = time.perf_counter() - t
 
         t = time.perf_counter()
         p = relevant[0]
-        pairs += self._appearance(image, p, decisions[p], masks[p], remove, seed, new_pair)
+        pairs += self._appearance(image, p, decisions[p], persons[p], remove, seed, new_pair)
         timings["appearance"] = time.perf_counter() - t
         t = time.perf_counter()
-        pairs += self._contrast(image, p, masks[p], new_pair)
+        pairs += self._contrast(image, p, persons[p], new_pair)
         timings["contrast"] = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -306,14 +336,17 @@ class PairGenerator:
         dropped: list[Pair] = []
         verdicts: dict = {}  # (judge, image, box) -> Verdict: object pairs of one removal share one
         for pr in pairs:
-            self._verify(image, pr, verdicts)
+            self._verify(image, pr, verdicts, scene)
             (verified if pr.verified else dropped).append(pr)
             # Each person's record carries the judges' verdicts on the pairs that edit them.
             for k, i in enumerate(pr.people):
                 if pr.judged:
+                    roles = {j.name: "detector" if j is self.judges[0] else "judge" for j in self.judges}
+                    if self.remains is not None:
+                        roles[self.remains.name] = "remains"
                     decisions[i].judged[pr.variant] = {
-                        j.name: {"role": "detector" if j is self.judges[0] else "judge", "person": pr.judged[j.name][k][0],
-                                 "score": pr.judged[j.name][k][1]} for j in self.judges}
+                        name: {"role": role, "person": pr.judged[name][k][0], "score": pr.judged[name][k][1]}
+                        for name, role in roles.items() if name in pr.judged}
         timings["verify"] = time.perf_counter() - t
         timings["total"] = time.perf_counter() - t0
         return FrameResult(decisions, verified, dropped, None, timings)
@@ -334,11 +367,13 @@ class PairGenerator:
                   "distance_m": round(float(pc[0]), 4), **{k: v for k, v in drawn.items() if k != "height_m"}}
         return edited, mask, record
 
-    def _generative_appearance(self, image, p, mask, seed, new_pair):
-        """With a generative editor: the person redrawn under each attribute's prompt."""
+    def _generative_appearance(self, image, p, person, seed, new_pair):
+        """With a generative editor: the person redrawn under each attribute's prompt, inside
+        their mask grown by PERSON_EDGE_PX."""
         out = []
         attrs = self.prompts.appearance
-        region = self._dilate(mask)
+        mask = person.mask
+        region = self._dilate(mask, PERSON_EDGE_PX)
         for attr in ("clothing", "pose", "age", "gender"):
             variant = f"appearance/{attr}"
             rng = np.random.default_rng(seed(variant))
@@ -352,12 +387,16 @@ class PairGenerator:
             out.append(new_pair(variant, "appearance", [p], edited, region, attributes=[attr], prompt_id=attr,
                                 prompt_version=self.prompts.appearance_version,
                                 saliency={"person": saliency(image, mask), "edited": saliency(edited, mask)}))
+            out[-1].person_mask = mask
+            if person.method == "box":
+                out[-1].drop_reason = "no_person_mask"
         return out
 
-    def _appearance(self, image, p, decision, mask, remove, seed, new_pair):
+    def _appearance(self, image, p, decision, person, remove, seed, new_pair):
         if hasattr(self.editor, "edit_person"):
-            return self._generative_appearance(image, p, mask, seed, new_pair)
+            return self._generative_appearance(image, p, person, seed, new_pair)
         out = []
+        mask = person.mask
         attrs = self.prompts.appearance
         # Clothing: the jacket and trousers recoloured in CIELAB, shading (L) kept.
         rng = np.random.default_rng(seed("appearance/clothing"))
@@ -367,21 +406,36 @@ class PairGenerator:
         legs = attrs["clothing"]["trousers"][int(rng.integers(len(attrs["clothing"]["trousers"])))]
         x0, y0, x1, y1 = decision.box
         h = y1 - y0
-        rows = np.arange(image.shape[0])[:, None]
-        upper = (mask > 0) & (rows >= y0 + 0.18 * h) & (rows < y0 + 0.55 * h)
-        lower = (mask > 0) & (rows >= y0 + 0.55 * h) & (rows < y0 + 0.93 * h)
-        edited = _recolour(image, upper, colours[jacket])
-        edited = _recolour(edited, lower, trousers[legs])
-        m = ((upper | lower) * 255).astype(np.uint8)
+        # The garments, not bands of the body: the upper garment is the torso's dominant
+        # colour down to mid-thigh (a coat's hem), the trousers the legs' dominant colour below
+        # it; face, hands, shirt and shoes keep theirs.
+        upper = _garment(image, mask, (y0 + 0.18 * h, y0 + 0.5 * h), (y0 + 0.12 * h, y0 + 0.72 * h))
+        lower = _garment(image, mask & ~(upper * 255).astype(np.uint8), (y0 + 0.62 * h, y0 + 0.88 * h), (y0 + 0.45 * h, y0 + 0.95 * h))
+        # The recolouring fades in over the mask's edge (a segmenter's edge is a pixel or two
+        # off), so it is made on the bands grown by a pixel; it stays inside the mask grown by
+        # PERSON_EDGE_PX.
+        bands = ((upper | lower) * 255).astype(np.uint8)
+        grown_upper = self._dilate((upper * 255).astype(np.uint8), 1) > 0
+        grown_lower = (self._dilate((lower * 255).astype(np.uint8), 1) > 0) & ~grown_upper
+        edited = _recolour(image, grown_upper, colours[jacket])
+        edited = _recolour(edited, grown_lower, trousers[legs])
+        edited = _feathered(image, edited, bands)
+        m = self._dilate(bands, 3)
         out.append(new_pair("appearance/clothing", "appearance", [p], edited, m, attributes=["clothing"], prompt_id="clothing",
                             prompt_version=self.prompts.appearance_version,
                             saliency={"person": saliency(image, mask), "edited": saliency(edited, mask)}))
+        out[-1].person_mask = mask
+        # A box is not a person's outline: recolouring it would tint the background too.
+        if person.method == "box":
+            out[-1].drop_reason = "no_person_mask"
         # Pose: the same person mirrored (facing and stride reversed) over the filled background.
         base, hole = remove((p,))
         edited, pm = _paste_person(base, image, mask, decision.box, flip=True)
         out.append(new_pair("appearance/pose", "appearance", [p], edited, hole | pm, attributes=["pose"], prompt_id="pose",
                             prompt_version=self.prompts.appearance_version,
                             saliency={"person": saliency(image, mask), "edited": saliency(edited, pm)}))
+        if person.method == "box":  # the pasted "person" would be their box, background and all
+            out[-1].drop_reason = "no_person_mask"
         # Another real person at the same place and height (from the person bank): identity,
         # and with it whatever age, gender and clothing that person has, which is not known.
         for slot in ("a", "b"):
@@ -411,24 +465,38 @@ class PairGenerator:
             self._looks = [look_of(crop, m) for crop, m in self.bank]
         return self._looks
 
-    def _contrast(self, image, p, mask, new_pair):
+    def _contrast(self, image, p, person, new_pair):
+        """The person's colours pulled towards (low) or pushed away from (high) the mean of a
+        12 px ring around them, in CIELAB, on their own pixels only."""
         out = []
-        m = mask > 0
-        ring = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (25, 25))) > 0
+        mask = person.mask
+        bx, by, bw, bh = cv2.boundingRect(mask)
+        H, W = mask.shape[:2]
+        pad = 13  # the ring's radius, and a pixel
+        y0, y1, x0, x1 = max(0, by - pad), min(H, by + bh + pad), max(0, bx - pad), min(W, bx + bw + pad)
+        mr = np.ascontiguousarray(mask[y0:y1, x0:x1])
+        m = mr > 0
+        ring = cv2.dilate(mr, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (25, 25))) > 0
         ring &= ~m
-        lab = cv2.cvtColor(image, cv2.COLOR_BGR2LAB).astype(np.float32)
-        ref = lab[ring].mean(axis=0) if ring.any() else lab[m].mean(axis=0)
+        # The change is made on the mask grown by a pixel, which the feathering fades out.
+        m = cv2.dilate(mr, np.ones((3, 3), np.uint8)) > 0
+        lab = cv2.cvtColor(np.ascontiguousarray(image[y0:y1, x0:x1]), cv2.COLOR_BGR2LAB).astype(np.float32)
+        ref = lab[ring].mean(axis=0) if ring.any() else lab[m].mean(axis=0) if m.any() else lab.reshape(-1, 3).mean(axis=0)
         for level, k in (("low", 0.45), ("original", 1.0), ("high", 1.7)):
             if level == "original":
                 edited, em = image.copy(), np.zeros_like(mask)
             else:
                 l2 = lab.copy()
                 l2[m] = ref + k * (lab[m] - ref)
-                edited = image.copy()
-                edited[m] = cv2.cvtColor(np.clip(l2, 0, 255).astype(np.uint8), cv2.COLOR_LAB2BGR)[m]
-                em = mask.copy()
+                changed = image.copy()
+                changed[y0:y1, x0:x1][m] = cv2.cvtColor(np.clip(l2, 0, 255).astype(np.uint8), cv2.COLOR_LAB2BGR)[m]
+                edited = _feathered(image, changed, mask)
+                em = self._dilate(mask, 3)
             out.append(new_pair(f"contrast/{level}", "contrast", [p], edited, em, contrast=level,
                                 saliency={"person": saliency(image, mask), "edited": saliency(edited, mask)}))
+            out[-1].person_mask = mask
+            if level != "original" and person.method == "box":
+                out[-1].drop_reason = "no_person_mask"
         return out
 
     def _removal_hole(self, mask: np.ndarray, decision: Decision) -> np.ndarray:
@@ -450,7 +518,7 @@ class PairGenerator:
         cv2.ellipse(hole, (int(round(u)), int(round(v))), (int(round(0.6 * w)), max(2, int(round(0.04 * h)))), 0, 0, 360, 255, -1)
         return hole
 
-    def _verify(self, original, pr: Pair, verdicts: dict):
+    def _verify(self, original, pr: Pair, verdicts: dict, scene: _Scene):
         if pr.drop_reason:
             return
         check = self._dilate(pr.mask, _codec.VERIFY_DILATE_PX) if pr.mask.any() else pr.mask
@@ -458,6 +526,10 @@ class PairGenerator:
         pr.seam = seam_ratio(pr.edited, pr.mask)
         if pr.psnr_outside_mask < MIN_PSNR_OUTSIDE:
             pr.drop_reason = "outside_mask_changed"
+            return
+        changed = _changed(original, pr.edited)
+        if pr.person_mask is not None and (changed & ~(self._dilate(pr.person_mask, PERSON_EDGE_PX) > 0)).any():
+            pr.drop_reason = "outside_person_changed"
             return
         if pr.kind in ("object", "appearance"):
             for j in self.judges:
@@ -472,18 +544,133 @@ class PairGenerator:
                         verdicts[key] = j.judge(seen, b)
                     said.append([verdicts[key].person, verdicts[key].score])
                 pr.judged[j.name] = said
+            remains = None
+            if self.remains is not None and pr.hole is not None and pr.removed is not None:
+                at = (self.remains.name, id(pr.removed), ())
+                if at not in verdicts:
+                    verdicts[at] = self.remains.remains(pr.removed, pr.hole, scene.others(tuple(pr.people), pr.hole))
+                remains = verdicts[at]
+                pr.judged[self.remains.name] = [[remains.person, remains.score] for _ in pr.boxes]
             detector, *others = (pr.judged[j.name] for j in self.judges)
             if pr.kind == "object" and any(found for found, _ in detector):
                 pr.drop_reason = "person_still_detected"
             elif pr.kind == "object" and any(found for verdicts in others for found, _ in verdicts):
                 pr.drop_reason = "person_found_by_judge"
+            elif pr.kind == "object" and remains is not None and remains.person:
+                pr.drop_reason = "person_remains"
             elif pr.kind == "appearance" and not all(found for found, _ in detector):
                 pr.drop_reason = "person_not_detected"
             elif pr.kind == "appearance" and not all(found for verdicts in others for found, _ in verdicts):
                 pr.drop_reason = "person_not_found_by_judge"
             if pr.drop_reason:
                 return
+        if not scene.bystanders_kept(tuple(pr.people), pr.edited, changed):
+            pr.drop_reason = "bystander_changed"
+            return
         pr.verified = True
+
+
+def _changed(original: np.ndarray, edited: np.ndarray) -> np.ndarray:
+    """The pixels (bool) where `edited` differs from `original` in any channel."""
+    diff = cv2.absdiff(original, edited)
+    return (diff.max(axis=2) if diff.ndim == 3 else diff) > 0
+
+
+def _same_person(box, edited_box) -> bool:
+    """Whether detection `box` is another view of the person at `edited_box` (a tile's
+    detection of their torso, say) rather than someone else."""
+    ix = max(0.0, min(box[2], edited_box[2]) - max(box[0], edited_box[0]))
+    iy = max(0.0, min(box[3], edited_box[3]) - max(box[1], edited_box[1]))
+    area = max(1e-9, (box[2] - box[0]) * (box[3] - box[1]))
+    return ix * iy / area >= SAME_PERSON_INSIDE
+
+
+class _Scene:
+    """A frame's people as the edits of its pairs must leave them: everyone an edit does not
+    mean to change (its bystanders), their masks (segmented when first needed) and their
+    places as the detector sees them in the original."""
+
+    def __init__(self, image: np.ndarray, decisions: list, persons: dict, segmenter, detector):
+        self.image, self.decisions, self.segmenter, self.detector = image, decisions, segmenter, detector
+        self.masks = {i: p.mask for i, p in persons.items()}
+        self._grown: dict = {}
+        self._places: dict = {}
+
+    def bystanders(self, people: tuple) -> list[int]:
+        return [k for k, d in enumerate(self.decisions)
+                if k not in people and not any(_same_person(d.box, self.decisions[i].box) for i in people)]
+
+    def _mask(self, k: int) -> np.ndarray:
+        if k not in self.masks:
+            self.masks[k] = self.segmenter.segment(self.image, self.decisions[k].box).mask
+        return self.masks[k]
+
+    def others(self, people: tuple, near: np.ndarray) -> np.ndarray:
+        """The pixels (0/255) of the bystanders of an edit of `people` whose boxes come within
+        BYSTANDER_MARGIN_PX of `near`'s pixels: each one's mask grown by the margin. Where it
+        overlaps the mask of an edited person who stands nearer the camera (their feet lower
+        in the image), those pixels are the nearer person's: two segmenters' crops both claim
+        the pixels where people overlap, and the nearer one is the one seen there."""
+        out = np.zeros(self.image.shape[:2], np.uint8)
+        nx, ny, nw, nh = cv2.boundingRect(near)
+        if nw == 0:
+            return out
+        m = BYSTANDER_MARGIN_PX
+        for k in self.bystanders(people):
+            x0, y0, x1, y1 = self.decisions[k].box
+            if x1 + m < nx or x0 - m > nx + nw or y1 + m < ny or y0 - m > ny + nh:
+                continue
+            if k not in self._grown:
+                self._grown[k] = cv2.dilate(self._mask(k), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * m + 1,) * 2))
+            theirs = self._grown[k]
+            for i in people:
+                if self.decisions[i].box[3] >= y1 and i in self.masks:
+                    theirs = theirs & ~self.masks[i]
+            out |= theirs
+        return out
+
+    def in_front(self, people: tuple, decision, near: np.ndarray) -> np.ndarray | None:
+        """The masks of the bystanders nearer the camera than `decision`'s person (their feet
+        lower in the image) whose boxes meet `near`'s pixels: an object at that person's place
+        stands behind them."""
+        nx, ny, nw, nh = cv2.boundingRect(near)
+        feet = decision.box[3]
+        out = None
+        for k in self.bystanders(people):
+            x0, y0, x1, y1 = self.decisions[k].box
+            if y1 <= feet or x1 < nx or x0 > nx + nw or y1 < ny or y0 > ny + nh:
+                continue
+            out = self._mask(k).copy() if out is None else out | self._mask(k)
+        return out
+
+    def _place(self, k: int):
+        """Where the detector sees bystander `k` when it looks at them in the original, as it
+        looks at them in an edited scene; None when it does not see them there."""
+        if k not in self._places:
+            box = self.decisions[k].box
+            seen = [(iou(d.box, box), d.box) for d in self.detector.detect_around(self.image, box, min_score=VERIFY_SCORE)]
+            best = max(seen, default=(0.0, box))
+            self._places[k] = best[1] if best[0] >= VERIFY_IOU else None
+        return self._places[k]
+
+    def bystanders_kept(self, people: tuple, edited: np.ndarray, changed: np.ndarray) -> bool:
+        """Whether the detector still finds every bystander of the edit at their place (IoU
+        >= BYSTANDER_IOU), looking only at those with a changed pixel near them."""
+        H, W = changed.shape[:2]
+        for k in self.bystanders(people):
+            x0, y0, x1, y1 = self.decisions[k].box
+            gx, gy = BYSTANDER_VIEW_GROW * (x1 - x0), BYSTANDER_VIEW_GROW * (y1 - y0)
+            vx0, vy0 = max(0, int(x0 - gx)), max(0, int(y0 - gy))
+            vx1, vy1 = min(W, int(np.ceil(x1 + gx))), min(H, int(np.ceil(y1 + gy)))
+            if not changed[vy0:vy1, vx0:vx1].any():
+                continue
+            place = self._place(k)
+            if place is None:  # the detector's own view of them does not see them in the original either
+                continue
+            found = self.detector.detect_around(edited, self.decisions[k].box, min_score=VERIFY_SCORE)
+            if not any(iou(d.box, place) >= BYSTANDER_IOU for d in found):
+                return False
+        return True
 
 
 def _people_boxes(shape: tuple, boxes, grow: float = 0.1) -> np.ndarray | None:
@@ -501,16 +688,77 @@ def _people_boxes(shape: tuple, boxes, grow: float = 0.1) -> np.ndarray | None:
 def _recolour(bgr: np.ndarray, region: np.ndarray, rgb: tuple) -> np.ndarray:
     if not region.any():
         return bgr.copy()
-    lab = cv2.cvtColor(bgr, cv2.COLOR_BGR2LAB).astype(np.float32)
+    bx, by, bw, bh = cv2.boundingRect(region.astype(np.uint8))
+    r = region[by:by + bh, bx:bx + bw]
+    lab = cv2.cvtColor(np.ascontiguousarray(bgr[by:by + bh, bx:bx + bw]), cv2.COLOR_BGR2LAB).astype(np.float32)
     target = cv2.cvtColor(np.array([[rgb[::-1]]], np.uint8), cv2.COLOR_BGR2LAB).astype(np.float32)[0, 0]
-    sel = lab[region]
+    sel = lab[r]
     # Keep the shading: move L towards the target's mean, keep its variation.
     l = sel[:, 0]
     sel[:, 0] = np.clip(target[0] + 0.8 * (l - l.mean()), 0, 255)
     sel[:, 1:] = target[1:]
-    lab[region] = sel
+    lab[r] = sel
     out = bgr.copy()
-    out[region] = cv2.cvtColor(np.clip(lab, 0, 255).astype(np.uint8), cv2.COLOR_LAB2BGR)[region]
+    out[by:by + bh, bx:bx + bw][r] = cv2.cvtColor(np.clip(lab, 0, 255).astype(np.uint8), cv2.COLOR_LAB2BGR)[r]
+    return out
+
+
+GARMENT_MAX_DISTANCE = 20.0  # 8-bit CIELAB units from a garment's colour
+
+
+def _garment(bgr: np.ndarray, mask: np.ndarray, sample_rows: tuple, reach_rows: tuple, clusters: int = 3) -> np.ndarray:
+    """A garment's pixels (bool, full size): the person's pixels (`mask`) in `reach_rows`
+    whose CIELAB colour is nearest the dominant one of `sample_rows` (k-means with
+    `clusters` colours there) and within GARMENT_MAX_DISTANCE of it, connected to that
+    dominant region, without specks."""
+    H, W = mask.shape[:2]
+    out = np.zeros((H, W), bool)
+    ry0, ry1 = max(0, int(reach_rows[0])), min(H, int(np.ceil(reach_rows[1])))
+    sy0, sy1 = max(ry0, int(sample_rows[0])), min(ry1, int(np.ceil(sample_rows[1])))
+    bx, _, bw, _ = cv2.boundingRect(mask)
+    if bw == 0 or sy1 <= sy0:
+        return out
+    region = mask[ry0:ry1, bx:bx + bw] > 0
+    lab = cv2.cvtColor(np.ascontiguousarray(bgr[ry0:ry1, bx:bx + bw]), cv2.COLOR_BGR2LAB).astype(np.float32)
+    sample = region.copy()
+    sample[: sy0 - ry0] = False
+    sample[sy1 - ry0:] = False
+    pts = lab[sample]
+    if len(pts) < 4 * clusters:
+        return out
+    # Fixed seed: kmeans draws from OpenCV's global RNG.
+    cv2.setRNGSeed(0)
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.5)
+    _, labels, centres = cv2.kmeans(pts, clusters, None, criteria, 2, cv2.KMEANS_PP_CENTERS)
+    dominant = int(np.bincount(labels.ravel(), minlength=clusters).argmax())
+    distances = np.stack([np.linalg.norm(lab - c, axis=2) for c in centres])
+    nearest = (distances.argmin(axis=0) == dominant) & (distances[dominant] <= GARMENT_MAX_DISTANCE) & region
+    clean = cv2.morphologyEx(nearest.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n, comp, stats, _ = cv2.connectedComponentsWithStats(clean)
+    seeds = np.unique(comp[sample & (clean > 0)])
+    keep = np.isin(comp, [k for k in seeds if k != 0 and stats[k, cv2.CC_STAT_AREA] >= 0.05 * len(pts)])
+    out[ry0:ry1, bx:bx + bw] = keep
+    return out
+
+
+FEATHER_SIGMA_PX = 1.0  # the width of a person-only edit's fade at the mask's edge
+
+
+def _feathered(original: np.ndarray, changed: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """`changed` inside `region` (0/255) fading into `original` across the region's edge: a
+    Gaussian of FEATHER_SIGMA_PX over the region, so the edit has no hard outline of its own.
+    `changed` must hold the edit on the region grown by a pixel, which the fade reaches; nothing
+    beyond the region grown by 3 px (the Gaussian's support) changes."""
+    bx, by, bw, bh = cv2.boundingRect(region)
+    if bw == 0:
+        return original.copy()
+    H, W = region.shape[:2]
+    y0, y1, x0, x1 = max(0, by - 3), min(H, by + bh + 3), max(0, bx - 3), min(W, bx + bw + 3)
+    alpha = cv2.GaussianBlur((region[y0:y1, x0:x1] > 0).astype(np.float64), (7, 7), FEATHER_SIGMA_PX, borderType=cv2.BORDER_CONSTANT)
+    o = original[y0:y1, x0:x1].astype(np.float64)
+    c = changed[y0:y1, x0:x1].astype(np.float64)
+    out = original.copy()
+    out[y0:y1, x0:x1] = np.clip(np.rint(o + alpha[..., None] * (c - o)), 0, 255).astype(np.uint8)
     return out
 
 

@@ -49,12 +49,17 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     # landmarks, visibility and IoU thresholds), "ssdlite" or "yolov8" (a detector of another
     # family than the build's, with the detector's keys and `min_score`), or "none".
     "judge": {"name": "blazepose", "min_landmarks": 8, "min_visibility": 0.5, "min_iou": 0.3, "min_score": _codec.VERIFY_SCORE, **_DETECTOR_KEYS},
+    # Leftover limbs after a removal (`person_remains`): "mediapipe-selfie" (embedded; a person
+    # remains when its person pixels touching the hole, within ring_px, less everyone else's,
+    # are at least min_share of the hole) or "none".
+    "remains": {"name": "mediapipe-selfie", "threshold": 0.5, "min_share": 0.04, "ring_px": 3},
 }
 
 DETECTORS = ("ssdlite", "yolov8")
 SEGMENTERS = ("mediapipe-pose", "grabcut", "sam2")
 EDITORS = ("patchmatch", "exemplar", "flux-fill")
 JUDGES = ("blazepose", "ssdlite", "yolov8", "none")
+REMAINS = ("mediapipe-selfie", "none")
 
 
 def merged(config: dict | None) -> dict[str, dict[str, Any]]:
@@ -171,5 +176,13 @@ def build(config: dict | None = None):
         judge = DetectorJudge(make_detector(j), float(j["min_score"]), VERIFY_IOU)
     elif j["name"] != "none":
         raise ValueError(f"config judge.name = {j['name']!r}: available {', '.join(JUDGES)}")
+    r = c["remains"]
+    remains = None
+    if r["name"] == "mediapipe-selfie":
+        from .models.judge import SelfieRemainsJudge
+
+        remains = SelfieRemainsJudge(threshold=float(r["threshold"]), min_share=float(r["min_share"]), ring_px=int(r["ring_px"]))
+    elif r["name"] != "none":
+        raise ValueError(f"config remains.name = {r['name']!r}: available {', '.join(REMAINS)}")
     return PairGenerator(detector, segmenter, editor, prompts, relevance=RelevanceConfig(**c["relevance"]), bank=bank, judge=judge,
-                         removal_grow=float(e["removal_grow"]), removal_min_px=int(e["removal_min_px"]))
+                         removal_grow=float(e["removal_grow"]), removal_min_px=int(e["removal_min_px"]), remains=remains)

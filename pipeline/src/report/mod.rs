@@ -382,7 +382,7 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
                 if v.variant.starts_with("object") {
                     rates.object_checked += 1;
                     rates.object_person_gone += u64::from(!v.person);
-                    if v.role != "detector" {
+                    if v.role == "judge" {
                         let best = judge_scores.entry((p.bag.clone(), p.frame_index, v.variant.clone())).or_insert(f64::NEG_INFINITY);
                         *best = best.max(v.score);
                     }
@@ -392,7 +392,7 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
                 }
             }
             // An independent judge against the detector, on the same person of the same pair.
-            for v in said.iter().filter(|v| v.role != "detector") {
+            for v in said.iter().filter(|v| v.role == "judge") {
                 let detector = said.iter().find(|d| d.role == "detector" && d.variant == v.variant && d.person_index == v.person_index);
                 judge_disagreements += u64::from(detector.is_some_and(|d| d.person != v.person));
             }

@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=60, help="frames looked at, evenly spread")
     a = ap.parse_args(argv)
     config = tomllib.loads(a.config.read_text()) if a.config else {}
-    config = {**config, "bank": {"source": "none"}, "judge": {"name": "none"}}
+    config = {**config, "bank": {"source": "none"}, "judge": {"name": "none"}, "remains": {"name": "none"}}
     entries = build_from_dataset(a.dataset, a.out, build(config), a.count, a.frames)
     print(json.dumps({"out": str(a.out), "people": len(entries)}))
     if not entries:

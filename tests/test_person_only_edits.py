@@ -1,0 +1,168 @@
+"""Edits that touch only the person, and bystanders kept (issue 23, items 2 and 3), on real
+photos nobody here made: bus.jpg from the ultralytics wheel (two pedestrians shoulder to
+shoulder, a third cut off by the left edge), vtest.avi frames (a plaza crowd) and the KITTI
+sample (a walker). The second segmenter that looks for leftover limbs is mediapipe's selfie
+model, another network than the pose model whose masks make the holes."""
+
+from __future__ import annotations
+
+import importlib.resources
+import re
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from salsa_workers import _codec
+from salsa_workers.relevance import CameraModel
+
+ROOT = Path(__file__).resolve().parents[1]
+PATH = [[1.0 * i, 0.2 * i, 0.0] for i in range(1, 9)]
+EVERYONE = {"relevance": {"max_path_distance_m": 1e3, "max_range_m": 1e3}}
+
+
+def _bus():
+    img = cv2.imread(str(importlib.resources.files("ultralytics") / "assets" / "bus.jpg"))
+    return img, CameraModel(810, 1080, 900.0, 900.0, 405.0, 540.0, (0.0, 0.0, 1.5))
+
+
+def _kitti():
+    img = cv2.imread(str(ROOT / "tests" / "fixtures" / "kitti" / "000000.png"))
+    return img, CameraModel(img.shape[1], img.shape[0], 721.5, 721.5, 609.6, 172.9, (0.0, 0.0, 1.65))
+
+
+def _vtest(n: int):
+    cap = cv2.VideoCapture(str(ROOT.parent / "shared" / "data" / "vtest.avi"))
+    for _ in range(n + 1):
+        ok, img = cap.read()
+        assert ok
+    return img, CameraModel(640, 480, 600.0, 600.0, 320.0, 240.0, (0.0, 0.0, 7.0), (0.0, 0.5, 0.0), 0.0)
+
+
+PHOTOS = {"bus.jpg": _bus, "kitti": _kitti, "vtest640": lambda: _vtest(640)}
+
+
+@pytest.fixture(scope="module")
+def pipeline():
+    from salsa_workers.pipeline import build
+
+    return build(EVERYONE)
+
+
+@pytest.fixture(scope="module")
+def runs(pipeline):
+    out = {}
+    for name, load in PHOTOS.items():
+        img, cam = load()
+        out[name] = (img, pipeline.run(img, PATH, cam, name, 0, 0, 7))
+    return out
+
+
+def _changed(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return (cv2.absdiff(a, b).max(axis=2)) > 0
+
+
+def test_clothing_and_contrast_change_only_the_person(runs, pipeline):
+    """Every pixel a clothing or contrast variant changes lies in the person's mask grown by
+    PERSON_EDGE_PX, and the edit changes a good part of the person: not a rectangle."""
+    from salsa_workers.pairs import PERSON_EDGE_PX
+
+    seen = 0
+    for name, (img, r) in runs.items():
+        for p in r.pairs + r.dropped:
+            if p.variant not in ("appearance/clothing", "contrast/low", "contrast/high") or p.drop_reason == "no_person_mask":
+                continue
+            grown = pipeline._dilate(p.person_mask, PERSON_EDGE_PX) > 0
+            changed = _changed(img, p.edited)
+            assert not (changed & ~grown).any(), (name, p.variant, int((changed & ~grown).sum()))
+            share = changed[p.person_mask > 0].mean()
+            assert share > (0.15 if p.kind == "appearance" else 0.5), (name, p.variant, share)
+            # Not the box: pixels of the person's box outside their mask are untouched.
+            x0, y0, x1, y1 = (int(round(v)) for v in p.boxes[0])
+            box = np.zeros_like(grown)
+            box[y0:y1, x0:x1] = True
+            assert (box & ~grown).sum() > 0.1 * box.sum() and not (changed & box & ~grown).any()
+            seen += 1
+    assert seen >= 9
+
+
+def test_a_person_with_only_a_box_gets_no_person_only_edit(pipeline):
+    """GrabCut's last resort is the person's box; recolouring or pasting that would tint a
+    rectangle of background, so those variants are dropped as no_person_mask."""
+    from salsa_workers.models.segment import PersonMask
+
+    img, _ = _kitti()
+    box = (719.0, 151.0, 802.0, 307.0)
+    rect = np.zeros(img.shape[:2], np.uint8)
+    rect[151:307, 719:802] = 255
+    person = PersonMask(rect, "box")
+    from salsa_workers.pairs import Pair
+
+    def new_pair(variant, kind, people, edited, mask, **kw):
+        return Pair("id", variant, kind, None, [], kw.get("contrast"), people, [box], [0.0], {}, None, None, 0, edited, mask)
+
+    contrast = pipeline._contrast(img, 0, person, new_pair)
+    assert [p.drop_reason for p in contrast] == ["no_person_mask", None, "no_person_mask"]
+
+
+def test_the_hole_keeps_off_the_neighbours(runs, pipeline):
+    """bus.jpg: the man in the light coat stands shoulder to shoulder with a woman cut off by
+    the left edge and a man in a dark coat. The hole his removal fills avoids both of their
+    masks, where the hole as it was (before issue 23) took the woman's hand and part of the
+    other man's arm; the neighbours' pixels stay as they were in every verified object pair."""
+    img, r = runs["bus.jpg"]
+    light = next(i for i, d in enumerate(r.people) if d.box[0] < 100 and d.relevant)
+    pairs = [p for p in r.pairs if p.kind == "object" and p.people == [light]]
+    assert pairs, [(p.variant, p.people, p.drop_reason) for p in r.dropped]
+    others = [i for i, d in enumerate(r.people) if i != light]
+    assert len(others) == 2
+    masks = {i: pipeline.segmenter.segment(img, r.people[i].box).mask for i in others}
+    own = pipeline.segmenter.segment(img, r.people[light].box).mask
+    old_hole = pipeline._removal_hole(own, r.people[light])
+    # The control: the hole as it was reaches into both neighbours' masks.
+    for i in others:
+        assert int(((old_hole > 0) & (masks[i] > 0) & (own == 0)).sum()) > 200, i
+    for p in pairs:
+        changed = _changed(img, p.removed)
+        for i in others:
+            theirs = (cv2.erode(masks[i], np.ones((3, 3), np.uint8)) > 0) & (own == 0)
+            assert int((changed & theirs).sum()) == 0, (p.variant, i)
+
+
+def test_a_leftover_limb_is_found_by_the_second_segmenter(pipeline):
+    """The KITTI walker and bus.jpg's man in the light coat removed with holes that leave
+    their legs: the selfie segmenter finds person pixels touching the hole; the full hole
+    leaves none it counts."""
+    from salsa_workers.pairs import _Scene
+
+    assert pipeline.remains is not None and pipeline.remains.name == "mediapipe-selfie"
+    for img, cam in (_kitti(), _bus()):
+        r = pipeline.run(img, PATH, cam, "photo", 0, 0, 7, people_only=True)
+        i = max((k for k, d in enumerate(r.people) if d.relevant), key=lambda k: r.people[k].box[3] - r.people[k].box[1])
+        d = r.people[i]
+        scene = _Scene(img, r.people, {}, pipeline.segmenter, pipeline.detector)
+        mask = pipeline.segmenter.segment(img, d.box).mask
+        scene.masks[i] = mask
+        hole = pipeline._removal_hole(mask, d)
+        others = scene.others((i,), hole)
+        hole &= ~others
+        whole = pipeline.remains.remains(pipeline.editor.remove(img, hole, 1), hole, others)
+        legless = hole.copy()
+        legless[int(d.box[1] + 0.6 * (d.box[3] - d.box[1])):] = 0
+        half = pipeline.remains.remains(pipeline.editor.remove(img, legless, 1), legless, others)
+        # Legs alone are not much of a person to a selfie model (KITTI: 4.7% of the hole), but
+        # enough to pass min_share; the whole removal leaves nothing it counts.
+        assert not whole.person and half.person and half.score > whole.score, (whole, half)
+
+
+def test_every_drop_reason_is_declared_once():
+    """The reasons pairs.py gives are the declared ones (dataset_schema definitions), and
+    SPEC.md names each."""
+    source = (ROOT / "workers" / "salsa_workers" / "pairs.py").read_text()
+    given = set(re.findall(r'drop_reason = "(\w+)"', source))
+    given |= set(re.findall(r'"(no_\w+_person\w*|no_bank_person)"', source))
+    assert given and given <= set(_codec.DROP_REASONS), given - set(_codec.DROP_REASONS)
+    spec = (ROOT / "dataset_schema" / "SPEC.md").read_text()
+    assert all(f"`{r}`" in spec for r in _codec.DROP_REASONS), [r for r in _codec.DROP_REASONS if f"`{r}`" not in spec]
+    assert len(set(_codec.DROP_REASONS)) == len(_codec.DROP_REASONS)

@@ -729,7 +729,7 @@ def _garment(bgr: np.ndarray, mask: np.ndarray, sample_rows: tuple, reach_rows: 
     # Fixed seed: kmeans draws from OpenCV's global RNG.
     cv2.setRNGSeed(0)
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.5)
-    _, labels, centres = cv2.kmeans(pts, clusters, None, criteria, 2, cv2.KMEANS_PP_CENTERS)
+    _, labels, centres = cv2.kmeans(pts, clusters, np.zeros((len(pts), 1), np.int32), criteria, 2, cv2.KMEANS_PP_CENTERS)
     dominant = int(np.bincount(labels.ravel(), minlength=clusters).argmax())
     distances = np.stack([np.linalg.norm(lab - c, axis=2) for c in centres])
     nearest = (distances.argmin(axis=0) == dominant) & (distances[dominant] <= GARMENT_MAX_DISTANCE) & region

@@ -1,0 +1,63 @@
+"""The "can anything tell?" check (issue 23, item 5) on real video (vtest.avi), with edits
+whose answer is known: a flat fill of the ring's mean colour is told from the recording
+(AUC near 1), an edit that changes nothing is not (AUC 0.5); and the ROC AUC itself
+against a direct count over every positive-negative pair."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from salsa_workers.detectability import Sample, detectability, roc_auc
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def frames():
+    cap = cv2.VideoCapture(str(ROOT.parent / "shared" / "data" / "vtest.avi"))
+    out = []
+    i = 0
+    while len(out) < 60:
+        ok, f = cap.read()
+        assert ok
+        if i % 13 == 0:
+            out.append(f)
+        i += 1
+    return out
+
+
+def _samples(frames, edit):
+    rng = np.random.default_rng(3)
+    out = []
+    for k in range(len(frames) - 3):
+        mask = np.zeros(frames[k].shape[:2], np.uint8)
+        cx, cy = int(rng.integers(80, 560)), int(rng.integers(120, 400))
+        cv2.ellipse(mask, (cx, cy), (int(rng.integers(12, 30)), int(rng.integers(30, 60))), 0, 0, 360, 255, -1)
+        out.append(Sample(f"p{k}", "object", f"object/{k % 7}", "trash_can", ("vtest", k), edit(frames[k], mask), frames[k], mask))
+    return out
+
+
+def _flat(img, mask):
+    out = img.copy()
+    out[mask > 0] = img[mask > 0].reshape(-1, 3).mean(axis=0).astype(np.uint8)
+    return out
+
+
+def test_a_flat_fill_is_told_and_no_edit_is_not(frames):
+    flat = detectability(_samples(frames, _flat))
+    assert flat["auc"]["object"] >= 0.9, flat["auc"]
+    none = detectability(_samples(frames, lambda img, mask: img.copy()))
+    assert none["auc"]["object"] == 0.5, none["auc"]
+    assert flat["held_out_pairs"] >= 8 and flat["easiest"][0]["score"] > 0
+
+
+def test_roc_auc_is_the_share_of_ordered_pairs():
+    rng = np.random.default_rng(0)
+    pos, neg = rng.normal(1, 1, 40).round(1), rng.normal(0, 1, 50).round(1)
+    direct = np.mean([1.0 if p > n else 0.5 if p == n else 0.0 for p in pos for n in neg])
+    assert roc_auc(pos, neg) == pytest.approx(direct)
+    assert roc_auc(np.array([]), neg) is None

@@ -415,8 +415,13 @@ class PairGenerator:
         # off), so it is made on the bands grown by a pixel; it stays inside the mask grown by
         # PERSON_EDGE_PX.
         bands = ((upper | lower) * 255).astype(np.uint8)
-        grown_upper = self._dilate((upper * 255).astype(np.uint8), 1) > 0
-        grown_lower = (self._dilate((lower * 255).astype(np.uint8), 1) > 0) & ~grown_upper
+        # A garment's fringe the mask missed (the segmenter's edge lies a pixel or two inside
+        # the silhouette): pixels within 2 px of it, of the person's mask grown by as much, that
+        # have nearly the garment's colour.
+        near_person = self._dilate(mask, 2) > 0
+        grown_upper = _with_fringe(image, upper, near_person)
+        grown_lower = _with_fringe(image, lower, near_person) & ~grown_upper
+        bands = bands | ((grown_upper | grown_lower) * 255).astype(np.uint8)
         edited = _recolour(image, grown_upper, colours[jacket])
         edited = _recolour(edited, grown_lower, trousers[legs])
         edited = _feathered(image, edited, bands)
@@ -693,10 +698,16 @@ def _recolour(bgr: np.ndarray, region: np.ndarray, rgb: tuple) -> np.ndarray:
     lab = cv2.cvtColor(np.ascontiguousarray(bgr[by:by + bh, bx:bx + bw]), cv2.COLOR_BGR2LAB).astype(np.float32)
     target = cv2.cvtColor(np.array([[rgb[::-1]]], np.uint8), cv2.COLOR_BGR2LAB).astype(np.float32)[0, 0]
     sel = lab[r]
-    # Keep the shading: move L towards the target's mean, keep its variation.
+    # A dyed garment, not a painted one: its lightness moves halfway to the colour's (a black
+    # coat becomes a dark red one, not a flat bright one) with its shading scaled alike, and
+    # the colour's chroma shrinks with the lightness, as a dark fabric's does.
     l = sel[:, 0]
-    sel[:, 0] = np.clip(target[0] + 0.8 * (l - l.mean()), 0, 255)
-    sel[:, 1:] = target[1:]
+    mean_l = float(l.mean())
+    new_l = mean_l + 0.5 * (float(target[0]) - mean_l)
+    shading = float(np.clip((new_l + 10.0) / (mean_l + 10.0), 0.5, 2.5))
+    sel[:, 0] = np.clip(new_l + shading * (l - mean_l), 0, 255)
+    chroma = min(1.0, new_l / max(float(target[0]), 1.0))
+    sel[:, 1:] = 128.0 + chroma * (target[1:] - 128.0) + 0.5 * (sel[:, 1:] - sel[:, 1:].mean(axis=0))
     lab[r] = sel
     out = bgr.copy()
     out[by:by + bh, bx:bx + bw][r] = cv2.cvtColor(np.clip(lab, 0, 255).astype(np.uint8), cv2.COLOR_LAB2BGR)[r]
@@ -704,6 +715,23 @@ def _recolour(bgr: np.ndarray, region: np.ndarray, rgb: tuple) -> np.ndarray:
 
 
 GARMENT_MAX_DISTANCE = 20.0  # 8-bit CIELAB units from a garment's colour
+
+
+def _with_fringe(bgr: np.ndarray, garment: np.ndarray, allowed: np.ndarray, px: int = 2) -> np.ndarray:
+    """`garment` (bool) and the pixels within `px` of it, inside `allowed`, whose CIELAB colour
+    is within twice GARMENT_MAX_DISTANCE of the garment's mean."""
+    if not garment.any():
+        return garment.copy()
+    bx, by, bw, bh = cv2.boundingRect(garment.astype(np.uint8))
+    H, W = garment.shape[:2]
+    y0, y1, x0, x1 = max(0, by - px), min(H, by + bh + px), max(0, bx - px), min(W, bx + bw + px)
+    g = garment[y0:y1, x0:x1]
+    lab = cv2.cvtColor(np.ascontiguousarray(bgr[y0:y1, x0:x1]), cv2.COLOR_BGR2LAB).astype(np.float32)
+    near = cv2.dilate(g.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1,) * 2)) > 0
+    close = np.linalg.norm(lab - lab[g].mean(axis=0), axis=2) <= 2 * GARMENT_MAX_DISTANCE
+    out = garment.copy()
+    out[y0:y1, x0:x1] |= near & close & allowed[y0:y1, x0:x1]
+    return out
 
 
 def _garment(bgr: np.ndarray, mask: np.ndarray, sample_rows: tuple, reach_rows: tuple, clusters: int = 3) -> np.ndarray:

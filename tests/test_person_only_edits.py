@@ -166,3 +166,25 @@ def test_every_drop_reason_is_declared_once():
     spec = (ROOT / "dataset_schema" / "SPEC.md").read_text()
     assert all(f"`{r}`" in spec for r in _codec.DROP_REASONS), [r for r in _codec.DROP_REASONS if f"`{r}`" not in spec]
     assert len(set(_codec.DROP_REASONS)) == len(_codec.DROP_REASONS)
+
+
+def test_a_changed_neighbour_is_caught(runs, pipeline):
+    """The rule that catches a damaged neighbour, on bus.jpg: the dark-coated man painted
+    over (his box filled from the rest of the photo, as a hole that ignored him would take
+    him) is no longer found where he stood, so such a pair is dropped as bystander_changed;
+    the photo as it is keeps him."""
+    from salsa_workers.pairs import _changed as changed_of
+    from salsa_workers.pairs import _people_boxes, _Scene
+
+    img, r = runs["bus.jpg"]
+    light = next(i for i, d in enumerate(r.people) if d.box[0] < 100 and d.relevant)
+    dark = next(i for i, d in enumerate(r.people) if d.box[0] > 150)
+    scene = _Scene(img, r.people, {}, pipeline.segmenter, pipeline.detector)
+    x0, y0, x1, y1 = (int(round(v)) for v in r.people[dark].box)
+    hole = np.zeros(img.shape[:2], np.uint8)
+    hole[y0:y1, x0:x1] = 255
+    # Filled from the photo, copying from nobody else (as removal fills).
+    others = _people_boxes(img.shape[:2], [d.box for k, d in enumerate(r.people) if k != dark])
+    damaged = pipeline.editor.remove(img, hole, 1, exclude=others)
+    assert not scene.bystanders_kept((light,), damaged, changed_of(img, damaged))
+    assert scene.bystanders_kept((light,), img.copy(), changed_of(img, img))

@@ -153,3 +153,32 @@ def test_both_judges_are_counted_from_the_people_records(built_dataset, report):
     assert want["blazepose"]["object_checked"] > 0
     html = (out / "index.html").read_text()
     assert 'class="judges"' in html and "blazepose" in html
+
+
+def test_the_edit_classifier_goes_on_the_page(built_dataset, tmp_path):
+    """python -m salsa_workers.detectability on the built dataset, then `salsa report
+    --classifier`: the AUCs on the page and in report.json as the classifier wrote them, its
+    easiest pairs among those shown for review (with their crops); a result naming a pair
+    the dataset lacks is refused with the pair's id."""
+    from salsa_workers.detectability import main as detectability
+
+    result = tmp_path / "classifier.json"
+    assert detectability([str(built_dataset), "--json", str(result)]) == 0
+    written = json.loads(result.read_text())
+    assert written["held_out_pairs"] > 0 and written["auc"]["all"] is not None
+    out = tmp_path / "report"
+    r = run_salsa("report", built_dataset, "--out", out, "--classifier", result, check=False)
+    assert r.returncode in (0, 1), r.stderr
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["classifier"]["auc"] == written["auc"]
+    shown = rep["worst"]["easiest for the edit classifier"]
+    assert [p["pair_id"] for p in shown] == [p["pair_id"] for p in written["easiest"][:8]]
+    page = (out / "index.html").read_text()
+    for group in written["auc"]:
+        assert f'data-group="{group}"' in page
+    for p in shown:
+        assert (out / "img" / f"{p['pair_id']}-edited.jpg").exists()
+    written["easiest"][0]["pair_id"] = "0" * 20
+    result.write_text(json.dumps(written))
+    r = run_salsa("report", built_dataset, "--out", tmp_path / "again", "--classifier", result, check=False)
+    assert r.returncode == 2 and "0" * 20 in r.stderr and str(result) in r.stderr, r.stderr

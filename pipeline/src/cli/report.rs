@@ -13,10 +13,17 @@ pub struct ReportArgs {
     pub dataset: PathBuf,
     #[arg(long)]
     pub out: PathBuf,
+    /// A result of `python -m salsa_workers.detectability DATASET --json FILE`: its held-out
+    /// AUCs go on the page, its easiest pairs among those shown for review.
+    #[arg(long)]
+    pub classifier: Option<PathBuf>,
 }
 
 pub fn run(a: ReportArgs) -> anyhow::Result<ExitCode> {
-    let report = salsa::report::figures(&a.dataset)?;
+    let mut report = salsa::report::figures(&a.dataset)?;
+    if let Some(file) = &a.classifier {
+        salsa::report::classifier::add(&mut report, &a.dataset, file)?;
+    }
     let index = salsa::report::html::write(&a.dataset, &report, &a.out)?;
     let failed: Vec<&salsa::report::Check> = report.checks.iter().filter(|c| !c.ok).collect();
     let f = &report.funnel;

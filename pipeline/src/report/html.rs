@@ -302,6 +302,18 @@ svg .bar{{fill:#4c78a8}} svg .pt{{fill:#4c78a8;opacity:.6}} svg polyline.profile
         let _ = write!(h, "</table><p>The detector and the independent judge disagree on {} (pair, person) verdicts; a pair verifies only where every judge agrees it should.</p>", r.judge_disagreements);
     }
 
+    if let Some(c) = &r.classifier {
+        let _ = write!(
+            h,
+            r#"<h2>Can anything tell?</h2><p>A classifier fitted to tell the band along each edit's boundary from the same band unedited, on {} pairs, scored on {} held out by frame: ROC AUC 0.5 means it cannot tell the edits from the recording, 1.0 that it always can (<code>python -m salsa_workers.detectability</code>). The pairs it finds easiest are among those for review below.</p><table class="classifier"><tr><th>pairs</th><th>held-out ROC AUC</th></tr>"#,
+            c.pairs, c.held_out_pairs
+        );
+        for (group, auc) in &c.auc {
+            let _ = write!(h, r#"<tr data-group="{g}"><td>{g}</td><td>{}</td></tr>"#, opt(*auc, 3), g = escape(group));
+        }
+        h.push_str("</table>");
+    }
+
     if !r.camera_mounts.is_empty() {
         h.push_str(r#"<h2>Camera mount</h2><p>The feet of the people the LiDAR placed, against their distance: on the profile's curve when the camera is where the profile assumes it; <code>salsa calibrate</code> fits the other curve.</p><div class="plots">"#);
         for m in &r.camera_mounts {

@@ -1,6 +1,7 @@
 //! `salsa report`: every figure of a dataset's QA report, computed from the dataset alone
 //! (`figures`), then drawn as a static HTML page with SVG plots and sample images (`html`).
 
+pub mod classifier;
 pub mod detectability;
 pub mod html;
 pub mod svg;
@@ -207,6 +208,8 @@ pub struct Report {
     pub camera_mounts: Vec<MountPlot>,
     pub samples: BTreeMap<String, Vec<PairRef>>,
     pub worst: BTreeMap<String, Vec<PairRef>>,
+    /// The edit classifier's result, when `salsa report --classifier` is given one.
+    pub classifier: Option<classifier::Classifier>,
 }
 
 /// What one judge said in verification (SPEC.md, "Pairs"): over object pairs, how often it
@@ -588,6 +591,7 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
         samples,
         worst,
         camera_mounts,
+        classifier: None,
     })
 }
 

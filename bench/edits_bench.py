@@ -11,7 +11,9 @@ models the pipeline does not use for the rule they check:
   the replaced person's own pose mask), the mean per pair;
 - outside the person: over clothing and contrast variants, pixels changed outside the
   person's pose mask grown by 4 px, the largest;
-- seconds per frame on one core.
+- seconds per frame (OpenCV on one thread);
+and over every photo's pairs together, the held-out ROC AUC of the edit classifier
+(salsa_workers.detectability: 0.5, it cannot tell the edits' boundary bands from the photo's).
 Run it on a checkout before issue 23 and after to compare (the note quotes both).
 """
 
@@ -29,6 +31,7 @@ import cv2
 import numpy as np
 
 from salsa_testkit.people import default_video
+from salsa_workers.detectability import Sample, detectability
 from salsa_workers.pipeline import build
 from salsa_workers.relevance import CameraModel
 
@@ -79,12 +82,16 @@ def main():
     g = build({"relevance": {"max_path_distance_m": 1e3, "max_range_m": 1e3}})
     seg = mp.solutions.selfie_segmentation.SelfieSegmentation(model_selection=0)
     rows = []
+    samples = []
     print(f"{'photo':<14} {'made':>5} {'verified':>8} {'bystander px/pair':>18} {'outside person px':>18} {'s/frame':>8}  drops")
     for name, img, cam in photos():
         t = time.perf_counter()
         r = g.run(img, PATH, cam, name, 0, 0, 7)
         secs = time.perf_counter() - t
         made = r.pairs + r.dropped
+        for p in r.pairs:
+            if p.mask.any() and p.contrast != "original":
+                samples.append(Sample(p.pair_id, p.kind, p.variant, p.category, (name, 0), p.edited, img, p.mask))
         drops = collections.Counter(p.drop_reason for p in r.dropped)
         own = {}
         bystander = []
@@ -116,8 +123,10 @@ def main():
                "outside_person_px_max": outside, "seconds_per_frame": round(secs, 2)}
         rows.append(row)
         print(f"{name:<14} {row['made']:>5} {row['verified']:>8} {str(row['bystander_px_per_object_pair']):>18} {outside:>18} {secs:>8.2f}  {row['drops']}")
+    tell = detectability(samples)
+    print(f"edit classifier over {tell['pairs']} verified pairs ({tell['held_out_pairs']} held out): held-out ROC AUC {tell['auc']}")
     a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(rows, indent=1))
+    a.out.write_text(json.dumps({"photos": rows, "classifier_auc": tell["auc"]}, indent=1))
 
 
 if __name__ == "__main__":

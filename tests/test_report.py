@@ -130,8 +130,9 @@ def test_camera_mount_plot_of_a_camera_where_the_profile_says(report):
 
 
 def test_both_judges_are_counted_from_the_people_records(built_dataset, report):
-    """The report's per-judge rates, recounted here from the verdicts on every person record
-    of pairs.mcap (stock reader), and the page's table of them."""
+    """The report's per-judge rates (the detector, the independent judge and the leftover-limb
+    check), recounted here from the verdicts on every person record of pairs.mcap (stock
+    reader), and the page's table of them."""
     out, rep, _ = report
     want: dict = {}
     disagree = 0
@@ -148,9 +149,12 @@ def test_both_judges_are_counted_from_the_people_records(built_dataset, report):
                         j["appearance_checked"] += 1
                         j["appearance_person_present"] += v["person"]
                 disagree += sum(v["person"] != judges["ssdlite-mobilenetv2"]["person"] for n, v in judges.items() if v["role"] == "judge")
-    assert set(want) == {"ssdlite-mobilenetv2", "blazepose"} and want["blazepose"]["role"] == "judge", want
+    assert set(want) == {"ssdlite-mobilenetv2", "blazepose", "mediapipe-selfie"}, want
+    assert want["blazepose"]["role"] == "judge" and want["mediapipe-selfie"]["role"] == "remains", want
     assert rep["judges"] == want and rep["judge_disagreements"] == disagree
     assert want["blazepose"]["object_checked"] > 0
+    # The leftover-limb check looks at object pairs' holes only.
+    assert want["mediapipe-selfie"]["object_checked"] > 0 and want["mediapipe-selfie"]["appearance_checked"] == 0
     html = (out / "index.html").read_text()
     assert 'class="judges"' in html and "blazepose" in html
 

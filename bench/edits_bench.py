@@ -32,6 +32,7 @@ import numpy as np
 
 from salsa_testkit.people import default_video
 from salsa_workers.detectability import Sample, detectability
+from salsa_workers.models.judge import SelfieRemainsJudge
 from salsa_workers.pipeline import build
 from salsa_workers.relevance import CameraModel
 
@@ -54,33 +55,26 @@ def photos():
 
 
 def selfie_mask(seg, img, box):
+    """A person's pixels by the selfie segmenter, on a crop around their box, kept to the box
+    (the crop may hold the replaced person too)."""
     x0, y0, x1, y1 = box
     w, h = x1 - x0, y1 - y0
     H, W = img.shape[:2]
-    cx0, cy0, cx1, cy1 = int(max(0, x0 - 0.3 * w)), int(max(0, y0 - 0.15 * h)), int(min(W, x1 + 0.3 * w)), int(min(H, y1 + 0.15 * h))
-    crop = img[cy0:cy1, cx0:cx1]
-    s = 256 / max(crop.shape[:2])
-    small = cv2.resize(crop, (max(1, round(crop.shape[1] * s)), max(1, round(crop.shape[0] * s))), interpolation=cv2.INTER_AREA)
-    sq = np.zeros((256, 256, 3), np.uint8)
-    sq[: small.shape[0], : small.shape[1]] = small
-    prob = seg.process(cv2.cvtColor(sq, cv2.COLOR_BGR2RGB)).segmentation_mask[: small.shape[0], : small.shape[1]]
+    rect = (int(max(0, x0 - 0.3 * w)), int(max(0, y0 - 0.15 * h)), int(min(W, x1 + 0.3 * w)), int(min(H, y1 + 0.15 * h)))
     out = np.zeros((H, W), bool)
-    out[cy0:cy1, cx0:cx1] = cv2.resize(prob, (crop.shape[1], crop.shape[0])) > 0.5
-    # Only what lies in their own box: the crop may hold the replaced person too.
+    out[rect[1]:rect[3], rect[0]:rect[2]] = seg.person_pixels(img, rect)
     keep = np.zeros_like(out)
     keep[int(y0):int(np.ceil(y1)), int(x0):int(np.ceil(x1))] = True
     return out & keep
 
 
 def main():
-    import mediapipe as mp
-
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "edits_bench.json")
     a = ap.parse_args()
     cv2.setNumThreads(1)
     g = build({"relevance": {"max_path_distance_m": 1e3, "max_range_m": 1e3}})
-    seg = mp.solutions.selfie_segmentation.SelfieSegmentation(model_selection=0)
+    seg = SelfieRemainsJudge()
     rows = []
     samples = []
     print(f"{'photo':<14} {'made':>5} {'verified':>8} {'bystander px/pair':>18} {'outside person px':>18} {'s/frame':>8}  drops")

@@ -32,6 +32,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from . import _codec
+
 RING_OUT = 6  # px outside the edit mask's boundary
 RING_IN = 6  # px inside it, for removals
 PERSON_ONLY = ("appearance/clothing", "contrast/low", "contrast/high")
@@ -52,8 +54,6 @@ class Sample:
     @property
     def depth(self) -> int:
         """How deep inside the mask's boundary the ring reaches."""
-        from . import _codec
-
         return int(_codec.PERSON_EDGE_PX) if self.variant in PERSON_ONLY else RING_IN
 
 

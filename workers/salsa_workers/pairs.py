@@ -335,15 +335,15 @@ class PairGenerator:
         verified: list[Pair] = []
         dropped: list[Pair] = []
         verdicts: dict = {}  # (judge, image, box) -> Verdict: object pairs of one removal share one
+        roles = {j.name: "detector" if j is self.judges[0] else "judge" for j in self.judges}
+        if self.remains is not None:
+            roles[self.remains.name] = "remains"
         for pr in pairs:
             self._verify(image, pr, verdicts, scene)
             (verified if pr.verified else dropped).append(pr)
             # Each person's record carries the judges' verdicts on the pairs that edit them.
             for k, i in enumerate(pr.people):
                 if pr.judged:
-                    roles = {j.name: "detector" if j is self.judges[0] else "judge" for j in self.judges}
-                    if self.remains is not None:
-                        roles[self.remains.name] = "remains"
                     decisions[i].judged[pr.variant] = {
                         name: {"role": role, "person": pr.judged[name][k][0], "score": pr.judged[name][k][1]}
                         for name, role in roles.items() if name in pr.judged}
@@ -411,17 +411,14 @@ class PairGenerator:
         # it; face, hands, shirt and shoes keep theirs.
         upper = _garment(image, mask, (y0 + 0.18 * h, y0 + 0.5 * h), (y0 + 0.12 * h, y0 + 0.72 * h))
         lower = _garment(image, mask & ~(upper * 255).astype(np.uint8), (y0 + 0.62 * h, y0 + 0.88 * h), (y0 + 0.45 * h, y0 + 0.95 * h))
-        # The recolouring fades in over the mask's edge (a segmenter's edge is a pixel or two
-        # off), so it is made on the bands grown by a pixel; it stays inside the mask grown by
-        # PERSON_EDGE_PX.
-        bands = ((upper | lower) * 255).astype(np.uint8)
-        # A garment's fringe the mask missed (the segmenter's edge lies a pixel or two inside
-        # the silhouette): pixels within 2 px of it, of the person's mask grown by as much, that
-        # have nearly the garment's colour.
+        # With each garment's fringe the mask missed (a segmenter's edge lies a pixel or two
+        # inside the silhouette): pixels within 2 px of it, of the person's mask grown by as
+        # much, that have nearly the garment's colour. The recolouring fades in across the
+        # result's edge and stays inside the mask grown by PERSON_EDGE_PX.
         near_person = self._dilate(mask, 2) > 0
         grown_upper = _with_fringe(image, upper, near_person)
         grown_lower = _with_fringe(image, lower, near_person) & ~grown_upper
-        bands = bands | ((grown_upper | grown_lower) * 255).astype(np.uint8)
+        bands = ((grown_upper | grown_lower) * 255).astype(np.uint8)
         edited = _recolour(image, grown_upper, colours[jacket])
         edited = _recolour(edited, grown_lower, trousers[legs])
         edited = _feathered(image, edited, bands)
@@ -614,8 +611,8 @@ class _Scene:
         """The pixels (0/255) of the bystanders of an edit of `people` whose boxes come within
         BYSTANDER_MARGIN_PX of `near`'s pixels: each one's mask grown by the margin. Where it
         overlaps the mask of an edited person who stands nearer the camera (their feet lower
-        in the image), those pixels are the nearer person's: two segmenters' crops both claim
-        the pixels where people overlap, and the nearer one is the one seen there."""
+        in the image), those pixels are the nearer person's: segmented each from their own crop,
+        both claim the pixels where they overlap, and the nearer one is the one seen there."""
         out = np.zeros(self.image.shape[:2], np.uint8)
         nx, ny, nw, nh = cv2.boundingRect(near)
         if nw == 0:
@@ -775,8 +772,9 @@ FEATHER_SIGMA_PX = 1.0  # the width of a person-only edit's fade at the mask's e
 def _feathered(original: np.ndarray, changed: np.ndarray, region: np.ndarray) -> np.ndarray:
     """`changed` inside `region` (0/255) fading into `original` across the region's edge: a
     Gaussian of FEATHER_SIGMA_PX over the region, so the edit has no hard outline of its own.
-    `changed` must hold the edit on the region grown by a pixel, which the fade reaches; nothing
-    beyond the region grown by 3 px (the Gaussian's support) changes."""
+    Just outside the region the fade still reaches: where `changed` holds the edit there too
+    (the contrast variants make it on the region grown by a pixel) the edge softens outward as
+    well; nothing beyond the region grown by 3 px (the Gaussian's support) changes."""
     bx, by, bw, bh = cv2.boundingRect(region)
     if bw == 0:
         return original.copy()

@@ -16,6 +16,15 @@ the person really stands in base_link. A second build of each bag with `[build]
 calibrate_per_bag` prints the camera its first pass fitted. Prints, per mount and
 method, the people, the ground error's median and 90th percentile, the share not placed, and
 which source the build used. Bags and builds are cached in bench/out/.
+
+On the real recording (KITTI object sample 000000, tests/fixtures/kitti/: a walker 8.7 m
+ahead, its real returns and label), each case below builds the bag with every person
+relevant by path (tests/fixtures/worker_everyone_relevant.toml) and prints, over the frames,
+the share placed by the LiDAR, the walker's median ground error, the share `unplaced`, and
+how many frames made the walker relevant more than 1 m from its label, beside how many would
+have been without the placement rule (every placed person relevant, as before it).
+
+    python bench/grounding_bench.py --only kitti
 """
 
 from __future__ import annotations
@@ -23,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import statistics
 import subprocess
 import sys
@@ -135,7 +145,8 @@ def measure(bag: Path, salsa: str, max_distance: float) -> dict[str, dict]:
                     not_placed[name] += 1
                 else:
                     errors[name].append(math.hypot(g[0] - bx, g[1] - by))
-            sources[q.get("ground_source") or "none"] = sources.get(q.get("ground_source") or "none", 0) + 1
+            how = f"{q.get('ground_source') or 'none'}/{q.get('placement') or 'none'}"
+            sources[how] = sources.get(how, 0) + 1
     first_pass = per_bag_fit(bag, salsa)
     out: dict[str, dict] = {"fit": {"pitch_deg": math.degrees(fitted.mount_rpy[1]), "true_pitch_deg": math.degrees(truth["camera_mount"]["rpy"][1]),
                                     "z": fitted.mount_xyz[2], "true_z": truth["camera_mount"]["xyz"][2],
@@ -150,17 +161,83 @@ def measure(bag: Path, salsa: str, max_distance: float) -> dict[str, dict]:
     return out
 
 
+KITTI_CASES = ("right camera model", "right intrinsics, profile's mount", "mount given 1.2 m too low",
+               "intrinsics given 0.6x, right mount", "camera alone, profile's mount", "camera alone, right model")
+
+
+def kitti_case(case: str, salsa: str) -> dict:
+    """One build of the KITTI bag under `case`; the walker's records measured against its label."""
+    from salsa_testkit.kitti import write_bag
+
+    folder = ROOT / "tests" / "fixtures" / "kitti"
+    slug = "".join(ch if ch.isalnum() else "_" for ch in case)
+    bag = OUT / f"kitti-{slug}.bag"
+    info = not case.startswith("intrinsics given")
+    truth = write_bag(folder, bag, camera_info=info)
+    m, cam = truth["camera"]["mount"], truth["camera"]
+    lines = [(ROOT / "tests" / "fixtures" / "worker_everyone_relevant.toml").read_text().replace("[relevance]", "[worker.relevance]")]
+    if case.startswith("camera alone"):
+        lines.append("lidar_grounding = false")
+    mount = None if "profile's mount" in case else m
+    if case.startswith("mount given"):
+        mount = {"xyz": [m["xyz"][0], m["xyz"][1], m["xyz"][2] - 1.2], "rpy": m["rpy"]}
+    if case.startswith("intrinsics given"):
+        lines.append("[robot.jackal.camera]")
+        lines += [f"{k} = {cam[k]}" for k in ("width", "height", "cx", "cy")] + [f"{k} = {0.6 * cam[k]:.3f}" for k in ("fx", "fy")]
+    if mount is not None:
+        lines.append(f"[robot.jackal.camera.mount]\nxyz = {json.dumps(mount['xyz'])}\nrpy = {json.dumps(mount['rpy'])}")
+    cfg = bag.with_suffix(".toml")
+    cfg.write_text("\n".join(lines) + "\n")
+    ds = bag.with_suffix(".ds")
+    shutil.rmtree(ds, ignore_errors=True)  # the bench's own output, rebuilt for this binary
+    subprocess.run([salsa, "build", str(bag), "--out", str(ds), "--workers", "1", "--config", str(cfg)], check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    out = subprocess.run([salsa, "inspect", "frames", str(ds), "--json"], check=True, capture_output=True, text=True).stdout
+    lb = truth["box"]
+
+    def iou(a, b) -> float:
+        w, h = min(a[2], b[2]) - max(a[0], b[0]), min(a[3], b[3]) - max(a[1], b[1])
+        inter = max(0.0, w) * max(0.0, h)
+        return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+
+    walker = [max(f["people"] or [], key=lambda p: iou(p["box"], lb)) for f in map(json.loads, out.splitlines()) if f["people"]]
+    walker = [p for p in walker if iou(p["box"], lb) > 0.6]
+    errors = [math.hypot(p["ground"][0] - truth["ground"][0], p["ground"][1] - truth["ground"][1]) if p["ground"] else math.inf for p in walker]
+    n = len(walker)
+    return {"frames": n, "lidar": sum(p["ground_source"] == "lidar" and p["reason"] != "unplaced" for p in walker) / n if n else math.nan,
+            "median": statistics.median(errors) if errors else math.nan, "unplaced": sum(p["reason"] == "unplaced" for p in walker) / n if n else math.nan,
+            "wrong_relevant": sum(p["relevant"] and e > 1.0 for p, e in zip(walker, errors)),
+            "wrong_before": sum(p["placement"] is not None and e > 1.0 for p, e in zip(walker, errors)),
+            "placements": sorted({p["placement"] or "none" for p in walker})}
+
+
+def kitti_table(salsa: str) -> None:
+    print("the KITTI walker (real image, returns and label), every person relevant by path; per case over the bag's frames:")
+    print(f"{'case':38}{'frames':>7}{'LiDAR':>8}{'median m':>10}{'unplaced':>10}{'relevant >1 m off':>19}{'(before)':>10}   placements")
+    for case in KITTI_CASES:
+        r = kitti_case(case, salsa)
+        print(f"{case:38}{r['frames']:7d}{100 * r['lidar']:7.0f}%{r['median']:10.2f}{100 * r['unplaced']:9.0f}%{r['wrong_relevant']:19d}"
+              f"{r['wrong_before']:10d}   {', '.join(r['placements'])}")
+    print("targets: with the right model and with the right intrinsics but the profile's mount, >= 80% placed by the LiDAR, "
+          "median <= 0.25 m; with a wrong model, no frame relevant more than 1 m off")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--max-distance", type=float, default=8.0)
     ap.add_argument("--salsa", default=str(ROOT / "target" / "release" / "salsa"))
+    ap.add_argument("--only", choices=("generated", "kitti"), help="one of the two tables")
     a = ap.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
+    if a.only != "generated":
+        kitti_table(a.salsa)
+        if a.only == "kitti":
+            return
     from salsa_testkit.scandgen.profiles import PROFILES
 
     print(f"ground error of the people within {a.max_distance:.0f} m that `salsa build` detected (embedded CPU pipeline), against the generator's truth")
-    print(f"{'true camera mount':24}{'ground from':>26}{'people':>8}{'median m':>10}{'p90 m':>8}{'not placed':>12}   sources")
+    print(f"{'true camera mount':24}{'ground from':>26}{'people':>8}{'median m':>10}{'p90 m':>8}{'not placed':>12}   ground source/placement")
     for name, (pitch, dz) in MOUNTS.items():
         r = measure(bag_for(name, pitch, dz, a.seconds, PROFILES["jackal"]), a.salsa, a.max_distance)
         for how, label in (("box", "profile camera, box bottom"), ("camera", "profile camera, feet"), ("lidar", "LiDAR, camera fallback"),

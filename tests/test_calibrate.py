@@ -69,3 +69,9 @@ def test_a_build_calibrates_each_bag_in_a_first_pass(make_bag, tmp_path):
     assert (build["calibrate_per_bag"], build["calibration_frames"], build["calibration_min_people"]) == (True, 60, 8), build
     before, after = camera_disagreement(plain), camera_disagreement(calibrated)
     assert after < 0.5 * before, (before, after)
+    # The fitted camera is calibrated: it confirms the LiDAR's placements, where the
+    # profile's assumed one confirms none and places nobody on its own.
+    def placements(ds) -> set[str]:
+        return {p["placement"] for f in inspect_frames(ds) for p in f["people"] or [] if p.get("placement")}
+
+    assert "lidar_confirmed" in placements(calibrated) and placements(plain) <= {"lidar", "assumed_camera"}, (placements(plain), placements(calibrated))

@@ -23,7 +23,8 @@ def item():
         "item_id": "a.bag/3", "bag": "a.bag", "frame_index": 3, "stamp_ns": 1_634_000_000_400_000_000, "dataset_seed": 2**64 - 5,
         "waypoints": [[0.4 * i, 0.01, -0.2] for i in range(1, 9)],
         "camera": {"width": 1280, "height": 720, "fx": 640.0, "fy": 640.0, "cx": 640.0, "cy": 360.0,
-                   "mount_xyz": [0.25, 0.0, 0.45], "mount_rpy": [0.0, 0.1, 0.0], "base_height_m": 0.0635},
+                   "mount_xyz": [0.25, 0.0, 0.45], "mount_rpy": [0.0, 0.1, 0.0], "base_height_m": 0.0635,
+                   "intrinsics_source": "camera_info", "mount_source": "profile"},
         "image_format": "jpeg", "image": b"\xff\xd8abc\xff\xd9", "options_json": "{}",
         "obstacles_x": [1.5, -0.25], "obstacles_y": [0.5, 3.0],
     }

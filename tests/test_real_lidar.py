@@ -49,7 +49,10 @@ def test_a_real_walker_is_placed_by_the_lidar_within_a_quarter_metre(tmp_path, m
     people = the_pedestrian(tmp_path / "ds", truth["box"])
     assert len(people) >= 3
     for p in people:
-        assert p["ground_source"] == "lidar", p
+        # With the mount given, the bag's intrinsics make the model calibrated and its feet
+        # confirm the LiDAR; the profile's mount is an assumption that confirms nothing.
+        assert p["ground_source"] == "lidar" and p["placement"] == ("lidar_confirmed" if mount == "calibrated" else "lidar"), p
+        assert p["reason"] != "unplaced", p
         error = math.hypot(p["ground"][0] - truth["ground"][0], p["ground"][1] - truth["ground"][1])
         assert error <= 0.25, (error, p["ground"], truth["ground"])
     # The intrinsics the build used are the bag's: the camera distance of the feet is within
@@ -67,3 +70,46 @@ def test_without_its_camera_info_the_image_does_not_fit_the_profile_and_the_buil
         assert said in r.stderr, (said, r.stderr)
     # The labelled frames are kept: only the build refused.
     assert (tmp_path / "ds" / "frames.mcap").exists()
+
+
+@pytest.mark.parametrize("case", ["a wrong mount given", "wrong intrinsics given", "the camera alone through the profile's mount"])
+def test_with_a_wrong_camera_model_the_real_walker_is_unplaced_not_relevant(tmp_path, case):
+    """Issue 24, item 4, on the real recording: where the only placement is a guess, or the
+    LiDAR and a camera model the user vouches for disagree, the walker is `unplaced`: never
+    relevant, never given an object, and the report counts them."""
+    bag = tmp_path / "kitti-000000.bag"
+    truth = write_bag(FIXTURE, bag, camera_info=case != "wrong intrinsics given")
+    cfg = tmp_path / "wrong.toml"
+    m, cam = truth["camera"]["mount"], truth["camera"]
+    if case == "wrong intrinsics given":
+        # The right mount, focal lengths 0.6 of the real ones: the box makes the walker too
+        # tall for the LiDAR's cluster and the feet back-project 3.4 m too close, where the
+        # LiDAR sees through to the street behind.
+        given = [f"{k} = {cam[k]}" for k in ("width", "height", "cx", "cy")] + [f"{k} = {0.6 * cam[k]:.3f}" for k in ("fx", "fy")]
+        cfg.write_text("[robot.jackal.camera]\n" + "\n".join(given) + f"\n[robot.jackal.camera.mount]\nxyz = {json.dumps(m['xyz'])}\n"
+                       f"rpy = {json.dumps(m['rpy'])}\n")
+        want = {"placement": "disagreement", "ground_source": "camera"}
+    elif case == "a wrong mount given":
+        # The right pitch and roll, but the camera said to be 1.2 m lower than it is: its feet
+        # back-project about three times too close, the LiDAR says 8.7 m.
+        low = [m["xyz"][0], m["xyz"][1], m["xyz"][2] - 1.2]
+        cfg.write_text(f"[robot.jackal.camera.mount]\nxyz = {json.dumps(low)}\nrpy = {json.dumps(m['rpy'])}\n")
+        want = {"placement": "disagreement", "ground_source": "lidar"}
+    else:
+        cfg.write_text("[worker.relevance]\nlidar_grounding = false\n")
+        want = {"placement": "assumed_camera", "ground_source": "camera"}
+    run_salsa("build", bag, "--out", tmp_path / "ds", "--workers", "1", "--config", cfg)
+    people = the_pedestrian(tmp_path / "ds", truth["box"])
+    assert len(people) >= 3
+    for p in people:
+        assert {k: p[k] for k in want} == want and (p["relevant"], p["reason"], p["path_distance"]) == (False, "unplaced", None), p
+        assert not p.get("objects"), p
+    everyone = [p for f in inspect_frames(tmp_path / "ds") for p in f["people"] or []]
+    assert not any(p["relevant"] for p in everyone if p["placement"] in ("disagreement", "assumed_camera"))
+    pairs = run_salsa("inspect", "pairs", tmp_path / "ds", "--json").stdout.splitlines()
+    assert not [json.loads(line) for line in pairs if json.loads(line)["kind"] == "object"]
+    # A build without a single relevant person fails the report's checks; the page still says why.
+    run_salsa("report", tmp_path / "ds", "--out", tmp_path / "report", check=False)
+    report = json.loads((tmp_path / "report" / "report.json").read_text())
+    assert report["detections_rejected"]["unplaced"] >= len(people) and report["placements"][want["placement"]] >= len(people), report
+    assert f"{report['detections_rejected']['unplaced']} unplaced" in (tmp_path / "report" / "index.html").read_text()

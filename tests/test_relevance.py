@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import math
+import re
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -16,6 +18,18 @@ from mcap_ros1.decoder import DecoderFactory
 from salsa_testkit.bodies import body_points, walker
 from salsa_testkit.scandgen.profiles import PROFILES
 from salsa_workers.relevance import CameraModel, RelevanceConfig, RelevanceFilter, distance_to_path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def given(cam: CameraModel) -> CameraModel:
+    """The model as if the user's config had given it: calibrated, so the camera alone places
+    people (for the tests of rules other than placement, and of worlds rendered through it)."""
+    return CameraModel(**{**cam.__dict__, "intrinsics_source": "config", "mount_source": "config"})
+
+
+def given_camera(robot: str) -> CameraModel:
+    return given(CameraModel.from_profile(PROFILES[robot]))
 
 
 @pytest.mark.parametrize("robot", ["jackal", "spot"])
@@ -40,7 +54,7 @@ def test_distance_to_path_is_to_the_polyline_from_the_origin():
 
 
 def test_rejections_keep_their_reason():
-    cam = CameraModel.from_profile(PROFILES["jackal"])
+    cam = given_camera("jackal")
     f = RelevanceFilter(cam, RelevanceConfig())
     wps = [[0.4 * i, 0.0, 0.0] for i in range(1, 9)]
     assert f.decide((600, 300, 602, 302), 0.9, wps).reason == "area_small"
@@ -59,7 +73,7 @@ def test_rejections_keep_their_reason():
 def test_the_contact_is_the_lowest_visible_foot_or_the_masks_lowest_row():
     from salsa_workers.models.segment import PersonMask
 
-    cam = CameraModel.from_profile(PROFILES["jackal"])
+    cam = given_camera("jackal")
     f = RelevanceFilter(cam, RelevanceConfig())
     wps = [[0.4 * i, 0.0, 0.0] for i in range(1, 9)]
     box = (600.0, 250.0, 680.0, 690.0)  # 440 px tall, ending 30 px above the bottom edge
@@ -136,7 +150,7 @@ def test_decisions_from_true_boxes_match_the_world(labelled_sidewalk):
     """With the true box of each person, the back-projected contact is where the person
     stands, and the decision follows the true distance to the recorded path."""
     truth, world, camera, frames = labelled_sidewalk
-    filt = RelevanceFilter(CameraModel.from_profile(truth["profile"]))
+    filt = RelevanceFilter(given(CameraModel.from_profile(truth["profile"])))
     kept = rejected = 0
     for fr, _ in frames:
         wps = [[w.x, w.y, w.yaw] for w in fr.waypoints]
@@ -159,7 +173,7 @@ def test_detected_people_back_project_near_the_true_ones(labelled_sidewalk):
     from salsa_workers.models.ssdlite import SSDLiteDetector
 
     truth, world, camera, frames = labelled_sidewalk
-    filt = RelevanceFilter(CameraModel.from_profile(truth["profile"]))
+    filt = RelevanceFilter(given(CameraModel.from_profile(truth["profile"])))
     det = SSDLiteDetector(score_threshold=0.4)
     found = missed = agree = 0
     for fr, im in frames:
@@ -217,6 +231,65 @@ def test_lidar_places_the_person_where_the_camera_model_is_wrong(robot):
     for decided in (RelevanceFilter(assumed).decide(box, 0.9, wps, None),
                     RelevanceFilter(assumed, RelevanceConfig(lidar_grounding=False)).decide(box, 0.9, wps, points)):
         assert decided.ground_source == "camera" and decided.lidar_distance is None
+
+
+def test_a_person_placed_only_by_a_guess_is_unplaced():
+    """Issue 24, item 4: the camera alone places a person only through a calibrated model,
+    and a LiDAR placement that a calibrated camera contradicts is no placement either."""
+    assumed = CameraModel.from_profile(PROFILES["jackal"])
+    assert not assumed.calibrated
+    given = CameraModel(**{**assumed.__dict__, "intrinsics_source": "camera_info", "mount_source": "config"})
+    fitted = CameraModel(**{**assumed.__dict__, "mount_source": "fitted"})
+    assert given.calibrated and fitted.calibrated
+    assert not CameraModel(**{**assumed.__dict__, "intrinsics_source": "camera_info"}).calibrated
+    points, box = person_scene(assumed, at=(6.0, 0.3))
+    wps = [[0.8 * i, 0.0, 0.0] for i in range(1, 9)]
+    # The camera alone: a guess through the profile's model, a measurement through a given one.
+    guess = RelevanceFilter(assumed).decide(box, 0.9, wps, None)
+    assert (guess.relevant, guess.reason, guess.placement, guess.ground_source, guess.path_distance) == (False, "unplaced", "assumed_camera", "camera", None)
+    assert guess.ground is not None and guess.to_json()["placement"] == "assumed_camera"
+    for cam in (given, fitted):
+        d = RelevanceFilter(cam).decide(box, 0.9, wps, None)
+        assert d.relevant and d.placement == "camera", d
+    # The LiDAR: confirmed by a calibrated camera; on its own with the profile's.
+    confirmed = RelevanceFilter(given).decide(box, 0.9, wps, points)
+    assert confirmed.relevant and confirmed.placement == "lidar_confirmed", confirmed
+    alone = RelevanceFilter(assumed).decide(box, 0.9, wps, points)
+    assert alone.relevant and alone.placement == "lidar", alone
+    # A calibrated-looking model that is wrong: the camera 30 cm lower than it really is
+    # brings the feet three times closer, and the LiDAR says 6 m: one of them is wrong.
+    low = CameraModel(**{**given.__dict__, "mount_xyz": (given.mount_xyz[0], 0.0, 0.15)})
+    d = RelevanceFilter(low).decide(box, 0.9, wps, points)
+    assert d.lidar_distance is not None and d.camera_distance is not None and d.camera_distance < d.lidar_distance / 2, d
+    assert (d.relevant, d.reason, d.placement, d.ground_source) == (False, "unplaced", "disagreement", "lidar"), d
+    # The bound is configurable: widened past the disagreement, the LiDAR's placement stands.
+    wide = RelevanceConfig(max_disagreement_share=0.9)
+    assert RelevanceFilter(low, wide).decide(box, 0.9, wps, points).placement == "lidar_confirmed"
+    # The LiDAR finds no person but sees past the place the camera gives (a wall at 12 m,
+    # nothing at 6 m): nobody stands there, so the camera's placement is no placement either.
+    points, box = person_scene(assumed, at=(6.0, 0.3), wall_x=12.0)
+    wall_only = points[15:]
+    d = RelevanceFilter(given).decide(box, 0.9, wps, wall_only)
+    assert (d.relevant, d.reason, d.placement, d.ground_source) == (False, "unplaced", "disagreement", "camera"), d
+    # Returns at the camera's place that are not person-shaped leave it standing (a person
+    # beside a pillar, say), as does a wedge with nothing in it.
+    pillar = np.concatenate([wall_only, [[6.0 + 0.05 * i, 0.3] for i in range(4)]])  # a thin line of returns: no body
+    assert RelevanceFilter(given).decide(box, 0.9, wps, pillar).placement == "camera"
+    assert RelevanceFilter(given).decide(box, 0.9, wps, np.zeros((0, 2))).placement == "camera"
+
+
+def test_the_relevance_reasons_and_placements_are_the_declared_ones():
+    import inspect
+
+    from salsa_workers import _codec, relevance
+
+    source = inspect.getsource(relevance)
+    said = set(re.findall(r'"(area_small|area_large|cut_off|cut_off_side|feet_not_visible|above_horizon|unplaced|out_of_range|off_path)"', source))
+    assert said == set(_codec.RELEVANCE_REASONS)
+    for placement in _codec.PLACEMENTS:
+        assert f'"{placement}"' in source, placement
+    spec = (ROOT / "dataset_schema" / "SPEC.md").read_text()
+    assert all(f"`{n}`" in spec for n in [*_codec.RELEVANCE_REASONS, *_codec.PLACEMENTS, *_codec.INTRINSICS_SOURCES, *_codec.MOUNT_SOURCES])
 
 
 def test_lidar_ignores_what_is_not_person_shaped():

@@ -110,8 +110,8 @@ def test_report_renders_in_chromium(report, tmp_path):
     rows = [p["pair_id"] for group in (*rep["samples"].values(), *rep["worst"].values()) for p in group]
     assert int(attrs["images"]) == 3 * len(rows) > 0  # original, edited, mask overlay per row
     assert attrs["images-loaded"] == attrs["images"]
-    # funnel, 2 drops, 4 label, 4 pair, 3 saliency/mask plots, and a camera mount plot per robot
-    assert int(attrs["plots"]) == 14 + len(rep["camera_mounts"]), attrs
+    # funnel, 2 drops, placements, 4 label, 4 pair, 3 saliency/mask plots, and a camera mount plot per robot
+    assert int(attrs["plots"]) == 15 + len(rep["camera_mounts"]), attrs
     assert attrs["plots-drawn"] == attrs["plots-with-bars"] and int(attrs["plots-drawn"]) >= 12, attrs
     for c in rep["checks"]:
         assert f'data-check="{c["name"]}"' in proc.stdout

@@ -74,8 +74,12 @@ def work_items(make_bag, tmp_path_factory):
     out = tmp_path_factory.mktemp("w") / "ds"
     run_salsa("label", bag, "--out", out)
     cam = PROFILES["jackal"]["camera"]
+    # The generator renders through the profile's camera, so here it is known to be right:
+    # given as the user's config would give it, the camera alone places the people (the
+    # items carry no LiDAR points).
     camera = {"width": cam["width"], "height": cam["height"], "fx": cam["fx"], "fy": cam["fy"], "cx": cam["cx"], "cy": cam["cy"],
-              "mount_xyz": cam["mount"]["xyz"], "mount_rpy": cam["mount"]["rpy"], "base_height_m": PROFILES["jackal"]["base_height_m"]}
+              "mount_xyz": cam["mount"]["xyz"], "mount_rpy": cam["mount"]["rpy"], "base_height_m": PROFILES["jackal"]["base_height_m"],
+              "intrinsics_source": "config", "mount_source": "config"}
     images, frames = {}, {}
     with open(out / "frames.mcap", "rb") as f:
         for _, ch, m in make_reader(f).iter_messages():

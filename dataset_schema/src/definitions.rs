@@ -60,6 +60,46 @@ pub const DROP_REASONS: [&str; 12] = [
     "no_other_bank_person",
 ];
 
+/// Every reason a detection is not relevant (a person record's `reason`; SPEC.md, "Relevance
+/// and ground contact"), in the order the filter tries them.
+pub const RELEVANCE_REASONS: [&str; 9] = [
+    "area_small",
+    "area_large",
+    "cut_off",
+    "cut_off_side",
+    "feet_not_visible",
+    "above_horizon",
+    // Placed only by a guess: see PLACEMENTS.
+    "unplaced",
+    "out_of_range",
+    "off_path",
+];
+
+/// How a person's ground contact was placed (a person record's `placement`; SPEC.md,
+/// "Relevance and ground contact"). The last two leave the person `unplaced`.
+pub const PLACEMENTS: [&str; 5] = [
+    // The LiDAR, and the calibrated camera model agrees within the bound.
+    "lidar_confirmed",
+    // The LiDAR; the camera model is not calibrated (or its ray misses the ground), so
+    // nothing confirms it.
+    "lidar",
+    // The calibrated camera model only: the LiDAR does not see the person.
+    "camera",
+    // The LiDAR and the calibrated camera model disagree beyond the bound (one is wrong),
+    // or the LiDAR sees through the place the camera gives.
+    "disagreement",
+    // Only a camera model that is not calibrated: a guess.
+    "assumed_camera",
+];
+
+/// Where a work item's camera intrinsics came from (`CameraModel.intrinsics_source`): the
+/// robot profile's assumption, the user's config, the bag's CameraInfo, or the build's
+/// calibration pass.
+pub const INTRINSICS_SOURCES: [&str; 4] = ["profile", "config", "camera_info", "fitted"];
+/// Where its mount came from (`CameraModel.mount_source`). A model is calibrated when neither
+/// is `profile`.
+pub const MOUNT_SOURCES: [&str; 3] = ["profile", "config", "fitted"];
+
 /// A worker says it is alive (and which item it works on) this often, in seconds, on
 /// `salsa/J/progress/W` ("Work protocol"); an orchestrator takes an item back only after
 /// several beats are missed (`[build] heartbeat_timeout_secs`, at least 4 beats).

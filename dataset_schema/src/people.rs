@@ -13,7 +13,7 @@ use crate::{SchemaError, SchemaResult};
 pub const GROUND_SOURCES: [&str; 2] = ["lidar", "camera"];
 
 /// The keys of a person record (SPEC.md, "People records"), in its table's order.
-pub const PERSON_KEYS: [&str; 15] = [
+pub const PERSON_KEYS: [&str; 16] = [
     "box",
     "score",
     "relevant",
@@ -21,6 +21,7 @@ pub const PERSON_KEYS: [&str; 15] = [
     "ground",
     "path_distance",
     "ground_source",
+    "placement",
     "lidar_distance",
     "camera_distance",
     "disagreement",
@@ -50,6 +51,10 @@ pub struct Person {
     /// One of [`GROUND_SOURCES`]; none with no ground.
     #[serde(default)]
     pub ground_source: Option<String>,
+    /// How sure the ground is: one of `definitions::PLACEMENTS`; none where no method placed
+    /// the person (or in datasets from before it).
+    #[serde(default)]
+    pub placement: Option<String>,
     #[serde(default)]
     pub lidar_distance: Option<f64>,
     #[serde(default)]

@@ -34,6 +34,10 @@ macro_rules! work_records {
                 mount_rpy: [f64; 3],
                 /// base_link above the ground plane
                 base_height_m: f64,
+                /// profile, config, camera_info or fitted (definitions.rs, INTRINSICS_SOURCES)
+                intrinsics_source: String,
+                /// profile, config or fitted (MOUNT_SOURCES)
+                mount_source: String,
             }
 
             /// One frame for a worker to detect, filter and edit (see dataset_schema/SPEC.md, "Work protocol").
@@ -157,7 +161,20 @@ impl Ros1Field for Boxes {
     }
 }
 
-impl Invariants for CameraModel {}
+impl Invariants for CameraModel {
+    fn check(&self) -> SchemaResult<()> {
+        use crate::definitions::{INTRINSICS_SOURCES, MOUNT_SOURCES};
+        for (field, value, names) in
+            [("intrinsics_source", &self.intrinsics_source, &INTRINSICS_SOURCES[..]), ("mount_source", &self.mount_source, &MOUNT_SOURCES[..])]
+        {
+            if !names.contains(&value.as_str()) {
+                return Err(SchemaError::BadValue { context: "salsa_msgs/CameraModel", field, value: value.clone(), expected: "a name of definitions.rs" });
+            }
+        }
+        Ok(())
+    }
+}
+
 impl Invariants for Pair {}
 
 impl Invariants for WorkItem {
@@ -207,6 +224,8 @@ mod tests {
                 mount_xyz: [0.25, 0.0, 0.45],
                 mount_rpy: [0.0, 0.1, 0.0],
                 base_height_m: 0.0635,
+                intrinsics_source: "camera_info".into(),
+                mount_source: "profile".into(),
             },
             image_format: "jpeg".into(),
             image: vec![0xff, 0xd8, 1, 2, 0xff, 0xd9],
@@ -220,6 +239,14 @@ mod tests {
     fn work_item_round_trip() {
         let i = item();
         assert_eq!(WorkItem::decode(&i.encode()).unwrap(), i);
+    }
+
+    #[test]
+    fn a_camera_source_that_is_not_declared_is_refused() {
+        let mut i = item();
+        i.camera.mount_source = "guessed".into();
+        let e = WorkItem::decode(&i.encode()).unwrap_err().to_string();
+        assert!(e.contains("mount_source") && e.contains("guessed"), "{e}");
     }
 
     #[test]

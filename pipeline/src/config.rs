@@ -151,6 +151,16 @@ pub struct Robots {
     pub spot: RobotProfile,
 }
 
+impl Robots {
+    pub fn profile(&self, name: &str) -> Option<&RobotProfile> {
+        match name {
+            "jackal" => Some(&self.jackal),
+            "spot" => Some(&self.spot),
+            _ => None,
+        }
+    }
+}
+
 impl Default for Robots {
     /// The profiles of `dataset_schema/robots.toml`, shared with the Python workers.
     fn default() -> Self {
@@ -365,11 +375,7 @@ impl Config {
     }
 
     pub fn profile(&self, name: &str) -> Option<&RobotProfile> {
-        match name {
-            "jackal" => Some(&self.robot.jackal),
-            "spot" => Some(&self.robot.spot),
-            _ => None,
-        }
+        self.robot.profile(name)
     }
 }
 

@@ -81,6 +81,23 @@ fn items_carry_the_bag_s_own_intrinsics_where_it_has_them() {
     assert_eq!((c.width, c.height, c.fx, c.fy, c.cx, c.cy), (1224, 370, 707.05, 707.05, 604.08, 180.51));
     // The mount stays the profile's: CameraInfo says nothing of where the camera is.
     assert_eq!(c.mount_xyz, config.robot.jackal.camera.mount.xyz);
+    assert_eq!((c.intrinsics_source.as_str(), c.mount_source.as_str()), ("camera_info", "profile"));
+}
+
+/// Each item says where its camera's intrinsics and mount came from, so a worker knows a
+/// guess from a measurement (SPEC.md, "Placement").
+#[test]
+fn items_say_whether_their_camera_is_the_profile_s_assumption_or_given() {
+    let sources = |config: &Config| {
+        let frames = Frames::open(Dataset::open(&dataset("sources", (1280, 720), None)).unwrap(), config).unwrap();
+        let c = frames.items[0].camera();
+        (c.intrinsics_source.clone(), c.mount_source.clone())
+    };
+    assert_eq!(sources(&Config::default()), ("profile".to_owned(), "profile".to_owned()));
+    let mount = Config::from_toml("[robot.jackal.camera.mount]\nxyz = [0.25, 0.0, 0.6]\nrpy = [0.0, 0.05, 0.0]\n").unwrap();
+    assert_eq!(sources(&mount), ("profile".to_owned(), "config".to_owned()));
+    let both = Config::from_toml("[robot.jackal.camera]\nfx = 700.0\nfy = 700.0\n[robot.jackal.camera.mount]\nxyz = [0.25, 0.0, 0.6]\n").unwrap();
+    assert_eq!(sources(&both), ("config".to_owned(), "config".to_owned()));
 }
 
 #[test]

@@ -196,7 +196,7 @@ proptest! {
             stamp_ns: 1,
             dataset_seed: 0,
             waypoints: [Waypoint::default(); 8],
-            camera: dataset_schema::work::CameraModel { width: 16, height: 12, fx: 8.0, fy: 8.0, cx: 8.0, cy: 6.0, mount_xyz: [0.0; 3], mount_rpy: [0.0; 3], base_height_m: 0.1 },
+            camera: dataset_schema::work::CameraModel { width: 16, height: 12, fx: 8.0, fy: 8.0, cx: 8.0, cy: 6.0, mount_xyz: [0.0; 3], mount_rpy: [0.0; 3], base_height_m: 0.1, intrinsics_source: "profile".into(), mount_source: "profile".into() },
             image_format: "jpeg".into(),
             image: img.clone(),
             options_json: "{}".into(),

@@ -24,6 +24,10 @@ PERSON_EDGE_PX: int
 BYSTANDER_MARGIN_PX: int
 BYSTANDER_IOU: float
 DROP_REASONS: list[str]
+RELEVANCE_REASONS: list[str]
+PLACEMENTS: list[str]
+INTRINSICS_SOURCES: list[str]
+MOUNT_SOURCES: list[str]
 HEARTBEAT_SECS: float
 IDENTITY_MISMATCH: str
 # dataset_schema/src/people.rs
@@ -48,6 +52,8 @@ class CameraModel(TypedDict):
     mount_xyz: list[float]  # camera body in base_link, m
     mount_rpy: list[float]  # rad
     base_height_m: float  # base_link above the ground plane
+    intrinsics_source: str  # profile, config, camera_info or fitted (definitions.rs, INTRINSICS_SOURCES)
+    mount_source: str  # profile, config or fitted (MOUNT_SOURCES)
 
 class WorkItem(TypedDict):
     item_id: str  # stable: <bag>/<frame index>

@@ -12,7 +12,6 @@ import cv2
 from .models import scene
 from .profiles import PROFILES
 from .relevance import CameraModel
-from .worker import scale_camera
 
 
 def read_input(path: str, frame: int):
@@ -39,7 +38,7 @@ def run_local(path, *, frame=0, out: Path, robot="jackal", camera_json=None, way
     else:
         camera = CameraModel.from_profile(PROFILES[robot])
     if (img.shape[1], img.shape[0]) != (camera.width, camera.height):
-        camera = scale_camera(camera, img.shape[1], img.shape[0])
+        camera = camera.scaled(img.shape[1], img.shape[0])
     waypoints = json.loads(waypoints_json) if waypoints_json else [[0.4 * i, 0.0, 0.0] for i in range(1, 9)]
     gen = build(config)
     # A JPEG photo's quality, for the objects drawn into it; video frames have none.

@@ -2,17 +2,20 @@
 
 A person is kept if its box is neither too small nor too large a share of the image nor cut
 by the image's left, right or bottom edge, their feet are in the image (a head cut off at the
-top is normal for a person close to a low robot), and their ground contact (from the LiDAR
-where it sees them, else the lowest visible foot point back-projected through the robot
-profile's camera model) lies within `max_path_distance_m` of the polyline from the robot's
-origin through the frame's 8 recorded waypoints. Every rejected detection keeps its reason;
-every kept one its distance to the path (SPEC.md, "Relevance and ground contact").
+top is normal for a person close to a low robot), their ground contact is measured rather
+than guessed (from the LiDAR where it sees them, else the lowest visible foot point
+back-projected through a calibrated camera model), and it lies within `max_path_distance_m`
+of the polyline from the robot's origin through the frame's 8 recorded waypoints. Every
+rejected detection keeps its reason (`_codec.RELEVANCE_REASONS`); every kept one its distance
+to the path (SPEC.md, "Relevance and ground contact").
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -33,12 +36,34 @@ class CameraModel:
     mount_xyz: tuple[float, float, float]
     mount_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
     base_height_m: float = 0.0
+    # Where the intrinsics and the mount came from (`_codec.INTRINSICS_SOURCES`,
+    # `MOUNT_SOURCES`): a model given by its caller is the caller's ("config").
+    intrinsics_source: str = "config"
+    mount_source: str = "config"
 
     @classmethod
     def from_profile(cls, profile: dict) -> CameraModel:
         c = profile["camera"]
         return cls(c["width"], c["height"], c["fx"], c["fy"], c["cx"], c["cy"], tuple(c["mount"]["xyz"]),
-                   tuple(c["mount"].get("rpy", (0.0, 0.0, 0.0))), profile["base_height_m"])
+                   tuple(c["mount"].get("rpy", (0.0, 0.0, 0.0))), profile["base_height_m"], "profile", "profile")
+
+    @classmethod
+    def from_work_item(cls, c: Mapping[str, Any]) -> CameraModel:
+        """The model a work item carries (`_codec.decode_work_item(...)["camera"]`)."""
+        return cls(c["width"], c["height"], c["fx"], c["fy"], c["cx"], c["cy"], tuple(c["mount_xyz"]), tuple(c["mount_rpy"]), c["base_height_m"],
+                   c["intrinsics_source"], c["mount_source"])
+
+    @property
+    def calibrated(self) -> bool:
+        """Whether its back-projection measures rather than guesses: the build's calibration
+        fitted it to the LiDAR, or neither its intrinsics nor its mount are the robot
+        profile's assumption (SPEC.md, "Relevance and ground contact")."""
+        return self.mount_source == "fitted" or (self.intrinsics_source != "profile" and self.mount_source != "profile")
+
+    def scaled(self, width: int, height: int) -> CameraModel:
+        """The same camera at another resolution (the image was resized)."""
+        sx, sy = width / self.width, height / self.height
+        return replace(self, width=width, height=height, fx=self.fx * sx, fy=self.fy * sy, cx=self.cx * sx, cy=self.cy * sy)
 
     def rotation(self) -> np.ndarray:
         """Camera body -> base_link rotation (ZYX: yaw, pitch, roll)."""
@@ -85,6 +110,10 @@ def distance_to_path(x: float, y: float, waypoints) -> float:
     return best
 
 
+# The placements that leave a person `unplaced`: never relevant, never given an object.
+UNPLACED = ("disagreement", "assumed_camera")
+
+
 @dataclass(frozen=True)
 class RelevanceConfig:
     min_area_ratio: float = 0.0005
@@ -117,6 +146,11 @@ class RelevanceConfig:
     # The LiDAR sees the near side of a body: the contact is this much farther from the
     # camera than the cluster's mean (about half a torso's depth).
     lidar_body_offset_m: float = 0.12
+    # With a calibrated camera, the LiDAR's and the camera's distances may differ by at most
+    # the larger of these (m, and a share of the LiDAR's distance); beyond it one of them is
+    # wrong and the person is `unplaced` (SPEC.md says where the bound comes from).
+    max_disagreement_m: float = 0.5
+    max_disagreement_share: float = 0.35
 
 
 @dataclass
@@ -124,12 +158,11 @@ class Decision:
     box: tuple[float, float, float, float]
     score: float
     relevant: bool
-    # area_small, area_large, cut_off, cut_off_side, feet_not_visible, above_horizon,
-    # out_of_range, off_path
-    reason: str | None
+    reason: str | None  # one of _codec.RELEVANCE_REASONS
     ground: tuple[float, float] | None = None  # ground contact in base_link (m)
     path_distance: float | None = None
     ground_source: str | None = None  # "lidar" or "camera"
+    placement: str | None = None  # how sure the ground is: one of _codec.PLACEMENTS
     lidar_distance: float | None = None  # from the camera to the LiDAR-placed person (m)
     camera_distance: float | None = None  # from the camera to the back-projected contact pixel (m)
     feet_visible: bool | None = None  # None: not looked at (rejected before segmentation)
@@ -147,7 +180,7 @@ class Decision:
         both = self.lidar_distance is not None and self.camera_distance is not None
         return {"box": [round(v, 2) for v in self.box], "score": round(self.score, 4), "relevant": self.relevant, "reason": self.reason,
                 "ground": None if self.ground is None else [round(self.ground[0], 4), round(self.ground[1], 4)],
-                "path_distance": r4(self.path_distance), "ground_source": self.ground_source, "lidar_distance": r4(self.lidar_distance),
+                "path_distance": r4(self.path_distance), "ground_source": self.ground_source, "placement": self.placement, "lidar_distance": r4(self.lidar_distance),
                 "camera_distance": r4(self.camera_distance), "feet_visible": self.feet_visible,
                 "contact_px": None if self.contact_px is None else [round(self.contact_px[0], 2), round(self.contact_px[1], 2)],
                 "contact_source": self.contact_source, **({"judged": self.judged} if self.judged else {}),
@@ -183,26 +216,40 @@ class RelevanceFilter:
     camera: CameraModel
     config: RelevanceConfig = field(default_factory=RelevanceConfig)
 
+    def wedge(self, box, points: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """The LiDAR points (N x 2, from the camera's position) whose bearing lies between
+        the box's left and right edges, more than 0.3 m away, and their ranges, nearest
+        first; none with grounding off."""
+        cam = self.camera
+        if not self.config.lidar_grounding or points is None or len(points) == 0:
+            return np.zeros((0, 2)), np.zeros(0)
+        left, right = math.atan2(cam.cx - box[0], cam.fx), math.atan2(cam.cx - box[2], cam.fx)
+        d = points - np.asarray(cam.mount_xyz[:2])[None, :]
+        bearing = (np.arctan2(d[:, 1], d[:, 0]) - cam.mount_rpy[2] + math.pi) % (2 * math.pi) - math.pi
+        rng = np.hypot(d[:, 0], d[:, 1])
+        inside = (bearing <= left) & (bearing >= right) & (rng > 0.3)
+        order = np.argsort(rng[inside], kind="stable")
+        return d[inside][order], rng[inside][order]
+
+    def sees_through(self, box, points: np.ndarray | None, camera_d: float) -> bool:
+        """Whether the LiDAR contradicts a camera placement at `camera_d`: in the box's
+        bearings it has returns beyond that place and none at it or in front of it, so
+        nobody stands there (a person there would return, and would hide what lies behind)."""
+        c = self.config
+        _, dist = self.wedge(box, points)
+        reach = camera_d + max(c.max_disagreement_m, c.max_disagreement_share * camera_d)
+        return int((dist <= reach).sum()) < c.lidar_min_points and int((dist > reach).sum()) >= c.lidar_min_points
+
     def lidar_ground(self, box, points: np.ndarray | None) -> tuple[float, float] | None:
         """The ground contact of the person in `box` from LiDAR points (N x 2, base_link), or
         None when no cluster of person-like size and height lies inside the box's bearings.
         Bearings need only the camera's position and yaw, not its pitch."""
         c, cam = self.config, self.camera
-        if not c.lidar_grounding or points is None or len(points) == 0:
+        pts, dist = self.wedge(box, points)
+        if len(pts) < c.lidar_min_points:
             return None
-        x0, y0, x1, y1 = box
-        yaw = cam.mount_rpy[2]
-        left, right = math.atan2(cam.cx - x0, cam.fx), math.atan2(cam.cx - x1, cam.fx)
-        d = points - np.asarray(cam.mount_xyz[:2])[None, :]
-        bearing = (np.arctan2(d[:, 1], d[:, 0]) - yaw + math.pi) % (2 * math.pi) - math.pi
-        rng = np.hypot(d[:, 0], d[:, 1])
-        inside = (bearing <= left) & (bearing >= right) & (rng > 0.3)
-        if inside.sum() < c.lidar_min_points:
-            return None
-        order = np.argsort(rng[inside], kind="stable")
-        pts, dist = d[inside][order], rng[inside][order]
         clusters = single_linkage(pts, c.lidar_link_m)
-        box_h = max(0.0, y1 - y0)
+        box_h = max(0.0, box[3] - box[1])
         candidates = []
         for members in clusters:
             if len(members) < c.lidar_min_points:
@@ -274,6 +321,19 @@ class RelevanceFilter:
         visible = bottom + 1 <= cam.height - c.feet_margin_share * h
         return visible, contact, "mask"
 
+    def placement(self, lidar_d: float | None, camera_d: float | None) -> str | None:
+        """How sure a ground contact at these distances from the camera is (one of
+        `_codec.PLACEMENTS`; None where neither method placed the person)."""
+        c, calibrated = self.config, self.camera.calibrated
+        if lidar_d is not None:
+            if not calibrated or camera_d is None:
+                return "lidar"
+            bound = max(c.max_disagreement_m, c.max_disagreement_share * lidar_d)
+            return "lidar_confirmed" if abs(lidar_d - camera_d) <= bound else "disagreement"
+        if camera_d is not None:
+            return "camera" if calibrated else "assumed_camera"
+        return None
+
     def decide(self, box, score: float, waypoints, points: np.ndarray | None = None, person=None) -> Decision:
         """Keeps or rejects one detection. `points` are the frame's LiDAR points (N x 2,
         base_link); where they see the person they give the ground contact, otherwise the
@@ -294,13 +354,19 @@ class RelevanceFilter:
         lidar_d = None if g_lidar is None else math.hypot(g_lidar[0] - mx, g_lidar[1] - my)
         camera_d = None if g_cam is None else math.hypot(g_cam[0] - mx, g_cam[1] - my)
 
+        placement = self.placement(lidar_d, camera_d)
+        if placement == "camera" and camera_d is not None and self.sees_through(box, points, camera_d):
+            placement = "disagreement"
+
         def decision(relevant: bool, reason: str | None, ground=None, path_distance=None) -> Decision:
-            return Decision(tuple(box), score, relevant, reason, ground, path_distance, source, lidar_d, camera_d,
+            return Decision(tuple(box), score, relevant, reason, ground, path_distance, source, placement, lidar_d, camera_d,
                             feet_visible, contact_px, contact_source)
 
         g = g_lidar if g_lidar is not None else g_cam
         if g is None:
             return decision(False, "above_horizon")
+        if placement in UNPLACED:
+            return decision(False, "unplaced", g)
         if math.hypot(*g) > c.max_range_m:
             return decision(False, "out_of_range", g)
         dist = distance_to_path(g[0], g[1], waypoints)

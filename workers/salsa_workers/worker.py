@@ -129,11 +129,9 @@ class Worker:
             img = cv2.imdecode(np.frombuffer(item["image"], np.uint8), cv2.IMREAD_COLOR)
             if img is None:
                 return self._error(item_id, f"{item['bag']} frame {item['frame_index']}: the {item['image_format']} image ({len(item['image'])} bytes) does not decode")
-            c = item["camera"]
-            (mx, my, mz), (mr, mp, myaw) = c["mount_xyz"], c["mount_rpy"]
-            camera = CameraModel(c["width"], c["height"], c["fx"], c["fy"], c["cx"], c["cy"], (mx, my, mz), (mr, mp, myaw), c["base_height_m"])
+            camera = CameraModel.from_work_item(item["camera"])
             if (img.shape[1], img.shape[0]) != (camera.width, camera.height):
-                camera = scale_camera(camera, img.shape[1], img.shape[0])
+                camera = camera.scaled(img.shape[1], img.shape[0])
             options = json.loads(item["options_json"] or "{}")
             expected = options.get("identity")
             if expected is not None and self.identity is not None:
@@ -166,12 +164,6 @@ def _with_relevance(gen, relevance):
                         judge=gen.judge, removal_grow=gen.removal_grow, removal_min_px=gen.removal_min_px)
     out.identity = gen.identity
     return out
-
-
-def scale_camera(c: CameraModel, width: int, height: int) -> CameraModel:
-    """The same camera at another resolution (the image was resized)."""
-    sx, sy = width / c.width, height / c.height
-    return CameraModel(width, height, c.fx * sx, c.fy * sy, c.cx * sx, c.cy * sy, c.mount_xyz, c.mount_rpy, c.base_height_m)
 
 
 def png(img: np.ndarray) -> bytes:

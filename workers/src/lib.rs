@@ -606,7 +606,15 @@ mod _codec {
     #[pymodule_export]
     const DROP_REASONS: [&str; 12] = dataset_schema::definitions::DROP_REASONS;
     #[pymodule_export]
-    const PERSON_KEYS: [&str; 15] = dataset_schema::people::PERSON_KEYS;
+    const RELEVANCE_REASONS: [&str; 9] = dataset_schema::definitions::RELEVANCE_REASONS;
+    #[pymodule_export]
+    const PLACEMENTS: [&str; 5] = dataset_schema::definitions::PLACEMENTS;
+    #[pymodule_export]
+    const INTRINSICS_SOURCES: [&str; 4] = dataset_schema::definitions::INTRINSICS_SOURCES;
+    #[pymodule_export]
+    const MOUNT_SOURCES: [&str; 3] = dataset_schema::definitions::MOUNT_SOURCES;
+    #[pymodule_export]
+    const PERSON_KEYS: [&str; 16] = dataset_schema::people::PERSON_KEYS;
     #[pymodule_export]
     const IDENTITY_MISMATCH: &str = dataset_schema::definitions::IDENTITY_MISMATCH;
     #[pymodule_export]

@@ -91,8 +91,12 @@ pub fn calibrate_bags(first: &Frames, journal: &Journal, config: &Config, build:
         let applied = f.as_ref().is_some_and(|f| f.used >= config.build.calibration_min_people);
         if let (true, Some(f)) = (applied, &f) {
             let mut cam: ItemCamera = item.clone();
+            if (cam.fx, cam.fy) != (f.fx, f.fy) {
+                cam.intrinsics_source = "fitted".into();
+            }
             cam.fx = f.fx;
             cam.fy = f.fy;
+            cam.mount_source = "fitted".into();
             cam.mount_xyz[2] = f.mount_z_m;
             cam.mount_rpy[0] = f.roll_rad;
             cam.mount_rpy[1] = f.pitch_rad;

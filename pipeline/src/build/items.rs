@@ -6,7 +6,7 @@ use dataset_schema::patch::PatchRect;
 use dataset_schema::work::{CameraModel, WorkItem, WorkResult};
 use dataset_schema::Dataset;
 
-use crate::config::Config;
+use crate::config::{Config, Robots};
 use crate::error::{SalsaError, SalsaResult};
 
 /// One work item: a frame of the dataset, named by its key (the frame's record stays in the
@@ -106,11 +106,31 @@ impl Frames {
             let p = config.profile(robot).ok_or_else(|| err(format!("unknown robot {robot}")))?;
             let c = &p.camera;
             // The bag's own intrinsics where it records them; the profile's mount either way.
-            let (width, height, fx, fy, cx, cy) = match infos.get(frame.bag.as_str()) {
-                Some(i) => (i.width, i.height, i.fx, i.fy, i.cx, i.cy),
-                None => (c.width, c.height, c.fx, c.fy, c.cx, c.cy),
+            // What is the embedded profile's is an assumption (SCAND publishes no camera
+            // model); what the user's config changed, the user vouches for.
+            let assumed = Robots::default();
+            let assumed = assumed.profile(robot).map(|a| &a.camera);
+            let (width, height, fx, fy, cx, cy, intrinsics_source) = match infos.get(frame.bag.as_str()) {
+                Some(i) => (i.width, i.height, i.fx, i.fy, i.cx, i.cy, "camera_info"),
+                None => {
+                    let same = assumed.is_some_and(|a| (a.width, a.height, a.fx, a.fy, a.cx, a.cy) == (c.width, c.height, c.fx, c.fy, c.cx, c.cy));
+                    (c.width, c.height, c.fx, c.fy, c.cx, c.cy, if same { "profile" } else { "config" })
+                }
             };
-            let camera = CameraModel { width, height, fx, fy, cx, cy, mount_xyz: c.mount.xyz, mount_rpy: c.mount.rpy, base_height_m: p.base_height_m };
+            let mount_source = if assumed.is_some_and(|a| a.mount == c.mount) { "profile" } else { "config" };
+            let camera = CameraModel {
+                width,
+                height,
+                fx,
+                fy,
+                cx,
+                cy,
+                mount_xyz: c.mount.xyz,
+                mount_rpy: c.mount.rpy,
+                base_height_m: p.base_height_m,
+                intrinsics_source: intrinsics_source.into(),
+                mount_source: mount_source.into(),
+            };
             let (_, image) = dataset.image(f)?;
             let what = format!("bag {}, topic {}, frame {}", frame.bag, frame.camera_topic, frame.index);
             let size = crate::export::image_size(image, &what).map_err(err)?;
@@ -238,6 +258,8 @@ mod tests {
             mount_xyz: [0.2, 0.0, 0.5],
             mount_rpy: [0.0, 0.0, 0.0],
             base_height_m: 0.06,
+            intrinsics_source: "profile".into(),
+            mount_source: "profile".into(),
         }
     }
 

@@ -164,12 +164,20 @@ svg .bar{{fill:#4c78a8}} svg .pt{{fill:#4c78a8;opacity:.6}} svg polyline.profile
     ];
     let _ = write!(
         h,
-        r#"<h2>Funnel</h2><div class="plots">{}{}{}</div>"#,
+        r#"<h2>Funnel</h2><div class="plots">{}{}{}{}</div>"#,
         funnel("funnel", "frames to verified pairs", &steps),
         map_bars("drops", "drops by reason", &r.drops, "reason"),
-        map_bars("rejected", "rejected detections by reason", &r.detections_rejected, "reason")
+        map_bars("rejected", "rejected detections by reason", &r.detections_rejected, "reason"),
+        map_bars("placements", "detections by how their ground was placed", &r.placements, "placement")
     );
-    let _ = write!(h, "<p>{} person detections, {} relevant.</p>", r.detections, r.detections_relevant);
+    let unplaced = r.detections_rejected.get("unplaced").copied().unwrap_or(0);
+    let _ = write!(
+        h,
+        "<p>{} person detections, {} relevant. {unplaced} unplaced: their ground contact is a guess (only an uncalibrated camera model placed them, \
+         or the LiDAR and a calibrated camera disagree), so they are never relevant and never replaced by an object; give the camera's \
+         intrinsics and mount, or run <code>salsa calibrate</code>, to place them.</p>",
+        r.detections, r.detections_relevant
+    );
 
     h.push_str("<h2>Per bag</h2><table><tr><th>bag</th><th>frames</th><th>with people</th><th>relevant</th><th>pairs generated</th><th>verified</th><th>near-collisions</th><th>NORMAL</th><th>SLOW_AVOID</th><th>STOP</th><th>unknown</th></tr>");
     for b in &r.per_bag {

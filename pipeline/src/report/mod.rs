@@ -161,6 +161,9 @@ pub struct Report {
     pub detections: u64,
     pub detections_relevant: u64,
     pub detections_rejected: BTreeMap<String, u64>,
+    /// Person detections by how their ground contact was placed (`placement`); those whose
+    /// placement leaves them `unplaced` are among the rejected.
+    pub placements: BTreeMap<String, u64>,
     pub per_bag: Vec<BagRow>,
     pub tiers: BTreeMap<String, u64>,
     pub near_collisions: u64,
@@ -308,6 +311,7 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
     let mut detections = 0u64;
     let mut detections_relevant = 0u64;
     let mut detections_rejected: BTreeMap<String, u64> = BTreeMap::new();
+    let mut placements: BTreeMap<String, u64> = BTreeMap::new();
     let mut kinds: BTreeMap<String, u64> = BTreeMap::new();
     let mut categories: BTreeMap<String, u64> = CATEGORIES.iter().map(|c| (c.to_string(), 0)).collect();
     let mut attributes: BTreeMap<String, u64> = BTreeMap::new();
@@ -369,6 +373,9 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
             let people = p.people()?;
             for person in &people {
                 detections += 1;
+                if let Some(placement) = &person.placement {
+                    *placements.entry(placement.clone()).or_default() += 1;
+                }
                 if person.relevant {
                     detections_relevant += 1;
                 } else {
@@ -556,6 +563,7 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
         detections,
         detections_relevant,
         detections_rejected,
+        placements,
         per_bag,
         tiers,
         near_collisions: near,

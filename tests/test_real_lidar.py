@@ -9,14 +9,17 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 from pathlib import Path
 
+import cv2
 import pytest
 from conftest import inspect_frames, run_salsa
 
 from salsa_testkit.kitti import write_bag
 
-FIXTURE = Path(__file__).resolve().parent / "fixtures" / "kitti"
+TESTS = Path(__file__).resolve().parent
+FIXTURE = TESTS / "fixtures" / "kitti"
 
 
 def iou(a, b) -> float:
@@ -113,3 +116,34 @@ def test_with_a_wrong_camera_model_the_real_walker_is_unplaced_not_relevant(tmp_
     report = json.loads((tmp_path / "report" / "report.json").read_text())
     assert report["detections_rejected"]["unplaced"] >= len(people) and report["placements"][want["placement"]] >= len(people), report
     assert f"{report['detections_rejected']['unplaced']} unplaced" in (tmp_path / "report" / "index.html").read_text()
+
+
+def test_feet_hidden_behind_a_bush_are_not_visible_feet(tmp_path):
+    """Issue 24, item 5, on the real recording: the walker's legs hidden behind a bush (a
+    crop of the photo's own hedge pasted over them; the LiDAR still has their returns), with
+    the right camera model. The mask stops 70 px above the ground row where the LiDAR stands
+    the walker, so their feet are not visible and no object is drawn on top of the bush;
+    the photo as it is keeps them."""
+    folder = tmp_path / "kitti"
+    shutil.copytree(FIXTURE, folder)
+    img = cv2.imread(str(FIXTURE / "000000.png"))
+    img[235:310, 690:840] = cv2.resize(img[150:250, 95:300], (150, 75))
+    cv2.imwrite(str(folder / "000000.png"), img)
+    cfg = tmp_path / "right.toml"
+    for name, source in (("hidden", folder), ("plain", FIXTURE)):
+        bag = tmp_path / f"kitti-{name}.bag"
+        truth = write_bag(source, bag)
+        m = truth["camera"]["mount"]
+        cfg.write_text(f"[robot.jackal.camera.mount]\nxyz = {json.dumps(m['xyz'])}\nrpy = {json.dumps(m['rpy'])}\n"
+                       + (TESTS / "fixtures" / "worker_everyone_relevant.toml").read_text().replace("[relevance]", "[worker.relevance]"))
+        run_salsa("build", bag, "--out", tmp_path / name, "--workers", "1", "--config", cfg)
+        frames = inspect_frames(tmp_path / name)
+        walker = [max(f["people"] or [{"box": [0, 0, 1, 1]}], key=lambda p: iou(p["box"], truth["box"])) for f in frames]
+        walker = [p for p in walker if iou(p["box"], truth["box"]) > 0.2]
+        assert len(walker) >= 3, frames
+        for p in walker:
+            if name == "hidden":
+                assert (p["relevant"], p["reason"], p["feet_visible"], p["ground_source"]) == (False, "feet_not_visible", False, "lidar"), p
+                assert not p.get("objects"), p
+            else:
+                assert p["relevant"] and p["feet_visible"] and p["placement"] == "lidar_confirmed", p

@@ -278,6 +278,36 @@ def test_a_person_placed_only_by_a_guess_is_unplaced():
     assert RelevanceFilter(given).decide(box, 0.9, wps, np.zeros((0, 2))).placement == "camera"
 
 
+def test_feet_hidden_behind_something_are_not_visible_feet():
+    """Issue 24, item 5: with a calibrated camera, the LiDAR says where the ground under the
+    person is; a mask that stops well short of that row has its feet hidden (a hedge, a
+    bench), even where the pose model puts confident foot landmarks there."""
+    from salsa_workers.models.segment import PersonMask
+
+    cam = given_camera("jackal")
+    points, box = person_scene(cam, at=(6.0, 0.3))
+    wps = [[0.8 * i, 0.0, 0.0] for i in range(1, 9)]
+    x0, y0, x1, y1 = (int(round(v)) for v in box)
+
+    def mask_down_to(share: float) -> np.ndarray:
+        m = np.zeros((cam.height, cam.width), np.uint8)
+        m[y0 : y0 + int(share * (y1 - y0)), x0 + 5 : x1 - 5] = 255
+        return m
+
+    guessed_feet = (((x0 + x1) / 2 - 5, y1 - 3, 0.9), ((x0 + x1) / 2 + 5, y1 - 2, 0.9))
+    whole = RelevanceFilter(cam).decide(box, 0.9, wps, points, PersonMask(mask_down_to(1.0), "pose", guessed_feet))
+    assert whole.relevant and whole.feet_visible, whole
+    for hidden in (PersonMask(mask_down_to(0.7), "pose", guessed_feet), PersonMask(mask_down_to(0.7), "grabcut")):
+        d = RelevanceFilter(cam).decide(box, 0.9, wps, points, hidden)
+        assert (d.relevant, d.reason, d.feet_visible) == (False, "feet_not_visible", False), d
+        assert d.ground_source == "lidar" and d.ground is not None
+    # A stride's spread is within the tolerance: the mask 8% short of the row still stands.
+    assert RelevanceFilter(cam).decide(box, 0.9, wps, points, PersonMask(mask_down_to(0.92), "pose", guessed_feet)).relevant
+    # Without the LiDAR, or through the profile's assumed camera, the ground's row is unknown.
+    assumed = CameraModel.from_profile(PROFILES["jackal"])
+    assert RelevanceFilter(assumed).decide(box, 0.9, wps, points, PersonMask(mask_down_to(0.7), "pose", guessed_feet)).feet_visible
+
+
 def test_the_relevance_reasons_and_placements_are_the_declared_ones():
     import inspect
 

@@ -129,6 +129,10 @@ class RelevanceConfig:
     # short of the edge).
     feet_visibility: float = 0.5
     feet_margin_share: float = 0.05
+    # With a calibrated camera and the LiDAR's contact, the person's pixels must reach within
+    # this share of the box's height of the ground row the LiDAR gives (a stride's feet lie
+    # about 0.3 m either side of the body: 3% of a walker's height at 9 m, 10% at 3 m).
+    feet_gap_share: float = 0.15
     max_path_distance_m: float = 1.0
     max_range_m: float = 30.0
     # Ground contact from the frame's LiDAR points where they see the person (SPEC.md,
@@ -334,6 +338,27 @@ class RelevanceFilter:
             return "camera" if calibrated else "assumed_camera"
         return None
 
+    def feet_hidden(self, box, person, contact_px: tuple[float, float], ground: tuple[float, float]) -> bool:
+        """Whether the person's pixels stop short of the ground where the LiDAR stands them:
+        through a calibrated camera, the row of the LiDAR's contact lies more than
+        `feet_gap_share` of the box's height below the lowest row of the mask (the contact
+        pixel without one), so something in front hides the feet (plants, a bench, a car),
+        whatever the pose model guesses for them. An uncalibrated camera cannot say where
+        the ground's row is, and says nothing."""
+        cam = self.camera
+        if not cam.calibrated:
+            return False
+        at = cam.project(np.array([ground[0], ground[1], -cam.base_height_m]))
+        if at is None:
+            return False
+        lowest = contact_px[1]
+        mask = getattr(person, "mask", None)
+        if mask is not None:
+            x0, x1 = int(max(0, box[0])), int(min(mask.shape[1], box[2] + 1))
+            rows = np.nonzero(mask[:, x0:x1].any(axis=1))[0]
+            lowest = float(rows.max() + 1) if len(rows) else lowest
+        return at[1] - lowest > self.config.feet_gap_share * max(1.0, box[3] - box[1])
+
     def decide(self, box, score: float, waypoints, points: np.ndarray | None = None, person=None) -> Decision:
         """Keeps or rejects one detection. `points` are the frame's LiDAR points (N x 2,
         base_link); where they see the person they give the ground contact, otherwise the
@@ -357,12 +382,15 @@ class RelevanceFilter:
         placement = self.placement(lidar_d, camera_d)
         if placement == "camera" and camera_d is not None and self.sees_through(box, points, camera_d):
             placement = "disagreement"
+        feet_visible = g_lidar is None or not self.feet_hidden(box, person, contact_px, g_lidar)
 
         def decision(relevant: bool, reason: str | None, ground=None, path_distance=None) -> Decision:
             return Decision(tuple(box), score, relevant, reason, ground, path_distance, source, placement, lidar_d, camera_d,
                             feet_visible, contact_px, contact_source)
 
         g = g_lidar if g_lidar is not None else g_cam
+        if not feet_visible:
+            return decision(False, "feet_not_visible", g)
         if g is None:
             return decision(False, "above_horizon")
         if placement in UNPLACED:

@@ -51,6 +51,10 @@ def test_distance_to_path_is_to_the_polyline_from_the_origin():
     assert distance_to_path(4.0, 0.5, wps) == pytest.approx(0.5)
     assert distance_to_path(-1.0, 0.0, wps) == pytest.approx(1.0)  # behind the origin
     assert distance_to_path(10.0, 0.0, wps) == pytest.approx(2.0)  # past the last waypoint
+    # ...unless the path goes on along the last heading: 10 m ahead of a robot turning left.
+    turning = [[1.0 * i, 0.0, 0.0] for i in range(1, 8)] + [[8.0, 0.0, math.pi / 2]]
+    assert distance_to_path(10.0, 0.0, wps, 10.0) == pytest.approx(0.0)
+    assert distance_to_path(8.0, 5.0, turning, 10.0) == pytest.approx(0.0) and distance_to_path(12.0, 0.0, turning, 10.0) == pytest.approx(4.0)
 
 
 def test_rejections_keep_their_reason():
@@ -159,7 +163,7 @@ def test_decisions_from_true_boxes_match_the_world(labelled_sidewalk):
             if dec.reason in ("area_small", "cut_off", "cut_off_side"):
                 continue
             assert math.hypot(dec.ground[0] - gx, dec.ground[1] - gy) < 0.01, (fr.index, dec.to_json(), (gx, gy))
-            true_dist = distance_to_path(gx, gy, wps)
+            true_dist = distance_to_path(gx, gy, wps, RelevanceConfig().path_extension_m)
             assert abs(dec.path_distance - true_dist) < 0.01 if dec.path_distance is not None else dec.reason == "out_of_range"
             assert dec.relevant == (true_dist <= 1.0 and math.hypot(gx, gy) <= 30.0), (fr.index, dec.to_json(), true_dist)
             kept += dec.relevant
@@ -191,7 +195,7 @@ def test_detected_people_back_project_near_the_true_ones(labelled_sidewalk):
             found += 1
             # The feet, within a tenth of the person's height in the image.
             assert abs(b[3] - v_feet) < 0.1 * (v_feet - tbox[1]) + 5, (fr.index, b, v_feet)
-            true_dist = distance_to_path(gx, gy, wps)
+            true_dist = distance_to_path(gx, gy, wps, RelevanceConfig().path_extension_m)
             if abs(true_dist - 1.0) > 0.5:
                 dec = filt.decide(b, 1.0, wps)
                 assert dec.relevant == (true_dist <= 1.0), (fr.index, dec.to_json(), (gx, gy), true_dist)

@@ -5,7 +5,8 @@ by the image's left, right or bottom edge, their feet are in the image (a head c
 top is normal for a person close to a low robot), their ground contact is measured rather
 than guessed (from the LiDAR where it sees them, else the lowest visible foot point
 back-projected through a calibrated camera model), and it lies within `max_path_distance_m`
-of the polyline from the robot's origin through the frame's 8 recorded waypoints. Every
+of the polyline from the robot's origin through the frame's 8 recorded waypoints and on
+along the last one's heading for `path_extension_m`. Every
 rejected detection keeps its reason (`_codec.RELEVANCE_REASONS`); every kept one its distance
 to the path (SPEC.md, "Relevance and ground contact").
 """
@@ -98,9 +99,13 @@ class CameraModel:
         return float(p[0]), float(p[1])
 
 
-def distance_to_path(x: float, y: float, waypoints) -> float:
-    """Distance from (x, y) to the polyline from the origin through the waypoints (m)."""
+def distance_to_path(x: float, y: float, waypoints, extension_m: float = 0.0) -> float:
+    """Distance from (x, y) to the polyline from the origin through the waypoints and on
+    from the last one along its heading for `extension_m` (m)."""
     pts = [(0.0, 0.0)] + [(float(w[0]), float(w[1])) for w in waypoints]
+    if extension_m > 0.0 and len(waypoints):
+        x_last, y_last, yaw = (float(v) for v in waypoints[-1])
+        pts.append((x_last + extension_m * math.cos(yaw), y_last + extension_m * math.sin(yaw)))
     best = math.inf
     for (ax, ay), (bx, by) in zip(pts, pts[1:]):
         ex, ey = bx - ax, by - ay
@@ -134,6 +139,10 @@ class RelevanceConfig:
     # about 0.3 m either side of the body: 3% of a walker's height at 9 m, 10% at 3 m).
     feet_gap_share: float = 0.15
     max_path_distance_m: float = 1.0
+    # The recorded path covers the next 8 frames (2.7 s at 3 Hz: 3 m at walking pace); the
+    # people a policy must react to early stand 8-14 m ahead, on the way the robot is going:
+    # the path goes on from its last waypoint along that waypoint's heading this far.
+    path_extension_m: float = 10.0
     max_range_m: float = 30.0
     # Ground contact from the frame's LiDAR points where they see the person (SPEC.md,
     # "Relevance"): points whose bearing from the camera is inside the box, linked into
@@ -397,7 +406,7 @@ class RelevanceFilter:
             return decision(False, "unplaced", g)
         if math.hypot(*g) > c.max_range_m:
             return decision(False, "out_of_range", g)
-        dist = distance_to_path(g[0], g[1], waypoints)
+        dist = distance_to_path(g[0], g[1], waypoints, c.path_extension_m)
         if dist > c.max_path_distance_m:
             return decision(False, "off_path", g, dist)
         return decision(True, None, g, dist)

@@ -28,9 +28,14 @@ def test_calibrate_recovers_the_true_pitch(make_bag, tmp_path):
     fit = json.loads(run_salsa("calibrate", ds, "--json").stdout.splitlines()[-1])["jackal"]
     assert abs(math.degrees(fit["pitch_rad"]) - TRUE_PITCH_DEG) < 0.5, fit
     assert fit["used"] >= 8 and fit["rms_px"] < fit["profile_rms_px"], fit
+    # How well each is determined: the pitch to a fraction of a degree, the height to
+    # centimetres; the principal point's row not at all apart from the pitch.
+    s = fit["uncertainty"]
+    assert 0 < s["pitch_deg"] < 0.5 and 0 < s["mount_z_m"] < 0.05 and (s["fx"] is None) == (not fit["fitted_focal"]), s
+    assert abs(s["cy_pitch_correlation"]) > 0.9 and s["cy_px"] > 10 * s["cx_px"], s
     frag = tmp_path / "camera.toml"
     human = run_salsa("calibrate", ds, "--write", frag).stdout
-    assert "LiDAR-placed people" in human and f"wrote {frag}" in human
+    assert "LiDAR-placed people" in human and f"wrote {frag}" in human and "principal point not fitted" in human
     cfg = json.loads(run_salsa("config", "--json", "--config", frag).stdout)
     assert math.isclose(cfg["robot"]["jackal"]["camera"]["mount"]["rpy"][1], fit["pitch_rad"], abs_tol=1e-5)
 

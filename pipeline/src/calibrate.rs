@@ -39,6 +39,25 @@ pub struct Fit {
     pub rms_px: f64,
     /// The same, of the profile's camera model, for comparison.
     pub profile_rms_px: f64,
+    pub uncertainty: Uncertainty,
+}
+
+/// How well the matches determine each parameter: one standard deviation from the fit's
+/// covariance (the residuals' variance times the inverse of J^T J at the fit), for the
+/// parameters fitted, and for the principal point what a fit of it as well would give.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Uncertainty {
+    pub pitch_deg: f64,
+    pub roll_deg: f64,
+    pub mount_z_m: f64,
+    /// None where the focal length was not fitted.
+    pub fx: Option<f64>,
+    /// The principal point is not fitted: feet rows alone cannot tell a shift of cy from a
+    /// change of pitch (nor cx from yaw, which is not a parameter). These say how poorly a
+    /// fit of both with the rest would determine them, and how tightly cy and pitch trade.
+    pub cx_px: f64,
+    pub cy_px: f64,
+    pub cy_pitch_correlation: f64,
 }
 
 /// With fewer matches the focal length stays the profile's: it trades off against pitch.
@@ -53,8 +72,9 @@ fn rotation(roll: f64, pitch: f64, yaw: f64) -> [[f64; 3]; 3] {
     [[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], [-sp, cp * sr, cp * cr]]
 }
 
-/// Parameters: pitch, roll, mount z, fx scale (fy follows fx).
-type Params = [f64; 4];
+/// Parameters: pitch, roll, mount z, fx scale (fy follows fx), and the principal point's
+/// shift in x and y (pixels; only in the uncertainty analysis, never fitted).
+type Params = [f64; 6];
 
 fn project(cam: &CameraModel, base_height_m: f64, p: &Params, g: [f64; 2]) -> Option<(f64, f64)> {
     let r = rotation(p[1], p[0], cam.mount.rpy[2]);
@@ -64,7 +84,7 @@ fn project(cam: &CameraModel, base_height_m: f64, p: &Params, g: [f64; 2]) -> Op
     if b[0] <= 0.1 {
         return None;
     }
-    Some((cam.cx - cam.fx * p[3] * b[1] / b[0], cam.cy - cam.fy * p[3] * b[2] / b[0]))
+    Some((cam.cx + p[4] - cam.fx * p[3] * b[1] / b[0], cam.cy + p[5] - cam.fy * p[3] * b[2] / b[0]))
 }
 
 fn residuals(cam: &CameraModel, base_height_m: f64, p: &Params, m: &[FootMatch]) -> Vec<f64> {
@@ -91,16 +111,7 @@ fn solve(cam: &CameraModel, base_height_m: f64, start: Params, free: &[usize], m
         let r = residuals(cam, base_height_m, &p, m);
         let w: Vec<f64> = r.iter().map(|e| if e.abs() <= HUBER_PX { 1.0 } else { HUBER_PX / e.abs() }).collect();
         let n = free.len();
-        let mut jac = vec![vec![0.0; r.len()]; n];
-        for (k, &i) in free.iter().enumerate() {
-            let h = if i == 2 { 1e-4 } else { 1e-6 };
-            let mut q = p;
-            q[i] += h;
-            let rq = residuals(cam, base_height_m, &q, m);
-            for (j, (a, b)) in rq.iter().zip(&r).enumerate() {
-                jac[k][j] = (a - b) / h;
-            }
-        }
+        let jac = jacobian(cam, base_height_m, &p, free, m, &r);
         // Normal equations (J^T W J) dx = -J^T W r, solved by Gaussian elimination.
         let mut a = vec![vec![0.0; n + 1]; n];
         for i in 0..n {
@@ -139,6 +150,80 @@ fn solve(cam: &CameraModel, base_height_m: f64, start: Params, free: &[usize], m
     p
 }
 
+/// d residuals / d parameter, one row per parameter in `free`, by forward differences.
+fn jacobian(cam: &CameraModel, base_height_m: f64, p: &Params, free: &[usize], m: &[FootMatch], r: &[f64]) -> Vec<Vec<f64>> {
+    free.iter()
+        .map(|&i| {
+            let h = match i {
+                2 => 1e-4,
+                4 | 5 => 1e-3,
+                _ => 1e-6,
+            };
+            let mut q = *p;
+            q[i] += h;
+            residuals(cam, base_height_m, &q, m).iter().zip(r).map(|(a, b)| (a - b) / h).collect()
+        })
+        .collect()
+}
+
+/// The inverse of a small symmetric positive definite matrix by Gauss-Jordan elimination;
+/// None when it is singular (a parameter the matches do not determine).
+fn inverse(mut a: Vec<Vec<f64>>) -> Option<Vec<Vec<f64>>> {
+    let n = a.len();
+    let scale = (0..n).map(|i| a[i][i].abs()).fold(0.0, f64::max).max(1e-300);
+    let mut inv: Vec<Vec<f64>> = (0..n).map(|i| (0..n).map(|j| f64::from(u8::from(i == j))).collect()).collect();
+    for c in 0..n {
+        let piv = (c..n).max_by(|&x, &y| a[x][c].abs().total_cmp(&a[y][c].abs()))?;
+        if a[piv][c].abs() < 1e-12 * scale {
+            return None;
+        }
+        a.swap(c, piv);
+        inv.swap(c, piv);
+        let d = a[c][c];
+        for j in 0..n {
+            a[c][j] /= d;
+            inv[c][j] /= d;
+        }
+        for r in 0..n {
+            if r != c {
+                let f = a[r][c];
+                for j in 0..n {
+                    a[r][j] -= f * a[c][j];
+                    inv[r][j] -= f * inv[c][j];
+                }
+            }
+        }
+    }
+    Some(inv)
+}
+
+/// The covariance of the parameters in `free` at `p`: sigma^2 (J^T J)^-1, sigma^2 the mean
+/// square residual over the degrees of freedom left; None where J^T J is singular.
+fn covariance(cam: &CameraModel, base_height_m: f64, p: &Params, free: &[usize], m: &[FootMatch]) -> Option<Vec<Vec<f64>>> {
+    let r = residuals(cam, base_height_m, p, m);
+    let jac = jacobian(cam, base_height_m, p, free, m, &r);
+    let dof = r.len().saturating_sub(free.len()).max(1);
+    let sigma2 = r.iter().map(|e| e * e).sum::<f64>() / dof as f64;
+    let jtj = (0..free.len()).map(|i| (0..free.len()).map(|k| jac[i].iter().zip(&jac[k]).map(|(a, b)| a * b).sum()).collect()).collect();
+    Some(inverse(jtj)?.into_iter().map(|row| row.into_iter().map(|v| v * sigma2).collect()).collect())
+}
+
+fn uncertainty(cam: &CameraModel, base_height_m: f64, p: &Params, free: &[usize], m: &[FootMatch]) -> Uncertainty {
+    let sd = |c: &Option<Vec<Vec<f64>>>, k: usize| c.as_ref().map_or(f64::INFINITY, |c| c[k][k].max(0.0).sqrt());
+    let fitted = covariance(cam, base_height_m, p, free, m);
+    let all = covariance(cam, base_height_m, p, &[0, 1, 2, 3, 4, 5], m);
+    let correlation = all.as_ref().map_or(1.0, |c| c[5][0] / (c[5][5] * c[0][0]).sqrt().max(1e-300));
+    Uncertainty {
+        pitch_deg: sd(&fitted, 0).to_degrees(),
+        roll_deg: sd(&fitted, 1).to_degrees(),
+        mount_z_m: sd(&fitted, 2),
+        fx: free.contains(&3).then(|| sd(&fitted, 3) * cam.fx),
+        cx_px: sd(&all, 4),
+        cy_px: sd(&all, 5),
+        cy_pitch_correlation: correlation,
+    }
+}
+
 fn rms(r: &[f64]) -> f64 {
     if r.is_empty() {
         return f64::NAN;
@@ -153,7 +238,7 @@ pub fn fit(cam: &CameraModel, base_height_m: f64, matches: &[FootMatch]) -> Opti
     if matches.len() < 5 {
         return None;
     }
-    let start: Params = [cam.mount.rpy[1], cam.mount.rpy[0], cam.mount.xyz[2], 1.0];
+    let start: Params = [cam.mount.rpy[1], cam.mount.rpy[0], cam.mount.xyz[2], 1.0, 0.0, 0.0];
     let focal = matches.len() >= FOCAL_MIN_PEOPLE;
     let free: &[usize] = if focal { &[0, 1, 2, 3] } else { &[0, 1, 2] };
     let first = solve(cam, base_height_m, start, free, matches);
@@ -181,6 +266,7 @@ pub fn fit(cam: &CameraModel, base_height_m: f64, matches: &[FootMatch]) -> Opti
         given: matches.len(),
         rms_px: rms(&residuals(cam, base_height_m, &p, &inliers)),
         profile_rms_px: rms(&residuals(cam, base_height_m, &start, &inliers)),
+        uncertainty: uncertainty(cam, base_height_m, &p, free, &inliers),
     })
 }
 
@@ -222,8 +308,8 @@ pub fn lidar_matches(ds: &Dataset, config: &Config) -> SalsaResult<BTreeMap<Stri
 /// profile's camera (`fit` None) or the fitted one.
 pub fn foot_row(cam: &CameraModel, base_height_m: f64, fit: Option<&Fit>, distance: f64) -> Option<f64> {
     let p: Params = match fit {
-        Some(f) => [f.pitch_rad, f.roll_rad, f.mount_z_m, f.fx / cam.fx],
-        None => [cam.mount.rpy[1], cam.mount.rpy[0], cam.mount.xyz[2], 1.0],
+        Some(f) => [f.pitch_rad, f.roll_rad, f.mount_z_m, f.fx / cam.fx, 0.0, 0.0],
+        None => [cam.mount.rpy[1], cam.mount.rpy[0], cam.mount.xyz[2], 1.0, 0.0, 0.0],
     };
     let yaw = cam.mount.rpy[2];
     project(cam, base_height_m, &p, [cam.mount.xyz[0] + distance * yaw.cos(), cam.mount.xyz[1] + distance * yaw.sin()]).map(|(_, v)| v)
@@ -251,7 +337,7 @@ mod tests {
     #[test]
     fn recovers_a_pitched_higher_camera_from_exact_matches_with_outliers() {
         let assumed = camera();
-        let truth: Params = [3f64.to_radians(), 0.5f64.to_radians(), 0.55, 1.0];
+        let truth: Params = [3f64.to_radians(), 0.5f64.to_radians(), 0.55, 1.0, 0.0, 0.0];
         let mut matches = Vec::new();
         for i in 0..30 {
             let g = [2.0 + 0.25 * i as f64, -2.0 + 0.13 * (i * 7 % 30) as f64];
@@ -265,5 +351,41 @@ mod tests {
         assert!(f.rms_px < 0.01 && f.profile_rms_px > 10.0);
         let cfg = config_fragment("jackal", &assumed, &f);
         assert!(cfg.contains("[robot.jackal.camera]") && cfg.contains("mount = { xyz = [0.25, 0, 0.55"), "{cfg}");
+    }
+
+    /// Feet rows with a pixel of noise: each fitted parameter's standard deviation is small
+    /// and covers the truth; the principal point's row would be determined far worse,
+    /// because it trades almost one for one with the pitch.
+    #[test]
+    fn says_how_well_the_matches_determine_each_parameter() {
+        let assumed = camera();
+        let truth: Params = [2f64.to_radians(), -0.3f64.to_radians(), 0.5, 1.05, 0.0, 0.0];
+        let mut noise = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            noise ^= noise << 13;
+            noise ^= noise >> 7;
+            noise ^= noise << 17;
+            (noise % 2001) as f64 / 1000.0 - 1.0 // uniform in [-1, 1] px
+        };
+        let mut matches = Vec::new();
+        for i in 0..60 {
+            let g = [3.0 + 0.2 * i as f64, -3.0 + 0.1 * (i * 13 % 60) as f64];
+            let (u, v) = project(&assumed, 0.0635, &truth, g).unwrap();
+            matches.push(FootMatch { u: u + next(), v: v + next(), ground: g });
+        }
+        let f = fit(&assumed, 0.0635, &matches).unwrap();
+        let s = &f.uncertainty;
+        assert!(f.fitted_focal && s.fx.is_some(), "{f:?}");
+        for (what, got, want, sd) in [
+            ("pitch", f.pitch_rad.to_degrees(), truth[0].to_degrees(), s.pitch_deg),
+            ("roll", f.roll_rad.to_degrees(), truth[1].to_degrees(), s.roll_deg),
+            ("z", f.mount_z_m, truth[2], s.mount_z_m),
+            ("fx", f.fx, truth[3] * assumed.fx, s.fx.unwrap()),
+        ] {
+            assert!(sd > 0.0 && sd.is_finite() && (got - want).abs() <= 4.0 * sd, "{what}: {got} against {want}, sd {sd}");
+        }
+        assert!(s.pitch_deg < 0.2 && s.mount_z_m < 0.02, "{s:?}");
+        assert!(s.cy_px > 5.0 * (s.pitch_deg.to_radians() * assumed.fy), "{s:?}");
+        assert!(s.cy_pitch_correlation.abs() > 0.9, "{s:?}");
     }
 }

@@ -45,19 +45,31 @@ pub fn run(a: CalibrateArgs) -> anyhow::Result<ExitCode> {
         if a.json {
             out.insert(robot.clone(), serde_json::to_value(&f)?);
         } else {
+            let s = &f.uncertainty;
             println!(
-                "{robot}: pitch {:+.2} deg (profile {:+.2}), roll {:+.2} deg, camera height {:.3} m above base_link (profile {:.3}){}; \
-                 {} of {} LiDAR-placed people, residual {:.2} px (the profile's {:.2} px)",
+                "{robot}: pitch {:+.2} +- {:.2} deg (profile {:+.2}), roll {:+.2} +- {:.2} deg, camera height {:.3} +- {:.3} m above base_link \
+                 (profile {:.3}){}; {} of {} LiDAR-placed people, residual {:.2} px (the profile's {:.2} px)",
                 f.pitch_rad.to_degrees(),
+                s.pitch_deg,
                 p.camera.mount.rpy[1].to_degrees(),
                 f.roll_rad.to_degrees(),
+                s.roll_deg,
                 f.mount_z_m,
+                s.mount_z_m,
                 p.camera.mount.xyz[2],
-                if f.fitted_focal { format!(", fx {:.1} fy {:.1}", f.fx, f.fy) } else { String::new() },
+                match s.fx {
+                    Some(sd) => format!(", fx {:.1} +- {sd:.1} (fy {:.1})", f.fx, f.fy),
+                    None => format!(", focal length the profile's (fitted from {} people)", salsa::calibrate::FOCAL_MIN_PEOPLE),
+                },
                 f.used,
                 f.given,
                 f.rms_px,
                 f.profile_rms_px
+            );
+            println!(
+                "{robot}: principal point not fitted: with the rest, these matches would give cx +- {:.1} px and cy +- {:.1} px, \
+                 cy trading against pitch (correlation {:+.3}); kept from the bag's CameraInfo or the profile",
+                s.cx_px, s.cy_px, s.cy_pitch_correlation
             );
         }
         fragments.push_str(&config_fragment(robot, &p.camera, &f));

@@ -9,6 +9,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ..bodies import walker
+
 # VLP-16 vertical angles by laser id (degrees), as in the sensor's manual.
 VLP16_ELEVATION_DEG = np.array([-15, 1, -13, 3, -11, 5, -9, 7, -7, 9, -5, 11, -3, 13, -1, 15], dtype=np.float64)
 VLP16_AZIMUTH_STEP_DEG = 0.2  # 10 Hz rotation: 1800 firing sequences a turn, 28,800 returns a scan
@@ -43,8 +45,9 @@ class Cylinder:
 
 @dataclass
 class Pedestrian:
-    """A person, an upright cylinder walking from (x, y) at (vx, vy) from t0 to t1 (seconds
-    from the bag's start), standing still before t0 and after t1."""
+    """A person walking from (x, y) at (vx, vy) from t0 to t1 (seconds from the bag's start),
+    standing still before t0 and after t1. The camera draws them as a cutout in `radius`'s
+    footprint; the LiDAR sees their body (`body`)."""
 
     x: float
     y: float
@@ -59,6 +62,23 @@ class Pedestrian:
     def position(self, t: float) -> tuple[float, float]:
         dt = min(max(t, self.t0), self.t1) - self.t0
         return self.x + self.vx * dt, self.y + self.vy * dt
+
+    def body(self, t: float) -> list[tuple[float, float, float, float, float]]:
+        """Upright cylinders (x, y, radius, z0, z1) of the body at t, as salsa_testkit.bodies
+        shapes a walker: torso and head, legs, feet and arms. Walking, the feet swing from
+        0.15 to 0.75 m apart once a step (0.7 m) and the arms against them; standing, the
+        feet are 0.25 m apart. A person under 1.3 m has a child's proportions."""
+        px, py = self.position(t)
+        speed = math.hypot(self.vx, self.vy)
+        walking = self.t0 <= t <= self.t1 and speed > 0.05
+        heading = math.atan2(self.vy, self.vx) if speed > 0.05 else 0.0
+        swing = abs(math.sin(math.pi * speed * (t - self.t0) / 0.7)) if walking else 0.15
+        parts = walker(px, py, heading, stride=0.15 + 0.6 * swing, arms=0.2 + 0.5 * swing, child=self.height < 1.3)
+        s = self.height / 1.7
+        # walker's order: torso, two feet, two thighs (a leg's whole length), two hands; the
+        # heights each part spans, m for a 1.7 m adult.
+        spans = [(0.85, 1.7)] + [(0.0, 0.12)] * 2 + [(0.0, 0.9)] * 2 + [(0.75, 1.45)] * 2
+        return [(x, y, r, z0 * s, z1 * s) for (x, y, r), (z0, z1) in zip(parts, spans)]
 
 
 @dataclass
@@ -90,12 +110,12 @@ class World:
             pedestrians=[Pedestrian(**p) for p in d["pedestrians"]],
         )
 
-    def obstacles_at(self, t: float) -> list[tuple[float, float, float, float]]:
-        """Upright cylinders (x, y, radius, height) at time t: obstacles and pedestrians."""
-        out = [(c.x, c.y, c.radius, c.height) for c in self.cylinders]
+    def surfaces_at(self, t: float) -> list[tuple[float, float, float, float, float]]:
+        """Upright cylinders (x, y, radius, z0, z1) the LiDAR meets at time t: the static
+        obstacles and the pedestrians' bodies."""
+        out = [(c.x, c.y, c.radius, 0.0, c.height) for c in self.cylinders]
         for p in self.pedestrians:
-            px, py = p.position(t)
-            out.append((px, py, p.radius, p.height))
+            out.extend(p.body(t))
         return out
 
     def cast(self, origin: np.ndarray, dirs: np.ndarray, t: float) -> np.ndarray:
@@ -121,14 +141,14 @@ class World:
                 best = np.where(ok & (s < best), s, best)
             # Upright cylinders: horizontal circle, then the height.
             a = dx * dx + dy * dy
-            for cx, cy, r, h in self.obstacles_at(t):
+            for cx, cy, r, z0, z1 in self.surfaces_at(t):
                 fx, fy = ox - cx, oy - cy
                 b = 2 * (dx * fx + dy * fy)
                 c = fx * fx + fy * fy - r * r
                 disc = b * b - 4 * a * c
                 s = (-b - np.sqrt(disc)) / (2 * a)
                 z = oz + s * dz
-                ok = (disc >= 0) & (a > 1e-12) & (s > 1e-6) & (z >= 0) & (z <= h)
+                ok = (disc >= 0) & (a > 1e-12) & (s > 1e-6) & (z >= z0) & (z <= z1)
                 best = np.where(ok & (s < best), s, best)
         best[~(best <= VLP16_MAX_RANGE)] = np.nan
         return best

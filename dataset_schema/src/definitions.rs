@@ -100,6 +100,10 @@ pub const INTRINSICS_SOURCES: [&str; 4] = ["profile", "config", "camera_info", "
 /// is `profile`.
 pub const MOUNT_SOURCES: [&str; 3] = ["profile", "config", "fitted"];
 
+/// The drop reasons that say an object pair's replaced person is still found (by the
+/// detector, or by the judge): the report's "object pairs where the person is still found".
+pub const PERSON_STILL_FOUND: [&str; 2] = ["person_still_detected", "person_found_by_judge"];
+
 /// A worker says it is alive (and which item it works on) this often, in seconds, on
 /// `salsa/J/progress/W` ("Work protocol"); an orchestrator takes an item back only after
 /// several beats are missed (`[build] heartbeat_timeout_secs`, at least 4 beats).
@@ -127,6 +131,15 @@ mod tests {
             assert!(crate::pairs::FramePeople::schema().contains(&line), "{line}");
         }
         assert_eq!(crate::work::STATUS_ERROR as usize, STATUS_NAMES.iter().position(|n| *n == "error").unwrap());
+    }
+
+    #[test]
+    fn the_named_subsets_of_drop_reasons_are_drop_reasons() {
+        assert!(PERSON_STILL_FOUND.iter().all(|r| DROP_REASONS.contains(r)));
+        let mut all = DROP_REASONS.to_vec();
+        all.sort_unstable();
+        all.dedup();
+        assert_eq!(all.len(), DROP_REASONS.len());
     }
 
     #[test]

@@ -407,7 +407,7 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
                 judge_disagreements += u64::from(detector.is_some_and(|d| d.person != v.person));
             }
             for d in p.dropped()? {
-                if d.variant.starts_with("object") && (d.reason == "person_still_detected" || d.reason == "person_found_by_judge") {
+                if d.variant.starts_with("object") && dataset_schema::definitions::PERSON_STILL_FOUND.contains(&d.reason.as_str()) {
                     object_still += 1;
                 }
                 *drops.entry(d.reason).or_default() += 1;

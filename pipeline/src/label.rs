@@ -480,7 +480,8 @@ impl StreamState<'_, '_> {
         Ok(())
     }
 
-    /// Points of a cloud in base_link, kept by the spec's height, footprint and range rules.
+    /// Points of a cloud in base_link, kept by the spec's height (above the scan's ground
+    /// plane), footprint and range rules.
     fn keep_points(&mut self, cloud: &msgs::Cloud) -> PlanePoints {
         let p = self.labeller.profile;
         let cfg = self.labeller.cfg;
@@ -499,13 +500,17 @@ impl StreamState<'_, '_> {
         let mut out = PlanePoints::default();
         let (mut nonfinite, mut height, mut footprint, mut range) = (0u64, 0u64, 0u64, 0u64);
         let max_r2 = cfg.max_range_m * cfg.max_range_m;
+        let mut based = Vec::with_capacity(cloud.points.len());
         for q in &cloud.points {
             if !(q[0].is_finite() && q[1].is_finite() && q[2].is_finite()) {
                 nonfinite += 1;
                 continue;
             }
-            let b = mount.apply([q[0] as f64, q[1] as f64, q[2] as f64]);
-            let h = b[2] + p.base_height_m;
+            based.push(mount.apply([q[0] as f64, q[1] as f64, q[2] as f64]));
+        }
+        let [ga, gb, gc] = ground_plane(&based, p.base_height_m);
+        for b in based {
+            let h = b[2] - (ga * b[0] + gb * b[1] + gc);
             if h < cfg.min_height_m || h > cfg.max_height_m {
                 height += 1;
             } else if p.footprint.contains(b[0], b[1]) {
@@ -701,5 +706,122 @@ impl StreamState<'_, '_> {
             sink(c)?;
         }
         Ok(())
+    }
+}
+
+/// Points that can support a ground fit: within this horizontal range band (m)...
+const GROUND_FIT_RANGE_M: (f64, f64) = (1.0, 20.0);
+/// ...and, on each of the fit's passes, within this height of the plane so far (m).
+const GROUND_FIT_BANDS_M: [f64; 3] = [0.3, 0.15, 0.08];
+/// The fit is used with at least this many points in its last band...
+const GROUND_FIT_MIN_POINTS: usize = 50;
+/// ...a tilt of at most this (degrees) and a height within `GROUND_FIT_BANDS_M[0]` of the profile's.
+const GROUND_FIT_MAX_TILT_DEG: f64 = 10.0;
+
+/// The scan's ground plane in base_link as (a, b, c) of z = a x + b y + c (SPEC.md,
+/// "Semantics"): least squares over the points near the plane so far, from the profile's
+/// (z = -base_height_m) through three narrowing bands; the profile's plane where too few
+/// points support the fit or it tilts or sits implausibly. A slope, a curb's approach or the
+/// body's pitch (Spot's as it walks) moves the ground by decimetres at 10 m, which a fixed
+/// height threshold would keep as obstacles.
+pub fn ground_plane(points: &[[f64; 3]], base_height_m: f64) -> [f64; 3] {
+    let profile = [0.0, 0.0, -base_height_m];
+    let (r0, r1) = (GROUND_FIT_RANGE_M.0 * GROUND_FIT_RANGE_M.0, GROUND_FIT_RANGE_M.1 * GROUND_FIT_RANGE_M.1);
+    let mut plane = profile;
+    for band in GROUND_FIT_BANDS_M {
+        // Normal equations of [x y 1] [a b c]^T = z over the points in the band.
+        let mut m = [[0.0f64; 4]; 3];
+        let mut n = 0usize;
+        for q in points {
+            let r2 = q[0] * q[0] + q[1] * q[1];
+            if r2 < r0 || r2 > r1 || (q[2] - (plane[0] * q[0] + plane[1] * q[1] + plane[2])).abs() > band {
+                continue;
+            }
+            let row = [q[0], q[1], 1.0];
+            for i in 0..3 {
+                for k in 0..3 {
+                    m[i][k] += row[i] * row[k];
+                }
+                m[i][3] += row[i] * q[2];
+            }
+            n += 1;
+        }
+        if n < GROUND_FIT_MIN_POINTS {
+            return profile;
+        }
+        match solve3(m) {
+            Some(x) => plane = x,
+            None => return profile,
+        }
+    }
+    let tilt = plane[0].hypot(plane[1]).atan().to_degrees();
+    if tilt > GROUND_FIT_MAX_TILT_DEG || (plane[2] - profile[2]).abs() > GROUND_FIT_BANDS_M[0] {
+        return profile;
+    }
+    plane
+}
+
+/// x of the 3x3 system [A | y] by Gaussian elimination with partial pivoting.
+fn solve3(mut m: [[f64; 4]; 3]) -> Option<[f64; 3]> {
+    for c in 0..3 {
+        let piv = (c..3).max_by(|&x, &y| m[x][c].abs().total_cmp(&m[y][c].abs()))?;
+        if m[piv][c].abs() < 1e-9 {
+            return None;
+        }
+        m.swap(c, piv);
+        for r in c + 1..3 {
+            let f = m[r][c] / m[c][c];
+            for k in c..4 {
+                m[r][k] -= f * m[c][k];
+            }
+        }
+    }
+    let mut x = [0.0; 3];
+    for r in (0..3).rev() {
+        x[r] = (m[r][3] - (r + 1..3).map(|k| m[r][k] * x[k]).sum::<f64>()) / m[r][r];
+    }
+    Some(x)
+}
+
+#[cfg(test)]
+mod ground_tests {
+    use super::ground_plane;
+
+    /// A scan of ground tilted 3 degrees (the body pitched down, or a slope), ringed out to
+    /// 25 m, with a wall of points 0.3-1.5 m high at 6 m: the fit finds the tilted plane, so
+    /// the far ground is ground and the wall stands on it.
+    #[test]
+    fn the_ground_is_the_fitted_plane_not_a_fixed_height() {
+        let base_h = 0.0635;
+        let slope = 3f64.to_radians().tan();
+        let mut pts = Vec::new();
+        for ring in 0..40 {
+            let r = 1.5 + 0.6 * ring as f64;
+            for k in 0..90 {
+                let a = k as f64 * 4f64.to_radians();
+                let (x, y) = (r * a.cos(), r * a.sin());
+                pts.push([x, y, -base_h + slope * x]);
+            }
+        }
+        for k in 0..200 {
+            pts.push([6.0, -1.0 + 0.01 * k as f64, -base_h + slope * 6.0 + 0.3 + 0.006 * k as f64]);
+        }
+        let [a, b, c] = ground_plane(&pts, base_h);
+        assert!((a - slope).abs() < 1e-6 && b.abs() < 1e-6 && (c + base_h).abs() < 1e-6, "{a} {b} {c}");
+        // At 20 m ahead the tilted ground is 1 m above the profile's plane: a fixed threshold
+        // would keep it as an obstacle; above the fitted plane it is at 0.
+        let far = [20.0, 0.0, -base_h + slope * 20.0];
+        assert!(far[2] + base_h > 1.0 && (far[2] - (a * far[0] + b * far[1] + c)).abs() < 1e-6);
+        // Too few ground points, or a fit that is no ground (a wall at the robot's feet), is
+        // the profile's plane.
+        assert_eq!(ground_plane(&pts[..20], base_h), [0.0, 0.0, -base_h]);
+        let tan12 = 12f64.to_radians().tan();
+        let steep: Vec<[f64; 3]> = (0..400)
+            .map(|k| {
+                let (r, a) = (1.0 + 0.001 * k as f64, k as f64 * 0.9f64.to_radians());
+                [r * a.cos(), r * a.sin(), -base_h + tan12 * r * a.cos()]
+            })
+            .collect();
+        assert_eq!(ground_plane(&steep, base_h), [0.0, 0.0, -base_h]);
     }
 }

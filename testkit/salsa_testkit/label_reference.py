@@ -97,6 +97,25 @@ def velodyne_xyz(msg):
     return pts[keep.reshape(-1)]
 
 
+def ground_plane(b, base_h):
+    """The scan's ground z = a x + b y + c (SPEC.md, "Semantics"): least squares over the
+    points 1-20 m away within 0.3, 0.15 and 0.08 m of the plane so far, from the profile's;
+    the profile's where fewer than 50 support it or it tilts over 10 degrees or sits more than
+    0.3 m off."""
+    profile = np.array([0.0, 0.0, -base_h])
+    plane = profile
+    r = np.hypot(b[:, 0], b[:, 1])
+    for band in (0.3, 0.15, 0.08):
+        near = (r >= 1.0) & (r <= 20.0) & (np.abs(b[:, 2] - (plane[0] * b[:, 0] + plane[1] * b[:, 1] + plane[2])) <= band)
+        if near.sum() < 50:
+            return profile
+        A = np.stack([b[near, 0], b[near, 1], np.ones(int(near.sum()))], axis=1)
+        plane = np.linalg.lstsq(A, b[near, 2], rcond=None)[0]
+    if math.degrees(math.atan(math.hypot(plane[0], plane[1]))) > 10.0 or abs(plane[2] - profile[2]) > 0.3:
+        return profile
+    return plane
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("bag")
@@ -201,7 +220,8 @@ def main(argv=None):
             xyz = xyz[np.isfinite(xyz).all(axis=1)]
             R, v = mount_for(msg.header.frame_id.lstrip("/"), st)
             b = xyz @ R.T + v
-            h = b[:, 2] + prof["base_height_m"]
+            a_, b_, c_ = ground_plane(b, prof["base_height_m"])
+            h = b[:, 2] - (a_ * b[:, 0] + b_ * b[:, 1] + c_)
             keep = (h >= P["min_h"]) & (h <= P["max_h"])
             inside = (b[:, 0] >= fp["x_min"]) & (b[:, 0] <= fp["x_max"]) & (b[:, 1] >= fp["y_min"]) & (b[:, 1] <= fp["y_max"])
             keep &= ~inside & (b[:, 0] ** 2 + b[:, 1] ** 2 <= P["max_range"] ** 2)

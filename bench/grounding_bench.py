@@ -111,7 +111,7 @@ def measure(bag: Path, salsa: str, max_distance: float) -> dict[str, dict]:
     errors: dict[str, list[float]] = {"box": [], "camera": [], "lidar": [], "calibrated": []}
     not_placed = {"box": 0, "camera": 0, "lidar": 0, "calibrated": 0}
     sources: dict[str, int] = {}
-    missed = 0
+    missed = unplaced = 0
     for t, people in built:
         rx, ry, ryaw = world.pose(t)
         c, s = math.cos(ryaw), math.sin(ryaw)
@@ -145,6 +145,7 @@ def measure(bag: Path, salsa: str, max_distance: float) -> dict[str, dict]:
                     not_placed[name] += 1
                 else:
                     errors[name].append(math.hypot(g[0] - bx, g[1] - by))
+            unplaced += q.get("reason") == "unplaced"
             how = f"{q.get('ground_source') or 'none'}/{q.get('placement') or 'none'}"
             sources[how] = sources.get(how, 0) + 1
     first_pass = per_bag_fit(bag, salsa)
@@ -157,7 +158,7 @@ def measure(bag: Path, salsa: str, max_distance: float) -> dict[str, dict]:
         n = len(e) + not_placed[name]
         q9 = statistics.quantiles(e, n=10)[8] if len(e) >= 2 else math.nan
         out[name] = {"people": n, "missed": missed, "median": statistics.median(e) if e else math.nan, "p90": q9,
-                     "not_placed": not_placed[name] / n if n else math.nan, "sources": sources}
+                     "not_placed": not_placed[name] / n if n else math.nan, "sources": sources, "unplaced": unplaced / n if n else math.nan}
     return out
 
 
@@ -205,7 +206,8 @@ def kitti_case(case: str, salsa: str) -> dict:
     errors = [math.hypot(p["ground"][0] - truth["ground"][0], p["ground"][1] - truth["ground"][1]) if p["ground"] else math.inf for p in walker]
     n = len(walker)
     return {"frames": n, "lidar": sum(p["ground_source"] == "lidar" and p["reason"] != "unplaced" for p in walker) / n if n else math.nan,
-            "median": statistics.median(errors) if errors else math.nan, "unplaced": sum(p["reason"] == "unplaced" for p in walker) / n if n else math.nan,
+            "median": statistics.median(errors) if errors else math.nan,
+            "p90": statistics.quantiles(errors, n=10, method="inclusive")[8] if len(errors) >= 2 else math.nan, "unplaced": sum(p["reason"] == "unplaced" for p in walker) / n if n else math.nan,
             "wrong_relevant": sum(p["relevant"] and e > 1.0 for p, e in zip(walker, errors)),
             "wrong_before": sum(p["placement"] is not None and e > 1.0 for p, e in zip(walker, errors)),
             "placements": sorted({p["placement"] or "none" for p in walker})}
@@ -213,10 +215,10 @@ def kitti_case(case: str, salsa: str) -> dict:
 
 def kitti_table(salsa: str) -> None:
     print("the KITTI walker (real image, returns and label), every person relevant by path; per case over the bag's frames:")
-    print(f"{'case':38}{'frames':>7}{'LiDAR':>8}{'median m':>10}{'unplaced':>10}{'relevant >1 m off':>19}{'(before)':>10}   placements")
+    print(f"{'case':38}{'frames':>7}{'LiDAR':>8}{'median m':>10}{'p90 m':>8}{'unplaced':>10}{'relevant >1 m off':>19}{'(before)':>10}   placements")
     for case in KITTI_CASES:
         r = kitti_case(case, salsa)
-        print(f"{case:38}{r['frames']:7d}{100 * r['lidar']:7.0f}%{r['median']:10.2f}{100 * r['unplaced']:9.0f}%{r['wrong_relevant']:19d}"
+        print(f"{case:38}{r['frames']:7d}{100 * r['lidar']:7.0f}%{r['median']:10.2f}{r['p90']:8.2f}{100 * r['unplaced']:9.0f}%{r['wrong_relevant']:19d}"
               f"{r['wrong_before']:10d}   {', '.join(r['placements'])}")
     print("targets: with the right model and with the right intrinsics but the profile's mount, >= 80% placed by the LiDAR, "
           "median <= 0.25 m; with a wrong model, no frame relevant more than 1 m off")
@@ -243,7 +245,7 @@ def main():
         for how, label in (("box", "profile camera, box bottom"), ("camera", "profile camera, feet"), ("lidar", "LiDAR, camera fallback"),
                            ("calibrated", "calibrated camera, feet")):
             x = r[how]
-            src = ", ".join(f"{k} {v}" for k, v in sorted(x["sources"].items())) if how == "lidar" else ""
+            src = (", ".join(f"{k} {v}" for k, v in sorted(x["sources"].items())) + f"; unplaced {100 * x['unplaced']:.0f}%") if how == "lidar" else ""
             print(f"{name:24}{label:>26}{x['people']:8d}{x['median']:10.2f}{x['p90']:8.2f}{100 * x['not_placed']:11.1f}%   {src}")
         fit = r["fit"]
         print(f"{'':24}{'salsa calibrate':>26}: pitch {fit['pitch_deg']:+.2f} deg (true {fit['true_pitch_deg']:+.2f}), "

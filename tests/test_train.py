@@ -129,10 +129,11 @@ def test_pairs_carry_their_peoples_ground_and_advantage_and_the_samplers_group_a
     objects = PairDataset(built_dataset, kind="object")
     sample = objects[0]
     assert sample["advantage_original"].item() == 1.0 and sample["advantage_edited"].item() == -1.0
-    # The ground points are the frame's detections' whose boxes the pair edited.
+    # The ground points are the frame's detections' whose boxes the pair edited, in the
+    # pair's order of its boxes (which need not be the detections' order).
     frame = next(f for f in (json.loads(line) for line in run_salsa("inspect", "frames", built_dataset, "--json").stdout.splitlines())
                  if (f["bag"], f["index"]) == (sample["bag"], sample["frame_index"]))
-    grounds = [d["ground"] for d in frame["people"] if any(max(abs(p - q) for p, q in zip(d["box"], b)) < 1.0 for b in sample["meta"]["boxes"])]
+    grounds = [d["ground"] for b in sample["meta"]["boxes"] for d in frame["people"] if max(abs(p - q) for p, q in zip(d["box"], b)) < 1.0]
     assert sample["people_ground"] == [g for g in grounds if g is not None] and sample["people_ground"]
     pairs = PairDataset(built_dataset)
     groups = list(AppearanceGroups(pairs))

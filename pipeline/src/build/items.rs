@@ -94,6 +94,8 @@ impl Frames {
         let infos: std::collections::BTreeMap<&str, &dataset_schema::metadata::CameraInfo> =
             dataset.metadata().bags.iter().filter_map(|b| Some((b.name.as_str(), b.camera_info.as_ref()?))).collect();
         let mut items = Vec::with_capacity(dataset.index().frames.len());
+        // The embedded profiles, parsed once: what a camera model shares with them is assumed.
+        let assumed_profiles = Robots::default();
         // One camera model per bag, shared by its items.
         let mut cameras: std::collections::BTreeMap<String, std::sync::Arc<CameraModel>> = std::collections::BTreeMap::new();
         for f in dataset.frames() {
@@ -108,8 +110,7 @@ impl Frames {
             // The bag's own intrinsics where it records them; the profile's mount either way.
             // What is the embedded profile's is an assumption (SCAND publishes no camera
             // model); what the user's config changed, the user vouches for.
-            let assumed = Robots::default();
-            let assumed = assumed.profile(robot).map(|a| &a.camera);
+            let assumed = assumed_profiles.profile(robot).map(|a| &a.camera);
             let (width, height, fx, fy, cx, cy, intrinsics_source) = match infos.get(frame.bag.as_str()) {
                 Some(i) => (i.width, i.height, i.fx, i.fy, i.cx, i.cy, "camera_info"),
                 None => {

@@ -3,7 +3,10 @@ relevant people and all its pairs (7 object, 4 appearance, 3 contrast, each veri
 the time of each stage, for the detector on the whole frame only (as before issue 15) and
 with its tiles (the default). The process is pinned to one core and OpenCV to one thread.
 
-    python bench/workers_bench.py [--repeat 5]
+    python bench/workers_bench.py [--repeat 5] [--profile]
+
+`--profile` then prints where the default pipeline's time goes, per frame: the calls of each
+model and library routine that take the most time (cProfile over the repeats).
 
 The frame is vtest.avi frame 0 (two people walking) resized to 1280x720, seen through an
 assumed camera 7 m up looking 0.5 rad down, with a path that makes both relevant.
@@ -30,6 +33,7 @@ sys.path.insert(0, str(ROOT / "workers"))
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--profile", action="store_true")
     a = ap.parse_args()
     os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     import cv2
@@ -60,12 +64,33 @@ def main():
         med = {s: statistics.median(t[s] for t, _, _ in runs) for s in stages}
         print(f"  {label:<22}" + "".join(f"{med[s] * 1000:11.0f}" for s in stages) + f"{runs[0][1]:>5}/14{1 / med['total']:10.2f}")
         measured[label] = med
-    print("target: >= 0.5 frames/s per core")
+    print("target: >= 1.0 frames/s per core (issue 26)")
+    if a.profile:
+        profile(gen, frame, wps, camera, a.repeat)
     # For bench/paper_scale.py: a frame with pairs costs every stage, one without only detection.
     out = ROOT / "bench" / "out" / "workers_bench.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     default = measured["tiles 384 px (default)"]
     out.write_text(json.dumps({"frame_with_pairs_s": default["total"], "frame_without_s": default["detect"], "repeat": a.repeat}, indent=1))
+
+
+def profile(gen, frame, wps, camera, repeat: int):
+    """The routines whose own time is largest, per frame, with their calls per frame."""
+    import cProfile
+    import pstats
+
+    prof = cProfile.Profile()
+    prof.enable()
+    for i in range(repeat):
+        gen.run(frame, wps, camera, "vtest.avi", 0, 0, 100 + i)
+    prof.disable()
+    stats = pstats.Stats(prof).stats  # type: ignore[attr-defined]
+    rows = sorted(((tt, nc, f"{Path(fn).name}:{line}({name})") for (fn, line, name), (_, nc, tt, _, _) in stats.items()), reverse=True)
+    total = sum(tt for tt, _, _ in rows)
+    print(f"profile of the default pipeline, per frame ({total / repeat * 1000:.0f} ms under cProfile):")
+    print(f"  {'own ms':>8}{'calls':>7}  routine")
+    for tt, nc, where in rows[:12]:
+        print(f"  {tt / repeat * 1000:8.0f}{nc / repeat:7.1f}  {where}")
 
 
 if __name__ == "__main__":

@@ -214,3 +214,26 @@ def test_the_seam_measure_sees_a_flat_fill_in_texture_and_not_a_seamless_one():
     flat[mask > 0] = 255
     assert seam_ratio(flat, mask) > 2.0
     assert seam_ratio(texture, np.zeros_like(mask)) == 0.0
+
+
+def test_psnr_outside_and_changed_pixels_agree_with_plain_numpy():
+    from salsa_workers.pairs import PSNR_IDENTICAL, changed_pixels, psnr_outside
+
+    rng = np.random.default_rng(3)
+    original = rng.integers(0, 256, (60, 80, 3), dtype=np.uint8)
+    edited = original.copy()
+    mask = np.zeros((60, 80), np.uint8)
+    mask[10:30, 20:50] = 255
+    edited[12:28, 22:48] = rng.integers(0, 256, (16, 26, 3), dtype=np.uint8)  # inside: not counted
+    assert psnr_outside(original, edited, mask) == PSNR_IDENTICAL
+    edited[50, 5, 1] ^= 7  # one channel of one pixel outside the mask
+    edited[40:42, 60:63] = 0
+    outside = mask == 0
+    err = (original.astype(np.int64) - edited.astype(np.int64))[outside]
+    expected = 10 * np.log10(255.0 ** 2 / ((err * err).sum() / (outside.sum() * 3)))
+    assert abs(psnr_outside(original, edited, mask) - expected) < 1e-9
+    _, changed = changed_pixels(original, edited)
+    assert np.array_equal(changed > 0, (original != edited).any(axis=2))
+    grey = original[..., 0].copy()
+    grey[0, 0] ^= 1
+    assert np.array_equal(changed_pixels(original[..., 0].copy(), grey)[1] > 0, original[..., 0] != grey)

@@ -173,8 +173,7 @@ def test_a_changed_neighbour_is_caught(runs, pipeline):
     over (his box filled from the rest of the photo, as a hole that ignored him would take
     him) is no longer found where he stood, so such a pair is dropped as bystander_changed;
     the photo as it is keeps him."""
-    from salsa_workers.pairs import _changed as changed_of
-    from salsa_workers.pairs import _people_boxes, _Scene
+    from salsa_workers.pairs import _people_boxes, _Scene, changed_pixels
 
     img, r = runs["bus.jpg"]
     light = next(i for i, d in enumerate(r.people) if d.box[0] < 100 and d.relevant)
@@ -186,5 +185,5 @@ def test_a_changed_neighbour_is_caught(runs, pipeline):
     # Filled from the photo, copying from nobody else (as removal fills).
     others = _people_boxes(img.shape[:2], [d.box for k, d in enumerate(r.people) if k != dark])
     damaged = pipeline.editor.remove(img, hole, 1, exclude=others)
-    assert not scene.bystanders_kept((light,), damaged, changed_of(img, damaged))
-    assert scene.bystanders_kept((light,), img.copy(), changed_of(img, img))
+    assert not scene.bystanders_kept((light,), damaged, changed_pixels(img, damaged)[1] > 0)
+    assert scene.bystanders_kept((light,), img.copy(), changed_pixels(img, img)[1] > 0)

@@ -60,19 +60,31 @@ def pair_id(bag: str, frame_index: int, stamp_ns: int, variant: str, backends: d
     return _codec.pair_id(bag, frame_index, stamp_ns, variant, dataset_seed, json.dumps(backends, sort_keys=True))
 
 
-def psnr_outside(original: np.ndarray, edited: np.ndarray, mask: np.ndarray) -> float:
-    n = mask.size - cv2.countNonZero(mask)
-    if n == 0:
-        return PSNR_IDENTICAL
-    # Only the pixels that differ add to the error: the exact integer sum of their squares.
+def changed_pixels(original: np.ndarray, edited: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The absolute difference of two images and the pixels (0/255) where any channel differs:
+    one pass of OpenCV over the frame, which both the PSNR and the person-only rule read (a
+    numpy reduction over the channel axis costs ten times as much at 1280x720)."""
     diff = cv2.absdiff(original, edited)
-    channels = cv2.split(diff) if diff.ndim == 3 else [diff]
+    if diff.ndim == 2:
+        return diff, cv2.compare(diff, 0, cv2.CMP_GT)
+    channels = cv2.split(diff)
     changed = channels[0]
     for c in channels[1:]:
         changed = cv2.bitwise_or(changed, c)
-    changed[mask > 0] = 0
-    d = diff[changed > 0].astype(np.int64)
-    mse = float((d * d).sum()) / (n * len(channels))
+    return diff, cv2.compare(changed, 0, cv2.CMP_GT)
+
+
+def psnr_outside(original: np.ndarray, edited: np.ndarray, mask: np.ndarray, difference: tuple | None = None) -> float:
+    """PSNR of `edited` against `original` over the pixels outside `mask`; `difference`:
+    changed_pixels(original, edited) when already computed."""
+    n = mask.size - cv2.countNonZero(mask)
+    if n == 0:
+        return PSNR_IDENTICAL
+    diff, changed = difference if difference is not None else changed_pixels(original, edited)
+    # Only the pixels that differ add to the error: the exact integer sum of their squares.
+    outside = cv2.bitwise_and(changed, cv2.compare(mask, 0, cv2.CMP_EQ))
+    d = diff[outside > 0].astype(np.int64)
+    mse = float((d * d).sum()) / (n * (diff.shape[2] if diff.ndim == 3 else 1))
     return PSNR_IDENTICAL if mse == 0 else min(PSNR_IDENTICAL, 10 * math.log10(255.0 ** 2 / mse))
 
 
@@ -524,12 +536,13 @@ class PairGenerator:
         if pr.drop_reason:
             return
         check = self._dilate(pr.mask, _codec.VERIFY_DILATE_PX) if pr.mask.any() else pr.mask
-        pr.psnr_outside_mask = psnr_outside(original, pr.edited, check)
+        difference = changed_pixels(original, pr.edited)
+        pr.psnr_outside_mask = psnr_outside(original, pr.edited, check, difference)
         pr.seam = seam_ratio(pr.edited, pr.mask)
         if pr.psnr_outside_mask < MIN_PSNR_OUTSIDE:
             pr.drop_reason = "outside_mask_changed"
             return
-        changed = _changed(original, pr.edited)
+        changed = difference[1] > 0
         if pr.person_mask is not None and (changed & ~(self._dilate(pr.person_mask, PERSON_EDGE_PX) > 0)).any():
             pr.drop_reason = "outside_person_changed"
             return
@@ -570,12 +583,6 @@ class PairGenerator:
             pr.drop_reason = "bystander_changed"
             return
         pr.verified = True
-
-
-def _changed(original: np.ndarray, edited: np.ndarray) -> np.ndarray:
-    """The pixels (bool) where `edited` differs from `original` in any channel."""
-    diff = cv2.absdiff(original, edited)
-    return (diff.max(axis=2) if diff.ndim == 3 else diff) > 0
 
 
 def _same_person(box, edited_box) -> bool:

@@ -66,12 +66,12 @@ def changed_pixels(original: np.ndarray, edited: np.ndarray) -> tuple[np.ndarray
     numpy reduction over the channel axis costs ten times as much at 1280x720)."""
     diff = cv2.absdiff(original, edited)
     if diff.ndim == 2:
-        return diff, cv2.compare(diff, 0, cv2.CMP_GT)
+        return diff, cv2.threshold(diff, 0, 255, cv2.THRESH_BINARY)[1]
     channels = cv2.split(diff)
     changed = channels[0]
     for c in channels[1:]:
         changed = cv2.bitwise_or(changed, c)
-    return diff, cv2.compare(changed, 0, cv2.CMP_GT)
+    return diff, cv2.threshold(changed, 0, 255, cv2.THRESH_BINARY)[1]
 
 
 def psnr_outside(original: np.ndarray, edited: np.ndarray, mask: np.ndarray, difference: tuple | None = None) -> float:
@@ -82,7 +82,7 @@ def psnr_outside(original: np.ndarray, edited: np.ndarray, mask: np.ndarray, dif
         return PSNR_IDENTICAL
     diff, changed = difference if difference is not None else changed_pixels(original, edited)
     # Only the pixels that differ add to the error: the exact integer sum of their squares.
-    outside = cv2.bitwise_and(changed, cv2.compare(mask, 0, cv2.CMP_EQ))
+    outside = cv2.bitwise_and(changed, cv2.threshold(mask, 0, 255, cv2.THRESH_BINARY_INV)[1])
     d = diff[outside > 0].astype(np.int64)
     mse = float((d * d).sum()) / (n * (diff.shape[2] if diff.ndim == 3 else 1))
     return PSNR_IDENTICAL if mse == 0 else min(PSNR_IDENTICAL, 10 * math.log10(255.0 ** 2 / mse))

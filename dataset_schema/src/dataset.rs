@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use crate::index::{metadata_record, summary};
 use crate::obstacles::Obstacles;
 use crate::pairs::{FramePeople, BUILD_METADATA_NAME};
-use crate::reader::{image_data, slice, DatasetIndex, FrameEntry, PairEntry};
+use crate::reader::{image_data, slice, DatasetIndex, FrameEntry, IndexedFile, PairEntry, RELEASE_EVERY_READS};
 use crate::{DatasetMetadata, FrameRecord, SchemaError, SchemaResult, FORMAT_VERSION, METADATA_NAME};
 
 pub const FRAMES_FILE: &str = "frames.mcap";
@@ -164,8 +164,13 @@ impl Dataset {
             }
         };
         let index = DatasetIndex::build(
-            (&frames, &frames_summary, &frames_path, &frames_done),
-            pairs.as_deref().zip(pairs_summary.as_ref()).map(|(m, s)| (m, s, pairs_path.as_path(), &pairs_done as &dyn Fn(usize, usize))),
+            IndexedFile { bytes: &frames, summary: &frames_summary, path: &frames_path, done: &frames_done },
+            pairs.as_deref().zip(pairs_summary.as_ref()).map(|(bytes, summary)| IndexedFile {
+                bytes,
+                summary,
+                path: pairs_path.as_path(),
+                done: &pairs_done as &dyn Fn(usize, usize),
+            }),
         )?;
         Ok(Self { dir, frames_path, pairs_path, frames, pairs, metadata, build_metadata, index })
     }
@@ -177,6 +182,14 @@ impl Dataset {
         self.frames.release();
         if let Some(p) = &self.pairs {
             p.release();
+        }
+    }
+
+    /// `release_resident` once every RELEASE_EVERY_READS records: what each long pass
+    /// (the orchestrator's sends, the report's reads) calls with the count read so far.
+    pub fn release_resident_after(&self, reads_done: u64) {
+        if reads_done > 0 && reads_done.is_multiple_of(RELEASE_EVERY_READS) {
+            self.release_resident();
         }
     }
 

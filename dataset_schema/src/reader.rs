@@ -9,12 +9,22 @@ use crate::index::{message_ranges, MessageAt};
 use crate::pairs::{FramePeople, PairRecord, TOPIC_PAIRS, TOPIC_PAIR_EDITED, TOPIC_PAIR_MASK, TOPIC_PAIR_PATCH, TOPIC_PEOPLE};
 use crate::{CompressedImage, FrameRecord, SchemaError, SchemaResult, TOPIC_CAMERA, TOPIC_FRAMES, TOPIC_OBSTACLES};
 
-/// Records decoded between two calls of a file's `done_with` over the whole file.
-const RELEASE_EVERY_RECORDS: usize = 256;
+/// Records a long pass over a dataset reads between two releases of the pages it made
+/// resident (the index's own pass, the orchestrator's sends, the report's): often enough that
+/// its memory stays flat, rarely enough that the pages it reads next are still mapped.
+pub const RELEASE_EVERY_READS: u64 = 256;
 
-/// A file as `DatasetIndex::build` reads it: bytes, summary, path, and what is told each
-/// (offset, length) of it the index has finished reading.
-pub type IndexedFile<'a> = (&'a [u8], &'a crate::index::Summary, &'a Path, &'a dyn Fn(usize, usize));
+/// A file as `DatasetIndex::build` reads it.
+#[derive(Clone, Copy)]
+pub struct IndexedFile<'a> {
+    pub bytes: &'a [u8],
+    pub summary: &'a crate::index::Summary,
+    /// What errors name.
+    pub path: &'a Path,
+    /// Told each (offset, length) of the file the index has finished reading: every chunk
+    /// after its checksum, and the whole file now and then while records decode.
+    pub done: &'a dyn Fn(usize, usize),
+}
 
 /// A byte range (start, length) of a file, checked against it when the index was built.
 pub type Range = (usize, usize);
@@ -78,7 +88,7 @@ impl DatasetIndex {
     /// summary, its path, and what to tell of each range the index has finished reading
     /// (every chunk after its checksum, the whole file now and then while records decode).
     pub fn build(frames: IndexedFile, pairs_file: Option<IndexedFile>) -> SchemaResult<Self> {
-        let (frames_mcap, frames_summary, frames_path, frames_done) = frames;
+        let IndexedFile { bytes: frames_mcap, summary: frames_summary, path: frames_path, done: frames_done } = frames;
         let at = message_ranges(frames_mcap, frames_summary, frames_path, frames_done)?;
         let images = by_sequence(at.get(TOPIC_CAMERA));
         let obstacles = by_sequence(at.get(TOPIC_OBSTACLES));
@@ -86,7 +96,7 @@ impl DatasetIndex {
         for (n, m) in at.get(TOPIC_FRAMES).into_iter().flatten().enumerate() {
             // Each record read maps the file's pages around it (the kernel faults in tens of
             // KiB at once), so the pass lets them go as it goes.
-            if n % RELEASE_EVERY_RECORDS == RELEASE_EVERY_RECORDS - 1 {
+            if n > 0 && (n as u64).is_multiple_of(RELEASE_EVERY_READS) {
                 frames_done(0, frames_mcap.len());
             }
             let record = FrameRecord::decode(slice(frames_mcap, m.data)).map_err(|e| in_file(frames_path, e))?;
@@ -95,7 +105,7 @@ impl DatasetIndex {
             index.insert(key, FrameEntry { record, record_at: m.data, image_at, obstacles_at: obstacles.get(&m.sequence).copied(), people_at: None });
         }
         let mut pairs = Vec::new();
-        if let Some((map, summary, path, done)) = pairs_file {
+        if let Some(IndexedFile { bytes: map, summary, path, done }) = pairs_file {
             let at = message_ranges(map, summary, path, done)?;
             // 1.x stored whole edited images on their own topic; 2.0 stores patches.
             let patches = at.get(TOPIC_PAIR_PATCH);
@@ -110,7 +120,7 @@ impl DatasetIndex {
             let mut recs: Vec<&MessageAt> = at.get(TOPIC_PAIRS).into_iter().flatten().collect();
             recs.sort_by_key(|m| m.sequence);
             for (n, m) in recs.into_iter().enumerate() {
-                if n % RELEASE_EVERY_RECORDS == RELEASE_EVERY_RECORDS - 1 {
+                if n > 0 && (n as u64).is_multiple_of(RELEASE_EVERY_READS) {
                     done(0, map.len());
                 }
                 let record = PairRecord::decode(slice(map, m.data)).map_err(|e| in_file(path, e))?;
@@ -130,7 +140,7 @@ impl DatasetIndex {
             }
         }
         frames_done(0, frames_mcap.len());
-        if let Some((map, _, _, done)) = pairs_file {
+        if let Some(IndexedFile { bytes: map, done, .. }) = pairs_file {
             done(0, map.len());
         }
         let pair_by_id = pairs.iter().enumerate().map(|(i, p)| (p.record.pair.pair_id.clone(), i)).collect();

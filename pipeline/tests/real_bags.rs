@@ -89,7 +89,7 @@ fn old_tf_messages_over_two_connections_decode() {
 
 /// The hash taken alongside the reads is the file's BLAKE3, whatever the chunks' order and
 /// compression and however few of the messages are read: the same as hashing the file
-/// front to back (`content_hash`), which `tests/test_dataset_format.py` checks against the
+/// front to back with the `blake3` crate, which `tests/test_dataset_format.py` checks against the
 /// `blake3` package.
 #[test]
 fn hash_taken_while_reading_is_the_files_blake3() {
@@ -102,7 +102,7 @@ fn hash_taken_while_reading_is_the_files_blake3() {
         "nebula_vlp16_velodynescan.bag",
     ] {
         let bag = Bag::open(&real(name)).unwrap();
-        let whole = bag.content_hash().unwrap();
+        let whole = blake3::hash(&std::fs::read(real(name)).unwrap()).to_hex().to_string();
         let all = bag.index.clone();
         let first_conn = bag.index[0].conn;
         let one_topic: Vec<_> = bag.index.iter().filter(|e| e.conn == first_conn).copied().collect();

@@ -102,20 +102,6 @@ impl Bag {
         self.len
     }
 
-    /// BLAKE3 of the whole file, hex, read in 1 MiB pieces.
-    pub fn content_hash(&self) -> SalsaResult<String> {
-        let mut h = blake3::Hasher::new();
-        let mut buf = vec![0u8; 1 << 20];
-        let mut pos = 0u64;
-        while pos < self.len {
-            let n = ((self.len - pos) as usize).min(buf.len());
-            self.read_exact_at(&mut buf[..n], pos)?;
-            h.update(&buf[..n]);
-            pos += n as u64;
-        }
-        Ok(h.finalize().to_hex().to_string())
-    }
-
     fn read_exact_at(&self, buf: &mut [u8], pos: u64) -> SalsaResult<()> {
         self.file.read_exact_at(buf, pos).map_err(|source| SalsaError::Io { bag: self.path.clone(), source })
     }
@@ -390,7 +376,7 @@ impl Bag {
         self.read_messages_inner(entries, false, f).map(|_| ())
     }
 
-    /// `read_messages`, and the BLAKE3 of the whole file (hex, what `content_hash` gives)
+    /// `read_messages`, and the BLAKE3 of the whole file (hex)
     /// from the same reads: the compressed bytes of each chunk go to a hashing thread as
     /// they are read, and that thread reads only what lies between them (record headers,
     /// index records, chunks no entry needs), so each byte of the bag is read from the file

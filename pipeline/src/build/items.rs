@@ -232,9 +232,9 @@ impl Frames {
         Ok(())
     }
 
-    /// See `Dataset::release_resident`.
-    pub fn release_resident(&self) {
-        self.dataset.release_resident();
+    /// See `Dataset::release_resident_after`.
+    pub fn release_resident_after(&self, reads_done: u64) {
+        self.dataset.release_resident_after(reads_done);
     }
 
     fn image_of(&self, i: usize) -> SalsaResult<(&str, &[u8])> {

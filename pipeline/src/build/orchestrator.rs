@@ -96,10 +96,6 @@ enum Happened {
     Event(Event),
 }
 
-/// Items sent between two releases of the dataset's resident pages: each item reads its
-/// image from the map once, and a build's memory should not grow with the images it sent.
-const RELEASE_EVERY_SENDS: u64 = 256;
-
 /// One JSON line on stderr with `-v`; `t` is seconds since the orchestrator started.
 fn log(opts: &BuildOptions, started: Instant, mut event: serde_json::Value) {
     if opts.verbose {
@@ -271,9 +267,9 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
                         log(opts, started, serde_json::json!({"event": "send", "worker": worker, "item": frames.items[item].item_id(), "attempt": attempt}));
                         send(&session, opts, tx.clone(), worker, item, payload, encode);
                         sent += 1;
-                        if sent.is_multiple_of(RELEASE_EVERY_SENDS) {
-                            frames.release_resident();
-                        }
+                        // Each item reads its image from the map once: a build's memory should
+                        // not grow with the images it sent.
+                        frames.release_resident_after(sent);
                     }
                     Action::Journal { item, attempts } => {
                         let it = &frames.items[item];

@@ -16,10 +16,6 @@ use serde::Serialize;
 use crate::dataset::Dataset;
 use crate::error::{SalsaError, SalsaResult};
 
-/// Records read between two releases of the dataset's resident pages (`Dataset::release_resident`):
-/// the report reads every frame's people and every pair's images once.
-const RELEASE_EVERY: usize = 256;
-
 /// The seven object categories of the product; a category with no pair is a failed check.
 pub use dataset_schema::definitions::OBJECT_CATEGORIES as CATEGORIES;
 
@@ -348,9 +344,7 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
         }
         for (n, f) in ds.frames().enumerate() {
             // Reading each frame's people record maps the pages around it: let them go.
-            if n % RELEASE_EVERY == RELEASE_EVERY - 1 {
-                ds.release_resident();
-            }
+            ds.release_resident_after(n as u64);
             let Some(p) = ds.people(f)? else { continue };
             let p = &p;
             let row = bags.entry(p.bag.clone()).or_insert_with(|| BagRow { bag: p.bag.clone(), ..Default::default() });
@@ -415,9 +409,7 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
         }
         for (n, p) in ds.pairs().iter().enumerate() {
             // Each pair's images are read once: keep the pages read from staying resident.
-            if n % RELEASE_EVERY == RELEASE_EVERY - 1 {
-                ds.release_resident();
-            }
+            ds.release_resident_after(n as u64);
             let rec = &p.record;
             let pair = &rec.pair;
             *kinds.entry(pair.kind.clone()).or_default() += 1;

@@ -228,14 +228,22 @@ def single_linkage(pts: np.ndarray, link_m: float) -> list[list[int]]:
 class RelevanceFilter:
     camera: CameraModel
     config: RelevanceConfig = field(default_factory=RelevanceConfig)
+    # Each box's wedge of each scan: grounding and the see-through check ask for the same one.
+    _wedges: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def wedge(self, box, points: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """The LiDAR points (N x 2, from the camera's position) whose bearing lies between
         the box's left and right edges, more than 0.3 m away, and their ranges, nearest
         first; none with grounding off."""
-        cam = self.camera
         if not self.config.lidar_grounding or points is None or len(points) == 0:
             return np.zeros((0, 2)), np.zeros(0)
+        key = (tuple(box), id(points))
+        if key not in self._wedges:
+            self._wedges[key] = (points, self._wedge(box, points))
+        return self._wedges[key][1]
+
+    def _wedge(self, box, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cam = self.camera
         left, right = math.atan2(cam.cx - box[0], cam.fx), math.atan2(cam.cx - box[2], cam.fx)
         d = points - np.asarray(cam.mount_xyz[:2])[None, :]
         bearing = (np.arctan2(d[:, 1], d[:, 0]) - cam.mount_rpy[2] + math.pi) % (2 * math.pi) - math.pi

@@ -44,6 +44,7 @@ def test_report_json_matches_the_files(built_dataset, report):
         "frames": len(frames),
         "frames_with_people": sum(p.status in (0, 2) for p in people),
         "relevant_frames": sum(p.status == 0 for p in people),
+        "failed_frames": sum(p.status not in (0, 1, 2) for p in people),
         "pairs_generated": sum(p.pairs_made for p in people),
         "pairs_verified": len(pairs),
     }

@@ -13,6 +13,46 @@ pub const STATUS_NO_PEOPLE: u8 = 1;
 pub const STATUS_NO_RELEVANT_PEOPLE: u8 = 2;
 pub const STATUS_ERROR: u8 = 3;
 
+/// Frames to verified pairs: how a frame's result counts, in the build's counts (`salsa.build`
+/// key `counts`, per bag) and in the report alike, so that the two cannot disagree.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Funnel {
+    pub frames: u64,
+    pub frames_with_people: u64,
+    pub relevant_frames: u64,
+    /// Frames whose worker failed (STATUS_ERROR or an unknown status).
+    pub failed_frames: u64,
+    pub pairs_generated: u64,
+    pub pairs_verified: u64,
+}
+
+impl Funnel {
+    /// One frame's result: its status and its pairs, generated and verified. `frames` is the
+    /// caller's to count, since it also counts frames that have no result yet.
+    pub fn add_result(&mut self, status: u8, pairs_generated: u64, pairs_verified: u64) {
+        match status {
+            STATUS_PAIRS => {
+                self.frames_with_people += 1;
+                self.relevant_frames += 1;
+            }
+            STATUS_NO_RELEVANT_PEOPLE => self.frames_with_people += 1,
+            STATUS_NO_PEOPLE => {}
+            _ => self.failed_frames += 1,
+        }
+        self.pairs_generated += pairs_generated;
+        self.pairs_verified += pairs_verified;
+    }
+
+    pub fn add(&mut self, other: &Funnel) {
+        self.frames += other.frames;
+        self.frames_with_people += other.frames_with_people;
+        self.relevant_frames += other.relevant_frames;
+        self.failed_frames += other.failed_frames;
+        self.pairs_generated += other.pairs_generated;
+        self.pairs_verified += other.pairs_verified;
+    }
+}
+
 /// The work protocol's records, declared once (`record.rs`): `work_records!(m)` hands the
 /// declaration to the macro `m`. This crate gives it to `ros1_records!` (the structs and
 /// their encoding); the Python extension to its own (the dict conversion and the stubs).
@@ -278,5 +318,23 @@ mod tests {
         let mut bad = enc.clone();
         bad.push(0);
         assert!(WorkResult::decode(&bad).is_err());
+    }
+
+    #[test]
+    fn a_frames_result_counts_once_by_its_status() {
+        let mut f = Funnel::default();
+        for (status, made, verified) in [(STATUS_PAIRS, 14, 11), (STATUS_NO_RELEVANT_PEOPLE, 0, 0), (STATUS_NO_PEOPLE, 0, 0), (STATUS_ERROR, 0, 0), (9, 0, 0)] {
+            f.frames += 1;
+            f.add_result(status, made, verified);
+        }
+        let expected = Funnel { frames: 5, frames_with_people: 2, relevant_frames: 1, failed_frames: 2, pairs_generated: 14, pairs_verified: 11 };
+        assert_eq!(f, expected);
+        let mut total = Funnel::default();
+        total.add(&f);
+        total.add(&f);
+        assert_eq!((total.frames, total.failed_frames, total.pairs_verified), (10, 4, 22));
+        // The build's counts keep their JSON shape: the funnel's fields at the top level.
+        let json = serde_json::to_value(f).unwrap();
+        assert_eq!(json["frames_with_people"], 2);
     }
 }

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 use dataset_schema::image::{IMAGE_SCHEMA, IMAGE_SCHEMA_NAME};
 use dataset_schema::pairs::*;
-use dataset_schema::work::{STATUS_ERROR, STATUS_NO_PEOPLE, STATUS_NO_RELEVANT_PEOPLE, STATUS_PAIRS};
+use dataset_schema::work::{Funnel, STATUS_ERROR, STATUS_PAIRS};
 use dataset_schema::CompressedImage;
 
 use super::items::Frames;
@@ -22,12 +22,8 @@ pub use dataset_schema::dataset::PAIRS_FILE;
 /// Counts of a build, per bag and in total, for the summary and the metadata.
 #[derive(Debug, Default, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
 pub struct BuildCounts {
-    pub frames: u64,
-    pub frames_with_people: u64,
-    pub relevant_frames: u64,
-    pub failed_frames: u64,
-    pub pairs_generated: u64,
-    pub pairs_verified: u64,
+    #[serde(flatten)]
+    pub funnel: Funnel,
     pub pairs_by_kind: BTreeMap<String, u64>,
     pub dropped: BTreeMap<String, u64>,
     pub no_pair_reasons: BTreeMap<String, u64>,
@@ -69,17 +65,8 @@ pub fn assemble(
         let entry = journal.get(&it.bag, it.index)?.ok_or_else(|| err(&partial, format!("no result for {}", it.item_id())))?;
         let r = entry.result;
         let c = counts.entry(it.bag.clone()).or_default();
-        c.frames += 1;
+        c.funnel.frames += 1;
         c.retries += entry.attempts.saturating_sub(1) as u64;
-        match r.status {
-            STATUS_PAIRS => {
-                c.frames_with_people += 1;
-                c.relevant_frames += 1;
-            }
-            STATUS_NO_RELEVANT_PEOPLE => c.frames_with_people += 1,
-            STATUS_NO_PEOPLE => {}
-            _ => c.failed_frames += 1,
-        }
         if r.status != STATUS_PAIRS {
             let reason = if r.status == STATUS_ERROR { "error".to_owned() } else { r.reason.clone() };
             *c.no_pair_reasons.entry(reason).or_default() += 1;
@@ -88,14 +75,12 @@ pub fn assemble(
         let mut dropped = Vec::new();
         let mut verified = 0u32;
         for p in &r.pairs {
-            c.pairs_generated += 1;
             if !p.verified {
                 *c.dropped.entry(p.drop_reason.clone()).or_default() += 1;
                 dropped.push(serde_json::json!({"variant": p.variant, "reason": p.drop_reason, "pair_id": p.pair_id}));
                 continue;
             }
             verified += 1;
-            c.pairs_verified += 1;
             *c.pairs_by_kind.entry(p.kind.clone()).or_default() += 1;
             let rec = PairRecord {
                 bag: it.bag.clone(),
@@ -113,6 +98,7 @@ pub fn assemble(
             }
             pair_seq += 1;
         }
+        c.funnel.add_result(r.status, r.pairs.len() as u64, u64::from(verified));
         let people = FramePeople {
             bag: it.bag.clone(),
             frame_index: it.index,
@@ -132,7 +118,7 @@ pub fn assemble(
     let mut meta = build_meta.clone();
     meta.insert("format_version".into(), version.into());
     meta.insert("counts".into(), serde_json::to_string(&counts).expect("serializable"));
-    let failed: u64 = counts.values().map(|c| c.failed_frames).sum();
+    let failed: u64 = counts.values().map(|c| c.funnel.failed_frames).sum();
     meta.insert("status".into(), if failed == 0 { "complete" } else { "partial" }.into());
     w.write_metadata(&mcap::records::Metadata { name: BUILD_METADATA_NAME.into(), metadata: meta }).map_err(mc)?;
     w.finish().map_err(mc)?;

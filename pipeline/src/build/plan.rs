@@ -107,7 +107,7 @@ pub fn clean_up(counts: &BTreeMap<String, BuildCounts>) -> CleanUp {
 }
 
 pub fn failed_frames(counts: &BTreeMap<String, BuildCounts>) -> u64 {
-    counts.values().map(|c| c.failed_frames).sum()
+    counts.values().map(|c| c.funnel.failed_frames).sum()
 }
 
 /// What `pairs.mcap`'s `salsa.build` metadata records (SPEC.md, "Metadata").
@@ -202,10 +202,10 @@ mod tests {
 
     #[test]
     fn a_build_with_a_failed_frame_keeps_the_journal_of_the_others() {
-        let ok = BuildCounts { frames: 10, ..Default::default() };
+        let ok = BuildCounts { funnel: dataset_schema::work::Funnel { frames: 10, ..Default::default() }, ..Default::default() };
         let mut counts: BTreeMap<String, BuildCounts> = [("a.bag".to_owned(), ok.clone()), ("b.bag".to_owned(), ok)].into();
         assert_eq!(clean_up(&counts), CleanUp::RemoveAll);
-        counts.get_mut("b.bag").unwrap().failed_frames = 1;
+        counts.get_mut("b.bag").unwrap().funnel.failed_frames = 1;
         assert_eq!((clean_up(&counts), failed_frames(&counts)), (CleanUp::RemoveFailed, 1));
     }
 

@@ -8,6 +8,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Args;
+use dataset_schema::work::Funnel;
 use indicatif::{ProgressBar, ProgressStyle};
 use salsa::build::assemble::{assemble, BuildCounts, PAIRS_FILE};
 use salsa::build::items::Frames;
@@ -264,26 +265,23 @@ fn progress_bar(len: usize, what: &str) -> ProgressBar {
 fn print_build_summary(counts: &BTreeMap<String, BuildCounts>, report: &orchestrator::BuildReport, file: &Path) {
     let fmt =
         |m: &BTreeMap<String, u64>| if m.is_empty() { "none".to_owned() } else { m.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ") };
-    let mut total = BuildCounts::default();
+    let mut total = Funnel::default();
     for (bag, c) in counts {
+        let f = &c.funnel;
         println!(
             "{bag}: frames {} (with people {}, relevant {}, failed {}); pairs {} verified of {}: {}; dropped: {}; frames without pairs: {}; retries {}",
-            c.frames,
-            c.frames_with_people,
-            c.relevant_frames,
-            c.failed_frames,
-            c.pairs_verified,
-            c.pairs_generated,
+            f.frames,
+            f.frames_with_people,
+            f.relevant_frames,
+            f.failed_frames,
+            f.pairs_verified,
+            f.pairs_generated,
             fmt(&c.pairs_by_kind),
             fmt(&c.dropped),
             fmt(&c.no_pair_reasons),
             c.retries
         );
-        total.frames += c.frames;
-        total.relevant_frames += c.relevant_frames;
-        total.pairs_verified += c.pairs_verified;
-        total.pairs_generated += c.pairs_generated;
-        total.failed_frames += c.failed_frames;
+        total.add(f);
     }
     println!(
         "total: frames {} (relevant {}, failed {}), pairs {} verified of {}; workers seen {}, items lost {} ({}), slow items {}, strikes {}, malformed results {}, duplicate replies {}",

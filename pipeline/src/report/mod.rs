@@ -10,6 +10,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use dataset_schema::people::Person;
+pub use dataset_schema::work::Funnel;
 use dataset_schema::work::{STATUS_ERROR, STATUS_NO_PEOPLE, STATUS_NO_RELEVANT_PEOPLE, STATUS_PAIRS};
 use serde::Serialize;
 
@@ -77,22 +78,10 @@ fn round6(v: f64) -> f64 {
 }
 
 #[derive(Debug, Clone, Default, Serialize, PartialEq)]
-pub struct Funnel {
-    pub frames: u64,
-    pub frames_with_people: u64,
-    pub relevant_frames: u64,
-    pub pairs_generated: u64,
-    pub pairs_verified: u64,
-}
-
-#[derive(Debug, Clone, Default, Serialize, PartialEq)]
 pub struct BagRow {
     pub bag: String,
-    pub frames: u64,
-    pub frames_with_people: u64,
-    pub relevant_frames: u64,
-    pub pairs_generated: u64,
-    pub pairs_verified: u64,
+    #[serde(flatten)]
+    pub funnel: Funnel,
     pub near_collisions: u64,
     pub tiers: BTreeMap<String, u64>,
 }
@@ -280,7 +269,7 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
         let tier = f.tier.map_or("unknown", |t| t.as_str()).to_owned();
         *tiers.entry(tier.clone()).or_default() += 1;
         let row = bags.entry(f.bag.clone()).or_insert_with(|| BagRow { bag: f.bag.clone(), ..Default::default() });
-        row.frames += 1;
+        row.funnel.frames += 1;
         *row.tiers.entry(tier).or_default() += 1;
         if let Some(c) = f.clearance {
             known_clearance += 1;
@@ -348,18 +337,11 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
             let Some(p) = ds.people(f)? else { continue };
             let p = &p;
             let row = bags.entry(p.bag.clone()).or_insert_with(|| BagRow { bag: p.bag.clone(), ..Default::default() });
+            funnel.add_result(p.status, u64::from(p.pairs_made), u64::from(p.pairs_verified));
+            row.funnel.add_result(p.status, u64::from(p.pairs_made), u64::from(p.pairs_verified));
             match p.status {
-                STATUS_PAIRS => {
-                    funnel.frames_with_people += 1;
-                    funnel.relevant_frames += 1;
-                    row.frames_with_people += 1;
-                    row.relevant_frames += 1;
-                }
-                STATUS_NO_RELEVANT_PEOPLE => {
-                    funnel.frames_with_people += 1;
-                    row.frames_with_people += 1;
-                    *drops.entry("no_relevant_people".into()).or_default() += 1;
-                }
+                STATUS_PAIRS => {}
+                STATUS_NO_RELEVANT_PEOPLE => *drops.entry("no_relevant_people".into()).or_default() += 1,
                 STATUS_NO_PEOPLE => *drops.entry("no_people".into()).or_default() += 1,
                 STATUS_ERROR => *drops.entry("worker_error".into()).or_default() += 1,
                 _ => *drops.entry(format!("status_{}", p.status)).or_default() += 1,
@@ -376,10 +358,6 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
                     *detections_rejected.entry(person.reason.clone().unwrap_or_else(|| "unknown".into())).or_default() += 1;
                 }
             }
-            funnel.pairs_generated += p.pairs_made as u64;
-            funnel.pairs_verified += p.pairs_verified as u64;
-            row.pairs_generated += p.pairs_made as u64;
-            row.pairs_verified += p.pairs_verified as u64;
             let said = verdicts(&people);
             for v in &said {
                 let rates = judges.entry(v.judge.clone()).or_insert_with(|| JudgeRates { role: v.role.clone(), ..Default::default() });

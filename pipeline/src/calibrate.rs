@@ -9,7 +9,7 @@ use serde::Serialize;
 
 use dataset_schema::people::Person;
 
-use crate::config::{CameraModel, Config};
+use crate::config::{CameraModel, Config, Mount};
 use crate::dataset::Dataset;
 use crate::error::SalsaResult;
 
@@ -64,20 +64,12 @@ pub struct Uncertainty {
 pub const FOCAL_MIN_PEOPLE: usize = 40;
 const HUBER_PX: f64 = 4.0;
 
-/// Camera body -> base_link rotation (ZYX), as the profiles define it.
-fn rotation(roll: f64, pitch: f64, yaw: f64) -> [[f64; 3]; 3] {
-    let (sr, cr) = roll.sin_cos();
-    let (sp, cp) = pitch.sin_cos();
-    let (sy, cy) = yaw.sin_cos();
-    [[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], [-sp, cp * sr, cp * cr]]
-}
-
 /// Parameters: pitch, roll, mount z, fx scale (fy follows fx), and the principal point's
 /// shift in x and y (pixels; only in the uncertainty analysis, never fitted).
 type Params = [f64; 6];
 
 fn project(cam: &CameraModel, base_height_m: f64, p: &Params, g: [f64; 2]) -> Option<(f64, f64)> {
-    let r = rotation(p[1], p[0], cam.mount.rpy[2]);
+    let r = Mount { xyz: cam.mount.xyz, rpy: [p[1], p[0], cam.mount.rpy[2]] }.rotation();
     let d = [g[0] - cam.mount.xyz[0], g[1] - cam.mount.xyz[1], -base_height_m - p[2]];
     // body = R^T d
     let b: [f64; 3] = std::array::from_fn(|j| r[0][j] * d[0] + r[1][j] * d[1] + r[2][j] * d[2]);

@@ -95,6 +95,11 @@ impl Mount {
         };
         crate::geometry::Rigid3 { rotation: q, translation: self.xyz }
     }
+
+    /// Sensor body -> base_link rotation (ZYX: yaw, then pitch, then roll), as a matrix.
+    pub fn rotation(&self) -> [[f64; 3]; 3] {
+        self.rigid().rotation.matrix()
+    }
 }
 
 /// A pinhole camera: intrinsics in pixels, mount of the camera body (x forward, y left, z up;
@@ -392,6 +397,23 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_mounts_rotation_is_zyx() {
+        // The ZYX matrix written out: Rz(yaw) Ry(pitch) Rx(roll).
+        let (r, p, y) = (0.07_f64, -0.31_f64, 1.2_f64);
+        let (sr, cr) = r.sin_cos();
+        let (sp, cp) = p.sin_cos();
+        let (sy, cy) = y.sin_cos();
+        let expected =
+            [[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], [-sp, cp * sr, cp * cr]];
+        let got = Mount { xyz: [0.0; 3], rpy: [r, p, y] }.rotation();
+        for i in 0..3 {
+            for j in 0..3 {
+                assert!((got[i][j] - expected[i][j]).abs() < 1e-12, "{i},{j}: {} against {}", got[i][j], expected[i][j]);
+            }
+        }
+    }
+
     use super::*;
 
     #[test]

@@ -3,10 +3,12 @@ relevant people and all its pairs (7 object, 4 appearance, 3 contrast, each veri
 the time of each stage, for the detector on the whole frame only (as before issue 15) and
 with its tiles (the default). The process is pinned to one core and OpenCV to one thread.
 
-    python bench/workers_bench.py [--repeat 5] [--profile]
+    python bench/workers_bench.py [--repeat 5] [--profile] [--batching]
 
 `--profile` then prints where the default pipeline's time goes, per frame: the calls of each
-model and library routine that take the most time (cProfile over the repeats).
+model and library routine that take the most time (cProfile over the repeats). `--batching`
+times the detector's views of the frame (the whole frame and its tiles) run one by one, as
+the detector runs them, against one batched call of cv2.dnn, and checks both find the same.
 
 The frame is vtest.avi frame 0 (two people walking) resized to 1280x720, seen through an
 assumed camera 7 m up looking 0.5 rad down, with a path that makes both relevant.
@@ -34,6 +36,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--batching", action="store_true")
     a = ap.parse_args()
     os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     import cv2
@@ -67,6 +70,8 @@ def main():
     print("target: >= 1.0 frames/s per core (issue 26)")
     if a.profile:
         profile(gen, frame, wps, camera, a.repeat)
+    if a.batching:
+        batching(gen.detector, frame, a.repeat)
     # For bench/paper_scale.py: a frame with pairs costs every stage, one without only detection.
     out = ROOT / "bench" / "out" / "workers_bench.json"
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -91,6 +96,45 @@ def profile(gen, frame, wps, camera, repeat: int):
     print(f"  {'own ms':>8}{'calls':>7}  routine")
     for tt, nc, where in rows[:12]:
         print(f"  {tt / repeat * 1000:8.0f}{nc / repeat:7.1f}  {where}")
+
+
+def batching(detector, frame, repeat: int):
+    """The detector's 13 views of the frame one by one against one batch of 13."""
+    import time
+
+    import cv2
+    import numpy as np
+
+    from salsa_workers.models.ssdlite import INPUT_SIZE, tile_origins
+
+    H, W = frame.shape[:2]
+    t = detector.tile_px
+    views = [frame] + [frame[y:y + t, x:x + t] for y in tile_origins(H, t, detector.tile_overlap) for x in tile_origins(W, t, detector.tile_overlap_x)]
+    args = (1.0 / 127.5, (INPUT_SIZE, INPUT_SIZE), (127.5, 127.5, 127.5))
+
+    def one_by_one():
+        out = []
+        for v in views:
+            detector.net.setInput(cv2.dnn.blobFromImage(v, *args, swapRB=True, crop=False))
+            out.append(detector.net.forward()[0, 0].copy())
+        return out
+
+    def batched():
+        detector.net.setInput(cv2.dnn.blobFromImages(views, *args, swapRB=True, crop=False))
+        rows = detector.net.forward()[0, 0]
+        return [rows[rows[:, 0] == i].copy() for i in range(len(views))]
+
+    timings: dict = {"one by one": [], "one batch": []}
+    for _ in range(repeat):
+        for name, f in (("one by one", one_by_one), ("one batch", batched)):
+            t0 = time.perf_counter()
+            found = f()
+            timings[name].append(time.perf_counter() - t0)
+            timings[name + " found"] = [np.sort(r[r[:, 2] >= 0.3][:, 2]) for r in found]
+    same = all(len(a) == len(b) and np.allclose(a, b, atol=1e-4) for a, b in zip(timings["one by one found"], timings["one batch found"]))
+    print(f"the detector's {len(views)} views of the frame, median of {repeat} (ms): "
+          + ", ".join(f"{name} {statistics.median(timings[name]) * 1000:.0f}" for name in ("one by one", "one batch"))
+          + f"; the same detections: {same}")
 
 
 if __name__ == "__main__":

@@ -203,7 +203,7 @@ def test_the_seam_measure_sees_a_flat_fill_in_texture_and_not_a_seamless_one():
     """SPEC.md, "Pairs": border gradient over the surroundings'. Where the region holds the
     image's own texture there is no seam (about 1); a flat fill in texture has a border far
     sharper than its surroundings; an empty mask (no edit) gives 0."""
-    from salsa_workers.pairs import seam_ratio
+    from salsa_workers.measures import seam_ratio
 
     rng = np.random.default_rng(3)
     texture = cv2.GaussianBlur(rng.integers(0, 255, (200, 200, 3), dtype=np.uint8), (0, 0), 1.5)
@@ -217,7 +217,7 @@ def test_the_seam_measure_sees_a_flat_fill_in_texture_and_not_a_seamless_one():
 
 
 def test_psnr_outside_and_changed_pixels_agree_with_plain_numpy():
-    from salsa_workers.pairs import PSNR_IDENTICAL, changed_pixels, psnr_outside
+    from salsa_workers.measures import PSNR_IDENTICAL, changed_pixels, psnr_outside
 
     rng = np.random.default_rng(3)
     original = rng.integers(0, 256, (60, 80, 3), dtype=np.uint8)

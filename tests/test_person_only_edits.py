@@ -134,14 +134,14 @@ def test_a_leftover_limb_is_found_by_the_second_segmenter(pipeline):
     """The KITTI walker and bus.jpg's man in the light coat removed with holes that leave
     their legs: the selfie segmenter finds person pixels touching the hole; the full hole
     leaves none it counts."""
-    from salsa_workers.pairs import _Scene
+    from salsa_workers.bystanders import Scene
 
     assert pipeline.remains is not None and pipeline.remains.name == "mediapipe-selfie"
     for img, cam in (_kitti(), _bus()):
         r = pipeline.run(img, PATH, cam, "photo", 0, 0, 7, people_only=True)
         i = max((k for k, d in enumerate(r.people) if d.relevant), key=lambda k: r.people[k].box[3] - r.people[k].box[1])
         d = r.people[i]
-        scene = _Scene(img, r.people, {}, pipeline.segmenter, pipeline.detector)
+        scene = Scene(img, r.people, {}, pipeline.segmenter, pipeline.detector)
         mask = pipeline.segmenter.segment(img, d.box).mask
         scene.masks[i] = mask
         hole = pipeline._removal_hole(mask, d)
@@ -173,17 +173,18 @@ def test_a_changed_neighbour_is_caught(runs, pipeline):
     over (his box filled from the rest of the photo, as a hole that ignored him would take
     him) is no longer found where he stood, so such a pair is dropped as bystander_changed;
     the photo as it is keeps him."""
-    from salsa_workers.pairs import _people_boxes, _Scene, changed_pixels
+    from salsa_workers.bystanders import Scene, people_boxes
+    from salsa_workers.measures import changed_pixels
 
     img, r = runs["bus.jpg"]
     light = next(i for i, d in enumerate(r.people) if d.box[0] < 100 and d.relevant)
     dark = next(i for i, d in enumerate(r.people) if d.box[0] > 150)
-    scene = _Scene(img, r.people, {}, pipeline.segmenter, pipeline.detector)
+    scene = Scene(img, r.people, {}, pipeline.segmenter, pipeline.detector)
     x0, y0, x1, y1 = (int(round(v)) for v in r.people[dark].box)
     hole = np.zeros(img.shape[:2], np.uint8)
     hole[y0:y1, x0:x1] = 255
     # Filled from the photo, copying from nobody else (as removal fills).
-    others = _people_boxes(img.shape[:2], [d.box for k, d in enumerate(r.people) if k != dark])
+    others = people_boxes(img.shape[:2], [d.box for k, d in enumerate(r.people) if k != dark])
     damaged = pipeline.editor.remove(img, hole, 1, exclude=others)
     assert not scene.bystanders_kept((light,), damaged, changed_pixels(img, damaged)[1] > 0)
     assert scene.bystanders_kept((light,), img.copy(), changed_pixels(img, img)[1] > 0)

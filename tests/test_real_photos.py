@@ -99,7 +99,7 @@ def test_removal_copies_nothing_from_the_other_people(pipeline):
     """bus.jpg's people stand shoulder to shoulder. Each is removed from a copy of the photo
     whose other people are painted magenta: PatchMatch left to itself copies magenta into the
     hole, and the removal told where the others are never does."""
-    from salsa_workers.pairs import _people_boxes
+    from salsa_workers.bystanders import people_boxes
 
     img = photo("bus.jpg")
     people = annotated("bus.jpg")["people"]
@@ -108,7 +108,7 @@ def test_removal_copies_nothing_from_the_other_people(pipeline):
         x0, y0, x1, y1 = (int(round(v)) for v in box)
         hole = np.zeros(img.shape[:2], np.uint8)
         cv2.rectangle(hole, (x0 - 4, y0 - 4), (x1 + 4, y1 + 4), 255, -1)
-        others = _people_boxes(img.shape[:2], [b for j, b in enumerate(people) if j != k])
+        others = people_boxes(img.shape[:2], [b for j, b in enumerate(people) if j != k])
         painted = img.copy()
         painted[(others > 0) & (hole == 0)] = (255, 0, 255)
 

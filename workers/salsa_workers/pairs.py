@@ -15,7 +15,6 @@ other person still found where they were; a failing pair is dropped with its rea
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -24,14 +23,15 @@ import numpy as np
 
 from . import _codec
 from .bank.rule import MAX_UPSCALE, MIN_LOOK_DISTANCE, look_of, mask_height
-from .boxes import iou
+from .bystanders import Scene, people_boxes
+from .measures import changed_pixels, psnr_outside, saliency, seam_ratio
 from .models.editor import CATEGORIES, Prompts
 from .models.judge import DetectorJudge
 from .models.scene import person_side_light
+from .person_edits import feathered, garment, paste_person, recolour, with_fringe
 from .relevance import CameraModel, Decision, RelevanceConfig, RelevanceFilter
 
 # The verification rule's thresholds, as dataset_schema/src/definitions.rs defines them.
-PSNR_IDENTICAL = _codec.PSNR_IDENTICAL_DB  # dB reported when the pixels outside the mask are identical
 MIN_PSNR_OUTSIDE = _codec.MIN_PSNR_OUTSIDE_DB
 VERIFY_IOU = _codec.VERIFY_IOU
 # "The detector fires" in verification: any person detection of at least this score with
@@ -39,14 +39,6 @@ VERIFY_IOU = _codec.VERIFY_IOU
 # for "a person is still there" (appearance variants).
 VERIFY_SCORE = _codec.VERIFY_SCORE
 PERSON_EDGE_PX = _codec.PERSON_EDGE_PX
-BYSTANDER_MARGIN_PX = _codec.BYSTANDER_MARGIN_PX
-BYSTANDER_IOU = _codec.BYSTANDER_IOU
-# A detection is another view of a person being edited, not a bystander, when this share of
-# its box lies inside theirs (a tile's detection of a torso, say).
-SAME_PERSON_INSIDE = 0.8
-# A bystander's place is looked at again in an edited scene when a changed pixel lies within
-# their box grown by this share of its size: the detector's own view of them.
-BYSTANDER_VIEW_GROW = 0.5
 
 
 def derive_seed(dataset_seed: int, bag: str, frame_index: int, variant: str) -> int:
@@ -58,84 +50,6 @@ def pair_id(bag: str, frame_index: int, stamp_ns: int, variant: str, backends: d
     """SPEC.md, "Pairs": the orchestrator recomputes it from the result and refuses a pair
     whose id differs."""
     return _codec.pair_id(bag, frame_index, stamp_ns, variant, dataset_seed, json.dumps(backends, sort_keys=True))
-
-
-def changed_pixels(original: np.ndarray, edited: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The absolute difference of two images and the pixels (0/255) where any channel differs:
-    one pass of OpenCV over the frame, which both the PSNR and the person-only rule read (a
-    numpy reduction over the channel axis costs ten times as much at 1280x720)."""
-    diff = cv2.absdiff(original, edited)
-    if diff.ndim == 2:
-        return diff, cv2.threshold(diff, 0, 255, cv2.THRESH_BINARY)[1]
-    channels = cv2.split(diff)
-    changed = channels[0]
-    for c in channels[1:]:
-        changed = cv2.bitwise_or(changed, c)
-    return diff, cv2.threshold(changed, 0, 255, cv2.THRESH_BINARY)[1]
-
-
-def psnr_outside(original: np.ndarray, edited: np.ndarray, mask: np.ndarray, difference: tuple | None = None) -> float:
-    """PSNR of `edited` against `original` over the pixels outside `mask`; `difference`:
-    changed_pixels(original, edited) when already computed."""
-    n = mask.size - cv2.countNonZero(mask)
-    if n == 0:
-        return PSNR_IDENTICAL
-    diff, changed = difference if difference is not None else changed_pixels(original, edited)
-    # Only the pixels that differ add to the error: the exact integer sum of their squares.
-    outside = cv2.bitwise_and(changed, cv2.threshold(mask, 0, 255, cv2.THRESH_BINARY_INV)[1])
-    d = diff[outside > 0].astype(np.int64)
-    mse = float((d * d).sum()) / (n * (diff.shape[2] if diff.ndim == 3 else 1))
-    return PSNR_IDENTICAL if mse == 0 else min(PSNR_IDENTICAL, 10 * math.log10(255.0 ** 2 / mse))
-
-
-def saliency(bgr: np.ndarray, mask: np.ndarray, ring_px: int = 12) -> float:
-    """Contrast of a region against its surroundings: CIELAB distance (delta E 1976) between
-    the mean colour of the region and of a ring `ring_px` wide around it."""
-    bx, by, bw, bh = cv2.boundingRect(mask)
-    if bw == 0:
-        return 0.0
-    # Only the region and its ring matter: work on their bounding rectangle.
-    H, W = mask.shape[:2]
-    y0, y1 = max(0, by - ring_px - 1), min(H, by + bh + ring_px + 1)
-    x0, x1 = max(0, bx - ring_px - 1), min(W, bx + bw + ring_px + 1)
-    m = mask[y0:y1, x0:x1] > 0
-    ring = cv2.dilate(m.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1,) * 2)) > 0
-    ring &= ~m
-    if not ring.any():
-        return 0.0
-    lab = cv2.cvtColor(np.ascontiguousarray(bgr[y0:y1, x0:x1]), cv2.COLOR_BGR2LAB).astype(np.float64)
-    lab[..., 0] *= 100.0 / 255.0
-    lab[..., 1:] -= 128.0
-    return float(np.linalg.norm(lab[m].mean(axis=0) - lab[ring].mean(axis=0)))
-
-
-SEAM_BAND_PX = 2  # the boundary band: the mask's edge, this many pixels either side
-SEAM_RING_PX = (4, 12)  # the image's own texture: a ring this far outside the mask
-
-
-def seam_ratio(bgr: np.ndarray, mask: np.ndarray) -> float:
-    """How visible an edit's border is (SPEC.md, "Pairs"): the mean grey-level gradient
-    magnitude (Sobel) in a band along the edit mask's boundary, over the same in a ring just
-    outside it (the image's own texture there). About 1: the border is as busy as its
-    surroundings; well above 1: a seam. 0 when the pair changes nothing."""
-    bx, by, bw, bh = cv2.boundingRect(mask)
-    if bw == 0:
-        return 0.0
-    pad = SEAM_RING_PX[1] + 2
-    H, W = mask.shape[:2]
-    y0, y1, x0, x1 = max(0, by - pad), min(H, by + bh + pad), max(0, bx - pad), min(W, bx + bw + pad)
-    m = (mask[y0:y1, x0:x1] > 0).astype(np.uint8)
-    disc = lambda r: cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))  # noqa: E731
-    band = (cv2.dilate(m, disc(SEAM_BAND_PX)) > 0) & ~(cv2.erode(m, disc(SEAM_BAND_PX)) > 0)
-    ring = (cv2.dilate(m, disc(SEAM_RING_PX[1])) > 0) & ~(cv2.dilate(m, disc(SEAM_RING_PX[0])) > 0)
-    if not band.any() or not ring.any():
-        return 0.0
-    # Integer Sobel and float64 after it: OpenCV's float32 SIMD paths round by the buffer's
-    # alignment, which would make the same pair's figure differ between runs.
-    grey = cv2.cvtColor(np.ascontiguousarray(bgr[y0:y1, x0:x1]), cv2.COLOR_BGR2GRAY)
-    gx, gy = (cv2.Sobel(grey, cv2.CV_16S, dx, dy).astype(np.float64) for dx, dy in ((1, 0), (0, 1)))
-    magnitude = np.hypot(gx, gy)
-    return round(float(magnitude[band].mean() / max(float(magnitude[ring].mean()), 1.0)), 6)
 
 
 @dataclass
@@ -279,7 +193,7 @@ class PairGenerator:
         if people_only:
             return FrameResult(decisions, [], [], None, timings)
         backends = self.backends()
-        scene = _Scene(image, decisions, persons, self.segmenter, self.detector)
+        scene = Scene(image, decisions, persons, self.segmenter, self.detector)
         masks = scene.masks
 
         def seed(variant):
@@ -302,7 +216,7 @@ class PairGenerator:
                     hole |= self._removal_hole(masks[i], decisions[i])
                 # The hole keeps off everyone else: a neighbour behind or in front keeps their legs.
                 hole &= ~scene.others(people, hole)
-                others = _people_boxes(image.shape[:2], [d.box for k, d in enumerate(decisions) if k not in people])
+                others = people_boxes(image.shape[:2], [d.box for k, d in enumerate(decisions) if k not in people])
                 removed[people] = (self.editor.remove(image, hole, seed("remove/" + ",".join(map(str, people))), exclude=others), hole)
             return removed[people]
 
@@ -421,19 +335,19 @@ class PairGenerator:
         # The garments, not bands of the body: the upper garment is the torso's dominant
         # colour down to mid-thigh (a coat's hem), the trousers the legs' dominant colour below
         # it; face, hands, shirt and shoes keep theirs.
-        upper = _garment(image, mask, (y0 + 0.18 * h, y0 + 0.5 * h), (y0 + 0.12 * h, y0 + 0.72 * h))
-        lower = _garment(image, mask & ~(upper * 255).astype(np.uint8), (y0 + 0.62 * h, y0 + 0.88 * h), (y0 + 0.45 * h, y0 + 0.95 * h))
+        upper = garment(image, mask, (y0 + 0.18 * h, y0 + 0.5 * h), (y0 + 0.12 * h, y0 + 0.72 * h))
+        lower = garment(image, mask & ~(upper * 255).astype(np.uint8), (y0 + 0.62 * h, y0 + 0.88 * h), (y0 + 0.45 * h, y0 + 0.95 * h))
         # With each garment's fringe the mask missed (a segmenter's edge lies a pixel or two
         # inside the silhouette): pixels within 2 px of it, of the person's mask grown by as
         # much, that have nearly the garment's colour. The recolouring fades in across the
         # result's edge and stays inside the mask grown by PERSON_EDGE_PX.
         near_person = self._dilate(mask, 2) > 0
-        grown_upper = _with_fringe(image, upper, near_person)
-        grown_lower = _with_fringe(image, lower, near_person) & ~grown_upper
+        grown_upper = with_fringe(image, upper, near_person)
+        grown_lower = with_fringe(image, lower, near_person) & ~grown_upper
         bands = ((grown_upper | grown_lower) * 255).astype(np.uint8)
-        edited = _recolour(image, grown_upper, colours[jacket])
-        edited = _recolour(edited, grown_lower, trousers[legs])
-        edited = _feathered(image, edited, bands)
+        edited = recolour(image, grown_upper, colours[jacket])
+        edited = recolour(edited, grown_lower, trousers[legs])
+        edited = feathered(image, edited, bands)
         m = self._dilate(bands, 3)
         out.append(new_pair("appearance/clothing", "appearance", [p], edited, m, attributes=["clothing"], prompt_id="clothing",
                             prompt_version=self.prompts.appearance_version,
@@ -444,7 +358,7 @@ class PairGenerator:
             out[-1].drop_reason = "no_person_mask"
         # Pose: the same person mirrored (facing and stride reversed) over the filled background.
         base, hole = remove((p,))
-        edited, pm = _paste_person(base, image, mask, decision.box, flip=True)
+        edited, pm = paste_person(base, image, mask, decision.box, flip=True)
         out.append(new_pair("appearance/pose", "appearance", [p], edited, hole | pm, attributes=["pose"], prompt_id="pose",
                             prompt_version=self.prompts.appearance_version,
                             saliency={"person": saliency(image, mask), "edited": saliency(edited, pm)}))
@@ -468,7 +382,7 @@ class PairGenerator:
                 out.append(pr)
                 continue
             crop, cmask = self.bank[usable[int(rng.integers(len(usable)))]]
-            edited, pm = _paste_person(base, crop, cmask, decision.box, flip=bool(rng.integers(2)), source_box=None)
+            edited, pm = paste_person(base, crop, cmask, decision.box, flip=bool(rng.integers(2)), source_box=None)
             out.append(new_pair(variant, "appearance", [p], edited, hole | pm, attributes=["identity"], prompt_id="identity",
                                 prompt_version=self.prompts.appearance_version,
                                 saliency={"person": saliency(image, mask), "edited": saliency(edited, pm)}))
@@ -504,7 +418,7 @@ class PairGenerator:
                 l2[m] = ref + k * (lab[m] - ref)
                 changed = image.copy()
                 changed[y0:y1, x0:x1][m] = cv2.cvtColor(np.clip(l2, 0, 255).astype(np.uint8), cv2.COLOR_LAB2BGR)[m]
-                edited = _feathered(image, changed, mask)
+                edited = feathered(image, changed, mask)
                 em = self._dilate(mask, 3)
             out.append(new_pair(f"contrast/{level}", "contrast", [p], edited, em, contrast=level,
                                 saliency={"person": saliency(image, mask), "edited": saliency(edited, mask)}))
@@ -532,7 +446,7 @@ class PairGenerator:
         cv2.ellipse(hole, (int(round(u)), int(round(v))), (int(round(0.6 * w)), max(2, int(round(0.04 * h)))), 0, 0, 360, 255, -1)
         return hole
 
-    def _verify(self, original, pr: Pair, verdicts: dict, scene: _Scene):
+    def _verify(self, original, pr: Pair, verdicts: dict, scene: Scene):
         if pr.drop_reason:
             return
         check = self._dilate(pr.mask, _codec.VERIFY_DILATE_PX) if pr.mask.any() else pr.mask
@@ -585,240 +499,3 @@ class PairGenerator:
         pr.verified = True
 
 
-def _same_person(box, edited_box) -> bool:
-    """Whether detection `box` is another view of the person at `edited_box` (a tile's
-    detection of their torso, say) rather than someone else."""
-    ix = max(0.0, min(box[2], edited_box[2]) - max(box[0], edited_box[0]))
-    iy = max(0.0, min(box[3], edited_box[3]) - max(box[1], edited_box[1]))
-    area = max(1e-9, (box[2] - box[0]) * (box[3] - box[1]))
-    return ix * iy / area >= SAME_PERSON_INSIDE
-
-
-class _Scene:
-    """A frame's people as the edits of its pairs must leave them: everyone an edit does not
-    mean to change (its bystanders), their masks (segmented when first needed) and their
-    places as the detector sees them in the original."""
-
-    def __init__(self, image: np.ndarray, decisions: list, persons: dict, segmenter, detector):
-        self.image, self.decisions, self.segmenter, self.detector = image, decisions, segmenter, detector
-        self.masks = {i: p.mask for i, p in persons.items()}
-        self._grown: dict = {}
-        self._places: dict = {}
-
-    def bystanders(self, people: tuple) -> list[int]:
-        return [k for k, d in enumerate(self.decisions)
-                if k not in people and not any(_same_person(d.box, self.decisions[i].box) for i in people)]
-
-    def _mask(self, k: int) -> np.ndarray:
-        if k not in self.masks:
-            self.masks[k] = self.segmenter.segment(self.image, self.decisions[k].box).mask
-        return self.masks[k]
-
-    def others(self, people: tuple, near: np.ndarray) -> np.ndarray:
-        """The pixels (0/255) of the bystanders of an edit of `people` whose boxes come within
-        BYSTANDER_MARGIN_PX of `near`'s pixels: each one's mask grown by the margin. Where it
-        overlaps the mask of an edited person who stands nearer the camera (their feet lower
-        in the image), those pixels are the nearer person's: segmented each from their own crop,
-        both claim the pixels where they overlap, and the nearer one is the one seen there."""
-        out = np.zeros(self.image.shape[:2], np.uint8)
-        nx, ny, nw, nh = cv2.boundingRect(near)
-        if nw == 0:
-            return out
-        m = BYSTANDER_MARGIN_PX
-        for k in self.bystanders(people):
-            x0, y0, x1, y1 = self.decisions[k].box
-            if x1 + m < nx or x0 - m > nx + nw or y1 + m < ny or y0 - m > ny + nh:
-                continue
-            if k not in self._grown:
-                self._grown[k] = cv2.dilate(self._mask(k), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * m + 1,) * 2))
-            theirs = self._grown[k]
-            for i in people:
-                if self.decisions[i].box[3] >= y1 and i in self.masks:
-                    theirs = theirs & ~self.masks[i]
-            out |= theirs
-        return out
-
-    def in_front(self, people: tuple, decision, near: np.ndarray) -> np.ndarray | None:
-        """The masks of the bystanders nearer the camera than `decision`'s person (their feet
-        lower in the image) whose boxes meet `near`'s pixels: an object at that person's place
-        stands behind them."""
-        nx, ny, nw, nh = cv2.boundingRect(near)
-        feet = decision.box[3]
-        out = None
-        for k in self.bystanders(people):
-            x0, y0, x1, y1 = self.decisions[k].box
-            if y1 <= feet or x1 < nx or x0 > nx + nw or y1 < ny or y0 > ny + nh:
-                continue
-            out = self._mask(k).copy() if out is None else out | self._mask(k)
-        return out
-
-    def _place(self, k: int):
-        """Where the detector sees bystander `k` when it looks at them in the original, as it
-        looks at them in an edited scene; None when it does not see them there."""
-        if k not in self._places:
-            box = self.decisions[k].box
-            seen = [(iou(d.box, box), d.box) for d in self.detector.detect_around(self.image, box, min_score=VERIFY_SCORE)]
-            best = max(seen, default=(0.0, box))
-            self._places[k] = best[1] if best[0] >= VERIFY_IOU else None
-        return self._places[k]
-
-    def bystanders_kept(self, people: tuple, edited: np.ndarray, changed: np.ndarray) -> bool:
-        """Whether the detector still finds every bystander of the edit at their place (IoU
-        >= BYSTANDER_IOU), looking only at those with a changed pixel near them."""
-        H, W = changed.shape[:2]
-        for k in self.bystanders(people):
-            x0, y0, x1, y1 = self.decisions[k].box
-            gx, gy = BYSTANDER_VIEW_GROW * (x1 - x0), BYSTANDER_VIEW_GROW * (y1 - y0)
-            vx0, vy0 = max(0, int(x0 - gx)), max(0, int(y0 - gy))
-            vx1, vy1 = min(W, int(np.ceil(x1 + gx))), min(H, int(np.ceil(y1 + gy)))
-            if not changed[vy0:vy1, vx0:vx1].any():
-                continue
-            place = self._place(k)
-            if place is None:  # the detector's own view of them does not see them in the original either
-                continue
-            found = self.detector.detect_around(edited, self.decisions[k].box, min_score=VERIFY_SCORE)
-            if not any(iou(d.box, place) >= BYSTANDER_IOU for d in found):
-                return False
-        return True
-
-
-def _people_boxes(shape: tuple, boxes, grow: float = 0.1) -> np.ndarray | None:
-    """A mask of `boxes` each grown by `grow` of its size: where removal's fill may not copy
-    from, so that no other person reappears in the hole. None without boxes."""
-    if not boxes:
-        return None
-    out = np.zeros(shape, np.uint8)
-    for x0, y0, x1, y1 in boxes:
-        gx, gy = grow * (x1 - x0), grow * (y1 - y0)
-        cv2.rectangle(out, (int(np.floor(x0 - gx)), int(np.floor(y0 - gy))), (int(np.ceil(x1 + gx)), int(np.ceil(y1 + gy))), 255, -1)
-    return out
-
-
-def _recolour(bgr: np.ndarray, region: np.ndarray, rgb: tuple) -> np.ndarray:
-    if not region.any():
-        return bgr.copy()
-    bx, by, bw, bh = cv2.boundingRect(region.astype(np.uint8))
-    r = region[by:by + bh, bx:bx + bw]
-    lab = cv2.cvtColor(np.ascontiguousarray(bgr[by:by + bh, bx:bx + bw]), cv2.COLOR_BGR2LAB).astype(np.float32)
-    target = cv2.cvtColor(np.array([[rgb[::-1]]], np.uint8), cv2.COLOR_BGR2LAB).astype(np.float32)[0, 0]
-    sel = lab[r]
-    # A dyed garment, not a painted one: its lightness moves halfway to the colour's (a black
-    # coat becomes a dark red one, not a flat bright one) with its shading scaled alike, and
-    # the colour's chroma shrinks with the lightness, as a dark fabric's does.
-    l = sel[:, 0]
-    mean_l = float(l.mean())
-    new_l = mean_l + 0.5 * (float(target[0]) - mean_l)
-    shading = float(np.clip((new_l + 10.0) / (mean_l + 10.0), 0.5, 2.5))
-    sel[:, 0] = np.clip(new_l + shading * (l - mean_l), 0, 255)
-    chroma = min(1.0, new_l / max(float(target[0]), 1.0))
-    sel[:, 1:] = 128.0 + chroma * (target[1:] - 128.0) + 0.5 * (sel[:, 1:] - sel[:, 1:].mean(axis=0))
-    lab[r] = sel
-    out = bgr.copy()
-    out[by:by + bh, bx:bx + bw][r] = cv2.cvtColor(np.clip(lab, 0, 255).astype(np.uint8), cv2.COLOR_LAB2BGR)[r]
-    return out
-
-
-GARMENT_MAX_DISTANCE = 20.0  # 8-bit CIELAB units from a garment's colour
-
-
-def _with_fringe(bgr: np.ndarray, garment: np.ndarray, allowed: np.ndarray, px: int = 2) -> np.ndarray:
-    """`garment` (bool) and the pixels within `px` of it, inside `allowed`, whose CIELAB colour
-    is within twice GARMENT_MAX_DISTANCE of the garment's mean."""
-    if not garment.any():
-        return garment.copy()
-    bx, by, bw, bh = cv2.boundingRect(garment.astype(np.uint8))
-    H, W = garment.shape[:2]
-    y0, y1, x0, x1 = max(0, by - px), min(H, by + bh + px), max(0, bx - px), min(W, bx + bw + px)
-    g = garment[y0:y1, x0:x1]
-    lab = cv2.cvtColor(np.ascontiguousarray(bgr[y0:y1, x0:x1]), cv2.COLOR_BGR2LAB).astype(np.float32)
-    near = cv2.dilate(g.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1,) * 2)) > 0
-    close = np.linalg.norm(lab - lab[g].mean(axis=0), axis=2) <= 2 * GARMENT_MAX_DISTANCE
-    out = garment.copy()
-    out[y0:y1, x0:x1] |= near & close & allowed[y0:y1, x0:x1]
-    return out
-
-
-def _garment(bgr: np.ndarray, mask: np.ndarray, sample_rows: tuple, reach_rows: tuple, clusters: int = 3) -> np.ndarray:
-    """A garment's pixels (bool, full size): the person's pixels (`mask`) in `reach_rows`
-    whose CIELAB colour is nearest the dominant one of `sample_rows` (k-means with
-    `clusters` colours there) and within GARMENT_MAX_DISTANCE of it, connected to that
-    dominant region, without specks."""
-    H, W = mask.shape[:2]
-    out = np.zeros((H, W), bool)
-    ry0, ry1 = max(0, int(reach_rows[0])), min(H, int(np.ceil(reach_rows[1])))
-    sy0, sy1 = max(ry0, int(sample_rows[0])), min(ry1, int(np.ceil(sample_rows[1])))
-    bx, _, bw, _ = cv2.boundingRect(mask)
-    if bw == 0 or sy1 <= sy0:
-        return out
-    region = mask[ry0:ry1, bx:bx + bw] > 0
-    lab = cv2.cvtColor(np.ascontiguousarray(bgr[ry0:ry1, bx:bx + bw]), cv2.COLOR_BGR2LAB).astype(np.float32)
-    sample = region.copy()
-    sample[: sy0 - ry0] = False
-    sample[sy1 - ry0:] = False
-    pts = lab[sample]
-    if len(pts) < 4 * clusters:
-        return out
-    # Fixed seed: kmeans draws from OpenCV's global RNG.
-    cv2.setRNGSeed(0)
-    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.5)
-    _, labels, centres = cv2.kmeans(pts, clusters, np.zeros((len(pts), 1), np.int32), criteria, 2, cv2.KMEANS_PP_CENTERS)
-    dominant = int(np.bincount(labels.ravel(), minlength=clusters).argmax())
-    distances = np.stack([np.linalg.norm(lab - c, axis=2) for c in centres])
-    nearest = (distances.argmin(axis=0) == dominant) & (distances[dominant] <= GARMENT_MAX_DISTANCE) & region
-    clean = cv2.morphologyEx(nearest.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-    n, comp, stats, _ = cv2.connectedComponentsWithStats(clean)
-    seeds = np.unique(comp[sample & (clean > 0)])
-    keep = np.isin(comp, [k for k in seeds if k != 0 and stats[k, cv2.CC_STAT_AREA] >= 0.05 * len(pts)])
-    out[ry0:ry1, bx:bx + bw] = keep
-    return out
-
-
-FEATHER_SIGMA_PX = 1.0  # the width of a person-only edit's fade at the mask's edge
-
-
-def _feathered(original: np.ndarray, changed: np.ndarray, region: np.ndarray) -> np.ndarray:
-    """`changed` inside `region` (0/255) fading into `original` across the region's edge: a
-    Gaussian of FEATHER_SIGMA_PX over the region, so the edit has no hard outline of its own.
-    Just outside the region the fade still reaches: where `changed` holds the edit there too
-    (the contrast variants make it on the region grown by a pixel) the edge softens outward as
-    well; nothing beyond the region grown by 3 px (the Gaussian's support) changes."""
-    bx, by, bw, bh = cv2.boundingRect(region)
-    if bw == 0:
-        return original.copy()
-    H, W = region.shape[:2]
-    y0, y1, x0, x1 = max(0, by - 3), min(H, by + bh + 3), max(0, bx - 3), min(W, bx + bw + 3)
-    alpha = cv2.GaussianBlur((region[y0:y1, x0:x1] > 0).astype(np.float64), (7, 7), FEATHER_SIGMA_PX, borderType=cv2.BORDER_CONSTANT)
-    o = original[y0:y1, x0:x1].astype(np.float64)
-    c = changed[y0:y1, x0:x1].astype(np.float64)
-    out = original.copy()
-    out[y0:y1, x0:x1] = np.clip(np.rint(o + alpha[..., None] * (c - o)), 0, 255).astype(np.uint8)
-    return out
-
-
-def _paste_person(base, source, source_mask, box, flip: bool, source_box=None):
-    """Pastes the person of `source`/`source_mask` (a full frame, or a crop when source_box is
-    None and the mask spans it) so that it stands at `box`'s bottom centre with its height."""
-    ys, xs = np.nonzero(source_mask)
-    if len(xs) == 0:
-        return base.copy(), np.zeros(base.shape[:2], np.uint8)
-    sx0, sx1, sy0, sy1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
-    crop = source[sy0:sy1, sx0:sx1]
-    cm = source_mask[sy0:sy1, sx0:sx1]
-    if flip:
-        crop, cm = crop[:, ::-1], cm[:, ::-1]
-    x0, y0, x1, y1 = box
-    th = max(2, int(round(y1 - y0)))
-    tw = max(2, int(round(crop.shape[1] * th / crop.shape[0])))
-    crop = cv2.resize(np.ascontiguousarray(crop), (tw, th), interpolation=cv2.INTER_AREA if th < crop.shape[0] else cv2.INTER_LINEAR)
-    cm = cv2.resize(np.ascontiguousarray(cm), (tw, th), interpolation=cv2.INTER_NEAREST)
-    px0 = int(round((x0 + x1) / 2 - tw / 2))
-    py0 = int(round(y1 - th))
-    H, W = base.shape[:2]
-    ix0, iy0, ix1, iy1 = max(0, px0), max(0, py0), min(W, px0 + tw), min(H, py0 + th)
-    out = base.copy()
-    mask = np.zeros((H, W), np.uint8)
-    if ix1 > ix0 and iy1 > iy0:
-        sub = cm[iy0 - py0 : iy1 - py0, ix0 - px0 : ix1 - px0] > 0
-        out[iy0:iy1, ix0:ix1][sub] = crop[iy0 - py0 : iy1 - py0, ix0 - px0 : ix1 - px0][sub]
-        mask[iy0:iy1, ix0:ix1][sub] = 255
-    return out, mask

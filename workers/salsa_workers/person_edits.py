@@ -1,0 +1,138 @@
+"""Edits of a person's own pixels (SPEC.md, "Pairs"): garments found by colour and recoloured
+as dyed cloth, an edit faded in across the mask's edge, and a person pasted at another's place
+and height."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+
+def recolour(bgr: np.ndarray, region: np.ndarray, rgb: tuple) -> np.ndarray:
+    if not region.any():
+        return bgr.copy()
+    bx, by, bw, bh = cv2.boundingRect(region.astype(np.uint8))
+    r = region[by:by + bh, bx:bx + bw]
+    lab = cv2.cvtColor(np.ascontiguousarray(bgr[by:by + bh, bx:bx + bw]), cv2.COLOR_BGR2LAB).astype(np.float32)
+    target = cv2.cvtColor(np.array([[rgb[::-1]]], np.uint8), cv2.COLOR_BGR2LAB).astype(np.float32)[0, 0]
+    sel = lab[r]
+    # A dyed garment, not a painted one: its lightness moves halfway to the colour's (a black
+    # coat becomes a dark red one, not a flat bright one) with its shading scaled alike, and
+    # the colour's chroma shrinks with the lightness, as a dark fabric's does.
+    l = sel[:, 0]
+    mean_l = float(l.mean())
+    new_l = mean_l + 0.5 * (float(target[0]) - mean_l)
+    shading = float(np.clip((new_l + 10.0) / (mean_l + 10.0), 0.5, 2.5))
+    sel[:, 0] = np.clip(new_l + shading * (l - mean_l), 0, 255)
+    chroma = min(1.0, new_l / max(float(target[0]), 1.0))
+    sel[:, 1:] = 128.0 + chroma * (target[1:] - 128.0) + 0.5 * (sel[:, 1:] - sel[:, 1:].mean(axis=0))
+    lab[r] = sel
+    out = bgr.copy()
+    out[by:by + bh, bx:bx + bw][r] = cv2.cvtColor(np.clip(lab, 0, 255).astype(np.uint8), cv2.COLOR_LAB2BGR)[r]
+    return out
+
+
+GARMENT_MAX_DISTANCE = 20.0  # 8-bit CIELAB units from a garment's colour
+
+
+def with_fringe(bgr: np.ndarray, garment: np.ndarray, allowed: np.ndarray, px: int = 2) -> np.ndarray:
+    """`garment` (bool) and the pixels within `px` of it, inside `allowed`, whose CIELAB colour
+    is within twice GARMENT_MAX_DISTANCE of the garment's mean."""
+    if not garment.any():
+        return garment.copy()
+    bx, by, bw, bh = cv2.boundingRect(garment.astype(np.uint8))
+    H, W = garment.shape[:2]
+    y0, y1, x0, x1 = max(0, by - px), min(H, by + bh + px), max(0, bx - px), min(W, bx + bw + px)
+    g = garment[y0:y1, x0:x1]
+    lab = cv2.cvtColor(np.ascontiguousarray(bgr[y0:y1, x0:x1]), cv2.COLOR_BGR2LAB).astype(np.float32)
+    near = cv2.dilate(g.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1,) * 2)) > 0
+    close = np.linalg.norm(lab - lab[g].mean(axis=0), axis=2) <= 2 * GARMENT_MAX_DISTANCE
+    out = garment.copy()
+    out[y0:y1, x0:x1] |= near & close & allowed[y0:y1, x0:x1]
+    return out
+
+
+def garment(bgr: np.ndarray, mask: np.ndarray, sample_rows: tuple, reach_rows: tuple, clusters: int = 3) -> np.ndarray:
+    """A garment's pixels (bool, full size): the person's pixels (`mask`) in `reach_rows`
+    whose CIELAB colour is nearest the dominant one of `sample_rows` (k-means with
+    `clusters` colours there) and within GARMENT_MAX_DISTANCE of it, connected to that
+    dominant region, without specks."""
+    H, W = mask.shape[:2]
+    out = np.zeros((H, W), bool)
+    ry0, ry1 = max(0, int(reach_rows[0])), min(H, int(np.ceil(reach_rows[1])))
+    sy0, sy1 = max(ry0, int(sample_rows[0])), min(ry1, int(np.ceil(sample_rows[1])))
+    bx, _, bw, _ = cv2.boundingRect(mask)
+    if bw == 0 or sy1 <= sy0:
+        return out
+    region = mask[ry0:ry1, bx:bx + bw] > 0
+    lab = cv2.cvtColor(np.ascontiguousarray(bgr[ry0:ry1, bx:bx + bw]), cv2.COLOR_BGR2LAB).astype(np.float32)
+    sample = region.copy()
+    sample[: sy0 - ry0] = False
+    sample[sy1 - ry0:] = False
+    pts = lab[sample]
+    if len(pts) < 4 * clusters:
+        return out
+    # Fixed seed: kmeans draws from OpenCV's global RNG.
+    cv2.setRNGSeed(0)
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.5)
+    _, labels, centres = cv2.kmeans(pts, clusters, np.zeros((len(pts), 1), np.int32), criteria, 2, cv2.KMEANS_PP_CENTERS)
+    dominant = int(np.bincount(labels.ravel(), minlength=clusters).argmax())
+    distances = np.stack([np.linalg.norm(lab - c, axis=2) for c in centres])
+    nearest = (distances.argmin(axis=0) == dominant) & (distances[dominant] <= GARMENT_MAX_DISTANCE) & region
+    clean = cv2.morphologyEx(nearest.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n, comp, stats, _ = cv2.connectedComponentsWithStats(clean)
+    seeds = np.unique(comp[sample & (clean > 0)])
+    keep = np.isin(comp, [k for k in seeds if k != 0 and stats[k, cv2.CC_STAT_AREA] >= 0.05 * len(pts)])
+    out[ry0:ry1, bx:bx + bw] = keep
+    return out
+
+
+FEATHER_SIGMA_PX = 1.0  # the width of a person-only edit's fade at the mask's edge
+
+
+def feathered(original: np.ndarray, changed: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """`changed` inside `region` (0/255) fading into `original` across the region's edge: a
+    Gaussian of FEATHER_SIGMA_PX over the region, so the edit has no hard outline of its own.
+    Just outside the region the fade still reaches: where `changed` holds the edit there too
+    (the contrast variants make it on the region grown by a pixel) the edge softens outward as
+    well; nothing beyond the region grown by 3 px (the Gaussian's support) changes."""
+    bx, by, bw, bh = cv2.boundingRect(region)
+    if bw == 0:
+        return original.copy()
+    H, W = region.shape[:2]
+    y0, y1, x0, x1 = max(0, by - 3), min(H, by + bh + 3), max(0, bx - 3), min(W, bx + bw + 3)
+    alpha = cv2.GaussianBlur((region[y0:y1, x0:x1] > 0).astype(np.float64), (7, 7), FEATHER_SIGMA_PX, borderType=cv2.BORDER_CONSTANT)
+    o = original[y0:y1, x0:x1].astype(np.float64)
+    c = changed[y0:y1, x0:x1].astype(np.float64)
+    out = original.copy()
+    out[y0:y1, x0:x1] = np.clip(np.rint(o + alpha[..., None] * (c - o)), 0, 255).astype(np.uint8)
+    return out
+
+
+def paste_person(base, source, source_mask, box, flip: bool, source_box=None):
+    """Pastes the person of `source`/`source_mask` (a full frame, or a crop when source_box is
+    None and the mask spans it) so that it stands at `box`'s bottom centre with its height."""
+    ys, xs = np.nonzero(source_mask)
+    if len(xs) == 0:
+        return base.copy(), np.zeros(base.shape[:2], np.uint8)
+    sx0, sx1, sy0, sy1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+    crop = source[sy0:sy1, sx0:sx1]
+    cm = source_mask[sy0:sy1, sx0:sx1]
+    if flip:
+        crop, cm = crop[:, ::-1], cm[:, ::-1]
+    x0, y0, x1, y1 = box
+    th = max(2, int(round(y1 - y0)))
+    tw = max(2, int(round(crop.shape[1] * th / crop.shape[0])))
+    crop = cv2.resize(np.ascontiguousarray(crop), (tw, th), interpolation=cv2.INTER_AREA if th < crop.shape[0] else cv2.INTER_LINEAR)
+    cm = cv2.resize(np.ascontiguousarray(cm), (tw, th), interpolation=cv2.INTER_NEAREST)
+    px0 = int(round((x0 + x1) / 2 - tw / 2))
+    py0 = int(round(y1 - th))
+    H, W = base.shape[:2]
+    ix0, iy0, ix1, iy1 = max(0, px0), max(0, py0), min(W, px0 + tw), min(H, py0 + th)
+    out = base.copy()
+    mask = np.zeros((H, W), np.uint8)
+    if ix1 > ix0 and iy1 > iy0:
+        sub = cm[iy0 - py0 : iy1 - py0, ix0 - px0 : ix1 - px0] > 0
+        out[iy0:iy1, ix0:ix1][sub] = crop[iy0 - py0 : iy1 - py0, ix0 - px0 : ix1 - px0][sub]
+        mask[iy0:iy1, ix0:ix1][sub] = 255
+    return out, mask

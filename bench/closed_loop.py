@@ -64,7 +64,7 @@ def spread(values: list) -> tuple[float, float] | None:
     return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0
 
 
-WIDTH = 16  # a column: "mean ±sd"
+NAME_WIDTH, WIDTH = 20, 16  # the row names; a column: "mean ±sd"
 
 
 def row(name: str, runs: list[dict]) -> str:
@@ -72,7 +72,7 @@ def row(name: str, runs: list[dict]) -> str:
     for key, _, d in COLUMNS:
         ms = spread([r[key] for r in runs])
         cells.append("-" if ms is None else f"{ms[0]:.{d}f} ±{ms[1]:.{d}f}")
-    return f"{name:<20}" + "".join(c.rjust(WIDTH) for c in cells)
+    return name.ljust(NAME_WIDTH) + "".join(c.rjust(WIDTH) for c in cells)
 
 
 def beyond(x: tuple | None, y: tuple | None, higher: bool = True) -> str:
@@ -128,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
             baseline = baseline or scores["baseline"]
     print(f"{len(bags)} generated bags of {a.seconds:g} s ({', '.join(b.name for b in bags)}); held out: the last quarter by name; "
           f"{a.epochs} epochs a stage; training seeds 1-{a.seeds}; mean ± standard deviation over the seeds")
-    print(f"{'':20}" + "".join(head.rjust(WIDTH) for _, head, _ in COLUMNS))
+    print(" " * NAME_WIDTH + "".join(head.rjust(WIDTH) for _, head, _ in COLUMNS))
     assert baseline is not None
     print(row("recorded", [figures(baseline)]))
     for name, _, _, title in RECIPES:

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use crate::index::{metadata_record, summary};
 use crate::obstacles::Obstacles;
 use crate::pairs::{FramePeople, BUILD_METADATA_NAME};
-use crate::reader::{image_data, slice, DatasetIndex, FrameEntry, IndexedFile, PairEntry, RELEASE_EVERY_READS};
+use crate::reader::{image_data, release_due, slice, DatasetIndex, FrameEntry, IndexedFile, PairEntry};
 use crate::{DatasetMetadata, FrameRecord, SchemaError, SchemaResult, FORMAT_VERSION, METADATA_NAME};
 
 pub const FRAMES_FILE: &str = "frames.mcap";
@@ -188,7 +188,7 @@ impl Dataset {
     /// `release_resident` once every RELEASE_EVERY_READS records: what each long pass
     /// (the orchestrator's sends, the report's reads) calls with the count read so far.
     pub fn release_resident_after(&self, reads_done: u64) {
-        if reads_done > 0 && reads_done.is_multiple_of(RELEASE_EVERY_READS) {
+        if release_due(reads_done) {
             self.release_resident();
         }
     }

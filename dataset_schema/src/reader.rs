@@ -14,6 +14,11 @@ use crate::{CompressedImage, FrameRecord, SchemaError, SchemaResult, TOPIC_CAMER
 /// its memory stays flat, rarely enough that the pages it reads next are still mapped.
 pub const RELEASE_EVERY_READS: u64 = 256;
 
+/// Whether a pass that has read `reads_done` records lets its pages go now.
+pub fn release_due(reads_done: u64) -> bool {
+    reads_done > 0 && reads_done.is_multiple_of(RELEASE_EVERY_READS)
+}
+
 /// A file as `DatasetIndex::build` reads it.
 #[derive(Clone, Copy)]
 pub struct IndexedFile<'a> {
@@ -96,7 +101,7 @@ impl DatasetIndex {
         for (n, m) in at.get(TOPIC_FRAMES).into_iter().flatten().enumerate() {
             // Each record read maps the file's pages around it (the kernel faults in tens of
             // KiB at once), so the pass lets them go as it goes.
-            if n > 0 && (n as u64).is_multiple_of(RELEASE_EVERY_READS) {
+            if release_due(n as u64) {
                 frames_done(0, frames_mcap.len());
             }
             let record = FrameRecord::decode(slice(frames_mcap, m.data)).map_err(|e| in_file(frames_path, e))?;
@@ -120,7 +125,7 @@ impl DatasetIndex {
             let mut recs: Vec<&MessageAt> = at.get(TOPIC_PAIRS).into_iter().flatten().collect();
             recs.sort_by_key(|m| m.sequence);
             for (n, m) in recs.into_iter().enumerate() {
-                if n > 0 && (n as u64).is_multiple_of(RELEASE_EVERY_READS) {
+                if release_due(n as u64) {
                     done(0, map.len());
                 }
                 let record = PairRecord::decode(slice(map, m.data)).map_err(|e| in_file(path, e))?;

@@ -1,4 +1,4 @@
-"""Benchmark of format 2.0 (each edit stored as a patch) against 1.1 (each edited image whole),
+"""Benchmark of format 2.1 (each edit stored as a patch) against 1.1 (each edited image whole),
 issue 12: the same generated 1280x720 bag built both ways, side by side in one run.
 
     python bench/patch_bench.py [--seconds 10] [--keep DIR] [--fetches 20]
@@ -16,8 +16,8 @@ Per format:
                       command's wall time (process start, query, checks, files written), p50
 
 Checks (the run fails if one does not hold): the same pair ids in both; for every pair the
-rebuilt edited pixels inside the 2.0 patch are the 1.1 edited pixels, the masks and originals
-the same; and 2.0's edited scene is its original outside the patch exactly.
+rebuilt edited pixels inside the 2.1 patch are the 1.1 edited pixels, the masks and originals
+the same; and 2.1's edited scene is its original outside the patch exactly.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ os.environ.setdefault("SALSA_PERSON_BANK", str(default_video()))
 
 ROOT = Path(__file__).resolve().parents[1]
 SALSA = ROOT / "target" / "release" / "salsa"
-FORMATS = ("1.1", "2.0")
+FORMATS = ("1.1", "2.1")
 PAIR_TOPICS = ("/salsa/pairs", "/salsa/pairs/patch", "/salsa/pairs/edited", "/salsa/pairs/mask")
 
 
@@ -88,7 +88,7 @@ HEIGHT_BANDS = ((0, 80, "under 80 px"), (80, 130, "80-130 px"), (130, 200, "130-
 
 
 def by_person_height(ds: Path, old: dict[str, int], new: dict[str, int]) -> list[tuple[str, int, float, float]]:
-    """(tallest edited person's box height band, pairs, 2.0 bytes a pair, 2.0 bytes / 1.1
+    """(tallest edited person's box height band, pairs, 2.1 bytes a pair, 2.1 bytes / 1.1
     bytes): an edit's bytes follow its area."""
     out = subprocess.run([str(SALSA), "inspect", "pairs", str(ds), "--json"], capture_output=True, text=True, check=True).stdout
     bands: dict[int, list[int]] = {}
@@ -157,7 +157,7 @@ def same_pixels(v1: Path, v2: Path) -> tuple[int, int]:
             ok = (np.array_equal(pa["edited"][y:y + h, x:x + w], pb["edited"][y:y + h, x:x + w]) and np.array_equal(pa["mask"], pb["mask"])
                   and np.array_equal(pa["original"], pb["original"]) and np.array_equal(pb["edited"][outside], pb["original"][outside]))
             if not ok:
-                sys.exit(f"pair {pb['pair_id']}: the rebuilt pixels differ between 1.1 and 2.0")
+                sys.exit(f"pair {pb['pair_id']}: the rebuilt pixels differ between 1.1 and 2.1")
             pixels += w * h
     return len(b), pixels
 
@@ -189,15 +189,15 @@ def main():
         rows[fmt] = row
     from salsa_workers.reader import open_dataset
 
-    ids = open_dataset(work / "ds-2.0").pairs().ids()
+    ids = open_dataset(work / "ds-2.1").pairs().ids()
     sample = [ids[(i * 7919) % len(ids)] for i in range(a.fetches)]
     for fmt in FORMATS:
         rows[fmt]["fetch_s"] = fetch_latency(work / f"ds-{fmt}", sample, work)
-    compared, pixels = same_pixels(work / "ds-1.1", work / "ds-2.0")
+    compared, pixels = same_pixels(work / "ds-1.1", work / "ds-2.1")
 
-    old, new = rows["1.1"], rows["2.0"]
+    old, new = rows["1.1"], rows["2.1"]
     print(f"bag {bag.name} ({a.scenario}{', every person relevant' if a.all_relevant else ''}): {a.seconds:g} s, 1280x720 at 10 Hz, {old['items']} frames; {new['pairs']} pairs in both formats")
-    print(f"{'':28}{'format 1.1 (whole)':>20}{'format 2.0 (patch)':>20}{'2.0 / 1.1':>12}   target")
+    print(f"{'':28}{'format 1.1 (whole)':>20}{'format 2.1 (patch)':>20}{'2.1 / 1.1':>12}   target")
     table = [
         ("bytes per pair, messages", "pair_bytes_per", lambda r: r["pair_bytes"] / r["pairs"], lambda v: f"{v / 1e3:,.1f} kB", "<= 0.10"),
         ("bytes per pair, whole file", "file_per", lambda r: r["file_bytes"] / r["pairs"], lambda v: f"{v / 1e3:,.1f} kB", ""),
@@ -211,15 +211,15 @@ def main():
         o, n = get(old), get(new)
         print(f"{label:28}{fmt_value(o):>20}{fmt_value(n):>20}{n / o:>12.3f}   {target}")
     print("bytes per pair by the tallest edited person (box height):")
-    for name, n, per, ratio in by_person_height(work / "ds-2.0", old["stored"], new["stored"]):
-        print(f"  {name:18}{n:6d} pairs   2.0: {per / 1e3:8.1f} kB a pair   2.0 / 1.1: {ratio:.3f}")
+    for name, n, per, ratio in by_person_height(work / "ds-2.1", old["stored"], new["stored"]):
+        print(f"  {name:18}{n:6d} pairs   2.1: {per / 1e3:8.1f} kB a pair   2.1 / 1.1: {ratio:.3f}")
     print("where a pair's bytes go (kB a pair):")
     for topic in PAIR_TOPICS:
         o, n = old["topics"].get(topic, 0) / old["pairs"], new["topics"].get(topic, 0) / new["pairs"]
         if o or n:
             print(f"  {topic:24}{o / 1e3:10.1f}{n / 1e3:10.1f}")
     print(f"checks: identical pair ids; rebuilt pixels identical inside every patch ({compared} pairs, {pixels / compared / 1e3:.1f} k pixels a patch "
-          f"on average, {100 * pixels / compared / (1280 * 720):.1f}% of the frame); 2.0 edited = original outside every patch")
+          f"on average, {100 * pixels / compared / (1280 * 720):.1f}% of the frame); 2.1 edited = original outside every patch")
 
 
 if __name__ == "__main__":

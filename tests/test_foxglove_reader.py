@@ -66,6 +66,7 @@ def test_foxglove_reads_every_message_and_agrees_with_our_reader(node_readers, b
         rec, meta = r["message"], ours[r["message"]["pair_id"]]
         assert (rec["bag"], rec["frame_index"], rec["variant"], rec["kind"]) == (meta["bag"], meta["frame_index"], meta["variant"], meta["kind"])
         assert rec["seam"] == pytest.approx(meta["seam"]) and rec["psnr_outside_mask"] == pytest.approx(meta["psnr_outside_mask"])
+        assert rec["real_fill_share"] == pytest.approx(meta["real_fill_share"])
         rect = (rec["patch_x"], rec["patch_y"], rec["patch_width"], rec["patch_height"])
         assert rect == tuple(meta["patch"][k] for k in ("x", "y", "width", "height"))
         assert rect[0] + rect[2] <= width and rect[1] + rect[3] <= height

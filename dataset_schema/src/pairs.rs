@@ -58,6 +58,7 @@ uint32 patch_y
 uint32 patch_width          # the patch PNG's size
 uint32 patch_height
 float64 seam                # gradient along the edit's border over its surroundings' (SPEC.md, \"Pairs\")
+float64 real_fill_share     # share of the removal hole filled from nearby frames' pixels (2.1)
 "
 );
 
@@ -83,7 +84,7 @@ pub struct PairRecord {
 }
 
 impl PairRecord {
-    /// The record as format 2.0 stores it, with its patch.
+    /// The record as format 2.1 stores it, with its patch.
     pub fn encode(&self) -> Vec<u8> {
         let mut w = self.encode_fields();
         let r = self.pair.patch;
@@ -91,6 +92,7 @@ impl PairRecord {
             w.u32(v);
         }
         w.f64(self.pair.seam);
+        w.f64(self.pair.real_fill_share);
         w.into_inner()
     }
 
@@ -153,12 +155,14 @@ impl PairRecord {
         let verified = r.u8("verified")? != 0;
         let backends_json = r.string("backends_json")?.to_owned();
         let worker_id = r.string("worker_id")?.to_owned();
-        // A 1.x record ends here: no patch (the whole frame) and no seam measure.
+        // A 1.x record ends here: no patch (the whole frame), no seam measure, no real share.
         let (patch, seam) = if r.remaining() == 0 {
             (PatchRect::default(), f64::NAN)
         } else {
             (PatchRect { x: r.u32("patch_x")?, y: r.u32("patch_y")?, width: r.u32("patch_width")?, height: r.u32("patch_height")? }, r.f64("seam")?)
         };
+        // A 2.0 record ends here: what share of the hole came from nearby frames is unknown.
+        let real_fill_share = if r.remaining() == 0 { f64::NAN } else { r.f64("real_fill_share")? };
         r.finish()?;
         Ok(Self {
             bag,
@@ -184,6 +188,7 @@ impl PairRecord {
                 verified,
                 drop_reason: String::new(),
                 seam,
+                real_fill_share,
                 patch,
                 patch_png: Vec::new(),
                 mask_png: Vec::new(),
@@ -215,6 +220,7 @@ impl PairRecord {
             "seed": p.seed,
             "psnr_outside_mask": p.psnr_outside_mask,
             "seam": if p.seam.is_finite() { serde_json::json!(p.seam) } else { serde_json::Value::Null },
+            "real_fill_share": if p.real_fill_share.is_finite() { serde_json::json!(p.real_fill_share) } else { serde_json::Value::Null },
             "patch": if p.patch == PatchRect::default() {
                 serde_json::Value::Null
             } else {
@@ -274,18 +280,24 @@ mod tests {
                 verified: true,
                 patch: PatchRect { x: 3, y: 4, width: 5, height: 6 },
                 seam: 1.25,
+                real_fill_share: 0.75,
                 ..Default::default()
             },
         };
         assert_eq!(PairRecord::decode(&p.encode()).unwrap(), p);
+        // A 2.0 record ends at the seam: the share of real pixels reads back as unknown.
+        let bytes = p.encode();
+        let v2 = PairRecord::decode(&bytes[..bytes.len() - 8]).unwrap();
+        assert!(v2.pair.real_fill_share.is_nan() && v2.pair.seam == 1.25 && v2.pair.patch == p.pair.patch);
         // A 1.x record has no patch: it reads back with none, the rest the same.
         let v1 = PairRecord::decode(&p.encode_1x()).unwrap();
         assert!(v1.pair.seam.is_nan());
         let mut expected = p.clone();
         expected.pair.patch = PatchRect::default();
         expected.pair.seam = v1.pair.seam;
+        expected.pair.real_fill_share = v1.pair.real_fill_share;
         assert_eq!(format!("{v1:?}"), format!("{expected:?}"));
-        assert_eq!(p.encode().len(), p.encode_1x().len() + 24);
+        assert_eq!(p.encode().len(), p.encode_1x().len() + 32);
         let f = FramePeople {
             bag: "a.bag".into(),
             frame_index: 2,

@@ -80,6 +80,16 @@ macro_rules! work_records {
                 mount_source: String,
             }
 
+            /// A camera frame of the same bag near a work item's, whose pixels can show what a
+            /// person hides in the item's frame (SPEC.md, "Work protocol").
+            message NearbyImage ("salsa_msgs/NearbyImage", align 34) {
+                stamp_ns: i64,
+                /// as the source bag says (jpeg)
+                image_format: String,
+                /// the camera bytes, untouched
+                image: Vec<u8>,
+            }
+
             /// One frame for a worker to detect, filter and edit (see dataset_schema/SPEC.md, "Work protocol").
             message WorkItem ("salsa_msgs/WorkItem", align 34) {
                 /// stable: <bag>/<frame index>
@@ -100,6 +110,8 @@ macro_rules! work_records {
                 /// the frame's kept LiDAR points (as /salsa/obstacles), base_link at stamp_ns, m
                 obstacles_x: Vec<f32>,
                 obstacles_y: Vec<f32>,
+                /// frames of the same bag within [build] nearby_seconds, in time order
+                nearby: Vec<$crate::work::NearbyImage>,
             }
 
             /// One counterfactual pair a worker made, verified or dropped.
@@ -129,6 +141,8 @@ macro_rules! work_records {
                 psnr_outside_mask: f64,
                 /// gradient along the edit's border over its surroundings'; 0: no edit
                 seam: f64,
+                /// share of the removal hole filled from nearby frames' pixels; 0: none, or no removal
+                real_fill_share: f64,
                 verified: bool,
                 drop_reason: String,
                 /// the rectangle of the frame holding every pixel the edit changed (SPEC.md, "Pairs")
@@ -215,7 +229,21 @@ impl Invariants for CameraModel {
     }
 }
 
-impl Invariants for Pair {}
+impl Invariants for Pair {
+    fn check(&self) -> SchemaResult<()> {
+        if !(0.0..=1.0).contains(&self.real_fill_share) {
+            return Err(SchemaError::BadValue {
+                context: "salsa_msgs/Pair",
+                field: "real_fill_share",
+                value: self.real_fill_share.to_string(),
+                expected: "a share, 0 to 1",
+            });
+        }
+        Ok(())
+    }
+}
+
+impl Invariants for NearbyImage {}
 
 impl Invariants for WorkItem {
     fn check(&self) -> SchemaResult<()> {
@@ -272,6 +300,7 @@ mod tests {
             options_json: "{}".into(),
             obstacles_x: vec![1.5, -0.25],
             obstacles_y: vec![0.5, 3.0],
+            nearby: vec![NearbyImage { stamp_ns: 7, image_format: "jpeg".into(), image: vec![0xff, 0xd8, 3, 0xff, 0xd9] }],
         }
     }
 
@@ -279,6 +308,13 @@ mod tests {
     fn work_item_round_trip() {
         let i = item();
         assert_eq!(WorkItem::decode(&i.encode()).unwrap(), i);
+    }
+
+    #[test]
+    fn a_pair_whose_real_fill_share_is_not_a_share_is_refused() {
+        let r = WorkResult { pairs: vec![Pair { real_fill_share: 1.5, ..Default::default() }], ..Default::default() };
+        let e = WorkResult::decode(&r.encode()).unwrap_err().to_string();
+        assert!(e.contains("real_fill_share") && e.contains("1.5"), "{e}");
     }
 
     #[test]

@@ -223,9 +223,14 @@ pub struct BuildConfig {
     pub calibrate_per_bag: bool,
     pub calibration_frames: usize,
     pub calibration_min_people: usize,
-    /// The format of `pairs.mcap`: "2.0", edits stored as patches, or "1.1", each edited
+    /// The format of `pairs.mcap`: "2.1", edits stored as patches, or "1.1", each edited
     /// image whole (for readers of 1.x, and to compare the two).
     pub pair_format: String,
+    /// Each work item carries up to `nearby_frames` other frames of its bag, at most
+    /// `nearby_seconds` from it, whose pixels may show what a person hides (SPEC.md, "Work
+    /// protocol"); 0 frames: none, every removal is an image fill.
+    pub nearby_frames: usize,
+    pub nearby_seconds: f64,
 }
 
 impl BuildConfig {
@@ -262,6 +267,8 @@ impl Default for BuildConfig {
             calibration_frames: 100,
             calibration_min_people: 10,
             pair_format: dataset_schema::FORMAT_VERSION.into(),
+            nearby_frames: 4,
+            nearby_seconds: 2.0,
         }
     }
 }
@@ -362,6 +369,9 @@ impl Config {
         }
         if b.calibrate_per_bag && (b.calibration_frames == 0 || b.calibration_min_people < 5) {
             return err("build.calibration_frames must be positive and build.calibration_min_people at least 5 (the fit's minimum)".into());
+        }
+        if !(b.nearby_seconds >= 0.0 && b.nearby_seconds.is_finite()) || b.nearby_frames > 32 {
+            return err(format!("build.nearby_frames = {} (0 to 32) and build.nearby_seconds = {} (0 or more)", b.nearby_frames, b.nearby_seconds));
         }
         if ![dataset_schema::FORMAT_VERSION, "1.1"].contains(&b.pair_format.as_str()) {
             return err(format!("build.pair_format {:?}: expected {:?} or \"1.1\"", b.pair_format, dataset_schema::FORMAT_VERSION));

@@ -202,6 +202,7 @@ proptest! {
             options_json: "{}".into(),
             obstacles_x: vec![1.0, 2.0],
             obstacles_y: vec![-1.0, 0.5],
+            nearby: vec![dataset_schema::work::NearbyImage { stamp_ns: 2, image_format: "jpeg".into(), image: img.clone() }],
         };
         let good = match which {
             0 => PairBundle { pair: &pair, frame: &frame, original_format: "jpeg", original: &img, patch_png: &[], mask_png: &[] }.encode(),

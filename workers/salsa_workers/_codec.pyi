@@ -55,6 +55,11 @@ class CameraModel(TypedDict):
     intrinsics_source: str  # profile, config, camera_info or fitted (definitions.rs, INTRINSICS_SOURCES)
     mount_source: str  # profile, config or fitted (MOUNT_SOURCES)
 
+class NearbyImage(TypedDict):
+    stamp_ns: int
+    image_format: str  # as the source bag says (jpeg)
+    image: bytes  # the camera bytes, untouched
+
 class WorkItem(TypedDict):
     item_id: str  # stable: <bag>/<frame index>
     bag: str
@@ -68,6 +73,7 @@ class WorkItem(TypedDict):
     options_json: str  # worker options (relevance thresholds, the build's identity), JSON object
     obstacles_x: list[float]  # the frame's kept LiDAR points (as /salsa/obstacles), base_link at stamp_ns, m
     obstacles_y: list[float]
+    nearby: list[NearbyImage]  # frames of the same bag within [build] nearby_seconds, in time order
 
 class Pair(TypedDict):
     pair_id: str
@@ -85,6 +91,7 @@ class Pair(TypedDict):
     seed: int
     psnr_outside_mask: float  # dB, 100 when identical
     seam: float  # gradient along the edit's border over its surroundings'; 0: no edit
+    real_fill_share: float  # share of the removal hole filled from nearby frames' pixels; 0: none, or no removal
     verified: bool
     drop_reason: str
     patch: tuple[int, int, int, int]  # the rectangle of the frame holding every pixel the edit changed (SPEC.md, "Pairs")

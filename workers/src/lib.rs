@@ -3,7 +3,7 @@
 //! whose keys are the Rust field names; byte fields are `bytes`.
 
 use dataset_schema::patch::PatchRect;
-use dataset_schema::work::{Boxes, CameraModel, Pair, WorkItem, WorkResult};
+use dataset_schema::work::{Boxes, CameraModel, NearbyImage, Pair, WorkItem, WorkResult};
 use dataset_schema::{FrameRecord, Waypoint};
 use pyo3::exceptions::{PyKeyError, PyValueError};
 use pyo3::prelude::*;

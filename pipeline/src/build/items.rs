@@ -3,7 +3,7 @@
 
 use dataset_schema::names::{backend_parts, derive_seed, pair_id};
 use dataset_schema::patch::PatchRect;
-use dataset_schema::work::{CameraModel, WorkItem, WorkResult};
+use dataset_schema::work::{CameraModel, NearbyImage, WorkItem, WorkResult};
 use dataset_schema::Dataset;
 
 use crate::config::{Config, Robots};
@@ -84,6 +84,35 @@ pub struct Frames {
     /// The digest of the workers' identity this build expects (`salsa_workers.identity`):
     /// every result must name it among its backends, and so every pair id derives from it.
     pub worker_identity: Option<String>,
+    /// Every frame of each bag as (stamp, index), in time order: where nearby frames are found.
+    stamps: std::collections::BTreeMap<String, Vec<(i64, u32)>>,
+    nearby_frames: usize,
+    nearby_ns: i64,
+}
+
+/// The frames of `stamps` (one bag's, in time order) that a work item at `at` carries: for
+/// each of `count` targets spread evenly over `[-window, window]` around it (nearest first,
+/// earlier before later: -w/k, +w/k, -2w/k, ...), the frame nearest the target within the
+/// window that is neither the item's own nor taken already; returned in time order.
+pub fn nearby_choice(stamps: &[(i64, u32)], at: i64, count: usize, window: i64) -> Vec<(i64, u32)> {
+    let steps = count.div_ceil(2) as i64;
+    let mut chosen: Vec<(i64, u32)> = Vec::with_capacity(count);
+    if steps == 0 || window <= 0 {
+        return chosen;
+    }
+    let lo = stamps.partition_point(|&(t, _)| t < at - window);
+    let hi = stamps.partition_point(|&(t, _)| t <= at + window);
+    let candidates = &stamps[lo..hi];
+    for j in 0..count as i64 {
+        let k = j / 2 + 1;
+        let target = at + if j % 2 == 0 { -1 } else { 1 } * window * k / steps;
+        let best = candidates.iter().filter(|c| c.0 != at && !chosen.contains(c)).min_by_key(|c| ((c.0 - target).abs(), c.0));
+        if let Some(&c) = best {
+            chosen.push(c);
+        }
+    }
+    chosen.sort_unstable();
+    chosen
 }
 
 impl Frames {
@@ -141,7 +170,22 @@ impl Frames {
         }
         // The dataset's frames come in (bag, index) order already; the assembly relies on it.
         debug_assert!(items.windows(2).all(|w| w[0].key() < w[1].key()));
-        Ok(Self { dataset, items, whole_frame_patches: config.build.whole_frame_patches(), worker_identity: None })
+        let mut stamps: std::collections::BTreeMap<String, Vec<(i64, u32)>> = std::collections::BTreeMap::new();
+        for f in dataset.frames() {
+            stamps.entry(f.record.bag.clone()).or_default().push((f.record.stamp_ns, f.record.index));
+        }
+        for v in stamps.values_mut() {
+            v.sort_unstable();
+        }
+        Ok(Self {
+            dataset,
+            items,
+            whole_frame_patches: config.build.whole_frame_patches(),
+            worker_identity: None,
+            stamps,
+            nearby_frames: config.build.nearby_frames,
+            nearby_ns: (config.build.nearby_seconds * 1e9).round() as i64,
+        })
     }
 
     /// Keeps only the items `keep` says (a first pass over some of the frames).
@@ -166,6 +210,13 @@ impl Frames {
         let f = self.dataset.frame(&it.bag, it.index).expect("items are the dataset's frames");
         let obstacles = self.dataset.obstacles(f)?.unwrap_or_default();
         let (obstacles_x, obstacles_y) = in_view(&it.camera, &obstacles.xs, &obstacles.ys);
+        let bag_stamps = self.stamps.get(&it.bag).map_or(&[][..], Vec::as_slice);
+        let mut nearby = Vec::new();
+        for (stamp_ns, index) in nearby_choice(bag_stamps, it.stamp_ns, self.nearby_frames, self.nearby_ns) {
+            let n = self.dataset.frame(&it.bag, index).expect("the stamps are the dataset's frames");
+            let (format, image) = self.dataset.image(n)?;
+            nearby.push(NearbyImage { stamp_ns, image_format: format.to_owned(), image: image.to_vec() });
+        }
         Ok(WorkItem {
             item_id: it.item_id(),
             bag: it.bag.clone(),
@@ -179,6 +230,7 @@ impl Frames {
             options_json: options_json.to_owned(),
             obstacles_x,
             obstacles_y,
+            nearby,
         }
         .encode())
     }
@@ -262,6 +314,25 @@ mod tests {
             intrinsics_source: "profile".into(),
             mount_source: "profile".into(),
         }
+    }
+
+    #[test]
+    fn nearby_frames_spread_over_the_window_and_stay_inside_it() {
+        const S: i64 = 1_000_000_000;
+        // A bag at 3 Hz for 10 s, frame k at k/3 s.
+        let stamps: Vec<(i64, u32)> = (0..30).map(|k| (k as i64 * S / 3, k)).collect();
+        let at = stamps[15].0; // 5 s
+        let idx = |v: Vec<(i64, u32)>| v.into_iter().map(|(_, i)| i).collect::<Vec<_>>();
+        // Targets 4, 6, 3 and 7 s: frames 12, 18, 9 and 21, in time order.
+        assert_eq!(idx(nearby_choice(&stamps, at, 4, 2 * S)), vec![9, 12, 18, 21]);
+        // Near the bag's start the window holds fewer frames: never one outside it.
+        let early = nearby_choice(&stamps, stamps[1].0, 4, 2 * S);
+        assert_eq!(idx(early.clone()), vec![0, 2, 4, 7]);
+        assert!(early.iter().all(|&(t, _)| (t - stamps[1].0).abs() <= 2 * S));
+        // More frames than the window holds: each at most once, the item's own never.
+        let all = idx(nearby_choice(&stamps, at, 32, S / 2));
+        assert_eq!(all, vec![14, 16]);
+        assert!(nearby_choice(&stamps, at, 0, 2 * S).is_empty() && nearby_choice(&stamps, at, 4, 0).is_empty());
     }
 
     #[test]

@@ -3,12 +3,16 @@ relevant people and all its pairs (7 object, 4 appearance, 3 contrast, each veri
 the time of each stage, for the detector on the whole frame only (as before issue 15) and
 with its tiles (the default). The process is pinned to one core and OpenCV to one thread.
 
-    python bench/workers_bench.py [--repeat 5] [--profile] [--batching]
+    python bench/workers_bench.py [--repeat 5] [--profile] [--batching] [--nearby]
 
 `--profile` then prints where the default pipeline's time goes, per frame: the calls of each
 model and library routine that take the most time (cProfile over the repeats). `--batching`
 times the detector's views of the frame (the whole frame and its tiles) run one by one, as
 the detector runs them, against one batched call of cv2.dnn, and checks both find the same.
+`--nearby` times removal from nearby frames (issue 23) against the image fill alone, on vtest
+frames 80, 300 and 640 with the frames 1 and 2 s before and after each: object pairs verified,
+the share of their holes from real frames, how far each fill is from the scene's background
+(the median of 40 frames spread over the video), and the object stage's time.
 
 The frame is vtest.avi frame 0 (two people walking) resized to 1280x720, seen through an
 assumed camera 7 m up looking 0.5 rad down, with a path that makes both relevant.
@@ -37,6 +41,7 @@ def main():
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--batching", action="store_true")
+    ap.add_argument("--nearby", action="store_true")
     a = ap.parse_args()
     os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     import cv2
@@ -72,6 +77,8 @@ def main():
         profile(gen, frame, wps, camera, a.repeat)
     if a.batching:
         batching(gen.detector, frame, a.repeat)
+    if a.nearby:
+        nearby(gen.relevance)
     # For bench/paper_scale.py: a frame with pairs costs every stage, one without only detection.
     out = ROOT / "bench" / "out" / "workers_bench.json"
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -96,6 +103,38 @@ def profile(gen, frame, wps, camera, repeat: int):
     print(f"  {'own ms':>8}{'calls':>7}  routine")
     for tt, nc, where in rows[:12]:
         print(f"  {tt / repeat * 1000:8.0f}{nc / repeat:7.1f}  {where}")
+
+
+def nearby(relevance):
+    """Removal with and without the frames 1 and 2 s before and after, on real video."""
+    import cv2
+    import numpy as np
+
+    from salsa_workers.pipeline import build
+    from salsa_workers.relevance import CameraModel
+
+    cap = cv2.VideoCapture(str(ROOT.parent / "shared" / "data" / "vtest.avi"))
+    video = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        video.append(cv2.resize(img, (1280, 720)))
+    background = np.median(np.stack(video[:: len(video) // 40][:40]), axis=0).astype(np.int16)
+    camera = CameraModel(1280, 720, 1000.0, 1000.0, 640.0, 360.0, (0.0, 0.0, 7.0), (0.0, 0.5, 0.0), 0.0)
+    wps = [[2.0 * i, 0.0, 0.0] for i in range(1, 9)]
+    gen = build({"relevance": {"max_path_distance_m": 1e3, "max_range_m": 1e3}})
+    print("removal on vtest.avi at 1280x720, one core: object pairs verified, share of the holes from nearby frames, "
+          "mean distance of the fill from the background (grey levels), object stage (ms)")
+    print(f"  {'frame':>5}  {'fill':<26}{'verified':>9}{'real share':>12}{'from background':>17}{'object ms':>11}")
+    for k in (80, 300, 640):
+        for label, near in (("image fill (before)", None), ("nearby frames, 4 (after)", [(o * 100_000_000, video[k + o]) for o in (-20, -10, 10, 20)])):
+            r = gen.run(video[k], wps, camera, "vtest.avi", k, 0, 7, nearby=near)
+            objects = [p for p in r.pairs + r.dropped if p.kind == "object"]
+            holes = {p.hole.tobytes(): p for p in objects if p.removed is not None}
+            share = np.mean([p.real_fill_share for p in holes.values()])
+            dist = np.mean([np.abs(p.removed.astype(np.int16) - background)[p.hole > 0].mean() for p in holes.values()])
+            print(f"  {k:>5}  {label:<26}{sum(p.verified for p in objects):>6}/{len(objects)}{share:12.2f}{dist:17.1f}{r.timings['object'] * 1000:11.0f}")
 
 
 def batching(detector, frame, repeat: int):

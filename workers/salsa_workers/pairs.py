@@ -24,6 +24,7 @@ import numpy as np
 from . import _codec
 from .bank.rule import MAX_UPSCALE, MIN_LOOK_DISTANCE, look_of, mask_height
 from .bystanders import Scene, people_boxes
+from .clean_plate import CleanPlates
 from .measures import changed_pixels, psnr_outside, saliency, seam_ratio
 from .models.editor import CATEGORIES, Prompts
 from .models.judge import DetectorJudge
@@ -39,6 +40,8 @@ VERIFY_IOU = _codec.VERIFY_IOU
 # for "a person is still there" (appearance variants).
 VERIFY_SCORE = _codec.VERIFY_SCORE
 PERSON_EDGE_PX = _codec.PERSON_EDGE_PX
+# A removal uses its nearby frames' pixels (clean_plate.py) when they cover this share of the hole.
+MIN_PLATE_SHARE = 0.2
 
 
 def derive_seed(dataset_seed: int, bag: str, frame_index: int, variant: str) -> int:
@@ -82,6 +85,8 @@ class Pair:
     hole: np.ndarray | None = None
     # A person-only edit's person mask: nothing outside it grown by PERSON_EDGE_PX changes.
     person_mask: np.ndarray | None = None
+    # The share of the removal hole filled from nearby frames' pixels (0: none, or no removal).
+    real_fill_share: float = 0.0
 
     def meta(self) -> dict:
         return {
@@ -91,7 +96,8 @@ class Pair:
             "path_distance": [round(float(d), 4) for d in self.path_distance],
             "saliency": {k: round(float(v), 3) for k, v in self.saliency.items()},
             "prompt_id": self.prompt_id, "prompt_version": self.prompt_version, "seed": self.seed,
-            "psnr_outside_mask": round(self.psnr_outside_mask, 3), "seam": round(self.seam, 4), "verified": self.verified,
+            "psnr_outside_mask": round(self.psnr_outside_mask, 3), "seam": round(self.seam, 4),
+            "real_fill_share": round(self.real_fill_share, 4), "verified": self.verified,
             "drop_reason": self.drop_reason,
             "judged": self.judged,
         }
@@ -178,8 +184,11 @@ class PairGenerator:
         return decisions, masks, timings
 
     def run(self, image: np.ndarray, waypoints, camera: CameraModel, bag: str, frame_index: int, stamp_ns: int, dataset_seed: int,
-            points: np.ndarray | None = None, people_only: bool = False, jpeg_quality: int | None = None) -> FrameResult:
+            points: np.ndarray | None = None, people_only: bool = False, jpeg_quality: int | None = None,
+            nearby: list | None = None) -> FrameResult:
         """`points`: the frame's kept LiDAR points (N x 2, base_link), for ground contacts.
+        `nearby`: (stamp, BGR image) of the work item's nearby frames, whose pixels removal
+        uses where they see what a person hides (clean_plate.py).
         `people_only`: the decisions without any pair (a build's calibration pass).
         `jpeg_quality`: the quality the frame was compressed at (scene.jpeg_quality), which
         drawn objects are compressed to match; None leaves them uncompressed."""
@@ -207,7 +216,8 @@ class PairGenerator:
 
         # Person removal, once per set of people: every object pair of that set reuses it.
         t = time.perf_counter()
-        removed = {}
+        removed: dict = {}
+        plates: list[CleanPlates] = []
 
         def remove(people: tuple):
             if people not in removed:
@@ -217,7 +227,28 @@ class PairGenerator:
                 # The hole keeps off everyone else: a neighbour behind or in front keeps their legs.
                 hole &= ~scene.others(people, hole)
                 others = people_boxes(image.shape[:2], [d.box for k, d in enumerate(decisions) if k not in people])
-                removed[people] = (self.editor.remove(image, hole, seed("remove/" + ",".join(map(str, people))), exclude=others), hole)
+                removal_seed = seed("remove/" + ",".join(map(str, people)))
+                filled, share = None, 0.0
+                if nearby:
+                    if not plates:
+                        plates.append(CleanPlates(image, nearby, self.detector))
+                    person = np.zeros_like(hole)
+                    for i in people:
+                        person |= masks[i]
+                    plate = plates[0].plate(hole, person, others)
+                    got = cv2.countNonZero(plate.covered)
+                    # A plate of a few strips adds seams and saves little: the image fill does it all.
+                    if got >= MIN_PLATE_SHARE * cv2.countNonZero(hole):
+                        rest = cv2.bitwise_and(hole, cv2.bitwise_not(plate.covered))
+                        filled = self.editor.remove(plate.pixels, rest, removal_seed, exclude=others) if rest.any() else plate.pixels
+                        share = got / cv2.countNonZero(hole)
+                        # Nearby frames that agree on a walker keeping pace with the robot (or
+                        # standing still) show them again: such a plate is not used.
+                        if any(self.judges[0].judge(filled, decisions[i].box).person for i in people):
+                            filled, share = None, 0.0
+                if filled is None:
+                    filled = self.editor.remove(image, hole, removal_seed, exclude=others)
+                removed[people] = (filled, hole, share)
             return removed[people]
 
         pairs = []
@@ -229,7 +260,7 @@ class PairGenerator:
                 people, category = tuple(relevant), CATEGORIES[k]
             else:
                 people, category = (relevant[k % len(relevant)],), CATEGORIES[int(rng.integers(len(CATEGORIES)))]
-            base, hole = remove(people)
+            base, hole, share = remove(people)
             edited, mask = base, hole.copy()
             for i in people:
                 if i not in light_sides:
@@ -246,7 +277,7 @@ class PairGenerator:
             pairs.append(new_pair(variant, "object", list(people), edited, mask, category=category, prompt_id=category,
                                   prompt_version=self.prompts.objects_version,
                                   saliency={"person": saliency(image, masks[people[0]]), "edited": saliency(edited, om)}))
-            pairs[-1].removed, pairs[-1].hole = base, hole
+            pairs[-1].removed, pairs[-1].hole, pairs[-1].real_fill_share = base, hole, share
         timings["object"] = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -357,11 +388,12 @@ class PairGenerator:
         if person.method == "box":
             out[-1].drop_reason = "no_person_mask"
         # Pose: the same person mirrored (facing and stride reversed) over the filled background.
-        base, hole = remove((p,))
+        base, hole, share = remove((p,))
         edited, pm = paste_person(base, image, mask, decision.box, flip=True)
         out.append(new_pair("appearance/pose", "appearance", [p], edited, hole | pm, attributes=["pose"], prompt_id="pose",
                             prompt_version=self.prompts.appearance_version,
                             saliency={"person": saliency(image, mask), "edited": saliency(edited, pm)}))
+        out[-1].real_fill_share = share
         if person.method == "box":  # the pasted "person" would be their box, background and all
             out[-1].drop_reason = "no_person_mask"
         # Another real person at the same place and height (from the person bank): identity,
@@ -386,6 +418,7 @@ class PairGenerator:
             out.append(new_pair(variant, "appearance", [p], edited, hole | pm, attributes=["identity"], prompt_id="identity",
                                 prompt_version=self.prompts.appearance_version,
                                 saliency={"person": saliency(image, mask), "edited": saliency(edited, pm)}))
+            out[-1].real_fill_share = share
         return out
 
     def _bank_looks(self) -> list:

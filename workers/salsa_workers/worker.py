@@ -144,8 +144,9 @@ class Worker:
             if options.get("relevance"):
                 gen = _with_relevance(gen, RelevanceConfig(**options["relevance"]))
             points = np.stack([np.asarray(item["obstacles_x"], np.float64), np.asarray(item["obstacles_y"], np.float64)], axis=1)
+            nearby = [(n["stamp_ns"], cv2.imdecode(np.frombuffer(n["image"], np.uint8), cv2.IMREAD_COLOR)) for n in item["nearby"]]
             r = gen.run(img, item["waypoints"], camera, item["bag"], item["frame_index"], item["stamp_ns"], item["dataset_seed"], points,
-                        people_only=bool(options.get("people_only")), jpeg_quality=scene.jpeg_quality(item["image"]))
+                        people_only=bool(options.get("people_only")), jpeg_quality=scene.jpeg_quality(item["image"]), nearby=nearby)
             result = result_dict(item_id, self.worker_id, r, gen.backends(), img, whole_frame=bool(options.get("whole_frame_patches")))
             # `handle`: all of this item's time in the worker but the final encode, for the
             # orchestrator's account of its own overhead (bench/build_bench.py).
@@ -211,7 +212,8 @@ def result_dict(item_id: str, worker_id: str, r, backends: dict, original: np.nd
             "contrast": p.contrast or "", "boxes": [[float(v) for v in b] for b in p.boxes], "path_distance": [float(d) for d in p.path_distance],
             "saliency_person": float(p.saliency.get("person", 0.0)), "saliency_edited": float(p.saliency.get("edited", 0.0)),
             "prompt_id": p.prompt_id or "", "prompt_version": p.prompt_version or "", "seed": int(p.seed),
-            "psnr_outside_mask": float(p.psnr_outside_mask), "seam": float(p.seam), "verified": bool(p.verified), "drop_reason": p.drop_reason or "",
+            "psnr_outside_mask": float(p.psnr_outside_mask), "seam": float(p.seam),
+            "real_fill_share": float(p.real_fill_share), "verified": bool(p.verified), "drop_reason": p.drop_reason or "",
             "patch": patch, "patch_png": patch_png, "mask_png": mask_png,
         })
     status = STATUS["pairs"] if r.reason is None else STATUS[r.reason]

@@ -18,6 +18,10 @@ class Detector(Protocol):
     # most as costly as `detect`.
     def detect_around(self, bgr: np.ndarray, box: Any, min_score: float | None = None) -> list[Any]: ...
 
+    # The people one cheap look at the whole image finds: a nearby frame's, which removal
+    # only keeps out of what it copies (the nearby frames' agreement catches those it misses).
+    def detect_quick(self, bgr: np.ndarray) -> list[Any]: ...
+
 
 class Segmenter(Protocol):
     name: str

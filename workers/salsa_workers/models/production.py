@@ -59,6 +59,9 @@ class YOLOv8Detector:
         """YOLOv8 sees the whole frame at `imgsz` anyway: the same as `detect`."""
         return self.detect(bgr, min_score)
 
+    def detect_quick(self, bgr: np.ndarray) -> list[Detection]:
+        return self.detect(bgr)
+
     def detect(self, bgr: np.ndarray, min_score: float | None = None) -> list[Detection]:
         thr = self.score_threshold if min_score is None else min_score
         # ultralytics letterboxes to imgsz and runs NMS; it takes BGR numpy arrays as OpenCV gives them.

@@ -246,6 +246,11 @@ class SSDLiteDetector:
                 dets += self._view(bgr, x, y, min(t, W), min(t, H), thr)
         return merge(dets, self.merge_iou, self.merge_inside)
 
+    def detect_quick(self, bgr: np.ndarray) -> list[Detection]:
+        """The whole frame's view only (no tiles): a twelfth of `detect`'s cost."""
+        H, W = bgr.shape[:2]
+        return sorted(self._view(bgr, 0, 0, W, H, self.score_threshold), key=lambda d: (-d.score, d.box))
+
     def detect_around(self, bgr: np.ndarray, box, min_score: float | None = None) -> list[Detection]:
         """Detections near `box`, for verification, where only the replaced person's place
         matters: one square view centred on the box, a tile's size or 1.5 times the box's

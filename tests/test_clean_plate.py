@@ -1,0 +1,103 @@
+"""Removal from real background pixels (issue 23, item 1): a person's hole filled from nearby
+frames of the same video where they see what the person hides, blended in the gradient domain.
+
+Judged on vtest.avi (a real plaza video from a fixed camera, people walking) against what we did
+not build: the scene's background as the per-pixel median of 40 frames spread over the whole
+video, where each walker covers a pixel only now and then; and on a built dataset (a generated
+sidewalk bag, through salsa build and its work items' nearby frames) by what its pairs record.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from conftest import run_salsa
+
+from salsa_workers.relevance import CameraModel
+
+ROOT = Path(__file__).resolve().parents[1]
+PATH = [[1.0 * i, 0.2 * i, 0.0] for i in range(1, 9)]
+EVERYONE = {"relevance": {"max_path_distance_m": 1e3, "max_range_m": 1e3}}
+# Two frames of one or two walkers, whom the frames 1 and 2 s away see past; and a group of
+# seven slow walkers with a sign in front of them, who hide much of what is behind them for the
+# whole 4 s.
+WALKERS, GROUP = (300, 640), 80
+# vtest.avi runs at 10 frames/s: the work item's default window, -2 to +2 s, four frames.
+NEARBY = (-20, -10, 10, 20)
+
+
+@pytest.fixture(scope="module")
+def video():
+    cap = cv2.VideoCapture(str(ROOT.parent / "shared" / "data" / "vtest.avi"))
+    frames = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        frames.append(img)
+    assert len(frames) > 700
+    return frames
+
+
+def removals(video, frame: int) -> dict:
+    """The object pairs of `frame`, without and with its nearby frames."""
+    from salsa_workers.pipeline import build
+
+    gen = build(EVERYONE)
+    img = video[frame]
+    h, w = img.shape[:2]
+    cam = CameraModel(w, h, 0.94 * w, 0.94 * w, w / 2, h / 2, (0.0, 0.0, 7.0), (0.0, 0.5, 0.0), 0.0)
+    out = {}
+    for name, nearby in (("image fill", None), ("nearby frames", [(k * 100_000_000, video[frame + k]) for k in NEARBY])):
+        r = gen.run(img, PATH, cam, "vtest.avi", frame, 0, 7, nearby=nearby)
+        out[name] = [p for p in r.pairs + r.dropped if p.kind == "object" and p.removed is not None]
+    return out
+
+
+def test_holes_are_filled_with_the_background_the_video_shows(video):
+    """For the walkers, half of each hole or more comes from the nearby frames, and it is the
+    scene's background: the fill is nearer the 40-frame median than the image fill is
+    (measured: 0.59 and 0.61 of its distance); for the group, whatever is used is no farther
+    from it; nothing outside a hole changes."""
+    background = np.median(np.stack(video[::len(video) // 40][:40]), axis=0).astype(np.int16)
+    for frame in (*WALKERS, GROUP):
+        img = video[frame]
+        errors = {}
+        for name, pairs in removals(video, frame).items():
+            assert pairs, (frame, name)
+            per_hole = {}
+            for p in pairs:
+                hole = p.hole > 0
+                assert (p.removed[~hole] == img[~hole]).all(), f"frame {frame}, {name}: {p.variant} changed pixels outside its hole"
+                per_hole[p.hole.tobytes()] = (float(np.abs(p.removed.astype(np.int16) - background)[hole].mean()), p.real_fill_share)
+            errors[name] = per_hole
+        plain = errors["image fill"]
+        assert all(share == 0.0 for _, share in plain.values())
+        for key, (err, share) in errors["nearby frames"].items():
+            what = f"frame {frame}: the fill is {err:.1f} grey levels from the background, the image fill {plain[key][0]:.1f}"
+            if frame in WALKERS:
+                assert share >= 0.5, f"frame {frame}: only {share:.2f} of a hole from nearby frames"
+                assert err <= 0.85 * plain[key][0], what
+            else:
+                assert err <= plain[key][0] + 0.5, what
+
+
+def test_a_built_dataset_records_how_much_of_each_removal_is_real(built_dataset):
+    """The work items carry nearby frames (SPEC.md, "Work protocol"), and each object pair of a
+    build says how much of its hole came from them: some removals of the generated sidewalk
+    use them (the walkers who cross or come towards the robot), none uses less than the share
+    that makes a plate worth its seams."""
+    from salsa_workers.pairs import MIN_PLATE_SHARE
+
+    rows = [json.loads(line) for line in run_salsa("inspect", "pairs", built_dataset, "--json").stdout.splitlines() if line.strip()]
+    objects = [r for r in rows if r["kind"] == "object"]
+    assert objects
+    shares = [r["real_fill_share"] for r in objects]
+    assert all(s == 0.0 or MIN_PLATE_SHARE <= s <= 1.0 for s in shares), shares
+    assert max(shares) > MIN_PLATE_SHARE, shares
+    # Contrast variants remove nothing.
+    assert all(r["real_fill_share"] == 0.0 for r in rows if r["kind"] == "contrast")

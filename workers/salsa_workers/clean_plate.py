@@ -1,0 +1,192 @@
+"""Removal from real background pixels (SPEC.md, "Pairs": removal from nearby frames).
+
+SCAND is video: the robot drives and the pedestrians walk, so what a person hides in one frame
+a frame a second or two away often shows. For each removal hole, each nearby frame is aligned
+to the frame around the hole (ORB features outside everyone, a RANSAC homography; the ground
+and a facade near the hole are close to one plane), its people are kept out (one quick look of
+the detector), and a hole pixel is taken from the nearby frames only where at least two of
+them agree on it: a walker that the detector missed stands somewhere else in each frame, so
+the frames do not agree on them. The plate is moved to meet the frame along the hole's border
+(meet_the_frame). What no pair of frames sees is left to the image fill. A
+walker who keeps pace with the robot, or stands still, is where they were in every frame, and
+the frames agree on them: the pair generator does not use a plate where its detector still
+finds the person (pairs.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .bystanders import people_boxes
+
+# A nearby frame's people boxes are kept out grown by this share of their size each side.
+PEOPLE_GROW = 0.25
+# The neighbourhood of a hole that the alignment fits: the hole's box grown by its larger
+# side, at least this many pixels each way.
+MIN_CONTEXT_PX = 64
+# An alignment is used when RANSAC keeps at least this many feature matches...
+MIN_INLIERS = 8
+# ...and, warped, the nearby frame differs from the frame around the hole (4 to 24 px
+# outside it, away from everyone) by at most this median of grey levels, and this 90th
+# percentile (an edge put somewhere else: the alignment fits one plane, and a wall's edge
+# against the sky is on another), over at least MIN_RING_PX pixels.
+MAX_RING_ERROR = 8.0
+MAX_RING_ERROR_P90 = 40.0
+MIN_RING_PX = 400
+# Two aligned frames agree on a pixel when no channel differs by more than this.
+AGREE_LEVELS = 16
+# A nearby frame whose grey levels over the removed person's pixels correlate with the frame's
+# by more than this sees the person again (they stand still, or keep pace with the robot: the
+# alignment puts them where they are now): it is not used.
+MAX_PERSON_CORRELATION = 0.5
+
+
+@dataclass
+class NearbyFrame:
+    stamp_ns: int
+    image: np.ndarray  # BGR, the frame's size
+    people: np.ndarray  # uint8, 255 where the detector found a person (boxes grown)
+
+
+@dataclass
+class Plate:
+    pixels: np.ndarray  # BGR over the frame: the nearby frames' agreed background where `covered`
+    covered: np.ndarray  # uint8 0/255: the hole's pixels that two aligned nearby frames agree on
+    frames_used: int  # nearby frames aligned well enough to be used
+
+
+class CleanPlates:
+    """The nearby frames of one work item, decoded and looked at once, for every removal hole
+    of the frame."""
+
+    def __init__(self, image: np.ndarray, nearby: list[tuple[int, np.ndarray]], detector):
+        """`nearby`: (stamp, BGR image) of the frame's nearby frames (other sizes are skipped)."""
+        self.image = image
+        self.gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        self.frames = []
+        for stamp, bgr in nearby:
+            if bgr is None or bgr.shape != image.shape:
+                continue
+            found = people_boxes(image.shape[:2], [d.box for d in detector.detect_quick(bgr)], PEOPLE_GROW)
+            self.frames.append(NearbyFrame(stamp, bgr, np.zeros(image.shape[:2], np.uint8) if found is None else found))
+        self._orb = cv2.ORB.create(nfeatures=3000, fastThreshold=10)
+        self._features: dict[int, tuple] = {}
+
+    def _nearby_features(self, k: int):
+        if k not in self._features:
+            f = self.frames[k]
+            gray = cv2.cvtColor(f.image, cv2.COLOR_BGR2GRAY)
+            self._features[k] = (gray, *self._orb.detectAndCompute(gray, cv2.bitwise_not(f.people)))
+        return self._features[k]
+
+    def plate(self, hole: np.ndarray, person: np.ndarray, others: np.ndarray | None) -> Plate:
+        """The background the nearby frames agree on inside `hole`; `person`: the removed
+        people's own pixels (uint8 mask); `others`: the frame's other people (uint8 mask, or
+        None), kept out of the alignment."""
+        H, W = hole.shape
+        covered = np.zeros((H, W), np.uint8)
+        pixels = self.image.copy()
+        bx, by, bw, bh = cv2.boundingRect(hole)
+        if bw == 0 or len(self.frames) < 2:
+            return Plate(pixels, covered, 0)
+        pad = max(MIN_CONTEXT_PX, bw, bh)
+        x0, y0, x1, y1 = max(0, bx - pad), max(0, by - pad), min(W, bx + bw + pad), min(H, by + bh + pad)
+        roi = (slice(y0, y1), slice(x0, x1))
+        hole_r = hole[roi]
+        others_r = np.zeros_like(hole[roi]) if others is None else others[roi]
+        keep_out = cv2.bitwise_or(others_r, cv2.dilate(hole_r, np.ones((9, 9), np.uint8)))
+        kp, des = self._orb.detectAndCompute(np.ascontiguousarray(self.gray[roi]), cv2.bitwise_not(keep_out))
+        if des is None or len(kp) < MIN_INLIERS:
+            return Plate(pixels, covered, 0)
+        near_ring = cv2.dilate(hole_r, np.ones((49, 49), np.uint8))
+        ring = (near_ring > 0) & (keep_out == 0)
+        gray_r = self.gray[roi].astype(np.int16)
+        person_r = person[roi] > 0
+        matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
+        warped, valid = [], []
+        for k in range(len(self.frames)):
+            ngray, nkp, ndes = self._nearby_features(k)
+            if ndes is None or len(nkp) < MIN_INLIERS:
+                continue
+            pairs = matcher.knnMatch(des, ndes, k=2)
+            good = [m for m, *rest in pairs if rest and m.distance < 0.8 * rest[0].distance]
+            if len(good) < MIN_INLIERS:
+                continue
+            src = np.array([nkp[m.trainIdx].pt for m in good], np.float32)
+            dst = np.array([kp[m.queryIdx].pt for m in good], np.float32)
+            cv2.setRNGSeed(0)
+            Hm, inl = cv2.findHomography(src, dst, cv2.RANSAC, 3.0)
+            if Hm is None or int(inl.sum()) < MIN_INLIERS:
+                continue
+            # Nearby pixels into the frame's region: the homography already maps into the
+            # region's coordinates (the frame's features were found there).
+            size = (x1 - x0, y1 - y0)
+            img_w = cv2.warpPerspective(self.frames[k].image, Hm, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+            inside = cv2.warpPerspective(np.full((H, W), 255, np.uint8), Hm, size, flags=cv2.INTER_NEAREST, borderValue=0)
+            people_w = cv2.warpPerspective(self.frames[k].people, Hm, size, flags=cv2.INTER_NEAREST, borderValue=0)
+            ok = (cv2.erode(inside, np.ones((3, 3), np.uint8)) > 0) & (people_w == 0)
+            check = ring & ok
+            if int(check.sum()) < MIN_RING_PX:
+                continue
+            err = np.abs(cv2.cvtColor(img_w, cv2.COLOR_BGR2GRAY).astype(np.int16) - gray_r)[check]
+            if float(np.median(err)) > MAX_RING_ERROR or float(np.percentile(err, 90)) > MAX_RING_ERROR_P90:
+                continue
+            if sees_person(cv2.cvtColor(img_w, cv2.COLOR_BGR2GRAY), gray_r, person_r & ok):
+                continue
+            warped.append(img_w)
+            valid.append(ok & (hole_r > 0))
+        if len(warped) < 2:
+            return Plate(pixels, covered, len(warped))
+        stack = np.stack(warped).astype(np.int16)  # K x h x w x 3
+        ok = np.stack(valid)
+        # Per pixel, the (lower) median of the valid frames, and how many frames agree with it.
+        ranked = np.sort(np.where(ok[..., None], stack, np.int16(32767)), axis=0)
+        middle = np.maximum((ok.sum(axis=0) - 1) // 2, 0)
+        median = np.take_along_axis(ranked, np.broadcast_to(middle[None, ..., None], (1, *middle.shape, 3)), axis=0)[0]
+        close = ok & (np.abs(stack - median[None]).max(axis=3) <= AGREE_LEVELS)
+        agree = close.sum(axis=0) >= 2
+        value = (np.where(close[..., None], stack, 0).sum(axis=0) / np.maximum(close.sum(axis=0), 1)[..., None]).round().astype(np.uint8)
+        value = meet_the_frame(value, self.image[roi], hole_r, agree & (others_r == 0))
+        got = agree & (hole_r > 0)
+        got_u8 = cv2.morphologyEx(got.astype(np.uint8) * 255, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) & hole_r
+        covered[roi] = got_u8
+        region = pixels[roi]
+        region[got_u8 > 0] = value[got_u8 > 0]
+        return Plate(pixels, covered, len(warped))
+
+
+def meet_the_frame(plate: np.ndarray, image: np.ndarray, hole: np.ndarray, usable: np.ndarray) -> np.ndarray:
+    """The plate moved to meet the frame along the hole's border, its own gradients kept (the
+    gradient domain's answer, Poisson's with the membrane approximated): the difference
+    frame - plate on a ring 1 to 3 px outside the hole, where the plate is `usable` (agreed, no
+    other person), spread into the hole by normalised Gaussian convolution and added."""
+    ring = (cv2.dilate(hole, np.ones((7, 7), np.uint8)) > 0) & (hole == 0) & usable
+    out = plate.astype(np.float32)
+    if int(ring.sum()) < 8:
+        return plate
+    diff = np.where(ring[..., None], image.astype(np.float32) - out, 0.0).astype(np.float32)
+    w = ring.astype(np.float32)
+    _, _, bw, bh = cv2.boundingRect(hole)
+    sigma = max(3.0, 0.15 * max(bw, bh))
+    num = cv2.GaussianBlur(diff, (0, 0), sigma)
+    den = cv2.GaussianBlur(w, (0, 0), sigma)
+    # Far from every ring pixel the correction tends to the ring's mean difference.
+    eps = 1e-3
+    mean = diff[ring].mean(axis=0)
+    corr = (num + eps * mean) / (den + eps)[..., None]
+    return np.clip(out + corr, 0, 255).round().astype(np.uint8)
+
+
+def sees_person(warped_gray: np.ndarray, gray: np.ndarray, person: np.ndarray) -> bool:
+    """Whether an aligned nearby frame shows the removed person again: its grey levels over the
+    person's pixels correlate with the frame's (Pearson) above MAX_PERSON_CORRELATION."""
+    if int(person.sum()) < 100:
+        return False
+    a = warped_gray[person].astype(np.float64)
+    b = gray[person].astype(np.float64)
+    a, b = a - a.mean(), b - b.mean()
+    denom = float(np.sqrt((a * a).sum() * (b * b).sum()))
+    return denom > 0 and float((a * b).sum()) / denom > MAX_PERSON_CORRELATION

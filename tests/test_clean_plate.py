@@ -3,8 +3,8 @@ frames of the same video where they see what the person hides, blended in the gr
 
 Judged on vtest.avi (a real plaza video from a fixed camera, people walking) against what we did
 not build: the scene's background as the per-pixel median of 40 frames spread over the whole
-video, where each walker covers a pixel only now and then; and on a built dataset (a generated
-sidewalk bag, through salsa build and its work items' nearby frames) by what its pairs record.
+video, where each walker covers a pixel only now and then; and through salsa build on a
+generated bag whose people cross the robot's path, by what its pairs record.
 """
 
 from __future__ import annotations
@@ -86,18 +86,27 @@ def test_holes_are_filled_with_the_background_the_video_shows(video):
                 assert err <= plain[key][0] + 0.5, what
 
 
-def test_a_built_dataset_records_how_much_of_each_removal_is_real(built_dataset):
-    """The work items carry nearby frames (SPEC.md, "Work protocol"), and each object pair of a
-    build says how much of its hole came from them: some removals of the generated sidewalk
-    use them (the walkers who cross or come towards the robot), none uses less than the share
-    that makes a plate worth its seams."""
+def test_a_build_fills_most_of_each_hole_from_nearby_frames(make_bag, tmp_path):
+    """The generated crossing (issue 23, "Done when"): people cross the slowly driving robot's
+    path over the textured paving, and salsa build's work items carry their nearby frames
+    (SPEC.md, "Work protocol"); most of the removed pixels come from them (measured: a mean
+    share of 0.83 per object pair, 60 of 75 at 0.8 or more), no used plate covers less than
+    MIN_PLATE_SHARE, and without nearby frames every share is 0."""
     from salsa_workers.pairs import MIN_PLATE_SHARE
 
-    rows = [json.loads(line) for line in run_salsa("inspect", "pairs", built_dataset, "--json").stdout.splitlines() if line.strip()]
-    objects = [r for r in rows if r["kind"] == "object"]
-    assert objects
-    shares = [r["real_fill_share"] for r in objects]
-    assert all(s == 0.0 or MIN_PLATE_SHARE <= s <= 1.0 for s in shares), shares
-    assert max(shares) > MIN_PLATE_SHARE, shares
-    # Contrast variants remove nothing.
-    assert all(r["real_fill_share"] == 0.0 for r in rows if r["kind"] == "contrast")
+    bag = make_bag("crossing", robot="jackal", scenario="crossing", seconds=10.0, camera_rate=10.0, compression="lz4")
+    shares = {}
+    for frames in (0, 4):
+        config = tmp_path / f"nearby{frames}.toml"
+        config.write_text(f"[build]\nnearby_frames = {frames}\n")
+        out = tmp_path / f"ds{frames}"
+        run_salsa("build", bag, "--out", out, "--workers", "2", "--config", config)
+        rows = [json.loads(line) for line in run_salsa("inspect", "pairs", out, "--json").stdout.splitlines() if line.strip()]
+        shares[frames] = [r["real_fill_share"] for r in rows if r["kind"] == "object"]
+        # Contrast and clothing variants remove nothing.
+        assert all(r["real_fill_share"] == 0.0 for r in rows if r["kind"] == "contrast" or r["attributes"] == ["clothing"])
+    assert shares[0] and all(s == 0.0 for s in shares[0])
+    real = shares[4]
+    assert len(real) >= 0.9 * len(shares[0]), "removal from nearby frames lost pairs"
+    assert all(s == 0.0 or MIN_PLATE_SHARE <= s <= 1.0 for s in real), real
+    assert float(np.mean(real)) >= 0.7 and sum(s >= 0.8 for s in real) >= len(real) / 2, real

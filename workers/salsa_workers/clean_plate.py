@@ -62,12 +62,13 @@ class CleanPlates:
     """The nearby frames of one work item, decoded and looked at once, for every removal hole
     of the frame."""
 
-    def __init__(self, image: np.ndarray, nearby: list[tuple[int, np.ndarray]], detector):
-        """`nearby`: (stamp, BGR image) of the frame's nearby frames (other sizes are skipped)."""
+    def __init__(self, image: np.ndarray, nearby: list[tuple[int, np.ndarray]], detector, stamp_ns: int = 0):
+        """`nearby`: (stamp, BGR image) of the frame's nearby frames (other sizes are skipped),
+        nearest to `stamp_ns`, the frame's, first."""
         self.image = image
         self.gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         self.frames = []
-        for stamp, bgr in nearby:
+        for stamp, bgr in sorted(nearby, key=lambda n: (abs(n[0] - stamp_ns), n[0])):
             if bgr is None or bgr.shape != image.shape:
                 continue
             found = people_boxes(image.shape[:2], [d.box for d in detector.detect_quick(bgr)], PEOPLE_GROW)
@@ -124,7 +125,8 @@ class CleanPlates:
             # Nearby pixels into the frame's region: the homography already maps into the
             # region's coordinates (the frame's features were found there).
             size = (x1 - x0, y1 - y0)
-            img_w = cv2.warpPerspective(self.frames[k].image, Hm, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+            # Cubic: a bilinear warp blurs what it moves by a fraction of a pixel.
+            img_w = cv2.warpPerspective(self.frames[k].image, Hm, size, flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_CONSTANT)
             inside = cv2.warpPerspective(np.full((H, W), 255, np.uint8), Hm, size, flags=cv2.INTER_NEAREST, borderValue=0)
             people_w = cv2.warpPerspective(self.frames[k].people, Hm, size, flags=cv2.INTER_NEAREST, borderValue=0)
             ok = (cv2.erode(inside, np.ones((3, 3), np.uint8)) > 0) & (people_w == 0)
@@ -148,7 +150,10 @@ class CleanPlates:
         median = np.take_along_axis(ranked, np.broadcast_to(middle[None, ..., None], (1, *middle.shape, 3)), axis=0)[0]
         close = ok & (np.abs(stack - median[None]).max(axis=3) <= AGREE_LEVELS)
         agree = close.sum(axis=0) >= 2
-        value = (np.where(close[..., None], stack, 0).sum(axis=0) / np.maximum(close.sum(axis=0), 1)[..., None]).round().astype(np.uint8)
+        # The pixel of the nearest frame that agrees, not a mean: a mean of frames is smoother
+        # than any one of them, and a classifier tells smooth patches from the recording.
+        first = np.argmax(close, axis=0)
+        value = np.take_along_axis(stack, first[None, ..., None].repeat(3, axis=-1), axis=0)[0].astype(np.uint8)
         value = meet_the_frame(value, self.image[roi], hole_r, agree & (others_r == 0))
         got = agree & (hole_r > 0)
         got_u8 = cv2.morphologyEx(got.astype(np.uint8) * 255, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) & hole_r

@@ -231,7 +231,7 @@ class PairGenerator:
                 filled, share = None, 0.0
                 if nearby:
                     if not plates:
-                        plates.append(CleanPlates(image, nearby, self.detector))
+                        plates.append(CleanPlates(image, nearby, self.detector, stamp_ns))
                     person = np.zeros_like(hole)
                     for i in people:
                         person |= masks[i]

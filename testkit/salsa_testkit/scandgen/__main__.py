@@ -11,7 +11,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m salsa_workers.scandgen", description=__doc__)
     ap.add_argument("out", help="bag to write (its ground truth goes to OUT.world.json)")
     ap.add_argument("--robot", choices=["jackal", "spot"], default="jackal")
-    ap.add_argument("--scenario", choices=["sidewalk", "scand", "corridor", "panel"], default="sidewalk",
+    ap.add_argument("--scenario", choices=["sidewalk", "scand", "crossing", "corridor", "panel"], default="sidewalk",
                     help="scand: people where SCAND's that matter are, most 6-15 m ahead")
     ap.add_argument("--seconds", type=float, default=12.0)
     ap.add_argument("--compression", choices=["none", "bz2", "lz4", "lz4-rosbags"], default="none",

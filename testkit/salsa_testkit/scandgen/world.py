@@ -173,7 +173,10 @@ def scenario(name: str, seconds: float) -> World:
     a straight path 1.0 m from a wall and nothing else (the clearance is known: 1.0 m);
     ``panel``: a straight path passing a 1 m fence panel 0.2 m to its right (x = 7.5 to 8.5),
     whose face the LiDAR sees, so the clearance near it is known: 0.2 m; ``scand``: the
-    sidewalk at SCAND's pedestrian distances, most people 6-15 m ahead and some close."""
+    sidewalk at SCAND's pedestrian distances, most people 6-15 m ahead and some close;
+    ``crossing``: the robot driving slowly (0.6 m/s) down a straight walk over the textured
+    paving while people cross its path 5 to 8 m ahead at a brisk pace, one every 1.5 s, so
+    that the frames a second or two away see the ground each of them hides."""
     length = seconds * 1.2 + 40
     if name == "corridor":
         return World(walls=[Wall(-20, 1.0, length, 1.0, 2.0)])
@@ -181,8 +184,10 @@ def scenario(name: str, seconds: float) -> World:
         return World(walls=[Wall(7.5, -0.2, 8.5, -0.2, 1.2)])
     if name == "scand":
         return _scand_distances(seconds, length)
+    if name == "crossing":
+        return _crossing(seconds, length)
     if name != "sidewalk":
-        raise ValueError(f"unknown scenario {name!r}: sidewalk, scand, corridor or panel")
+        raise ValueError(f"unknown scenario {name!r}: sidewalk, scand, crossing, corridor or panel")
     w = World(sway=0.6, walls=[Wall(-20, 3.2, length, 3.2, 3.0), Wall(-20, -2.9, length, -2.9, 1.1, (90, 120, 90))])
     w.cylinders = [Cylinder(14.0, -1.3, 0.12, 1.0, (40, 200, 230)), Cylinder(27.0, 1.8, 0.3, 0.95, (60, 90, 60))]
     peds = []
@@ -200,6 +205,21 @@ def scenario(name: str, seconds: float) -> World:
             # Far away, outside any clearance of interest.
             Pedestrian(x + 22, 2.6, vx=0.4, person=(5 * k + 3) % 12),
         ]
+    w.pedestrians = peds
+    return w
+
+
+def _crossing(seconds: float, length: float) -> World:
+    w = World(speed=0.6, walls=[Wall(-20, 4.5, length, 4.5, 3.0), Wall(-20, -4.0, length, -4.0, 1.1, (90, 120, 90))])
+    peds = []
+    for k, t in enumerate(np.arange(0.0, seconds, 1.5)):
+        t = float(t)
+        ahead = 5.0 + 3.0 * ((k * 0.618) % 1.0)  # 5 to 8 m ahead of the robot as they cross it
+        # From behind one wall to behind the other (out of sight before and after), 10 m at
+        # 1.4 m/s, on the path halfway.
+        x = w.speed * (t + 5.0 / 1.4) + ahead
+        side = 1.0 if k % 2 == 0 else -1.0  # from the right, then from the left
+        peds.append(Pedestrian(x, -5.0 * side, vy=1.4 * side, t0=t, t1=t + 10.0 / 1.4, person=(3 * k) % 12))
     w.pedestrians = peds
     return w
 

@@ -50,9 +50,9 @@ def pair_record(stored: bytes, pair_id: str, bag: str | None = None) -> bytes:
 
 
 def with_patch(stored: bytes, x: int, y: int, w: int, h: int) -> bytes:
-    """A stored PairRecord (2.0) with another patch rectangle: the 16 bytes before its last
-    field (the seam measure, a float64)."""
-    return stored[:-24] + struct.pack("<4I", x, y, w, h) + stored[-8:]
+    """A stored PairRecord (2.1) with another patch rectangle: the 16 bytes before its last two
+    fields (the seam measure and the real fill share, float64 each)."""
+    return stored[:-32] + struct.pack("<4I", x, y, w, h) + stored[-16:]
 
 
 def frame_record(stored: bytes, bag: str | None = None, index: int | None = None) -> bytes:

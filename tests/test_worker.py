@@ -94,7 +94,16 @@ def work_items(make_bag, tmp_path_factory):
         jpeg = raw[raw.index(b"\xff\xd8"):]
         items.append({"item_id": f"{fr['bag']}/{fr['index']}", "bag": fr["bag"], "frame_index": fr["index"], "stamp_ns": fr["stamp_ns"],
                       "dataset_seed": 7, "waypoints": fr["waypoints"], "camera": camera, "image_format": "jpeg", "image": jpeg, "options_json": "{}",
-                      "obstacles_x": [], "obstacles_y": []})
+                      "obstacles_x": [], "obstacles_y": [], "nearby": []})
+    # Each item's nearby frames as the orchestrator picks them (SPEC.md, "Work protocol"): the
+    # frames nearest -1, +1, -2 and +2 s, so the worker's removals see past its walkers.
+    for it in items:
+        chosen: list = []
+        for offset in (-1e9, 1e9, -2e9, 2e9):
+            near = [o for o in items if o is not it and abs(o["stamp_ns"] - it["stamp_ns"]) <= 2e9 and o not in chosen]
+            if near:
+                chosen.append(min(near, key=lambda o: (abs(o["stamp_ns"] - it["stamp_ns"] - offset), o["stamp_ns"])))
+        it["nearby"] = [{"stamp_ns": o["stamp_ns"], "image_format": "jpeg", "image": o["image"]} for o in sorted(chosen, key=lambda o: o["stamp_ns"])]
     return items
 
 

@@ -27,7 +27,7 @@ import statistics
 import sys
 from pathlib import Path
 
-from salsa_testkit.people import default_video
+from salsa_testkit.people import default_video, video_frames
 
 # Identity variants take people from the test kit's vtest person bank, as in the tests.
 os.environ.setdefault("SALSA_PERSON_BANK", str(default_video()))
@@ -78,7 +78,7 @@ def main():
     if a.batching:
         batching(gen.detector, frame, a.repeat)
     if a.nearby:
-        nearby(gen.relevance)
+        nearby()
     # For bench/paper_scale.py: a frame with pairs costs every stage, one without only detection.
     out = ROOT / "bench" / "out" / "workers_bench.json"
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -105,21 +105,14 @@ def profile(gen, frame, wps, camera, repeat: int):
         print(f"  {tt / repeat * 1000:8.0f}{nc / repeat:7.1f}  {where}")
 
 
-def nearby(relevance):
+def nearby():
     """Removal with and without the frames 1 and 2 s before and after, on real video."""
-    import cv2
     import numpy as np
 
     from salsa_workers.pipeline import build
     from salsa_workers.relevance import CameraModel
 
-    cap = cv2.VideoCapture(str(ROOT.parent / "shared" / "data" / "vtest.avi"))
-    video = []
-    while True:
-        ok, img = cap.read()
-        if not ok:
-            break
-        video.append(cv2.resize(img, (1280, 720)))
+    video = video_frames(default_video(), (1280, 720))
     background = np.median(np.stack(video[:: len(video) // 40][:40]), axis=0).astype(np.int16)
     camera = CameraModel(1280, 720, 1000.0, 1000.0, 640.0, 360.0, (0.0, 0.0, 7.0), (0.0, 0.5, 0.0), 0.0)
     wps = [[2.0 * i, 0.0, 0.0] for i in range(1, 9)]

@@ -12,11 +12,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 from conftest import run_salsa
 
+from salsa_testkit.people import video_frames
 from salsa_workers.relevance import CameraModel
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,13 +32,7 @@ NEARBY = (-20, -10, 10, 20)
 
 @pytest.fixture(scope="module")
 def video():
-    cap = cv2.VideoCapture(str(ROOT.parent / "shared" / "data" / "vtest.avi"))
-    frames = []
-    while True:
-        ok, img = cap.read()
-        if not ok:
-            break
-        frames.append(img)
+    frames = video_frames()
     assert len(frames) > 700
     return frames
 

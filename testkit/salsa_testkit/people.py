@@ -21,5 +21,19 @@ def default_video() -> Path:
     return root.parent / "shared" / "data" / "vtest.avi"
 
 
+def video_frames(path: Path | None = None, size: tuple[int, int] | None = None) -> list[np.ndarray]:
+    """Every frame of a video (vtest.avi by default) as BGR, resized to `size` (width, height)
+    when given."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(path or default_video()))
+    frames = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            return frames
+        frames.append(img if size is None else cv2.resize(img, size))
+
+
 def person_bank(path: str | None = None, count: int = 12) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
     return bank.person_bank(Path(path) if path else default_video(), count)

@@ -79,8 +79,7 @@ class CleanPlates:
     def _nearby_features(self, k: int):
         if k not in self._features:
             f = self.frames[k]
-            gray = cv2.cvtColor(f.image, cv2.COLOR_BGR2GRAY)
-            self._features[k] = (gray, *self._orb.detectAndCompute(gray, cv2.bitwise_not(f.people)))
+            self._features[k] = self._orb.detectAndCompute(cv2.cvtColor(f.image, cv2.COLOR_BGR2GRAY), cv2.bitwise_not(f.people))
         return self._features[k]
 
     def plate(self, hole: np.ndarray, person: np.ndarray, others: np.ndarray | None) -> Plate:
@@ -109,7 +108,7 @@ class CleanPlates:
         matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
         warped, valid = [], []
         for k in range(len(self.frames)):
-            ngray, nkp, ndes = self._nearby_features(k)
+            nkp, ndes = self._nearby_features(k)
             if ndes is None or len(nkp) < MIN_INLIERS:
                 continue
             pairs = matcher.knnMatch(des, ndes, k=2)
@@ -133,10 +132,11 @@ class CleanPlates:
             check = ring & ok
             if int(check.sum()) < MIN_RING_PX:
                 continue
-            err = np.abs(cv2.cvtColor(img_w, cv2.COLOR_BGR2GRAY).astype(np.int16) - gray_r)[check]
+            gray_w = cv2.cvtColor(img_w, cv2.COLOR_BGR2GRAY)
+            err = np.abs(gray_w.astype(np.int16) - gray_r)[check]
             if float(np.median(err)) > MAX_RING_ERROR or float(np.percentile(err, 90)) > MAX_RING_ERROR_P90:
                 continue
-            if sees_person(cv2.cvtColor(img_w, cv2.COLOR_BGR2GRAY), gray_r, person_r & ok):
+            if sees_person(gray_w, gray_r, person_r & ok):
                 continue
             warped.append(img_w)
             valid.append(ok & (hole_r > 0))

@@ -187,3 +187,48 @@ def test_exemplar_folders_without_provenance_are_refused(tmp_path, photo):
         load_exemplars(root)
     with pytest.raises(FileNotFoundError, match="editor.exemplars"):
         ExemplarEditor(tmp_path / "nowhere")
+
+
+def test_the_default_editor_draws_real_objects_from_the_shipped_bank(photo):
+    """The embedded default draws each category it has cutouts of from the shipped bank (every
+    cutout with its source and licence, or the bank does not load), at the cutout's real
+    height; the drawn pixels are the cutout's (they correlate with it, scaled into place, far
+    better than with the renderer's drawing of the same category); the rest are rendered."""
+    from salsa_workers.models.editor import SHIPPED_OBJECT_BANK
+    from salsa_workers.pipeline import build
+
+    img, data = photo
+    ed = build(None).editor
+    assert isinstance(ed, ExemplarEditor) and ed.root == SHIPPED_OBJECT_BANK
+    bank = load_exemplars(SHIPPED_OBJECT_BANK)
+    assert sorted(bank) == ["potted_plant", "stone_bollard", "traffic_cone", "trash_can"]
+    renderer = PatchMatchEditor()
+    for category in CATEGORIES:
+        out, mask, drawn = ed.place_object(img, category, FOOT, PX_PER_M, np.random.default_rng(3), scene.jpeg_quality(data))
+        assert np.array_equal(out[mask == 0], img[mask == 0]), category
+        if category not in bank:
+            assert drawn == {"source": "renderer"}, category
+            continue
+        assert drawn["source"].startswith(f"exemplar:{category}/"), drawn
+        (exemplar, rgba), = [(e, c) for e, c in bank[category] if f"exemplar:{e.file}" == drawn["source"]]
+        ys, xs = np.nonzero(mask)
+        height = drawn["height_m"] * PX_PER_M
+        assert abs((FOOT[1] - ys.min()) - height) <= 0.04 * height + 3, category
+        # Where the cutout itself went (the mask also holds its contact shadow): its bottom
+        # centre at the contact, at its real height.
+        h = int(round(height))
+        w = int(round(rgba.shape[1] * h / rgba.shape[0]))
+        x0, y0 = int(round(FOOT[0] - w / 2)), int(round(FOOT[1] - h))
+        box = (slice(y0, y0 + h), slice(x0, x0 + w))
+        cut = cv2.resize(rgba[..., :3], (w, h), interpolation=cv2.INTER_AREA)
+        solid = cv2.resize(rgba[..., 3], cut.shape[1::-1], interpolation=cv2.INTER_AREA) > 200
+        rendered, _, _ = renderer.place_object(img, category, FOOT, PX_PER_M, np.random.default_rng(3), scene.jpeg_quality(data))
+        mirrored = max(_ncc(out[box], cut, solid), _ncc(out[box][:, ::-1], cut, solid))
+        other = _ncc(rendered[box], cut, solid)
+        assert mirrored > 0.6 and mirrored > other + 0.2, (category, mirrored, other)
+
+
+def _ncc(a: np.ndarray, b: np.ndarray, where: np.ndarray) -> float:
+    """Normalised correlation of two BGR images' grey levels over `where`."""
+    x, y = (cv2.cvtColor(np.ascontiguousarray(i), cv2.COLOR_BGR2GRAY).astype(np.float64)[where] for i in (a, b))
+    return float(np.corrcoef(x, y)[0, 1]) if min(x.std(), y.std()) > 0 else 0.0

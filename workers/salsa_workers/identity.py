@@ -47,6 +47,10 @@ def effective_config(config: dict | None) -> dict[str, dict[str, Any]]:
 
     c = merged(config)
     c["relevance"] = json.loads(json.dumps(asdict(RelevanceConfig(**c["relevance"]))))
+    if c["editor"]["name"] == "exemplar" and not c["editor"]["exemplars"]:
+        from .models.editor import SHIPPED_OBJECT_BANK
+
+        c["editor"]["exemplars"] = str(SHIPPED_OBJECT_BANK)
     if c["bank"].get("source") == "video":
         from .bank import configured_video
 

@@ -32,9 +32,10 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     # share of their height, and by removal_min_px at least, with the contact shadow under the
     # feet (removal_grow 0: the mask grown 6 px).
     # "exemplar": objects from the RGBA cutouts of real objects in the folder `exemplars`
-    # (`<category>/<name>.png` and a manifest.toml of their sources and licences; none ship),
-    # the renderer for categories without any. "flux-fill": FLUX.1 Fill from `model_dir`.
-    "editor": {"name": "patchmatch", "patch_size": 3, "removal_grow": 0.05, "removal_min_px": 8, "exemplars": None,
+    # (`<category>/<name>.png` and a manifest.toml of their sources and licences; unset: the
+    # object bank shipped in the package), the renderer for categories without any;
+    # "patchmatch": the renderer for all. "flux-fill": FLUX.1 Fill from `model_dir`.
+    "editor": {"name": "exemplar", "patch_size": 3, "removal_grow": 0.05, "removal_min_px": 8, "exemplars": None,
                "model_dir": None, "steps": 28, "guidance_scale": 30.0, "size": 512, "device": "cpu"},
     # RelevanceConfig's fields (relevance.py), each defaulting there.
     "relevance": {},
@@ -128,11 +129,9 @@ def build(config: dict | None = None):
     if e["name"] == "patchmatch":
         editor = PatchMatchEditor(prompts, patch_size=int(e["patch_size"]))
     elif e["name"] == "exemplar":
-        from .models.editor import ExemplarEditor
+        from .models.editor import SHIPPED_OBJECT_BANK, ExemplarEditor
 
-        if not e["exemplars"]:
-            raise ValueError("config editor.exemplars is not set: the exemplar editor needs a folder of <category>/<name>.png cutouts and their manifest.toml")
-        editor = ExemplarEditor(e["exemplars"], prompts, patch_size=int(e["patch_size"]))
+        editor = ExemplarEditor(e["exemplars"] or SHIPPED_OBJECT_BANK, prompts, patch_size=int(e["patch_size"]))
     elif e["name"] == "flux-fill":
         from .models.production import FluxFillEditor
 

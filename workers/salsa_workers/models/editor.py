@@ -313,6 +313,11 @@ class Exemplar:
     height_m: float | None  # the object's real height, when it is not its category's
 
 
+# The embedded default's object bank: real objects cut from photos whose licence allows it
+# (`manifest.toml` says which, and scripts/make_object_bank.py how), shipped in the package.
+SHIPPED_OBJECT_BANK = Path(__file__).resolve().parents[1] / "object_bank"
+
+
 def load_exemplars(root: Path) -> dict[str, list[tuple[Exemplar, np.ndarray]]]:
     """The cutouts of `root` (`<category>/<name>.png`, RGBA) that its `manifest.toml` lists with
     their source and licence, per category, in the manifest's order. A cutout the manifest does

@@ -104,3 +104,30 @@ def test_a_build_fills_most_of_each_hole_from_nearby_frames(make_bag, tmp_path):
     assert len(real) >= 0.9 * len(shares[0]), "removal from nearby frames lost pairs"
     assert all(s == 0.0 or MIN_PLATE_SHARE <= s <= 1.0 for s in real), real
     assert float(np.mean(real)) >= 0.7 and sum(s >= 0.8 for s in real) >= len(real) / 2, real
+
+
+def test_a_plate_meets_the_frame_where_the_light_changed(video):
+    """The nearby frames 6 grey levels brighter (a cloud moved): the plate is moved to meet the
+    frame at the hole's border, so the fill is nearly what it is without the change (without
+    meeting the frame, the share of the hole from the plate would be 6 levels brighter)."""
+    from salsa_workers.pipeline import build
+
+    gen = build(EVERYONE)
+    frame = WALKERS[0]
+    img = video[frame]
+    h, w = img.shape[:2]
+    cam = CameraModel(w, h, 0.94 * w, 0.94 * w, w / 2, h / 2, (0.0, 0.0, 7.0), (0.0, 0.5, 0.0), 0.0)
+
+    def holes(offset: int) -> dict:
+        nearby = [(k * 100_000_000, np.clip(video[frame + k].astype(np.int16) + offset, 0, 255).astype(np.uint8)) for k in NEARBY]
+        r = gen.run(img, PATH, cam, "vtest.avi", frame, 0, 7, nearby=nearby)
+        return {p.hole.tobytes(): p for p in r.pairs + r.dropped if p.kind == "object" and p.real_fill_share > 0}
+
+    same, brighter = holes(0), holes(6)
+    assert same.keys() & brighter.keys(), "the same holes use plates either way"
+    for key in same.keys() & brighter.keys():
+        a, b = same[key], brighter[key]
+        covered = (a.hole > 0) & (np.abs(a.removed.astype(np.int16) - img).max(axis=2) > 0)
+        shift = float((b.removed.astype(np.int16) - a.removed.astype(np.int16))[covered].mean())
+        print(f"hole share {a.real_fill_share:.2f}: the brighter frames' fill is {shift:+.2f} levels off")
+        assert abs(shift) < 1.5, shift

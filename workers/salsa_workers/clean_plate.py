@@ -139,7 +139,8 @@ class CleanPlates:
             if sees_person(gray_w, gray_r, person_r & ok):
                 continue
             warped.append(img_w)
-            valid.append(ok & (hole_r > 0))
+            # Around the hole too: meet_the_frame compares the plate with the frame there.
+            valid.append(ok)
         if len(warped) < 2:
             return Plate(pixels, covered, len(warped))
         stack = np.stack(warped).astype(np.int16)  # K x h x w x 3
@@ -152,9 +153,12 @@ class CleanPlates:
         agree = close.sum(axis=0) >= 2
         # The pixel of the nearest frame that agrees, not a mean: a mean of frames is smoother
         # than any one of them, and a classifier tells smooth patches from the recording.
-        first = np.argmax(close, axis=0)
+        # Where no two agree (around the hole only: such hole pixels are not used), the nearest
+        # frame that sees the place, so that meet_the_frame finds the border all round: above
+        # a walker the frames, aligned on the ground, often see the sky a little differently.
+        first = np.where(agree, np.argmax(close, axis=0), np.argmax(ok, axis=0))
         value = np.take_along_axis(stack, first[None, ..., None].repeat(3, axis=-1), axis=0)[0].astype(np.uint8)
-        value = meet_the_frame(value, self.image[roi], hole_r, agree & (others_r == 0))
+        value = meet_the_frame(value, self.image[roi], hole_r, ok.any(axis=0) & (others_r == 0))
         got = agree & (hole_r > 0)
         got_u8 = cv2.morphologyEx(got.astype(np.uint8) * 255, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) & hole_r
         covered[roi] = got_u8
@@ -166,9 +170,10 @@ class CleanPlates:
 def meet_the_frame(plate: np.ndarray, image: np.ndarray, hole: np.ndarray, usable: np.ndarray) -> np.ndarray:
     """The plate moved to meet the frame along the hole's border, its own gradients kept (the
     gradient domain's answer, Poisson's with the membrane approximated): the difference
-    frame - plate on a ring 1 to 3 px outside the hole, where the plate is `usable` (agreed, no
-    other person), spread into the hole by normalised Gaussian convolution and added."""
-    ring = (cv2.dilate(hole, np.ones((7, 7), np.uint8)) > 0) & (hole == 0) & usable
+    frame - plate on a ring 5 to 8 px outside the hole (beyond the removed person's blurred
+    edge, which no nearby frame shows), where the plate is `usable` (some aligned frame sees it,
+    no other person), spread into the hole by normalised Gaussian convolution and added."""
+    ring = (cv2.dilate(hole, np.ones((17, 17), np.uint8)) > 0) & (cv2.dilate(hole, np.ones((9, 9), np.uint8)) == 0) & usable
     out = plate.astype(np.float32)
     if int(ring.sum()) < 8:
         return plate

@@ -88,11 +88,45 @@ def test_their_object_pairs_pass_the_independent_judge(pipeline):
         assert pipeline.judge.judge(img, person).person
     r = pipeline.run(img, PATH, CAMERAS["bus.jpg"], "bus.jpg", 0, 0, 7)
     objects = [p for p in r.pairs if p.kind == "object"]
-    assert len(objects) == 7, [(p.variant, p.drop_reason) for p in r.dropped]
+    # The removal of the man in the black coat copies the bus's logo beside him into where he
+    # stood: his four object pairs are refused (test_a_fill_that_copies_the_bus_is_refused).
+    refused = [p for p in r.dropped if p.kind == "object"]
+    assert len(objects) == 3 and len(refused) == 4, [(p.variant, p.drop_reason) for p in r.dropped]
+    assert {p.drop_reason for p in refused} == {"cloned_structure"}
     for p in objects:
         assert not any(found for found, _ in p.judged["blazepose"]), p.judged
     for p in (p for p in r.pairs if p.kind == "appearance"):
         assert all(found for found, _ in p.judged["blazepose"]), p.judged
+
+
+def test_a_fill_that_copies_the_bus_is_refused(pipeline):
+    """cloned_structure, judged on fills of bus.jpg whose origin is known: a person-sized hole
+    on the bus's side holding the photo's own pixels copies nothing; holding the bus's side
+    180 px further on (its lettering and windows), it is refused; a copy of the tree's foliage
+    is a copy too, but without a direction, and passes. And the pipeline's removal of the man in
+    the black coat, which verified before the rule, is refused: PatchMatch fills him with a
+    second bus logo."""
+    from salsa_workers.measures import cloned_structure
+
+    img = photo("bus.jpg")
+
+    def filled(box, dx, dy):
+        x0, y0, x1, y1 = box
+        hole = np.zeros(img.shape[:2], np.uint8)
+        hole[y0:y1, x0:x1] = 255
+        out = img.copy()
+        out[y0:y1, x0:x1] = img[y0 + dy:y1 + dy, x0 + dx:x1 + dx]
+        return cloned_structure(img, out, hole)
+
+    side, tree = (380, 450, 500, 760), (10, 120, 110, 280)
+    own, lettering, foliage = filled(side, 0, 0), filled(side, 180, 0), filled(tree, 0, 100)
+    assert not own.refused and own.copied <= own.chance, own
+    assert lettering.refused and lettering.copied > 0.5 * lettering.tiles, lettering
+    assert not foliage.refused and foliage.copied > 0.3 * foliage.tiles and foliage.coherence < 0.5, foliage
+    r = pipeline.run(img, PATH, CAMERAS["bus.jpg"], "bus.jpg", 0, 0, 7)
+    man = annotated("bus.jpg")["people"][1]
+    his = [p for p in r.pairs + r.dropped if p.kind == "object" and iou(p.boxes[0], man) >= 0.5]
+    assert his and all(p.drop_reason == "cloned_structure" and p.clone.refused for p in his), [(p.variant, p.drop_reason) for p in his]
 
 
 def test_removal_copies_nothing_from_the_other_people(pipeline):

@@ -5,6 +5,7 @@ pixels changed, the PSNR outside the edit, the edit's contrast against its surro
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -90,3 +91,124 @@ def seam_ratio(bgr: np.ndarray, mask: np.ndarray) -> float:
     gx, gy = (cv2.Sobel(grey, cv2.CV_16S, dx, dy).astype(np.float64) for dx, dy in ((1, 0), (0, 1)))
     magnitude = np.hypot(gx, gy)
     return round(float(magnitude[band].mean() / max(float(magnitude[ring].mean()), 1.0)), 6)
+
+
+
+# Cloned structure (`cloned_structure`). The image fill is looked at in tiles of CLONE_TILE_PX
+# (at a scale where the fill's larger side is at most CLONE_WORK_PX, half size at most), every
+# half tile; a tile whose grey levels vary (standard deviation at least CLONE_MIN_STD: the sky
+# matches the sky anywhere) is a copy when it matches the frame where the fill may copy from,
+# away from the hole, with a normalised correlation of at least CLONE_MATCH.
+CLONE_TILE_PX = 12
+CLONE_WORK_PX = 200
+CLONE_MIN_STD = 10.0
+CLONE_MATCH = 0.9
+# A fill is refused when the copies from one place (one offset, within a pixel) are at least
+# CLONE_MIN_TILES tiles and CLONE_MIN_SHARE of the fill's tiles, more than twice what the ring
+# around the hole copies from one place by chance; their edges run one way (structure-tensor
+# coherence at least CLONE_MIN_COHERENCE: text, logos, windows, posts; a copy of foliage or
+# gravel has no direction and is not seen); and the copied piece is distinctive: it matches
+# where it came from better by CLONE_MIN_DISTINCT than anywhere else (a piece of a paving
+# joint matches a little further along the joint nearly as well, and a copy of it continues
+# the paving).
+CLONE_MIN_TILES = 4
+CLONE_MIN_SHARE = 0.3
+CLONE_MIN_COHERENCE = 0.6
+CLONE_MIN_DISTINCT = 0.3
+
+
+@dataclass(frozen=True)
+class Clone:
+    tiles: int  # textured tiles of the fill
+    copied: int  # of them, the largest set copied from one place
+    chance: int  # the same for the ring's tiles, copied by chance
+    coherence: float  # of the copied set's edges: 0 no direction, 1 one direction
+    distinct: float  # how much better the copied piece matches where it came from than anywhere else
+
+    @property
+    def refused(self) -> bool:
+        return (self.copied >= CLONE_MIN_TILES and self.copied >= CLONE_MIN_SHARE * self.tiles and self.copied > 2 * self.chance
+                and self.coherence >= CLONE_MIN_COHERENCE and self.distinct >= CLONE_MIN_DISTINCT)
+
+
+def fill_source(shape: tuple[int, ...], fill: np.ndarray) -> tuple[int, int, int, int]:
+    """Where an image fill of `fill` (uint8 mask) copies from: its box grown by 1.2 times its
+    width each side and 0.6 times its height above and below (the embedded PatchMatch's crop)."""
+    x, y, w, h = cv2.boundingRect(fill)
+    return max(0, x - int(1.2 * w)), max(0, y - int(0.6 * h)), min(shape[1], x + w + int(1.2 * w)), min(shape[0], y + h + int(0.6 * h))
+
+
+def cloned_structure(image: np.ndarray, filled: np.ndarray, fill: np.ndarray) -> Clone:
+    """How much of an image fill (`filled`'s pixels where `fill`, a uint8 mask, is set) copies
+    one place of the original `image`, against what the ring just outside it copies by chance
+    (see the constants above)."""
+    if not fill.any():
+        return Clone(0, 0, 0, 0.0, 0.0)
+    x0, y0, x1, y1 = fill_source(image.shape, fill)
+    _, _, fw, fh = cv2.boundingRect(fill)
+    k = min(0.5, CLONE_WORK_PX / max(fw, fh))
+    size = (max(1, int((x1 - x0) * k)), max(1, int((y1 - y0) * k)))
+
+    def scaled(a: np.ndarray) -> np.ndarray:
+        a = cv2.cvtColor(a[y0:y1, x0:x1], cv2.COLOR_BGR2GRAY) if a.ndim == 3 else a[y0:y1, x0:x1]
+        return cv2.resize(np.ascontiguousarray(a), size, interpolation=cv2.INTER_AREA)
+
+    src, out, inside = scaled(image), scaled(filled), scaled(fill) > 127
+    t = CLONE_TILE_PX
+    H, W = src.shape
+    if H <= 2 * t or W <= 2 * t or not inside.any():
+        return Clone(0, 0, 0, 0.0, 0.0)
+    # Positions whose window touches the hole would find the fill itself, or the person.
+    touches = cv2.boxFilter(inside.astype(np.float32), -1, (t, t), normalize=False, anchor=(0, 0))[: H - t + 1, : W - t + 1] > 0
+    ring = (cv2.dilate(inside.astype(np.uint8), np.ones((2 * t + 1, 2 * t + 1), np.uint8)) > 0) & ~inside
+    found: list[list[tuple[int, int, int, int]]] = [[], []]
+    tiles = 0
+    step = t // 2
+    for which, (where, pixels) in enumerate(((inside, out), (ring, src))):
+        ys, xs = np.nonzero(where[: H - t + 1 : step, : W - t + 1 : step])
+        for ty, tx in zip(ys * step, xs * step):
+            tile = pixels[ty:ty + t, tx:tx + t]
+            if where[ty:ty + t, tx:tx + t].mean() < 0.75 or float(tile.std()) < CLONE_MIN_STD:
+                continue
+            score = cv2.matchTemplate(src, tile, cv2.TM_CCOEFF_NORMED)
+            score[touches] = -1.0
+            if which == 1:  # not itself
+                score[max(0, ty - t):ty + t + 1, max(0, tx - t):tx + t + 1] = -1.0
+            _, best, _, at = cv2.minMaxLoc(score)
+            tiles += which == 0
+            if best >= CLONE_MATCH:
+                found[which].append((ty, tx, at[1] - ty, at[0] - tx))
+
+    def largest(copies: list[tuple[int, int, int, int]]) -> list[tuple[int, int, int, int]]:
+        groups = [[c for c in copies if abs(c[2] - dy) <= 1 and abs(c[3] - dx) <= 1] for _, _, dy, dx in copies]
+        return max(groups, key=len, default=[])
+
+    block, chance = largest(found[0]), largest(found[1])
+    coherence, distinct = 0.0, 0.0
+    if block:
+        # Pieces of three tiles square around each copied tile, against the frame: each
+        # matches where it was copied from, and a piece of a paving joint nearly as well a
+        # little further along the joint; a piece of a logo nowhere else.
+        p = 3 * t
+        near = cv2.boxFilter(inside.astype(np.float32), -1, (p, p), normalize=False, anchor=(0, 0))[: H - p + 1, : W - p + 1] > 0
+        margins = []
+        for ty, tx, _, _ in block:
+            py, px = min(max(0, ty - t), H - p), min(max(0, tx - t), W - p)
+            if py < 0 or px < 0:
+                continue
+            score = cv2.matchTemplate(src, np.ascontiguousarray(out[py:py + p, px:px + p]), cv2.TM_CCOEFF_NORMED)
+            score[near] = -1.0
+            _, best, _, at = cv2.minMaxLoc(score)
+            score[max(0, at[1] - p // 2):at[1] + p // 2 + 1, max(0, at[0] - p // 2):at[0] + p // 2 + 1] = -1.0
+            elsewhere = score[score > -1.0]
+            margins.append(best - float(elsewhere.max()) if elsewhere.size else 0.0)
+        distinct = float(np.percentile(margins, 80)) if margins else 0.0
+        g = out.astype(np.float32)
+        gx, gy = cv2.Sobel(g, cv2.CV_32F, 1, 0), cv2.Sobel(g, cv2.CV_32F, 0, 1)
+        jxx, jyy, jxy = (cv2.GaussianBlur(np.multiply(u, v, dtype=np.float32), (0, 0), 3) for u, v in ((gx, gx), (gy, gy), (gx, gy)))
+        where = np.zeros(out.shape, bool)
+        for ty, tx, _, _ in block:
+            where[ty:ty + t, tx:tx + t] = True
+        a, b, c = jxx[where], jyy[where], jxy[where]
+        coherence = float((np.sqrt((a - b) ** 2 + 4 * c * c) / (a + b + 1e-6)).mean())
+    return Clone(tiles, len(block), len(chance), coherence, distinct)

@@ -25,7 +25,7 @@ from . import _codec
 from .bank.rule import MAX_UPSCALE, MIN_LOOK_DISTANCE, look_of, mask_height
 from .bystanders import Scene, people_boxes
 from .clean_plate import CleanPlates
-from .measures import changed_pixels, psnr_outside, saliency, seam_ratio
+from .measures import Clone, changed_pixels, cloned_structure, psnr_outside, saliency, seam_ratio
 from .models.editor import CATEGORIES, Prompts
 from .models.judge import DetectorJudge
 from .models.scene import person_side_light
@@ -87,6 +87,8 @@ class Pair:
     person_mask: np.ndarray | None = None
     # The share of the removal hole filled from nearby frames' pixels (0: none, or no removal).
     real_fill_share: float = 0.0
+    # What the removal's image fill copies of the frame's own structure (None: no removal).
+    clone: Clone | None = None
 
     def meta(self) -> dict:
         return {
@@ -228,7 +230,7 @@ class PairGenerator:
                 hole &= ~scene.others(people, hole)
                 others = people_boxes(image.shape[:2], [d.box for k, d in enumerate(decisions) if k not in people])
                 removal_seed = seed("remove/" + ",".join(map(str, people)))
-                filled, share = None, 0.0
+                filled, share, image_filled = None, 0.0, hole
                 if nearby:
                     if not plates:
                         plates.append(CleanPlates(image, nearby, self.detector, stamp_ns))
@@ -241,14 +243,14 @@ class PairGenerator:
                     if got >= MIN_PLATE_SHARE * cv2.countNonZero(hole):
                         rest = cv2.bitwise_and(hole, cv2.bitwise_not(plate.covered))
                         filled = self.editor.remove(plate.pixels, rest, removal_seed, exclude=others) if rest.any() else plate.pixels
-                        share = got / cv2.countNonZero(hole)
+                        share, image_filled = got / cv2.countNonZero(hole), rest
                         # Nearby frames that agree on a walker keeping pace with the robot (or
                         # standing still) show them again: such a plate is not used.
                         if any(self.judges[0].judge(filled, decisions[i].box).person for i in people):
-                            filled, share = None, 0.0
+                            filled, share, image_filled = None, 0.0, hole
                 if filled is None:
                     filled = self.editor.remove(image, hole, removal_seed, exclude=others)
-                removed[people] = (filled, hole, share)
+                removed[people] = (filled, hole, share, cloned_structure(image, filled, image_filled))
             return removed[people]
 
         pairs = []
@@ -260,7 +262,7 @@ class PairGenerator:
                 people, category = tuple(relevant), CATEGORIES[k]
             else:
                 people, category = (relevant[k % len(relevant)],), CATEGORIES[int(rng.integers(len(CATEGORIES)))]
-            base, hole, share = remove(people)
+            base, hole, share, clone = remove(people)
             edited, mask = base, hole.copy()
             for i in people:
                 if i not in light_sides:
@@ -277,7 +279,7 @@ class PairGenerator:
             pairs.append(new_pair(variant, "object", list(people), edited, mask, category=category, prompt_id=category,
                                   prompt_version=self.prompts.objects_version,
                                   saliency={"person": saliency(image, masks[people[0]]), "edited": saliency(edited, om)}))
-            pairs[-1].removed, pairs[-1].hole, pairs[-1].real_fill_share = base, hole, share
+            pairs[-1].removed, pairs[-1].hole, pairs[-1].real_fill_share, pairs[-1].clone = base, hole, share, clone
         timings["object"] = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -388,12 +390,12 @@ class PairGenerator:
         if person.method == "box":
             out[-1].drop_reason = "no_person_mask"
         # Pose: the same person mirrored (facing and stride reversed) over the filled background.
-        base, hole, share = remove((p,))
+        base, hole, share, clone = remove((p,))
         edited, pm = paste_person(base, image, mask, decision.box, flip=True)
         out.append(new_pair("appearance/pose", "appearance", [p], edited, hole | pm, attributes=["pose"], prompt_id="pose",
                             prompt_version=self.prompts.appearance_version,
                             saliency={"person": saliency(image, mask), "edited": saliency(edited, pm)}))
-        out[-1].real_fill_share = share
+        out[-1].real_fill_share, out[-1].clone = share, clone
         if person.method == "box":  # the pasted "person" would be their box, background and all
             out[-1].drop_reason = "no_person_mask"
         # Another real person at the same place and height (from the person bank): identity,
@@ -418,7 +420,7 @@ class PairGenerator:
             out.append(new_pair(variant, "appearance", [p], edited, hole | pm, attributes=["identity"], prompt_id="identity",
                                 prompt_version=self.prompts.appearance_version,
                                 saliency={"person": saliency(image, mask), "edited": saliency(edited, pm)}))
-            out[-1].real_fill_share = share
+            out[-1].real_fill_share, out[-1].clone = share, clone
         return out
 
     def _bank_looks(self) -> list:
@@ -526,6 +528,9 @@ class PairGenerator:
                 pr.drop_reason = "person_not_found_by_judge"
             if pr.drop_reason:
                 return
+        if pr.clone is not None and pr.clone.refused:
+            pr.drop_reason = "cloned_structure"
+            return
         if not scene.bystanders_kept(tuple(pr.people), pr.edited, changed):
             pr.drop_reason = "bystander_changed"
             return

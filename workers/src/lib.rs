@@ -604,11 +604,11 @@ mod _codec {
     #[pymodule_export]
     const BYSTANDER_IOU: f64 = dataset_schema::definitions::BYSTANDER_IOU;
     #[pymodule_export]
-    const DROP_REASONS: [&str; 12] = dataset_schema::definitions::DROP_REASONS;
+    const DROP_REASONS: [&str; dataset_schema::definitions::DROP_REASONS.len()] = dataset_schema::definitions::DROP_REASONS;
     #[pymodule_export]
-    const RELEVANCE_REASONS: [&str; 9] = dataset_schema::definitions::RELEVANCE_REASONS;
+    const RELEVANCE_REASONS: [&str; dataset_schema::definitions::RELEVANCE_REASONS.len()] = dataset_schema::definitions::RELEVANCE_REASONS;
     #[pymodule_export]
-    const PLACEMENTS: [&str; 5] = dataset_schema::definitions::PLACEMENTS;
+    const PLACEMENTS: [&str; dataset_schema::definitions::PLACEMENTS.len()] = dataset_schema::definitions::PLACEMENTS;
     #[pymodule_export]
     const INTRINSICS_SOURCES: [&str; 4] = dataset_schema::definitions::INTRINSICS_SOURCES;
     #[pymodule_export]

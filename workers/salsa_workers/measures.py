@@ -1,6 +1,7 @@
 """What verification and the report measure of an edit's pixels (SPEC.md, "Pairs"): which
 pixels changed, the PSNR outside the edit, the edit's contrast against its surroundings
-(saliency) and how visible its border is (the seam ratio)."""
+(saliency), how visible its border is (the seam ratio) and what of the frame's own structure
+an image fill copies (cloned_structure)."""
 
 from __future__ import annotations
 

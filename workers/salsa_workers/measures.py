@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 
 from . import _codec
+from .models.editor import fill_source
 
 PSNR_IDENTICAL = _codec.PSNR_IDENTICAL_DB  # dB reported when the pixels outside the mask are identical
 
@@ -130,13 +131,6 @@ class Clone:
     def refused(self) -> bool:
         return (self.copied >= CLONE_MIN_TILES and self.copied >= CLONE_MIN_SHARE * self.tiles and self.copied > 2 * self.chance
                 and self.coherence >= CLONE_MIN_COHERENCE and self.distinct >= CLONE_MIN_DISTINCT)
-
-
-def fill_source(shape: tuple[int, ...], fill: np.ndarray) -> tuple[int, int, int, int]:
-    """Where an image fill of `fill` (uint8 mask) copies from: its box grown by 1.2 times its
-    width each side and 0.6 times its height above and below (the embedded PatchMatch's crop)."""
-    x, y, w, h = cv2.boundingRect(fill)
-    return max(0, x - int(1.2 * w)), max(0, y - int(0.6 * h)), min(shape[1], x + w + int(1.2 * w)), min(shape[0], y + h + int(0.6 * h))
 
 
 def cloned_structure(image: np.ndarray, filled: np.ndarray, fill: np.ndarray) -> Clone:

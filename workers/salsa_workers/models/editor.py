@@ -260,13 +260,9 @@ class PatchMatchEditor:
         unchanged."""
         from patchmatch import patch_match
 
-        ys, xs = np.nonzero(mask)
-        if len(xs) == 0:
+        if not mask.any():
             return bgr.copy()
-        x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
-        mw, mh = x1 - x0, y1 - y0
-        pad_x, pad_y = max(32, int(1.2 * mw)), max(32, int(0.6 * mh))
-        crops = [(max(0, x0 - pad_x), max(0, y0 - pad_y), min(bgr.shape[1], x1 + pad_x), min(bgr.shape[0], y1 + pad_y))]
+        crops = [fill_source(bgr.shape, mask)]
         if exclude is not None:
             crops.append((0, 0, bgr.shape[1], bgr.shape[0]))  # when the crop is mostly other people
         for cx0, cy0, cx1, cy1 in crops:
@@ -302,6 +298,15 @@ class PatchMatchEditor:
         colour, alpha = self.renderer.render(category, px_per_m, rng, light)
         image, mask = composite(bgr, colour, alpha, foot_uv, light, rng, jpeg_quality)
         return image, mask, {"source": "renderer"}
+
+
+def fill_source(shape: tuple[int, ...], mask: np.ndarray) -> tuple[int, int, int, int]:
+    """Where the embedded PatchMatch fills `mask` (uint8) from, as (x0, y0, x1, y1): the mask's
+    box grown by 1.2 times its width each side and 0.6 times its height above and below, by
+    32 px at least."""
+    x, y, w, h = cv2.boundingRect(mask)
+    pad_x, pad_y = max(32, int(1.2 * w)), max(32, int(0.6 * h))
+    return max(0, x - pad_x), max(0, y - pad_y), min(shape[1], x + w + pad_x), min(shape[0], y + h + pad_y)
 
 
 @dataclass(frozen=True)

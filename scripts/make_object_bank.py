@@ -26,6 +26,9 @@ VTEST_LICENCE = "Apache-2.0 AND BSD-3-Clause (as Debian labels OpenCV's sample d
 KITTI = ("KITTI object training frame 000000, left colour image (A. Geiger, P. Lenz, R. Urtasun, CVPR 2012), "
          "as mmdetection3d's tests/data/kitti stores it (tests/fixtures/kitti/000000.png)")
 KITTI_LICENCE = "CC-BY-NC-SA-3.0"
+NUSCENES = ("nuScenes sample image {} of scene log n015-2018-07-24-11-22-45+0800, Singapore (H. Caesar et al., CVPR 2020), "
+            "as mmdetection3d's demo/data/nuscenes stores it (tests/fixtures/nuscenes/{})")
+NUSCENES_LICENCE = "CC-BY-NC-SA-4.0"
 ALOE = ("OpenCV's sample image aloeL.jpg (Debian opencv-doc 4.6.0, examples/data/aloeL.jpg; "
         "the left view of the Middlebury 2006 stereo scene 'Aloe')")
 
@@ -40,6 +43,11 @@ CUTOUTS = [
     ("kitti_bin", "trash_can", "kitti", [(999, 276), (1021, 260), (1064, 260), (1064, 344), (1046, 344), (1046, 370), (1034.5, 370),
                                          (1034.5, 344), (1020, 340), (999, 337.5)], None, KITTI, KITTI_LICENCE),
     ("opencv_aloe", "potted_plant", "aloe", [], 0.75, ALOE, VTEST_LICENCE),
+    # A red pillar hydrant on a grass verge, its two outlets out to the sides: the outline bounds
+    # it loosely, and within it the outlets' edge is drawn by redness (hydrant_alpha).
+    ("nuscenes_pillar_hydrant", "fire_hydrant", "front_right",
+     [(1225, 549), (1262, 549), (1262, 561), (1256, 561), (1256, 603), (1240, 603), (1240, 561), (1225, 561)], None,
+     NUSCENES.format("CAM_FRONT_RIGHT__1532402927620339.jpg", "cam_front_right.jpg"), NUSCENES_LICENCE),
 ]
 
 
@@ -67,6 +75,22 @@ def polygon_alpha(shape: tuple[int, int], outline: list[tuple[float, float]], su
     pts = np.array([[(x + 0.5) * supersample, (y + 0.5) * supersample] for x, y in outline], np.int32)
     cv2.fillPoly(big, [pts], (255,), lineType=cv2.LINE_AA)
     return cv2.resize(big, (w, h), interpolation=cv2.INTER_AREA)
+
+
+# The hydrant's column, whose shadowed lower half is browner than its outlets: it needs less
+# red to count.
+HYDRANT_COLUMN = [(1240, 560), (1256, 560), (1256, 602.5), (1240, 602.5)]
+
+
+def hydrant_alpha(bgr: np.ndarray, outline: list[tuple[float, float]]) -> np.ndarray:
+    """The red hydrant: a pixel inside the loose outline is hydrant as far as its red exceeds
+    its green (grass and kerb have none to spare), ramped from 10 to 30 levels, and from 0 to
+    12 in its column."""
+    px = bgr.astype(np.float32)
+    red = px[..., 2] - px[..., 1]
+    outlets = polygon_alpha(bgr.shape[:2], outline) * np.clip((red - 10.0) / 20.0, 0.0, 1.0)
+    column = polygon_alpha(bgr.shape[:2], HYDRANT_COLUMN) * np.clip(red / 12.0, 0.0, 1.0)
+    return np.maximum(outlets, column).astype(np.uint8)
 
 
 def plant_alpha(bgr: np.ndarray) -> np.ndarray:
@@ -128,6 +152,7 @@ def main() -> None:
         "vtest": vtest_background(a.vtest),
         "kitti": cv2.imread(str(ROOT / "tests" / "fixtures" / "kitti" / "000000.png")),
         "aloe": cv2.imread(str(a.opencv_data / "aloeL.jpg")),
+        "front_right": cv2.imread(str(ROOT / "tests" / "fixtures" / "nuscenes" / "cam_front_right.jpg")),
     }
     for k, im in sources.items():
         if im is None:
@@ -137,12 +162,20 @@ def main() -> None:
              ""]
     for name, category, key, outline, height, source, licence in CUTOUTS:
         im = sources[key]
-        alpha = plant_alpha(im) if not outline else polygon_alpha(im.shape[:2], outline)
+        if not outline:
+            alpha = plant_alpha(im)
+        elif category == "fire_hydrant":
+            alpha = hydrant_alpha(im, outline)
+        else:
+            alpha = polygon_alpha(im.shape[:2], outline)
         rgba = cut(im, alpha)
         path = a.out / category / f"{name}.png"
         path.parent.mkdir(parents=True, exist_ok=True)
         cv2.imwrite(str(path), rgba)
-        if outline:
+        if category == "fire_hydrant":
+            xs, ys = [x for x, _ in outline], [y for _, y in outline]
+            source = f"{source}; cut by its redness within x {min(xs):g}-{max(xs):g}, y {min(ys):g}-{max(ys):g}"
+        elif outline:
             xs, ys = [x for x, _ in outline], [y for _, y in outline]
             source = f"{source}; cut along a hand-drawn outline within x {min(xs):g}-{max(xs):g}, y {min(ys):g}-{max(ys):g}"
         else:

@@ -201,7 +201,7 @@ def test_the_default_editor_draws_real_objects_from_the_shipped_bank(photo):
     ed = build(None).editor
     assert isinstance(ed, ExemplarEditor) and ed.root == SHIPPED_OBJECT_BANK
     bank = load_exemplars(SHIPPED_OBJECT_BANK)
-    assert sorted(bank) == ["potted_plant", "stone_bollard", "traffic_cone", "trash_can"]
+    assert sorted(bank) == ["fire_hydrant", "potted_plant", "stone_bollard", "traffic_cone", "trash_can"]
     renderer = PatchMatchEditor()
     for category in CATEGORIES:
         out, mask, drawn = ed.place_object(img, category, FOOT, PX_PER_M, np.random.default_rng(3), scene.jpeg_quality(data))

@@ -131,3 +131,37 @@ def test_a_plate_meets_the_frame_where_the_light_changed(video):
         shift = float((b.removed.astype(np.int16) - a.removed.astype(np.int16))[covered].mean())
         print(f"hole share {a.real_fill_share:.2f}: the brighter frames' fill is {shift:+.2f} levels off")
         assert abs(shift) < 1.5, shift
+
+
+def test_frames_in_different_light_each_meet_the_frame(video):
+    """Each nearby frame in its own light (-6 to +6 grey levels: a camera adjusting its
+    exposure, or the sky seen a little higher in one frame than in another): each is moved to
+    meet the frame before the plate picks a pixel from one of them, so the plate is nearly what
+    it is without the changes, with no step where it switches from one frame to another.
+    Measured on the walker's hole: 0.36 levels off on average, 1.0 at the 90th percentile;
+    moving only the finished plate, as before, left each part in its own frame's light: 4.9 and
+    6.0, with 15% less of the hole covered."""
+    import cv2
+
+    from salsa_workers.clean_plate import CleanPlates
+    from salsa_workers.pipeline import build
+
+    gen = build(EVERYONE)
+    frame = WALKERS[0]
+    img = video[frame]
+    holes = {p.hole.tobytes(): p.hole for p in removals(video, frame)["nearby frames"] if p.real_fill_share > 0}
+    assert holes
+
+    def plates(offsets: tuple[int, ...]) -> CleanPlates:
+        nearby = [(k * 100_000_000, np.clip(video[frame + k].astype(np.int16) + d, 0, 255).astype(np.uint8)) for k, d in zip(NEARBY, offsets)]
+        return CleanPlates(img, nearby, gen.detector, 0)
+
+    same, changed = plates((0, 0, 0, 0)), plates((6, -6, 3, -3))
+    for hole in holes.values():
+        person = cv2.erode(hole, np.ones((9, 9), np.uint8), iterations=3)
+        a, b = same.plate(hole, person, None), changed.plate(hole, person, None)
+        both = (a.covered > 0) & (b.covered > 0)
+        off = np.abs(b.pixels.astype(np.int16) - a.pixels.astype(np.int16)).max(axis=2)[both]
+        print(f"covered {int((a.covered > 0).sum())} -> {int((b.covered > 0).sum())} px: off by {off.mean():.2f} levels, p90 {np.percentile(off, 90):.1f}")
+        assert both.sum() >= 0.8 * (a.covered > 0).sum()
+        assert float(off.mean()) < 1.5 and float(np.percentile(off, 90)) < 3.0

@@ -6,8 +6,8 @@ to the frame around the hole (ORB features outside everyone, a RANSAC homography
 and a facade near the hole are close to one plane), its people are kept out (one quick look of
 the detector), and a hole pixel is taken from the nearby frames only where at least two of
 them agree on it: a walker that the detector missed stands somewhere else in each frame, so
-the frames do not agree on them. The plate is moved to meet the frame along the hole's border
-(meet_the_frame). What no pair of frames sees is left to the image fill. A
+the frames do not agree on them. Each aligned frame, and then the plate, is moved to meet the
+frame along the hole's border (meet_the_frame). What no pair of frames sees is left to the image fill. A
 walker who keeps pace with the robot, or stands still, is where they were in every frame, and
 the frames agree on them: the pair generator does not use a plate where its detector still
 finds the person (pairs.py).
@@ -30,12 +30,17 @@ MIN_CONTEXT_PX = 64
 # An alignment is used when RANSAC keeps at least this many feature matches...
 MIN_INLIERS = 8
 # ...and, warped, the nearby frame differs from the frame around the hole (4 to 24 px
-# outside it, away from everyone) by at most this median of grey levels, and this 90th
+# outside it, away from everyone), less its typical difference there (light that changed, which
+# meet_the_frame moves; not an alignment's error), by at most this median of grey levels, and this 90th
 # percentile (an edge put somewhere else: the alignment fits one plane, and a wall's edge
 # against the sky is on another), over at least MIN_RING_PX pixels.
 MAX_RING_ERROR = 8.0
 MAX_RING_ERROR_P90 = 40.0
 MIN_RING_PX = 400
+# Each nearby frame is moved to meet the frame along the hole's border (meet_the_frame); one
+# that sees less than this share of the border is corrected from one side only, a guess on the
+# other, so a hole pixel comes from it only where no frame that sees the border all round agrees.
+MIN_BORDER_SHARE = 0.75
 # Two aligned frames agree on a pixel when no channel differs by more than this.
 AGREE_LEVELS = 16
 # A nearby frame whose grey levels over the removed person's pixels correlate with the frame's
@@ -105,8 +110,9 @@ class CleanPlates:
         ring = (near_ring > 0) & (keep_out == 0)
         gray_r = self.gray[roi].astype(np.int16)
         person_r = person[roi] > 0
+        border = border_ring(hole_r) & (others_r == 0)
         matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
-        warped, valid = [], []
+        warped, valid, all_round = [], [], []
         for k in range(len(self.frames)):
             nkp, ndes = self._nearby_features(k)
             if ndes is None or len(nkp) < MIN_INLIERS:
@@ -133,27 +139,34 @@ class CleanPlates:
             if int(check.sum()) < MIN_RING_PX:
                 continue
             gray_w = cv2.cvtColor(img_w, cv2.COLOR_BGR2GRAY)
-            err = np.abs(gray_w.astype(np.int16) - gray_r)[check]
+            signed = (gray_w.astype(np.int16) - gray_r)[check]
+            err = np.abs(signed - np.median(signed))
             if float(np.median(err)) > MAX_RING_ERROR or float(np.percentile(err, 90)) > MAX_RING_ERROR_P90:
                 continue
             if sees_person(gray_w, gray_r, person_r & ok):
                 continue
-            warped.append(img_w)
+            # Each frame is moved to meet the frame on its own: frames aligned on the ground see
+            # the sky, and light that changed, each a little differently, and a plate that
+            # switches between them inside the hole would meet the frame with only one.
+            warped.append(meet_the_frame(img_w, self.image[roi], hole_r, ok & (others_r == 0)))
             # Around the hole too: meet_the_frame compares the plate with the frame there.
             valid.append(ok)
+            all_round.append(int((border & ok).sum()) >= MIN_BORDER_SHARE * max(1, int(border.sum())))
         if len(warped) < 2:
             return Plate(pixels, covered, len(warped))
-        stack = np.stack(warped).astype(np.int16)  # K x h x w x 3
-        ok = np.stack(valid)
+        # Frames that see the border all round first, each group nearest in time first.
+        order = sorted(range(len(warped)), key=lambda k: not all_round[k])
+        stack = np.stack([warped[k] for k in order]).astype(np.int16)  # K x h x w x 3
+        ok = np.stack([valid[k] for k in order])
         # Per pixel, the (lower) median of the valid frames, and how many frames agree with it.
         ranked = np.sort(np.where(ok[..., None], stack, np.int16(32767)), axis=0)
         middle = np.maximum((ok.sum(axis=0) - 1) // 2, 0)
         median = np.take_along_axis(ranked, np.broadcast_to(middle[None, ..., None], (1, *middle.shape, 3)), axis=0)[0]
         close = ok & (np.abs(stack - median[None]).max(axis=3) <= AGREE_LEVELS)
         agree = close.sum(axis=0) >= 2
-        # The pixel of the nearest frame that agrees, not a mean: a mean of frames is smoother
+        # The pixel of the first frame that agrees, not a mean: a mean of frames is smoother
         # than any one of them, and a classifier tells smooth patches from the recording.
-        # Where no two agree (around the hole only: such hole pixels are not used), the nearest
+        # Where no two agree (around the hole only: such hole pixels are not used), the first
         # frame that sees the place, so that meet_the_frame finds the border all round: above
         # a walker the frames, aligned on the ground, often see the sky a little differently.
         first = np.where(agree, np.argmax(close, axis=0), np.argmax(ok, axis=0))
@@ -170,10 +183,10 @@ class CleanPlates:
 def meet_the_frame(plate: np.ndarray, image: np.ndarray, hole: np.ndarray, usable: np.ndarray) -> np.ndarray:
     """The plate moved to meet the frame along the hole's border, its own gradients kept (the
     gradient domain's answer, Poisson's with the membrane approximated): the difference
-    frame - plate on a ring 5 to 8 px outside the hole (beyond the removed person's blurred
-    edge, which no nearby frame shows), where the plate is `usable` (some aligned frame sees it,
-    no other person), spread into the hole by normalised Gaussian convolution and added."""
-    ring = (cv2.dilate(hole, np.ones((17, 17), np.uint8)) > 0) & (cv2.dilate(hole, np.ones((9, 9), np.uint8)) == 0) & usable
+    frame - plate on the hole's border ring (border_ring), where the plate is `usable` (an
+    aligned frame sees it, no other person), spread into the hole by normalised Gaussian
+    convolution and added."""
+    ring = border_ring(hole) & usable
     out = plate.astype(np.float32)
     if int(ring.sum()) < 8:
         return plate
@@ -188,6 +201,12 @@ def meet_the_frame(plate: np.ndarray, image: np.ndarray, hole: np.ndarray, usabl
     mean = diff[ring].mean(axis=0)
     corr = (num + eps * mean) / (den + eps)[..., None]
     return np.clip(out + corr, 0, 255).round().astype(np.uint8)
+
+
+def border_ring(hole: np.ndarray) -> np.ndarray:
+    """The pixels 5 to 8 px outside the hole (bool): beyond the removed person's blurred edge,
+    which no nearby frame shows."""
+    return (cv2.dilate(hole, np.ones((17, 17), np.uint8)) > 0) & (cv2.dilate(hole, np.ones((9, 9), np.uint8)) == 0)
 
 
 def sees_person(warped_gray: np.ndarray, gray: np.ndarray, person: np.ndarray) -> bool:

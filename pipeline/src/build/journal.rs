@@ -90,25 +90,108 @@ impl Journal {
     }
 
     /// Drops the entries of frames the build gave up on, so that the next run tries them again.
-    /// An entry that does not decode is an error naming it, never taken for a failure.
+    /// An entry that does not decode is an error naming it, never taken for a failure, and then
+    /// nothing is removed: every entry is read before any is.
     pub fn remove_failed(&self) -> SalsaResult<usize> {
-        let mut removed = 0;
-        for path in self.done()?.into_values() {
-            let bytes = std::fs::read(&path).map_err(|e| err(&path, e))?;
-            if bytes.len() < 4 {
-                return Err(err(&path, "journal entry shorter than its header"));
-            }
-            let result = WorkResult::decode(&bytes[4..]).map_err(|e| err(&path, e))?;
-            if result.status == dataset_schema::work::STATUS_ERROR {
-                std::fs::remove_file(&path).map_err(|e| err(&path, e))?;
-                removed += 1;
+        let mut failed = Vec::new();
+        for ((bag, index), path) in self.done()? {
+            let entry = self.get(&bag, index)?.ok_or_else(|| err(&path, "the journaled result went away while it was read"))?;
+            if entry.result.status == dataset_schema::work::STATUS_ERROR {
+                failed.push(path);
             }
         }
-        Ok(removed)
+        for path in &failed {
+            std::fs::remove_file(path).map_err(|e| err(path, e))?;
+        }
+        Ok(failed.len())
     }
 
     pub fn remove_all(self) -> SalsaResult<()> {
         let build = self.dir.parent().expect("results is under .build").to_owned();
         std::fs::remove_dir_all(&build).map_err(|e| err(&build, e))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dataset_schema::work::{STATUS_ERROR, STATUS_NO_PEOPLE, STATUS_PAIRS};
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("salsa-journal-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    fn result(item_id: &str, status: u8) -> WorkResult {
+        WorkResult { item_id: item_id.into(), status, reason: format!("status {status}"), ..Default::default() }
+    }
+
+    #[test]
+    fn a_result_is_kept_whole_and_never_overwritten() {
+        let dir = scratch("put");
+        let journal = Journal::open(&dir).unwrap();
+        assert!(!journal.has("a.bag", 3));
+        assert!(journal.get("a.bag", 3).unwrap().is_none(), "no entry is not an error");
+        assert!(journal.put("a.bag", 3, 2, &result("first", STATUS_PAIRS)).unwrap());
+        // A second answer for the same frame (a duplicate reply, a resumed build) leaves the first.
+        assert!(!journal.put("a.bag", 3, 5, &result("second", STATUS_NO_PEOPLE)).unwrap());
+        let entry = journal.get("a.bag", 3).unwrap().unwrap();
+        assert_eq!((entry.result.item_id.as_str(), entry.result.status, entry.attempts), ("first", STATUS_PAIRS, 2));
+        let names: Vec<String> = std::fs::read_dir(journal.dir()).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+        assert_eq!(names, vec!["a.bag.0000003.result"], "no temporary file is left behind");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn done_lists_results_sorted_and_ignores_other_files() {
+        let dir = scratch("done");
+        let journal = Journal::open(&dir).unwrap();
+        for (bag, index) in [("b.bag", 1), ("a.bag", 12), ("a.bag", 2), ("with.dots.bag", 0)] {
+            journal.put(bag, index, 1, &result("r", STATUS_PAIRS)).unwrap();
+        }
+        // A write cut short before its rename, and a stranger's file.
+        std::fs::write(journal.dir().join("a.bag.0000009.tmp"), b"half").unwrap();
+        std::fs::write(journal.dir().join("notes.txt"), b"hi").unwrap();
+        let done: Vec<(String, u32)> = journal.done().unwrap().into_keys().collect();
+        let want = [("a.bag", 2), ("a.bag", 12), ("b.bag", 1), ("with.dots.bag", 0)];
+        assert_eq!(done, want.iter().map(|&(b, i)| (b.to_owned(), i)).collect::<Vec<_>>());
+        assert!(!journal.has("a.bag", 9), "an unfinished write is not a result");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn remove_failed_drops_only_failures() {
+        let dir = scratch("failed");
+        let journal = Journal::open(&dir).unwrap();
+        journal.put("a.bag", 0, 1, &result("ok", STATUS_PAIRS)).unwrap();
+        journal.put("a.bag", 1, 3, &result("gave up", STATUS_ERROR)).unwrap();
+        journal.put("a.bag", 2, 1, &result("nobody", STATUS_NO_PEOPLE)).unwrap();
+        assert_eq!(journal.remove_failed().unwrap(), 1);
+        assert!(journal.has("a.bag", 0) && !journal.has("a.bag", 1) && journal.has("a.bag", 2));
+        assert_eq!(journal.remove_failed().unwrap(), 0);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_damaged_entry_is_an_error_naming_it_and_nothing_is_removed() {
+        let dir = scratch("damaged");
+        let journal = Journal::open(&dir).unwrap();
+        journal.put("a.bag", 0, 1, &result("failed", STATUS_ERROR)).unwrap();
+        journal.put("a.bag", 1, 1, &result("ok", STATUS_PAIRS)).unwrap();
+        let short = journal.dir().join("a.bag.0000002.result");
+        std::fs::write(&short, b"\x01\x00").unwrap();
+        let e = journal.get("a.bag", 2).unwrap_err().to_string();
+        assert!(e.contains("a.bag.0000002.result") && e.contains("shorter than its header"), "{e}");
+        let e = journal.remove_failed().unwrap_err().to_string();
+        assert!(e.contains("a.bag.0000002.result"), "{e}");
+        // Garbage after a whole header: it does not decode, and is not taken for a failure.
+        std::fs::write(&short, [1u8, 0, 0, 0, 0xff, 0xfe, 0xfd]).unwrap();
+        assert!(journal.get("a.bag", 2).unwrap_err().to_string().contains("a.bag.0000002.result"));
+        assert!(journal.remove_failed().is_err());
+        assert!(short.exists() && journal.has("a.bag", 1));
+        assert!(journal.has("a.bag", 0), "not even the failure is dropped while another entry cannot be read");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -40,22 +40,13 @@ PRODUCTION_PACKAGES = {"yolov8": ("torch", "ultralytics"), "sam2": ("torch", "sa
 
 
 def effective_config(config: dict | None) -> dict[str, dict[str, Any]]:
-    """The worker configuration with every default filled in (`pipeline.DEFAULTS`, the
+    """The worker configuration with every default filled in (`pipeline.resolved`, the
     relevance thresholds of `RelevanceConfig`)."""
-    from .pipeline import merged
+    from .pipeline import resolved
     from .relevance import RelevanceConfig
 
-    c = merged(config)
+    c = resolved(config)
     c["relevance"] = json.loads(json.dumps(asdict(RelevanceConfig(**c["relevance"]))))
-    if c["editor"]["name"] == "exemplar" and not c["editor"]["exemplars"]:
-        from .models.editor import SHIPPED_OBJECT_BANK
-
-        c["editor"]["exemplars"] = str(SHIPPED_OBJECT_BANK)
-    if c["bank"].get("source") == "video":
-        from .bank import configured_video
-
-        video = configured_video(c["bank"].get("path"))
-        c["bank"]["path"] = str(video) if video else None
     return c
 
 

@@ -101,11 +101,27 @@ def make_detector(d: dict[str, Any]) -> Detector:
     return detector
 
 
+def resolved(config: dict | None) -> dict[str, dict[str, Any]]:
+    """merged(config) with the defaults that depend on the installation filled in: the
+    exemplar editor's object bank shipped in the package, the person bank's video from
+    $SALSA_PERSON_BANK. What a worker is built from and what its identity records are this."""
+    from .bank import configured_video
+    from .models.editor import SHIPPED_OBJECT_BANK
+
+    c = merged(config)
+    if c["editor"]["name"] == "exemplar" and not c["editor"]["exemplars"]:
+        c["editor"]["exemplars"] = str(SHIPPED_OBJECT_BANK)
+    if c["bank"].get("source") == "video":
+        video = configured_video(c["bank"].get("path"))
+        c["bank"]["path"] = str(video) if video else None
+    return c
+
+
 def build(config: dict | None = None):
     from .models.editor import PatchMatchEditor, Prompts
     from .pairs import PairGenerator
 
-    c = merged(config)
+    c = resolved(config)
     segmenter: Segmenter
     editor: Editor
     detector = make_detector(c["detector"])
@@ -129,9 +145,9 @@ def build(config: dict | None = None):
     if e["name"] == "patchmatch":
         editor = PatchMatchEditor(prompts, patch_size=int(e["patch_size"]))
     elif e["name"] == "exemplar":
-        from .models.editor import SHIPPED_OBJECT_BANK, ExemplarEditor
+        from .models.editor import ExemplarEditor
 
-        editor = ExemplarEditor(e["exemplars"] or SHIPPED_OBJECT_BANK, prompts, patch_size=int(e["patch_size"]))
+        editor = ExemplarEditor(e["exemplars"], prompts, patch_size=int(e["patch_size"]))
     elif e["name"] == "flux-fill":
         from .models.production import FluxFillEditor
 
@@ -142,11 +158,12 @@ def build(config: dict | None = None):
     bank: list = []
     source = c["bank"]["source"]
     if source == "video":
-        from .bank import configured_video, person_bank
+        from pathlib import Path
 
-        video = configured_video(c["bank"]["path"])
-        if video is not None:
-            bank = list(person_bank(video))
+        from .bank import person_bank
+
+        if c["bank"]["path"]:
+            bank = list(person_bank(Path(c["bank"]["path"])))
     elif source == "folder":
         from pathlib import Path
 

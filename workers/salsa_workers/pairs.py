@@ -29,7 +29,7 @@ from .measures import Clone, changed_pixels, cloned_structure, psnr_outside, sal
 from .models.editor import CATEGORIES, Prompts
 from .models.judge import DetectorJudge
 from .models.scene import person_side_light
-from .person_edits import feathered, garment, paste_person, recolour, with_fringe
+from .person_edits import GARMENT_MAX_DISTANCE, feathered, garment, lab_distance, paste_person, recolour, with_fringe
 from .relevance import CameraModel, Decision, RelevanceConfig, RelevanceFilter
 
 # The verification rule's thresholds, as dataset_schema/src/definitions.rs defines them.
@@ -367,8 +367,13 @@ class PairGenerator:
         h = y1 - y0
         # The garments, not bands of the body: the upper garment is the torso's dominant
         # colour down to mid-thigh (a coat's hem), the trousers the legs' dominant colour below
-        # it; face, hands, shirt and shoes keep theirs.
+        # it; face, hands, shirt and shoes keep theirs. A hem shows only where the coat's colour
+        # is not the trousers': a dark jacket over dark trousers ends at the waist, or the
+        # recolouring would cut across the trousers.
         upper = garment(image, mask, (y0 + 0.18 * h, y0 + 0.5 * h), (y0 + 0.12 * h, y0 + 0.72 * h))
+        legs_only = garment(image, mask, (y0 + 0.72 * h, y0 + 0.88 * h), (y0 + 0.72 * h, y0 + 0.95 * h))
+        if upper.any() and legs_only.any() and lab_distance(image, upper, legs_only) <= GARMENT_MAX_DISTANCE:
+            upper = garment(image, mask, (y0 + 0.18 * h, y0 + 0.5 * h), (y0 + 0.12 * h, y0 + 0.52 * h))
         lower = garment(image, mask & ~(upper * 255).astype(np.uint8), (y0 + 0.62 * h, y0 + 0.88 * h), (y0 + 0.45 * h, y0 + 0.95 * h))
         # With each garment's fringe the mask missed (a segmenter's edge lies a pixel or two
         # inside the silhouette): pixels within 2 px of it, of the person's mask grown by as

@@ -33,6 +33,17 @@ def recolour(bgr: np.ndarray, region: np.ndarray, rgb: tuple) -> np.ndarray:
 
 
 GARMENT_MAX_DISTANCE = 20.0  # 8-bit CIELAB units from a garment's colour
+# In finding a garment, lightness counts this much of chroma: one cloth in light and in shade
+# is one garment.
+GARMENT_LIGHTNESS_WEIGHT = 0.25
+# A hole of the person's pixels inside a garment, at most this share of it, is the garment.
+GARMENT_HOLE_SHARE = 0.05
+
+
+def lab_distance(bgr: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """The CIELAB distance between the mean colours of two regions (bool masks) of `bgr`."""
+    lab = cv2.cvtColor(bgr, cv2.COLOR_BGR2LAB).astype(np.float32)
+    return float(np.linalg.norm(lab[a].mean(axis=0) - lab[b].mean(axis=0)))
 
 
 def with_fringe(bgr: np.ndarray, garment: np.ndarray, allowed: np.ndarray, px: int = 2) -> np.ndarray:
@@ -54,9 +65,10 @@ def with_fringe(bgr: np.ndarray, garment: np.ndarray, allowed: np.ndarray, px: i
 
 def garment(bgr: np.ndarray, mask: np.ndarray, sample_rows: tuple, reach_rows: tuple, clusters: int = 3) -> np.ndarray:
     """A garment's pixels (bool, full size): the person's pixels (`mask`) in `reach_rows`
-    whose CIELAB colour is nearest the dominant one of `sample_rows` (k-means with
-    `clusters` colours there) and within GARMENT_MAX_DISTANCE of it, connected to that
-    dominant region, without specks."""
+    whose CIELAB colour (lightness weighted by GARMENT_LIGHTNESS_WEIGHT) is nearest the
+    dominant one of `sample_rows` (k-means with `clusters` colours there) and within
+    GARMENT_MAX_DISTANCE of it, connected to that dominant region, without specks, and with
+    the small holes of the person's pixels inside it."""
     H, W = mask.shape[:2]
     out = np.zeros((H, W), bool)
     ry0, ry1 = max(0, int(reach_rows[0])), min(H, int(np.ceil(reach_rows[1])))
@@ -66,6 +78,7 @@ def garment(bgr: np.ndarray, mask: np.ndarray, sample_rows: tuple, reach_rows: t
         return out
     region = mask[ry0:ry1, bx:bx + bw] > 0
     lab = cv2.cvtColor(np.ascontiguousarray(bgr[ry0:ry1, bx:bx + bw]), cv2.COLOR_BGR2LAB).astype(np.float32)
+    lab[..., 0] *= GARMENT_LIGHTNESS_WEIGHT
     sample = region.copy()
     sample[: sy0 - ry0] = False
     sample[sy1 - ry0:] = False
@@ -83,6 +96,18 @@ def garment(bgr: np.ndarray, mask: np.ndarray, sample_rows: tuple, reach_rows: t
     n, comp, stats, _ = cv2.connectedComponentsWithStats(clean)
     seeds = np.unique(comp[sample & (clean > 0)])
     keep = np.isin(comp, [k for k in seeds if k != 0 and stats[k, cv2.CC_STAT_AREA] >= 0.05 * len(pts)])
+    # Holes of the person's own pixels inside the garment (a fold's shadow, a highlight, a
+    # button) are the garment too: left out, they stay as spots of the old colour.
+    n, comp, stats, _ = cv2.connectedComponentsWithStats((region & ~keep).astype(np.uint8), connectivity=4)
+    for k in range(1, n):
+        x, y, w, h, area = (int(v) for v in stats[k])
+        if area > GARMENT_HOLE_SHARE * int(keep.sum()):
+            continue
+        y0, y1, x0, x1 = max(0, y - 1), y + h + 1, max(0, x - 1), x + w + 1
+        piece = comp[y0:y1, x0:x1] == k
+        surround = cv2.dilate(piece.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & ~piece
+        if keep[y0:y1, x0:x1][surround].mean() >= 0.8:
+            keep[y0:y1, x0:x1] |= piece
     out[ry0:ry1, bx:bx + bw] = keep
     return out
 

@@ -188,3 +188,34 @@ def test_a_changed_neighbour_is_caught(runs, pipeline):
     damaged = pipeline.editor.remove(img, hole, 1, exclude=others)
     assert not scene.bystanders_kept((light,), damaged, changed_pixels(img, damaged)[1] > 0)
     assert scene.bystanders_kept((light,), img.copy(), changed_pixels(img, img)[1] > 0)
+
+
+def test_a_dyed_jacket_keeps_no_rim_of_its_old_colour(pipeline):
+    """vtest frame 640's red jacket dyed white: its edge, where the red blurs into the
+    background, follows the new colour instead of outlining it in red, and no pixel turns the
+    complement of red (a cyan rim). Measured: 68 of the 306 strongly red pixels near her stay
+    so (her scarf and hood among them) and none turns cyan; with the dye of the last stop, 97
+    stayed red and 12 turned cyan."""
+    from salsa_workers.person_edits import dye, garment, with_fringe
+
+    img, cam = _vtest(640)
+    decisions, masks, _ = pipeline.people(img, PATH, cam, None)
+    lab = cv2.cvtColor(img, cv2.COLOR_BGR2LAB).astype(int)
+    jackets = []
+    for k, person in masks.items():
+        x0, y0, x1, y1 = decisions[k].box
+        h = y1 - y0
+        upper = garment(img, person.mask, (y0 + 0.18 * h, y0 + 0.5 * h), (y0 + 0.12 * h, y0 + 0.72 * h))
+        if upper.any() and lab[upper][:, 1].mean() > 150:
+            jackets.append((person.mask, upper))
+    assert len(jackets) == 1, "one red jacket in the frame"
+    mask, upper = jackets[0]
+    near = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))) > 0
+    edited, changed = dye(img, with_fringe(img, upper, near), (225, 225, 225), near)
+    person = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (9, 9))) > 0
+    new = cv2.cvtColor(edited, cv2.COLOR_BGR2LAB).astype(int)
+    red_before, red_after = int(((lab[..., 1] > 150) & person).sum()), int(((new[..., 1] > 150) & person).sum())
+    print(f"strongly red pixels near her: {red_before} -> {red_after}; cyan: {int(((new[..., 1] < 120) & changed).sum())}")
+    assert red_after <= 0.25 * red_before
+    assert not ((new[..., 1] < 120) & changed).any()
+    assert not changed[~near].any()

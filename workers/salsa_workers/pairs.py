@@ -29,7 +29,7 @@ from .measures import Clone, changed_pixels, cloned_structure, psnr_outside, sal
 from .models.editor import CATEGORIES, Prompts
 from .models.judge import DetectorJudge
 from .models.scene import person_side_light
-from .person_edits import GARMENT_MAX_DISTANCE, feathered, garment, lab_distance, paste_person, recolour, with_fringe
+from .person_edits import GARMENT_MAX_DISTANCE, dye, feathered, garment, lab_distance, paste_person, with_fringe
 from .relevance import CameraModel, Decision, RelevanceConfig, RelevanceFilter
 
 # The verification rule's thresholds, as dataset_schema/src/definitions.rs defines them.
@@ -382,9 +382,10 @@ class PairGenerator:
         near_person = self._dilate(mask, 2) > 0
         grown_upper = with_fringe(image, upper, near_person)
         grown_lower = with_fringe(image, lower, near_person) & ~grown_upper
-        bands = ((grown_upper | grown_lower) * 255).astype(np.uint8)
-        edited = recolour(image, grown_upper, colours[jacket])
-        edited = recolour(edited, grown_lower, trousers[legs])
+        # Each garment with its rim, the pixels that mix it with the background.
+        edited, upper_changed = dye(image, grown_upper, colours[jacket], near_person & ~grown_lower)
+        edited, lower_changed = dye(edited, grown_lower, trousers[legs], near_person & ~upper_changed)
+        bands = ((upper_changed | lower_changed) * 255).astype(np.uint8)
         edited = feathered(image, edited, bands)
         m = self._dilate(bands, 3)
         out.append(new_pair("appearance/clothing", "appearance", [p], edited, m, attributes=["clothing"], prompt_id="clothing",

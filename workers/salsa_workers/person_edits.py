@@ -25,7 +25,13 @@ def recolour(bgr: np.ndarray, region: np.ndarray, rgb: tuple) -> np.ndarray:
     shading = float(np.clip((new_l + 10.0) / (mean_l + 10.0), 0.5, 2.5))
     sel[:, 0] = np.clip(new_l + shading * (l - mean_l), 0, 255)
     chroma = min(1.0, new_l / max(float(target[0]), 1.0))
-    sel[:, 1:] = 128.0 + chroma * (target[1:] - 128.0) + 0.5 * (sel[:, 1:] - sel[:, 1:].mean(axis=0))
+    # Each pixel keeps its saturation relative to the garment's: the blur at the garment's
+    # edge, less saturated than the cloth, stays so in the new colour (an offset from the mean
+    # would turn it the new colour's complement: a red coat dyed grey got a cyan rim).
+    ab = sel[:, 1:] - 128.0
+    mean_chroma = float(np.linalg.norm(ab.mean(axis=0)))
+    relative = np.clip(np.linalg.norm(ab, axis=1) / mean_chroma, 0.0, 1.5)[:, None] if mean_chroma >= 10.0 else 1.0
+    sel[:, 1:] = 128.0 + chroma * (target[1:] - 128.0) * relative
     lab[r] = sel
     out = bgr.copy()
     out[by:by + bh, bx:bx + bw][r] = cv2.cvtColor(np.clip(lab, 0, 255).astype(np.uint8), cv2.COLOR_LAB2BGR)[r]
@@ -110,6 +116,40 @@ def garment(bgr: np.ndarray, mask: np.ndarray, sample_rows: tuple, reach_rows: t
             keep[y0:y1, x0:x1] |= piece
     out[ry0:ry1, bx:bx + bw] = keep
     return out
+
+
+def dye(bgr: np.ndarray, garment: np.ndarray, rgb: tuple, allowed: np.ndarray, px: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """`garment` (bool) recoloured `rgb` (`recolour`), and its rim: the pixels within `px` of
+    it, inside `allowed`, that mix the garment with what lies beyond `allowed` (an edge's blur,
+    which no mask follows). Each rim pixel is read as a mix of the garment's mean colour and
+    the mean of the nearby pixels beyond (its share of the garment where its colour lies
+    between the two) and made the same mix of the new colour and that background, within the
+    range of the two. Left as they were, they outline the new colour in the old one. Returns
+    the image and the pixels it changed (bool)."""
+    out = recolour(bgr, garment, rgb)
+    changed = garment.copy()
+    if not garment.any():
+        return out, changed
+    H, W = garment.shape[:2]
+    bx, by, bw, bh = cv2.boundingRect(garment.astype(np.uint8))
+    pad = px + 6
+    y0, y1, x0, x1 = max(0, by - pad), min(H, by + bh + pad), max(0, bx - pad), min(W, bx + bw + pad)
+    g = garment[y0:y1, x0:x1]
+    o = bgr[y0:y1, x0:x1].astype(np.float32)
+    beyond = (~allowed[y0:y1, x0:x1]).astype(np.float32)
+    weight = cv2.blur(beyond, (11, 11))
+    back = cv2.blur(o * beyond[..., None], (11, 11)) / np.maximum(weight, 1e-3)[..., None]
+    old, new = o[g].mean(axis=0), out[y0:y1, x0:x1][g].astype(np.float32).mean(axis=0)
+    span = old[None, None, :] - back
+    near = cv2.dilate(g.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1,) * 2)) > 0
+    edge = near & ~g & allowed[y0:y1, x0:x1] & (weight > 0.05) & (np.linalg.norm(span, axis=2) >= GARMENT_MAX_DISTANCE)
+    share = np.clip(((o - back) * span).sum(axis=2) / np.maximum((span * span).sum(axis=2), 1.0), 0.0, 1.0)
+    mixed = o + share[..., None] * (new - old)[None, None, :]
+    lo, hi = np.minimum(back, new[None, None, :]), np.maximum(back, new[None, None, :])
+    mixed = np.clip(np.clip(mixed, lo, hi), 0, 255).round().astype(np.uint8)
+    out[y0:y1, x0:x1][edge] = mixed[edge]
+    changed[y0:y1, x0:x1] |= edge
+    return out, changed
 
 
 FEATHER_SIGMA_PX = 1.0  # the width of a person-only edit's fade at the mask's edge

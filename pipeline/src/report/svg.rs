@@ -195,3 +195,62 @@ pub fn scatter(class: &str, title: &str, points: &[(f64, f64)], curves: &[Curve]
     );
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The value of `attr` on each element that starts with `open` (for example `<rect class="bar"`).
+    fn attrs(svg: &str, open: &str, attr: &str) -> Vec<f64> {
+        svg.match_indices(open)
+            .map(|(at, _)| {
+                let tag = &svg[at..at + svg[at..].find('>').expect("a closed tag")];
+                let key = format!(" {attr}=\"");
+                let from = tag.find(&key).expect("the attribute") + key.len();
+                tag[from..from + tag[from..].find('"').expect("a quoted value")].parse().expect("a number")
+            })
+            .collect()
+    }
+
+    #[test]
+    fn text_from_a_dataset_is_escaped_everywhere_it_is_drawn() {
+        let hostile = r#"<script>alert("x")</script> & co"#;
+        let plots = [
+            bars("c", hostile, &[hostile.to_owned()], &[1.0], hostile),
+            funnel("c", hostile, &[(hostile.to_owned(), 3)]),
+            scatter("c", hostile, &[(1.0, 2.0)], &[(hostile, "line", &[(0.0, 1.0), (1.0, 2.0)])], hostile, hostile),
+        ];
+        for svg in plots {
+            assert!(!svg.contains("<script") && !svg.contains("\"x\""), "{svg}");
+            assert!(svg.contains("&lt;script&gt;alert(&quot;x&quot;)&lt;/script&gt; &amp; co"));
+            assert_eq!(svg.matches("<svg").count(), 1);
+            assert!(svg.ends_with("</svg>"));
+        }
+    }
+
+    #[test]
+    fn bars_stand_in_proportion_on_a_round_scale() {
+        let labels: Vec<String> = ["a", "b", "c"].iter().map(|s| s.to_string()).collect();
+        let svg = bars("c", "t", &labels, &[10.0, 5.0, 0.0], "x");
+        let heights = attrs(&svg, r#"<rect class="bar""#, "height");
+        assert_eq!(heights.len(), 3);
+        assert!((heights[0] - 2.0 * heights[1]).abs() < 0.11 && heights[2] == 0.0, "{heights:?}");
+        // 10 is a round maximum: the tallest bar fills the plot.
+        assert!((heights[0] - (H - TOP - BOTTOM)).abs() < 0.06, "{heights:?}");
+        for (v, scale) in [(0.0, 1.0), (7.0, 10.0), (23.0, 25.0), (101.0, 200.0), (0.3, 0.5)] {
+            assert!((nice_max(v) - scale).abs() < 1e-9, "{v} -> {}", nice_max(v));
+        }
+        // Nothing to draw is still a plot, without dividing by zero.
+        let empty = bars("c", "t", &[], &[], "x");
+        assert!(attrs(&empty, r#"<rect class="bar""#, "height").is_empty() && !empty.contains("NaN"));
+    }
+
+    #[test]
+    fn the_funnel_s_bars_follow_their_counts_and_a_scatter_of_nothing_draws() {
+        let steps = [("frames".to_owned(), 40), ("relevant".to_owned(), 10), ("none".to_owned(), 0)];
+        let widths = attrs(&funnel("f", "t", &steps), r#"<rect class="bar""#, "width");
+        assert!((widths[0] - 4.0 * widths[1]).abs() < 0.21 && widths[2] == 1.0, "{widths:?}");
+        let svg = scatter("s", "t", &[], &[], "x", "y");
+        assert!(!svg.contains("NaN") && !svg.contains("inf") && svg.ends_with("</svg>"), "{svg}");
+    }
+}

@@ -48,8 +48,10 @@ GARMENT_HOLE_SHARE = 0.05
 
 def lab_distance(bgr: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     """The CIELAB distance between the mean colours of two regions (bool masks) of `bgr`."""
-    lab = cv2.cvtColor(bgr, cv2.COLOR_BGR2LAB).astype(np.float32)
-    return float(np.linalg.norm(lab[a].mean(axis=0) - lab[b].mean(axis=0)))
+    x, y, w, h = cv2.boundingRect((a | b).astype(np.uint8))
+    lab = cv2.cvtColor(np.ascontiguousarray(bgr[y:y + h, x:x + w]), cv2.COLOR_BGR2LAB).astype(np.float32)
+    ra, rb = a[y:y + h, x:x + w], b[y:y + h, x:x + w]
+    return float(np.linalg.norm(lab[ra].mean(axis=0) - lab[rb].mean(axis=0)))
 
 
 def with_fringe(bgr: np.ndarray, garment: np.ndarray, allowed: np.ndarray, px: int = 2) -> np.ndarray:

@@ -387,3 +387,30 @@ window.addEventListener("load", function () {
     std::fs::write(&index, h).map_err(|e| report_err(&index, e))?;
     Ok(index)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_pair_row_escapes_what_the_dataset_says_and_shows_its_three_images() {
+        let p = PairRef {
+            pair_id: "0a1b\"><img src=x>".into(),
+            bag: "<b>bag</b>.bag".into(),
+            frame_index: 7,
+            kind: "object".into(),
+            label: "seam & <i>".into(),
+            value: 0.12345,
+        };
+        let none = pair_row(&p, &BTreeMap::new());
+        assert!(!none.contains("<img src=x>") && !none.contains("<b>") && !none.contains("<i>"), "{none}");
+        assert!(none.contains("seam &amp; &lt;i&gt;") && none.contains("#7 · 0.123") && !none.contains("<figure>"), "{none}");
+        let thumbs = BTreeMap::from([(p.pair_id.clone(), "p0".to_owned())]);
+        let row = pair_row(&p, &thumbs);
+        for what in ["original", "edited", "mask"] {
+            assert!(row.contains(&format!(r#"src="img/p0-{what}.jpg""#)), "{row}");
+        }
+        assert_eq!(row.matches("<figure>").count(), 3);
+        assert_eq!((opt(None, 2), opt(Some(0.5), 2)), ("-".to_owned(), "0.50".to_owned()));
+    }
+}

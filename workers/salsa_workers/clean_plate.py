@@ -148,7 +148,7 @@ class CleanPlates:
             # Each frame is moved to meet the frame on its own: frames aligned on the ground see
             # the sky, and light that changed, each a little differently, and a plate that
             # switches between them inside the hole would meet the frame with only one.
-            warped.append(meet_the_frame(img_w, self.image[roi], hole_r, ok & (others_r == 0)))
+            warped.append(meet_the_frame(img_w, self.image[roi], hole_r, ok & (others_r == 0), border))
             # Around the hole too: meet_the_frame compares the plate with the frame there.
             valid.append(ok)
             all_round.append(int((border & ok).sum()) >= MIN_BORDER_SHARE * max(1, int(border.sum())))
@@ -171,7 +171,7 @@ class CleanPlates:
         # a walker the frames, aligned on the ground, often see the sky a little differently.
         first = np.where(agree, np.argmax(close, axis=0), np.argmax(ok, axis=0))
         value = np.take_along_axis(stack, first[None, ..., None].repeat(3, axis=-1), axis=0)[0].astype(np.uint8)
-        value = meet_the_frame(value, self.image[roi], hole_r, ok.any(axis=0) & (others_r == 0))
+        value = meet_the_frame(value, self.image[roi], hole_r, ok.any(axis=0) & (others_r == 0), border)
         got = agree & (hole_r > 0)
         got_u8 = cv2.morphologyEx(got.astype(np.uint8) * 255, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) & hole_r
         covered[roi] = got_u8
@@ -180,13 +180,13 @@ class CleanPlates:
         return Plate(pixels, covered, len(warped))
 
 
-def meet_the_frame(plate: np.ndarray, image: np.ndarray, hole: np.ndarray, usable: np.ndarray) -> np.ndarray:
+def meet_the_frame(plate: np.ndarray, image: np.ndarray, hole: np.ndarray, usable: np.ndarray, border: np.ndarray | None = None) -> np.ndarray:
     """The plate moved to meet the frame along the hole's border, its own gradients kept (the
     gradient domain's answer, Poisson's with the membrane approximated): the difference
     frame - plate on the hole's border ring (border_ring), where the plate is `usable` (an
     aligned frame sees it, no other person), spread into the hole by normalised Gaussian
-    convolution and added."""
-    ring = border_ring(hole) & usable
+    convolution and added. `border`: border_ring(hole), when the caller has it already."""
+    ring = (border_ring(hole) if border is None else border) & usable
     out = plate.astype(np.float32)
     if int(ring.sum()) < 8:
         return plate

@@ -118,10 +118,7 @@ mod tests {
     use dataset_schema::work::{STATUS_ERROR, STATUS_NO_PEOPLE, STATUS_PAIRS};
 
     fn scratch(name: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("salsa-journal-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        dir
+        super::super::scratch_dir(&format!("journal-{name}"))
     }
 
     fn result(item_id: &str, status: u8) -> WorkResult {

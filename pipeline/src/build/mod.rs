@@ -20,3 +20,12 @@ pub mod resume;
 pub mod scheduler;
 
 pub use orchestrator::{BuildOptions, BuildReport};
+
+/// An empty folder of one test's own, under the system's temporary folder.
+#[cfg(test)]
+pub(crate) fn scratch_dir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("salsa-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}

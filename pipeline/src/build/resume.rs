@@ -240,12 +240,8 @@ pub fn keep_or_start_over(dataset: &Path, identity: &serde_json::Value, restart:
 mod tests {
     use super::*;
 
-    /// An empty folder of this test's own.
     fn scratch(name: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("salsa-resume-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        dir
+        super::super::scratch_dir(&format!("resume-{name}"))
     }
 
     fn record(grow: f64) -> serde_json::Value {

@@ -228,7 +228,8 @@ def serve(worker: Worker, *, job: str, connect=(), listen=(), mode: str = "peer"
     """Answers work items until interrupted (or `max_items`). `respond` turns a query's
     payload into its replies; by default the one result of `worker.process`."""
     respond = respond or (lambda payload: [worker.process(payload)])
-    parent = os.getppid()
+    if exit_with_parent:
+        watch_parent(worker.worker_id)
     session = open_session(lambda: zenoh_config(connect, listen, mode, zenoh_config_file), connect, connect_timeout_s)
     queryable = session.declare_queryable(f"salsa/{job}/worker/{worker.worker_id}/work")
     token = session.liveliness().declare_token(f"salsa/{job}/alive/{worker.worker_id}")
@@ -239,9 +240,6 @@ def serve(worker: Worker, *, job: str, connect=(), listen=(), mode: str = "peer"
         while max_items is None or done < max_items:
             q = queryable.try_recv()
             if q is None:
-                if exit_with_parent and os.getppid() != parent:
-                    log(f"worker {worker.worker_id}: the process that started it is gone; exiting")
-                    break
                 time.sleep(poll_s)
                 continue
             payload = q.payload.to_bytes() if q.payload is not None else b""
@@ -257,6 +255,21 @@ def serve(worker: Worker, *, job: str, connect=(), listen=(), mode: str = "peer"
         token.undeclare()
         queryable.undeclare()
         session.close()
+
+
+def watch_parent(worker_id: str, poll_s: float = 0.25) -> None:
+    """Ends this process as soon as the one that started it is gone, even in the middle of an
+    item or with more items already received: their orchestrator died with their results (it
+    journals only what it receives), and a worker computing for nobody holds a GPU."""
+    parent = os.getppid()
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        log(f"worker {worker_id}: the process that started it is gone; exiting")
+        os._exit(0)
+
+    threading.Thread(target=watch, name="watch-parent", daemon=True).start()
 
 
 def open_session(make_config, connect, timeout_s: float):

@@ -74,11 +74,26 @@ def make_bag(bag_dir) -> BagFactory:
     return BagFactory(bag_dir)
 
 
+# The 8 s Jackal sidewalk bag the build, multi-host, access-control and wheel tests build.
+BAG = dict(robot="jackal", scenario="sidewalk", seconds=8.0, camera_rate=10.0, compression="lz4")
+
+
+@pytest.fixture(scope="session")
+def clean_build(make_bag, tmp_path_factory) -> tuple[Path, Path, str]:
+    """BAG built with two local workers and the defaults, once for every module that compares
+    a build against it: (the bag, the dataset, salsa's stdout)."""
+    bag = make_bag("build", **BAG)
+    out = tmp_path_factory.mktemp("clean") / "ds"
+    r = run_salsa("build", bag, "--out", out, "--workers", "2")
+    assert "pairs:" in r.stdout
+    return bag, out, r.stdout
+
+
 @pytest.fixture(scope="session")
 def built_dataset(make_bag, tmp_path_factory) -> Path:
     """An 8 s Jackal sidewalk bag built with two local CPU workers (for report and eval), its
     identity variants from a bank of its own people (as the demo builds)."""
-    bag = make_bag("built", robot="jackal", scenario="sidewalk", seconds=8.0, camera_rate=10.0, compression="lz4")
+    bag = make_bag("built", **BAG)
     out = tmp_path_factory.mktemp("built") / "ds"
     config = out.parent / "salsa.toml"
     config.write_text('[worker.bank]\nsource = "dataset"\n')

@@ -16,8 +16,8 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, run_salsa, salsa_bin
-from test_build import BAG, pair_content
+from conftest import BAG, ROOT, run_salsa, salsa_bin
+from test_build import pair_content
 from test_worker import free_port
 
 ROLES = ("router", "serve", "client", "worker", "orchestrator", "intruder")
@@ -163,13 +163,13 @@ def test_only_workers_may_declare_a_worker(certs, make_bag, built_dataset, tmp_p
                                  "--id", wid, "--zenoh-config", str(conf_file(certs, role)), "--config", str(tmp_path / "worker.toml")],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
-    workers = [worker("worker", "good"), worker("intruder", "intruder")]
+    workers = [worker("worker", "good"), worker("worker", "good2"), worker("intruder", "intruder")]
     try:
         r = subprocess.run([str(salsa_bin()), "build", str(make_bag("built", **BAG)), "--out", str(tmp_path / "ds"), "--workers", "0",
                             "--connect", endpoint, "--config", str(tmp_path / "build.toml"), "-v"], capture_output=True, text=True, timeout=900)
         assert r.returncode == 0, r.stderr[-3000:]
         ready = {json.loads(l)["worker"] for l in r.stderr.splitlines() if l.startswith("{") and json.loads(l)["event"] == "worker_ready"}
-        assert ready == ({"good"} if policy else {"good", "intruder"}), ready
+        assert ready == ({"good", "good2"} if policy else {"good", "good2", "intruder"}), ready
         assert pair_content(tmp_path / "ds") == pair_content(built_dataset)
     finally:
         for w in workers:

@@ -17,11 +17,9 @@ import sys
 import time
 
 import pytest
-from conftest import inspect_frames, run_salsa, salsa_bin
+from conftest import BAG, inspect_frames, run_salsa, salsa_bin
 from mcap.reader import make_reader
 from test_worker import free_port
-
-BAG = dict(robot="jackal", scenario="sidewalk", seconds=8.0, camera_rate=10.0, compression="lz4")
 
 
 def stored_pairs(dataset, image_topic="/salsa/pairs/patch") -> dict[str, tuple[bytes, bytes]]:
@@ -118,13 +116,30 @@ def bag(make_bag):
 
 
 @pytest.fixture(scope="module")
-def clean(bag, tmp_path_factory):
-    out = tmp_path_factory.mktemp("clean") / "ds"
-    r = run_salsa("build", bag, "--out", out, "--workers", "2")
-    assert "pairs:" in r.stdout
+def clean(clean_build):
+    """The clean build of `bag`: (dataset, pair content, stdout)."""
+    _, out, stdout = clean_build
     content = pair_content(out)
     assert len(content) >= 20
-    return out, content, r.stdout
+    return out, content, stdout
+
+
+@pytest.fixture(scope="module")
+def short_bag(make_bag):
+    """Four frames with people: enough for a fault to strike mid-build, and a quarter of the
+    8 s bag's model time on each of the many builds the fault tests make."""
+    return make_bag("short", robot="jackal", scenario="sidewalk", seconds=4.0, camera_rate=10.0, compression="lz4")
+
+
+@pytest.fixture(scope="module")
+def short_clean(short_bag, tmp_path_factory):
+    """The short bag's clean build with two local workers: (dataset, pair content, frames)."""
+    out = tmp_path_factory.mktemp("short-clean") / "ds"
+    r = run_salsa("build", short_bag, "--out", out, "--workers", "2")
+    content = pair_content(out)
+    frames = int(r.stdout.split("total: frames ", 1)[1].split(" ", 1)[0])
+    assert frames >= 4 and len(content) >= 10, r.stdout
+    return out, content, frames
 
 
 def test_clean_build_writes_pairs_people_and_export(clean, tmp_path):
@@ -169,21 +184,21 @@ def test_clean_build_writes_pairs_people_and_export(clean, tmp_path):
         assert m.any() and not np.array_equal(o, e)
 
 
-def test_same_build_with_one_worker_gives_the_same_pairs(bag, clean, tmp_path):
+def test_same_build_with_one_worker_gives_the_same_pairs(short_bag, short_clean, tmp_path):
     out = tmp_path / "one"
-    run_salsa("build", bag, "--out", out, "--workers", "1")
-    assert pair_content(out) == clean[1]
+    run_salsa("build", short_bag, "--out", out, "--workers", "1")
+    assert pair_content(out) == short_clean[1]
     before = (out / "pairs.mcap").read_bytes()
-    again = run_salsa("build", bag, "--out", out, "--workers", "1")
+    again = run_salsa("build", short_bag, "--out", out, "--workers", "1")
     assert "is up to date" in again.stderr
     assert (out / "pairs.mcap").read_bytes() == before
     # From scratch again, one worker of the same id: the same file, byte for byte.
     fresh = tmp_path / "fresh"
-    run_salsa("build", bag, "--out", fresh, "--workers", "1")
+    run_salsa("build", short_bag, "--out", fresh, "--workers", "1")
     assert (fresh / "pairs.mcap").read_bytes() == before
 
 
-def test_a_1_1_build_stores_whole_frames_and_the_same_pairs(bag, clean, tmp_path):
+def test_a_1_1_build_stores_whole_frames_and_the_same_pairs(short_bag, short_clean, tmp_path):
     """Issue 12: the 1.x layout (`pair_format = "1.1"`) and 2.0 of the same bag have the same
     pair ids; exported, the same original.png, the same edited.png inside every patch, and
     2.0's edited.png is its original outside the patch. Read with the stock reader and
@@ -194,16 +209,16 @@ def test_a_1_1_build_stores_whole_frames_and_the_same_pairs(bag, clean, tmp_path
     from salsa_workers.reader import open_dataset
 
     out = tmp_path / "v1"
-    run_salsa("build", bag, "--out", out, "--workers", "1", "--config", config(tmp_path, pair_format="1.1"))
+    run_salsa("build", short_bag, "--out", out, "--workers", "2", "--config", config(tmp_path, pair_format="1.1"))
     with open(out / "pairs.mcap", "rb") as f:
         r = make_reader(f)
         topics = {ch.topic for ch in r.get_summary().channels.values()}
         build = {m.name: m.metadata for m in r.iter_metadata()}["salsa.build"]
     assert "/salsa/pairs/edited" in topics and "/salsa/pairs/patch" not in topics and build["format_version"] == "1.1"
-    v1, v2 = stored_pairs(out, image_topic="/salsa/pairs/edited"), stored_pairs(clean[0])
+    v1, v2 = stored_pairs(out, image_topic="/salsa/pairs/edited"), stored_pairs(short_clean[0])
     assert set(v1) == set(v2)
     exports = {}
-    for name, ds in (("v1", out), ("v2", clean[0])):
+    for name, ds in (("v1", out), ("v2", short_clean[0])):
         run_salsa("export", ds, "--out", tmp_path / f"export-{name}")
         exports[name] = tmp_path / f"export-{name}"
     for pid in sorted(v2):
@@ -224,7 +239,7 @@ def test_a_1_1_build_stores_whole_frames_and_the_same_pairs(bag, clean, tmp_path
         # 1.x's edited image outside the patch is the worker's decode of the JPEG.
         assert np.abs(e1[outside].astype(int) - o1[outside].astype(int)).max() <= 12, pid
     # The Python reader rebuilds both alike.
-    a, b = open_dataset(out).pairs(), open_dataset(clean[0]).pairs()
+    a, b = open_dataset(out).pairs(), open_dataset(short_clean[0]).pairs()
     for pid in sorted(v2)[:4]:
         pa, pb = a.by_id(pid), b.by_id(pid)
         assert np.array_equal(pa["original"], pb["original"]) and np.array_equal(pa["mask"], pb["mask"])
@@ -236,18 +251,18 @@ def test_a_1_1_build_stores_whole_frames_and_the_same_pairs(bag, clean, tmp_path
     assert total["v2"] < 0.4 * total["v1"], total
 
 
-def test_worker_killed_mid_build(bag, clean, tmp_path, busy_machine):
+def test_worker_killed_mid_build(short_bag, short_clean, tmp_path, busy_machine):
     out = tmp_path / "killed"
-    proc = start_build(bag, out, "--workers", "2", "--config", config(tmp_path, job="kill"))
-    wait_journaled(out, 2, proc)
+    proc = start_build(short_bag, out, "--workers", "2", "--config", config(tmp_path, job="kill"))
+    wait_journaled(out, 1, proc)
     killed = subprocess.run(["pkill", "-KILL", "-f", "--", "--id kill-w0 "], check=False)
     assert killed.returncode == 0, "no worker process matched"
     stdout, _ = finish(proc)
-    assert pair_content(out) == clean[1]
+    assert pair_content(out) == short_clean[1]
 
 
 @pytest.mark.parametrize("fault", ["hang-after:1", "garbage-after:0", "duplicate", "wrong-ids"])
-def test_faulty_hand_started_worker(bag, clean, tmp_path, fault, busy_machine):
+def test_faulty_hand_started_worker(short_bag, short_clean, tmp_path, fault, busy_machine):
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     job = "fault" + fault.split("-")[0].split(":")[0]
@@ -257,19 +272,19 @@ def test_faulty_hand_started_worker(bag, clean, tmp_path, fault, busy_machine):
     bad = hand_worker(endpoint, job, "bad", fault)
     # A short heartbeat timeout, so that the frozen worker's items come back soon; the good
     # worker's frames, slow on a busy machine, stay its own however long they take.
-    proc = start_build(bag, out, "--workers", "1", "--listen", endpoint, "-v", "--config", config(tmp_path, job=job, heartbeat_timeout_secs=8.0))
+    proc = start_build(short_bag, out, "--workers", "1", "--listen", endpoint, "-v", "--config", config(tmp_path, job=job, heartbeat_timeout_secs=8.0))
     try:
         stdout, stderr = finish(proc)
     finally:
         bad.kill()
         bad.wait()
-    assert pair_content(out) == clean[1]
+    assert pair_content(out) == short_clean[1]
     events = events_of(stderr)
     kinds = {e["event"] for e in events if e.get("worker") == "bad"}
     assert "worker_ready" in kinds, kinds
     good = [e for e in events if e.get("worker", "bad") != "bad" and e["event"] in ("lost", "worker_benched", "malformed")]
     assert not good, f"the good worker lost items or was benched: {good}"
-    assert "frames 14 (" in stdout and "failed 0" in stdout, stdout
+    assert f"frames {short_clean[2]} (" in stdout and "failed 0" in stdout, stdout
     if fault.startswith("hang"):
         # Its heartbeats stopped with its item: taken back within the timeout, the item it
         # was working on charged one death, the queued one nothing.
@@ -319,16 +334,9 @@ def test_workers_killed_again_and_again_lose_no_frame(bag, clean, tmp_path, busy
     assert sum(e["charged"] for e in lost) <= kills, lost
 
 
-@pytest.fixture(scope="module")
-def short_bag(make_bag):
-    return make_bag("short", robot="jackal", scenario="sidewalk", seconds=4.0, camera_rate=10.0, compression="lz4")
-
-
-def test_workers_three_times_slower_than_the_heartbeat_timeout_lose_nothing(short_bag, tmp_path, busy_machine):
+def test_workers_three_times_slower_than_the_heartbeat_timeout_lose_nothing(short_bag, short_clean, tmp_path, busy_machine):
     """Issue 27: every worker takes three heartbeat timeouts over each frame, heartbeating all
     the while: the build completes with every frame, no item lost and no strike."""
-    want = tmp_path / "want"
-    run_salsa("build", short_bag, "--out", want, "--workers", "1", "--config", config(tmp_path, job="slowref"))
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     job = "slow"
@@ -342,7 +350,7 @@ def test_workers_three_times_slower_than_the_heartbeat_timeout_lose_nothing(shor
         for w in slow:
             w.kill()
             w.wait()
-    assert pair_content(out) == pair_content(want)
+    assert pair_content(out) == short_clean[1]
     assert "items lost 0 (none)" in stdout and "strikes 0" in stdout and "failed 0" in stdout, stdout
     events = events_of(stderr)
     results = [e for e in events if e["event"] == "result"]
@@ -350,23 +358,23 @@ def test_workers_three_times_slower_than_the_heartbeat_timeout_lose_nothing(shor
     assert not [e for e in events if e["event"] in ("lost", "worker_benched", "requeue")]
 
 
-def test_orchestrator_killed_and_restarted(bag, clean, tmp_path):
+def test_orchestrator_killed_and_restarted(short_bag, short_clean, tmp_path):
     out = tmp_path / "restart"
-    proc = start_build(bag, out, "--workers", "2", "--config", config(tmp_path, job="restart"))
-    wait_journaled(out, 4, proc)
+    proc = start_build(short_bag, out, "--workers", "2", "--config", config(tmp_path, job="restart"))
+    wait_journaled(out, 2, proc)
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     assert not (out / "pairs.mcap").exists()
     kept = journaled(out)
-    assert kept >= 4
-    # Its workers notice and exit.
+    assert kept >= 2
+    # Its workers notice and exit, even in the middle of a frame.
     deadline = time.time() + 20
     while time.time() < deadline and subprocess.run(["pgrep", "-f", "--", "--job restart "], capture_output=True).returncode == 0:
         time.sleep(0.2)
     assert subprocess.run(["pgrep", "-f", "--", "--job restart "], capture_output=True).returncode != 0, "orphaned workers"
-    r = run_salsa("build", bag, "--out", out, "--workers", "2", "--config", config(tmp_path, job="restart"))
+    r = run_salsa("build", short_bag, "--out", out, "--workers", "2", "--config", config(tmp_path, job="restart"))
     assert "up to date" in r.stderr
-    assert pair_content(out) == clean[1]
+    assert pair_content(out) == short_clean[1]
     assert not (out / ".build").exists()
 
 

@@ -8,6 +8,7 @@ import json
 import math
 import statistics
 
+import pytest
 from conftest import inspect_frames, run_salsa
 
 from salsa_testkit.scandgen.profiles import PROFILES
@@ -15,16 +16,26 @@ from salsa_testkit.scandgen.profiles import PROFILES
 TRUE_PITCH_DEG = 3.0
 
 
-def test_calibrate_recovers_the_true_pitch(make_bag, tmp_path):
+def true_mount() -> dict:
     x, y, z = PROFILES["jackal"]["camera"]["mount"]["xyz"]
-    mount = {"xyz": [x, y, z + 0.10], "rpy": [0.0, math.radians(TRUE_PITCH_DEG), 0.0]}
-    bag = make_bag("calibrate-pitched", robot="jackal", compression="lz4", camera_mount=mount)
+    return {"xyz": [x, y, z + 0.10], "rpy": [0.0, math.radians(TRUE_PITCH_DEG), 0.0]}
+
+
+@pytest.fixture(scope="module")
+def pitched(make_bag, tmp_path_factory):
+    """The pitched bag and its build with the profile's camera (both tests read it)."""
+    bag = make_bag("calibrate-pitched", robot="jackal", compression="lz4", camera_mount=true_mount())
+    ds = tmp_path_factory.mktemp("pitched") / "ds"
+    run_salsa("build", bag, "--out", ds, "--workers", "2")
+    return bag, ds
+
+
+def test_calibrate_recovers_the_true_pitch(pitched, tmp_path):
+    bag, ds = pitched
     labelled = tmp_path / "labelled"
     run_salsa("label", bag, "--out", labelled)
     r = run_salsa("calibrate", labelled, check=False)
     assert r.returncode != 0 and "salsa build" in r.stderr + r.stdout  # no people before a build
-    ds = tmp_path / "ds"
-    run_salsa("build", bag, "--out", ds, "--workers", "2")
     fit = json.loads(run_salsa("calibrate", ds, "--json").stdout.splitlines()[-1])["jackal"]
     assert abs(math.degrees(fit["pitch_rad"]) - TRUE_PITCH_DEG) < 0.5, fit
     assert fit["used"] >= 8 and fit["rms_px"] < fit["profile_rms_px"], fit
@@ -54,22 +65,20 @@ def camera_disagreement(ds) -> float:
     return statistics.median(d)
 
 
-def test_a_build_calibrates_each_bag_in_a_first_pass(make_bag, tmp_path):
+def test_a_build_calibrates_each_bag_in_a_first_pass(pitched, tmp_path):
     """With `calibrate_per_bag`, the build fits the bag's camera before making pairs: the fit is
     the true pitch, recorded in the build's metadata, and the work items carry it, so that the
     camera now places people where the LiDAR does."""
-    x, y, z = PROFILES["jackal"]["camera"]["mount"]["xyz"]
-    mount = {"xyz": [x, y, z + 0.10], "rpy": [0.0, math.radians(TRUE_PITCH_DEG), 0.0]}
-    bag = make_bag("calibrate-pitched", robot="jackal", compression="lz4", camera_mount=mount)
-    plain, calibrated = tmp_path / "plain", tmp_path / "calibrated"
-    run_salsa("build", bag, "--out", plain, "--workers", "2")
+    bag, plain = pitched
+    true_z = true_mount()["xyz"][2]
+    calibrated = tmp_path / "calibrated"
     cfg = tmp_path / "build.toml"
     cfg.write_text("[build]\ncalibrate_per_bag = true\ncalibration_frames = 60\ncalibration_min_people = 8\n")
     r = run_salsa("build", bag, "--out", calibrated, "--workers", "2", "--config", cfg)
     assert "calibration: " in r.stderr and not (calibrated / ".build").exists(), r.stderr
     fit = json.loads(build_metadata(calibrated)["calibration"])[bag.name]
     assert fit["applied"] and fit["used"] >= 8, fit
-    assert abs(math.degrees(fit["pitch_rad"]) - TRUE_PITCH_DEG) < 0.5 and abs(fit["mount_z_m"] - (z + 0.10)) < 0.08, fit
+    assert abs(math.degrees(fit["pitch_rad"]) - TRUE_PITCH_DEG) < 0.5 and abs(fit["mount_z_m"] - true_z) < 0.08, fit
     build = json.loads(build_metadata(calibrated)["identity"])["build"]
     assert (build["calibrate_per_bag"], build["calibration_frames"], build["calibration_min_people"]) == (True, 60, 8), build
     before, after = camera_disagreement(plain), camera_disagreement(calibrated)

@@ -41,7 +41,7 @@ def test_a_claim_holds_only_beyond_the_seeds_spread(closed_loop):
 @pytest.mark.slow
 def test_closed_loop_experiment_scores_every_recipe(closed_loop, tmp_path):
     pytest.importorskip("torch")
-    r = subprocess.run([sys.executable, str(ROOT / "bench" / "closed_loop.py"), "--bags", "2", "--seconds", "10", "--epochs", "1", "--seeds", "1",
+    r = subprocess.run([sys.executable, str(ROOT / "bench" / "closed_loop.py"), "--bags", "2", "--seconds", "6", "--epochs", "1", "--seeds", "1",
                         "--keep", str(tmp_path)], capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     lines = r.stdout.splitlines()

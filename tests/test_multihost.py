@@ -14,8 +14,8 @@ import time
 import uuid
 
 import pytest
-from conftest import ROOT, run_salsa, salsa_bin
-from test_build import BAG, config, finish, journaled, pair_content
+from conftest import ROOT, salsa_bin
+from test_build import config, finish, journaled, pair_content
 
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None, reason="needs root and iproute2 for ip netns")]
 
@@ -76,10 +76,8 @@ def hosts():
 
 
 @pytest.fixture(scope="module")
-def local_build(make_bag, tmp_path_factory):
-    bag = make_bag("multihost", **BAG)
-    out = tmp_path_factory.mktemp("local") / "ds"
-    run_salsa("build", bag, "--out", out, "--workers", "2")
+def local_build(clean_build):
+    bag, out, _ = clean_build
     return bag, pair_content(out)
 
 

@@ -11,8 +11,8 @@ import subprocess
 import sys
 
 import pytest
-from conftest import ROOT, salsa_bin
-from test_build import BAG, pair_content
+from conftest import BAG, ROOT, salsa_bin
+from test_build import pair_content
 from test_worker import free_port
 
 # A fresh environment from the package registry: minutes, so not in the fast tier.
@@ -66,8 +66,10 @@ def test_a_worker_from_the_wheel_serves_a_build(fresh_venv, make_bag, built_data
     subprocess.run([str(py), "-m", "salsa_workers.bank", str(built_dataset), "--out", str(bank)], check=True, capture_output=True, cwd=d, env=env,
                    timeout=600)
     (tmp_path / "worker.toml").write_text(f'[bank]\nsource = "folder"\npath = "{bank}"\n')
-    worker = subprocess.Popen([str(py), "-m", "salsa_workers", "worker", "--connect", endpoint, "--job", "wheel", "--id", "gpu-host",
-                               "--config", str(tmp_path / "worker.toml")], cwd=d, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # Two workers of the wheel, as a host with two GPUs would start them (and half the wait).
+    workers = [subprocess.Popen([str(py), "-m", "salsa_workers", "worker", "--connect", endpoint, "--job", "wheel", "--id", f"gpu-host-{k}",
+                                 "--config", str(tmp_path / "worker.toml")], cwd=d, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+               for k in range(2)]
     try:
         # The build knows its workers' configuration (their identity is part of its own); the
         # bank it names here is this host's copy, and only its content counts.
@@ -76,8 +78,9 @@ def test_a_worker_from_the_wheel_serves_a_build(fresh_venv, make_bag, built_data
         r = subprocess.run([str(salsa_bin()), "build", str(bag), "--out", str(tmp_path / "ds"), "--workers", "0", "--listen", endpoint,
                             "--config", build_toml], capture_output=True, text=True, timeout=900)
         assert r.returncode == 0, r.stderr[-3000:]
-        assert "workers seen 1" in r.stdout, r.stdout
+        assert "workers seen 2" in r.stdout, r.stdout
     finally:
-        worker.terminate()
-        _, err = worker.communicate(timeout=60)
+        for w in workers:
+            w.terminate()
+        err = "".join(w.communicate(timeout=60)[1] for w in workers)
     assert pair_content(tmp_path / "ds") == pair_content(built_dataset), err[-2000:]

@@ -39,4 +39,7 @@ if [ "$production" = 1 ] && { [ ! -f "$pstamp" ] || [ workers/pyproject.toml -nt
   touch "$pstamp"
 fi
 echo "setup: building salsa (release)" >&2
-cargo build --release --quiet
+# Every target, tests included: the tests' dependencies (proptest) change features of crates
+# salsa shares with them, and a build of the binary alone would be compiled a second time,
+# zenoh and all, by `cargo test` (minutes on a small machine).
+cargo build --release --all-targets --quiet

@@ -12,9 +12,9 @@ if [ "${1:-}" = "--fast" ]; then
   shift
   bash scripts/setup.sh
   cargo test --release
-  .venv/bin/python -m pytest tests -q -m "not slow" "$@"
+  .venv/bin/python -m pytest tests -q --timeout 900 -m "not slow" "$@"
 else
   bash scripts/setup.sh --production
   cargo test --release
-  .venv/bin/python -m pytest tests -q "$@"
+  .venv/bin/python -m pytest tests -q --timeout 900 "$@"
 fi

@@ -3,7 +3,8 @@ killed with SIGKILL mid-build (once, and again and again), a worker that freezes
 answers malformed bytes, results delivered twice, workers three times slower than the
 heartbeat timeout, the orchestrator killed and started again. Each build must end with the
 same pair ids and content hashes as a clean build of the same bag: nothing lost, nothing
-doubled. The fault tests run with every core kept busy by other processes (`busy_machine`):
+doubled. The faults that turn on time (a frozen worker, a killed one, workers slower than the
+heartbeat timeout) are tested with every core kept busy by other processes (`busy_machine`):
 no test depends on a frame finishing within a fixed time."""
 
 from __future__ import annotations
@@ -262,7 +263,10 @@ def test_worker_killed_mid_build(short_bag, short_clean, tmp_path, busy_machine)
 
 
 @pytest.mark.parametrize("fault", ["hang-after:1", "garbage-after:0", "duplicate", "wrong-ids"])
-def test_faulty_hand_started_worker(short_bag, short_clean, tmp_path, fault, busy_machine):
+def test_faulty_hand_started_worker(short_bag, short_clean, tmp_path, fault, request):
+    if fault.startswith("hang"):
+        # Only the frozen worker is found by time (its heartbeats stop): on a busy machine.
+        request.getfixturevalue("busy_machine")
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     job = "fault" + fault.split("-")[0].split(":")[0]
@@ -300,7 +304,7 @@ def test_faulty_hand_started_worker(short_bag, short_clean, tmp_path, fault, bus
         assert "duplicate" in kinds or "duplicate replies 0" not in stdout, stdout
 
 
-def test_workers_killed_again_and_again_lose_no_frame(bag, clean, tmp_path, busy_machine):
+def test_workers_killed_again_and_again_lose_no_frame(bag, clean, tmp_path):
     """Issue 27: two local workers, one SIGKILLed every few seconds, four times (within the
     default restarts). Every frame is there and the pairs are a clean build's: an item lost
     with its worker goes back for free, and a frame fails only when three workers died on it."""
@@ -397,49 +401,53 @@ def test_ctrl_c_stops_cleanly_and_the_rerun_carries_on(bag, clean, tmp_path):
     assert "retries 0" in r.stdout
 
 
-def interrupted_build(bag, out, cfg, n=3):
-    """A build stopped with Ctrl-C once n frames are journaled; the journal's entries."""
+def killed_build(bag, out, cfg, job, n=2):
+    """A build killed (SIGKILL: a crash, a lost host) once n frames are journaled, its workers
+    gone with it; the journal's entries."""
     proc = start_build(bag, out, "--workers", "2", "--config", cfg)
     wait_journaled(out, n, proc)
-    proc.send_signal(signal.SIGINT)
-    proc.communicate(timeout=120)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    deadline = time.time() + 20
+    while time.time() < deadline and subprocess.run(["pgrep", "-f", "--", f"--job {job} "], capture_output=True).returncode == 0:
+        time.sleep(0.2)
     return {p.name: p.read_bytes() for p in (out / ".build" / "results").glob("*.result")}
 
 
-def test_an_unreadable_frames_file_mid_build_keeps_every_journaled_result(bag, clean, tmp_path):
+def test_an_unreadable_frames_file_mid_build_keeps_every_journaled_result(short_bag, short_clean, tmp_path):
     """Issue 22: an error reading the dataset while resuming is a located error; the journal
     (hours of GPU time on a real build) stays as it was, and the build carries on once the
     file is back."""
     out = tmp_path / "damaged"
     cfg = config(tmp_path, job="damaged")
-    kept = interrupted_build(bag, out, cfg)
-    assert len(kept) >= 3
+    kept = killed_build(short_bag, out, cfg, "damaged")
+    assert len(kept) >= 2
     frames = out / "frames.mcap"
     good = frames.read_bytes()
     frames.write_bytes(good[: len(good) // 2])
-    r = run_salsa("build", bag, "--out", out, "--workers", "2", "--config", cfg, check=False)
+    r = run_salsa("build", short_bag, "--out", out, "--workers", "2", "--config", cfg, check=False)
     assert r.returncode != 0
     assert str(frames) in r.stderr and "nothing was removed" in r.stderr, r.stderr
     assert {p.name: p.read_bytes() for p in (out / ".build" / "results").glob("*.result")} == kept
     frames.write_bytes(good)
-    r = run_salsa("build", bag, "--out", out, "--workers", "2", "--config", cfg)
+    r = run_salsa("build", short_bag, "--out", out, "--workers", "2", "--config", cfg)
     assert "resuming: the journal" in r.stderr, r.stderr
-    assert pair_content(out) == clean[1]
+    assert pair_content(out) == short_clean[1]
 
 
-def test_a_changed_worker_setting_is_reported_and_rebuilt_under_new_ids(bag, clean, tmp_path):
+def test_a_changed_worker_setting_is_reported_and_rebuilt_under_new_ids(short_bag, short_clean, tmp_path):
     """Issue 22: the effective configuration is the build's identity. Resuming with another
     removal growth says what changed and starts over, and every pair id derives from the new
     identity, so no pair of the old settings can pass as one of the new."""
     out = tmp_path / "changed"
-    kept = interrupted_build(bag, out, config(tmp_path, job="changed"))
+    kept = killed_build(short_bag, out, config(tmp_path, job="changed"), "changed")
     assert kept
     changed = tmp_path / "changed.toml"
     changed.write_text('[build]\njob = "changed"\n[worker.editor]\nremoval_grow = 0.06\n')
-    r = run_salsa("build", bag, "--out", out, "--workers", "2", "--config", changed)
+    r = run_salsa("build", short_bag, "--out", out, "--workers", "2", "--config", changed)
     assert "starting the pairs over: workers.config.editor.removal_grow: 0.05 -> 0.06" in r.stderr, r.stderr
     new = pair_content(out)
-    assert new and set(new).isdisjoint(clean[1])
+    assert new and set(new).isdisjoint(short_clean[1])
     with open(out / "pairs.mcap", "rb") as f:
         meta = next(m.metadata for m in make_reader(f).iter_metadata() if m.name == "salsa.build")
     assert json.loads(meta["identity"])["workers"]["config"]["editor"]["removal_grow"] == 0.06

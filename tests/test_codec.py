@@ -124,6 +124,32 @@ def test_the_stubs_typed_dicts_are_generated_from_the_declaration():
     assert list(decoded) == fields["WorkResult"] and list(decoded["pairs"][0]) == fields["Pair"]
 
 
+def test_the_workers_camera_is_the_declared_one():
+    """The workers' `CameraModel` has the declaration's fields in its order, takes a work
+    item's camera as it decodes and gives it back; its rotation is salsa's, which must be
+    Rz(yaw) Ry(pitch) Rx(roll), multiplied out here with numpy."""
+    import dataclasses
+    import math
+
+    import numpy as np
+
+    from salsa_workers.relevance import CameraModel
+
+    decoded = _codec.decode_work_item(_codec.encode_work_item(item()))["camera"]
+    assert [f.name for f in dataclasses.fields(CameraModel)] == list(decoded)
+    cam = CameraModel.from_work_item(decoded)
+    back = {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(cam).items()}
+    assert _codec.decode_work_item(_codec.encode_work_item({**item(), "camera": back}))["camera"] == decoded
+    with pytest.raises(TypeError, match="focal_mm"):
+        CameraModel.from_work_item({**decoded, "focal_mm": 4.0})
+    r, p, y = 0.07, -0.31, 1.2
+    rx = np.array([[1, 0, 0], [0, math.cos(r), -math.sin(r)], [0, math.sin(r), math.cos(r)]])
+    ry = np.array([[math.cos(p), 0, math.sin(p)], [0, 1, 0], [-math.sin(p), 0, math.cos(p)]])
+    rz = np.array([[math.cos(y), -math.sin(y), 0], [math.sin(y), math.cos(y), 0], [0, 0, 1]])
+    rotation = dataclasses.replace(cam, mount_rpy=(r, p, y)).rotation()
+    np.testing.assert_allclose(rotation, rz @ ry @ rx, atol=1e-12)
+
+
 def test_the_workers_people_records_have_the_keys_every_reader_types():
     """relevance.Decision.to_json writes what dataset_schema's `Person` reads, key for key."""
     from salsa_workers.relevance import Decision

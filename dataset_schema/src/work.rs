@@ -215,6 +215,29 @@ impl Ros1Field for Boxes {
     }
 }
 
+/// A sensor body -> base_link rotation from its roll, pitch and yaw (rad; ZYX: yaw, then pitch,
+/// then roll), row-major. The one implementation: salsa's transforms, its calibration and the
+/// workers' projection (`_codec.mount_rotation`) all use it.
+pub fn mount_rotation([roll, pitch, yaw]: [f64; 3]) -> [[f64; 3]; 3] {
+    let (sr, cr) = roll.sin_cos();
+    let (sp, cp) = pitch.sin_cos();
+    let (sy, cy) = yaw.sin_cos();
+    [[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], [-sp, cp * sr, cp * cr]]
+}
+
+impl CameraModel {
+    /// Camera body -> base_link.
+    pub fn rotation(&self) -> [[f64; 3]; 3] {
+        mount_rotation(self.mount_rpy)
+    }
+
+    /// The same camera at another resolution (its images were resized).
+    pub fn scaled(&self, width: u32, height: u32) -> CameraModel {
+        let (sx, sy) = (f64::from(width) / f64::from(self.width), f64::from(height) / f64::from(self.height));
+        CameraModel { width, height, fx: self.fx * sx, fy: self.fy * sy, cx: self.cx * sx, cy: self.cy * sy, ..self.clone() }
+    }
+}
+
 impl Invariants for CameraModel {
     fn check(&self) -> SchemaResult<()> {
         use crate::definitions::{INTRINSICS_SOURCES, MOUNT_SOURCES};

@@ -9,9 +9,10 @@ use serde::Serialize;
 
 use dataset_schema::people::Person;
 
-use crate::config::{CameraModel, Config, Mount};
+use crate::config::Config;
 use crate::dataset::Dataset;
 use crate::error::SalsaResult;
+use dataset_schema::work::CameraModel;
 
 /// One match: the foot point of a person's box (pixels) and the ground contact the LiDAR gave
 /// (base_link, m).
@@ -68,9 +69,9 @@ const HUBER_PX: f64 = 4.0;
 /// shift in x and y (pixels; only in the uncertainty analysis, never fitted).
 type Params = [f64; 6];
 
-fn project(cam: &CameraModel, base_height_m: f64, p: &Params, g: [f64; 2]) -> Option<(f64, f64)> {
-    let r = Mount { xyz: cam.mount.xyz, rpy: [p[1], p[0], cam.mount.rpy[2]] }.rotation();
-    let d = [g[0] - cam.mount.xyz[0], g[1] - cam.mount.xyz[1], -base_height_m - p[2]];
+fn project(cam: &CameraModel, p: &Params, g: [f64; 2]) -> Option<(f64, f64)> {
+    let r = dataset_schema::work::mount_rotation([p[1], p[0], cam.mount_rpy[2]]);
+    let d = [g[0] - cam.mount_xyz[0], g[1] - cam.mount_xyz[1], -cam.base_height_m - p[2]];
     // body = R^T d
     let b: [f64; 3] = std::array::from_fn(|j| r[0][j] * d[0] + r[1][j] * d[1] + r[2][j] * d[2]);
     if b[0] <= 0.1 {
@@ -79,10 +80,10 @@ fn project(cam: &CameraModel, base_height_m: f64, p: &Params, g: [f64; 2]) -> Op
     Some((cam.cx + p[4] - cam.fx * p[3] * b[1] / b[0], cam.cy + p[5] - cam.fy * p[3] * b[2] / b[0]))
 }
 
-fn residuals(cam: &CameraModel, base_height_m: f64, p: &Params, m: &[FootMatch]) -> Vec<f64> {
+fn residuals(cam: &CameraModel, p: &Params, m: &[FootMatch]) -> Vec<f64> {
     let mut out = Vec::with_capacity(2 * m.len());
     for x in m {
-        match project(cam, base_height_m, p, x.ground) {
+        match project(cam, p, x.ground) {
             Some((u, v)) => {
                 out.push(u - x.u);
                 out.push(v - x.v);
@@ -97,13 +98,13 @@ fn residuals(cam: &CameraModel, base_height_m: f64, p: &Params, m: &[FootMatch])
 }
 
 /// Gauss-Newton on Huber-weighted residuals over the parameters in `free`.
-fn solve(cam: &CameraModel, base_height_m: f64, start: Params, free: &[usize], m: &[FootMatch]) -> Params {
+fn solve(cam: &CameraModel, start: Params, free: &[usize], m: &[FootMatch]) -> Params {
     let mut p = start;
     for _ in 0..50 {
-        let r = residuals(cam, base_height_m, &p, m);
+        let r = residuals(cam, &p, m);
         let w: Vec<f64> = r.iter().map(|e| if e.abs() <= HUBER_PX { 1.0 } else { HUBER_PX / e.abs() }).collect();
         let n = free.len();
-        let jac = jacobian(cam, base_height_m, &p, free, m, &r);
+        let jac = jacobian(cam, &p, free, m, &r);
         // Normal equations (J^T W J) dx = -J^T W r, solved by Gaussian elimination.
         let mut a = vec![vec![0.0; n + 1]; n];
         for i in 0..n {
@@ -143,7 +144,7 @@ fn solve(cam: &CameraModel, base_height_m: f64, start: Params, free: &[usize], m
 }
 
 /// d residuals / d parameter, one row per parameter in `free`, by forward differences.
-fn jacobian(cam: &CameraModel, base_height_m: f64, p: &Params, free: &[usize], m: &[FootMatch], r: &[f64]) -> Vec<Vec<f64>> {
+fn jacobian(cam: &CameraModel, p: &Params, free: &[usize], m: &[FootMatch], r: &[f64]) -> Vec<Vec<f64>> {
     free.iter()
         .map(|&i| {
             let h = match i {
@@ -153,7 +154,7 @@ fn jacobian(cam: &CameraModel, base_height_m: f64, p: &Params, free: &[usize], m
             };
             let mut q = *p;
             q[i] += h;
-            residuals(cam, base_height_m, &q, m).iter().zip(r).map(|(a, b)| (a - b) / h).collect()
+            residuals(cam, &q, m).iter().zip(r).map(|(a, b)| (a - b) / h).collect()
         })
         .collect()
 }
@@ -191,19 +192,19 @@ fn inverse(mut a: Vec<Vec<f64>>) -> Option<Vec<Vec<f64>>> {
 
 /// The covariance of the parameters in `free` at `p`: sigma^2 (J^T J)^-1, sigma^2 the mean
 /// square residual over the degrees of freedom left; None where J^T J is singular.
-fn covariance(cam: &CameraModel, base_height_m: f64, p: &Params, free: &[usize], m: &[FootMatch]) -> Option<Vec<Vec<f64>>> {
-    let r = residuals(cam, base_height_m, p, m);
-    let jac = jacobian(cam, base_height_m, p, free, m, &r);
+fn covariance(cam: &CameraModel, p: &Params, free: &[usize], m: &[FootMatch]) -> Option<Vec<Vec<f64>>> {
+    let r = residuals(cam, p, m);
+    let jac = jacobian(cam, p, free, m, &r);
     let dof = r.len().saturating_sub(free.len()).max(1);
     let sigma2 = r.iter().map(|e| e * e).sum::<f64>() / dof as f64;
     let jtj = (0..free.len()).map(|i| (0..free.len()).map(|k| jac[i].iter().zip(&jac[k]).map(|(a, b)| a * b).sum()).collect()).collect();
     Some(inverse(jtj)?.into_iter().map(|row| row.into_iter().map(|v| v * sigma2).collect()).collect())
 }
 
-fn uncertainty(cam: &CameraModel, base_height_m: f64, p: &Params, free: &[usize], m: &[FootMatch]) -> Uncertainty {
+fn uncertainty(cam: &CameraModel, p: &Params, free: &[usize], m: &[FootMatch]) -> Uncertainty {
     let sd = |c: &Option<Vec<Vec<f64>>>, k: usize| c.as_ref().map_or(f64::INFINITY, |c| c[k][k].max(0.0).sqrt());
-    let fitted = covariance(cam, base_height_m, p, free, m);
-    let all = covariance(cam, base_height_m, p, &[0, 1, 2, 3, 4, 5], m);
+    let fitted = covariance(cam, p, free, m);
+    let all = covariance(cam, p, &[0, 1, 2, 3, 4, 5], m);
     let correlation = all.as_ref().map_or(1.0, |c| c[5][0] / (c[5][5] * c[0][0]).sqrt().max(1e-300));
     Uncertainty {
         pitch_deg: sd(&fitted, 0).to_degrees(),
@@ -226,15 +227,15 @@ fn rms(r: &[f64]) -> f64 {
 /// Fits the camera of `cam` (the profile's, the starting point) to the matches: first on
 /// all, then again without the matches whose residual is beyond 3 median absolute deviations
 /// (other objects, occlusions, boxes cut by the image edge).
-pub fn fit(cam: &CameraModel, base_height_m: f64, matches: &[FootMatch]) -> Option<Fit> {
+pub fn fit(cam: &CameraModel, matches: &[FootMatch]) -> Option<Fit> {
     if matches.len() < 5 {
         return None;
     }
-    let start: Params = [cam.mount.rpy[1], cam.mount.rpy[0], cam.mount.xyz[2], 1.0, 0.0, 0.0];
+    let start: Params = [cam.mount_rpy[1], cam.mount_rpy[0], cam.mount_xyz[2], 1.0, 0.0, 0.0];
     let focal = matches.len() >= FOCAL_MIN_PEOPLE;
     let free: &[usize] = if focal { &[0, 1, 2, 3] } else { &[0, 1, 2] };
-    let first = solve(cam, base_height_m, start, free, matches);
-    let r = residuals(cam, base_height_m, &first, matches);
+    let first = solve(cam, start, free, matches);
+    let r = residuals(cam, &first, matches);
     let per_match: Vec<f64> = r.chunks(2).map(|c| c[0].hypot(c[1])).collect();
     let mut sorted = per_match.clone();
     sorted.sort_by(f64::total_cmp);
@@ -246,7 +247,7 @@ pub fn fit(cam: &CameraModel, base_height_m: f64, matches: &[FootMatch]) -> Opti
     if inliers.len() < 5 {
         return None;
     }
-    let p = solve(cam, base_height_m, first, free, &inliers);
+    let p = solve(cam, first, free, &inliers);
     Some(Fit {
         pitch_rad: p[0],
         roll_rad: p[1],
@@ -256,9 +257,9 @@ pub fn fit(cam: &CameraModel, base_height_m: f64, matches: &[FootMatch]) -> Opti
         fitted_focal: focal,
         used: inliers.len(),
         given: matches.len(),
-        rms_px: rms(&residuals(cam, base_height_m, &p, &inliers)),
-        profile_rms_px: rms(&residuals(cam, base_height_m, &start, &inliers)),
-        uncertainty: uncertainty(cam, base_height_m, &p, free, &inliers),
+        rms_px: rms(&residuals(cam, &p, &inliers)),
+        profile_rms_px: rms(&residuals(cam, &start, &inliers)),
+        uncertainty: uncertainty(cam, &p, free, &inliers),
     })
 }
 
@@ -298,19 +299,19 @@ pub fn lidar_matches(ds: &Dataset, config: &Config) -> SalsaResult<BTreeMap<Stri
 
 /// The image row of a ground point `distance` m straight ahead of the camera, through the
 /// profile's camera (`fit` None) or the fitted one.
-pub fn foot_row(cam: &CameraModel, base_height_m: f64, fit: Option<&Fit>, distance: f64) -> Option<f64> {
+pub fn foot_row(cam: &CameraModel, fit: Option<&Fit>, distance: f64) -> Option<f64> {
     let p: Params = match fit {
         Some(f) => [f.pitch_rad, f.roll_rad, f.mount_z_m, f.fx / cam.fx, 0.0, 0.0],
-        None => [cam.mount.rpy[1], cam.mount.rpy[0], cam.mount.xyz[2], 1.0, 0.0, 0.0],
+        None => [cam.mount_rpy[1], cam.mount_rpy[0], cam.mount_xyz[2], 1.0, 0.0, 0.0],
     };
-    let yaw = cam.mount.rpy[2];
-    project(cam, base_height_m, &p, [cam.mount.xyz[0] + distance * yaw.cos(), cam.mount.xyz[1] + distance * yaw.sin()]).map(|(_, v)| v)
+    let yaw = cam.mount_rpy[2];
+    project(cam, &p, [cam.mount_xyz[0] + distance * yaw.cos(), cam.mount_xyz[1] + distance * yaw.sin()]).map(|(_, v)| v)
 }
 
 /// The config fragment that makes `salsa build --config` use the fit.
 pub fn config_fragment(robot: &str, cam: &CameraModel, f: &Fit) -> String {
-    let [x, y, _] = cam.mount.xyz;
-    let yaw = cam.mount.rpy[2];
+    let [x, y, _] = cam.mount_xyz;
+    let yaw = cam.mount_rpy[2];
     format!(
         "# salsa calibrate: {} of {} people, residual {:.2} px (the profile's {:.2} px)\n[robot.{robot}.camera]\nfx = {:.3}\nfy = {:.3}\nmount = {{ xyz = [{x}, {y}, {:.4}], rpy = [{:.6}, {:.6}, {yaw}] }}\n",
         f.used, f.given, f.rms_px, f.profile_rms_px, f.fx, f.fy, f.mount_z_m, f.roll_rad, f.pitch_rad
@@ -320,10 +321,21 @@ pub fn config_fragment(robot: &str, cam: &CameraModel, f: &Fit) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Mount;
 
     fn camera() -> CameraModel {
-        CameraModel { width: 1280, height: 720, fx: 640.0, fy: 640.0, cx: 640.0, cy: 360.0, mount: Mount { xyz: [0.25, 0.0, 0.45], rpy: [0.0; 3] } }
+        CameraModel {
+            width: 1280,
+            height: 720,
+            fx: 640.0,
+            fy: 640.0,
+            cx: 640.0,
+            cy: 360.0,
+            mount_xyz: [0.25, 0.0, 0.45],
+            mount_rpy: [0.0; 3],
+            base_height_m: 0.0635,
+            intrinsics_source: "profile".into(),
+            mount_source: "profile".into(),
+        }
     }
 
     #[test]
@@ -333,11 +345,11 @@ mod tests {
         let mut matches = Vec::new();
         for i in 0..30 {
             let g = [2.0 + 0.25 * i as f64, -2.0 + 0.13 * (i * 7 % 30) as f64];
-            let (u, v) = project(&assumed, 0.0635, &truth, g).unwrap();
+            let (u, v) = project(&assumed, &truth, g).unwrap();
             matches.push(FootMatch { u, v, ground: g });
         }
         matches.push(FootMatch { u: 100.0, v: 700.0, ground: [3.0, 0.0] }); // a wrong match
-        let f = fit(&assumed, 0.0635, &matches).unwrap();
+        let f = fit(&assumed, &matches).unwrap();
         assert!((f.pitch_rad - truth[0]).abs() < 1e-4 && (f.roll_rad - truth[1]).abs() < 1e-4 && (f.mount_z_m - 0.55).abs() < 1e-3, "{f:?}");
         assert_eq!((f.used, f.given), (30, 31));
         assert!(f.rms_px < 0.01 && f.profile_rms_px > 10.0);
@@ -362,10 +374,10 @@ mod tests {
         let mut matches = Vec::new();
         for i in 0..60 {
             let g = [3.0 + 0.2 * i as f64, -3.0 + 0.1 * (i * 13 % 60) as f64];
-            let (u, v) = project(&assumed, 0.0635, &truth, g).unwrap();
+            let (u, v) = project(&assumed, &truth, g).unwrap();
             matches.push(FootMatch { u: u + next(), v: v + next(), ground: g });
         }
-        let f = fit(&assumed, 0.0635, &matches).unwrap();
+        let f = fit(&assumed, &matches).unwrap();
         let s = &f.uncertainty;
         assert!(f.fitted_focal && s.fx.is_some(), "{f:?}");
         for (what, got, want, sd) in [

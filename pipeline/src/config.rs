@@ -98,7 +98,7 @@ impl Mount {
 
     /// Sensor body -> base_link rotation (ZYX: yaw, then pitch, then roll), as a matrix.
     pub fn rotation(&self) -> [[f64; 3]; 3] {
-        self.rigid().rotation.matrix()
+        dataset_schema::work::mount_rotation(self.rpy)
     }
 }
 
@@ -147,6 +147,27 @@ pub struct RobotProfile {
     pub base_height_m: f64,
     pub footprint: Footprint,
     pub camera: CameraModel,
+}
+
+impl RobotProfile {
+    /// Its camera as a work item carries it, the intrinsics and the mount from the given
+    /// sources (`definitions.rs`, `INTRINSICS_SOURCES` and `MOUNT_SOURCES`).
+    pub fn camera_model(&self, intrinsics_source: &str, mount_source: &str) -> dataset_schema::work::CameraModel {
+        let c = &self.camera;
+        dataset_schema::work::CameraModel {
+            width: c.width,
+            height: c.height,
+            fx: c.fx,
+            fy: c.fy,
+            cx: c.cx,
+            cy: c.cy,
+            mount_xyz: c.mount.xyz,
+            mount_rpy: c.mount.rpy,
+            base_height_m: self.base_height_m,
+            intrinsics_source: intrinsics_source.into(),
+            mount_source: mount_source.into(),
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -409,17 +430,24 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
 mod tests {
     #[test]
     fn a_mounts_rotation_is_zyx() {
-        // The ZYX matrix written out: Rz(yaw) Ry(pitch) Rx(roll).
+        // Rz(yaw) Ry(pitch) Rx(roll), multiplied out here; the mount's matrix and its
+        // quaternion (what tf chains compose) must both be it.
         let (r, p, y) = (0.07_f64, -0.31_f64, 1.2_f64);
         let (sr, cr) = r.sin_cos();
         let (sp, cp) = p.sin_cos();
         let (sy, cy) = y.sin_cos();
-        let expected =
-            [[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], [-sp, cp * sr, cp * cr]];
-        let got = Mount { xyz: [0.0; 3], rpy: [r, p, y] }.rotation();
-        for i in 0..3 {
-            for j in 0..3 {
-                assert!((got[i][j] - expected[i][j]).abs() < 1e-12, "{i},{j}: {} against {}", got[i][j], expected[i][j]);
+        let rx = [[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]];
+        let ry = [[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]];
+        let rz = [[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]];
+        let mul =
+            |a: [[f64; 3]; 3], b: [[f64; 3]; 3]| -> [[f64; 3]; 3] { std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum())) };
+        let expected = mul(mul(rz, ry), rx);
+        let mount = Mount { xyz: [0.0; 3], rpy: [r, p, y] };
+        for got in [mount.rotation(), mount.rigid().rotation.matrix()] {
+            for i in 0..3 {
+                for j in 0..3 {
+                    assert!((got[i][j] - expected[i][j]).abs() < 1e-12, "{i},{j}: {} against {}", got[i][j], expected[i][j]);
+                }
             }
         }
     }

@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from ._codec import mount_rotation
+
 
 @dataclass(frozen=True)
 class CameraModel:
@@ -50,9 +52,11 @@ class CameraModel:
 
     @classmethod
     def from_work_item(cls, c: Mapping[str, Any]) -> CameraModel:
-        """The model a work item carries (`_codec.decode_work_item(...)["camera"]`)."""
-        return cls(c["width"], c["height"], c["fx"], c["fy"], c["cx"], c["cy"], tuple(c["mount_xyz"]), tuple(c["mount_rpy"]), c["base_height_m"],
-                   c["intrinsics_source"], c["mount_source"])
+        """The model a work item carries (`_codec.decode_work_item(...)["camera"]`), field by
+        field under the declaration's names: a field the declaration gains and this class lacks
+        is a TypeError here, not a camera quietly missing it."""
+        fields: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in c.items()}
+        return cls(**fields)
 
     @property
     def calibrated(self) -> bool:
@@ -67,14 +71,9 @@ class CameraModel:
         return replace(self, width=width, height=height, fx=self.fx * sx, fy=self.fy * sy, cx=self.cx * sx, cy=self.cy * sy)
 
     def rotation(self) -> np.ndarray:
-        """Camera body -> base_link rotation (ZYX: yaw, pitch, roll)."""
-        r, p, y = self.mount_rpy
-        cr, sr, cp, sp, cy_, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-        return np.array([
-            [cy_ * cp, cy_ * sp * sr - sy * cr, cy_ * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy_ * cr, sy * sp * cr - cy_ * sr],
-            [-sp, cp * sr, cp * cr],
-        ])
+        """Camera body -> base_link rotation (ZYX: yaw, then pitch, then roll), salsa's own
+        (`_codec.mount_rotation`)."""
+        return np.array(mount_rotation(self.mount_rpy))
 
     def project(self, p_base: np.ndarray) -> tuple[float, float] | None:
         """Pixel (u, v) of a point in base_link (z from base_link), None behind the camera."""

@@ -247,6 +247,13 @@ fn encode_work_result<'py>(py: Python<'py>, result: &Bound<'py, PyAny>) -> PyRes
     Ok(PyBytes::new(py, &WorkResult::from_py(result, "result")?.encode()))
 }
 
+/// A sensor body -> base_link rotation from roll, pitch, yaw (rad), row-major: the one
+/// salsa's transforms and calibration use.
+#[pyfunction]
+fn mount_rotation(rpy: [f64; 3]) -> [[f64; 3]; 3] {
+    dataset_schema::work::mount_rotation(rpy)
+}
+
 /// A `salsa_msgs/Frame` as the JSON object of `salsa inspect frames --json`, as a dict.
 #[pyfunction]
 fn decode_frame<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyAny>> {
@@ -564,7 +571,7 @@ mod _codec {
     #[pymodule_export]
     use super::{
         check_bag_name, check_pair_id, decode_frame, decode_frame_bundle, decode_pair_bundle, decode_work_item, decode_work_result, derive_seed,
-        encode_work_item, encode_work_result, pair_id, typed_dict_stubs, Dataset, SchemaError,
+        encode_work_item, encode_work_result, mount_rotation, pair_id, typed_dict_stubs, Dataset, SchemaError,
     };
 
     /// The work records' schemas, generated from their declaration.

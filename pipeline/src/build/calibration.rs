@@ -6,13 +6,13 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use dataset_schema::work::CameraModel as ItemCamera;
+use dataset_schema::work::CameraModel;
 use serde::Serialize;
 
 use super::items::Frames;
 use super::journal::Journal;
 use crate::calibrate::{fit, people_matches, FootMatch};
-use crate::config::{CameraModel, Config, Mount};
+use crate::config::Config;
 use crate::error::{SalsaError, SalsaResult};
 
 /// The work options of the first pass: the build's, asking for the relevance decisions only
@@ -66,7 +66,7 @@ pub struct BagCalibration {
 /// the fit when at least `min_people` matches were used. `first` are the first pass's items.
 pub fn calibrate_bags(first: &Frames, journal: &Journal, config: &Config, build: &mut Frames) -> SalsaResult<BTreeMap<String, BagCalibration>> {
     // Per bag: the camera its items carry, and the matches of its people.
-    let mut matches: BTreeMap<String, (&ItemCamera, Vec<FootMatch>)> = BTreeMap::new();
+    let mut matches: BTreeMap<String, (&CameraModel, Vec<FootMatch>)> = BTreeMap::new();
     for it in &first.items {
         let cam = it.camera();
         let (_, entry) = matches.entry(it.bag.clone()).or_insert_with(|| (cam, Vec::new()));
@@ -78,19 +78,10 @@ pub fn calibrate_bags(first: &Frames, journal: &Journal, config: &Config, build:
     }
     let mut out = BTreeMap::new();
     for (bag, (item, m)) in matches {
-        let profile = CameraModel {
-            width: item.width,
-            height: item.height,
-            fx: item.fx,
-            fy: item.fy,
-            cx: item.cx,
-            cy: item.cy,
-            mount: Mount { xyz: item.mount_xyz, rpy: item.mount_rpy },
-        };
-        let f = fit(&profile, item.base_height_m, &m);
+        let f = fit(item, &m);
         let applied = f.as_ref().is_some_and(|f| f.used >= config.build.calibration_min_people);
         if let (true, Some(f)) = (applied, &f) {
-            let mut cam: ItemCamera = item.clone();
+            let mut cam: CameraModel = item.clone();
             if (cam.fx, cam.fy) != (f.fx, f.fy) {
                 cam.intrinsics_source = "fitted".into();
             }

@@ -69,11 +69,11 @@ pub fn fitted(camera: CameraModel, size: (u32, u32), robot: &str) -> Result<Came
     if w == 0 || h == 0 || (sx / sy - 1.0).abs() > 0.01 {
         return Err(format!(
             "the image is {w}x{h} and the {robot} profile's camera model is {}x{}: their aspect ratios differ, so no scaling of the model \
-             fits; give the camera's own intrinsics for this size ([robots.{robot}.camera] in the config)",
+             fits; give the camera's own intrinsics for this size ([robot.{robot}.camera] in the config)",
             camera.width, camera.height
         ));
     }
-    Ok(CameraModel { width: w, height: h, fx: camera.fx * sx, fy: camera.fy * sy, cx: camera.cx * sx, cy: camera.cy * sy, ..camera })
+    Ok(camera.scaled(w, h))
 }
 
 pub struct Frames {
@@ -140,26 +140,15 @@ impl Frames {
             // What is the embedded profile's is an assumption (SCAND publishes no camera
             // model); what the user's config changed, the user vouches for.
             let assumed = assumed_profiles.profile(robot).map(|a| &a.camera);
-            let (width, height, fx, fy, cx, cy, intrinsics_source) = match infos.get(frame.bag.as_str()) {
-                Some(i) => (i.width, i.height, i.fx, i.fy, i.cx, i.cy, "camera_info"),
+            let mount_source = if assumed.is_some_and(|a| a.mount == c.mount) { "profile" } else { "config" };
+            let camera = match infos.get(frame.bag.as_str()) {
+                Some(i) => {
+                    CameraModel { width: i.width, height: i.height, fx: i.fx, fy: i.fy, cx: i.cx, cy: i.cy, ..p.camera_model("camera_info", mount_source) }
+                }
                 None => {
                     let same = assumed.is_some_and(|a| (a.width, a.height, a.fx, a.fy, a.cx, a.cy) == (c.width, c.height, c.fx, c.fy, c.cx, c.cy));
-                    (c.width, c.height, c.fx, c.fy, c.cx, c.cy, if same { "profile" } else { "config" })
+                    p.camera_model(if same { "profile" } else { "config" }, mount_source)
                 }
-            };
-            let mount_source = if assumed.is_some_and(|a| a.mount == c.mount) { "profile" } else { "config" };
-            let camera = CameraModel {
-                width,
-                height,
-                fx,
-                fy,
-                cx,
-                cy,
-                mount_xyz: c.mount.xyz,
-                mount_rpy: c.mount.rpy,
-                base_height_m: p.base_height_m,
-                intrinsics_source: intrinsics_source.into(),
-                mount_source: mount_source.into(),
             };
             let (_, image) = dataset.image(f)?;
             let what = format!("bag {}, topic {}, frame {}", frame.bag, frame.camera_topic, frame.index);
@@ -356,6 +345,6 @@ mod tests {
         assert_eq!((half.width, half.height, half.fx, half.fy, half.cx, half.cy), (640, 360, 320.0, 320.0, 320.0, 180.0));
         assert_eq!(fitted(camera(), (1280, 720), "jackal").unwrap(), camera());
         let e = fitted(camera(), (1224, 370), "jackal").unwrap_err();
-        assert!(e.contains("1224x370") && e.contains("1280x720") && e.contains("[robots.jackal.camera]"), "{e}");
+        assert!(e.contains("1224x370") && e.contains("1280x720") && e.contains("[robot.jackal.camera]"), "{e}");
     }
 }

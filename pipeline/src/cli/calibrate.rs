@@ -38,7 +38,8 @@ pub fn run(a: CalibrateArgs) -> anyhow::Result<ExitCode> {
     let mut out = serde_json::Map::new();
     for (robot, m) in &matches {
         let p = config.profile(robot).expect("robots with matches have profiles");
-        let Some(f) = fit(&p.camera, p.base_height_m, m) else {
+        let camera = p.camera_model("config", "config");
+        let Some(f) = fit(&camera, m) else {
             println!("{robot}: {} LiDAR-placed people: too few to fit", m.len());
             continue;
         };
@@ -72,7 +73,7 @@ pub fn run(a: CalibrateArgs) -> anyhow::Result<ExitCode> {
                 s.cx_px, s.cy_px, s.cy_pitch_correlation
             );
         }
-        fragments.push_str(&config_fragment(robot, &p.camera, &f));
+        fragments.push_str(&config_fragment(robot, &camera, &f));
     }
     if a.json {
         println!("{}", serde_json::Value::Object(out));

@@ -575,18 +575,21 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
 
 fn mount_plots(ds: &Dataset) -> SalsaResult<Vec<MountPlot>> {
     // The profiles the dataset was built with, as its metadata records them.
-    let config: crate::config::Config = serde_json::from_value(ds.metadata().config.clone()).unwrap_or_default();
+    // Drawn with the default profiles instead, the plot would show another robot's camera.
+    let config: crate::config::Config = serde_json::from_value(ds.metadata().config.clone())
+        .map_err(|e| report_err(ds.frames_path(), format!("the metadata's config, which gives the robot profiles of the mount plot, is unreadable: {e}")))?;
     let mut out = Vec::new();
     for (robot, matches) in crate::calibrate::lidar_matches(ds, &config)? {
         let Some(p) = config.profile(&robot) else { continue };
-        let fit = crate::calibrate::fit(&p.camera, p.base_height_m, &matches);
-        let (mx, my) = (p.camera.mount.xyz[0], p.camera.mount.xyz[1]);
+        let camera = p.camera_model("config", "config");
+        let fit = crate::calibrate::fit(&camera, &matches);
+        let (mx, my) = (camera.mount_xyz[0], camera.mount_xyz[1]);
         let points = matches.iter().map(|m| (round6((m.ground[0] - mx).hypot(m.ground[1] - my)), m.v)).collect();
         let curve = |f: Option<&crate::calibrate::Fit>| -> Vec<(f64, f64)> {
             (4..=40)
                 .filter_map(|k| {
                     let d = k as f64 * 0.25;
-                    crate::calibrate::foot_row(&p.camera, p.base_height_m, f, d).map(|v| (d, round6(v)))
+                    crate::calibrate::foot_row(&camera, f, d).map(|v| (d, round6(v)))
                 })
                 .collect()
         };

@@ -5,61 +5,17 @@
 // Helpers of a test crate unwrap like its tests (clippy.toml allows it in #[test] only).
 #![allow(clippy::unwrap_used)]
 
-use std::collections::BTreeMap;
-use std::path::PathBuf;
+mod common;
 
+use common::dataset as written;
 use dataset_schema::metadata::CameraInfo;
-use dataset_schema::{BagRecord, Dataset, DatasetMetadata, FrameRecord, Waypoint, FORMAT_VERSION};
+use dataset_schema::Dataset;
 use salsa::build::items::Frames;
 use salsa::config::Config;
-use salsa::dataset::DatasetWriter;
-use salsa::label::LabelledFrame;
-
-fn jpeg(w: u32, h: u32) -> Vec<u8> {
-    let mut out = Vec::new();
-    image::RgbImage::from_pixel(w, h, image::Rgb([90, 120, 150])).write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Jpeg).unwrap();
-    out
-}
 
 /// A labelled dataset of one jackal bag whose two frames have `size` images.
-fn dataset(name: &str, size: (u32, u32), camera_info: Option<CameraInfo>) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("salsa-items-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let config = Config::default();
-    let mut writer = DatasetWriter::create(&dir).unwrap();
-    let mut spool = writer.spool(config.label.obstacle_radius_m, config.label.obstacle_grid_m).unwrap();
-    for index in 0..2u32 {
-        let record = FrameRecord {
-            bag: "a.bag".into(),
-            index,
-            camera_topic: "/camera/rgb/image_raw/compressed".into(),
-            stamp_ns: 1_000_000_000 + index as i64,
-            waypoints: std::array::from_fn(|i| Waypoint::new(0.4 * i as f64, 0.0, 0.0)),
-            ..Default::default()
-        };
-        spool.push(&LabelledFrame { record, image_format: "jpeg".into(), image: jpeg(size.0, size.1), obstacles: None }).unwrap();
-    }
-    writer.commit(spool).unwrap();
-    let bag = BagRecord {
-        name: "a.bag".into(),
-        size: 1,
-        blake3: "0".into(),
-        robot: "jackal".into(),
-        frames: 2,
-        skipped: BTreeMap::new(),
-        warnings: vec![],
-        camera_info,
-    };
-    let meta = DatasetMetadata {
-        format_version: FORMAT_VERSION.into(),
-        tool_version: salsa::TOOL_VERSION.into(),
-        status: "complete".into(),
-        config: serde_json::to_value(&config).unwrap(),
-        bags: vec![bag],
-        failed_bags: vec![],
-    };
-    writer.finish(&meta).unwrap();
-    dir
+fn dataset(name: &str, size: (u32, u32), camera_info: Option<CameraInfo>) -> std::path::PathBuf {
+    written(&format!("items-{name}"), 2, size, camera_info)
 }
 
 #[test]

@@ -362,20 +362,30 @@ def test_workers_three_times_slower_than_the_heartbeat_timeout_lose_nothing(shor
     assert not [e for e in events if e["event"] in ("lost", "worker_benched", "requeue")]
 
 
-def test_orchestrator_killed_and_restarted(short_bag, short_clean, tmp_path):
-    out = tmp_path / "restart"
-    proc = start_build(short_bag, out, "--workers", "2", "--config", config(tmp_path, job="restart"))
-    wait_journaled(out, 2, proc)
+def workers_running(job: str) -> bool:
+    return subprocess.run(["pgrep", "-f", "--", f"--job {job} "], capture_output=True).returncode == 0
+
+
+def killed_build(bag, out, cfg, job, n=2):
+    """A build killed (SIGKILL: a crash, a lost host) once n frames are journaled, and the
+    journal's entries once its workers are gone (they notice and exit, even in the middle of
+    a frame; at most 20 s is waited for that)."""
+    proc = start_build(bag, out, "--workers", "2", "--config", cfg)
+    wait_journaled(out, n, proc)
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
-    assert not (out / "pairs.mcap").exists()
-    kept = journaled(out)
-    assert kept >= 2
-    # Its workers notice and exit, even in the middle of a frame.
     deadline = time.time() + 20
-    while time.time() < deadline and subprocess.run(["pgrep", "-f", "--", "--job restart "], capture_output=True).returncode == 0:
+    while time.time() < deadline and workers_running(job):
         time.sleep(0.2)
-    assert subprocess.run(["pgrep", "-f", "--", "--job restart "], capture_output=True).returncode != 0, "orphaned workers"
+    return {p.name: p.read_bytes() for p in (out / ".build" / "results").glob("*.result")}
+
+
+def test_orchestrator_killed_and_restarted(short_bag, short_clean, tmp_path):
+    out = tmp_path / "restart"
+    kept = killed_build(short_bag, out, config(tmp_path, job="restart"), "restart")
+    assert not (out / "pairs.mcap").exists()
+    assert len(kept) >= 2
+    assert not workers_running("restart"), "orphaned workers"
     r = run_salsa("build", short_bag, "--out", out, "--workers", "2", "--config", config(tmp_path, job="restart"))
     assert "up to date" in r.stderr
     assert pair_content(out) == short_clean[1]
@@ -394,24 +404,11 @@ def test_ctrl_c_stops_cleanly_and_the_rerun_carries_on(bag, clean, tmp_path):
     assert not (out / "pairs.mcap").exists() and not (out / "pairs.mcap.partial").exists()
     kept = journaled(out)
     assert 3 <= kept < 14
-    assert subprocess.run(["pgrep", "-f", "--", "--job sigint "], capture_output=True).returncode != 0, "workers left running"
+    assert not workers_running("sigint"), "workers left running"
     r = run_salsa("build", bag, "--out", out, "--workers", "2", "--config", cfg)
     assert "resuming: the journal" in r.stderr, r.stderr
     assert pair_content(out) == clean[1]
     assert "retries 0" in r.stdout
-
-
-def killed_build(bag, out, cfg, job, n=2):
-    """A build killed (SIGKILL: a crash, a lost host) once n frames are journaled, its workers
-    gone with it; the journal's entries."""
-    proc = start_build(bag, out, "--workers", "2", "--config", cfg)
-    wait_journaled(out, n, proc)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(timeout=30)
-    deadline = time.time() + 20
-    while time.time() < deadline and subprocess.run(["pgrep", "-f", "--", f"--job {job} "], capture_output=True).returncode == 0:
-        time.sleep(0.2)
-    return {p.name: p.read_bytes() for p in (out / ".build" / "results").glob("*.result")}
 
 
 def test_an_unreadable_frames_file_mid_build_keeps_every_journaled_result(short_bag, short_clean, tmp_path):

@@ -7,8 +7,8 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh >/dev/null
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets --release --quiet -- -D warnings
-.venv/bin/ruff check --config workers/pyproject.toml workers testkit tests bench
-(cd workers && ../.venv/bin/mypy)
+.venv/bin/ruff check --config workers/pyproject.toml workers testkit tests bench scripts
+(cd workers && ../.venv/bin/mypy && ../.venv/bin/mypy ../scripts/make_object_bank.py)
 # Production code imports neither the test kit nor rosbags.
 if grep -rnE "^\s*(from|import) (salsa_testkit|rosbags)" workers/salsa_workers; then
   echo "lint: the product imports the test kit or rosbags (above)" >&2

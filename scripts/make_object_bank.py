@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -32,20 +33,29 @@ NUSCENES_LICENCE = "CC-BY-NC-SA-4.0"
 ALOE = ("OpenCV's sample image aloeL.jpg (Debian opencv-doc 4.6.0, examples/data/aloeL.jpg; "
         "the left view of the Middlebury 2006 stereo scene 'Aloe')")
 
-# name, category, source image key, outline (x, y in source pixels), real height or None, source, licence
+class Cutout(NamedTuple):
+    name: str
+    category: str
+    source_key: str
+    outline: list[tuple[float, float]]  # x, y in source pixels; empty: cut by colour (plant_alpha)
+    height_m: float | None
+    source: str
+    licence: str
+
+
 CUTOUTS = [
-    ("vtest_cone_a", "traffic_cone", "vtest", [(39, 174), (45.5, 174), (49.5, 191.5), (36.5, 191.5)], 0.5, VTEST, VTEST_LICENCE),
-    ("vtest_cone_b", "traffic_cone", "vtest", [(167, 187), (174, 187), (178.5, 205.5), (164, 205.5)], 0.5, VTEST, VTEST_LICENCE),
-    ("vtest_cone_c", "traffic_cone", "vtest", [(295.5, 186), (300.5, 186), (307.5, 207.5), (292, 207.5)], 0.5, VTEST, VTEST_LICENCE),
-    ("vtest_cone_d", "traffic_cone", "vtest", [(442, 178), (448, 178), (455, 199.5), (440, 199.5)], 0.5, VTEST, VTEST_LICENCE),
-    ("vtest_pyramid_a", "stone_bollard", "vtest", [(705, 209), (712, 209), (717, 235.5), (701.5, 235.5)], None, VTEST, VTEST_LICENCE),
-    ("vtest_pyramid_b", "stone_bollard", "vtest", [(752, 252), (758.5, 252), (767.5, 283.5), (745, 283.5)], None, VTEST, VTEST_LICENCE),
-    ("kitti_bin", "trash_can", "kitti", [(999, 276), (1021, 260), (1064, 260), (1064, 344), (1046, 344), (1046, 370), (1034.5, 370),
+    Cutout("vtest_cone_a", "traffic_cone", "vtest", [(39, 174), (45.5, 174), (49.5, 191.5), (36.5, 191.5)], 0.5, VTEST, VTEST_LICENCE),
+    Cutout("vtest_cone_b", "traffic_cone", "vtest", [(167, 187), (174, 187), (178.5, 205.5), (164, 205.5)], 0.5, VTEST, VTEST_LICENCE),
+    Cutout("vtest_cone_c", "traffic_cone", "vtest", [(295.5, 186), (300.5, 186), (307.5, 207.5), (292, 207.5)], 0.5, VTEST, VTEST_LICENCE),
+    Cutout("vtest_cone_d", "traffic_cone", "vtest", [(442, 178), (448, 178), (455, 199.5), (440, 199.5)], 0.5, VTEST, VTEST_LICENCE),
+    Cutout("vtest_pyramid_a", "stone_bollard", "vtest", [(705, 209), (712, 209), (717, 235.5), (701.5, 235.5)], None, VTEST, VTEST_LICENCE),
+    Cutout("vtest_pyramid_b", "stone_bollard", "vtest", [(752, 252), (758.5, 252), (767.5, 283.5), (745, 283.5)], None, VTEST, VTEST_LICENCE),
+    Cutout("kitti_bin", "trash_can", "kitti", [(999, 276), (1021, 260), (1064, 260), (1064, 344), (1046, 344), (1046, 370), (1034.5, 370),
                                          (1034.5, 344), (1020, 340), (999, 337.5)], None, KITTI, KITTI_LICENCE),
-    ("opencv_aloe", "potted_plant", "aloe", [], 0.75, ALOE, VTEST_LICENCE),
+    Cutout("opencv_aloe", "potted_plant", "aloe", [], 0.75, ALOE, VTEST_LICENCE),
     # A red pillar hydrant on a grass verge, its two outlets out to the sides: the outline bounds
     # it loosely, and within it the outlets' edge is drawn by redness (hydrant_alpha).
-    ("nuscenes_pillar_hydrant", "fire_hydrant", "front_right",
+    Cutout("nuscenes_pillar_hydrant", "fire_hydrant", "front_right",
      [(1225, 549), (1262, 549), (1262, 561), (1256, 561), (1256, 603), (1240, 603), (1240, 561), (1225, 561)], None,
      NUSCENES.format("CAM_FRONT_RIGHT__1532402927620339.jpg", "cam_front_right.jpg"), NUSCENES_LICENCE),
 ]
@@ -79,7 +89,7 @@ def polygon_alpha(shape: tuple[int, int], outline: list[tuple[float, float]], su
 
 # The hydrant's column, whose shadowed lower half is browner than its outlets: it needs less
 # red to count.
-HYDRANT_COLUMN = [(1240, 560), (1256, 560), (1256, 602.5), (1240, 602.5)]
+HYDRANT_COLUMN: list[tuple[float, float]] = [(1240, 560), (1256, 560), (1256, 602.5), (1240, 602.5)]
 
 
 def hydrant_alpha(bgr: np.ndarray, outline: list[tuple[float, float]]) -> np.ndarray:
@@ -100,7 +110,7 @@ def plant_alpha(bgr: np.ndarray) -> np.ndarray:
     inside its erosion, sure background beyond its dilation), moves the edge onto the leaves'."""
     hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
     hue, sat, val = cv2.split(hsv)
-    plant = (((hue >= 30) & (hue <= 95) & (sat >= 70)) | ((hue <= 22) & (sat >= 90) & (val >= 80))).astype(np.uint8) * 255
+    plant: np.ndarray = (((hue >= 30) & (hue <= 95) & (sat >= 70)) | ((hue <= 22) & (sat >= 90) & (val >= 80))).astype(np.uint8) * 255
     disc = lambda d: cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d))  # noqa: E731
     plant = largest_piece(cv2.morphologyEx(plant, cv2.MORPH_OPEN, disc(9)))
     plant = cv2.morphologyEx(plant, cv2.MORPH_CLOSE, disc(15))
@@ -115,7 +125,7 @@ def plant_alpha(bgr: np.ndarray) -> np.ndarray:
     mask[cv2.erode(plant, disc(11)) > 0] = cv2.GC_FGD
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
     cv2.setRNGSeed(0)
-    cv2.grabCut(bgr, mask, None, bgd, fgd, 4, cv2.GC_INIT_WITH_MASK)
+    cv2.grabCut(bgr, mask, None, bgd, fgd, 4, cv2.GC_INIT_WITH_MASK)  # type: ignore[call-overload]  # the stubs want a rect even with a mask
     fg = largest_piece(np.where((mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD), 255, 0).astype(np.uint8))
     return cv2.GaussianBlur(fg, (0, 0), 1.0)
 
@@ -148,20 +158,22 @@ def main() -> None:
     ap.add_argument("--vtest", type=Path, default=ROOT.parent / "shared" / "data" / "vtest.avi")
     ap.add_argument("--out", type=Path, default=BANK)
     a = ap.parse_args()
-    sources = {
+    sources: dict[str, np.ndarray | None] = {
         "vtest": vtest_background(a.vtest),
         "kitti": cv2.imread(str(ROOT / "tests" / "fixtures" / "kitti" / "000000.png")),
         "aloe": cv2.imread(str(a.opencv_data / "aloeL.jpg")),
         "front_right": cv2.imread(str(ROOT / "tests" / "fixtures" / "nuscenes" / "cam_front_right.jpg")),
     }
+    images: dict[str, np.ndarray] = {}
     for k, im in sources.items():
         if im is None:
             raise FileNotFoundError(f"source image {k!r} not found")
+        images[k] = im
     lines = ["# The embedded object bank: real objects cut from photos whose licence allows it.",
              "# Made by scripts/make_object_bank.py (outlines drawn by hand on the source pixels); see SPEC.md, \"Objects\".",
              ""]
     for name, category, key, outline, height, source, licence in CUTOUTS:
-        im = sources[key]
+        im = images[key]
         if not outline:
             alpha = plant_alpha(im)
         elif category == "fire_hydrant":

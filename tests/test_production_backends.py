@@ -152,3 +152,62 @@ def test_pairs_with_the_generative_editor_use_the_prompts(flux, frame):
     for p in made:
         if p.drop_reason != "outside_mask_changed":
             assert p.psnr_outside_mask >= 60 or not p.verified
+
+
+def test_the_generative_fill_starts_from_the_clean_plate(flux):
+    """Issue 23: with nearby frames, FLUX.1 Fill is given the clean plate as its starting
+    image and draws only the part of the hole no nearby frame sees; the rest of the hole is
+    the video's background (nearer the per-pixel median of 40 frames than the person it
+    replaced), on vtest.avi's walkers of frame 300."""
+    from salsa_workers.models.editor import Prompts
+    from salsa_workers.models.production import FluxFillEditor
+    from salsa_workers.models.segment import GrabCutSegmenter
+    from salsa_workers.models.ssdlite import SSDLiteDetector
+    from salsa_workers.pairs import PairGenerator
+    from salsa_workers.relevance import CameraModel, RelevanceConfig
+
+    calls: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+    class Watched(FluxFillEditor):
+        """The adapter itself, keeping what each removal was given and gave back."""
+
+        def remove(self, bgr, mask, seed, exclude=None):
+            out = super().remove(bgr, mask, seed, exclude)
+            calls.append((bgr.copy(), mask.copy(), out))
+            return out
+
+    cap = cv2.VideoCapture(str(ROOT.parent / "shared" / "data" / "vtest.avi"))
+    wanted = {280, 290, 300, 310, 320}
+    frames, spread = {}, []
+    k = 0
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        if k in wanted:
+            frames[k] = f
+        if k % 20 == 0 and len(spread) < 40:
+            spread.append(f)
+        k += 1
+    background = np.median(np.stack(spread), axis=0).astype(np.int16)
+    img = frames[300]
+    h, w = img.shape[:2]
+    editor = Watched(Prompts.load(), pipeline=flux.pipe, steps=2, size=64, max_sequence_length=32)
+    gen = PairGenerator(SSDLiteDetector(0.3), GrabCutSegmenter(), editor, Prompts.load(), relevance=RelevanceConfig(max_path_distance_m=1e3, max_range_m=1e3))
+    camera = CameraModel(w, h, 0.94 * w, 0.94 * w, w / 2, h / 2, (0.0, 0.0, 7.0), (0.0, 0.5, 0.0), 0.0)
+    nearby = [((k - 300) * 100_000_000, frames[k]) for k in sorted(wanted - {300})]
+    r = gen.run(img, [[1.0 * i, 0.2 * i, 0.0] for i in range(1, 9)], camera, "vtest.avi", 300, 0, 7, nearby=nearby)
+    plated = [p for p in r.pairs + r.dropped if p.kind == "object" and p.real_fill_share >= 0.5]
+    assert plated, [(p.variant, p.real_fill_share) for p in r.pairs + r.dropped if p.kind == "object"]
+    for p in plated:
+        hole = p.hole > 0
+        (start, mask, out), = [c for c in calls if np.array_equal(c[2], p.removed)]
+        drawn = mask > 0
+        # The model was given the plate, not the frame, and asked to draw only what it lacks.
+        assert (start[hole] != img[hole]).any() and not (drawn & ~hole).any()
+        assert drawn.sum() <= (1.0 - p.real_fill_share) * hole.sum() + 1
+        assert np.array_equal(out[~drawn], start[~drawn])
+        real = hole & ~drawn
+        fill_err = float(np.abs(out.astype(np.int16) - background)[real].mean())
+        person_err = float(np.abs(img.astype(np.int16) - background)[real].mean())
+        assert fill_err <= 0.6 * person_err, (p.variant, fill_err, person_err)

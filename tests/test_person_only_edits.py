@@ -219,3 +219,40 @@ def test_a_dyed_jacket_keeps_no_rim_of_its_old_colour(pipeline):
     assert red_after <= 0.25 * red_before
     assert not ((new[..., 1] < 120) & changed).any()
     assert not changed[~near].any()
+
+
+def test_a_dark_jacket_dyed_light_keeps_its_folds_without_its_noise_scaled(pipeline):
+    """vtest frame 80's black jackets dyed green: the shading of the cloth (its lightness
+    blurred over 2 px) is lifted with the colour, as a lighter cloth shows its folds more, but
+    the pixel-scale rest (the camera's noise, JPEG's blocks) keeps its size; scaled with the
+    shading, it turned the jacket into green speckles."""
+    from salsa_workers.person_edits import garment, recolour
+
+    img, cam = _vtest(80)
+    decisions, masks, _ = pipeline.people(img, PATH, cam, None)
+    lightness = cv2.cvtColor(img, cv2.COLOR_BGR2LAB)[..., 0].astype(np.float32)
+    checked = lifted = 0
+    for k, person in masks.items():
+        x0, y0, x1, y1 = decisions[k].box
+        h = y1 - y0
+        upper = garment(img, person.mask, (y0 + 0.18 * h, y0 + 0.5 * h), (y0 + 0.12 * h, y0 + 0.72 * h))
+        if upper.sum() < 150 or lightness[upper].mean() > 70:
+            continue  # a dark jacket of some size only
+        inner = cv2.erode(upper.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        after = cv2.cvtColor(recolour(img, upper, (40, 150, 60)), cv2.COLOR_BGR2LAB)[..., 0].astype(np.float32)
+
+        def parts(l):
+            smooth = cv2.GaussianBlur(l, (0, 0), 2.0)
+            return float(np.std(smooth[inner])), float(np.std((l - smooth)[inner]))
+
+        (shade_before, noise_before), (shade_after, noise_after) = parts(lightness), parts(after)
+        print(f"person {k}: shading sd {shade_before:.1f} -> {shade_after:.1f}, pixel-scale sd {noise_before:.1f} -> {noise_after:.1f}")
+        assert lightness[upper].mean() + 10 < after[upper].mean(), "dyed lighter"
+        assert noise_after <= 1.25 * noise_before
+        lifted += shade_after >= 1.3 * shade_before
+        checked += 1
+    # Measured: the shading sd of four jackets went 9.4 -> 19.1, 5.2 -> 7.4, 18.3 -> 34.7 and
+    # 3.5 -> 1.8 (that one's green lies outside what the screen shows at its lightness, and is
+    # clipped), their pixel-scale sd 6.5 -> 7.6, 12.9 -> 13.6, 13.6 -> 14.5 and 3.5 -> 1.7;
+    # with the shading and noise scaled alike, the first went 6.5 -> 13.0.
+    assert checked >= 3 and lifted >= checked - 1, (checked, lifted)

@@ -8,6 +8,10 @@ import cv2
 import numpy as np
 
 
+# The scale below which a garment's lightness is noise, not shading (pixels).
+SHADING_SIGMA_PX = 2.0
+
+
 def recolour(bgr: np.ndarray, region: np.ndarray, rgb: tuple) -> np.ndarray:
     if not region.any():
         return bgr.copy()
@@ -18,12 +22,20 @@ def recolour(bgr: np.ndarray, region: np.ndarray, rgb: tuple) -> np.ndarray:
     sel = lab[r]
     # A dyed garment, not a painted one: its lightness moves halfway to the colour's (a black
     # coat becomes a dark red one, not a flat bright one) with its shading scaled alike, and
-    # the colour's chroma shrinks with the lightness, as a dark fabric's does.
+    # the colour's chroma shrinks with the lightness, as a dark fabric's does. Only the
+    # shading (folds, light across the body: the lightness blurred within the garment) is
+    # scaled; the pixel-scale rest is the camera's noise and JPEG's blocks, which a lighter
+    # cloth does not have more of, and which scaled 2.5 times turned a black coat dyed green
+    # into green speckles.
     l = sel[:, 0]
     mean_l = float(l.mean())
     new_l = mean_l + 0.5 * (float(target[0]) - mean_l)
     shading = float(np.clip((new_l + 10.0) / (mean_l + 10.0), 0.5, 2.5))
-    sel[:, 0] = np.clip(new_l + shading * (l - mean_l), 0, 255)
+    inside = r.astype(np.float32)
+    weight = cv2.GaussianBlur(inside, (0, 0), SHADING_SIGMA_PX)
+    smooth = cv2.GaussianBlur(lab[..., 0] * inside, (0, 0), SHADING_SIGMA_PX) / np.maximum(weight, 1e-3)
+    base = smooth[r]
+    sel[:, 0] = np.clip(new_l + shading * (base - mean_l) + (l - base), 0, 255)
     chroma = min(1.0, new_l / max(float(target[0]), 1.0))
     # Each pixel keeps its saturation relative to the garment's: the blur at the garment's
     # edge, less saturated than the cloth, stays so in the new colour (an offset from the mean
@@ -44,6 +56,9 @@ GARMENT_MAX_DISTANCE = 20.0  # 8-bit CIELAB units from a garment's colour
 GARMENT_LIGHTNESS_WEIGHT = 0.25
 # A hole of the person's pixels inside a garment, at most this share of it, is the garment.
 GARMENT_HOLE_SHARE = 0.05
+# ... and its colour (weighted as above) at most this far from the garment's: a fold's shadow
+# or a highlight differs from the cloth mostly in lightness, which counts a quarter.
+GARMENT_HOLE_DISTANCE = 2 * GARMENT_MAX_DISTANCE
 
 
 def lab_distance(bgr: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
@@ -105,7 +120,9 @@ def garment(bgr: np.ndarray, mask: np.ndarray, sample_rows: tuple, reach_rows: t
     seeds = np.unique(comp[sample & (clean > 0)])
     keep = np.isin(comp, [k for k in seeds if k != 0 and stats[k, cv2.CC_STAT_AREA] >= 0.05 * len(pts)])
     # Holes of the person's own pixels inside the garment (a fold's shadow, a highlight, a
-    # button) are the garment too: left out, they stay as spots of the old colour.
+    # button) are the garment too: left out, they stay as spots of the old colour. A hole of
+    # another colour is not: a hand resting on a coat is skin, and dyed with it, a red hand.
+    cloth = lab[keep].mean(axis=0) if keep.any() else None
     n, comp, stats, _ = cv2.connectedComponentsWithStats((region & ~keep).astype(np.uint8), connectivity=4)
     for k in range(1, n):
         x, y, w, h, area = (int(v) for v in stats[k])
@@ -113,6 +130,8 @@ def garment(bgr: np.ndarray, mask: np.ndarray, sample_rows: tuple, reach_rows: t
             continue
         y0, y1, x0, x1 = max(0, y - 1), y + h + 1, max(0, x - 1), x + w + 1
         piece = comp[y0:y1, x0:x1] == k
+        if cloth is None or np.linalg.norm(lab[y0:y1, x0:x1][piece].mean(axis=0) - cloth) > GARMENT_HOLE_DISTANCE:
+            continue
         surround = cv2.dilate(piece.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & ~piece
         if keep[y0:y1, x0:x1][surround].mean() >= 0.8:
             keep[y0:y1, x0:x1] |= piece

@@ -221,6 +221,12 @@ def test_a_dyed_jacket_keeps_no_rim_of_its_old_colour(pipeline):
     assert not changed[~near].any()
 
 
+def shading_and_rest(lightness: np.ndarray, region: np.ndarray) -> tuple[float, float]:
+    """Over `region`, the sd of the lightness blurred over 2 px, and of the rest."""
+    smooth = cv2.GaussianBlur(lightness, (0, 0), 2.0)
+    return float(np.std(smooth[region])), float(np.std((lightness - smooth)[region]))
+
+
 def test_a_dark_jacket_dyed_light_keeps_its_folds_without_its_noise_scaled(pipeline):
     """vtest frame 80's black jackets dyed green: the shading of the cloth (its lightness
     blurred over 2 px) is lifted with the colour, as a lighter cloth shows its folds more, but
@@ -241,11 +247,7 @@ def test_a_dark_jacket_dyed_light_keeps_its_folds_without_its_noise_scaled(pipel
         inner = cv2.erode(upper.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
         after = cv2.cvtColor(recolour(img, upper, (40, 150, 60)), cv2.COLOR_BGR2LAB)[..., 0].astype(np.float32)
 
-        def parts(l):
-            smooth = cv2.GaussianBlur(l, (0, 0), 2.0)
-            return float(np.std(smooth[inner])), float(np.std((l - smooth)[inner]))
-
-        (shade_before, noise_before), (shade_after, noise_after) = parts(lightness), parts(after)
+        (shade_before, noise_before), (shade_after, noise_after) = (shading_and_rest(lightness, inner), shading_and_rest(after, inner))
         print(f"person {k}: shading sd {shade_before:.1f} -> {shade_after:.1f}, pixel-scale sd {noise_before:.1f} -> {noise_after:.1f}")
         assert lightness[upper].mean() + 10 < after[upper].mean(), "dyed lighter"
         assert noise_after <= 1.25 * noise_before

@@ -7,7 +7,6 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-
 # The scale below which a garment's lightness is noise, not shading (pixels).
 SHADING_SIGMA_PX = 2.0
 

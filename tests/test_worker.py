@@ -11,6 +11,7 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -244,3 +245,25 @@ def test_a_patch_holds_every_changed_pixel_the_mask_and_the_boxes():
     assert patch_rect(original, edited, mask, [[30.5, 10.2, 34.0, 19.0]]) == (27, 7, 47, 16)
     # Nothing changed (the contrast variant "original"): the person's box.
     assert patch_rect(original, original, np.zeros_like(mask), [[100.2, 60.5, 140.0, 80.0]]) == (100, 60, 28, 12)
+
+
+def test_the_identity_holds_the_workers_own_source(tmp_path):
+    """The package's code decides pixels and changes without its version: the identity holds
+    the digest of its Python source, which a copy of the files keeps, bytecode caches do not
+    change, and an edit does."""
+    import shutil
+
+    from salsa_workers import identity
+
+    package = Path(identity.__file__).resolve().parent
+    record = identity.worker_identity(None)
+    assert record["code"] == identity.source_digest(package)
+    copy = tmp_path / "salsa_workers"
+    shutil.copytree(package, copy, ignore=shutil.ignore_patterns("__pycache__", "*.so"))
+    assert identity.source_digest(copy) == record["code"]
+    (copy / "__pycache__").mkdir()
+    (copy / "__pycache__" / "pairs.cpython-311.pyc").write_bytes(b"a cache")
+    assert identity.source_digest(copy) == record["code"]
+    edited = copy / "person_edits.py"
+    edited.write_text(edited.read_text() + "\n# an edit\n")
+    assert identity.source_digest(copy) != record["code"]

@@ -7,8 +7,8 @@ prints it as JSON, with its digest and the effective configuration as the worker
 section or key, or naming a file that is not there, is an error naming it (exit status 2). It holds the effective configuration (every default filled in), with each
 file or folder the configuration names (weights, checkpoints, exemplars, the person bank)
 replaced by the digest of its content, so that the same files at other paths on another host
-give the same record; the versions of the packages that compute the pixels; and the digest of
-the prompts. Its digest is part of every pair id the worker makes (as the `identity` entry of
+give the same record; the versions of the packages that compute the pixels; the digest of
+the prompts; and the digest of this package's Python source (`code`). Its digest is part of every pair id the worker makes (as the `identity` entry of
 its backends), so the same inputs give the same ids on any host, and a worker whose identity
 is not the build's refuses the build's items instead of mixing its pixels in. Computing it
 loads no model.
@@ -65,6 +65,18 @@ def content_digest(path: Path) -> str:
     return h.hexdigest()
 
 
+def source_digest(package: Path) -> str:
+    """BLAKE2b-128 of a package's Python source: each `.py` file's relative path, size and
+    digest in path order (bytecode caches left out). A checkout and the wheel built from it
+    hold the same files, and give the same digest."""
+    h = hashlib.blake2b(digest_size=16)
+    for f in sorted(package.rglob("*.py"), key=lambda f: f.relative_to(package).as_posix()):
+        if "__pycache__" in f.relative_to(package).parts:
+            continue
+        h.update(f"{f.relative_to(package).as_posix()}\0{f.stat().st_size}\0{content_digest(f)}\n".encode())
+    return h.hexdigest()
+
+
 def _version(dist: str) -> str | None:
     try:
         return importlib.metadata.version(dist)
@@ -103,7 +115,10 @@ def worker_identity(config: dict | None) -> dict[str, Any]:
     texts = ([_codec.PROMPTS_OBJECTS_TOML, _codec.PROMPTS_APPEARANCE_TOML] if root is None
              else [(root / "objects.toml").read_text(), (root / "appearance.toml").read_text()])
     prompts = hashlib.blake2b("\0".join(texts).encode(), digest_size=16).hexdigest()
-    return {"config": c, "packages": packages, "prompts": prompts, "format_version": _codec.FORMAT_VERSION}
+    # The package's own code decides pixels too, and changes without its version: an edited
+    # checkout resumed an old build's journal and mixed the two edits' pixels under one id.
+    code = source_digest(Path(__file__).resolve().parent)
+    return {"config": c, "packages": packages, "prompts": prompts, "code": code, "format_version": _codec.FORMAT_VERSION}
 
 
 def digest(record: dict[str, Any]) -> str:

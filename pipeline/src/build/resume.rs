@@ -3,7 +3,7 @@
 //! robot settings; journaled results count only under the same build identity: the fully
 //! resolved settings that decide the results, the tool's version and the workers' identity
 //! (`python -m salsa_workers.identity`: their effective configuration, package versions and
-//! the digests of their files and prompts).
+//! the digests of their files, prompts and Python source).
 //!
 //! Nothing here deletes results because something could not be read: an unreadable dataset,
 //! journal or identity record is an error that names the file. Results are discarded only by

@@ -2,7 +2,7 @@
 
 use crate::patch::PatchRect;
 use crate::record::Ros1Field;
-use crate::work::{Boxes, Pair};
+use crate::work::Pair;
 use crate::{Ros1Reader, Ros1Writer, SchemaResult};
 
 pub const PAIR_SCHEMA_NAME: &str = "salsa_msgs/PairRecord";
@@ -16,61 +16,144 @@ pub const TOPIC_PAIR_MASK: &str = "/salsa/pairs/mask";
 pub const TOPIC_PEOPLE: &str = "/salsa/people";
 pub const BUILD_METADATA_NAME: &str = "salsa.build";
 
-/// The fields a pair record has in every format version.
-macro_rules! pair_record_fields {
-    () => {
-        "\
-string pair_id
-string bag
-uint32 frame_index
-int64 stamp_ns
-string variant
-string kind                 # object, appearance, contrast
-string category             # object category, empty otherwise
-string[] attributes         # what changed (appearance)
-string contrast             # low, original, high; empty otherwise
-float64[] boxes             # 4 per edited person: x0 y0 x1 y1, pixels
-float64[] path_distance     # m, per edited person
-float64 saliency_person     # delta E of the person against its surroundings
-float64 saliency_edited     # the same of the edited region
-string prompt_id
-string prompt_version
-uint64 seed
-float64 psnr_outside_mask   # dB, 100 when identical
-bool verified
-string backends_json        # detector, segmenter, editor: name, version, weights hash
-string worker_id
-"
+/// The stored layout of `salsa_msgs/PairRecord`, declared once: per format version that
+/// added them, its fields in file order, each as its stored name, the value it stores and its
+/// schema comment (the type is the value's). A record of an older format ends where the first
+/// group it lacks would begin. The schema texts, the encoder and the decoder are generated
+/// from it: a field added to `Pair` is stored by one line here, in a group of its version.
+macro_rules! pair_record_layout {
+    ($( since $since:literal { $( $name:ident = $($path:ident).+ $(, $doc:literal)? ; )* } )*) => {
+        /// Each group's schema lines, in file order.
+        fn layout_lines() -> Vec<(&'static str, Vec<String>)> {
+            let rec = PairRecord::default();
+            vec![$( ($since, vec![$( schema_line(ros_type_of(&rec.$($path).+), stringify!($name), concat!($($doc)?)), )*]), )*]
+        }
+
+        /// The first `groups` groups of `rec`.
+        fn write_layout(rec: &PairRecord, w: &mut Ros1Writer, groups: usize) {
+            let mut group = 0;
+            $(
+                if group < groups {
+                    $( Ros1Field::write(&rec.$($path).+, w); )*
+                }
+                group += 1;
+            )*
+            let _ = group;
+        }
+
+        /// A record and how many groups it has: the first always, each next one while bytes
+        /// remain.
+        fn read_layout(r: &mut Ros1Reader<'_>) -> SchemaResult<(PairRecord, usize)> {
+            let mut rec = PairRecord::default();
+            let mut groups = 0;
+            $(
+                if groups == 0 || r.remaining() > 0 {
+                    $( rec.$($path).+ = Ros1Field::read(r, stringify!($name))?; )*
+                    groups += 1;
+                }
+            )*
+            Ok((rec, groups))
+        }
     };
 }
 
-pub const PAIR_SCHEMA: &str = concat!(
-    "\
+pair_record_layout! {
+    since "1.0" {
+        pair_id = pair.pair_id;
+        bag = bag;
+        frame_index = frame_index;
+        stamp_ns = stamp_ns;
+        variant = pair.variant;
+        kind = pair.kind, "object, appearance, contrast";
+        category = pair.category, "object category, empty otherwise";
+        attributes = pair.attributes, "what changed (appearance)";
+        contrast = pair.contrast, "low, original, high; empty otherwise";
+        boxes = pair.boxes, "4 per edited person: x0 y0 x1 y1, pixels";
+        path_distance = pair.path_distance, "m, per edited person";
+        saliency_person = pair.saliency_person, "delta E of the person against its surroundings";
+        saliency_edited = pair.saliency_edited, "the same of the edited region";
+        prompt_id = pair.prompt_id;
+        prompt_version = pair.prompt_version;
+        seed = pair.seed;
+        psnr_outside_mask = pair.psnr_outside_mask, "dB, 100 when identical";
+        verified = pair.verified;
+        backends_json = backends_json, "detector, segmenter, editor: name, version, weights hash";
+        worker_id = worker_id;
+    }
+    since "2.0" {
+        patch_x = pair.patch.x, "pixels, the patch's top left corner in the frame";
+        patch_y = pair.patch.y;
+        patch_width = pair.patch.width, "the patch PNG's size";
+        patch_height = pair.patch.height;
+        seam = pair.seam, "gradient along the edit's border over its surroundings' (SPEC.md, \"Pairs\")";
+    }
+    since "2.1" {
+        real_fill_share = pair.real_fill_share, "share of the removal hole filled from nearby frames' pixels (2.1)";
+    }
+}
+
+/// What a record of an older format says of the fields it lacks, where their default is
+/// not it: its seam measure and its share of real pixels are unknown, not zero. (Its patch,
+/// all zero, is the whole frame: `PatchRect::on_frame`.)
+fn absent_fields(rec: &mut PairRecord, groups: usize) {
+    if groups < 2 {
+        rec.pair.seam = f64::NAN;
+    }
+    if groups < 3 {
+        rec.pair.real_fill_share = f64::NAN;
+    }
+}
+
+fn ros_type_of<T: Ros1Field>(_: &T) -> String {
+    T::ros_type()
+}
+
+/// A schema line: type and name, and the comment from column 28.
+fn schema_line(ros_type: String, name: &str, doc: &str) -> String {
+    let field = format!("{ros_type} {name}");
+    if doc.is_empty() {
+        format!("{field}\n")
+    } else {
+        format!("{field:<27} # {doc}\n")
+    }
+}
+
+/// The groups of format 1.x (no patch: the edited image is the whole frame), and of the
+/// current format (all of them).
+const GROUPS_1X: usize = 1;
+
+fn layout_schema(header: &str, groups: usize) -> String {
+    let mut s = header.to_owned();
+    for (_, lines) in layout_lines().into_iter().take(groups) {
+        s.extend(lines);
+    }
+    s
+}
+
+/// The record's schema as format 2.1 writes it.
+pub fn pair_schema() -> String {
+    layout_schema(
+        "\
 # One verified counterfactual pair (dataset_schema/SPEC.md, \"Pairs\"). Its edit is the patch
 # (the /salsa/pairs/patch image) and the mask over it (/salsa/pairs/mask) of the same
 # sequence; the original is the frame's image in frames.mcap (same bag and frame index), and
 # the edited scene is that image, decoded, with the patch pasted at (patch_x, patch_y).
 ",
-    pair_record_fields!(),
-    "\
-uint32 patch_x              # pixels, the patch's top left corner in the frame
-uint32 patch_y
-uint32 patch_width          # the patch PNG's size
-uint32 patch_height
-float64 seam                # gradient along the edit's border over its surroundings' (SPEC.md, \"Pairs\")
-float64 real_fill_share     # share of the removal hole filled from nearby frames' pixels (2.1)
-"
-);
+        usize::MAX,
+    )
+}
 
-/// The record as format 1.x wrote it: no patch, the edited image is the whole frame.
-pub const PAIR_SCHEMA_1X: &str = concat!(
-    "\
+/// The record's schema as format 1.x wrote it: no patch, the edited image is the whole frame.
+pub fn pair_schema_1x() -> String {
+    layout_schema(
+        "\
 # One verified counterfactual pair (dataset_schema/SPEC.md, \"Pairs\"). Its edited image and
 # edit mask are the /salsa/pairs/edited and /salsa/pairs/mask messages of the same sequence;
 # the original is the frame's image in frames.mcap (same bag and frame index).
 ",
-    pair_record_fields!()
-);
+        GROUPS_1X,
+    )
+}
 
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct PairRecord {
@@ -86,114 +169,26 @@ pub struct PairRecord {
 impl PairRecord {
     /// The record as format 2.1 stores it, with its patch.
     pub fn encode(&self) -> Vec<u8> {
-        let mut w = self.encode_fields();
-        let r = self.pair.patch;
-        for v in [r.x, r.y, r.width, r.height] {
-            w.u32(v);
-        }
-        w.f64(self.pair.seam);
-        w.f64(self.pair.real_fill_share);
+        let mut w = Ros1Writer::with_capacity(512);
+        write_layout(self, &mut w, usize::MAX);
         w.into_inner()
     }
 
-    /// The record as format 1.x stored it (`PAIR_SCHEMA_1X`): the pair's image is the frame.
+    /// The record as format 1.x stored it (`pair_schema_1x`): the pair's image is the frame.
     pub fn encode_1x(&self) -> Vec<u8> {
-        self.encode_fields().into_inner()
-    }
-
-    fn encode_fields(&self) -> Ros1Writer {
-        let p = &self.pair;
         let mut w = Ros1Writer::with_capacity(512);
-        w.string(&p.pair_id);
-        w.string(&self.bag);
-        w.u32(self.frame_index);
-        w.i64(self.stamp_ns);
-        w.string(&p.variant);
-        w.string(&p.kind);
-        w.string(&p.category);
-        w.u32(p.attributes.len() as u32);
-        for a in &p.attributes {
-            w.string(a);
-        }
-        w.string(&p.contrast);
-        Ros1Field::write(&p.boxes, &mut w);
-        Ros1Field::write(&p.path_distance, &mut w);
-        w.f64(p.saliency_person);
-        w.f64(p.saliency_edited);
-        w.string(&p.prompt_id);
-        w.string(&p.prompt_version);
-        w.buf.extend_from_slice(&p.seed.to_le_bytes());
-        w.f64(p.psnr_outside_mask);
-        w.u8(p.verified as u8);
-        w.string(&self.backends_json);
-        w.string(&self.worker_id);
-        w
+        write_layout(self, &mut w, GROUPS_1X);
+        w.into_inner()
     }
 
-    /// A record of either format: one without the patch fields (1.x) has an all-zero
-    /// `patch`, which `PatchRect::on_frame` reads as the whole frame.
+    /// A record of any format: one that ends early has the fields it lacks as
+    /// `absent_fields` says.
     pub fn decode(data: &[u8]) -> SchemaResult<Self> {
         let mut r = Ros1Reader::new(data, PAIR_SCHEMA_NAME);
-        let pair_id = r.string("pair_id")?.to_owned();
-        let bag = r.string("bag")?.to_owned();
-        let frame_index = r.u32("frame_index")?;
-        let stamp_ns = r.i64("stamp_ns")?;
-        let variant = r.string("variant")?.to_owned();
-        let kind = r.string("kind")?.to_owned();
-        let category = r.string("category")?.to_owned();
-        let n = r.array_len("attributes", 4)?;
-        let attributes = (0..n).map(|_| r.string("attributes").map(str::to_owned)).collect::<SchemaResult<_>>()?;
-        let contrast = r.string("contrast")?.to_owned();
-        let boxes = Boxes::read(&mut r, "boxes")?;
-        let path_distance = Vec::<f64>::read(&mut r, "path_distance")?;
-        let saliency_person = r.f64("saliency_person")?;
-        let saliency_edited = r.f64("saliency_edited")?;
-        let prompt_id = r.string("prompt_id")?.to_owned();
-        let prompt_version = r.string("prompt_version")?.to_owned();
-        let seed = r.i64("seed")? as u64;
-        let psnr_outside_mask = r.f64("psnr_outside_mask")?;
-        let verified = r.u8("verified")? != 0;
-        let backends_json = r.string("backends_json")?.to_owned();
-        let worker_id = r.string("worker_id")?.to_owned();
-        // A 1.x record ends here: no patch (the whole frame), no seam measure, no real share.
-        let (patch, seam) = if r.remaining() == 0 {
-            (PatchRect::default(), f64::NAN)
-        } else {
-            (PatchRect { x: r.u32("patch_x")?, y: r.u32("patch_y")?, width: r.u32("patch_width")?, height: r.u32("patch_height")? }, r.f64("seam")?)
-        };
-        // A 2.0 record ends here: what share of the hole came from nearby frames is unknown.
-        let real_fill_share = if r.remaining() == 0 { f64::NAN } else { r.f64("real_fill_share")? };
+        let (mut rec, groups) = read_layout(&mut r)?;
         r.finish()?;
-        Ok(Self {
-            bag,
-            frame_index,
-            stamp_ns,
-            backends_json,
-            worker_id,
-            pair: Pair {
-                pair_id,
-                variant,
-                kind,
-                category,
-                attributes,
-                contrast,
-                boxes,
-                path_distance,
-                saliency_person,
-                saliency_edited,
-                prompt_id,
-                prompt_version,
-                seed,
-                psnr_outside_mask,
-                verified,
-                drop_reason: String::new(),
-                seam,
-                real_fill_share,
-                patch,
-                patch_png: Vec::new(),
-                mask_png: Vec::new(),
-            },
-        })
+        absent_fields(&mut rec, groups);
+        Ok(rec)
     }
 
     /// The `salsa inspect pairs --json` object.
@@ -261,6 +256,7 @@ impl crate::record::Invariants for FramePeople {}
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::work::Boxes;
 
     #[test]
     fn records_round_trip() {
@@ -285,6 +281,8 @@ mod tests {
             },
         };
         assert_eq!(PairRecord::decode(&p.encode()).unwrap(), p);
+        // The last group of the layout is the current format's: a new group is a new version.
+        assert_eq!(layout_lines().last().map(|(since, _)| *since), Some(crate::FORMAT_VERSION));
         // A 2.0 record ends at the seam: the share of real pixels reads back as unknown.
         let bytes = p.encode();
         let v2 = PairRecord::decode(&bytes[..bytes.len() - 8]).unwrap();

@@ -47,7 +47,7 @@ pub fn assemble(
         mcap::WriteOptions::new().profile("ros1").library(crate::TOOL_VERSION).compression(None).create(BufWriter::with_capacity(1 << 20, file)).map_err(mc)?;
     let v1 = frames.whole_frame_patches;
     let (version, pair_schema_text, edited_topic) =
-        if v1 { ("1.1", PAIR_SCHEMA_1X, TOPIC_PAIR_EDITED) } else { (dataset_schema::FORMAT_VERSION, PAIR_SCHEMA, TOPIC_PAIR_PATCH) };
+        if v1 { ("1.1", pair_schema_1x(), TOPIC_PAIR_EDITED) } else { (dataset_schema::FORMAT_VERSION, pair_schema(), TOPIC_PAIR_PATCH) };
     let pair_schema = w.add_schema(PAIR_SCHEMA_NAME, "ros1msg", pair_schema_text.as_bytes()).map_err(mc)?;
     let people_schema = w
         .add_schema(PEOPLE_SCHEMA_NAME, "ros1msg", <dataset_schema::pairs::FramePeople as dataset_schema::record::Message>::schema().as_bytes())

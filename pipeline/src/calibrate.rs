@@ -322,20 +322,9 @@ pub fn config_fragment(robot: &str, cam: &CameraModel, f: &Fit) -> String {
 mod tests {
     use super::*;
 
+    /// The jackal profile's camera: 1280x720, fx 640, mount 0.45 m up and level.
     fn camera() -> CameraModel {
-        CameraModel {
-            width: 1280,
-            height: 720,
-            fx: 640.0,
-            fy: 640.0,
-            cx: 640.0,
-            cy: 360.0,
-            mount_xyz: [0.25, 0.0, 0.45],
-            mount_rpy: [0.0; 3],
-            base_height_m: 0.0635,
-            intrinsics_source: "profile".into(),
-            mount_source: "profile".into(),
-        }
+        crate::config::Robots::default().jackal.camera_model("profile", "profile")
     }
 
     #[test]

@@ -116,6 +116,31 @@ def test_reference_trainer_runs_both_stages_resumes_and_salsa_eval_scores_it(bui
     assert 0 < scored["frames"] <= len(frames) and scored["frames"] + scored["frames_without_scan"] >= len(frames), scored
     assert scored["pairs"] <= len(pairs), scored
     assert "predictions" in r.stdout
+    # The probe of the trained policy and of the network it started from.
+    probe = json.loads((run / "probe.json").read_text())
+    layers = ["input", "block1", "block2", "block3", "block4"]
+    assert set(probe) == {"trained", "untrained"} and all(0.0 <= probe[n][k] <= 1.0 for n in probe for k in layers), probe
+    # The input layer reads the images, not the network: trained or not, the same probe.
+    assert probe["trained"]["input"] == probe["untrained"]["input"]
+
+    # Issue 25: `salsa report --run` shows the run: each term per epoch as the trainer logged
+    # it, the held-out metrics as `salsa eval` scored them, and the probe.
+    page = tmp_path / "report"
+    r = run_salsa("report", built_dataset, "--out", page, "--run", run, check=False)
+    assert r.returncode in (0, 1), r.stderr  # 1: a failed dataset check, which this test is not about
+    shown = json.loads((page / "report.json").read_text())["run"]
+    assert [(e["stage"], e["epoch"], e["terms"]) for e in shown["epochs"]] == [
+        (m["stage"], m["epoch"], {k: v for k, v in m.items() if k not in ("stage", "epoch")}) for m in log]
+    held = shown["held_out"]
+    assert {k: held[k] for k in ("frames", "nc_count", "pairs", "cf_acc", "diff_clearance")} == {
+        k: scored[k] for k in ("frames", "nc_count", "pairs", "cf_acc", "diff_clearance")}
+    assert shown["probe"] == probe
+    html = (page / "index.html").read_text()
+    assert "<h2>Training run</h2>" in html and html.count('class="plot loss"') == len({k for m in log for k in m} - {"stage", "epoch"})
+    assert all(f'data-layer="{k}"' in html for k in layers)
+    # A folder that is not a run is named in the error.
+    r = run_salsa("report", built_dataset, "--out", page, "--run", tmp_path, check=False)
+    assert r.returncode == 2 and "metrics.jsonl" in r.stderr and "training run" in r.stderr, r.stderr
 
 
 def test_pairs_carry_their_peoples_ground_and_advantage_and_the_samplers_group_and_balance(built_dataset):
@@ -216,6 +241,15 @@ def test_a_probe_tells_separable_scenes_apart_and_not_identical_ones():
     shifted[:, 3] += 8.0  # one direction tells them apart
     assert probe_accuracy(shifted, base, train) == 1.0
     assert probe_accuracy(base, base.clone(), train) == pytest.approx(0.5, abs=0.1)
+    # Scenes that differ far more from frame to frame than a person from its object, and
+    # held-out frames unlike the training ones as a whole: the matched pairs still tell.
+    scenes = 50.0 * torch.randn(n, 8) + 200.0 * (~train).float()[:, None]
+    person = scenes.clone()
+    person[:, 5] += 1.0 + 0.3 * torch.randn(n)
+    assert probe_accuracy(person, scenes, train) >= 0.9
+    # With the labels swapped at random in each pair, there is nothing to tell.
+    swap = (torch.rand(n) < 0.5)[:, None]
+    assert probe_accuracy(torch.where(swap, scenes, person), torch.where(swap, person, scenes), train) == pytest.approx(0.5, abs=0.2)
 
 
 def test_probe_cli_on_a_built_dataset_prints_each_layer(built_dataset, tmp_path):

@@ -17,12 +17,20 @@ pub struct ReportArgs {
     /// AUCs go on the page, its easiest pairs among those shown for review.
     #[arg(long)]
     pub classifier: Option<PathBuf>,
+    /// A run of `python -m salsa_workers.train DATASET --out RUN`: its loss terms per epoch,
+    /// its held-out metrics (`salsa eval` of RUN/predictions.jsonl) and its layer-wise probe
+    /// (RUN/probe.json) go on the page.
+    #[arg(long)]
+    pub run: Option<PathBuf>,
 }
 
 pub fn run(a: ReportArgs) -> anyhow::Result<ExitCode> {
     let mut report = salsa::report::figures(&a.dataset)?;
     if let Some(file) = &a.classifier {
         salsa::report::classifier::add(&mut report, &a.dataset, file)?;
+    }
+    if let Some(run) = &a.run {
+        salsa::report::run::add(&mut report, &a.dataset, run)?;
     }
     let index = salsa::report::html::write(&a.dataset, &report, &a.out)?;
     let failed: Vec<&salsa::report::Check> = report.checks.iter().filter(|c| !c.ok).collect();

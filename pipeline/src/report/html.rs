@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use image::{imageops, Rgb, RgbImage};
 
-use super::svg::{bars, escape, funnel, histogram, scatter};
+use super::svg::{bars, escape, funnel, histogram, lines, scatter};
 use super::{report_err, PairRef, Report, Stats};
 use crate::dataset::Dataset;
 use crate::error::SalsaResult;
@@ -110,6 +110,75 @@ fn opt(v: Option<f64>, digits: usize) -> String {
     v.map_or("-".into(), |v| format!("{v:.digits$}"))
 }
 
+/// The section of a reference-trainer run: its loss curves, its held-out metrics against the
+/// recorded trajectories', and its layer-wise probe.
+fn training_run(h: &mut String, run: &super::run::TrainingRun) {
+    let stages: BTreeMap<u32, usize> = run.epochs.iter().fold(BTreeMap::new(), |mut m, e| {
+        *m.entry(e.stage).or_default() += 1;
+        m
+    });
+    let per_stage = stages.iter().map(|(s, n)| format!("stage {s}: {n}")).collect::<Vec<_>>().join(", ");
+    let _ = write!(
+        h,
+        r#"<h2>Training run</h2><p><code>{}</code>: {} epochs ({}), each loss term's mean per epoch in the order they ran.</p><div class="plots">"#,
+        escape(&run.run),
+        run.epochs.len(),
+        if per_stage.is_empty() { "none".to_owned() } else { per_stage }
+    );
+    for (term, points) in run.curves() {
+        h.push_str(&lines("loss", &format!("loss term {term}"), run.epochs.len(), &points, &[], "epoch of the run (stage 1's, then stage 2's)", term));
+    }
+    h.push_str("</div>");
+    if let Some(e) = &run.held_out {
+        let (p, b) = (&e.predictions, &e.baseline);
+        let rate = |v: Option<f64>| v.map_or("-".into(), |v| format!("{:.1}%", 100.0 * v));
+        let rows: [(&str, String, String); 8] = [
+            ("frames scored", p.frames.to_string(), b.frames.to_string()),
+            (&format!("near-collisions (clearance < {} m)", e.near_collision_m), p.nc_count.to_string(), b.nc_count.to_string()),
+            ("mean minimum clearance (m)", opt(p.mean_min_clearance, 3), opt(b.mean_min_clearance, 3)),
+            ("danger frames resolved", rate(p.danger_resolved_rate), rate(b.danger_resolved_rate)),
+            ("new near-collisions on safe frames", rate(p.new_nc_on_safe_rate), rate(b.new_nc_on_safe_rate)),
+            ("goal completion", opt(p.goal_completion_ratio, 3), opt(b.goal_completion_ratio, 3)),
+            ("CF-Acc (object pairs)", opt(p.cf_acc, 3), opt(b.cf_acc, 3)),
+            ("differential clearance (m)", opt(p.diff_clearance, 3), opt(b.diff_clearance, 3)),
+        ];
+        let _ = write!(
+            h,
+            r#"<p>Held out: {} danger frames, {} safe frames, {} object pairs ({} frames without a scan and {} pairs without placed people are not scored; <code>salsa eval</code>).</p><table class="held-out"><tr><th>metric</th><th>policy</th><th>recorded</th></tr>"#,
+            p.danger_frames, p.safe_frames, p.pairs, e.frames_without_scan, e.pairs_without_people
+        );
+        for (name, policy, recorded) in rows {
+            let _ = write!(h, r#"<tr><td>{}</td><td>{policy}</td><td>{recorded}</td></tr>"#, escape(name));
+        }
+        h.push_str("</table>");
+    }
+    if !run.probe.is_empty() {
+        // The input layer first, then the blocks in their order.
+        let mut layers: Vec<&String> = run.probe.values().flat_map(|p| p.layers.keys()).collect();
+        layers.sort_by_key(|l| (l.as_str() != "input", l.len(), l.as_str()));
+        layers.dedup();
+        let networks: Vec<&String> = run.probe.keys().collect();
+        let first = run.probe.values().next().expect("not empty");
+        let _ = write!(
+            h,
+            r#"<p>Layer-wise probe: per layer, a linear probe's held-out accuracy at telling person scenes from their object scenes ({} of {} pairs held out). 0.5 is chance; an untrained network that scores well above it sees the edit, not the person.</p><table class="probe"><tr><th>layer</th>"#,
+            first.held_out_pairs, first.pairs
+        );
+        for n in &networks {
+            let _ = write!(h, "<th>{}</th>", escape(n));
+        }
+        h.push_str("</tr>");
+        for l in &layers {
+            let _ = write!(h, r#"<tr data-layer="{l}"><td>{l}</td>"#, l = escape(l));
+            for n in &networks {
+                let _ = write!(h, "<td>{}</td>", opt(run.probe[*n].layers.get(*l).copied(), 3));
+            }
+            h.push_str("</tr>");
+        }
+        h.push_str("</table>");
+    }
+}
+
 pub fn write(dataset: &Path, report: &Report, out: &Path) -> SalsaResult<PathBuf> {
     std::fs::create_dir_all(out).map_err(|e| report_err(out, e))?;
     let json = serde_json::to_string_pretty(report).expect("serializable");
@@ -128,7 +197,7 @@ h1{{font-size:22px}} h2{{font-size:17px;margin-top:28px;border-bottom:1px solid 
 table{{border-collapse:collapse}} td,th{{border:1px solid #ddd;padding:3px 8px;text-align:right}} th{{background:#f4f4f4}} td:first-child{{text-align:left}}
 .checks li{{margin:2px 0}} .ok{{color:#17672a}} .fail{{color:#b00020;font-weight:600}}
 .plots{{display:flex;flex-wrap:wrap;gap:12px}} svg.plot{{background:#fafafa;border:1px solid #eee}}
-svg .bar{{fill:#4c78a8}} svg .pt{{fill:#4c78a8;opacity:.6}} svg polyline.profile{{stroke:#e45756;stroke-width:1.5}} svg polyline.fitted{{stroke:#54a24b;stroke-width:1.5}} svg text.profile{{fill:#e45756}} svg text.fitted{{fill:#54a24b}} svg .g{{stroke:#e4e4e4}} svg .a{{font-size:10px;fill:#555}} svg .t{{font-size:12px;font-weight:600;fill:#222}}
+svg .bar{{fill:#4c78a8}} svg polyline.line{{stroke:#4c78a8;stroke-width:1.5}} svg .mark{{stroke:#999}} svg .pt{{fill:#4c78a8;opacity:.6}} svg polyline.profile{{stroke:#e45756;stroke-width:1.5}} svg polyline.fitted{{stroke:#54a24b;stroke-width:1.5}} svg text.profile{{fill:#e45756}} svg text.fitted{{fill:#54a24b}} svg .g{{stroke:#e4e4e4}} svg .a{{font-size:10px;fill:#555}} svg .t{{font-size:12px;font-weight:600;fill:#222}}
 .pair{{display:inline-block;margin:6px 10px 10px 0;vertical-align:top}} .pair figure{{display:inline-block;margin:0 4px 0 0}}
 .pair img{{height:{THUMB_H}px;display:block}} figcaption,.cap{{font-size:11px;color:#555}} code{{font-size:11px}}
 </style></head><body>
@@ -320,6 +389,10 @@ svg .bar{{fill:#4c78a8}} svg .pt{{fill:#4c78a8;opacity:.6}} svg polyline.profile
             let _ = write!(h, r#"<tr data-group="{g}"><td>{g}</td><td>{}</td></tr>"#, opt(*auc, 3), g = escape(group));
         }
         h.push_str("</table>");
+    }
+
+    if let Some(run) = &r.run {
+        training_run(&mut h, run);
     }
 
     if !r.camera_mounts.is_empty() {

@@ -4,6 +4,7 @@
 pub mod classifier;
 pub mod detectability;
 pub mod html;
+pub mod run;
 pub mod svg;
 
 use std::collections::BTreeMap;
@@ -198,6 +199,8 @@ pub struct Report {
     pub worst: BTreeMap<String, Vec<PairRef>>,
     /// The edit classifier's result, when `salsa report --classifier` is given one.
     pub classifier: Option<classifier::Classifier>,
+    /// A reference-trainer run, when `salsa report --run` is given one.
+    pub run: Option<run::TrainingRun>,
 }
 
 /// What one judge said in verification (SPEC.md, "Pairs"): over object pairs, how often it
@@ -570,6 +573,7 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
         worst,
         camera_mounts,
         classifier: None,
+        run: None,
     })
 }
 

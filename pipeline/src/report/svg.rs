@@ -196,6 +196,75 @@ pub fn scatter(class: &str, title: &str, points: &[(f64, f64)], curves: &[Curve]
     s
 }
 
+/// A tick label with as many decimals as the step between ticks needs (0.005, 0.25, 2).
+fn tick_label(v: f64, step: f64) -> String {
+    let digits = (0..6).find(|d| {
+        let scaled = step * 10f64.powi(*d);
+        (scaled - scaled.round()).abs() < 1e-6 * scaled.max(1.0)
+    });
+    format!("{v:.*}", digits.unwrap_or(6) as usize)
+}
+
+/// Values against a count from 1 to `slots` (epochs), on a scale from 0 up: one line with its
+/// points, each point in the middle of its count's slot, and `marks` drawn as dashed levels (a
+/// chance level, a target) with their labels.
+pub fn lines(class: &str, title: &str, slots: usize, points: &[(f64, f64)], marks: &[(&str, f64)], x_label: &str, y_label: &str) -> String {
+    let x1 = points.iter().map(|p| p.0).fold(slots.max(1) as f64, f64::max);
+    let y1 = nice_max(points.iter().map(|p| p.1).chain(marks.iter().map(|m| m.1)).fold(0.0, f64::max));
+    let plot_w = W - LEFT - 10.0;
+    let plot_h = H - TOP - BOTTOM;
+    let px = |x: f64| LEFT + plot_w * (x - 0.5) / x1;
+    let py = |y: f64| TOP + plot_h * (1.0 - y / y1);
+    let mut s = open_plot(class, title);
+    for k in 0..=4 {
+        let y = y1 * k as f64 / 4.0;
+        let _ = write!(
+            s,
+            r##"<line x1="{LEFT}" x2="{}" y1="{:.1}" y2="{:.1}" class="g"/><text x="{}" y="{:.1}" class="a" text-anchor="end">{}</text>"##,
+            W - 10.0,
+            py(y),
+            py(y),
+            LEFT - 4.0,
+            py(y) + 3.0,
+            tick_label(y, y1 / 4.0)
+        );
+    }
+    let step = (x1 / 8.0).ceil().max(1.0);
+    let mut x = 1.0;
+    while x <= x1 {
+        let _ = write!(s, r##"<text x="{:.1}" y="{:.1}" class="a" text-anchor="middle">{}</text>"##, px(x), TOP + plot_h + 12.0, fmt_num(x));
+        x += step;
+    }
+    for (label, y) in marks {
+        let _ = write!(
+            s,
+            r##"<line class="mark" x1="{LEFT}" x2="{}" y1="{:.1}" y2="{:.1}" stroke-dasharray="4 3"/><text class="a" x="{}" y="{:.1}" text-anchor="end">{}</text>"##,
+            W - 10.0,
+            py(*y),
+            py(*y),
+            W - 12.0,
+            py(*y) - 3.0,
+            escape(label)
+        );
+    }
+    if !points.is_empty() {
+        let path: Vec<String> = points.iter().map(|&(x, y)| format!("{:.1},{:.1}", px(x), py(y))).collect();
+        let _ = write!(s, r##"<polyline class="line" fill="none" points="{}"/>"##, path.join(" "));
+    }
+    for &(x, y) in points {
+        let _ = write!(s, r##"<circle class="pt" cx="{:.1}" cy="{:.1}" r="2.5"><title>{}: {y:.4}</title></circle>"##, px(x), py(y), fmt_num(x));
+    }
+    let _ = write!(s, r##"<text class="a" x="{:.1}" y="{}" text-anchor="middle">{}</text>"##, LEFT + plot_w / 2.0, H - 30.0, escape(x_label));
+    let _ = write!(
+        s,
+        r##"<text class="a" x="10" y="{:.1}" transform="rotate(-90 10 {:.1})" text-anchor="middle">{}</text></svg>"##,
+        TOP + plot_h / 2.0,
+        TOP + plot_h / 2.0,
+        escape(y_label)
+    );
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -219,6 +288,7 @@ mod tests {
             bars("c", hostile, &[hostile.to_owned()], &[1.0], hostile),
             funnel("c", hostile, &[(hostile.to_owned(), 3)]),
             scatter("c", hostile, &[(1.0, 2.0)], &[(hostile, "line", &[(0.0, 1.0), (1.0, 2.0)])], hostile, hostile),
+            lines("c", hostile, 1, &[(1.0, 2.0)], &[(hostile, 0.5)], hostile, hostile),
         ];
         for svg in plots {
             assert!(!svg.contains("<script") && !svg.contains("\"x\""), "{svg}");
@@ -252,5 +322,27 @@ mod tests {
         assert!((widths[0] - 4.0 * widths[1]).abs() < 0.21 && widths[2] == 1.0, "{widths:?}");
         let svg = scatter("s", "t", &[], &[], "x", "y");
         assert!(!svg.contains("NaN") && !svg.contains("inf") && svg.ends_with("</svg>"), "{svg}");
+    }
+
+    #[test]
+    fn lines_rise_with_their_values_from_zero() {
+        let svg = lines("l", "t", 3, &[(1.0, 0.5), (2.0, 1.0), (3.0, 0.0)], &[("chance", 0.5)], "epoch", "loss");
+        let ys = attrs(&svg, r#"<circle class="pt""#, "cy");
+        let bottom = H - BOTTOM;
+        // 1.0 is a round maximum: it is drawn at the top, 0 at the bottom, 0.5 halfway.
+        assert!((ys[1] - TOP).abs() < 0.06 && (ys[2] - bottom).abs() < 0.06 && (ys[0] - (TOP + bottom) / 2.0).abs() < 0.06, "{ys:?}");
+        let xs = attrs(&svg, r#"<circle class="pt""#, "cx");
+        assert!(xs[0] < xs[1] && xs[1] < xs[2], "{xs:?}");
+        let mark = attrs(&svg, r#"<line class="mark""#, "y1");
+        assert!((mark[0] - ys[0]).abs() < 0.06, "{mark:?}");
+        // One point stands in the middle, not at an edge.
+        let one = attrs(&lines("l", "t", 1, &[(1.0, 1.0)], &[], "x", "y"), r#"<circle class="pt""#, "cx");
+        assert!((one[0] - (LEFT + (W - LEFT - 10.0) / 2.0)).abs() < 0.06, "{one:?}");
+        // Curves of one run share their axis: the first of four slots is an eighth of the way.
+        let first = attrs(&lines("l", "t", 4, &[(1.0, 1.0)], &[], "x", "y"), r#"<circle class="pt""#, "cx");
+        assert!((first[0] - (LEFT + (W - LEFT - 10.0) / 8.0)).abs() < 0.06, "{first:?}");
+        assert_eq!([tick_label(0.005, 0.005), tick_label(0.75, 0.25), tick_label(2.0, 0.5)], ["0.005", "0.75", "2.0"]);
+        let empty = lines("l", "t", 0, &[], &[], "x", "y");
+        assert!(!empty.contains("NaN") && !empty.contains("inf") && !empty.contains("polyline"), "{empty}");
     }
 }

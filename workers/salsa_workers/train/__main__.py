@@ -1,7 +1,9 @@
 """python -m salsa_workers.train DATASET --out RUN [--resume]: the reference trainer of the
 SALSA objective (stage 1 on pairs, then stage 2 on frames), on a CPU. RUN gets
-checkpoint.pt, metrics.jsonl, config.json and predictions.jsonl, which `salsa eval
---dataset DATASET --predictions RUN/predictions.jsonl` scores."""
+checkpoint.pt, metrics.jsonl, config.json, predictions.jsonl, which `salsa eval
+--dataset DATASET --predictions RUN/predictions.jsonl` scores, and probe.json: the layer-wise
+probe of the trained policy and of the network it started from. `salsa report DATASET --run
+RUN` shows all of it."""
 
 from __future__ import annotations
 
@@ -12,7 +14,8 @@ from dataclasses import asdict
 from pathlib import Path
 
 from .losses import ObjectiveConfig
-from .trainer import TrainConfig, Trainer, load
+from .probe import probe
+from .trainer import TrainConfig, Trainer, initial_policy, load
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,6 +40,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="the paper's +1/-1 advantage input (the policy can then meet the hinge through the label)")
     ap.add_argument("--recipe", choices=["both", "bc", "stage1", "stage2"], default="both",
                     help="both stages; behaviour cloning only (stage 1's L_bc); stage 1 only; or L_bc then stage 2")
+    ap.add_argument("--no-probe", action="store_true", help="write no probe.json (the layer-wise probe after training)")
     a = ap.parse_args(argv)
     recipe = {"both": (True, True, True), "bc": (True, False, False), "stage1": (True, False, True), "stage2": (True, True, False)}[a.recipe]
     objective = ObjectiveConfig(margin_m=a.margin, lambda_cf=a.lambda_cf, lambda_inv=a.lambda_inv, lambda_ewc=a.lambda_ewc)
@@ -56,6 +60,14 @@ def main(argv: list[str] | None = None) -> int:
     trainer = Trainer(data, config, run)
     trainer.fit(resume=a.resume)
     print(f"predictions: {trainer.predict()}", file=sys.stderr)
+    if not a.no_probe:
+        try:
+            result = {"trained": probe(data, trainer.policy), "untrained": probe(data, initial_policy(config))}
+        except ValueError as e:
+            print(f"no probe.json: {e}", file=sys.stderr)
+        else:
+            (run / "probe.json").write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
+            print(f"probe: {run / 'probe.json'}", file=sys.stderr)
     return 0
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from .trainer import Data, Policy, TrainConfig, load
+from .trainer import Data, Policy, TrainConfig, initial_policy, load
 
 INPUT_HW = (12, 20)  # the input layer's probe reads the image at this size (720 values)
 
@@ -29,14 +29,23 @@ INPUT_HW = (12, 20)  # the input layer's probe reads the image at this size (720
 def probe_accuracy(person: torch.Tensor, objects: torch.Tensor, train: torch.Tensor, steps: int = 300, weight_decay: float = 1e-3,
                    seed: int = 0) -> float:
     """Accuracy on the pairs not in `train` of a logistic regression fitted on those in it:
-    `person` and `objects` are (N, D) features of the N pairs' two scenes. Features are
-    standardized on the training pairs."""
+    `person` and `objects` are (N, D) features of the N pairs' two scenes.
+
+    Each pair's features are taken relative to the pair's mean. Two frames differ far more than
+    a person from the object in its place, and the held-out frames (later ones, or another
+    bag's) differ from the training frames as a whole: fitted on the raw features, the probe's
+    bias put every held-out scene on one side and it scored exactly 0.5 at every layer while
+    ranking each held-out person scene above its object scene. Relative to the pair, what is
+    left is what the edit changed. Features are then standardized on the training pairs, with
+    a floor on the scale (a hundredth of the median feature's) so that a feature nearly
+    constant in training does not dominate the held-out scores."""
     torch.manual_seed(seed)
-    x = torch.cat([person, objects]).float()
+    middle = (person.float() + objects.float()) / 2
+    x = torch.cat([person.float() - middle, objects.float() - middle])
     y = torch.cat([torch.ones(len(person)), torch.zeros(len(objects))])
     fit = torch.cat([train, train])
-    mean, std = x[fit].mean(dim=0), x[fit].std(dim=0).clamp(min=1e-6)
-    x = (x - mean) / std
+    mean, std = x[fit].mean(dim=0), x[fit].std(dim=0)
+    x = (x - mean) / std.clamp(min=max(1e-6, 0.01 * float(std.median())))
     w = torch.zeros(x.shape[1], requires_grad=True)
     b = torch.zeros((), requires_grad=True)
     opt = torch.optim.Adam([w, b], lr=0.05, weight_decay=weight_decay)
@@ -68,7 +77,7 @@ def probe(data: Data, policy: Policy) -> dict[str, float | int]:
     if held.all() or not held.any():  # one split empty: alternate the pairs instead
         held = torch.arange(len(pairs)) % 2 == 1
     if len(pairs) < 4:
-        raise SystemExit(f"{len(pairs)} object pairs: the probe needs at least 4")
+        raise ValueError(f"{len(pairs)} object pairs: the probe needs at least 4")
     policy.eval()
     person = layer_features(policy, torch.stack([p["original"] for p in pairs]))
     objects = layer_features(policy, torch.stack([p["edited"] for p in pairs]))
@@ -93,10 +102,13 @@ def main(argv: list[str] | None = None) -> int:
         policy.load_state_dict(state["policy"])
         what = a.checkpoint
     else:
-        torch.manual_seed(a.seed)
-        policy = Policy(TrainConfig.mid_layer_fusion, TrainConfig.advantage_conditioning)
+        policy = initial_policy(TrainConfig(seed=a.seed))
         what = f"an untrained network (seed {a.seed})"
-    result = probe(load(a.dataset), policy)
+    try:
+        result = probe(load(a.dataset), policy)
+    except ValueError as e:
+        print(f"{a.dataset}: {e}", file=sys.stderr)
+        return 2
     print(f"layer-wise probe of {what}: person scenes against their object scenes, {result['held_out_pairs']} of "
           f"{result['pairs']} pairs held out")
     for k, v in result.items():

@@ -153,13 +153,18 @@ def _people(batch: list[dict]) -> tuple[torch.Tensor, torch.Tensor]:
     return people, present
 
 
+def initial_policy(config: TrainConfig) -> Policy:
+    """The network a run with `config` starts from: its weights follow from its seed alone."""
+    torch.manual_seed(config.seed)
+    return Policy(config.mid_layer_fusion, config.advantage_conditioning)
+
+
 class Trainer:
     def __init__(self, data: Data, config: TrainConfig, run: Path):
         if config.ewc_on not in ("safe", "counterfactual"):
             raise ValueError(f"ewc_on = {config.ewc_on!r}: safe or counterfactual")
         self.data, self.config, self.run = data, config, run
-        torch.manual_seed(config.seed)
-        self.policy = Policy(config.mid_layer_fusion, config.advantage_conditioning)
+        self.policy = initial_policy(config)
         self.optim = torch.optim.Adam(self.policy.parameters(), lr=config.learning_rate)
         self.done: list[tuple[int, int]] = []  # (stage, epoch) finished
         # Stage 1's parameters and their Fisher over safe frames, once stage 2 starts.

@@ -221,6 +221,34 @@ def test_a_dyed_jacket_keeps_no_rim_of_its_old_colour(pipeline):
     assert not changed[~near].any()
 
 
+def test_a_dark_coat_ends_at_its_hem_not_across_the_jeans_in_its_shadow(pipeline):
+    """bus.jpg: the man in the open black coat over blue jeans. The coat's hem, read off the
+    photo by eye, runs along row 703; below it, rows 710-731 are jeans in the coat's shadow,
+    nearly the coat's colour. Colour alone took them into the coat, whose dye then ended in a
+    straight line across them at the upper garment's reach (0.72 of the box): measured, 0.895
+    of those rows' person pixels in the coat and none in the trousers. The hem is now where the
+    image's edge is: 0.127 in the coat, 0.791 in the trousers, and the coat keeps its rows
+    (0.701 of rows 600-695, was 0.715)."""
+    from salsa_workers.person_edits import garments
+
+    img, cam = _bus()
+    decisions, masks, _ = pipeline.people(img, PATH, cam, None)
+    coated = [k for k, d in enumerate(decisions) if k in masks and 200 < d.box[0] < 225 and 380 < d.box[1] < 420]
+    assert len(coated) == 1, [d.box for d in decisions]
+    k = coated[0]
+    box, person = decisions[k].box, masks[k].mask > 0
+    upper, lower = garments(img, masks[k].mask, box)
+    columns = np.zeros_like(person)
+    columns[:, int(box[0]):int(box[2])] = True
+    jeans, coat = person & columns, person & columns
+    jeans[np.r_[:710, 732:len(jeans)]] = False
+    coat[np.r_[:600, 696:len(coat)]] = False
+    print(f"jeans rows: {upper[jeans].mean():.3f} in the coat, {lower[jeans].mean():.3f} in the trousers; coat rows: {upper[coat].mean():.3f}")
+    assert upper[jeans].mean() <= 0.2 and lower[jeans].mean() >= 0.7
+    assert upper[coat].mean() >= 0.65
+    assert not (upper & lower).any()
+
+
 def shading_and_rest(lightness: np.ndarray, region: np.ndarray) -> tuple[float, float]:
     """Over `region`, the sd of the lightness blurred over 2 px, and of the rest."""
     smooth = cv2.GaussianBlur(lightness, (0, 0), 2.0)

@@ -29,7 +29,7 @@ from .measures import Clone, changed_pixels, cloned_structure, psnr_outside, sal
 from .models.editor import CATEGORIES, Prompts
 from .models.judge import DetectorJudge
 from .models.scene import person_side_light
-from .person_edits import GARMENT_MAX_DISTANCE, dye, feathered, garment, lab_distance, paste_person, with_fringe
+from .person_edits import dye, feathered, garments, paste_person, with_fringe
 from .relevance import CameraModel, Decision, RelevanceConfig, RelevanceFilter
 
 # The verification rule's thresholds, as dataset_schema/src/definitions.rs defines them.
@@ -363,18 +363,7 @@ class PairGenerator:
         trousers = {"black trousers": (30, 30, 30), "blue jeans": (60, 80, 130), "grey trousers": (120, 120, 125), "a dark skirt": (45, 35, 50)}
         jacket = attrs["clothing"]["colours"][int(rng.integers(len(attrs["clothing"]["colours"])))]
         legs = attrs["clothing"]["trousers"][int(rng.integers(len(attrs["clothing"]["trousers"])))]
-        x0, y0, x1, y1 = decision.box
-        h = y1 - y0
-        # The garments, not bands of the body: the upper garment is the torso's dominant
-        # colour down to mid-thigh (a coat's hem), the trousers the legs' dominant colour below
-        # it; face, hands, shirt and shoes keep theirs. A hem shows only where the coat's colour
-        # is not the trousers': a dark jacket over dark trousers ends at the waist, or the
-        # recolouring would cut across the trousers.
-        upper = garment(image, mask, (y0 + 0.18 * h, y0 + 0.5 * h), (y0 + 0.12 * h, y0 + 0.72 * h))
-        legs_only = garment(image, mask, (y0 + 0.72 * h, y0 + 0.88 * h), (y0 + 0.72 * h, y0 + 0.95 * h))
-        if upper.any() and legs_only.any() and lab_distance(image, upper, legs_only) <= GARMENT_MAX_DISTANCE:
-            upper = garment(image, mask, (y0 + 0.18 * h, y0 + 0.5 * h), (y0 + 0.12 * h, y0 + 0.52 * h))
-        lower = garment(image, mask & ~(upper * 255).astype(np.uint8), (y0 + 0.62 * h, y0 + 0.88 * h), (y0 + 0.45 * h, y0 + 0.95 * h))
+        upper, lower = garments(image, mask, decision.box)
         # With each garment's fringe the mask missed (a segmenter's edge lies a pixel or two
         # inside the silhouette): pixels within 2 px of it, of the person's mask grown by as
         # much, that have nearly the garment's colour. The recolouring fades in across the
@@ -412,7 +401,7 @@ class PairGenerator:
             # Only people who need not be scaled up by more than MAX_UPSCALE may stand in, and
             # only those who do not look like the person replaced: a bank cut from the
             # dataset holds the same walker in other frames.
-            at_scale = [k for k, (_, m) in enumerate(self.bank) if mask_height(m) * MAX_UPSCALE >= y1 - y0]
+            at_scale = [k for k, (_, m) in enumerate(self.bank) if mask_height(m) * MAX_UPSCALE >= decision.box[3] - decision.box[1]]
             own = look_of(image, mask)
             usable = [k for k in at_scale if cv2.compareHist(own, self._bank_looks()[k], cv2.HISTCMP_BHATTACHARYYA) >= MIN_LOOK_DISTANCE]
             if not usable:

@@ -138,6 +138,55 @@ def garment(bgr: np.ndarray, mask: np.ndarray, sample_rows: tuple, reach_rows: t
     return out
 
 
+def split_at_hem(bgr: np.ndarray, person: np.ndarray, upper: np.ndarray, legs: np.ndarray, core_end_row: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where an upper garment's reach runs into the legs below it, the hem: the upper
+    garment's pixels above `core_end_row` and the `legs` pixels are flooded towards each other
+    over the image's edges (a watershed), and the upper garment keeps what its side reached.
+    Colour alone cannot place a hem: trousers in a coat's shadow have nearly the coat's colour,
+    and were dyed with it, the dye ending in a straight line across them. Returns the upper
+    garment without them, and them (the legs' part of the old upper garment)."""
+    ys, xs = np.nonzero(upper | legs)
+    if len(ys) == 0 or not legs.any():
+        return upper, np.zeros_like(upper)
+    H, W = upper.shape
+    y0, y1, x0, x1 = max(0, ys.min() - 2), min(H, ys.max() + 3), max(0, xs.min() - 2), min(W, xs.max() + 3)
+    u, g = upper[y0:y1, x0:x1], legs[y0:y1, x0:x1]
+    markers = np.full(u.shape, 3, np.int32)  # neither: the background, and the person's other parts
+    markers[u | g] = 0
+    core = u.copy()
+    core[max(0, int(core_end_row) - y0):] = False
+    markers[core] = 1
+    markers[g] = 2
+    side = cv2.watershed(cv2.GaussianBlur(np.ascontiguousarray(bgr[y0:y1, x0:x1]), (0, 0), 1.0), markers)
+    kept, below = upper.copy(), np.zeros_like(upper)
+    moved = u & (side != 1)
+    kept[y0:y1, x0:x1] &= ~moved
+    below[y0:y1, x0:x1] = moved & (side == 2) & (person[y0:y1, x0:x1] > 0)
+    return kept, below
+
+
+def garments(bgr: np.ndarray, mask: np.ndarray, box: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """A person's upper garment and trousers (bool, full size), not bands of the body: the
+    upper garment is the torso's dominant colour down to mid-thigh (a coat's hem), the
+    trousers the legs' dominant colour below it; face, hands, shirt and shoes keep theirs.
+
+    A hem shows only where the coat's colour is not the trousers': a dark jacket over dark
+    trousers ends at the waist, or the recolouring would cut across the trousers. Where the
+    colours differ, the trousers in the coat's shadow still have nearly the coat's colour, so
+    the hem is placed where the image's edge is (split_at_hem) and they go with the trousers."""
+    x0, y0, x1, y1 = box
+    h = y1 - y0
+    upper = garment(bgr, mask, (y0 + 0.18 * h, y0 + 0.5 * h), (y0 + 0.12 * h, y0 + 0.72 * h))
+    legs_only = garment(bgr, mask, (y0 + 0.72 * h, y0 + 0.88 * h), (y0 + 0.72 * h, y0 + 0.95 * h))
+    in_shadow = np.zeros_like(upper)
+    if upper.any() and legs_only.any() and lab_distance(bgr, upper, legs_only) <= GARMENT_MAX_DISTANCE:
+        upper = garment(bgr, mask, (y0 + 0.18 * h, y0 + 0.5 * h), (y0 + 0.12 * h, y0 + 0.52 * h))
+    elif upper.any() and legs_only.any():
+        upper, in_shadow = split_at_hem(bgr, mask, upper, legs_only, y0 + 0.62 * h)
+    lower = garment(bgr, mask & ~(upper * 255).astype(np.uint8), (y0 + 0.62 * h, y0 + 0.88 * h), (y0 + 0.45 * h, y0 + 0.95 * h))
+    return upper, lower | in_shadow
+
+
 def dye(bgr: np.ndarray, garment: np.ndarray, rgb: tuple, allowed: np.ndarray, px: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """`garment` (bool) recoloured `rgb` (`recolour`), and its rim: the pixels within `px` of
     it, inside `allowed`, that mix the garment with what lies beyond `allowed` (an edge's blur,

@@ -432,3 +432,124 @@ fn send(session: &zenoh::Session, opts: &BuildOptions, tx: mpsc::UnboundedSender
         let _ = tx.send(Completion { worker, item, outcome, extra_replies, encode, round_trip, sent_bytes });
     });
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use zenoh::Wait;
+
+    fn options(job: &str) -> BuildOptions {
+        BuildOptions {
+            job: job.to_owned(),
+            listen: Vec::new(),
+            connect: Vec::new(),
+            mode: "peer".to_owned(),
+            zenoh_config: None,
+            workers: 0,
+            python: PathBuf::from("python3"),
+            worker_config: None,
+            worker_log_dir: std::env::temp_dir(),
+            dataset_seed: 7,
+            options_json: "{}".to_owned(),
+            item_ceiling: Duration::from_secs(5),
+            tick: Duration::from_millis(100),
+            policy: Policy::default(),
+            verbose: false,
+        }
+    }
+
+    fn free_endpoint() -> String {
+        let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        format!("tcp/127.0.0.1:{}", l.local_addr().unwrap().port())
+    }
+
+    /// The orchestrator's session and a worker's, joined over loopback TCP; the worker answers
+    /// `.../worker/<name>/work` as `answer` says: each entry a reply, or an error reply.
+    async fn joined(
+        job: &str,
+        answers: &[(&str, Vec<Result<&'static str, &'static str>>)],
+    ) -> (zenoh::Session, zenoh::Session, Vec<zenoh::query::Queryable<()>>) {
+        let at = free_endpoint();
+        let orchestrator = zenoh::open(crate::net::zenoh_config("peer", std::slice::from_ref(&at), &[], None).unwrap()).await.unwrap();
+        let worker = zenoh::open(crate::net::zenoh_config("peer", &[], &[at], None).unwrap()).await.unwrap();
+        let mut queryables = Vec::new();
+        for (name, replies) in answers {
+            let replies = replies.clone();
+            let q = worker
+                .declare_queryable(format!("salsa/{job}/worker/{name}/work"))
+                .callback(move |query| {
+                    let asked = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+                    for r in &replies {
+                        match r {
+                            Ok(text) => query.reply(query.key_expr().clone(), [asked.as_slice(), text.as_bytes()].concat()).wait().unwrap(),
+                            Err(why) => query.reply_err(*why).wait().unwrap(),
+                        }
+                    }
+                })
+                .await
+                .unwrap();
+            queryables.push(q);
+        }
+        // Until the worker's queryables are known here, a query finds nobody.
+        let key = format!("salsa/{job}/worker/{}/work", answers[0].0);
+        for _ in 0..100 {
+            let replies = orchestrator.get(&key).timeout(Duration::from_secs(2)).await.unwrap();
+            if replies.recv_async().await.is_ok() {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        (orchestrator, worker, queryables)
+    }
+
+    fn runtime() -> tokio::runtime::Runtime {
+        tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap()
+    }
+
+    #[test]
+    fn a_work_query_brings_back_the_first_reply_and_counts_the_others() {
+        runtime().block_on(async {
+            let job = "adapter-replies";
+            let answers = [("w1", vec![Ok(":first"), Ok(":second"), Ok(":third")]), ("w2", vec![Err("no model at /weights/sam2.pt")])];
+            let (orchestrator, _worker, _q) = joined(job, &answers).await;
+            let opts = options(job);
+            let (tx, mut rx) = mpsc::unbounded_channel();
+            send(&orchestrator, &opts, tx.clone(), "w1".into(), 3, b"item".to_vec(), Duration::from_millis(2));
+            let c = rx.recv().await.unwrap();
+            assert_eq!((c.worker.as_str(), c.item, c.sent_bytes, c.extra_replies), ("w1", 3, 4, 2));
+            assert_eq!(c.outcome.unwrap(), b"item:first");
+            assert_eq!(c.encode, Duration::from_millis(2));
+            // A worker's error reply is the item's outcome, with what it said.
+            send(&orchestrator, &opts, tx, "w2".into(), 4, b"x".to_vec(), Duration::ZERO);
+            let c = rx.recv().await.unwrap();
+            assert_eq!((c.item, c.extra_replies), (4, 0));
+            assert_eq!(c.outcome.unwrap_err(), "error reply: no model at /weights/sam2.pt");
+        });
+    }
+
+    #[test]
+    fn a_work_query_nobody_answers_ends_as_an_error_not_a_hang() {
+        runtime().block_on(async {
+            let job = "adapter-silence";
+            let (orchestrator, _worker, _q) = joined(job, &[("w1", vec![Ok("")])]).await;
+            let (tx, mut rx) = mpsc::unbounded_channel();
+            send(&orchestrator, &options(job), tx, "gone".into(), 0, Vec::new(), Duration::ZERO);
+            let c = tokio::time::timeout(Duration::from_secs(30), rx.recv()).await.expect("an outcome within the query's lease").unwrap();
+            let why = c.outcome.unwrap_err();
+            assert!(why.starts_with("the query ended without a reply after "), "{why}");
+        });
+    }
+
+    #[test]
+    fn a_worker_log_s_tail_is_its_last_lines_and_says_where_the_rest_is() {
+        let dir = std::env::temp_dir().join(format!("salsa-last-lines-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let log = dir.join("worker-0.log");
+        std::fs::write(&log, "one\n\ntwo\nthree\n  \nfour\n").unwrap();
+        assert_eq!(last_lines(&log, 2), format!("three\nfour\n(whole log: {})", log.display()));
+        assert_eq!(last_lines(&log, 10), format!("one\ntwo\nthree\nfour\n(whole log: {})", log.display()));
+        let missing = dir.join("never-written.log");
+        assert_eq!(last_lines(&missing, 3), format!("(nothing in {})", missing.display()));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -11,6 +11,7 @@ import socket
 import subprocess
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import cv2
@@ -22,6 +23,7 @@ from mcap.reader import make_reader
 
 from salsa_testkit.scandgen.profiles import PROFILES
 from salsa_workers import _codec
+from salsa_workers.relevance import RelevanceConfig
 from salsa_workers.worker import zenoh_config
 
 JOB = "test"
@@ -164,6 +166,14 @@ def test_worker_makes_pairs_survives_bad_items_and_its_token_dies_with_it(hub, w
         assert again["status"] == 0 and [p["pair_id"] for p in again["pairs"]] == [p["pair_id"] for p in r["pairs"]]
         # Same item, same pixels.
         assert [(p["patch"], p["patch_png"]) for p in again["pairs"]] == [(p["patch"], p["patch_png"]) for p in r["pairs"]]
+        # The same thresholds as work options (SPEC.md, "Work protocol": `relevance`): the same
+        # result, the leftover-limbs check and every other setting of the worker kept.
+        defaults = json.loads(json.dumps(asdict(RelevanceConfig())))
+        item = work_items[4 + results.index(r)]
+        optioned = ask(session, "w1", _codec.encode_work_item({**item, "options_json": json.dumps({"relevance": defaults})}))
+        assert optioned["people_json"] == r["people_json"] and '"remains"' in r["people_json"]
+        assert [(p["pair_id"], p["patch_png"], p["verified"], p["drop_reason"]) for p in optioned["pairs"]] == \
+            [(p["pair_id"], p["patch_png"], p["verified"], p["drop_reason"]) for p in r["pairs"]]
         assert proc.poll() is None
     finally:
         proc.send_signal(signal.SIGKILL)

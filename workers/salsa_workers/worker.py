@@ -15,6 +15,7 @@ gets a `WorkResult` with status ERROR and the reason; the worker goes on.
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import socket
@@ -159,11 +160,10 @@ class Worker:
 
 
 def _with_relevance(gen, relevance):
-    from .pairs import PairGenerator
-
-    out = PairGenerator(gen.detector, gen.segmenter, gen.editor, gen.prompts, relevance=relevance, bank=gen.bank, dilate_px=gen.dilate_px,
-                        judge=gen.judge, removal_grow=gen.removal_grow, removal_min_px=gen.removal_min_px)
-    out.identity = gen.identity
+    """The generator with the work item's relevance thresholds, every other setting its own (a
+    copy made field by field had lost the leftover-limbs check)."""
+    out = copy.copy(gen)
+    out.relevance = relevance
     return out
 
 

@@ -48,11 +48,33 @@ def _flat(img, mask):
 
 
 def test_a_flat_fill_is_told_and_no_edit_is_not(frames):
+    """Every pair is scored by a classifier that did not see its frame (cross-validation by
+    frame), and the interval over resampled frames says how sure the AUC is: a flat fill is
+    told apart beyond doubt, no edit is not."""
     flat = detectability(_samples(frames, _flat))
     assert flat["auc"]["object"] >= 0.9, flat["auc"]
+    assert flat["auc_interval"]["object"][0] > 0.8, flat["auc_interval"]
     none = detectability(_samples(frames, lambda img, mask: img.copy()))
     assert none["auc"]["object"] == 0.5, none["auc"]
-    assert flat["held_out_pairs"] >= 8 and flat["easiest"][0]["score"] > 0
+    lo, hi = none["auc_interval"]["object"]
+    assert lo <= 0.5 <= hi, none["auc_interval"]
+    assert flat["held_out_pairs"] == flat["pairs"] == len(frames) - 3 and flat["easiest"][0]["score"] > 0
+
+
+def test_no_pair_is_scored_by_a_classifier_that_saw_its_frame(frames):
+    """A flat fill on the frames of one fold only, no edit on the others. Scored by a
+    classifier fitted on their own frames, that fold's edits would rank above their unedited
+    crops (AUC above 0.5). Held out, they are scored by one fitted on the other folds, where
+    edited and unedited are the same pixels, so it has learnt nothing (weights 0, every score
+    tied); the other folds' pairs change nothing: the AUC is exactly 0.5."""
+    from salsa_workers.detectability import fold_of
+
+    edited, plain = _samples(frames, _flat), _samples(frames, lambda img, mask: img.copy())
+    target = fold_of(edited[0].frame)
+    mixed = [e if fold_of(e.frame) == target else p for e, p in zip(edited, plain)]
+    assert 0 < sum(fold_of(s.frame) == target for s in mixed) < len(mixed)
+    result = detectability(mixed)
+    assert result["held_out_pairs"] == len(mixed) and result["auc"]["object"] == 0.5, result["auc"]
 
 
 def test_roc_auc_is_the_share_of_ordered_pairs():

@@ -175,12 +175,12 @@ def test_the_edit_classifier_goes_on_the_page(built_dataset, tmp_path):
     r = run_salsa("report", built_dataset, "--out", out, "--classifier", result, check=False)
     assert r.returncode in (0, 1), r.stderr
     rep = json.loads((out / "report.json").read_text())
-    assert rep["classifier"]["auc"] == written["auc"]
+    assert rep["classifier"]["auc"] == written["auc"] and rep["classifier"]["auc_interval"] == written["auc_interval"]
     shown = rep["worst"]["easiest for the edit classifier"]
     assert [p["pair_id"] for p in shown] == [p["pair_id"] for p in written["easiest"][:8]]
     page = (out / "index.html").read_text()
-    for group in written["auc"]:
-        assert f'data-group="{group}"' in page
+    for group, (lo, hi) in written["auc_interval"].items():
+        assert f'data-group="{group}"' in page and f"{lo:.3f} to {hi:.3f}" in page
     for p in shown:
         assert (out / "img" / f"{p['pair_id']}-edited.jpg").exists()
     written["easiest"][0]["pair_id"] = "0" * 20

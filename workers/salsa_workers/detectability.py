@@ -10,11 +10,14 @@ least 8 px, SPEC.md "Pairs"), PERSON_EDGE_PX for person-only edits (their mask i
 grown by that: the halo where a seam would show). Outside the mask the two crops are the same
 pixels by construction, so whatever tells them apart lies in the band inside. A logistic
 regression on texture and colour statistics of the band (gradient, Laplacian, noise, colour,
-inside against outside the boundary) is fitted on the pairs of 70% of the frames and scored
-on the others (split by a hash of the frame, so no frame is on both sides). It reports
-the held-out ROC AUC per pair kind and per object category: 0.5 means these statistics do not
-tell the edits from the recording, 1.0 that they always do. The pairs it scores as most
-surely edited are written as a grid (unedited crop, edited crop) for a person to look at.
+inside against outside the boundary) is cross-validated by frame: the frames fall into FOLDS
+folds by a hash of the frame, and each fold's pairs are scored by the classifier fitted on the
+others, so every pair is scored held out and no frame is on both sides of a fit. It reports
+the held-out ROC AUC per pair kind and per object category, each with a 90% interval from
+resampling the frames (a build has few frames, and the object pairs of one frame share one
+removal, so the frame is the unit that varies): 0.5 means these statistics do not tell the
+edits from the recording, 1.0 that they always do. The pairs it scores as most surely edited
+are written as a grid (unedited crop, edited crop) for a person to look at.
 
 The classifier is small on purpose: it is a floor, not a ceiling. An AUC near 0.5 says only
 that these statistics cannot tell; an AUC well above it says that something can.
@@ -37,7 +40,8 @@ from . import _codec
 RING_OUT = 6  # px outside the edit mask's boundary
 RING_IN = 6  # px inside it, for removals
 PERSON_ONLY = ("appearance/clothing", "contrast/low", "contrast/high")
-HELD_OUT = 0.3  # the share of frames scored, not fitted on
+FOLDS = 5  # the cross-validation's folds of frames
+RESAMPLES = 200  # of the frames, for the AUC's interval
 
 
 @dataclass
@@ -118,9 +122,11 @@ def features(image: np.ndarray, mask: np.ndarray, depth: int = RING_IN) -> np.nd
     return np.concatenate([a, b, ratio, np.abs(a[4:10] - b[4:10])])
 
 
-def held_out(frame: tuple[str, int]) -> bool:
+def fold_of(frame: tuple[str, int]) -> int:
+    """The cross-validation fold of a frame (bag, index): a hash, so that it does not depend on
+    which other frames the dataset holds."""
     digest = hashlib.blake2b(f"{frame[0]}#{frame[1]}".encode(), digest_size=8).digest()
-    return int.from_bytes(digest, "little") / 2**64 < HELD_OUT
+    return int.from_bytes(digest, "little") % FOLDS
 
 
 def roc_auc(positive: np.ndarray, negative: np.ndarray) -> float | None:
@@ -156,8 +162,8 @@ def fit_logistic(x: np.ndarray, y: np.ndarray, steps: int = 500, l2: float = 1e-
 
 
 def detectability(samples: list[Sample]) -> dict:
-    """The held-out ROC AUC per pair kind and object category, with the held-out edits the
-    classifier scores as most surely edited."""
+    """The held-out ROC AUC per pair kind and object category with its interval over the
+    frames, and the edits the classifier scores as most surely edited."""
     rows, feats, labels = [], [], []
     for s in samples:
         fe, fu = features(s.edited, s.mask, s.depth), features(s.unedited, s.mask, s.depth)
@@ -168,29 +174,42 @@ def detectability(samples: list[Sample]) -> dict:
             feats.append(f)
             labels.append(label)
     if not rows:
-        return {"pairs": 0, "auc": {}, "easiest": []}
+        return {"pairs": 0, "held_out_pairs": 0, "folds": FOLDS, "auc": {}, "auc_interval": {}, "easiest": []}
     x, y = np.array(feats), np.array(labels)
-    test = np.array([held_out(s.frame) for s in rows])
-    if test.all() or not test.any():  # too few frames to split: hold out every other pair
-        test = np.array([(k // 2) % 2 == 1 for k in range(len(rows))])
-    mean, std = x[~test].mean(axis=0), x[~test].std(axis=0) + 1e-9
-    xs = (x - mean) / std
-    w, b = fit_logistic(xs[~test], y[~test])
-    score = xs @ w + b
-    auc = {}
+    fold = np.array([fold_of(s.frame) for s in rows])
+    if len(set(fold.tolist())) < 2:  # every frame in one fold: folds of every other pair
+        fold = np.array([(k // 2) % 2 for k in range(len(rows))])
+    score = np.zeros(len(rows))
+    for f in sorted(set(fold.tolist())):
+        test = fold == f
+        mean, std = x[~test].mean(axis=0), x[~test].std(axis=0) + 1e-9
+        w, b = fit_logistic((x[~test] - mean) / std, y[~test])
+        score[test] = ((x[test] - mean) / std) @ w + b
     groups: dict[str, list[int]] = {}
     for k, s in enumerate(rows):
-        if test[k]:
-            groups.setdefault(s.kind, []).append(k)
-            if s.kind == "object" and s.category:
-                groups.setdefault(f"object/{s.category}", []).append(k)
-    everything = [k for k in range(len(rows)) if test[k]]
-    for name, ks in sorted(groups.items()) + [("all", everything)]:
+        groups.setdefault(s.kind, []).append(k)
+        if s.kind == "object" and s.category:
+            groups.setdefault(f"object/{s.category}", []).append(k)
+    groups["all"] = list(range(len(rows)))
+    frames = sorted({s.frame for s in rows})
+    frame_of = np.array([frames.index(s.frame) for s in rows])
+    rng = np.random.default_rng(0)
+    draws = [rng.integers(0, len(frames), len(frames)) for _ in range(RESAMPLES)]
+    auc, interval = {}, {}
+    for name, ks in sorted(groups.items(), key=lambda g: (g[0] == "all", g[0])):
         ks_arr = np.array(ks)
         value = roc_auc(score[ks_arr][y[ks_arr] == 1], score[ks_arr][y[ks_arr] == 0])
         auc[name] = None if value is None else round(value, 4)
-    positives = sorted((k for k in everything if y[k] == 1), key=lambda k: (-score[k], rows[k].pair_id))
-    return {"pairs": len(rows) // 2, "held_out_pairs": len(everything) // 2, "auc": auc,
+        resampled = []
+        for draw in draws:
+            # Each drawn frame's rows of the group, as often as the frame was drawn.
+            picked = np.concatenate([ks_arr[frame_of[ks_arr] == fr] for fr in draw])
+            v = roc_auc(score[picked][y[picked] == 1], score[picked][y[picked] == 0]) if len(picked) else None
+            if v is not None:
+                resampled.append(v)
+        interval[name] = None if value is None or not resampled else [round(float(q), 4) for q in np.percentile(resampled, [5, 95])]
+    positives = sorted((k for k in range(len(rows)) if y[k] == 1), key=lambda k: (-score[k], rows[k].pair_id))
+    return {"pairs": len(rows) // 2, "held_out_pairs": len(rows) // 2, "folds": FOLDS, "auc": auc, "auc_interval": interval,
             "easiest": [{"pair_id": rows[k].pair_id, "kind": rows[k].kind, "category": rows[k].category, "score": round(float(score[k]), 4)}
                         for k in positives[:16]],
             "_rows": rows, "_positives": positives}

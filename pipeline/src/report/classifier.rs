@@ -17,9 +17,16 @@ pub struct Classifier {
     /// Pairs it looked at, and of those the ones scored (held out from fitting).
     pub pairs: u64,
     pub held_out_pairs: u64,
+    /// The cross-validation's folds of frames (none in results from before it: one split).
+    #[serde(default)]
+    pub folds: Option<u64>,
     /// Held-out ROC AUC per pair kind, per `object/<category>` and for `all`; none where a
     /// group has no held-out pair. 0.5: nothing it sees tells the edits from the recording.
     pub auc: BTreeMap<String, Option<f64>>,
+    /// Each AUC's 90% interval over resampled frames (5th and 95th percentiles); empty in
+    /// results from before it.
+    #[serde(default)]
+    pub auc_interval: BTreeMap<String, Option<[f64; 2]>>,
     /// Held-out edited scenes by how surely it scores them edited, most sure first.
     pub easiest: Vec<ScoredPair>,
 }

@@ -382,11 +382,17 @@ svg .bar{{fill:#4c78a8}} svg polyline.line{{stroke:#4c78a8;stroke-width:1.5}} sv
     if let Some(c) = &r.classifier {
         let _ = write!(
             h,
-            r#"<h2>Can anything tell?</h2><p>A classifier fitted to tell the band along each edit's boundary from the same band unedited, on {} pairs, scored on {} held out by frame: ROC AUC 0.5 means it cannot tell the edits from the recording, 1.0 that it always can (<code>python -m salsa_workers.detectability</code>). The pairs it finds easiest are among those for review below.</p><table class="classifier"><tr><th>pairs</th><th>held-out ROC AUC</th></tr>"#,
-            c.pairs, c.held_out_pairs
+            r#"<h2>Can anything tell?</h2><p>A classifier fitted to tell the band along each edit's boundary from the same band unedited, on {} pairs, scored on {} held out by frame{}: ROC AUC 0.5 means it cannot tell the edits from the recording, 1.0 that it always can (<code>python -m salsa_workers.detectability</code>). The interval is the AUC's 5th to 95th percentile over the frames resampled. The pairs it finds easiest are among those for review below.</p><table class="classifier"><tr><th>group</th><th>held-out ROC AUC</th><th>90% interval</th></tr>"#,
+            c.pairs,
+            c.held_out_pairs,
+            c.folds.map(|k| format!(" ({k} folds of frames, each scored by the classifier fitted on the others)")).unwrap_or_default()
         );
         for (group, auc) in &c.auc {
-            let _ = write!(h, r#"<tr data-group="{g}"><td>{g}</td><td>{}</td></tr>"#, opt(*auc, 3), g = escape(group));
+            let interval = match c.auc_interval.get(group) {
+                Some(Some([lo, hi])) => format!("{lo:.3} to {hi:.3}"),
+                _ => "-".to_owned(),
+            };
+            let _ = write!(h, r#"<tr data-group="{g}"><td>{g}</td><td>{}</td><td>{interval}</td></tr>"#, opt(*auc, 3), g = escape(group));
         }
         h.push_str("</table>");
     }

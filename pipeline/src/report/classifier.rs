@@ -69,3 +69,19 @@ pub fn add(report: &mut Report, dataset: &Path, file: &Path) -> SalsaResult<()> 
     report.classifier = Some(c);
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_result_from_before_the_cross_validation_still_reads() {
+        let old: Classifier = serde_json::from_str(r#"{"pairs": 174, "held_out_pairs": 55, "auc": {"object": 0.98, "all": null}, "easiest": []}"#).unwrap();
+        assert_eq!((old.folds, old.auc_interval.len(), old.auc["all"]), (None, 0, None));
+        let new: Classifier = serde_json::from_str(
+            r#"{"pairs": 174, "held_out_pairs": 174, "folds": 5, "auc": {"object": 0.974}, "auc_interval": {"object": [0.942, 0.994]}, "easiest": []}"#,
+        )
+        .unwrap();
+        assert_eq!((new.folds, new.auc_interval["object"]), (Some(5), Some([0.942, 0.994])));
+    }
+}

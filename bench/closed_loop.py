@@ -3,7 +3,7 @@ the reference policy with and without each stage of the SALSA objective, over se
 seeds, and score each run with `salsa eval` on the held-out bag(s), next to the recorded
 trajectories.
 
-    python bench/closed_loop.py [--bags 4] [--seconds 20] [--epochs 6] [--seeds 3] [--keep DIR]
+    python bench/closed_loop.py [--bags 4] [--seconds 20] [--epochs 6] [--seeds 3] [--keep DIR] [--ewc-sweep 10,100]
 
 Rows: behaviour cloning only (stage 1's L_bc), stage 1 only (L_bc + L_cf + L_inv), stage 2
 only (L_bc, then the weighted regression to the hindsight targets), both, and both without
@@ -64,7 +64,7 @@ def spread(values: list) -> tuple[float, float] | None:
     return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0
 
 
-NAME_WIDTH, WIDTH = 20, 16  # the row names; a column: "mean ±sd"
+NAME_WIDTH, WIDTH = 24, 16  # the row names; a column: "mean ±sd"
 
 
 def row(name: str, runs: list[dict]) -> str:
@@ -99,7 +99,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--epochs", type=int, default=6, help="epochs of each stage")
     ap.add_argument("--seeds", type=int, default=3, help="training seeds per recipe (1, 2, ...)")
     ap.add_argument("--keep", help="the folder for bags, dataset and runs (kept; existing bags and a built dataset are reused)")
+    ap.add_argument("--ewc-sweep", metavar="LAMBDAS",
+                    help="instead of the five recipes: stage 1 only, both without EWC, and both at each EWC weight of this comma-separated list")
     a = ap.parse_args(argv)
+    recipes = RECIPES
+    if a.ewc_sweep:
+        lambdas = [float(v) for v in a.ewc_sweep.split(",")]
+        recipes = (RECIPES[1], RECIPES[4], *((f"both-ewc{v:g}", "both", ["--lambda-ewc", str(v)], f"both, lambda_ewc {v:g}") for v in lambdas))
     if not SALSA.exists():
         sys.exit(f"{SALSA} missing: run bash scripts/setup.sh")
     work = Path(a.keep) if a.keep else Path(tempfile.mkdtemp(prefix="salsa-closed-loop-"))
@@ -113,10 +119,10 @@ def main(argv: list[str] | None = None) -> int:
     ds = work / "dataset"
     subprocess.run([str(SALSA), "build", *map(str, bags), "--out", str(ds), "--workers", "2"], check=True, stdout=subprocess.DEVNULL,
                    stderr=subprocess.DEVNULL)
-    runs: dict[str, list[dict]] = {name: [] for name, _, _, _ in RECIPES}
+    runs: dict[str, list[dict]] = {name: [] for name, _, _, _ in recipes}
     baseline = None
     for seed in range(1, a.seeds + 1):
-        for name, recipe, extra, _ in RECIPES:
+        for name, recipe, extra, _ in recipes:
             out = work / f"run-{name}-seed{seed}"
             if out.exists():
                 subprocess.run(["rm", "-rf", str(out)], check=True)
@@ -131,9 +137,18 @@ def main(argv: list[str] | None = None) -> int:
     print(" " * NAME_WIDTH + "".join(head.rjust(WIDTH) for _, head, _ in COLUMNS))
     assert baseline is not None
     print(row("recorded", [figures(baseline)]))
-    for name, _, _, title in RECIPES:
+    for name, _, _, title in recipes:
         print(row(title, runs[name]))
     stat = {name: {key: spread([r[key] for r in runs[name]]) for key, _, _ in COLUMNS} for name in runs}
+    if a.ewc_sweep:
+        lost = within(stat["both-no-ewc"]["cf_acc"], stat["stage1"]["cf_acc"])
+        print(f"without EWC, CF-Acc after both stages is {'within' if lost else 'outside'} stage 1's spread")
+        for name, _, _, title in recipes[2:]:
+            kept = within(stat[name]["cf_acc"], stat["stage1"]["cf_acc"])
+            print(f"{title}: EWC keeps CF-Acc through stage 2: {'holds' if kept and not lost else 'does not hold'} (CF-Acc "
+                  f"{'within' if kept else 'outside'} stage 1's spread); more than no EWC: {beyond(stat[name]['cf_acc'], stat['both-no-ewc']['cf_acc'])}; "
+                  f"stage 2 lowers near collisions on danger frames against stage 1: {beyond(stat[name]['danger_nc'], stat['stage1']['danger_nc'], higher=False)}")
+        return 0
     bc, s1, s2, both, no_ewc = (stat[n] for n in ("bc", "stage1", "stage2", "both", "both-no-ewc"))
     print(f"stage 1 raises CF-Acc over behaviour cloning: {beyond(s1['cf_acc'], bc['cf_acc'])}")
     print(f"stage 1 raises the differential clearance over behaviour cloning: {beyond(s1['diff_clearance'], bc['diff_clearance'])}")

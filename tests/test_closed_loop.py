@@ -59,3 +59,13 @@ def test_closed_loop_experiment_scores_every_recipe(closed_loop, tmp_path):
     for claim in ("stage 1 raises CF-Acc", "stage 1 raises the differential clearance", "stage 2 lowers near collisions", "EWC keeps more CF-Acc",
                   "EWC keeps CF-Acc through stage 2"):
         assert any(line.startswith(claim) for line in lines), (claim, r.stdout)
+    # Its two-bag dataset through the GNM export: the loaders' split files put each bag, and
+    # every pair made from it, on one side only.
+    out = tmp_path / "gnm"
+    subprocess.run([sys.executable, "-m", "salsa_workers.gnm_export", str(tmp_path / "dataset"), "--out", str(out)], check=True, capture_output=True)
+    index = json.loads((out / "index.json").read_text())
+    bag_of = {t["name"]: t["bag"] for t in index["trajectories"]}
+    sides = {side: (out / "data_splits" / "scand" / side / "traj_names.txt").read_text().splitlines() for side in ("train", "test")}
+    assert sorted(sides["train"] + sides["test"]) == sorted(bag_of) and sides["test"]
+    assert not {bag_of[n] for n in sides["train"]} & {bag_of[n] for n in sides["test"]}
+    assert all((out / n / "traj_data.pkl").exists() for n in sides["test"])

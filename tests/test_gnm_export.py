@@ -55,6 +55,27 @@ def test_gnm_export_round_trips_through_an_independent_loader(built_dataset, tmp
                 assert np.array_equal(img, src_images[lo + i])
         assert t["pair_kind"] in ("object", "appearance", "contrast") and (t["category"] is None) == (t["pair_kind"] != "object")
     assert run_salsa("export", built_dataset, "--format", "gnm", "--out", tmp_path / "x", "--limit", "3", check=False).returncode != 0
+    # The loaders' split files: one bag, so every trajectory in train and none in test; the
+    # spacing printed is the mean step of the recorded positions, as the pickles hold them.
+    train = (out / "data_splits" / "scand" / "train" / "traj_names.txt").read_text().splitlines()
+    assert sorted(train) == sorted(t["name"] for t in index["trajectories"])
+    assert (out / "data_splits" / "scand" / "test" / "traj_names.txt").read_text() == ""
+    steps = np.concatenate([np.linalg.norm(np.diff(sources[t["name"]][0], axis=0), axis=1) for t in recorded])
+    assert index["metric_waypoint_spacing"] == pytest.approx(float(steps.mean()), abs=1e-4)
+    assert f"metric_waypoint_spacing: {index['metric_waypoint_spacing']}" in r.stdout
+
+
+def test_the_split_keeps_each_bag_on_one_side():
+    from salsa_workers.gnm_export import split_by_bag
+
+    bags = [f"b{k}.bag" for k in (3, 1, 5, 2, 4)]
+    assert split_by_bag(bags, 0.8) == (["b1.bag", "b2.bag", "b3.bag", "b4.bag"], ["b5.bag"])
+    assert split_by_bag(bags, 0.6) == (["b1.bag", "b2.bag", "b3.bag"], ["b4.bag", "b5.bag"])
+    # At least one bag each side where there are two; a single bag stays in train.
+    assert split_by_bag(["a.bag", "b.bag"], 0.9) == (["a.bag"], ["b.bag"]) and split_by_bag(["a.bag", "b.bag"], 0.01) == (["a.bag"], ["b.bag"])
+    assert split_by_bag(["a.bag"], 0.8) == (["a.bag"], []) and split_by_bag(bags, 1.0)[1] == []
+    with pytest.raises(ValueError):
+        split_by_bag(bags, 0.0)
 
 
 @pytest.mark.parametrize("args", [["--context", "0", "--horizon", "0"]])

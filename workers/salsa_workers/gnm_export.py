@@ -15,6 +15,16 @@ only JPEGs). `index.json` says which trajectory is which: the bag, the pair, its
 category, attributes, the frame that was edited, and the frame's labels. A bag name or pair
 id from the files that is not of the SPEC's form ("Names") names no folder: it is reported,
 the rest is exported, and the exit status is 1.
+
+The split files the loaders read (`GNM_Dataset`, ViNT's and NoMaD's `ViNT_Dataset`:
+`<data_split_folder>/traj_names.txt`, one trajectory folder a line) are written by bag, so no
+bag's frames, nor the pairs made from them, are on both sides:
+`data_splits/<dataset name>/{train,test}/traj_names.txt`, the last `1 - train_share` of the
+bags by name in test (at least one bag each side where there are two or more; upstream's
+`data_split.py` shuffles folder by folder, which puts a pair and its source bag on both
+sides). `metric_waypoint_spacing`, the loaders' metres per step (`data_config.yaml`), is
+measured from the recorded trajectories (the mean distance between consecutive frames),
+printed and kept in index.json.
 """
 
 from __future__ import annotations
@@ -57,9 +67,43 @@ def _named(check, value: str, what: str, refused: list[str]) -> bool:
         return False
 
 
-def export(dataset: str | Path, out: str | Path, context: int = 5, horizon: int = 8) -> tuple[dict, list[str]]:
-    """Writes the layout; returns index.json's content and what was refused (bags or pairs
-    whose names would not be one path component)."""
+def split_by_bag(bags: list[str], train_share: float) -> tuple[list[str], list[str]]:
+    """(train bags, test bags): the last `1 - train_share` of the bags by name in test,
+    rounded, at least one bag on each side where there are two or more."""
+    if not 0.0 < train_share <= 1.0:
+        raise ValueError(f"train share {train_share}: between 0 (exclusive) and 1")
+    ordered = sorted(bags)
+    test = round((1.0 - train_share) * len(ordered))
+    if len(ordered) >= 2 and train_share < 1.0:
+        test = min(max(test, 1), len(ordered) - 1)
+    return ordered[:len(ordered) - test], ordered[len(ordered) - test:]
+
+
+def waypoint_spacing(positions: list[np.ndarray]) -> float | None:
+    """The mean distance (m) between consecutive frames over every trajectory; None without
+    a step."""
+    steps = np.concatenate([np.linalg.norm(np.diff(p, axis=0), axis=1) for p in positions if len(p) > 1] or [np.zeros(0)])
+    return float(steps.mean()) if len(steps) else None
+
+
+def write_splits(out: Path, trajectories: list[dict], dataset_name: str, train_share: float) -> dict:
+    """`out/data_splits/<dataset_name>/{train,test}/traj_names.txt`, every trajectory with its
+    bag's side; returns {side: [bag, ...]}."""
+    train, test = split_by_bag(sorted({t["bag"] for t in trajectories}), train_share)
+    sides = {"train": train, "test": test}
+    for side, bags in sides.items():
+        folder = out / "data_splits" / dataset_name / side
+        folder.mkdir(parents=True, exist_ok=True)
+        names = [t["name"] for t in trajectories if t["bag"] in bags]
+        (folder / "traj_names.txt").write_text("".join(f"{n}\n" for n in names))
+    return sides
+
+
+def export(dataset: str | Path, out: str | Path, context: int = 5, horizon: int = 8, dataset_name: str = "scand",
+           train_share: float = 0.8) -> tuple[dict, list[str]]:
+    """Writes the layout and its split files; returns index.json's content and what was
+    refused (bags or pairs whose names would not be one path component)."""
+    split_by_bag([], train_share)  # a bad share fails before anything is written
     ds = open_dataset(dataset)
     h = ds.handle
     out = Path(out)
@@ -108,7 +152,11 @@ def export(dataset: str | Path, out: str | Path, context: int = 5, horizon: int 
                                  "frame_index": index, "edited_frame": position - lo, "frames": hi - lo, "frame_indices": indices[lo:hi],
                                  "source": _stem(bag), "source_frame": position, "tier": p["tier"], "weight": p["weight"],
                                  "people_ground": p["people_ground"]})
-    listing = {"layout": "gnm", "dataset": str(dataset), "context": context, "horizon": horizon, "trajectories": trajectories}
+    sides = write_splits(out, trajectories, dataset_name, train_share)
+    spacing = waypoint_spacing([np.array([[x, y] for x, y, _ in poses]) for _, poses in frames_of.values()])
+    listing = {"layout": "gnm", "dataset": str(dataset), "context": context, "horizon": horizon, "dataset_name": dataset_name,
+               "split": {"train_share": train_share, **sides}, "metric_waypoint_spacing": None if spacing is None else round(spacing, 4),
+               "trajectories": trajectories}
     (out / "index.json").write_text(json.dumps(listing, indent=1, sort_keys=True) + "\n")
     return listing, refused
 
@@ -119,17 +167,32 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True)
     ap.add_argument("--context", type=int, default=5, help="frames before a pair's frame in its trajectory")
     ap.add_argument("--horizon", type=int, default=8, help="frames after it")
+    ap.add_argument("--dataset-name", default="scand", help="the split files' folder: data_splits/NAME/{train,test}")
+    ap.add_argument("--train-share", type=float, default=0.8, help="the share of the bags (by name) in train; the rest in test")
     a = ap.parse_args(argv)
+    if not 0.0 < a.train_share <= 1.0:
+        print(f"--train-share {a.train_share}: between 0 (exclusive) and 1", file=sys.stderr)
+        return 2
+    if not a.dataset_name or "/" in a.dataset_name or a.dataset_name in (".", ".."):
+        print(f"--dataset-name {a.dataset_name!r}: one folder name", file=sys.stderr)
+        return 2
     out = Path(a.out)
     if out.exists() and any(out.iterdir()):
         print(f"{out} is not empty: export into a new folder", file=sys.stderr)
         return 2
-    listing, refused = export(a.dataset, out, a.context, a.horizon)
+    listing, refused = export(a.dataset, out, a.context, a.horizon, a.dataset_name, a.train_share)
     for why in refused:
         print(f"{a.dataset}: {why}", file=sys.stderr)
     kinds = [t["kind"] for t in listing["trajectories"]]
     print(f"exported {kinds.count('recorded')} recorded and {kinds.count('pair')} counterfactual trajectories to {out} (GNM layout)"
           + (f"; {len(refused)} refused" if refused else ""))
+    split = listing["split"]
+    print(f"split by bag: {len(split['train'])} bags in {out}/data_splits/{a.dataset_name}/train, {len(split['test'])} in test"
+          + ("" if split["test"] else " (one bag: nothing to test on without sharing it)"))
+    rates = sorted({t["rate_hz"] for t in listing["trajectories"] if t["kind"] == "recorded" and t["rate_hz"]})
+    if listing["metric_waypoint_spacing"] is not None:
+        print(f"metric_waypoint_spacing: {listing['metric_waypoint_spacing']} (data_config.yaml; the mean step between exported frames, "
+              f"at {', '.join(f'{r:g}' for r in rates)} Hz)")
     return 1 if refused else 0
 
 

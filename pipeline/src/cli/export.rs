@@ -17,8 +17,9 @@ use salsa::export::{check_pair, write_pair_dir, Original};
 /// not lie inside its frame, is reported and not written; the exit status is then 1.
 ///
 /// `--format gnm` writes the GNM / ViNT / NoMaD training layout instead (numbered JPEGs and
-/// traj_data.pkl per trajectory, every bag and every pair a trajectory, index.json), through
-/// `python -m salsa_workers.gnm_export` (the layout is pickled numpy arrays).
+/// traj_data.pkl per trajectory, every bag and every pair a trajectory, index.json, and the
+/// loaders' split files by bag), through `python -m salsa_workers.gnm_export` (the layout is
+/// pickled numpy arrays).
 #[derive(Debug, Args)]
 pub struct ExportArgs {
     pub dataset: PathBuf,
@@ -33,6 +34,12 @@ pub struct ExportArgs {
     /// At most this many pairs.
     #[arg(long)]
     pub limit: Option<usize>,
+    /// gnm: the split files' folder, data_splits/NAME/{train,test}/traj_names.txt.
+    #[arg(long, default_value = "scand")]
+    pub dataset_name: String,
+    /// gnm: the share of the bags (by name) in train, the rest in test.
+    #[arg(long, default_value_t = 0.8)]
+    pub train_share: f64,
 }
 
 pub fn run(a: ExportArgs) -> anyhow::Result<ExitCode> {
@@ -53,6 +60,7 @@ pub fn run(a: ExportArgs) -> anyhow::Result<ExitCode> {
             .arg(&a.dataset)
             .arg("--out")
             .arg(&a.out)
+            .args(["--dataset-name", &a.dataset_name, "--train-share", &a.train_share.to_string()])
             .status()
             .with_context(|| format!("running {} -m salsa_workers.gnm_export (set SALSA_PYTHON to a Python with salsa_workers)", python.display()))?;
         return Ok(if status.success() { ExitCode::SUCCESS } else { ExitCode::from(status.code().map_or(1, |c| c.clamp(1, 255) as u8)) });

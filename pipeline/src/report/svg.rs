@@ -47,6 +47,31 @@ fn open_plot(class: &str, title: &str) -> String {
     s
 }
 
+/// A horizontal grid line at image row `y` with its value's label at the left.
+fn gridline(s: &mut String, y: f64, label: &str) {
+    let _ = write!(
+        s,
+        r##"<line x1="{LEFT}" x2="{}" y1="{y:.1}" y2="{y:.1}" class="g"/><text x="{}" y="{:.1}" class="a" text-anchor="end">{label}</text>"##,
+        W - 10.0,
+        LEFT - 4.0,
+        y + 3.0
+    );
+}
+
+/// The axes' titles (the y title turned upright along the axis), and the end of the plot.
+fn close_plot(mut s: String, x_label: &str, y_label: &str) -> String {
+    let (plot_w, plot_h) = (W - LEFT - 10.0, H - TOP - BOTTOM);
+    let _ = write!(s, r##"<text class="a" x="{:.1}" y="{}" text-anchor="middle">{}</text>"##, LEFT + plot_w / 2.0, H - 30.0, escape(x_label));
+    let _ = write!(
+        s,
+        r##"<text class="a" x="10" y="{:.1}" transform="rotate(-90 10 {:.1})" text-anchor="middle">{}</text></svg>"##,
+        TOP + plot_h / 2.0,
+        TOP + plot_h / 2.0,
+        escape(y_label)
+    );
+    s
+}
+
 /// Vertical bars, one per label. `class` names the plot for the page and its tests.
 pub fn bars(class: &str, title: &str, labels: &[String], values: &[f64], x_label: &str) -> String {
     let n = labels.len().max(1);
@@ -57,14 +82,7 @@ pub fn bars(class: &str, title: &str, labels: &[String], values: &[f64], x_label
     let mut s = open_plot(class, title);
     for k in 0..=4 {
         let y = TOP + plot_h * (1.0 - k as f64 / 4.0);
-        let _ = write!(
-            s,
-            r##"<line x1="{LEFT}" x2="{}" y1="{y:.1}" y2="{y:.1}" class="g"/><text x="{}" y="{:.1}" class="a" text-anchor="end">{}</text>"##,
-            W - 10.0,
-            LEFT - 4.0,
-            y + 3.0,
-            fmt_num(max * k as f64 / 4.0)
-        );
+        gridline(&mut s, y, &fmt_num(max * k as f64 / 4.0));
     }
     // Labels that would not fit under their bar are drawn slanted.
     let rotate = n > 8 || labels.iter().any(|l| l.chars().count() as f64 * 5.5 > bw);
@@ -161,16 +179,7 @@ pub fn scatter(class: &str, title: &str, points: &[(f64, f64)], curves: &[Curve]
     let mut s = open_plot(class, title);
     for k in 0..=4 {
         let y = y0 + (y1 - y0) * k as f64 / 4.0;
-        let _ = write!(
-            s,
-            r##"<line x1="{LEFT}" x2="{}" y1="{:.1}" y2="{:.1}" class="g"/><text x="{}" y="{:.1}" class="a" text-anchor="end">{}</text>"##,
-            W - 10.0,
-            py(y),
-            py(y),
-            LEFT - 4.0,
-            py(y) + 3.0,
-            fmt_num(y.round())
-        );
+        gridline(&mut s, py(y), &fmt_num(y.round()));
         let x = x1 * k as f64 / 4.0;
         let _ = write!(s, r##"<text x="{:.1}" y="{:.1}" class="a" text-anchor="middle">{}</text>"##, px(x), TOP + plot_h + 12.0, fmt_num(x));
     }
@@ -185,15 +194,7 @@ pub fn scatter(class: &str, title: &str, points: &[(f64, f64)], curves: &[Curve]
         let _ = write!(s, r##"<polyline class="{css}" fill="none" points="{}"><title>{}</title></polyline>"##, path.join(" "), escape(label));
         let _ = write!(s, r##"<text class="a {css}" x="{}" y="{}" text-anchor="end">{}</text>"##, W - 12.0, TOP + 12.0 + 12.0 * i as f64, escape(label));
     }
-    let _ = write!(s, r##"<text class="a" x="{:.1}" y="{}" text-anchor="middle">{}</text>"##, LEFT + plot_w / 2.0, H - 30.0, escape(x_label));
-    let _ = write!(
-        s,
-        r##"<text class="a" x="10" y="{:.1}" transform="rotate(-90 10 {:.1})" text-anchor="middle">{}</text></svg>"##,
-        TOP + plot_h / 2.0,
-        TOP + plot_h / 2.0,
-        escape(y_label)
-    );
-    s
+    close_plot(s, x_label, y_label)
 }
 
 /// A tick label with as many decimals as the step between ticks needs (0.005, 0.25, 2).
@@ -218,16 +219,7 @@ pub fn lines(class: &str, title: &str, slots: usize, points: &[(f64, f64)], mark
     let mut s = open_plot(class, title);
     for k in 0..=4 {
         let y = y1 * k as f64 / 4.0;
-        let _ = write!(
-            s,
-            r##"<line x1="{LEFT}" x2="{}" y1="{:.1}" y2="{:.1}" class="g"/><text x="{}" y="{:.1}" class="a" text-anchor="end">{}</text>"##,
-            W - 10.0,
-            py(y),
-            py(y),
-            LEFT - 4.0,
-            py(y) + 3.0,
-            tick_label(y, y1 / 4.0)
-        );
+        gridline(&mut s, py(y), &tick_label(y, y1 / 4.0));
     }
     let step = (x1 / 8.0).ceil().max(1.0);
     let mut x = 1.0;
@@ -254,15 +246,7 @@ pub fn lines(class: &str, title: &str, slots: usize, points: &[(f64, f64)], mark
     for &(x, y) in points {
         let _ = write!(s, r##"<circle class="pt" cx="{:.1}" cy="{:.1}" r="2.5"><title>{}: {y:.4}</title></circle>"##, px(x), py(y), fmt_num(x));
     }
-    let _ = write!(s, r##"<text class="a" x="{:.1}" y="{}" text-anchor="middle">{}</text>"##, LEFT + plot_w / 2.0, H - 30.0, escape(x_label));
-    let _ = write!(
-        s,
-        r##"<text class="a" x="10" y="{:.1}" transform="rotate(-90 10 {:.1})" text-anchor="middle">{}</text></svg>"##,
-        TOP + plot_h / 2.0,
-        TOP + plot_h / 2.0,
-        escape(y_label)
-    );
-    s
+    close_plot(s, x_label, y_label)
 }
 
 #[cfg(test)]

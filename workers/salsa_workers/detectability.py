@@ -192,7 +192,8 @@ def detectability(samples: list[Sample]) -> dict:
             groups.setdefault(f"object/{s.category}", []).append(k)
     groups["all"] = list(range(len(rows)))
     frames = sorted({s.frame for s in rows})
-    frame_of = np.array([frames.index(s.frame) for s in rows])
+    position = {f: k for k, f in enumerate(frames)}
+    frame_of = np.array([position[s.frame] for s in rows])
     rng = np.random.default_rng(0)
     draws = [rng.integers(0, len(frames), len(frames)) for _ in range(RESAMPLES)]
     auc, interval = {}, {}
@@ -200,10 +201,13 @@ def detectability(samples: list[Sample]) -> dict:
         ks_arr = np.array(ks)
         value = roc_auc(score[ks_arr][y[ks_arr] == 1], score[ks_arr][y[ks_arr] == 0])
         auc[name] = None if value is None else round(value, 4)
+        # The group's rows of each frame, found once: a draw takes each drawn frame's rows as
+        # often as the frame was drawn.
+        in_frame = frame_of[ks_arr]
+        by_frame = np.split(ks_arr[np.argsort(in_frame, kind="stable")], np.cumsum(np.bincount(in_frame, minlength=len(frames)))[:-1])
         resampled = []
         for draw in draws:
-            # Each drawn frame's rows of the group, as often as the frame was drawn.
-            picked = np.concatenate([ks_arr[frame_of[ks_arr] == fr] for fr in draw])
+            picked = np.concatenate([by_frame[fr] for fr in draw])
             v = roc_auc(score[picked][y[picked] == 1], score[picked][y[picked] == 0]) if len(picked) else None
             if v is not None:
                 resampled.append(v)

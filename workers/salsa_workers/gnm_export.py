@@ -71,7 +71,7 @@ def split_by_bag(bags: list[str], train_share: float) -> tuple[list[str], list[s
     """(train bags, test bags): the last `1 - train_share` of the bags by name in test,
     rounded, at least one bag on each side where there are two or more."""
     if not 0.0 < train_share <= 1.0:
-        raise ValueError(f"train share {train_share}: between 0 (exclusive) and 1")
+        raise ValueError(f"train-share {train_share}: between 0 (exclusive) and 1")
     ordered = sorted(bags)
     test = round((1.0 - train_share) * len(ordered))
     if len(ordered) >= 2 and train_share < 1.0:
@@ -170,9 +170,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dataset-name", default="scand", help="the split files' folder: data_splits/NAME/{train,test}")
     ap.add_argument("--train-share", type=float, default=0.8, help="the share of the bags (by name) in train; the rest in test")
     a = ap.parse_args(argv)
-    if not 0.0 < a.train_share <= 1.0:
-        print(f"--train-share {a.train_share}: between 0 (exclusive) and 1", file=sys.stderr)
-        return 2
     if not a.dataset_name or "/" in a.dataset_name or a.dataset_name in (".", ".."):
         print(f"--dataset-name {a.dataset_name!r}: one folder name", file=sys.stderr)
         return 2
@@ -180,7 +177,11 @@ def main(argv: list[str] | None = None) -> int:
     if out.exists() and any(out.iterdir()):
         print(f"{out} is not empty: export into a new folder", file=sys.stderr)
         return 2
-    listing, refused = export(a.dataset, out, a.context, a.horizon, a.dataset_name, a.train_share)
+    try:
+        listing, refused = export(a.dataset, out, a.context, a.horizon, a.dataset_name, a.train_share)
+    except ValueError as e:
+        print(f"--{e}", file=sys.stderr)
+        return 2
     for why in refused:
         print(f"{a.dataset}: {why}", file=sys.stderr)
     kinds = [t["kind"] for t in listing["trajectories"]]
@@ -188,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
           + (f"; {len(refused)} refused" if refused else ""))
     split = listing["split"]
     print(f"split by bag: {len(split['train'])} bags in {out}/data_splits/{a.dataset_name}/train, {len(split['test'])} in test"
-          + ("" if split["test"] else " (one bag: nothing to test on without sharing it)"))
+          + ("" if split["test"] else " (one bag: nothing to test on without sharing it)" if len(split["train"]) == 1 else ""))
     rates = sorted({t["rate_hz"] for t in listing["trajectories"] if t["kind"] == "recorded" and t["rate_hz"]})
     if listing["metric_waypoint_spacing"] is not None:
         print(f"metric_waypoint_spacing: {listing['metric_waypoint_spacing']} (data_config.yaml; the mean step between exported frames, "

@@ -264,8 +264,10 @@ def test_gnm_export_refuses_a_climbing_pair_id_from_the_dataset_file(built_datas
     r = run_salsa("export", ds, "--format", "gnm", "--out", out_dir, check=False)
     assert r.returncode == 1 and "is not a pair id" in r.stderr and "1 refused" in r.stdout, (r.stdout, r.stderr)
     n = len(run_salsa("inspect", "pairs", built_dataset, "--json").stdout.splitlines())
-    names = [t["name"] for t in json.loads((out_dir / "index.json").read_text())["trajectories"] if t["kind"] == "pair"]
-    assert len(names) == n - 1 and not any(victim in x or "PPPPPPPP" in x for x in names)
+    index = json.loads((out_dir / "index.json").read_text())
+    names = [t["name"] for t in index["trajectories"] if t["kind"] == "pair"]
+    assert len(names) + len(index["left_out"]) == n - 1 and not any(victim in x or "PPPPPPPP" in x for x in names)
+    assert victim not in {x["pair_id"] for x in index["left_out"]}
     assert tree(tmp_path, out_dir) == before
     assert not (tmp_path / "w" / "PPPPPPPP").exists()
 

@@ -16,10 +16,11 @@ use salsa::export::{check_pair, write_pair_dir, Original};
 /// A pair whose id or bag name is not of the form SPEC.md gives them, or whose patch does
 /// not lie inside its frame, is reported and not written; the exit status is then 1.
 ///
-/// `--format gnm` writes the GNM / ViNT / NoMaD training layout instead (numbered JPEGs and
-/// traj_data.pkl per trajectory, every bag and every pair a trajectory, index.json, and the
-/// loaders' split files by bag), through `python -m salsa_workers.gnm_export` (the layout is
-/// pickled numpy arrays).
+/// `--format gnm` writes the GNM / ViNT / NoMaD / OmniVLA training layout instead (numbered
+/// JPEGs and traj_data.pkl per trajectory, every forward stretch of a bag and every pair a
+/// trajectory, index.json, and the loaders' split files by bag), through `python -m
+/// salsa_workers.gnm_export` (the layout is pickled numpy arrays; its help says what each
+/// option changes from upstream's converter).
 #[derive(Debug, Args)]
 pub struct ExportArgs {
     pub dataset: PathBuf,
@@ -40,6 +41,18 @@ pub struct ExportArgs {
     /// gnm: the share of the bags (by name) in train, the rest in test.
     #[arg(long, default_value_t = 0.8)]
     pub train_share: f64,
+    /// gnm: the loader whose context_size and len_traj_pred frame each pair's trajectory.
+    #[arg(long, default_value = "omnivla", value_parser = ["gnm", "vint", "nomad", "omnivla"])]
+    pub loader: String,
+    /// gnm: frames per second kept, at most the dataset's (upstream's converter: 4) [every frame].
+    #[arg(long)]
+    pub rate: Option<f64>,
+    /// gnm: WIDTHxHEIGHT after the loaders' centre crop to 4:3, or full for the stored JPEGs.
+    #[arg(long, default_value = "160x120")]
+    pub image_size: String,
+    /// gnm: keep the stretches where the robot goes backward or stands (upstream cuts them).
+    #[arg(long)]
+    pub keep_backwards: bool,
 }
 
 pub fn run(a: ExportArgs) -> anyhow::Result<ExitCode> {
@@ -55,12 +68,17 @@ pub fn run(a: ExportArgs) -> anyhow::Result<ExitCode> {
         // The dataset must open here first: the same error, whoever reads it.
         Dataset::open(&a.dataset)?;
         let python = super::python(&super::load_config(None)?);
-        let status = std::process::Command::new(&python)
-            .args(["-m", "salsa_workers.gnm_export"])
-            .arg(&a.dataset)
-            .arg("--out")
-            .arg(&a.out)
-            .args(["--dataset-name", &a.dataset_name, "--train-share", &a.train_share.to_string()])
+        let mut command = std::process::Command::new(&python);
+        command.args(["-m", "salsa_workers.gnm_export"]).arg(&a.dataset).arg("--out").arg(&a.out);
+        command.args(["--dataset-name", &a.dataset_name, "--train-share", &a.train_share.to_string()]);
+        command.args(["--loader", &a.loader, "--image-size", &a.image_size]);
+        if let Some(rate) = a.rate {
+            command.args(["--rate", &rate.to_string()]);
+        }
+        if a.keep_backwards {
+            command.arg("--keep-backwards");
+        }
+        let status = command
             .status()
             .with_context(|| format!("running {} -m salsa_workers.gnm_export (set SALSA_PYTHON to a Python with salsa_workers)", python.display()))?;
         return Ok(if status.success() { ExitCode::SUCCESS } else { ExitCode::from(status.code().map_or(1, |c| c.clamp(1, 255) as u8)) });

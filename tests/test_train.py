@@ -1,5 +1,7 @@
 """The SALSA objective's losses (issue 11), each against a value worked out by hand."""
 
+import re
+
 import pytest
 
 torch = pytest.importorskip("torch")
@@ -95,9 +97,23 @@ def test_reference_trainer_runs_both_stages_resumes_and_salsa_eval_scores_it(bui
     train = [sys.executable, "-m", "salsa_workers.train", str(built_dataset), "--out", str(run), "--stage1-epochs", "1", "--stage2-epochs", "1"]
     r = subprocess.run(train, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
+    (run / "stderr.txt").write_text(r.stderr)
     log = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert [(m["stage"], m["epoch"]) for m in log] == [(1, 0), (2, 0)]
     assert {"bc", "cf", "total"} <= set(log[0]) and all(v >= 0 for v in log[0].values()) and log[1]["stage2"] >= 0
+    # Issue 25: the same run with 1 MiB allowed for decoded images, far less than the dataset's
+    # images take at the policy's size, streams them through a DataLoader worker (each decoded
+    # again at each use) and learns exactly what the run that kept them all learnt.
+    streamed = tmp_path / "streamed"
+    r = subprocess.run([*train[:5], str(streamed), *train[6:], "--cache-mb", "1", "--loader-workers", "1", "--no-probe"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    kept = re.search(r"images: (\d+) decoded, (\d+) kept in memory \(([\d.]+) MiB of 1\)", r.stderr)
+    whole = re.search(r"images: (\d+) decoded, (\d+) kept in memory \(([\d.]+) MiB", (run / "stderr.txt").read_text())
+    assert kept and whole and float(kept[3]) <= 1.0 and float(whole[3]) > 10 * 1.0, (r.stderr[-500:], whole)
+    assert int(kept[1]) > int(whole[1]) >= int(whole[2])  # decoded again at each use, against once
+    for name in ("metrics.jsonl", "predictions.jsonl"):
+        assert (streamed / name).read_bytes() == (run / name).read_bytes(), name
     # A second epoch of each stage from the checkpoint: only the new epochs run.
     more = [a if a != "1" else "2" for a in train] + ["--resume"]
     r = subprocess.run(more, capture_output=True, text=True, timeout=600)
@@ -276,14 +292,14 @@ def test_stage2_consolidates_stage1_and_logs_its_ewc_term(tmp_path, ewc_on):
     checkpoint carries both for a resumed run."""
     import json
 
-    from salsa_workers.train.trainer import Data, TrainConfig, Trainer
+    from salsa_workers.train.trainer import Data, TensorImages, TrainConfig, Trainer
 
     torch.manual_seed(0)
-    frames = {("a.bag", i): {"image": torch.rand(3, 96, 160), "waypoints": straight(0.1 * i), "target": straight(0.0), "weight": 1.0,
+    images = {("frame", i): torch.rand(3, 96, 160) for i in range(8)} | {("pair", i): torch.rand(2, 3, 96, 160) for i in range(6)}
+    frames = {("a.bag", i): {"image": ("frame", i), "waypoints": straight(0.1 * i), "target": straight(0.0), "weight": 1.0,
                              "tier_id": 0 if i % 2 else 1} for i in range(8)}
-    pairs = [{"pair_id": f"p{i}", "key": ("a.bag", i), "original": torch.rand(3, 96, 160), "edited": torch.rand(3, 96, 160),
-              "people": torch.tensor([[3.0, 0.5]])} for i in range(6)]
-    data = Data(frames, pairs, [], set())
+    pairs = [{"pair_id": f"p{i}", "key": ("a.bag", i), "images": ("pair", i), "people": torch.tensor([[3.0, 0.5]])} for i in range(6)]
+    data = Data(frames, pairs, [], set(), TensorImages(images))
     config = TrainConfig(stage1_epochs=1, stage2_epochs=1, batch_size=4, ewc_on=ewc_on, ewc_frames=3)
     trainer = Trainer(data, config, tmp_path)
     trainer.fit()

@@ -152,12 +152,16 @@ class Pairs(_View):
         """Several pairs at once: their images are decoded in parallel."""
         return self._load([self.indices[p] for p in positions])
 
-    def _load(self, indices: list[int]) -> list[dict]:
+    def metadata(self) -> list[dict]:
+        """Every pair's sample without its images (no pixel is decoded)."""
+        return self._load(self.indices, pixels=False)
+
+    def _load(self, indices: list[int], pixels: bool = True) -> list[dict]:
         h = self.ds.handle
-        pixels = h.pair_pixels(indices)
+        images = h.pair_pixels(indices) if pixels else [None] * len(indices)
         out = []
         people: dict[tuple[str, int], list[dict] | None] = {}  # a frame's people, read once for all its pairs
-        for i, (original, edited, mask) in zip(indices, pixels):
+        for i, decoded in zip(indices, images):
             meta = h.pair_meta(i)
             key = (meta["bag"], meta["frame_index"])
             if key not in people:
@@ -167,8 +171,9 @@ class Pairs(_View):
             frame["frame_index"] = frame.pop("index")
             # The scenes' advantage labels (issue 11): +1 where a person is, -1 for an object scene.
             edited_advantage = -1.0 if meta["kind"] == "object" else 1.0
-            out.append({"pair_id": meta["pair_id"], "kind": meta["kind"], "meta": meta, "original": _array(original), "edited": _array(edited),
-                        "mask": _array(mask), "people_ground": people_ground(meta["boxes"], people[key]),
+            scenes = {} if decoded is None else dict(zip(("original", "edited", "mask"), map(_array, decoded)))
+            out.append({"pair_id": meta["pair_id"], "kind": meta["kind"], "meta": meta, **scenes,
+                        "people_ground": people_ground(meta["boxes"], people[key]),
                         "advantage_original": 1.0, "advantage_edited": edited_advantage, **frame})
         return out
 
@@ -181,6 +186,12 @@ class Frames(_View):
     @property
     def keys(self) -> list[tuple[str, int]]:
         return self.entries
+
+    def metadata(self) -> list[dict]:
+        """Every frame's sample without its image and people (no pixel is decoded)."""
+        h = self.ds.handle
+        return [{k: v for k, v in frame_sample(h.frame_meta(bag, index), None, self.ds.spacing_m).items() if k != "image"}
+                for bag, index in self.keys]
 
     def batch(self, positions) -> list[dict]:
         keys = [self.keys[p] for p in positions]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import sys
 from dataclasses import asdict
 from pathlib import Path
@@ -41,6 +42,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--recipe", choices=["both", "bc", "stage1", "stage2"], default="both",
                     help="both stages; behaviour cloning only (stage 1's L_bc); stage 1 only; or L_bc then stage 2")
     ap.add_argument("--no-probe", action="store_true", help="write no probe.json (the layer-wise probe after training)")
+    ap.add_argument("--loader-workers", type=int, default=2, help="DataLoader processes decoding images")
+    ap.add_argument("--cache-mb", type=float, default=1024.0,
+                    help="decoded images (at the policy's size) kept in memory up to this many MiB; the rest are decoded at each use")
     a = ap.parse_args(argv)
     recipe = {"both": (True, True, True), "bc": (True, False, False), "stage1": (True, False, True), "stage2": (True, True, False)}[a.recipe]
     objective = ObjectiveConfig(margin_m=a.margin, lambda_cf=a.lambda_cf, lambda_inv=a.lambda_inv, lambda_ewc=a.lambda_ewc)
@@ -57,9 +61,13 @@ def main(argv: list[str] | None = None) -> int:
     data = load(a.dataset)
     print(f"{len(data.frames)} frames ({len(data.held_out)} held out), {len(data.object_pairs)} object pairs, "
           f"{len(data.appearance_groups)} frames with appearance variants", file=sys.stderr)
-    trainer = Trainer(data, config, run)
+    trainer = Trainer(data, config, run, workers=a.loader_workers, cache_mb=a.cache_mb)
     trainer.fit(resume=a.resume)
     print(f"predictions: {trainer.predict()}", file=sys.stderr)
+    feed = trainer.feed
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+    print(f"images: {feed.decoded} decoded, {len(feed.kept)} kept in memory ({feed.kept_bytes / 2**20:.1f} MiB of {a.cache_mb:g}); "
+          f"this process's peak memory {peak:.0f} MiB", file=sys.stderr)
     if not a.no_probe:
         try:
             result = {"trained": probe(data, trainer.policy), "untrained": probe(data, initial_policy(config))}

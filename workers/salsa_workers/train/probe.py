@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from .trainer import Data, Policy, TrainConfig, initial_policy, load
+from .trainer import Data, ImageFeed, Policy, TrainConfig, initial_policy, load
 
 INPUT_HW = (12, 20)  # the input layer's probe reads the image at this size (720 values)
 
@@ -58,6 +58,10 @@ def probe_accuracy(person: torch.Tensor, objects: torch.Tensor, train: torch.Ten
         return float((((x[test] @ w + b) > 0).float() == y[test]).float().mean())
 
 
+def _cat(parts: list[list[torch.Tensor]]) -> list[torch.Tensor]:
+    return [torch.cat(layer) for layer in zip(*parts)]
+
+
 @torch.no_grad()
 def layer_features(policy: Policy, images: torch.Tensor) -> list[torch.Tensor]:
     """The input (downsampled) and each block's pooled features, for each image."""
@@ -79,8 +83,13 @@ def probe(data: Data, policy: Policy) -> dict[str, float | int]:
     if len(pairs) < 4:
         raise ValueError(f"{len(pairs)} object pairs: the probe needs at least 4")
     policy.eval()
-    person = layer_features(policy, torch.stack([p["original"] for p in pairs]))
-    objects = layer_features(policy, torch.stack([p["edited"] for p in pairs]))
+    # 64 pairs' scenes at a time, streamed: only the features are kept.
+    person_parts, object_parts = [], []
+    for scenes in ImageFeed(data.images, cache_mb=0).steps([[p["images"] for p in pairs[s:s + 64]] for s in range(0, len(pairs), 64)]):
+        both = torch.stack(scenes)
+        person_parts.append(layer_features(policy, both[:, 0]))
+        object_parts.append(layer_features(policy, both[:, 1]))
+    person, objects = _cat(person_parts), _cat(object_parts)
     names = ["input"] + [f"block{i + 1}" for i in range(len(person) - 1)]
     out: dict[str, float | int] = {"pairs": len(pairs), "held_out_pairs": int(held.sum())}
     for name, a, b in zip(names, person, objects):

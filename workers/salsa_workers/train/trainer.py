@@ -29,6 +29,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..reader import TIERS, open_dataset
+from ..reader import Dataset as ReaderDataset
 from .losses import ObjectiveConfig, bc_loss, ewc_loss, fisher_diagonal, stage1_loss, stage2_loss
 
 IMAGE_HW = (96, 160)  # the policy's input: the 1280x720 frame scaled down 7.5x (keeps 16:9)
@@ -108,40 +109,114 @@ def split(frames: list[dict]) -> set[tuple[str, int]]:
     return {(f["bag"], f["index"]) for f in ordered[len(ordered) - max(1, math.ceil(HOLDOUT_SHARE * len(ordered))):]}
 
 
+Ref = tuple  # ("frame", position in the frames view) or ("pair", position in the pairs view)
+
+
+class DatasetImages(torch.utils.data.Dataset):
+    """The policy's inputs, decoded from the dataset when asked: a frame's ref gives its image
+    (3, H, W), a pair's its original and edited scenes (2, 3, H, W). Each process that reads
+    (every DataLoader worker) opens the dataset itself: its files are memory-mapped, so nothing
+    of it is held but the pages being read."""
+
+    def __init__(self, path: str):
+        self.path = path
+        self._ds: ReaderDataset | None = None
+
+    def __getstate__(self):
+        return {"path": self.path, "_ds": None}
+
+    def __getitem__(self, ref: Ref) -> torch.Tensor:
+        return self.__getitems__([ref])[0]
+
+    def __getitems__(self, refs: list[Ref]) -> list[torch.Tensor]:
+        if self._ds is None:
+            self._ds = open_dataset(self.path)
+        ds = self._ds
+        out: dict[Ref, torch.Tensor] = {}
+        frames = [r for r in refs if r[0] == "frame"]
+        for r, f in zip(frames, ds.frames().batch([r[1] for r in frames])):
+            out[r] = _small(f["image"])
+        pairs = [r for r in refs if r[0] == "pair"]
+        for r, p in zip(pairs, ds.pairs().batch([r[1] for r in pairs])):
+            out[r] = torch.stack([_small(p["original"]), _small(p["edited"])])
+        return [out[r] for r in refs]
+
+
+class TensorImages(torch.utils.data.Dataset):
+    """Images already in memory, by ref (a dataset made in code)."""
+
+    def __init__(self, table: dict[Ref, torch.Tensor]):
+        self.table = table
+
+    def __getitem__(self, ref: Ref) -> torch.Tensor:
+        return self.table[ref]
+
+
 @dataclass
 class Data:
-    """Everything training reads, decoded once at the policy's resolution."""
+    """What training reads: the labels of every frame and pair, read once, and where their
+    images come from (decoded when a step needs them, at the policy's resolution)."""
 
-    frames: dict[tuple[str, int], dict]  # key -> {image, waypoints, target, weight, tier_id}
-    object_pairs: list[dict]  # {pair_id, key, original, edited, people}
-    appearance_groups: list[list[torch.Tensor]]  # per frame: the edited images of its appearance variants
+    frames: dict[tuple[str, int], dict]  # key -> {image: ref, waypoints, target, weight, tier_id}
+    object_pairs: list[dict]  # {pair_id, key, images: ref (original, edited), people}
+    appearance_groups: list[list[Ref]]  # per frame: its appearance variants' pairs (their edited scenes)
     held_out: set[tuple[str, int]]
+    images: torch.utils.data.Dataset
 
 
 def load(dataset: str) -> Data:
     ds = open_dataset(dataset)
-    view = ds.frames()
     frames, metas = {}, []
-    for start in range(0, len(view), 32):
-        for f in view.batch(range(start, min(start + 32, len(view)))):
-            key = (f["bag"], f["index"])
-            metas.append({"bag": f["bag"], "index": f["index"], "stamp_ns": f["stamp_ns"]})
-            frames[key] = {"image": _small(f["image"]), "waypoints": torch.tensor(f["waypoints"], dtype=torch.float32),
-                           "target": None if f["target"] is None else torch.tensor(f["target"], dtype=torch.float32),
-                           "weight": float(f["weight"] or 0.0), "tier_id": f["tier_id"]}
+    for position, f in enumerate(ds.frames().metadata()):
+        key = (f["bag"], f["index"])
+        metas.append({"bag": f["bag"], "index": f["index"], "stamp_ns": f["stamp_ns"]})
+        frames[key] = {"image": ("frame", position), "waypoints": torch.tensor(f["waypoints"], dtype=torch.float32),
+                       "target": None if f["target"] is None else torch.tensor(f["target"], dtype=torch.float32),
+                       "weight": float(f["weight"] or 0.0), "tier_id": f["tier_id"]}
     held = split(metas)
     objects: list[dict] = []
-    groups: dict[tuple[str, int], list[torch.Tensor]] = {}
-    pairs = ds.pairs()
-    for start in range(0, len(pairs), 16):
-        for p in pairs.batch(range(start, min(start + 16, len(pairs)))):
-            key = (p["bag"], p["frame_index"])
-            if p["kind"] == "object":
-                objects.append({"pair_id": p["pair_id"], "key": key, "original": _small(p["original"]), "edited": _small(p["edited"]),
-                                "people": torch.tensor(p["people_ground"], dtype=torch.float32).reshape(-1, 2)})
-            elif p["kind"] == "appearance" and key not in held:
-                groups.setdefault(key, []).append(_small(p["edited"]))
-    return Data(frames, objects, [g for _, g in sorted(groups.items()) if len(g) >= 2], held)
+    groups: dict[tuple[str, int], list[Ref]] = {}
+    for position, p in enumerate(ds.pairs().metadata()):
+        key = (p["bag"], p["frame_index"])
+        if p["kind"] == "object":
+            objects.append({"pair_id": p["pair_id"], "key": key, "images": ("pair", position),
+                            "people": torch.tensor(p["people_ground"], dtype=torch.float32).reshape(-1, 2)})
+        elif p["kind"] == "appearance" and key not in held:
+            groups.setdefault(key, []).append(("pair", position))
+    return Data(frames, objects, [g for _, g in sorted(groups.items()) if len(g) >= 2], held, DatasetImages(str(dataset)))
+
+
+def _as_list(batch: list[torch.Tensor]) -> list[torch.Tensor]:
+    return batch
+
+
+class ImageFeed:
+    """Each training step's images, streamed from `Data.images` through a PyTorch DataLoader
+    with `workers` processes, and kept, once decoded, while the kept images take at most
+    `cache_mb` (nothing is dropped once kept, so a step planned on a kept image finds it)."""
+
+    def __init__(self, images: torch.utils.data.Dataset, workers: int = 2, cache_mb: float = 1024.0):
+        self.images, self.workers, self.budget = images, workers, int(cache_mb * 2**20)
+        self.kept: dict[Ref, torch.Tensor] = {}
+        self.kept_bytes = 0
+        self.decoded = 0  # images decoded (a pair counts once), over the feed's life
+
+    def steps(self, plan: list[list[Ref]]):
+        """Yields, for each step of `plan`, its refs' tensors in order."""
+        wanted = [[r for r in dict.fromkeys(step) if r not in self.kept] for step in plan]
+        in_memory = isinstance(self.images, TensorImages)
+        loader = torch.utils.data.DataLoader(self.images, batch_sampler=[w for w in wanted if w], collate_fn=_as_list,
+                                             num_workers=0 if in_memory else self.workers)
+        fetched = iter(loader)
+        for step, want in zip(plan, wanted):
+            got = dict(zip(want, next(fetched))) if want else {}
+            self.decoded += 0 if in_memory else len(got)
+            for r, t in got.items():
+                size = t.element_size() * t.nelement()
+                if r not in self.kept and self.kept_bytes + size <= self.budget:
+                    self.kept[r] = t
+                    self.kept_bytes += size
+            yield [got[r] if r in got else self.kept[r] for r in step]
 
 
 def _people(batch: list[dict]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -159,11 +234,18 @@ def initial_policy(config: TrainConfig) -> Policy:
     return Policy(config.mid_layer_fusion, config.advantage_conditioning)
 
 
+def _chunks(items: list, size: int) -> list[list]:
+    return [items[s:s + size] for s in range(0, len(items), size)]
+
+
 class Trainer:
-    def __init__(self, data: Data, config: TrainConfig, run: Path):
+    """`workers` and `cache_mb` say how images are read (ImageFeed); they change no result."""
+
+    def __init__(self, data: Data, config: TrainConfig, run: Path, workers: int = 2, cache_mb: float = 1024.0):
         if config.ewc_on not in ("safe", "counterfactual"):
             raise ValueError(f"ewc_on = {config.ewc_on!r}: safe or counterfactual")
         self.data, self.config, self.run = data, config, run
+        self.feed = ImageFeed(data.images, workers, cache_mb)
         self.policy = initial_policy(config)
         self.optim = torch.optim.Adam(self.policy.parameters(), lr=config.learning_rate)
         self.done: list[tuple[int, int]] = []  # (stage, epoch) finished
@@ -190,18 +272,19 @@ class Trainer:
 
         def safe_losses() -> list[torch.Tensor]:
             out = []
-            for k in keys:
-                f = d.frames[k]
-                pred = self.policy(f["image"][None], self.advantage(1, c.objective.advantage_person))
-                out.append(bc_loss(pred, f["waypoints"][None]))
+            images = [t for step in self.feed.steps(_chunks([d.frames[k]["image"] for k in keys], c.batch_size)) for t in step]
+            for k, image in zip(keys, images):
+                pred = self.policy(image[None], self.advantage(1, c.objective.advantage_person))
+                out.append(bc_loss(pred, d.frames[k]["waypoints"][None]))
             return out
 
         def pair_losses() -> list[torch.Tensor]:
             out = []
-            for p in pairs:
+            scenes = [t for step in self.feed.steps(_chunks([p["images"] for p in pairs], c.batch_size)) for t in step]
+            for p, (original, edited) in zip(pairs, scenes):
                 people, present = _people([p])
-                person = self.policy(p["original"][None], self.advantage(1, c.objective.advantage_person))
-                obj = self.policy(p["edited"][None], self.advantage(1, c.objective.advantage_object))
+                person = self.policy(original[None], self.advantage(1, c.objective.advantage_person))
+                obj = self.policy(edited[None], self.advantage(1, c.objective.advantage_object))
                 loss, _ = stage1_loss(predicted_person=person, recorded=d.frames[p["key"]]["waypoints"][None], predicted_object=obj,
                                       people=people, present=present, config=c.objective)
                 out.append(loss)
@@ -253,19 +336,24 @@ class Trainer:
         order = rng.permutation(len(train))
         sums: dict[str, float] = {}
         steps = 0
-        for s in range(0, len(order), c.batch_size):
-            batch = [train[i] for i in order[s:s + c.batch_size]]
+        batches = [[train[i] for i in chunk] for chunk in _chunks(list(order), c.batch_size)]
+        with_group = c.counterfactual and bool(d.appearance_groups)
+        # Each step's images: its pairs' scenes, then two appearance variants of one frame.
+        plan = [[b["images"] for b in batch] + (d.appearance_groups[(step + epoch) % len(d.appearance_groups)][:2] if with_group else [])
+                for step, batch in enumerate(batches)]
+        for batch, images in zip(batches, self.feed.steps(plan)):
+            scenes = torch.stack(images[:len(batch)])
             recorded = torch.stack([d.frames[b["key"]]["waypoints"] for b in batch])
             plus = self.advantage(len(batch), c.objective.advantage_person)
-            person = self.policy(torch.stack([b["original"] for b in batch]), plus)
+            person = self.policy(scenes[:, 0], plus)
             kwargs: dict = {}
             if c.counterfactual:
                 people, present = _people(batch)
                 minus = self.advantage(len(batch), c.objective.advantage_object)
-                kwargs = {"predicted_object": self.policy(torch.stack([b["edited"] for b in batch]), minus), "people": people, "present": present}
-                if d.appearance_groups:
-                    group = d.appearance_groups[(steps + epoch) % len(d.appearance_groups)]
-                    pred = self.policy(torch.stack(group[:2]), self.advantage(2, c.objective.advantage_person))
+                kwargs = {"predicted_object": self.policy(scenes[:, 1], minus), "people": people, "present": present}
+                if with_group:
+                    variants = torch.stack([variant[1] for variant in images[len(batch):]])
+                    pred = self.policy(variants, self.advantage(2, c.objective.advantage_person))
                     kwargs["appearance"] = (pred[:1], pred[1:])
             loss, terms = stage1_loss(predicted_person=person, recorded=recorded, config=c.objective, **kwargs)
             self.step(loss)
@@ -290,9 +378,9 @@ class Trainer:
             self.consolidate()
         params = list(self.policy.parameters())
         total, ewc_total, steps = 0.0, 0.0, 0
-        for s in range(0, len(order), c.batch_size):
-            keys = [train[i] for i in order[s:s + c.batch_size]]
-            image = torch.stack([d.frames[k]["image"] for k in keys])
+        batches = [[train[i] for i in chunk] for chunk in _chunks(list(order), c.batch_size)]
+        for keys, images in zip(batches, self.feed.steps([[d.frames[k]["image"] for k in keys] for keys in batches])):
+            image = torch.stack(images)
             pred = self.policy(image, self.advantage(len(keys), c.objective.advantage_person))
             target = torch.stack([d.frames[k]["target"] for k in keys])
             weight = torch.tensor([d.frames[k]["weight"] for k in keys])
@@ -333,14 +421,15 @@ class Trainer:
         out = self.run / "predictions.jsonl"
         self.policy.eval()
         with open(out, "w") as f:
-            held = sorted(k for k in d.frames if k in d.held_out)
-            for s in range(0, len(held), 32):
-                keys = held[s:s + 32]
-                pred = self.policy(torch.stack([d.frames[k]["image"] for k in keys]), self.advantage(len(keys), self.config.objective.advantage_person))
+            held = _chunks(sorted(k for k in d.frames if k in d.held_out), 32)
+            for keys, images in zip(held, self.feed.steps([[d.frames[k]["image"] for k in keys] for keys in held])):
+                pred = self.policy(torch.stack(images), self.advantage(len(keys), self.config.objective.advantage_person))
                 for (bag, index), w in zip(keys, pred.tolist()):
                     f.write(json.dumps({"bag": bag, "index": index, "waypoints": w}) + "\n")
-            for p in (p for p in d.object_pairs if p["key"] in d.held_out):
-                both = self.policy(torch.stack([p["original"], p["edited"]]), self.advantage(2, self.config.objective.advantage_person)).tolist()
-                f.write(json.dumps({"pair_id": p["pair_id"], "original": both[0], "edited": both[1]}) + "\n")
+            pairs = _chunks([p for p in d.object_pairs if p["key"] in d.held_out], 16)
+            for chunk, scenes in zip(pairs, self.feed.steps([[p["images"] for p in chunk] for chunk in pairs])):
+                for p, both_scenes in zip(chunk, scenes):
+                    both = self.policy(both_scenes, self.advantage(2, self.config.objective.advantage_person)).tolist()
+                    f.write(json.dumps({"pair_id": p["pair_id"], "original": both[0], "edited": both[1]}) + "\n")
         self.policy.train()
         return out

@@ -75,6 +75,9 @@ def test_gnm_export_round_trips_through_an_independent_loader(built_dataset, tmp
             elif i >= t["padded_before"]:
                 assert np.array_equal(images[i], src[frame][2])
         assert t["pair_kind"] in ("object", "appearance", "contrast") and (t["category"] is None) == (t["pair_kind"] != "object")
+        # The labels travel in the file every loader opens.
+        with open(out / t["name"] / "traj_data.pkl", "rb") as f:
+            assert pickle.load(f)["salsa"] == t and t["advantage_edited"] == (-1.0 if t["pair_kind"] == "object" else 1.0)
     assert run_salsa("export", built_dataset, "--format", "gnm", "--out", tmp_path / "x", "--limit", "3", check=False).returncode != 0
     # The loaders' split files: one bag, so every trajectory in train and none in test; the
     # spacing printed is the mean step of the recorded positions, as the pickles hold them.

@@ -41,7 +41,9 @@ index.json's `left_out` says why, when it cannot be a current image:
   sees the original there.
 
 `index.json` says which trajectory is which: the bag, the dataset frames it holds, the pair,
-its kind, category, attributes, the frame that was edited, and the frame's labels. A bag name
+its kind, category, attributes, the frame that was edited, its advantage label (-1 for an
+object scene) and the frame's labels; each trajectory's own entry is in its traj_data.pkl
+too, under "salsa" (the loaders read only "position" and "yaw"). A bag name
 or pair id from the files that is not of the SPEC's form ("Names") names no folder: it is
 reported, the rest is exported, and the exit status is 1.
 
@@ -169,11 +171,14 @@ def _edited(rgb: np.ndarray, size: tuple[int, int] | None) -> bytes:
     return data.tobytes()
 
 
-def _write_trajectory(folder: Path, jpegs: list[bytes], poses: list[tuple[float, float, float]]):
+def _write_trajectory(folder: Path, jpegs: list[bytes], poses: list[tuple[float, float, float]], labels: dict):
+    """The folder; its traj_data.pkl carries `labels` (the trajectory's index.json entry) under
+    "salsa", beside the two arrays the loaders read, so a loader that wants them has them."""
     folder.mkdir(parents=True, exist_ok=False)
     for i, data in enumerate(jpegs):
         (folder / f"{i}.jpg").write_bytes(data)
-    traj = {"position": np.array([[x, y] for x, y, _ in poses], dtype=np.float64), "yaw": np.array([yaw for _, _, yaw in poses], dtype=np.float64)}
+    traj = {"position": np.array([[x, y] for x, y, _ in poses], dtype=np.float64), "yaw": np.array([yaw for _, _, yaw in poses], dtype=np.float64),
+            "salsa": labels}
     with open(folder / "traj_data.pkl", "wb") as f:
         pickle.dump(traj, f)
 
@@ -283,9 +288,9 @@ def export(dataset: str | Path, out: str | Path, options: Options = Options()) -
         for name, run in parts:
             run_stamps = [bag_stamps[i] for i in run]
             span = (run_stamps[-1] - run_stamps[0]) * 1e-9
-            _write_trajectory(out / name, [_stored(jpeg(bag, indices[i]), o.image_size) for i in run], [poses[i] for i in run])
             trajectories.append({"name": name, "kind": "recorded", "bag": bag, "frames": len(run), "frame_indices": [indices[i] for i in run],
                                  "rate_hz": round((len(run) - 1) / span, 4) if span > 0 else None})
+            _write_trajectory(out / name, [_stored(jpeg(bag, indices[i]), o.image_size) for i in run], [poses[i] for i in run], trajectories[-1])
             spaced.append(np.array([poses[i][:2] for i in run]))
     pairs = ds.pairs()
     for start in range(0, len(pairs), 16):
@@ -306,12 +311,12 @@ def export(dataset: str | Path, out: str | Path, options: Options = Options()) -
             run, padded = window
             images = [_edited(p["edited"], o.image_size) if i == position else _stored(jpeg(bag, indices[i]), o.image_size) for i in run]
             name = f"{_stem(bag)}__{p['pair_id']}"
-            _write_trajectory(out / name, images, [poses[i] for i in run])
             trajectories.append({"name": name, "kind": "pair", "bag": bag, "pair_id": p["pair_id"], "pair_kind": meta["kind"],
                                  "category": meta["category"], "attributes": meta["attributes"], "variant": meta["variant"],
                                  "frame_index": index, "edited_frame": o.context, "padded_before": padded, "frames": len(run),
                                  "frame_indices": [indices[i] for i in run], "tier": p["tier"], "weight": p["weight"],
-                                 "people_ground": p["people_ground"]})
+                                 "advantage_edited": p["advantage_edited"], "people_ground": p["people_ground"]})
+            _write_trajectory(out / name, images, [poses[i] for i in run], trajectories[-1])
     sides = write_splits(out, trajectories, o.dataset_name, o.train_share)
     spacing = waypoint_spacing(spaced)
     listing = {"layout": "gnm", "dataset": str(dataset), "context": o.context, "horizon": o.horizon, "dataset_name": o.dataset_name,

@@ -312,3 +312,27 @@ def test_stage2_consolidates_stage1_and_logs_its_ewc_term(tmp_path, ewc_on):
     assert all(torch.equal(a, b) for a, b in zip(again.ewc["anchor"], trainer.ewc["anchor"]))
     with pytest.raises(ValueError, match="ewc_on"):
         Trainer(data, TrainConfig(ewc_on="both"), tmp_path)
+
+
+def test_kept_images_hold_no_file_descriptor(built_dataset):
+    """Tensors from DataLoader workers arrive in shared memory, one file descriptor each for
+    as long as they live: the feed keeps copies, so a cache of more images than the process may
+    open files (64 here) trains."""
+    import subprocess
+    import sys
+
+    script = f"""
+import os, resource
+resource.setrlimit(resource.RLIMIT_NOFILE, (64, resource.getrlimit(resource.RLIMIT_NOFILE)[1]))
+from salsa_workers.train.trainer import ImageFeed, load
+data = load({str(built_dataset)!r})
+refs = [p["images"] for p in data.object_pairs] + [f["image"] for f in data.frames.values()]
+feed = ImageFeed(data.images, workers=1, cache_mb=1e6)
+for images in feed.steps([refs[i:i + 4] for i in range(0, len(refs), 4)]):
+    pass
+print(len(feed.kept), len(refs), len(os.listdir("/proc/self/fd")))
+"""
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    kept, total, fds = map(int, r.stdout.split())
+    assert kept == total > 64 and fds < 32

@@ -214,7 +214,9 @@ class ImageFeed:
             for r, t in got.items():
                 size = t.element_size() * t.nelement()
                 if r not in self.kept and self.kept_bytes + size <= self.budget:
-                    self.kept[r] = t
+                    # A copy: a tensor from a worker holds a shared-memory file descriptor for
+                    # as long as it lives, and a few thousand kept would exhaust the process's.
+                    self.kept[r] = t.clone()
                     self.kept_bytes += size
             yield [got[r] if r in got else self.kept[r] for r in step]
 

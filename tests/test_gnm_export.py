@@ -196,3 +196,21 @@ def test_the_split_keeps_each_bag_on_one_side():
     assert split_by_bag(["a.bag"], 0.8) == (["a.bag"], []) and split_by_bag(bags, 1.0)[1] == []
     with pytest.raises(ValueError):
         split_by_bag(bags, 0.0)
+
+
+def test_a_pair_window_stops_where_the_robot_does_not_go_forward():
+    """On a hand-made track: a step back before the pair's frame shortens its context (the
+    window's first frame repeated instead); standing still within the frames after it leaves
+    the pair out, unless backward stretches are kept; too few frames after it, likewise."""
+    from salsa_workers.gnm_export import Options, pair_window
+
+    stamps = [i * 333_000_000 for i in range(12)]
+    xs = [0.0, 0.4, 0.2, 0.6, 1.0, 1.4, 1.8, 2.2, 2.6, 2.6, 3.0, 3.4]  # back at 1 -> 2, standing at 8 -> 9
+    poses = [(x, 0.0, 0.0) for x in xs]
+    o = Options(context=3, horizon=3)
+    assert pair_window(stamps, poses, 4, o) == ([2, 2, 3, 4, 5, 6, 7], 1)
+    assert pair_window(stamps, poses, 6, o) == "backward_or_stopped"
+    assert pair_window(stamps, poses, 6, Options(context=3, horizon=3, filter_backwards=False)) == ([3, 4, 5, 6, 7, 8, 9], 0)
+    assert pair_window(stamps, poses, 10, o) == "short_future"
+    assert pair_window(stamps, poses, 1, o) == "backward_or_stopped"  # its next step goes back
+    assert pair_window(stamps, poses, 0, Options(context=3, horizon=1)) == ([0, 0, 0, 0, 1], 3)  # the bag's first frame

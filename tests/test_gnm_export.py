@@ -42,9 +42,10 @@ def test_gnm_export_round_trips_through_an_independent_loader(built_dataset, tmp
     """Full-size images and every frame: the recorded trajectories are the bag's frames as
     stored, and each pair's the same frames with its own replaced."""
     out = tmp_path / "gnm"
-    r = run_salsa("export", built_dataset, "--format", "gnm", "--out", out, "--image-size", "full", "--keep-backwards")
+    r = run_salsa("export", built_dataset, "--format", "gnm", "--out", out, "--image-size", "full", "--keep-backwards", "--loader", "vint")
     assert "counterfactual trajectories" in r.stdout
     index = json.loads((out / "index.json").read_text())
+    assert (index["context"], index["horizon"], index["image_size"], index["filter_backwards"]) == (5, 5, None, False)
     recorded = [t for t in index["trajectories"] if t["kind"] == "recorded"]
     pairs = [t for t in index["trajectories"] if t["kind"] == "pair"]
     frames = inspect_frames(built_dataset)

@@ -165,3 +165,41 @@ def test_frames_in_different_light_each_meet_the_frame(video):
         print(f"covered {int((a.covered > 0).sum())} -> {int((b.covered > 0).sum())} px: off by {off.mean():.2f} levels, p90 {np.percentile(off, 90):.1f}")
         assert both.sum() >= 0.8 * (a.covered > 0).sum()
         assert float(off.mean()) < 1.5 and float(np.percentile(off, 90)) < 3.0
+
+
+def test_a_walker_keeping_pace_is_not_copied_into_their_own_hole(video):
+    """The nearby frames show the walker's upper body where it is now (they keep pace with the
+    camera; their legs move on): the frames agree on the coat, and before, the plate copied it
+    back into the hole, a dark blur above the object (seen on a generated bag's recycling bin).
+    No plate pixel where the person is now may match the frame's pixel there; the legs' part of
+    the hole, which the nearby frames do see past, is still filled from them."""
+    import cv2
+
+    from salsa_workers.clean_plate import AGREE_LEVELS, CleanPlates
+    from salsa_workers.pipeline import build
+
+    gen = build(EVERYONE)
+    frame = WALKERS[0]
+    img = video[frame]
+    hole = next(p.hole for p in removals(video, frame)["nearby frames"] if p.real_fill_share > 0)
+    person = cv2.erode(hole, np.ones((9, 9), np.uint8), iterations=3)
+    ys, _ = np.nonzero(person)
+    upper = person.copy()
+    upper[int(np.median(ys)):] = 0
+
+    def nearby_with(paste: np.ndarray | None) -> list:
+        frames = []
+        for k in NEARBY:
+            f = video[frame + k].copy()
+            if paste is not None:
+                f[paste > 0] = img[paste > 0]
+            frames.append((k * 100_000_000, f))
+        return frames
+
+    plate = CleanPlates(img, nearby_with(upper), gen.detector, 0).plate(hole, person, None)
+    covered = plate.covered > 0
+    same = np.abs(plate.pixels.astype(np.int16) - img.astype(np.int16)).max(axis=2) <= AGREE_LEVELS
+    print(f"covered {int(covered.sum())} px of the hole, {int((covered & (upper > 0)).sum())} on the upper body")
+    assert not (covered & (person > 0) & same).any()
+    lower = (person > 0) & (upper == 0)
+    assert (covered & lower).sum() > 0.2 * lower.sum()

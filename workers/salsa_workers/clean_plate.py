@@ -9,8 +9,9 @@ them agree on it: a walker that the detector missed stands somewhere else in eac
 the frames do not agree on them. Each aligned frame, and then the plate, is moved to meet the
 frame along the hole's border (meet_the_frame). What no pair of frames sees is left to the image fill. A
 walker who keeps pace with the robot, or stands still, is where they were in every frame, and
-the frames agree on them: the pair generator does not use a plate where its detector still
-finds the person (pairs.py).
+the frames agree on them: a plate pixel where the person is now that matches the frame's pixel
+there shows the person, and is not used; and the pair generator does not use a plate where its
+detector still finds the person (pairs.py).
 """
 
 from __future__ import annotations
@@ -172,7 +173,11 @@ class CleanPlates:
         first = np.where(agree, np.argmax(close, axis=0), np.argmax(ok, axis=0))
         value = np.take_along_axis(stack, first[None, ..., None].repeat(3, axis=-1), axis=0)[0].astype(np.uint8)
         value = meet_the_frame(value, self.image[roi], hole_r, ok.any(axis=0) & (others_r == 0), border)
-        got = agree & (hole_r > 0)
+        # Where the removed person is now, a nearby pixel that matches the frame's shows the
+        # person again, not what they hide: a walker keeping pace stands there in every frame,
+        # and the frames agree on their coat. Such pixels are left to the image fill.
+        shows_person = person_r & (np.abs(value.astype(np.int16) - self.image[roi].astype(np.int16)).max(axis=2) <= AGREE_LEVELS)
+        got = agree & (hole_r > 0) & ~shows_person
         got_u8 = cv2.morphologyEx(got.astype(np.uint8) * 255, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) & hole_r
         covered[roi] = got_u8
         region = pixels[roi]

@@ -237,8 +237,10 @@ def pair_window(stamps_ns: list[int], poses: list[tuple[float, float, float]], p
         path = [position, *after]
         if not all(forward(poses[a], poses[b]) for a, b in zip(path, path[1:])):
             return "backward_or_stopped"
-        while before and not all(forward(poses[a], poses[b]) for a, b in zip([*before, position], [*before, position][1:])):
-            before = before[1:]
+        path = [*before, position]
+        backward = [j for j in range(1, len(path)) if not forward(poses[path[j - 1]], poses[path[j]])]
+        if backward:
+            before = before[backward[-1]:]
     pad = o.context - len(before)
     window = [*before, position, *after]
     return [window[0]] * pad + window, pad
@@ -263,7 +265,20 @@ def export(dataset: str | Path, out: str | Path, options: Options = Options()) -
     # the mapped file until written.
     frames_of: dict[str, tuple[list[int], list[int], list[tuple[float, float, float]]]] = {}
     spaced: list[np.ndarray] = []
-    jpeg = lambda bag, index: h.frame_raw(bag, index)[1]  # noqa: E731
+    # A recorded frame's resized JPEG, made once for every pair window around it: kept for one
+    # bag at a time (some 5 kB a frame); full size, the stored bytes need no work.
+    exported: dict[str, dict[int, bytes]] = {}
+
+    def jpeg(bag: str, index: int) -> bytes:
+        if o.image_size is None:
+            return h.frame_raw(bag, index)[1]
+        if bag not in exported:
+            exported.clear()
+            exported[bag] = {}
+        frames = exported[bag]
+        if index not in frames:
+            frames[index] = _stored(h.frame_raw(bag, index)[1], o.image_size)
+        return frames[index]
     for bag in sorted(stamps):
         if not _named(_codec.check_bag_name, bag, f"bag {bag!r}", refused):
             continue
@@ -290,7 +305,7 @@ def export(dataset: str | Path, out: str | Path, options: Options = Options()) -
             span = (run_stamps[-1] - run_stamps[0]) * 1e-9
             trajectories.append({"name": name, "kind": "recorded", "bag": bag, "frames": len(run), "frame_indices": [indices[i] for i in run],
                                  "rate_hz": round((len(run) - 1) / span, 4) if span > 0 else None})
-            _write_trajectory(out / name, [_stored(jpeg(bag, indices[i]), o.image_size) for i in run], [poses[i] for i in run], trajectories[-1])
+            _write_trajectory(out / name, [jpeg(bag, indices[i]) for i in run], [poses[i] for i in run], trajectories[-1])
             spaced.append(np.array([poses[i][:2] for i in run]))
     pairs = ds.pairs()
     for start in range(0, len(pairs), 16):
@@ -309,7 +324,7 @@ def export(dataset: str | Path, out: str | Path, options: Options = Options()) -
                 left_out.append({"pair_id": p["pair_id"], "bag": bag, "frame_index": index, "reason": window})
                 continue
             run, padded = window
-            images = [_edited(p["edited"], o.image_size) if i == position else _stored(jpeg(bag, indices[i]), o.image_size) for i in run]
+            images = [_edited(p["edited"], o.image_size) if i == position else jpeg(bag, indices[i]) for i in run]
             name = f"{_stem(bag)}__{p['pair_id']}"
             trajectories.append({"name": name, "kind": "pair", "bag": bag, "pair_id": p["pair_id"], "pair_kind": meta["kind"],
                                  "category": meta["category"], "attributes": meta["attributes"], "variant": meta["variant"],

@@ -279,6 +279,8 @@ def export(dataset: str | Path, out: str | Path, options: Options = Options()) -
         if index not in frames:
             frames[index] = _stored(h.frame_raw(bag, index)[1], o.image_size)
         return frames[index]
+
+    # Every bag checked before anything is written: a refused export leaves no trajectory.
     for bag in sorted(stamps):
         if not _named(_codec.check_bag_name, bag, f"bag {bag!r}", refused):
             continue
@@ -287,13 +289,13 @@ def export(dataset: str | Path, out: str | Path, options: Options = Options()) -
         formats = {h.frame_raw(bag, i)[0].lower() for i in indices}
         if not formats <= {"jpeg", "jpg"}:
             raise SystemExit(f"{dataset}: bag {bag} has images that are not JPEG ({sorted(formats)}); the GNM layout holds JPEGs")
-        poses = [h.frame_pose(bag, i) for i in indices]
-        frames_of[bag] = (indices, bag_stamps, poses)
         if o.rate_hz is not None and len(ordered) > 1:
             held = 1e9 / float(np.median(np.diff(bag_stamps)))
             if o.rate_hz > held * RATE_SLACK:
                 raise ValueError(f"rate {o.rate_hz:g}: bag {bag} holds frames at {held:.3g} Hz (label.rate_hz); build it with "
                                  f"label.rate_hz = {o.rate_hz:g} to export at that rate")
+        frames_of[bag] = (indices, bag_stamps, [h.frame_pose(bag, i) for i in indices])
+    for bag, (indices, bag_stamps, poses) in frames_of.items():
         kept = resample(bag_stamps, o.rate_hz)
         kept_poses = [poses[i] for i in kept]
         if o.filter_backwards:

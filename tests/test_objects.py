@@ -203,8 +203,11 @@ def test_the_default_editor_draws_real_objects_from_the_shipped_bank(photo):
     bank = load_exemplars(SHIPPED_OBJECT_BANK)
     assert sorted(bank) == ["fire_hydrant", "potted_plant", "stone_bollard", "traffic_cone", "trash_can"]
     renderer = PatchMatchEditor()
+    # As far as SCAND's pedestrians that matter (8-14 m: a walker 80-130 px tall), where every
+    # cutout of the bank is drawn at most MAX_EXEMPLAR_UPSCALE times its own size.
+    px_per_m = 60.0
     for category in CATEGORIES:
-        out, mask, drawn = ed.place_object(img, category, FOOT, PX_PER_M, np.random.default_rng(3), scene.jpeg_quality(data))
+        out, mask, drawn = ed.place_object(img, category, FOOT, px_per_m, np.random.default_rng(3), scene.jpeg_quality(data))
         assert np.array_equal(out[mask == 0], img[mask == 0]), category
         if category not in bank:
             assert drawn == {"source": "renderer"}, category
@@ -212,7 +215,7 @@ def test_the_default_editor_draws_real_objects_from_the_shipped_bank(photo):
         assert drawn["source"].startswith(f"exemplar:{category}/"), drawn
         (exemplar, rgba), = [(e, c) for e, c in bank[category] if f"exemplar:{e.file}" == drawn["source"]]
         ys, xs = np.nonzero(mask)
-        height = drawn["height_m"] * PX_PER_M
+        height = drawn["height_m"] * px_per_m
         assert abs((FOOT[1] - ys.min()) - height) <= 0.04 * height + 3, category
         # Where the cutout itself went (the mask also holds its contact shadow): its bottom
         # centre at the contact, at its real height.
@@ -222,10 +225,38 @@ def test_the_default_editor_draws_real_objects_from_the_shipped_bank(photo):
         box = (slice(y0, y0 + h), slice(x0, x0 + w))
         cut = cv2.resize(rgba[..., :3], (w, h), interpolation=cv2.INTER_AREA)
         solid = cv2.resize(rgba[..., 3], cut.shape[1::-1], interpolation=cv2.INTER_AREA) > 200
-        rendered, _, _ = renderer.place_object(img, category, FOOT, PX_PER_M, np.random.default_rng(3), scene.jpeg_quality(data))
+        rendered, _, _ = renderer.place_object(img, category, FOOT, px_per_m, np.random.default_rng(3), scene.jpeg_quality(data))
         mirrored = max(_ncc(out[box], cut, solid), _ncc(out[box][:, ::-1], cut, solid))
         other = _ncc(rendered[box], cut, solid)
         assert mirrored > 0.6 and mirrored > other + 0.2, (category, mirrored, other)
+
+
+def test_no_cutout_is_enlarged_into_a_blur(photo):
+    """Nearer than the bank's cutouts were photographed, an object is drawn from a cutout only
+    if it needs at most MAX_EXEMPLAR_UPSCALE times that cutout's own height (beyond, each of its
+    pixels is smeared over more than two of the frame's), and by the renderer where none does:
+    on bus.jpg at 150 px/m the vtest cones (17-21 px tall) and stone bollards (26-31 px) give
+    way to the renderer, and the potted plant (400 px) is still the photo's."""
+    from salsa_workers.models.editor import MAX_EXEMPLAR_UPSCALE, SHIPPED_OBJECT_BANK
+    from salsa_workers.pipeline import build
+
+    img, data = photo
+    ed = build(None).editor
+    bank = load_exemplars(SHIPPED_OBJECT_BANK)
+    for category in ("traffic_cone", "stone_bollard", "potted_plant"):
+        for seed in range(4):  # each draw picks a cutout at random
+            _, mask, drawn = ed.place_object(img, category, FOOT, PX_PER_M, np.random.default_rng(seed), scene.jpeg_quality(data))
+            need = drawn["height_m"] * PX_PER_M if "height_m" in drawn else float(ed.prompts.objects[category]["height_m"]) * PX_PER_M
+            tallest = max(rgba.shape[0] for _, rgba in bank[category])
+            if tallest * MAX_EXEMPLAR_UPSCALE < need:
+                assert drawn == {"source": "renderer"}, (category, drawn)
+            else:
+                (_, rgba), = [(e, c) for e, c in bank[category] if f"exemplar:{e.file}" == drawn["source"]]
+                assert rgba.shape[0] * MAX_EXEMPLAR_UPSCALE >= need, (category, drawn, rgba.shape)
+            assert mask.any()
+    cone = max(rgba.shape[0] for _, rgba in bank["traffic_cone"])
+    assert cone * MAX_EXEMPLAR_UPSCALE < 0.5 * PX_PER_M, "the cones are too small here, so the renderer case is exercised"
+    assert ed.place_object(img, "potted_plant", FOOT, PX_PER_M, np.random.default_rng(0))[2]["source"].startswith("exemplar:")
 
 
 def _ncc(a: np.ndarray, b: np.ndarray, where: np.ndarray) -> float:

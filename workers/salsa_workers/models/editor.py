@@ -318,6 +318,11 @@ class Exemplar:
     height_m: float | None  # the object's real height, when it is not its category's
 
 
+# A cutout enlarged more than this many times is visibly softer than the frame around it (a
+# 20 px cone drawn 75 px tall is a blur; blur matching can soften an object, never sharpen it):
+# only cutouts that need at most this are drawn, and the renderer draws where none does.
+MAX_EXEMPLAR_UPSCALE = 2.0
+
 # The embedded default's object bank: real objects cut from photos whose licence allows it
 # (`manifest.toml` says which, and scripts/make_object_bank.py how), shipped in the package.
 SHIPPED_OBJECT_BANK = Path(__file__).resolve().parents[1] / "object_bank"
@@ -358,8 +363,9 @@ def exemplars_digest(root: Path) -> str:
 
 class ExemplarEditor(PatchMatchEditor):
     """Removes people as PatchMatchEditor does; draws each object from a real photo of one
-    (an RGBA cutout of its category, chosen at random) where the category has any, else with
-    the renderer. A cutout is scaled to its real height through the camera model, mirrored so
+    (an RGBA cutout of its category, chosen at random among those that need at most
+    MAX_EXEMPLAR_UPSCALE times their own height) where the category has any, else with the
+    renderer. A cutout is scaled to its real height through the camera model, mirrored so
     that its lit side faces the frame's light, brought to the frame's light level, and then
     shadowed, blurred, noised and compressed as a rendered object is (`composite`)."""
 
@@ -378,9 +384,15 @@ class ExemplarEditor(PatchMatchEditor):
         choices = self.exemplars.get(category)
         if not choices:
             return super().place_object(bgr, category, foot_uv, px_per_m, rng, jpeg_quality, light_side)
-        exemplar, rgba = choices[int(rng.integers(len(choices)))]
+        def drawn_height(e: Exemplar) -> int:
+            return max(4, int(round((e.height_m or float(self.prompts.objects[category]["height_m"])) * px_per_m)))
+
+        sharp = [(e, rgba) for e, rgba in choices if rgba.shape[0] * MAX_EXEMPLAR_UPSCALE >= drawn_height(e)]
+        if not sharp:
+            return super().place_object(bgr, category, foot_uv, px_per_m, rng, jpeg_quality, light_side)
+        exemplar, rgba = sharp[int(rng.integers(len(sharp)))]
         height_m = exemplar.height_m or float(self.prompts.objects[category]["height_m"])
-        h = max(4, int(round(height_m * px_per_m)))
+        h = drawn_height(exemplar)
         w = max(2, int(round(rgba.shape[1] * h / rgba.shape[0])))
         scaled = cv2.resize(rgba, (w, h), interpolation=cv2.INTER_AREA if h < rgba.shape[0] else cv2.INTER_LINEAR)
         colour, alpha = scaled[..., :3].astype(np.float32), scaled[..., 3].astype(np.float32) / 255.0

@@ -86,7 +86,7 @@ def test_a_build_fills_most_of_each_hole_from_nearby_frames(make_bag, tmp_path):
     (SPEC.md, "Work protocol"); most of the removed pixels come from them (measured: a mean
     share of 0.83 per object pair, 60 of 75 at 0.8 or more), no used plate covers less than
     MIN_PLATE_SHARE, and without nearby frames every share is 0."""
-    from salsa_workers.pairs import MIN_PLATE_SHARE
+    from salsa_workers.clean_plate import MIN_PLATE_SHARE
 
     bag = make_bag("crossing", robot="jackal", scenario="crossing", seconds=10.0, camera_rate=10.0, compression="lz4")
     shares = {}
@@ -203,3 +203,53 @@ def test_a_walker_keeping_pace_is_not_copied_into_their_own_hole(video):
     assert not (covered & (person > 0) & same).any()
     lower = (person > 0) & (upper == 0)
     assert (covered & lower).sum() > 0.2 * lower.sum()
+
+
+def test_a_plate_of_the_margin_alone_is_not_used(video):
+    """Nearby frames that agree on the hole's margin (the background around the person, which
+    the frame shows already) and on nothing the person hides: here each shows the frame's own
+    pixels around the walker and a different texture where the walker is. Before, such a plate
+    was used and the image fill was left the person's silhouette; the seam between the two drew
+    the walker's outline (seen on the demo bag above a recycling bin, where the walker keeps pace
+    with the robot). A plate must cover MIN_PLATE_SHARE of the person's own pixels too, or the
+    removal is the image fill's alone, pixel for pixel."""
+    import cv2
+
+    from salsa_workers.clean_plate import MIN_PLATE_SHARE, CleanPlates
+    from salsa_workers.pipeline import build
+
+    gen = build(EVERYONE)
+    frame = WALKERS[0]
+    img = video[frame]
+    before = removals(video, frame)
+    hole = next(p.hole for p in before["nearby frames"] if p.real_fill_share > 0)
+    h, w = img.shape[:2]
+    cam = CameraModel(w, h, 0.94 * w, 0.94 * w, w / 2, h / 2, (0.0, 0.0, 7.0), (0.0, 0.5, 0.0), 0.0)
+    walker = next(p for p in before["image fill"] if np.array_equal(p.hole, hole))
+    person = np.zeros_like(hole)
+    for i in walker.people:
+        person |= gen.segmenter.segment(img, gen.run(img, PATH, cam, "vtest.avi", frame, 0, 7).people[i].box).mask
+    nearby = []
+    for n, k in enumerate(NEARBY):
+        f = video[frame + k].copy()
+        f[hole > 0] = img[hole > 0]
+        texture = np.random.default_rng(n).integers(0, 256, img.shape, dtype=np.uint8)
+        f[person > 0] = texture[person > 0]
+        nearby.append((k * 100_000_000, f))
+    plate = CleanPlates(img, nearby, gen.detector, 0).plate(hole, person, None)
+    covered = cv2.countNonZero(plate.covered)
+    on_person = cv2.countNonZero(plate.covered & person)
+    print(f"the plate covers {covered} of the hole's {cv2.countNonZero(hole)} px, {on_person} of the person's {cv2.countNonZero(person & hole)}")
+    # The margin alone passes the hole's share: the person's share is what refuses it.
+    assert covered >= MIN_PLATE_SHARE * cv2.countNonZero(hole)
+    assert on_person < MIN_PLATE_SHARE * cv2.countNonZero(person & hole)
+    assert not plate.serves(hole, person)
+    # The video's own nearby frames, which see past the walker, do serve.
+    real = CleanPlates(img, [(k * 100_000_000, video[frame + k]) for k in NEARBY], gen.detector, 0).plate(hole, person, None)
+    assert real.serves(hole, person), (cv2.countNonZero(real.covered & person), cv2.countNonZero(person & hole))
+    r = gen.run(img, PATH, cam, "vtest.avi", frame, 0, 7, nearby=nearby)
+    mine = [p for p in r.pairs + r.dropped if p.kind == "object" and p.removed is not None and np.array_equal(p.hole, hole)]
+    assert mine, "the walker's removal is made"
+    for p in mine:
+        assert p.real_fill_share == 0.0, p.variant
+        assert np.array_equal(p.removed, walker.removed), "the image fill alone, as without nearby frames"

@@ -48,6 +48,13 @@ AGREE_LEVELS = 16
 # by more than this sees the person again (they stand still, or keep pace with the robot: the
 # alignment puts them where they are now): it is not used.
 MAX_PERSON_CORRELATION = 0.5
+# A removal uses a plate (Plate.serves) when it covers this share of the hole, and this share of
+# the removed people's own pixels in it: a plate of the hole's margin alone (the frames see the
+# background around the person, which the frame shows already, and nothing the person hides)
+# leaves the image fill the person's silhouette, and the seam between the two draws their
+# outline (measured: 6% of the person on the demo's walker keeping pace, whose outline it drew;
+# 43% and 50% on vtest's walkers).
+MIN_PLATE_SHARE = 0.2
 
 
 @dataclass
@@ -62,6 +69,14 @@ class Plate:
     pixels: np.ndarray  # BGR over the frame: the nearby frames' agreed background where `covered`
     covered: np.ndarray  # uint8 0/255: the hole's pixels that two aligned nearby frames agree on
     frames_used: int  # nearby frames aligned well enough to be used
+
+    def serves(self, hole: np.ndarray, person: np.ndarray) -> bool:
+        """Whether a removal uses this plate for `hole`, whose removed people's pixels are
+        `person` (uint8 masks): it covers MIN_PLATE_SHARE of the hole and of the person's pixels
+        in it. A plate of a few strips adds seams and saves little: the image fill does it all."""
+        mine = cv2.bitwise_and(person, hole)
+        return (cv2.countNonZero(self.covered) >= MIN_PLATE_SHARE * cv2.countNonZero(hole)
+                and cv2.countNonZero(cv2.bitwise_and(self.covered, mine)) >= MIN_PLATE_SHARE * cv2.countNonZero(mine))
 
 
 class CleanPlates:

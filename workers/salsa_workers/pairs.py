@@ -40,8 +40,6 @@ VERIFY_IOU = _codec.VERIFY_IOU
 # for "a person is still there" (appearance variants).
 VERIFY_SCORE = _codec.VERIFY_SCORE
 PERSON_EDGE_PX = _codec.PERSON_EDGE_PX
-# A removal uses its nearby frames' pixels (clean_plate.py) when they cover this share of the hole.
-MIN_PLATE_SHARE = 0.2
 
 
 def derive_seed(dataset_seed: int, bag: str, frame_index: int, variant: str) -> int:
@@ -238,9 +236,8 @@ class PairGenerator:
                     for i in people:
                         person |= masks[i]
                     plate = plates[0].plate(hole, person, others)
-                    got = cv2.countNonZero(plate.covered)
-                    # A plate of a few strips adds seams and saves little: the image fill does it all.
-                    if got >= MIN_PLATE_SHARE * cv2.countNonZero(hole):
+                    if plate.serves(hole, person):
+                        got = cv2.countNonZero(plate.covered)
                         rest = cv2.bitwise_and(hole, cv2.bitwise_not(plate.covered))
                         filled = self.editor.remove(plate.pixels, rest, removal_seed, exclude=others) if rest.any() else plate.pixels
                         share, image_filled = got / cv2.countNonZero(hole), rest

@@ -82,18 +82,10 @@ pub struct Mount {
 }
 
 impl Mount {
+    /// The mount as a transform, its rotation the quaternion of `rotation()`'s matrix: the one
+    /// implementation of a mount's roll, pitch and yaw (`work::mount_rotation`).
     pub fn rigid(&self) -> crate::geometry::Rigid3 {
-        let [r, p, y] = self.rpy;
-        let (sr, cr) = (r / 2.0).sin_cos();
-        let (sp, cp) = (p / 2.0).sin_cos();
-        let (sy, cy) = (y / 2.0).sin_cos();
-        let q = crate::geometry::Quat {
-            w: cr * cp * cy + sr * sp * sy,
-            x: sr * cp * cy - cr * sp * sy,
-            y: cr * sp * cy + sr * cp * sy,
-            z: cr * cp * sy - sr * sp * cy,
-        };
-        crate::geometry::Rigid3 { rotation: q, translation: self.xyz }
+        crate::geometry::Rigid3 { rotation: crate::geometry::Quat::from_matrix(self.rotation()), translation: self.xyz }
     }
 
     /// Sensor body -> base_link rotation (ZYX: yaw, then pitch, then roll), as a matrix.
@@ -431,22 +423,26 @@ mod tests {
     #[test]
     fn a_mounts_rotation_is_zyx() {
         // Rz(yaw) Ry(pitch) Rx(roll), multiplied out here; the mount's matrix and its
-        // quaternion (what tf chains compose) must both be it.
-        let (r, p, y) = (0.07_f64, -0.31_f64, 1.2_f64);
-        let (sr, cr) = r.sin_cos();
-        let (sp, cp) = p.sin_cos();
-        let (sy, cy) = y.sin_cos();
-        let rx = [[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]];
-        let ry = [[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]];
-        let rz = [[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]];
-        let mul =
-            |a: [[f64; 3]; 3], b: [[f64; 3]; 3]| -> [[f64; 3]; 3] { std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum())) };
-        let expected = mul(mul(rz, ry), rx);
-        let mount = Mount { xyz: [0.0; 3], rpy: [r, p, y] };
-        for got in [mount.rotation(), mount.rigid().rotation.matrix()] {
-            for i in 0..3 {
-                for j in 0..3 {
-                    assert!((got[i][j] - expected[i][j]).abs() < 1e-12, "{i},{j}: {} against {}", got[i][j], expected[i][j]);
+        // quaternion (what tf chains compose) must both be it, whichever of the matrix's
+        // diagonal combinations its quaternion is taken from (a small turn; half turns about
+        // x, y and z).
+        for (r, p, y) in [(0.07_f64, -0.31_f64, 1.2_f64), (3.0, 0.1, -0.2), (0.1, 3.0, 0.2), (0.2, -0.1, 3.1), (-0.5, 1.4, -2.9)] {
+            let (sr, cr) = r.sin_cos();
+            let (sp, cp) = p.sin_cos();
+            let (sy, cy) = y.sin_cos();
+            let rx = [[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]];
+            let ry = [[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]];
+            let rz = [[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]];
+            let mul = |a: [[f64; 3]; 3], b: [[f64; 3]; 3]| -> [[f64; 3]; 3] {
+                std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum()))
+            };
+            let expected = mul(mul(rz, ry), rx);
+            let mount = Mount { xyz: [0.0; 3], rpy: [r, p, y] };
+            for got in [mount.rotation(), mount.rigid().rotation.matrix()] {
+                for i in 0..3 {
+                    for j in 0..3 {
+                        assert!((got[i][j] - expected[i][j]).abs() < 1e-12, "{r},{p},{y} {i},{j}: {} against {}", got[i][j], expected[i][j]);
+                    }
                 }
             }
         }

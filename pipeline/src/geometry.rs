@@ -38,6 +38,26 @@ impl Quat {
         }
     }
 
+    /// The unit quaternion of a rotation matrix (row-major; Shepperd's method: the largest of
+    /// the four diagonal combinations is the divisor, so no branch divides by a small number).
+    pub fn from_matrix(m: [[f64; 3]; 3]) -> Quat {
+        let trace = m[0][0] + m[1][1] + m[2][2];
+        let q = if trace >= m[0][0].max(m[1][1]).max(m[2][2]) {
+            let s = 2.0 * (1.0 + trace).sqrt();
+            Quat { w: s / 4.0, x: (m[2][1] - m[1][2]) / s, y: (m[0][2] - m[2][0]) / s, z: (m[1][0] - m[0][1]) / s }
+        } else if m[0][0] >= m[1][1] && m[0][0] >= m[2][2] {
+            let s = 2.0 * (1.0 + m[0][0] - m[1][1] - m[2][2]).sqrt();
+            Quat { w: (m[2][1] - m[1][2]) / s, x: s / 4.0, y: (m[0][1] + m[1][0]) / s, z: (m[0][2] + m[2][0]) / s }
+        } else if m[1][1] >= m[2][2] {
+            let s = 2.0 * (1.0 - m[0][0] + m[1][1] - m[2][2]).sqrt();
+            Quat { w: (m[0][2] - m[2][0]) / s, x: (m[0][1] + m[1][0]) / s, y: s / 4.0, z: (m[1][2] + m[2][1]) / s }
+        } else {
+            let s = 2.0 * (1.0 - m[0][0] - m[1][1] + m[2][2]).sqrt();
+            Quat { w: (m[1][0] - m[0][1]) / s, x: (m[0][2] + m[2][0]) / s, y: (m[1][2] + m[2][1]) / s, z: s / 4.0 }
+        };
+        q.normalized()
+    }
+
     /// The rotation matrix, row-major.
     pub fn matrix(&self) -> [[f64; 3]; 3] {
         let Quat { x, y, z, w } = *self;

@@ -253,3 +253,43 @@ def test_a_plate_of_the_margin_alone_is_not_used(video):
     for p in mine:
         assert p.real_fill_share == 0.0, p.variant
         assert np.array_equal(p.removed, walker.removed), "the image fill alone, as without nearby frames"
+
+
+def test_a_walker_keeping_pace_a_few_pixels_off_is_seen(video):
+    """The nearby frames show the walker a few pixels from where they are now (they keep pace;
+    the alignment fits the ground, and a body standing on it lands a little off): in place their
+    pixels hardly correlate with the frame's, so the frames were used and agreed on the walker,
+    whom the plate put back as a dark blur over the object (seen on the demo bag above a potted
+    plant). Each such frame is seen to show the person at some shift."""
+    import cv2
+
+    from salsa_workers.clean_plate import MAX_PERSON_CORRELATION, CleanPlates, sees_person
+    from salsa_workers.pipeline import build
+
+    gen = build(EVERYONE)
+    frame = WALKERS[0]
+    img = video[frame]
+    hole = next(p.hole for p in removals(video, frame)["nearby frames"] if p.real_fill_share > 0)
+    person = cv2.erode(hole, np.ones((9, 9), np.uint8), iterations=3)
+    dx, dy = 7, 4
+    moved = np.roll(np.roll(img, dy, axis=0), dx, axis=1)
+    there = np.roll(np.roll(hole, dy, axis=0), dx, axis=1) > 0
+    nearby = []
+    for k in NEARBY:
+        f = video[frame + k].copy()
+        f[there] = moved[there]
+        nearby.append((k * 100_000_000, f))
+    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    pixels = person > 0
+    for _, f in nearby:
+        g = cv2.cvtColor(f, cv2.COLOR_BGR2GRAY).astype(np.float64)
+        a, b = g[pixels] - g[pixels].mean(), gray[pixels] - gray[pixels].mean()
+        in_place = float((a * b).sum() / np.sqrt((a * a).sum() * (b * b).sum()))
+        assert in_place <= MAX_PERSON_CORRELATION, in_place
+        assert sees_person(cv2.cvtColor(f, cv2.COLOR_BGR2GRAY), gray, pixels)
+    # Whether or not the detector's quick look finds the walker in a nearby frame (here it
+    # finds them in some), the plate shows nothing of their body.
+    plate = CleanPlates(img, nearby, gen.detector, 0).plate(hole, person, None)
+    body = np.roll(np.roll(pixels, dy, axis=0), dx, axis=1)
+    shown = (plate.covered > 0) & body & (np.abs(plate.pixels.astype(np.int16) - moved.astype(np.int16)).max(axis=2) <= 16)
+    assert shown.sum() <= 0.02 * body.sum(), (int(shown.sum()), int(body.sum()))

@@ -46,8 +46,13 @@ MIN_BORDER_SHARE = 0.75
 AGREE_LEVELS = 16
 # A nearby frame whose grey levels over the removed person's pixels correlate with the frame's
 # by more than this sees the person again (they stand still, or keep pace with the robot: the
-# alignment puts them where they are now): it is not used.
+# alignment puts them where they are now): it is not used...
 MAX_PERSON_CORRELATION = 0.5
+# ...at the best of the shifts up to this share of the person's height (at least 4 px) each way:
+# the alignment fits the ground, and a body standing on it lands a few pixels off (measured on
+# the demo bag: a walker keeping pace correlated 0.25 in place, 0.64 shifted; vtest's walkers'
+# nearby frames, which see past them, at most 0.46 at any shift).
+PERSON_SHIFT_SHARE = 0.08
 # A removal uses a plate (Plate.serves) when it covers this share of the hole, and this share of
 # the removed people's own pixels in it: a plate of the hole's margin alone (the frames see the
 # background around the person, which the frame shows already, and nothing the person hides)
@@ -231,11 +236,24 @@ def border_ring(hole: np.ndarray) -> np.ndarray:
 
 def sees_person(warped_gray: np.ndarray, gray: np.ndarray, person: np.ndarray) -> bool:
     """Whether an aligned nearby frame shows the removed person again: its grey levels over the
-    person's pixels correlate with the frame's (Pearson) above MAX_PERSON_CORRELATION."""
+    person's pixels, shifted by up to PERSON_SHIFT_SHARE of their height (in quarters of that),
+    correlate with the frame's (Pearson) above MAX_PERSON_CORRELATION at some shift."""
     if int(person.sum()) < 100:
         return False
-    a = warped_gray[person].astype(np.float64)
-    b = gray[person].astype(np.float64)
-    a, b = a - a.mean(), b - b.mean()
-    denom = float(np.sqrt((a * a).sum() * (b * b).sum()))
-    return denom > 0 and float((a * b).sum()) / denom > MAX_PERSON_CORRELATION
+    ys, xs = np.nonzero(person)
+    b = gray[ys, xs].astype(np.float64)
+    H, W = gray.shape
+    reach = max(4, int(round(PERSON_SHIFT_SHARE * (ys.max() - ys.min() + 1))))
+    step = max(1, reach // 4)
+    for dy in range(-reach, reach + 1, step):
+        for dx in range(-reach, reach + 1, step):
+            yy, xx = ys + dy, xs + dx
+            inside = (yy >= 0) & (yy < H) & (xx >= 0) & (xx < W)
+            if inside.sum() < 100:
+                continue
+            a, c = warped_gray[yy[inside], xx[inside]].astype(np.float64), b[inside]
+            a, c = a - a.mean(), c - c.mean()
+            denom = float(np.sqrt((a * a).sum() * (c * c).sum()))
+            if denom > 0 and float((a * c).sum()) / denom > MAX_PERSON_CORRELATION:
+                return True
+    return False

@@ -110,10 +110,11 @@ def test_the_hole_keeps_off_the_neighbours(runs, pipeline):
     """bus.jpg: the man in the light coat stands shoulder to shoulder with a woman cut off by
     the left edge and a man in a dark coat. The hole his removal fills avoids both of their
     masks, where the hole as it was (before issue 23) took the woman's hand and part of the
-    other man's arm; the neighbours' pixels stay as they were in every verified object pair."""
+    other man's arm; the neighbours' pixels stay as they were in the removal of every object
+    pair of his (none of which verifies: the fill is a facade over the bus, `fill_off_surface`)."""
     img, r = runs["bus.jpg"]
     light = next(i for i, d in enumerate(r.people) if d.box[0] < 100 and d.relevant)
-    pairs = [p for p in r.pairs if p.kind == "object" and p.people == [light]]
+    pairs = [p for p in r.pairs + r.dropped if p.kind == "object" and p.people == [light] and p.removed is not None]
     assert pairs, [(p.variant, p.people, p.drop_reason) for p in r.dropped]
     others = [i for i, d in enumerate(r.people) if i != light]
     assert len(others) == 2

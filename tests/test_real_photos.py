@@ -81,20 +81,21 @@ def test_whole_pedestrians_are_relevant_with_their_feet_as_the_contact(pipeline)
 
 def test_their_object_pairs_pass_the_independent_judge(pipeline):
     """bus.jpg's two pedestrians replaced: BlazePose, which finds each of them in the photo,
-    finds nobody where they stood in the object pairs, and still finds them in the
-    appearance variants."""
+    finds nobody where they stood in the removals of the object pairs, and still finds them in
+    the appearance variants. No object pair of bus.jpg verifies: each removal is a fill a
+    person points to at once (test_a_fill_that_copies_the_bus_is_refused,
+    test_a_facade_over_the_windscreen_is_refused)."""
     img = photo("bus.jpg")
     for person in annotated("bus.jpg")["people"]:
         assert pipeline.judge.judge(img, person).person
     r = pipeline.run(img, PATH, CAMERAS["bus.jpg"], "bus.jpg", 0, 0, 7)
-    objects = [p for p in r.pairs if p.kind == "object"]
-    # The removal of the man in the black coat copies the bus's logo beside him into where he
-    # stood: his four object pairs are refused (test_a_fill_that_copies_the_bus_is_refused).
-    refused = [p for p in r.dropped if p.kind == "object"]
-    assert len(objects) == 3 and len(refused) == 4, [(p.variant, p.drop_reason) for p in r.dropped]
-    assert {p.drop_reason for p in refused} == {"cloned_structure"}
+    # The man in the black coat is filled with a second bus logo; the man in the beige coat
+    # beside him with the facade behind the bus, pasted over its windscreen.
+    objects = [p for p in r.pairs + r.dropped if p.kind == "object"]
+    assert len(objects) == 7 and not [p for p in r.pairs if p.kind == "object"], [(p.variant, p.drop_reason) for p in objects]
+    assert {p.drop_reason for p in objects} == {"cloned_structure", "fill_off_surface"}, [(p.variant, p.drop_reason) for p in objects]
     for p in objects:
-        assert not any(found for found, _ in p.judged["blazepose"]), p.judged
+        assert not pipeline.judge.judge(p.removed, p.boxes[0]).person, p.variant
     for p in (p for p in r.pairs if p.kind == "appearance"):
         assert all(found for found, _ in p.judged["blazepose"]), p.judged
 
@@ -127,6 +128,30 @@ def test_a_fill_that_copies_the_bus_is_refused(pipeline):
     man = annotated("bus.jpg")["people"][1]
     his = [p for p in r.pairs + r.dropped if p.kind == "object" and iou(p.boxes[0], man) >= 0.5]
     assert his and all(p.drop_reason == "cloned_structure" and p.clone.refused for p in his), [(p.variant, p.drop_reason) for p in his]
+
+
+def test_a_facade_over_the_windscreen_is_refused(pipeline):
+    """fill_off_surface, judged on bus.jpg: the man in the beige coat stands in front of the
+    bus's windscreen and PatchMatch fills him with the facade seen above the bus, a slab a person points to
+    at once (it verified before the rule). Beside the hole, row by row, is the bus: most of the
+    fill is unlike it. A hole on the paving filled with the paving beside it is not refused."""
+    from salsa_workers.measures import MAX_OFF_SURFACE_SHARE, off_surface_share
+
+    img = photo("bus.jpg")
+    r = pipeline.run(img, PATH, CAMERAS["bus.jpg"], "bus.jpg", 0, 0, 7)
+    beige = annotated("bus.jpg")["people"][0]
+    his = [p for p in r.pairs + r.dropped if p.kind == "object" and iou(p.boxes[0], beige) >= 0.5]
+    assert his and all(p.drop_reason == "fill_off_surface" and p.off_surface > MAX_OFF_SURFACE_SHARE for p in his), \
+        [(p.variant, p.drop_reason, p.off_surface) for p in his]
+    # The paving below the people, shifted 60 px to the right into a hole of a person's width.
+    hole = np.zeros(img.shape[:2], np.uint8)
+    hole[930:1050, 300:420] = 255
+    out = img.copy()
+    out[930:1050, 300:420] = img[930:1050, 360:480]
+    assert off_surface_share(img, out, hole, hole) <= 0.1
+    # The same hole filled with the facade above the bus: off its surface.
+    out[930:1050, 300:420] = img[0:120, 300:420]
+    assert off_surface_share(img, out, hole, hole) > MAX_OFF_SURFACE_SHARE
 
 
 def test_removal_copies_nothing_from_the_other_people(pipeline):

@@ -37,7 +37,7 @@ pub const BYSTANDER_MARGIN_PX: u32 = 4;
 pub const BYSTANDER_IOU: f64 = 0.7;
 
 /// Every reason a generated pair is dropped (`drop_reason`, `dropped_json`; SPEC.md, "Pairs").
-pub const DROP_REASONS: [&str; 13] = [
+pub const DROP_REASONS: [&str; 14] = [
     // Pixels outside the edit mask changed.
     "outside_mask_changed",
     // A person-only edit changed pixels outside the person's mask grown by PERSON_EDGE_PX.
@@ -55,6 +55,9 @@ pub const DROP_REASONS: [&str; 13] = [
     // A removal's image fill copies a piece of the frame's own structure (text, a logo,
     // windows, a post) far more than the frame repeats itself by chance.
     "cloned_structure",
+    // An object pair's image fill is unlike the surfaces beside the hole in the same rows over
+    // much of it (a facade over a windscreen, paving in the sky).
+    "fill_off_surface",
     // Another person in the scene is no longer found where they were.
     "bystander_changed",
     // Identity variants: no bank, none at the person's scale, or only people like them.

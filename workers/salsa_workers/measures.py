@@ -1,7 +1,8 @@
 """What verification and the report measure of an edit's pixels (SPEC.md, "Pairs"): which
 pixels changed, the PSNR outside the edit, the edit's contrast against its surroundings
-(saliency), how visible its border is (the seam ratio) and what of the frame's own structure
-an image fill copies (cloned_structure)."""
+(saliency), how visible its border is (the seam ratio), what of the frame's own structure
+an image fill copies (cloned_structure) and whether it keeps to the surfaces beside the hole
+(off_surface_share)."""
 
 from __future__ import annotations
 
@@ -207,3 +208,55 @@ def cloned_structure(image: np.ndarray, filled: np.ndarray, fill: np.ndarray) ->
         a, b, c = jxx[where], jyy[where], jxy[where]
         coherence = float((np.sqrt((a - b) ** 2 + 4 * c * c) / (a + b + 1e-6)).mean())
     return Clone(tiles, len(block), len(chance), coherence, distinct)
+
+
+# A removal's image fill keeps to the surface it continues (ground from ground, wall from wall,
+# sky from sky): the hole's rows are looked at in SURFACE_BANDS bands (at least 2 rows each),
+# and a band whose filled pixels' mean colour is more than SURFACE_MAX_LEVELS (the Euclidean
+# distance of mean B, G, R) from that of the frame beside the hole in the same rows, on the
+# nearer side (4 to 16 px left or right of the band's extent, outside the hole and other
+# people, at least SURFACE_MIN_SIDE_PX pixels), is off its surface. A fill whose off bands hold
+# more than MAX_OFF_SURFACE_SHARE of its pixels is refused (measured: a facade over bus.jpg's
+# windscreen 0.73, a column of paving in the demo's sky 0.48, a striped slab 0.58; the fills a
+# person believes, on the demo bag, KITTI and vtest, at most 0.31).
+SURFACE_BANDS = 16
+SURFACE_MAX_LEVELS = 40.0
+SURFACE_MIN_SIDE_PX = 16
+MAX_OFF_SURFACE_SHARE = 0.4
+
+
+def off_surface_share(image: np.ndarray, filled: np.ndarray, hole: np.ndarray, fill: np.ndarray, others: np.ndarray | None = None) -> float:
+    """The share of an image fill's pixels (`filled` where `fill`, a uint8 mask inside `hole`,
+    is set) in bands of the hole's rows whose colour is unlike the frame's (`image`) beside
+    the hole in the same rows on either side (see the constants above); `others`: pixels of
+    other people (uint8), which are no surface the fill continues. 0 without a fill."""
+    if not fill.any():
+        return 0.0
+    W = hole.shape[1]
+    _, y, _, h = cv2.boundingRect(hole)
+    band = max(2, h // SURFACE_BANDS)
+    off = total = 0
+    for top in range(y, y + h, band):
+        rows = slice(top, min(y + h, top + band))
+        in_hole, in_fill = hole[rows] > 0, fill[rows] > 0
+        n = int(in_fill.sum())
+        if n == 0:
+            continue
+        cols = np.nonzero(in_hole.any(axis=0))[0]
+        sides = []
+        for a, b in ((cols.min() - 16, cols.min() - 4), (cols.max() + 5, cols.max() + 17)):
+            a, b = max(0, a), min(W, b)
+            if b - a < 4:
+                continue
+            beside = ~in_hole[:, a:b]
+            if others is not None:
+                beside &= others[rows, a:b] == 0
+            if int(beside.sum()) >= SURFACE_MIN_SIDE_PX:
+                sides.append(image[rows, a:b][beside].astype(np.float64).mean(axis=0))
+        if not sides:
+            continue
+        mean = filled[rows][in_fill].astype(np.float64).mean(axis=0)
+        total += n
+        if min(float(np.linalg.norm(mean - side)) for side in sides) > SURFACE_MAX_LEVELS:
+            off += n
+    return off / total if total else 0.0

@@ -25,7 +25,7 @@ from . import _codec
 from .bank.rule import MAX_UPSCALE, MIN_LOOK_DISTANCE, look_of, mask_height
 from .bystanders import Scene, people_boxes
 from .clean_plate import CleanPlates
-from .measures import Clone, changed_pixels, cloned_structure, psnr_outside, saliency, seam_ratio
+from .measures import MAX_OFF_SURFACE_SHARE, Clone, changed_pixels, cloned_structure, off_surface_share, psnr_outside, saliency, seam_ratio
 from .models.editor import CATEGORIES, Prompts
 from .models.judge import DetectorJudge
 from .models.scene import person_side_light
@@ -87,6 +87,8 @@ class Pair:
     real_fill_share: float = 0.0
     # What the removal's image fill copies of the frame's own structure (None: no removal).
     clone: Clone | None = None
+    # Of the removal's image fill, the share unlike the surfaces beside the hole (measures.py).
+    off_surface: float = 0.0
 
     def meta(self) -> dict:
         return {
@@ -247,7 +249,8 @@ class PairGenerator:
                             filled, share, image_filled = None, 0.0, hole
                 if filled is None:
                     filled = self.editor.remove(image, hole, removal_seed, exclude=others)
-                removed[people] = (filled, hole, share, cloned_structure(image, filled, image_filled))
+                removed[people] = (filled, hole, share, cloned_structure(image, filled, image_filled),
+                                   off_surface_share(image, filled, hole, image_filled, others))
             return removed[people]
 
         pairs = []
@@ -259,7 +262,7 @@ class PairGenerator:
                 people, category = tuple(relevant), CATEGORIES[k]
             else:
                 people, category = (relevant[k % len(relevant)],), CATEGORIES[int(rng.integers(len(CATEGORIES)))]
-            base, hole, share, clone = remove(people)
+            base, hole, share, clone, off_surface = remove(people)
             edited, mask = base, hole.copy()
             for i in people:
                 if i not in light_sides:
@@ -277,6 +280,7 @@ class PairGenerator:
                                   prompt_version=self.prompts.objects_version,
                                   saliency={"person": saliency(image, masks[people[0]]), "edited": saliency(edited, om)}))
             pairs[-1].removed, pairs[-1].hole, pairs[-1].real_fill_share, pairs[-1].clone = base, hole, share, clone
+            pairs[-1].off_surface = off_surface
         timings["object"] = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -382,7 +386,7 @@ class PairGenerator:
         if person.method == "box":
             out[-1].drop_reason = "no_person_mask"
         # Pose: the same person mirrored (facing and stride reversed) over the filled background.
-        base, hole, share, clone = remove((p,))
+        base, hole, share, clone, _ = remove((p,))
         edited, pm = paste_person(base, image, mask, decision.box, flip=True)
         out.append(new_pair("appearance/pose", "appearance", [p], edited, hole | pm, attributes=["pose"], prompt_id="pose",
                             prompt_version=self.prompts.appearance_version,
@@ -522,6 +526,10 @@ class PairGenerator:
                 return
         if pr.clone is not None and pr.clone.refused:
             pr.drop_reason = "cloned_structure"
+            return
+        # Only an object pair shows its fill: the pose and identity variants stand a person in it.
+        if pr.kind == "object" and pr.off_surface > MAX_OFF_SURFACE_SHARE:
+            pr.drop_reason = "fill_off_surface"
             return
         if not scene.bystanders_kept(tuple(pr.people), pr.edited, changed):
             pr.drop_reason = "bystander_changed"

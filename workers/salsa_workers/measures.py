@@ -217,8 +217,8 @@ def cloned_structure(image: np.ndarray, filled: np.ndarray, fill: np.ndarray) ->
 # nearer side (4 to 16 px left or right of the band's extent, outside the hole and other
 # people, at least SURFACE_MIN_SIDE_PX pixels), is off its surface. A fill whose off bands hold
 # more than MAX_OFF_SURFACE_SHARE of its pixels is refused (measured: a facade over bus.jpg's
-# windscreen 0.73, a column of paving in the demo's sky 0.48, a striped slab 0.58; the fills a
-# person believes, on the demo bag, KITTI and vtest, at most 0.31).
+# windscreen 0.74, a column of paving in the demo's sky 0.48; the fills that verify on the demo
+# bag, KITTI and vtest, which a person believes, at most 0.28).
 SURFACE_BANDS = 16
 SURFACE_MAX_LEVELS = 40.0
 SURFACE_MIN_SIDE_PX = 16

@@ -384,15 +384,17 @@ class ExemplarEditor(PatchMatchEditor):
         choices = self.exemplars.get(category)
         if not choices:
             return super().place_object(bgr, category, foot_uv, px_per_m, rng, jpeg_quality, light_side)
+        def real_height(e: Exemplar) -> float:
+            return e.height_m or float(self.prompts.objects[category]["height_m"])
+
         def drawn_height(e: Exemplar) -> int:
-            return max(4, int(round((e.height_m or float(self.prompts.objects[category]["height_m"])) * px_per_m)))
+            return max(4, int(round(real_height(e) * px_per_m)))
 
         sharp = [(e, rgba) for e, rgba in choices if rgba.shape[0] * MAX_EXEMPLAR_UPSCALE >= drawn_height(e)]
         if not sharp:
             return super().place_object(bgr, category, foot_uv, px_per_m, rng, jpeg_quality, light_side)
         exemplar, rgba = sharp[int(rng.integers(len(sharp)))]
-        height_m = exemplar.height_m or float(self.prompts.objects[category]["height_m"])
-        h = drawn_height(exemplar)
+        height_m, h = real_height(exemplar), drawn_height(exemplar)
         w = max(2, int(round(rgba.shape[1] * h / rgba.shape[0])))
         scaled = cv2.resize(rgba, (w, h), interpolation=cv2.INTER_AREA if h < rgba.shape[0] else cv2.INTER_LINEAR)
         colour, alpha = scaled[..., :3].astype(np.float32), scaled[..., 3].astype(np.float32) / 255.0

@@ -177,6 +177,72 @@ impl<T: Ros1Field, const N: usize> Ros1Field for [T; N] {
     }
 }
 
+/// A value a record may lack. ros1msg has no optional type, so it is stored as an array of
+/// none or of the value's elements (`float64[] ground`: empty, or x and y), which every
+/// ros1msg reader shows as what it is; a decoder refuses any other length.
+pub trait Ros1Optional: Ros1Field {
+    /// The type of the stored array's elements.
+    fn element_type() -> String;
+    /// How many elements a present value is.
+    const ELEMENTS: usize;
+}
+
+macro_rules! optional_scalar {
+    ($($t:ty),*) => {$(
+        impl Ros1Optional for $t {
+            fn element_type() -> String {
+                <$t>::ros_type()
+            }
+            const ELEMENTS: usize = 1;
+        }
+    )*};
+}
+
+optional_scalar!(f64, bool, String);
+
+impl<T: Ros1Field, const N: usize> Ros1Optional for [T; N] {
+    fn element_type() -> String {
+        T::ros_type()
+    }
+    const ELEMENTS: usize = N;
+}
+
+impl<T: Ros1Optional> Ros1Field for Option<T> {
+    fn ros_type() -> String {
+        format!("{}[]", T::element_type())
+    }
+    fn min_size() -> usize {
+        4
+    }
+    fn write(&self, w: &mut Ros1Writer) {
+        match self {
+            Some(v) => {
+                w.u32(T::ELEMENTS as u32);
+                v.write(w);
+            }
+            None => w.u32(0),
+        }
+    }
+    fn read(r: &mut Ros1Reader<'_>, field: &'static str) -> SchemaResult<Self> {
+        match r.u32(field)? as usize {
+            0 => Ok(None),
+            n if n == T::ELEMENTS => T::read(r, field).map(Some),
+            found => Err(SchemaError::BadLength { context: r.context(), field, expected: T::ELEMENTS, found }),
+        }
+    }
+}
+
+/// A field's stored name: its Rust name without the `r#` a keyword needs (`r#box` is `box`).
+pub const fn wire_name(rust_name: &'static str) -> &'static str {
+    match rust_name.as_bytes() {
+        [b'r', b'#', rest @ ..] => match core::str::from_utf8(rest) {
+            Ok(name) => name,
+            Err(_) => rust_name,
+        },
+        _ => rust_name,
+    }
+}
+
 /// `out` with `nested` appended unless a type of its name is there already.
 pub fn push_nested(out: &mut Vec<Nested>, nested: Nested) {
     if !out.iter().any(|n| n.name == nested.name) {
@@ -248,7 +314,7 @@ macro_rules! ros1_records {
         #[allow(dead_code)]
         impl $name {
             /// The field names in their order on the wire.
-            pub const FIELDS: &'static [&'static str] = &[$(stringify!($field)),*];
+            pub const FIELDS: &'static [&'static str] = &[$($crate::record::wire_name(stringify!($field))),*];
 
             pub fn encode(&self) -> Vec<u8> {
                 let mut w = $crate::Ros1Writer::with_capacity(256);
@@ -275,7 +341,7 @@ macro_rules! ros1_records {
                 $($crate::record::Ros1Field::write(&self.$field, _w);)*
             }
             fn read(_r: &mut $crate::Ros1Reader<'_>, _field: &'static str) -> $crate::SchemaResult<Self> {
-                let v = Self { $($field: <$ty as $crate::record::Ros1Field>::read(_r, stringify!($field))?,)* };
+                let v = Self { $($field: <$ty as $crate::record::Ros1Field>::read(_r, $crate::record::wire_name(stringify!($field)))?,)* };
                 $crate::record::Invariants::check(&v)?;
                 Ok(v)
             }
@@ -291,7 +357,7 @@ macro_rules! ros1_records {
                 let mut s = String::new();
                 $(s.push_str(&$crate::record::schema_line($const_line, concat!("", $($const_comment)?), $align));)*
                 $(
-                    let declaration = format!("{} {}", <$ty as $crate::record::Ros1Field>::ros_type(), stringify!($field));
+                    let declaration = format!("{} {}", <$ty as $crate::record::Ros1Field>::ros_type(), $crate::record::wire_name(stringify!($field)));
                     s.push_str(&$crate::record::schema_line(&declaration, &$crate::record::doc_text(&[$($field_doc),*]), $align));
                 )*
                 s
@@ -316,6 +382,11 @@ mod tests {
             x: f64,
             flag: bool,
         }
+        message Maybe ("test/Maybe", align 20) {
+            r#box: Option<[f64; 2]>,
+            name: Option<String>,
+            seen: Option<bool>,
+        }
         message Outer ("test/Outer", align 20) {
             @const "uint8 A=1" # "the first";
             id: String,
@@ -325,6 +396,7 @@ mod tests {
         }
     }
     impl Invariants for Inner {}
+    impl Invariants for Maybe {}
     impl Invariants for Outer {
         fn check(&self) -> SchemaResult<()> {
             if self.id == "bad" {
@@ -353,6 +425,27 @@ mod tests {
         );
         assert_eq!(Inner::schema(), "# A test record.\nfloat64 x           # metres\nbool flag\n");
         assert_eq!(Outer::FIELDS, ["id", "inner", "many", "data"]);
+    }
+
+    #[test]
+    fn an_optional_value_is_an_array_of_none_or_its_elements() {
+        assert_eq!(Maybe::schema(), "float64[] box\nstring[] name\nbool[] seen\n");
+        assert_eq!(Maybe::FIELDS, ["box", "name", "seen"]);
+        let some = Maybe { r#box: Some([1.0, 2.0]), name: Some("a".into()), seen: Some(false) };
+        let bytes = some.encode();
+        assert_eq!(bytes.len(), 4 + 16 + 4 + 5 + 4 + 1);
+        assert_eq!(Maybe::decode(&bytes).unwrap(), some);
+        let none = Maybe::default();
+        assert_eq!(none.encode(), [0u8; 12]);
+        assert_eq!(Maybe::decode(&none.encode()).unwrap(), none);
+        // A box of one value is neither none nor a box.
+        let mut w = Ros1Writer::new();
+        w.u32(1);
+        w.f64(1.0);
+        w.u32(0);
+        w.u32(0);
+        let err = Maybe::decode(&w.into_inner()).unwrap_err().to_string();
+        assert!(err.contains("`box`") && err.contains('2'), "{err}");
     }
 
     #[test]

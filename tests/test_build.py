@@ -246,6 +246,26 @@ def test_a_1_1_build_stores_whole_frames_and_the_same_pairs(short_bag, short_cle
         assert np.array_equal(pa["original"], pb["original"]) and np.array_equal(pa["mask"], pb["mask"])
         x, y, w, h = (pb["meta"]["patch"][k] for k in ("x", "y", "width", "height"))
         assert np.array_equal(pa["edited"][y:y + h, x:x + w], pb["edited"][y:y + h, x:x + w])
+    # People: JSON text in 1.1 (the stock reader sees a string), the same typed records through
+    # salsa's reader from either layout (1.x lists verdicts and objects in variant order).
+    from mcap_ros1.decoder import DecoderFactory
+
+    with open(out / "pairs.mcap", "rb") as f:
+        stored = [m for _, _, _, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=["/salsa/people"])]
+    assert stored and all(isinstance(json.loads(m.people_json), list) for m in stored)
+    ha, hb = open_dataset(out), open_dataset(short_clean[0])
+
+    def people(ds, key):
+        found = ds.handle.frame_people(*key)
+        for d in found:
+            d["judged"] = sorted(d["judged"], key=lambda v: (v["variant"], v["judge"]))
+            d["objects"] = sorted(d["objects"], key=lambda o: o["variant"])
+        return found
+
+    keys = hb.frames().keys
+    assert ha.frames().keys == keys and any(people(hb, k) for k in keys)
+    assert all(people(ha, k) == people(hb, k) for k in keys)
+    assert any(d["judged"] for k in keys for d in people(ha, k))
     total = {name: sum(len(p) + len(m) for p, m in pairs.values()) for name, pairs in (("v1", v1), ("v2", v2))}
     # Bytes follow the patch's area (bench/patch_bench.py measures it): these close people's
     # patches cover about a tenth of the frame.

@@ -36,7 +36,7 @@ def result():
             "boxes": [[1.0, 2.0, 3.0, 4.0]], "path_distance": [0.5], "saliency_person": 30.0, "saliency_edited": 12.5,
             "prompt_id": "trash_can", "prompt_version": "1", "seed": 2**63 + 1, "psnr_outside_mask": 100.0, "seam": 1.5, "real_fill_share": 0.25, "verified": True,
             "drop_reason": "", "patch": (4, 5, 60, 70), "patch_png": b"\x89PNG...", "mask_png": b"\x89PNG.."}
-    return {"item_id": "a.bag/3", "worker_id": "w1", "status": 0, "reason": "", "people_json": "[]", "backends_json": "{}",
+    return {"item_id": "a.bag/3", "worker_id": "w1", "status": 0, "reason": "", "people": [], "backends_json": "{}",
             "timings_json": "{}", "pairs": [pair]}
 
 
@@ -104,7 +104,7 @@ def test_stubs_match_the_module():
         assert set(stub_methods) == real, set(stub_methods) ^ real
         for name, args in stub_methods.items():
             assert list(inspect.signature(getattr(_codec.Dataset, name)).parameters)[1:] == args, name
-    assert _codec.FORMAT_VERSION == "2.1"
+    assert _codec.FORMAT_VERSION == "3.0"
     # Every TypedDict field is a key the codec really gives.
     fields = {c.name: {a.target.id for a in c.body if isinstance(a, ast.AnnAssign)} for c in tree.body if isinstance(c, ast.ClassDef) and c.name in typed_dicts}
     decoded = _codec.decode_work_item(_codec.encode_work_item(item()))
@@ -150,14 +150,25 @@ def test_the_workers_camera_is_the_declared_one():
     np.testing.assert_allclose(rotation, rz @ ry @ rx, atol=1e-12)
 
 
-def test_the_workers_people_records_have_the_keys_every_reader_types():
-    """relevance.Decision.to_json writes what dataset_schema's `Person` reads, key for key."""
+def test_the_workers_people_records_are_the_declared_person():
+    """relevance.Decision.to_json is a `salsa_msgs/Person` as the codec declares it: every key,
+    none more, and it crosses the codec unchanged (a work result carries it)."""
     from salsa_workers.relevance import Decision
 
-    d = Decision((1.0, 2.0, 30.0, 80.0), 0.9, True, "on_path", ground=(4.0, 0.5), path_distance=0.2, ground_source="lidar",
-                 lidar_distance=4.0, camera_distance=4.3, feet_visible=True, contact_px=(15.0, 79.0), contact_source="landmarks",
-                 judged={"object/0": {"ssdlite": {"role": "detector", "person": False, "score": 0.1}}},
-                 objects={"object/0": {"category": "trash_can"}})
-    assert list(d.to_json()) and set(d.to_json()) == set(_codec.PERSON_KEYS)
-    # Without verdicts or objects those two keys are left out, and nothing else is.
-    assert set(Decision((1.0, 2.0, 30.0, 80.0), 0.5, False, "too_small").to_json()) == set(_codec.PERSON_KEYS) - {"judged", "objects"}
+    d = Decision((1.0, 2.0, 30.0, 80.0), 0.9, True, None, ground=(4.0, 0.5), path_distance=0.2, ground_source="lidar",
+                 placement="lidar_confirmed", lidar_distance=4.0, camera_distance=4.3, feet_visible=True, contact_px=(15.0, 79.0),
+                 contact_source="landmarks",
+                 judged=[{"variant": "object/0", "judge": "ssdlite", "role": "detector", "person": False, "score": 0.1}],
+                 objects=[{"variant": "object/0", "category": "trash_can", "height_m": 0.9, "height_px": 60.0, "distance_m": 5.2,
+                           "source": "renderer"}])
+    rejected = Decision((1.0, 2.0, 30.0, 80.0), 0.5, False, "area_small")
+    for person in (d, rejected):
+        assert list(person.to_json()) == _codec.PERSON_KEYS
+    people = [d.to_json(), rejected.to_json()]
+    back = _codec.decode_work_result(_codec.encode_work_result({**result(), "people": people}))["people"]
+    assert back == people and back[0]["disagreement"] == 0.3 and back[1]["ground"] is None
+    # A name the definitions lack is refused, naming the field.
+    with pytest.raises(_codec.SchemaError, match="placement"):
+        _codec.encode_work_result({**result(), "people": [{**people[0], "placement": "guessed"}]})
+    with pytest.raises(KeyError, match="objects"):
+        _codec.encode_work_result({**result(), "people": [{k: v for k, v in people[0].items() if k != "objects"}]})

@@ -24,7 +24,7 @@ def decoded(path, topic):
 def scene(built_dataset):
     frames = {(f.bag, f.index): f for f in decoded(built_dataset / "frames.mcap", "/salsa/frames")}
     obstacles = {(o.bag, o.index): np.stack([np.asarray(o.x, float), np.asarray(o.y, float)], 1) for o in decoded(built_dataset / "frames.mcap", "/salsa/obstacles")}
-    people = {(p.bag, p.frame_index): json.loads(p.people_json) for p in decoded(built_dataset / "pairs.mcap", "/salsa/people")}
+    people = {(p.bag, p.frame_index): p.people for p in decoded(built_dataset / "pairs.mcap", "/salsa/people")}
     pairs = {}
     for p in decoded(built_dataset / "pairs.mcap", "/salsa/pairs"):
         if p.kind != "object":
@@ -32,9 +32,10 @@ def scene(built_dataset):
         dets = people[(p.bag, p.frame_index)]
         ground = []
         for b in np.asarray(p.boxes).reshape(-1, 4):
-            d = min(dets, key=lambda d: np.abs(np.asarray(d["box"]) - b).max())
-            if d["ground"] is not None and np.abs(np.asarray(d["box"]) - b).max() < 1.0:
-                ground.append(d["ground"])
+            # As the stock decoder reads salsa_msgs/Person: a ground it lacks is an empty array.
+            d = min(dets, key=lambda d: np.abs(np.asarray(d.box) - b).max())
+            if len(d.ground) == 2 and np.abs(np.asarray(d.box) - b).max() < 1.0:
+                ground.append(list(d.ground))
         pairs[p.pair_id] = ((p.bag, p.frame_index), np.asarray(ground, float).reshape(-1, 2))
     return frames, obstacles, pairs
 

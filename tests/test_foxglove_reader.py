@@ -74,4 +74,20 @@ def test_foxglove_reads_every_message_and_agrees_with_our_reader(node_readers, b
             assert image["header"]["frame_id"] == rec["pair_id"]
             assert (image["data"]["format"], image["data"]["width"], image["data"]["height"]) == ("png", rect[2], rect[3])
     assert pairs["counts"]["/salsa/people"] == len(ds.frames()), "every frame's people, with or without pairs"
+    # A frame's people are fields to Foxglove (salsa_msgs/Person, a value not known an empty
+    # array), the very records salsa's reader gives.
+    pairs_of_values = {"box", "ground", "contact_px"}
+    lists = {"judged", "objects"}
+
+    def as_ours(person: dict) -> dict:
+        return {k: v if k in lists or k in pairs_of_values and v != [] else (v[0] if v else None) if isinstance(v, list) else v
+                for k, v in person.items()}
+
+    people = 0
+    for m in pairs["messages"]["/salsa/people"]:
+        rec = m["message"]
+        theirs = [as_ours(p) for p in rec["people"]]
+        assert theirs == ds.handle.frame_people(rec["bag"], rec["frame_index"]), (rec["bag"], rec["frame_index"])
+        people += len(theirs)
+    assert people > 0 and any(p["judged"] for m in pairs["messages"]["/salsa/people"] for p in m["message"]["people"])
     assert "salsa.build" in pairs["metadata"] and json.loads(pairs["metadata"]["salsa.build"]["counts"])

@@ -125,8 +125,9 @@ def test_verification_asks_the_detector_and_an_independent_judge(results, genera
                         ("person_found_by_judge" if p.kind == "object" else "person_not_found_by_judge"))
             assert p.drop_reason == expected and p.verified == (expected is None), (p.variant, p.judged, p.drop_reason)
             for k, i in enumerate(p.people):
-                rec = r.people[i].to_json()["judged"][p.variant]
-                assert rec["blazepose"] == {"role": "judge", "person": judge[k], "score": p.judged["blazepose"][k][1]}
+                rec = {v["judge"]: v for v in r.people[i].to_json()["judged"] if v["variant"] == p.variant}
+                assert rec["blazepose"] == {"variant": p.variant, "judge": "blazepose", "role": "judge", "person": judge[k],
+                                            "score": p.judged["blazepose"][k][1]}
                 assert rec["ssdlite-mobilenetv2"]["role"] == "detector"
             judged += 1
     assert judged >= 20

@@ -56,7 +56,7 @@ def test_report_json_matches_the_files(built_dataset, report):
     drops = Counter()
     for p in people:
         drops.update({1: ["no_people"], 2: ["no_relevant_people"], 3: ["worker_error"]}.get(p.status, []))
-        drops.update(d["reason"] for d in json.loads(p.dropped_json))
+        drops.update(d.reason for d in p.dropped)
     assert rep["drops"] == dict(drops)
     # The seam measure, per kind, from the records as the stock decoder reads them.
     for kind in ("object", "appearance", "contrast"):
@@ -138,18 +138,19 @@ def test_both_judges_are_counted_from_the_people_records(built_dataset, report):
     want: dict = {}
     disagree = 0
     for msg in messages(built_dataset / "pairs.mcap", "/salsa/people"):
-        for person in json.loads(msg.people_json):
-            for variant, judges in person.get("judged", {}).items():
-                for name, v in judges.items():
-                    j = want.setdefault(name, {"role": v["role"], "object_checked": 0, "object_person_gone": 0,
-                                               "appearance_checked": 0, "appearance_person_present": 0})
-                    if variant.startswith("object"):
-                        j["object_checked"] += 1
-                        j["object_person_gone"] += not v["person"]
-                    elif variant.startswith("appearance"):
-                        j["appearance_checked"] += 1
-                        j["appearance_person_present"] += v["person"]
-                disagree += sum(v["person"] != judges["ssdlite-mobilenetv2"]["person"] for n, v in judges.items() if v["role"] == "judge")
+        for person in msg.people:
+            for v in person.judged:
+                j = want.setdefault(v.judge, {"role": v.role, "object_checked": 0, "object_person_gone": 0,
+                                              "appearance_checked": 0, "appearance_person_present": 0})
+                if v.variant.startswith("object"):
+                    j["object_checked"] += 1
+                    j["object_person_gone"] += not v.person
+                elif v.variant.startswith("appearance"):
+                    j["appearance_checked"] += 1
+                    j["appearance_person_present"] += v.person
+            # The independent judge against the detector, on the same person of the same pair.
+            detector = {v.variant: v.person for v in person.judged if v.judge == "ssdlite-mobilenetv2"}
+            disagree += sum(v.person != detector[v.variant] for v in person.judged if v.role == "judge")
     assert set(want) == {"ssdlite-mobilenetv2", "blazepose", "mediapipe-selfie"}, want
     assert want["blazepose"]["role"] == "judge" and want["mediapipe-selfie"]["role"] == "remains", want
     assert rep["judges"] == want and rep["judge_disagreements"] == disagree

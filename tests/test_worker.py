@@ -135,8 +135,12 @@ def test_worker_makes_pairs_survives_bad_items_and_its_token_dies_with_it(hub, w
                 assert x <= x0 and y <= y0 and x1 <= x + w and y1 <= y + h
         for p in r["pairs"]:
             assert p["verified"] or p["drop_reason"]
-        people = json.loads(r["people_json"])
+        people = r["people"]
         assert any(d["relevant"] for d in people)
+        # Every verdict and drawn object is typed and names the pair it belongs to.
+        variants = {p["variant"] for p in r["pairs"]}
+        assert all(v["variant"] in variants and v["role"] in _codec.JUDGE_ROLES for d in people for v in d["judged"])
+        assert all(o["variant"] in variants and o["category"] in _codec.OBJECT_CATEGORIES for d in people for o in d["objects"])
         # The worker's identity, as `python -m salsa_workers.identity` computes it for the same
         # (default) configuration, is among its backends: every pair id derives from it.
         mine = json.loads(subprocess.run([sys.executable, "-m", "salsa_workers.identity"], capture_output=True, text=True, check=True).stdout)
@@ -171,7 +175,7 @@ def test_worker_makes_pairs_survives_bad_items_and_its_token_dies_with_it(hub, w
         defaults = json.loads(json.dumps(asdict(RelevanceConfig())))
         item = work_items[4 + results.index(r)]
         optioned = ask(session, "w1", _codec.encode_work_item({**item, "options_json": json.dumps({"relevance": defaults})}))
-        assert optioned["people_json"] == r["people_json"] and '"remains"' in r["people_json"]
+        assert optioned["people"] == r["people"] and any(v["role"] == "remains" for d in r["people"] for v in d["judged"])
         assert [(p["pair_id"], p["patch_png"], p["verified"], p["drop_reason"]) for p in optioned["pairs"]] == \
             [(p["pair_id"], p["patch_png"], p["verified"], p["drop_reason"]) for p in r["pairs"]]
         assert proc.poll() is None

@@ -19,7 +19,7 @@ uint8[] frame           # salsa_msgs/Frame, as stored
 string image_format
 uint8[] image           # the camera image, as stored
 uint8[] obstacles       # salsa_msgs/Obstacles, empty when the frame had no scan
-uint8[] people          # salsa_msgs/FramePeople, empty when the dataset is not built
+uint8[] people          # salsa_msgs/FramePeople (3.0, whatever the dataset's format), empty when the dataset is not built
 ";
 
 #[derive(Debug, Clone, PartialEq, Default)]

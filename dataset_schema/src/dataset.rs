@@ -12,6 +12,7 @@ use std::path::{Path, PathBuf};
 use crate::index::{metadata_record, summary};
 use crate::obstacles::Obstacles;
 use crate::pairs::{FramePeople, BUILD_METADATA_NAME};
+use crate::people::PeopleLayout;
 use crate::reader::{image_data, release_due, slice, DatasetIndex, FrameEntry, IndexedFile, PairEntry};
 use crate::{DatasetMetadata, FrameRecord, SchemaError, SchemaResult, FORMAT_VERSION, METADATA_NAME};
 
@@ -171,6 +172,7 @@ impl Dataset {
                 path: pairs_path.as_path(),
                 done: &pairs_done as &dyn Fn(usize, usize),
             }),
+            PeopleLayout::of_version(build_metadata.as_ref().and_then(|m| m.get("format_version")).map(String::as_str)),
         )?;
         Ok(Self { dir, frames_path, pairs_path, frames, pairs, metadata, build_metadata, index })
     }
@@ -245,7 +247,8 @@ impl Dataset {
     pub fn obstacles(&self, f: &FrameEntry) -> SchemaResult<Option<Obstacles>> {
         f.obstacles_at.map(|r| Obstacles::decode(slice(&self.frames, r)).map_err(|e| self.in_frames(e))).transpose()
     }
-    /// The frame's stored `salsa_msgs/FramePeople` message; empty when the dataset is not built.
+    /// The frame's stored `salsa_msgs/FramePeople` message, in the layout of the dataset's
+    /// format (`index().people_layout`); empty when the dataset is not built.
     pub fn people_bytes(&self, f: &FrameEntry) -> &[u8] {
         match (f.people_at, &self.pairs) {
             (Some(r), Some(map)) => slice(map, r),
@@ -257,7 +260,7 @@ impl Dataset {
         if bytes.is_empty() {
             return Ok(None);
         }
-        FramePeople::decode(bytes).map(Some).map_err(|e| self.in_pairs(e))
+        FramePeople::decode_layout(bytes, self.index.people_layout).map(Some).map_err(|e| self.in_pairs(e))
     }
 
     /// Every pair in file order: frames by (bag, index), each frame's pairs in variant order.
@@ -305,7 +308,8 @@ mod tests {
         assert!(check_format_version(f, "1.0").is_ok());
         assert!(check_format_version(f, "1.7").is_ok());
         assert!(check_format_version(f, "2.0").is_ok());
-        for v in ["3.0", "0.9", "", "x.1"] {
+        assert!(check_format_version(f, "3.0").is_ok());
+        for v in ["4.0", "0.9", "", "x.1"] {
             let e = check_format_version(f, v).unwrap_err().to_string();
             assert!(e.contains("/d/frames.mcap") && e.contains(&format!("{v:?}")) && e.contains(FORMAT_VERSION), "{e}");
         }

@@ -98,6 +98,15 @@ pub const PLACEMENTS: [&str; 5] = [
     "assumed_camera",
 ];
 
+/// What placed a person's ground contact (a person record's `ground_source`).
+pub const GROUND_SOURCES: [&str; 2] = ["lidar", "camera"];
+/// What found a person's contact pixel (`contact_source`): the pose model's foot landmarks,
+/// the mask's lowest pixels, or the box's bottom edge.
+pub const CONTACT_SOURCES: [&str; 3] = ["landmarks", "mask", "box"];
+/// A verdict's `role`: the pipeline's own detector, a judge of another model family, or the
+/// second segmenter looking for leftover person pixels at an object pair's hole.
+pub const JUDGE_ROLES: [&str; 3] = ["detector", "judge", "remains"];
+
 /// Where a work item's camera intrinsics came from (`CameraModel.intrinsics_source`): the
 /// robot profile's assumption, the user's config, the bag's CameraInfo, or the build's
 /// calibration pass.

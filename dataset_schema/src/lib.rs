@@ -71,8 +71,8 @@ pub enum SchemaError {
 pub type SchemaResult<T> = Result<T, SchemaError>;
 
 /// Every schema of the format, by name: the text written into the MCAP files and on the wire
-/// (and the 1.x pair record, which a 1.1 build still writes).
-pub fn schemas() -> [(&'static str, std::borrow::Cow<'static, str>); 10] {
+/// (and the 1.x pair record and 1.x/2.x people, which a 1.1 build still writes).
+pub fn schemas() -> [(&'static str, std::borrow::Cow<'static, str>); 11] {
     use record::Message;
     use std::borrow::Cow::{Borrowed, Owned};
     [
@@ -82,6 +82,7 @@ pub fn schemas() -> [(&'static str, std::borrow::Cow<'static, str>); 10] {
         (pairs::PAIR_SCHEMA_NAME, Owned(pairs::pair_schema())),
         ("salsa_msgs/PairRecord (1.x)", Owned(pairs::pair_schema_1x())),
         (pairs::PEOPLE_SCHEMA_NAME, Owned(pairs::FramePeople::schema())),
+        ("salsa_msgs/FramePeople (1.x, 2.x)", Owned(people::people_schema(people::PeopleLayout::Json))),
         (work::WORK_ITEM_SCHEMA_NAME, Owned(work::WorkItem::schema())),
         (work::WORK_RESULT_SCHEMA_NAME, Owned(work::WorkResult::schema())),
         (bundle::PAIR_BUNDLE_SCHEMA_NAME, Borrowed(bundle::PAIR_BUNDLE_SCHEMA)),

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 
 /// Major.minor of the dataset format (SPEC.md, "Versioning"): bump the major on any change
 /// a reader of the previous version would misread.
-pub const FORMAT_VERSION: &str = "2.1";
+pub const FORMAT_VERSION: &str = "3.0";
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BagRecord {

@@ -130,7 +130,7 @@ fn layout_schema(header: &str, groups: usize) -> String {
     s
 }
 
-/// The record's schema as format 2.1 writes it.
+/// The record's schema as the current format writes it.
 pub fn pair_schema() -> String {
     layout_schema(
         "\
@@ -167,7 +167,7 @@ pub struct PairRecord {
 }
 
 impl PairRecord {
-    /// The record as format 2.1 stores it, with its patch.
+    /// The record as the current format stores it, with its patch.
     pub fn encode(&self) -> Vec<u8> {
         let mut w = Ros1Writer::with_capacity(512);
         write_layout(self, &mut w, usize::MAX);
@@ -228,8 +228,16 @@ impl PairRecord {
 }
 
 crate::ros1_records! {
+    /// A pair that failed verification, and why.
+    message DroppedPair ("salsa_msgs/DroppedPair", align 28) {
+        pair_id: String,
+        variant: String,
+        /// definitions.rs, DROP_REASONS
+        reason: String,
+    }
+
     /// What the workers found in one frame.
-    message FramePeople ("salsa_msgs/FramePeople", align 28) {
+    message FramePeople ("salsa_msgs/FramePeople", align 34) {
         @const "uint8 STATUS_PAIRS=0";
         @const "uint8 STATUS_NO_PEOPLE=1";
         @const "uint8 STATUS_NO_RELEVANT_PEOPLE=2";
@@ -239,15 +247,30 @@ crate::ros1_records! {
         stamp_ns: i64,
         status: u8,
         reason: String,
-        /// detections: box, score, relevant, reason, ground, path_distance, ground_source, lidar_distance, camera_distance, disagreement, feet_visible, contact_px, contact_source, judged
-        people_json: String,
+        /// every detection with its relevance decision, in detection order
+        people: Vec<crate::work::Person>,
         pairs_made: u32,
         pairs_verified: u32,
-        /// [{variant, reason}] of the pairs that failed verification
-        dropped_json: String,
+        /// the pairs that failed verification
+        dropped: Vec<crate::pairs::DroppedPair>,
         worker_id: String,
         /// work items sent for this frame (1 unless a worker failed)
         attempts: u32,
+    }
+}
+
+impl crate::record::Invariants for DroppedPair {
+    fn check(&self) -> SchemaResult<()> {
+        if crate::definitions::DROP_REASONS.contains(&self.reason.as_str()) {
+            Ok(())
+        } else {
+            Err(crate::SchemaError::BadValue {
+                context: "salsa_msgs/DroppedPair",
+                field: "reason",
+                value: self.reason.clone(),
+                expected: "a name of definitions.rs, DROP_REASONS",
+            })
+        }
     }
 }
 
@@ -281,8 +304,9 @@ mod tests {
             },
         };
         assert_eq!(PairRecord::decode(&p.encode()).unwrap(), p);
-        // The last group of the layout is the current format's: a new group is a new version.
-        assert_eq!(layout_lines().last().map(|(since, _)| *since), Some(crate::FORMAT_VERSION));
+        // The last group of the layout is of the current major version or an older one.
+        let major = |v: &str| v.split('.').next().and_then(|m| m.parse::<u32>().ok());
+        assert!(layout_lines().last().and_then(|(since, _)| major(since)) <= major(crate::FORMAT_VERSION));
         // A 2.0 record ends at the seam: the share of real pixels reads back as unknown.
         let bytes = p.encode();
         let v2 = PairRecord::decode(&bytes[..bytes.len() - 8]).unwrap();
@@ -301,7 +325,8 @@ mod tests {
             frame_index: 2,
             status: 2,
             reason: "no_relevant_people".into(),
-            people_json: "[]".into(),
+            people: vec![crate::work::Person { r#box: [1.0, 2.0, 3.0, 4.0], reason: Some("area_small".into()), ..Default::default() }],
+            dropped: vec![DroppedPair { pair_id: "x".into(), variant: "object/0".into(), reason: "bystander_changed".into() }],
             attempts: 1,
             ..Default::default()
         };

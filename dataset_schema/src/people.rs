@@ -1,98 +1,197 @@
-//! A frame's people as the workers describe them (`FramePeople.people_json`, a JSON list of
-//! the objects SPEC.md, "Pairs", lists) and the pairs they dropped (`dropped_json`), typed:
-//! one reading of them for every verb, and a located error for one that does not parse
-//! rather than zero people.
+//! A frame's people in formats 1.x and 2.x: `salsa_msgs/FramePeople` then carried them as
+//! JSON text (`people_json`, `dropped_json`), with each person's verdicts and objects as
+//! maps keyed by pair variant. Format 3.0 stores them as typed messages (`work::Person`);
+//! this module reads the older form into those messages, so every verb reads one type
+//! whatever the dataset's version, and writes it for `[build] pair_format = "1.1"`.
 
 use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
+use crate::pairs::{DroppedPair, FramePeople};
+use crate::work::{PlacedObject, Verdict};
 use crate::{SchemaError, SchemaResult};
 
-/// Where a person's ground point came from (SPEC.md, "Pairs": `ground_source`).
-pub const GROUND_SOURCES: [&str; 2] = ["lidar", "camera"];
+/// Which layout a `salsa_msgs/FramePeople` message has, from the format version of its file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PeopleLayout {
+    /// Formats 1.x and 2.x: people and dropped pairs as JSON text.
+    Json,
+    /// Format 3.0 on: typed messages.
+    Typed,
+}
 
-/// The keys of a person record (SPEC.md, "People records"), in its table's order.
-pub const PERSON_KEYS: [&str; 16] = [
-    "box",
-    "score",
-    "relevant",
-    "reason",
-    "ground",
-    "path_distance",
-    "ground_source",
-    "placement",
-    "lidar_distance",
-    "camera_distance",
-    "disagreement",
-    "feet_visible",
-    "contact_px",
-    "contact_source",
-    "judged",
-    "objects",
-];
+impl PeopleLayout {
+    /// The layout of a file of format `version` (none: written by this version).
+    pub fn of_version(version: Option<&str>) -> Self {
+        match version.and_then(|v| v.split('.').next()).and_then(|m| m.parse::<u32>().ok()) {
+            Some(major) if major < 3 => PeopleLayout::Json,
+            _ => PeopleLayout::Typed,
+        }
+    }
+}
 
-/// One detection and what the relevance filter decided about it.
+crate::ros1_records! {
+    /// What the workers found in one frame (formats 1.x and 2.x).
+    message FramePeopleJson ("salsa_msgs/FramePeople", align 28) {
+        bag: String,
+        frame_index: u32,
+        stamp_ns: i64,
+        status: u8,
+        reason: String,
+        people_json: String,
+        pairs_made: u32,
+        pairs_verified: u32,
+        dropped_json: String,
+        worker_id: String,
+        attempts: u32,
+    }
+}
+
+impl crate::record::Invariants for FramePeopleJson {}
+
+/// A person as the JSON of formats 1.x and 2.x wrote it.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-pub struct Person {
-    /// x0, y0, x1, y1 in pixels.
+struct PersonJson {
     #[serde(rename = "box")]
-    pub bbox: [f64; 4],
-    pub score: f64,
-    pub relevant: bool,
-    /// Why it is not relevant (a name of `relevance.py`); none when it is.
+    bbox: [f64; 4],
+    score: f64,
+    relevant: bool,
     #[serde(default)]
-    pub reason: Option<String>,
-    /// The ground contact in base_link, m; none when it could not be placed.
+    reason: Option<String>,
     #[serde(default)]
-    pub ground: Option<[f64; 2]>,
+    ground: Option<[f64; 2]>,
     #[serde(default)]
-    pub path_distance: Option<f64>,
-    /// One of [`GROUND_SOURCES`]; none with no ground.
+    path_distance: Option<f64>,
     #[serde(default)]
-    pub ground_source: Option<String>,
-    /// How sure the ground is: one of `definitions::PLACEMENTS`; none where no method placed
-    /// the person (or in datasets from before it).
+    ground_source: Option<String>,
     #[serde(default)]
-    pub placement: Option<String>,
+    placement: Option<String>,
     #[serde(default)]
-    pub lidar_distance: Option<f64>,
+    lidar_distance: Option<f64>,
     #[serde(default)]
-    pub camera_distance: Option<f64>,
+    camera_distance: Option<f64>,
     #[serde(default)]
-    pub disagreement: Option<f64>,
+    disagreement: Option<f64>,
     #[serde(default)]
-    pub feet_visible: Option<bool>,
-    /// The feet's contact pixel (u, v).
+    feet_visible: Option<bool>,
     #[serde(default)]
-    pub contact_px: Option<[f64; 2]>,
+    contact_px: Option<[f64; 2]>,
     #[serde(default)]
-    pub contact_source: Option<String>,
-    /// Per variant, per judge, its verdict on this person in the edited scene.
-    #[serde(default)]
-    pub judged: BTreeMap<String, BTreeMap<String, Verdict>>,
-    /// Per variant, what was drawn in this person's place (SPEC.md, "Pairs": `objects`).
-    #[serde(default)]
-    pub objects: BTreeMap<String, serde_json::Value>,
+    contact_source: Option<String>,
+    /// Per variant, per judge.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    judged: BTreeMap<String, BTreeMap<String, VerdictJson>>,
+    /// Per variant.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    objects: BTreeMap<String, ObjectJson>,
 }
 
-/// One judge's verdict on one person of one edited scene.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Verdict {
-    /// `detector` (the pipeline's own), `judge` (a model of another family), or `remains` (a
-    /// second segmenter looking for leftover person pixels at an object pair's hole; its
-    /// score is the share of the hole they make up).
-    pub role: String,
-    /// Whether it still saw a person there.
-    pub person: bool,
-    pub score: f64,
+struct VerdictJson {
+    role: String,
+    person: bool,
+    score: f64,
 }
 
-/// A pair that failed verification, and why.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Dropped {
-    pub variant: String,
-    pub reason: String,
+struct ObjectJson {
+    category: String,
+    height_m: f64,
+    height_px: f64,
+    distance_m: f64,
+    source: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct DroppedJson {
+    #[serde(default)]
+    pair_id: String,
+    variant: String,
+    reason: String,
+}
+
+impl From<PersonJson> for crate::work::Person {
+    fn from(p: PersonJson) -> Self {
+        let judged = p
+            .judged
+            .into_iter()
+            .flat_map(|(variant, judges)| {
+                judges.into_iter().map(move |(judge, v)| Verdict { variant: variant.clone(), judge, role: v.role, person: v.person, score: v.score })
+            })
+            .collect();
+        let objects = p
+            .objects
+            .into_iter()
+            .map(|(variant, o)| PlacedObject {
+                variant,
+                category: o.category,
+                height_m: o.height_m,
+                height_px: o.height_px,
+                distance_m: o.distance_m,
+                source: o.source,
+            })
+            .collect();
+        crate::work::Person {
+            r#box: p.bbox,
+            score: p.score,
+            relevant: p.relevant,
+            reason: p.reason,
+            ground: p.ground,
+            path_distance: p.path_distance,
+            ground_source: p.ground_source,
+            placement: p.placement,
+            lidar_distance: p.lidar_distance,
+            camera_distance: p.camera_distance,
+            disagreement: p.disagreement,
+            feet_visible: p.feet_visible,
+            contact_px: p.contact_px,
+            contact_source: p.contact_source,
+            judged,
+            objects,
+        }
+    }
+}
+
+impl From<&crate::work::Person> for PersonJson {
+    fn from(p: &crate::work::Person) -> Self {
+        let mut judged: BTreeMap<String, BTreeMap<String, VerdictJson>> = BTreeMap::new();
+        for v in &p.judged {
+            judged.entry(v.variant.clone()).or_default().insert(v.judge.clone(), VerdictJson { role: v.role.clone(), person: v.person, score: v.score });
+        }
+        let objects = p
+            .objects
+            .iter()
+            .map(|o| {
+                let json = ObjectJson {
+                    category: o.category.clone(),
+                    height_m: o.height_m,
+                    height_px: o.height_px,
+                    distance_m: o.distance_m,
+                    source: o.source.clone(),
+                };
+                (o.variant.clone(), json)
+            })
+            .collect();
+        PersonJson {
+            bbox: p.r#box,
+            score: p.score,
+            relevant: p.relevant,
+            reason: p.reason.clone(),
+            ground: p.ground,
+            path_distance: p.path_distance,
+            ground_source: p.ground_source.clone(),
+            placement: p.placement.clone(),
+            lidar_distance: p.lidar_distance,
+            camera_distance: p.camera_distance,
+            disagreement: p.disagreement,
+            feet_visible: p.feet_visible,
+            contact_px: p.contact_px,
+            contact_source: p.contact_source.clone(),
+            judged,
+            objects,
+        }
+    }
 }
 
 fn parse<T: for<'de> Deserialize<'de>>(json: &str, field: &'static str, frame: &str) -> SchemaResult<T> {
@@ -101,71 +200,131 @@ fn parse<T: for<'de> Deserialize<'de>>(json: &str, field: &'static str, frame: &
     serde_json::from_str(json).map_err(|e| SchemaError::BadJson { frame: frame.to_owned(), field, why: e.to_string() })
 }
 
-impl crate::pairs::FramePeople {
-    /// "bag #index", for errors.
-    fn place(&self) -> String {
-        format!("{} #{}", self.bag, self.frame_index)
+fn to_json<T: Serialize>(value: &T) -> String {
+    serde_json::to_string(value).unwrap_or_else(|e| unreachable!("plain records serialize: {e}"))
+}
+
+impl FramePeople {
+    /// A stored message of the given layout; an error naming the frame when its people do not
+    /// parse, never zero people.
+    pub fn decode_layout(data: &[u8], layout: PeopleLayout) -> SchemaResult<Self> {
+        if layout == PeopleLayout::Typed {
+            return Self::decode(data);
+        }
+        let j = FramePeopleJson::decode(data)?;
+        let frame = format!("{} #{}", j.bag, j.frame_index);
+        let people: Vec<PersonJson> = parse(&j.people_json, "people_json", &frame)?;
+        let dropped: Vec<DroppedJson> = parse(&j.dropped_json, "dropped_json", &frame)?;
+        Ok(FramePeople {
+            bag: j.bag,
+            frame_index: j.frame_index,
+            stamp_ns: j.stamp_ns,
+            status: j.status,
+            reason: j.reason,
+            people: people.into_iter().map(Into::into).collect(),
+            pairs_made: j.pairs_made,
+            pairs_verified: j.pairs_verified,
+            dropped: dropped.into_iter().map(|d| DroppedPair { pair_id: d.pair_id, variant: d.variant, reason: d.reason }).collect(),
+            worker_id: j.worker_id,
+            attempts: j.attempts,
+        })
     }
 
-    /// The frame's people, typed; an error naming the frame when the record does not parse.
-    pub fn people(&self) -> SchemaResult<Vec<Person>> {
-        parse(&self.people_json, "people_json", &self.place())
-    }
-
-    /// The pairs dropped in the frame, typed.
-    pub fn dropped(&self) -> SchemaResult<Vec<Dropped>> {
-        parse(&self.dropped_json, "dropped_json", &self.place())
+    /// The message in the given layout.
+    pub fn encode_layout(&self, layout: PeopleLayout) -> Vec<u8> {
+        if layout == PeopleLayout::Typed {
+            return self.encode();
+        }
+        let people: Vec<PersonJson> = self.people.iter().map(Into::into).collect();
+        let dropped: Vec<DroppedJson> =
+            self.dropped.iter().map(|d| DroppedJson { pair_id: d.pair_id.clone(), variant: d.variant.clone(), reason: d.reason.clone() }).collect();
+        FramePeopleJson {
+            bag: self.bag.clone(),
+            frame_index: self.frame_index,
+            stamp_ns: self.stamp_ns,
+            status: self.status,
+            reason: self.reason.clone(),
+            people_json: to_json(&people),
+            pairs_made: self.pairs_made,
+            pairs_verified: self.pairs_verified,
+            dropped_json: to_json(&dropped),
+            worker_id: self.worker_id.clone(),
+            attempts: self.attempts,
+        }
+        .encode()
     }
 }
 
-/// A work result's people (the same JSON), for the build's calibration pass.
-pub fn parse_people(people_json: &str, frame: &str) -> SchemaResult<Vec<Person>> {
-    parse(people_json, "people_json", frame)
+/// The schema of the layout, as written into a file of that format.
+pub fn people_schema(layout: PeopleLayout) -> String {
+    use crate::record::Message;
+    match layout {
+        PeopleLayout::Typed => FramePeople::schema(),
+        PeopleLayout::Json => FramePeopleJson::schema(),
+    }
 }
 
 #[cfg(test)]
 mod tests {
-    use super::{Person, PERSON_KEYS};
-    use crate::pairs::FramePeople;
+    use super::*;
 
     #[test]
-    fn the_keys_are_the_struct_s_and_the_spec_s() {
-        let v = serde_json::to_value(Person::default()).unwrap();
-        let mut keys: Vec<&str> = v.as_object().unwrap().keys().map(String::as_str).collect();
-        let mut expected = PERSON_KEYS.to_vec();
-        keys.sort();
-        expected.sort();
-        assert_eq!(keys, expected);
-        let spec = include_str!("../SPEC.md");
-        let table = spec.split_once("### People records").unwrap().1.split_once("###").unwrap().0;
-        for key in PERSON_KEYS {
-            assert!(table.contains(&format!("`{key}`")), "SPEC.md's people table lacks {key}");
+    fn a_2x_record_reads_typed_and_a_broken_one_is_a_located_error() {
+        // As relevance.Decision.to_json wrote it in format 2.1, with a judged variant.
+        let json = r#"[{"box": [10.0, 20.0, 30.5, 80.0], "score": 0.91, "relevant": true, "reason": null,
+            "ground": [4.2, -0.3], "path_distance": 0.12, "ground_source": "lidar", "lidar_distance": 4.21,
+            "camera_distance": 4.4, "feet_visible": true, "contact_px": [20.0, 79.0], "contact_source": "landmarks",
+            "judged": {"object/0": {"ssdlite": {"role": "detector", "person": false, "score": 0.1},
+                                    "hog": {"role": "judge", "person": false, "score": 0.0}}},
+            "objects": {"object/0": {"category": "traffic_cone", "height_m": 0.7, "height_px": 55.1, "distance_m": 4.3, "source": "renderer"}},
+            "disagreement": 0.19},
+            {"box": [1, 2, 3, 4], "score": 0.5, "relevant": false, "reason": "area_small", "ground": null,
+            "path_distance": null, "ground_source": null, "lidar_distance": null, "camera_distance": null,
+            "feet_visible": null, "contact_px": null, "contact_source": null, "disagreement": null}]"#;
+        let old = FramePeopleJson {
+            bag: "a.bag".into(),
+            frame_index: 7,
+            people_json: json.into(),
+            dropped_json: r#"[{"variant": "object/1", "reason": "bystander_changed"}]"#.into(),
+            ..Default::default()
+        };
+        let f = FramePeople::decode_layout(&old.encode(), PeopleLayout::Json).unwrap();
+        assert_eq!(f.people.len(), 2);
+        let p = &f.people[0];
+        assert_eq!((p.r#box, p.ground, p.ground_source.as_deref()), ([10.0, 20.0, 30.5, 80.0], Some([4.2, -0.3]), Some("lidar")));
+        // The maps become lists in variant, then judge, order.
+        assert_eq!(
+            p.judged.iter().map(|v| (v.variant.as_str(), v.judge.as_str(), v.person)).collect::<Vec<_>>(),
+            [("object/0", "hog", false), ("object/0", "ssdlite", false)]
+        );
+        assert_eq!((p.objects[0].variant.as_str(), p.objects[0].height_px), ("object/0", 55.1));
+        assert_eq!((f.people[1].relevant, f.people[1].reason.as_deref(), f.people[1].ground), (false, Some("area_small"), None));
+        assert_eq!((f.dropped[0].variant.as_str(), f.dropped[0].reason.as_str()), ("object/1", "bystander_changed"));
+        // Written back in the old layout, it reads the same; the typed layout is another message.
+        let again = f.encode_layout(PeopleLayout::Json);
+        assert_eq!(FramePeople::decode_layout(&again, PeopleLayout::Json).unwrap(), f);
+        assert_eq!(FramePeople::decode(&f.encode()).unwrap(), f);
+        assert!(FramePeople::decode(&again).is_err());
+        let broken = FramePeopleJson { people_json: r#"[{"box": [1, 2]}]"#.into(), ..old };
+        let err = FramePeople::decode_layout(&broken.encode(), PeopleLayout::Json).unwrap_err().to_string();
+        assert!(err.contains("a.bag #7") && err.contains("people_json"), "{err}");
+    }
+
+    #[test]
+    fn the_layout_follows_the_major_version() {
+        for (v, layout) in
+            [(Some("1.1"), PeopleLayout::Json), (Some("2.1"), PeopleLayout::Json), (Some("3.0"), PeopleLayout::Typed), (None, PeopleLayout::Typed)]
+        {
+            assert_eq!(PeopleLayout::of_version(v), layout, "{v:?}");
         }
     }
 
     #[test]
-    fn a_worker_record_reads_typed_and_a_broken_one_is_a_located_error() {
-        // As relevance.Decision.to_json writes it, with a judged variant.
-        let json = r#"[{"box": [10.0, 20.0, 30.5, 80.0], "score": 0.91, "relevant": true, "reason": null,
-            "ground": [4.2, -0.3], "path_distance": 0.12, "ground_source": "lidar", "lidar_distance": 4.21,
-            "camera_distance": 4.4, "feet_visible": true, "contact_px": [20.0, 79.0], "contact_source": "pose",
-            "judged": {"object/0": {"ssdlite": {"role": "detector", "person": false, "score": 0.1}}},
-            "disagreement": 0.19},
-            {"box": [1, 2, 3, 4], "score": 0.5, "relevant": false, "reason": "too_small", "ground": null,
-            "path_distance": null, "ground_source": null, "lidar_distance": null, "camera_distance": null,
-            "feet_visible": null, "contact_px": null, "contact_source": null, "disagreement": null}]"#;
-        let f = FramePeople { bag: "a.bag".into(), frame_index: 7, people_json: json.into(), ..Default::default() };
-        let people = f.people().unwrap();
-        assert_eq!(people.len(), 2);
-        assert_eq!(people[0].bbox, [10.0, 20.0, 30.5, 80.0]);
-        assert_eq!(people[0].ground, Some([4.2, -0.3]));
-        assert_eq!(people[0].ground_source.as_deref(), Some("lidar"));
-        assert!(!people[0].judged["object/0"]["ssdlite"].person);
-        assert_eq!((people[1].relevant, people[1].reason.as_deref(), people[1].ground), (false, Some("too_small"), None));
-        assert_eq!(people[0].reason, None);
-        assert!(f.dropped().unwrap().is_empty());
-        let broken = FramePeople { people_json: r#"[{"box": [1, 2]}]"#.into(), ..f };
-        let err = broken.people().unwrap_err().to_string();
-        assert!(err.contains("a.bag #7") && err.contains("people_json"), "{err}");
+    fn the_spec_s_people_table_names_every_field() {
+        let spec = include_str!("../SPEC.md");
+        let table = spec.split_once("### People records").unwrap().1.split_once("###").unwrap().0;
+        for key in crate::work::Person::FIELDS {
+            assert!(table.contains(&format!("`{key}`")), "SPEC.md's people table lacks {key}");
+        }
     }
 }

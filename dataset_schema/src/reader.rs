@@ -7,6 +7,7 @@ use std::path::Path;
 
 use crate::index::{message_ranges, MessageAt};
 use crate::pairs::{FramePeople, PairRecord, TOPIC_PAIRS, TOPIC_PAIR_EDITED, TOPIC_PAIR_MASK, TOPIC_PAIR_PATCH, TOPIC_PEOPLE};
+use crate::people::PeopleLayout;
 use crate::{CompressedImage, FrameRecord, SchemaError, SchemaResult, TOPIC_CAMERA, TOPIC_FRAMES, TOPIC_OBSTACLES};
 
 /// Records a long pass over a dataset reads between two releases of the pages it made
@@ -58,6 +59,8 @@ pub struct PairEntry {
 
 pub struct DatasetIndex {
     pub frames: BTreeMap<(String, u32), FrameEntry>,
+    /// How `pairs.mcap` stores its people (from its format version).
+    pub people_layout: PeopleLayout,
     /// In file order: frames by (bag, index), each frame's pairs in variant order.
     pub pairs: Vec<PairEntry>,
     pub pair_by_id: BTreeMap<String, usize>,
@@ -92,7 +95,7 @@ impl DatasetIndex {
     /// The index of `frames.mcap` and, when built, `pairs.mcap`: each a file's bytes, its
     /// summary, its path, and what to tell of each range the index has finished reading
     /// (every chunk after its checksum, the whole file now and then while records decode).
-    pub fn build(frames: IndexedFile, pairs_file: Option<IndexedFile>) -> SchemaResult<Self> {
+    pub fn build(frames: IndexedFile, pairs_file: Option<IndexedFile>, people_layout: PeopleLayout) -> SchemaResult<Self> {
         let IndexedFile { bytes: frames_mcap, summary: frames_summary, path: frames_path, done: frames_done } = frames;
         let at = message_ranges(frames_mcap, frames_summary, frames_path, frames_done)?;
         let images = by_sequence(at.get(TOPIC_CAMERA));
@@ -117,7 +120,7 @@ impl DatasetIndex {
             let edited = by_sequence(patches.or(at.get(TOPIC_PAIR_EDITED)));
             let masks = by_sequence(at.get(TOPIC_PAIR_MASK));
             for m in at.get(TOPIC_PEOPLE).into_iter().flatten() {
-                let p = FramePeople::decode(slice(map, m.data)).map_err(|e| in_file(path, e))?;
+                let p = FramePeople::decode_layout(slice(map, m.data), people_layout).map_err(|e| in_file(path, e))?;
                 if let Some(f) = index.get_mut(&(p.bag, p.frame_index)) {
                     f.people_at = Some(m.data);
                 }
@@ -149,7 +152,7 @@ impl DatasetIndex {
             done(0, map.len());
         }
         let pair_by_id = pairs.iter().enumerate().map(|(i, p)| (p.record.pair.pair_id.clone(), i)).collect();
-        Ok(Self { frames: index, pairs, pair_by_id })
+        Ok(Self { frames: index, people_layout, pairs, pair_by_id })
     }
 
     pub fn frame_of(&self, pair: &PairEntry) -> &FrameEntry {

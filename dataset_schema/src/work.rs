@@ -4,6 +4,7 @@
 
 use crate::record::{Invariants, Ros1Field};
 use crate::{Ros1Reader, Ros1Writer, SchemaError, SchemaResult};
+use serde::Serialize;
 
 pub const WORK_ITEM_SCHEMA_NAME: &str = "salsa_msgs/WorkItem";
 pub const WORK_RESULT_SCHEMA_NAME: &str = "salsa_msgs/WorkResult";
@@ -153,6 +154,74 @@ macro_rules! work_records {
                 mask_png: Vec<u8>,
             }
 
+            /// One judge's verdict on one person in the edited scene of one pair.
+            #[derive(Serialize)]
+            message Verdict ("salsa_msgs/Verdict", align 34) {
+                /// the pair whose edited scene was judged
+                variant: String,
+                /// the judge's backend name
+                judge: String,
+                /// detector (the pipeline's own), judge (a model of another family) or remains (definitions.rs, JUDGE_ROLES)
+                role: String,
+                /// whether it still saw a person there
+                person: bool,
+                /// its score; for remains, the share of the hole that leftover person pixels make up
+                score: f64,
+            }
+
+            /// What an object pair drew in a person's place.
+            #[derive(Serialize)]
+            message PlacedObject ("salsa_msgs/PlacedObject", align 34) {
+                /// the object pair
+                variant: String,
+                category: String,
+                /// m, the object's real height
+                height_m: f64,
+                /// its height in pixels at distance_m
+                height_px: f64,
+                /// m, from the camera to the contact along the optical axis
+                distance_m: f64,
+                /// renderer, exemplar:<file> or the generative model's name
+                source: String,
+            }
+
+            /// One detection and what the relevance filter decided of it (SPEC.md, "People records"). An empty array is a value not known.
+            #[derive(Serialize)]
+            message Person ("salsa_msgs/Person", align 34) {
+                /// x0, y0, x1, y1, pixels
+                r#box: [f64; 4],
+                /// the detector's score
+                score: f64,
+                /// whether the person matters to the robot's next moves
+                relevant: bool,
+                /// why not (definitions.rs, RELEVANCE_REASONS); none when relevant
+                reason: Option<String>,
+                /// ground contact in base_link at the frame's time, m
+                ground: Option<[f64; 2]>,
+                /// m from the recorded path
+                path_distance: Option<f64>,
+                /// what placed the ground contact (GROUND_SOURCES)
+                ground_source: Option<String>,
+                /// how sure the ground contact is (PLACEMENTS)
+                placement: Option<String>,
+                /// m, to the LiDAR-placed person
+                lidar_distance: Option<f64>,
+                /// m, to the back-projected contact pixel
+                camera_distance: Option<f64>,
+                /// m, the two placements' difference
+                disagreement: Option<f64>,
+                /// whether the feet are in view; none: not looked at
+                feet_visible: Option<bool>,
+                /// the contact pixel (u, v)
+                contact_px: Option<[f64; 2]>,
+                /// what found it (landmarks, mask, box)
+                contact_source: Option<String>,
+                /// per pair that edits this person, each judge's verdict
+                judged: Vec<$crate::work::Verdict>,
+                /// per object pair that replaces this person, what stood in their place
+                objects: Vec<$crate::work::PlacedObject>,
+            }
+
             /// What a worker made of one work item.
             message WorkResult ("salsa_msgs/WorkResult", align 34) {
                 @const "uint8 STATUS_PAIRS=0" # "pairs made (some may have been dropped)";
@@ -163,8 +232,8 @@ macro_rules! work_records {
                 worker_id: String,
                 status: u8,
                 reason: String,
-                /// every detection with its relevance decision, JSON list
-                people_json: String,
+                /// every detection with its relevance decision, in detection order
+                people: Vec<$crate::work::Person>,
                 /// detector, segmenter, editor: name, version, weights hash
                 backends_json: String,
                 /// seconds per stage
@@ -241,14 +310,8 @@ impl CameraModel {
 impl Invariants for CameraModel {
     fn check(&self) -> SchemaResult<()> {
         use crate::definitions::{INTRINSICS_SOURCES, MOUNT_SOURCES};
-        for (field, value, names) in
-            [("intrinsics_source", &self.intrinsics_source, &INTRINSICS_SOURCES[..]), ("mount_source", &self.mount_source, &MOUNT_SOURCES[..])]
-        {
-            if !names.contains(&value.as_str()) {
-                return Err(SchemaError::BadValue { context: "salsa_msgs/CameraModel", field, value: value.clone(), expected: "a name of definitions.rs" });
-            }
-        }
-        Ok(())
+        one_of("salsa_msgs/CameraModel", "intrinsics_source", &self.intrinsics_source, &INTRINSICS_SOURCES)?;
+        one_of("salsa_msgs/CameraModel", "mount_source", &self.mount_source, &MOUNT_SOURCES)
     }
 }
 
@@ -263,6 +326,45 @@ impl Invariants for Pair {
             });
         }
         Ok(())
+    }
+}
+
+/// `value` is one of `names`, or an error naming the field.
+fn one_of(context: &'static str, field: &'static str, value: &str, names: &[&str]) -> SchemaResult<()> {
+    if names.contains(&value) {
+        Ok(())
+    } else {
+        Err(SchemaError::BadValue { context, field, value: value.to_owned(), expected: "a name of definitions.rs" })
+    }
+}
+
+impl Invariants for Person {
+    fn check(&self) -> SchemaResult<()> {
+        use crate::definitions::{CONTACT_SOURCES, GROUND_SOURCES, PLACEMENTS, RELEVANCE_REASONS};
+        let context = "salsa_msgs/Person";
+        for (field, value, names) in [
+            ("reason", &self.reason, &RELEVANCE_REASONS[..]),
+            ("ground_source", &self.ground_source, &GROUND_SOURCES[..]),
+            ("placement", &self.placement, &PLACEMENTS[..]),
+            ("contact_source", &self.contact_source, &CONTACT_SOURCES[..]),
+        ] {
+            if let Some(v) = value {
+                one_of(context, field, v, names)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Invariants for Verdict {
+    fn check(&self) -> SchemaResult<()> {
+        one_of("salsa_msgs/Verdict", "role", &self.role, &crate::definitions::JUDGE_ROLES)
+    }
+}
+
+impl Invariants for PlacedObject {
+    fn check(&self) -> SchemaResult<()> {
+        one_of("salsa_msgs/PlacedObject", "category", &self.category, &crate::definitions::OBJECT_CATEGORIES)
     }
 }
 
@@ -349,13 +451,45 @@ mod tests {
     }
 
     #[test]
+    fn a_person_s_undeclared_name_is_refused_naming_the_field() {
+        let person = |p: Person| WorkResult { people: vec![p], ..Default::default() };
+        for (p, field) in [
+            (Person { placement: Some("guessed".into()), ..Default::default() }, "placement"),
+            (Person { reason: Some("too_small".into()), ..Default::default() }, "reason"),
+            (Person { judged: vec![Verdict { role: "oracle".into(), ..Default::default() }], ..Default::default() }, "role"),
+            (Person { objects: vec![PlacedObject { category: "bench".into(), ..Default::default() }], ..Default::default() }, "category"),
+        ] {
+            let e = WorkResult::decode(&person(p).encode()).unwrap_err().to_string();
+            assert!(e.contains(&format!("`{field}`")), "{e}");
+        }
+        assert!(WorkResult::decode(&person(Person { reason: Some("area_small".into()), ..Default::default() }).encode()).is_ok());
+    }
+
+    #[test]
     fn work_result_round_trip_and_truncation() {
         let r = WorkResult {
             item_id: "a.bag/3".into(),
             worker_id: "w1".into(),
             status: STATUS_PAIRS,
             reason: String::new(),
-            people_json: "[]".into(),
+            people: vec![Person {
+                r#box: [1.0, 2.0, 3.0, 4.0],
+                score: 0.9,
+                relevant: true,
+                ground: Some([4.0, -0.5]),
+                feet_visible: Some(true),
+                contact_source: Some("landmarks".into()),
+                judged: vec![Verdict { variant: "p".into(), judge: "hog".into(), role: "judge".into(), person: false, score: 0.0 }],
+                objects: vec![PlacedObject {
+                    variant: "p".into(),
+                    category: "traffic_cone".into(),
+                    height_m: 0.7,
+                    height_px: 50.0,
+                    distance_m: 6.0,
+                    source: "renderer".into(),
+                }],
+                ..Default::default()
+            }],
             backends_json: "{}".into(),
             timings_json: "{}".into(),
             pairs: vec![Pair {

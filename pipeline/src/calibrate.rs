@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 
 use serde::Serialize;
 
-use dataset_schema::people::Person;
+use dataset_schema::work::Person;
 
 use crate::config::Config;
 use crate::dataset::Dataset;
@@ -271,7 +271,7 @@ pub fn people_matches(people: &[Person], width: u32, height: u32) -> Vec<FootMat
         if person.ground_source.as_deref() != Some("lidar") {
             continue;
         }
-        let (n, Some(g)) = (person.bbox, person.ground) else { continue };
+        let (n, Some(g)) = (person.r#box, person.ground) else { continue };
         if n[3] >= height as f64 - 2.0 || n[0] <= 1.0 || n[2] >= width as f64 - 1.0 {
             continue;
         }
@@ -291,7 +291,7 @@ pub fn lidar_matches(ds: &Dataset, config: &Config) -> SalsaResult<BTreeMap<Stri
         let Some(people) = ds.people(f)? else { continue };
         let robot = robots.get(f.record.bag.as_str()).copied().unwrap_or("");
         let Some(p) = config.profile(robot) else { continue };
-        let found = people_matches(&people.people()?, p.camera.width, p.camera.height);
+        let found = people_matches(&people.people, p.camera.width, p.camera.height);
         matches.entry(robot.to_owned()).or_default().extend(found);
     }
     Ok(matches)

@@ -132,9 +132,9 @@ pub struct Evaluation {
 
 /// Ground points (base_link, m) of the pair's replaced people: each box matched to the
 /// frame's detection with the same box.
-fn pair_people(boxes: &[[f64; 4]], people: &[dataset_schema::people::Person]) -> Vec<(f64, f64)> {
+fn pair_people(boxes: &[[f64; 4]], people: &[dataset_schema::work::Person]) -> Vec<(f64, f64)> {
     type Detection = ([f64; 4], Option<(f64, f64)>);
-    let dets: Vec<Detection> = people.iter().map(|d| (d.bbox, d.ground.map(|g| (g[0], g[1])))).collect();
+    let dets: Vec<Detection> = people.iter().map(|d| (d.r#box, d.ground.map(|g| (g[0], g[1])))).collect();
     let mut out = Vec::new();
     for b in boxes {
         let best = dets.iter().map(|(db, g)| (db.iter().zip(b).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max), g)).min_by(|a, b| a.0.total_cmp(&b.0));
@@ -242,7 +242,7 @@ pub fn evaluate(dataset: &Path, predictions: &Predictions) -> SalsaResult<Evalua
         }
         {
             let p = match ds.people(ds.frame_of(entry))? {
-                Some(f) => pair_people(&rec.pair.boxes, &f.people()?),
+                Some(f) => pair_people(&rec.pair.boxes, &f.people),
                 None => Vec::new(),
             };
             pair_frames.insert(rec.pair.pair_id.clone(), (rec.bag.clone(), rec.frame_index));
@@ -276,9 +276,11 @@ mod tests {
 
     #[test]
     fn pair_people_match_boxes_to_detections() {
-        let json = r#"[{"box":[10.0,20.0,30.0,60.0],"score":0.9,"relevant":true,"reason":null,"ground":[2.0,0.5]},
-            {"box":[100.0,20.0,130.0,90.0],"score":0.8,"relevant":false,"reason":"off_path","ground":null}]"#;
-        let json = &dataset_schema::people::parse_people(json, "test").unwrap();
+        use dataset_schema::work::Person;
+        let json = &[
+            Person { r#box: [10.0, 20.0, 30.0, 60.0], score: 0.9, relevant: true, ground: Some([2.0, 0.5]), ..Default::default() },
+            Person { r#box: [100.0, 20.0, 130.0, 90.0], score: 0.8, reason: Some("off_path".into()), ..Default::default() },
+        ];
         assert_eq!(pair_people(&[[10.004, 20.0, 30.0, 60.0]], json), vec![(2.0, 0.5)]);
         assert!(pair_people(&[[100.0, 20.0, 130.0, 90.0]], json).is_empty());
         assert!(pair_people(&[[400.0, 20.0, 430.0, 90.0]], json).is_empty());

@@ -7,6 +7,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use dataset_schema::bundle::{FrameBundle, PairBundle};
+use dataset_schema::people::PeopleLayout;
 use dataset_schema::reader::PairEntry;
 use dataset_schema::Dataset;
 
@@ -71,14 +72,16 @@ impl Served {
     fn frame_bundle(&self, key: &(String, u32)) -> Result<Vec<u8>, String> {
         let f = self.ds.frame(&key.0, key.1).ok_or_else(|| format!("no frame {} #{} in dataset {}", key.0, key.1, self.name))?;
         let (fmt, image) = self.ds.image(f).map_err(|e| e.to_string())?;
-        Ok(FrameBundle {
-            frame: self.ds.frame_record_bytes(f),
-            image_format: fmt,
-            image,
-            obstacles: self.ds.obstacles_bytes(f),
-            people: self.ds.people_bytes(f),
-        }
-        .encode())
+        // A reply carries people in the current layout whatever the dataset's format.
+        let current;
+        let people = match self.ds.index().people_layout {
+            PeopleLayout::Typed => self.ds.people_bytes(f),
+            PeopleLayout::Json => {
+                current = self.ds.people(f).map_err(|e| e.to_string())?.map(|p| p.encode()).unwrap_or_default();
+                &current
+            }
+        };
+        Ok(FrameBundle { frame: self.ds.frame_record_bytes(f), image_format: fmt, image, obstacles: self.ds.obstacles_bytes(f), people }.encode())
     }
 
     /// The payload of one reply.

@@ -11,9 +11,9 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use common::{dataset, frame, fresh_dir, metadata, BAG};
-use dataset_schema::pairs::{PairRecord, BUILD_METADATA_NAME, TOPIC_PAIRS, TOPIC_PAIR_MASK, TOPIC_PAIR_PATCH, TOPIC_PEOPLE};
+use dataset_schema::pairs::{DroppedPair, PairRecord, BUILD_METADATA_NAME, TOPIC_PAIRS, TOPIC_PAIR_MASK, TOPIC_PAIR_PATCH, TOPIC_PEOPLE};
 use dataset_schema::patch::PatchRect;
-use dataset_schema::work::{Pair, WorkResult, STATUS_ERROR, STATUS_NO_PEOPLE, STATUS_PAIRS};
+use dataset_schema::work::{Pair, Person, Verdict, WorkResult, STATUS_ERROR, STATUS_NO_PEOPLE, STATUS_PAIRS};
 use dataset_schema::{Dataset, TOPIC_CAMERA, TOPIC_FRAMES};
 use salsa::build::assemble::assemble;
 use salsa::build::items::Frames;
@@ -75,7 +75,7 @@ fn result(index: u32, status: u8, reason: &str, pairs: Vec<Pair>) -> WorkResult 
         worker_id: "w1".into(),
         status,
         reason: reason.into(),
-        people_json: "[]".into(),
+        people: vec![],
         backends_json: "{}".into(),
         timings_json: "{}".into(),
         pairs,
@@ -144,7 +144,17 @@ fn pairs_are_assembled_from_the_journal_and_counted_once() {
     let dir = dataset("assemble", 3, (64, 36), None);
     let frames = Frames::open(Dataset::open(&dir).unwrap(), &Config::default()).unwrap();
     let journal = Journal::open(&dir).unwrap();
-    journal.put(BAG, 0, 1, &result(0, STATUS_PAIRS, "", vec![pair("object/0", true, ""), pair("object/1", false, "person_remains")])).unwrap();
+    let walker = Person {
+        r#box: [4.0, 5.0, 12.0, 11.0],
+        score: 0.8,
+        relevant: true,
+        ground: Some([6.0, 0.2]),
+        judged: vec![Verdict { variant: "object/1".into(), judge: "hog".into(), role: "judge".into(), person: true, score: 0.7 }],
+        ..Default::default()
+    };
+    let with_walker =
+        WorkResult { people: vec![walker.clone()], ..result(0, STATUS_PAIRS, "", vec![pair("object/0", true, ""), pair("object/1", false, "person_remains")]) };
+    journal.put(BAG, 0, 1, &with_walker).unwrap();
     journal.put(BAG, 1, 3, &result(1, STATUS_NO_PEOPLE, "no people", vec![])).unwrap();
     journal.put(BAG, 2, 1, &result(2, STATUS_ERROR, "decoder failed", vec![])).unwrap();
     let meta = BTreeMap::from([("seed".to_owned(), "7".to_owned())]);
@@ -181,7 +191,10 @@ fn pairs_are_assembled_from_the_journal_and_counted_once() {
     let people = ds.people(ds.frames().nth(2).unwrap()).unwrap().unwrap();
     assert_eq!((people.status, people.reason.as_str(), people.attempts), (STATUS_ERROR, "decoder failed", 1));
     let dropped = ds.people(ds.frames().next().unwrap()).unwrap().unwrap();
-    assert!(dropped.dropped_json.contains("person_remains") && dropped.dropped_json.contains("object/1"), "{}", dropped.dropped_json);
+    let one = DroppedPair { pair_id: format!("{BAG}-object/1"), variant: "object/1".into(), reason: "person_remains".into() };
+    assert_eq!(dropped.dropped, [one]);
+    // The worker's people, typed, as it sent them.
+    assert_eq!(dropped.people, [walker]);
 }
 
 #[test]

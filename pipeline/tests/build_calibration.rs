@@ -8,7 +8,7 @@
 mod common;
 
 use common::{dataset, BAG};
-use dataset_schema::people::Person;
+use dataset_schema::work::Person;
 use dataset_schema::work::{CameraModel, WorkResult, STATUS_PAIRS};
 use dataset_schema::Dataset;
 use salsa::build::calibration::{calibrate_bags, select_frames};
@@ -29,13 +29,13 @@ fn pixel(cam: &CameraModel, pitch: f64, z: f64, g: [f64; 2]) -> [f64; 2] {
 }
 
 /// Five LiDAR-placed people of one frame, their feet where the real camera sees them.
-fn people(cam: &CameraModel, frame: u32) -> String {
-    let people: Vec<Person> = (0..5)
+fn people(cam: &CameraModel, frame: u32) -> Vec<Person> {
+    (0..5)
         .map(|k| {
             let g = [3.0 + 1.3 * k as f64 + 0.2 * frame as f64, -1.5 + 0.7 * k as f64];
             let [u, v] = pixel(cam, PITCH, HEIGHT, g);
             Person {
-                bbox: [u - 20.0, v - 120.0, u + 20.0, v],
+                r#box: [u - 20.0, v - 120.0, u + 20.0, v],
                 score: 0.9,
                 relevant: true,
                 ground: Some(g),
@@ -44,8 +44,7 @@ fn people(cam: &CameraModel, frame: u32) -> String {
                 ..Default::default()
             }
         })
-        .collect();
-    serde_json::to_string(&people).unwrap()
+        .collect()
 }
 
 fn first_pass(name: &str, config: &Config) -> (Frames, Journal, Frames) {
@@ -54,7 +53,7 @@ fn first_pass(name: &str, config: &Config) -> (Frames, Journal, Frames) {
     select_frames(&mut first, 3);
     let journal = Journal::open_dir(&dir.join("first-pass")).unwrap();
     for it in &first.items {
-        let r = WorkResult { item_id: it.item_id(), status: STATUS_PAIRS, people_json: people(it.camera(), it.index), ..Default::default() };
+        let r = WorkResult { item_id: it.item_id(), status: STATUS_PAIRS, people: people(it.camera(), it.index), ..Default::default() };
         journal.put(&it.bag, it.index, 1, &r).unwrap();
     }
     let build = Frames::open(Dataset::open(&dir).unwrap(), config).unwrap();

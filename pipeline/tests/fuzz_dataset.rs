@@ -125,7 +125,7 @@ fn write_real_dataset() -> PathBuf {
         let r = WorkResult {
             item_id: it.item_id(),
             status: if pairs.is_empty() { 1 } else { 0 },
-            people_json: "[]".into(),
+            people: vec![],
             backends_json: "{}".into(),
             timings_json: "{}".into(),
             pairs,
@@ -187,7 +187,7 @@ proptest! {
         let img = jpeg(16, 12);
         let frame = FrameRecord { bag: "a.bag".into(), index: 3, ..Default::default() }.encode();
         let pair = PairRecord { bag: "a.bag".into(), frame_index: 3, ..Default::default() }.encode();
-        let people = FramePeople { bag: "a.bag".into(), people_json: "[]".into(), ..Default::default() }.encode();
+        let people = FramePeople { bag: "a.bag".into(), ..Default::default() }.encode();
         let result = WorkResult { item_id: "a.bag/3".into(), pairs: vec![Pair { pair_id: "x".into(), boxes: Boxes(vec![[0.0; 4]]), patch_png: png(4, 4), ..Default::default() }], ..Default::default() };
         let item = WorkItem {
             item_id: "a.bag/3".into(),

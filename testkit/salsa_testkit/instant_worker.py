@@ -56,12 +56,14 @@ def instant(worker, pairs_every: int = 24, pairs: int = 11, delay_s: float = 0.0
         lucky = zlib.crc32(item["item_id"].encode()) % pairs_every == 0
         x0, y0 = width // 2 - PATCH_W // 2, height // 2 - PATCH_H // 2
         box = [float(x0 + 12), float(y0 + 8), float(x0 + PATCH_W - 12), float(y0 + PATCH_H - 8)]
-        people = [{"box": box, "score": 0.9, "relevant": lucky, "reason": "on_path" if lucky else "off_path", "ground": [9.5, 0.2],
-                   "path_distance": 0.2 if lucky else 3.1, "ground_source": "lidar", "lidar_distance": 9.5, "camera_distance": 9.6,
-                   "disagreement": 0.1, "feet_visible": True, "contact_px": [box[0] / 2 + box[2] / 2, box[3]], "contact_source": "mask"},
-                  {"box": [10.0, 300.0, 40.0, 380.0], "score": 0.6, "relevant": False, "reason": "off_path", "ground": [12.0, 6.0],
-                   "path_distance": 5.8, "ground_source": "camera", "lidar_distance": None, "camera_distance": 12.0, "disagreement": None,
-                   "feet_visible": True, "contact_px": [25.0, 380.0], "contact_source": "box"}]
+        people: list[_codec.Person] = [
+            {"box": box, "score": 0.9, "relevant": lucky, "reason": None if lucky else "off_path", "ground": [9.5, 0.2],
+             "path_distance": 0.2 if lucky else 3.1, "ground_source": "lidar", "placement": "lidar_confirmed", "lidar_distance": 9.5,
+             "camera_distance": 9.6, "disagreement": 0.1, "feet_visible": True, "contact_px": [box[0] / 2 + box[2] / 2, box[3]],
+             "contact_source": "mask", "judged": [], "objects": []},
+            {"box": [10.0, 300.0, 40.0, 380.0], "score": 0.6, "relevant": False, "reason": "off_path", "ground": [12.0, 6.0],
+             "path_distance": 5.8, "ground_source": "camera", "placement": "camera", "lidar_distance": None, "camera_distance": 12.0,
+             "disagreement": None, "feet_visible": True, "contact_px": [25.0, 380.0], "contact_source": "box", "judged": [], "objects": []}]
         out: list[_codec.Pair] = []
         if lucky:
             for k in range(pairs):
@@ -75,7 +77,7 @@ def instant(worker, pairs_every: int = 24, pairs: int = 11, delay_s: float = 0.0
                             "drop_reason": "", "patch": (x0, y0, PATCH_W, PATCH_H), "patch_png": patch_png, "mask_png": mask_png})
         status = "pairs" if lucky else "no_relevant_people"
         result: _codec.WorkResult = {"item_id": item["item_id"], "worker_id": worker.worker_id, "status": _codec.STATUS_NAMES.index(status),
-                                     "reason": "" if lucky else status, "people_json": json.dumps(people), "backends_json": backends_json,
+                                     "reason": "" if lucky else status, "people": people, "backends_json": backends_json,
                                      "timings_json": "{}", "pairs": out}
         return [_codec.encode_work_result(result)]
 

@@ -10,6 +10,8 @@ from typing import Any, TypedDict
 FORMAT_VERSION: str
 WORK_ITEM_SCHEMA: str
 WORK_RESULT_SCHEMA: str
+# the fields of salsa_msgs/Person, in order
+PERSON_KEYS: list[str]
 # dataset_schema/src/definitions.rs
 OBJECT_CATEGORIES: list[str]
 PAIR_KINDS: list[str]
@@ -26,12 +28,13 @@ BYSTANDER_IOU: float
 DROP_REASONS: list[str]
 RELEVANCE_REASONS: list[str]
 PLACEMENTS: list[str]
+GROUND_SOURCES: list[str]
+CONTACT_SOURCES: list[str]
+JUDGE_ROLES: list[str]
 INTRINSICS_SOURCES: list[str]
 MOUNT_SOURCES: list[str]
 HEARTBEAT_SECS: float
 IDENTITY_MISMATCH: str
-# dataset_schema/src/people.rs
-PERSON_KEYS: list[str]
 ZENOH_SESSION_SETTINGS: list[tuple[str, str]]
 # dataset_schema/robots.toml, prompts/*.toml
 ROBOT_PROFILES_TOML: str
@@ -98,12 +101,45 @@ class Pair(TypedDict):
     patch_png: bytes  # the edited pixels of the patch, lossless; empty when dropped
     mask_png: bytes  # edit mask over the patch, 255 inside; empty when dropped
 
+class Verdict(TypedDict):
+    variant: str  # the pair whose edited scene was judged
+    judge: str  # the judge's backend name
+    role: str  # detector (the pipeline's own), judge (a model of another family) or remains (definitions.rs, JUDGE_ROLES)
+    person: bool  # whether it still saw a person there
+    score: float  # its score; for remains, the share of the hole that leftover person pixels make up
+
+class PlacedObject(TypedDict):
+    variant: str  # the object pair
+    category: str
+    height_m: float  # m, the object's real height
+    height_px: float  # its height in pixels at distance_m
+    distance_m: float  # m, from the camera to the contact along the optical axis
+    source: str  # renderer, exemplar:<file> or the generative model's name
+
+class Person(TypedDict):
+    box: list[float]  # x0, y0, x1, y1, pixels
+    score: float  # the detector's score
+    relevant: bool  # whether the person matters to the robot's next moves
+    reason: str | None  # why not (definitions.rs, RELEVANCE_REASONS); none when relevant
+    ground: list[float] | None  # ground contact in base_link at the frame's time, m
+    path_distance: float | None  # m from the recorded path
+    ground_source: str | None  # what placed the ground contact (GROUND_SOURCES)
+    placement: str | None  # how sure the ground contact is (PLACEMENTS)
+    lidar_distance: float | None  # m, to the LiDAR-placed person
+    camera_distance: float | None  # m, to the back-projected contact pixel
+    disagreement: float | None  # m, the two placements' difference
+    feet_visible: bool | None  # whether the feet are in view; none: not looked at
+    contact_px: list[float] | None  # the contact pixel (u, v)
+    contact_source: str | None  # what found it (landmarks, mask, box)
+    judged: list[Verdict]  # per pair that edits this person, each judge's verdict
+    objects: list[PlacedObject]  # per object pair that replaces this person, what stood in their place
+
 class WorkResult(TypedDict):
     item_id: str
     worker_id: str
     status: int
     reason: str
-    people_json: str  # every detection with its relevance decision, JSON list
+    people: list[Person]  # every detection with its relevance decision, in detection order
     backends_json: str  # detector, segmenter, editor: name, version, weights hash
     timings_json: str  # seconds per stage
     pairs: list[Pair]  # verified and dropped pairs (see verified, drop_reason)
@@ -120,7 +156,7 @@ class FrameBundle(TypedDict):
     frame: dict[str, Any]
     image_format: str
     image: bytes
-    people: list[dict[str, Any]] | None
+    people: list[Person] | None
 
 def decode_work_item(data: bytes) -> WorkItem: ...
 def encode_work_item(item: WorkItem) -> bytes: ...
@@ -149,7 +185,7 @@ class Dataset:
     def pair_index(self, pair_id: str) -> int: ...
     def pair_meta(self, i: int) -> dict[str, Any]: ...
     def frame_meta(self, bag: str, index: int) -> dict[str, Any]: ...
-    def frame_people(self, bag: str, index: int) -> list[dict[str, Any]] | None: ...
+    def frame_people(self, bag: str, index: int) -> list[Person] | None: ...
     def filter(self, kind: str | None = None, category: str | None = None, attribute: str | None = None, tier: str | None = None,
                bag: str | None = None) -> list[int]: ...
     def pair_raw(self, i: int) -> tuple[bytes, bytes, bytes]: ...

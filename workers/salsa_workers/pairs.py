@@ -274,7 +274,7 @@ class PairGenerator:
                 if front is not None and (om & front).any():
                     edited = np.where((front > 0)[..., None], before, edited)
                     om &= ~front
-                decisions[i].objects[variant] = drawn
+                decisions[i].objects.append({"variant": variant, **drawn})
                 mask |= om
             pairs.append(new_pair(variant, "object", list(people), edited, mask, category=category, prompt_id=category,
                                   prompt_version=self.prompts.objects_version,
@@ -303,10 +303,8 @@ class PairGenerator:
             (verified if pr.verified else dropped).append(pr)
             # Each person's record carries the judges' verdicts on the pairs that edit them.
             for k, i in enumerate(pr.people):
-                if pr.judged:
-                    decisions[i].judged[pr.variant] = {
-                        name: {"role": role, "person": pr.judged[name][k][0], "score": pr.judged[name][k][1]}
-                        for name, role in roles.items() if name in pr.judged}
+                decisions[i].judged += [{"variant": pr.variant, "judge": name, "role": role, "person": bool(pr.judged[name][k][0]),
+                                         "score": float(pr.judged[name][k][1])} for name, role in roles.items() if name in pr.judged]
         timings["verify"] = time.perf_counter() - t
         timings["total"] = time.perf_counter() - t0
         return FrameResult(decisions, verified, dropped, None, timings)
@@ -324,7 +322,7 @@ class PairGenerator:
         edited, mask, drawn = self.editor.place_object(image, category, foot, px_per_m, rng, jpeg_quality, light_side)
         height_m = float(drawn.get("height_m", self.prompts.objects[category]["height_m"]))
         record = {"category": category, "height_m": round(height_m, 4), "height_px": round(height_m * px_per_m, 2),
-                  "distance_m": round(float(pc[0]), 4), **{k: v for k, v in drawn.items() if k != "height_m"}}
+                  "distance_m": round(float(pc[0]), 4), "source": str(drawn["source"])}
         return edited, mask, record
 
     def _generative_appearance(self, image, p, person, seed, new_pair):

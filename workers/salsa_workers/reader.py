@@ -46,16 +46,15 @@ def _array(pixels) -> np.ndarray:
     return a[:, :, 0] if c == 1 else a
 
 
-def people_ground(boxes, people: list[dict] | None) -> list[list[float]]:
+def people_ground(boxes, people: list[_codec.Person] | None) -> list[list[float]]:
     """The ground points [x, y] (m, robot frame) of a pair's edited people: each box matched
     to the frame's detection with the same box (within 1 px, as `salsa eval` matches them);
     people without a ground point are left out."""
     out = []
     for b in boxes:
-        best = min(((max(abs(p - q) for p, q in zip(d["box"], b)), d) for d in people or [] if len(d.get("box") or []) == 4),
-                   key=lambda t: t[0], default=None)
-        if best is not None and best[0] < 1.0 and best[1].get("ground") is not None:
-            out.append(list(best[1]["ground"]))
+        best = min(((max(abs(p - q) for p, q in zip(d["box"], b)), d) for d in people or []), key=lambda t: t[0], default=None)
+        if best is not None and best[0] < 1.0 and (ground := best[1]["ground"]) is not None:
+            out.append(list(ground))
     return out
 
 
@@ -160,7 +159,7 @@ class Pairs(_View):
         h = self.ds.handle
         images = h.pair_pixels(indices) if pixels else [None] * len(indices)
         out = []
-        people: dict[tuple[str, int], list[dict] | None] = {}  # a frame's people, read once for all its pairs
+        people: dict[tuple[str, int], list[_codec.Person] | None] = {}  # a frame's people, read once for all its pairs
         for i, decoded in zip(indices, images):
             meta = h.pair_meta(i)
             key = (meta["bag"], meta["frame_index"])

@@ -16,11 +16,14 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ._codec import mount_rotation
+
+if TYPE_CHECKING:
+    from ._codec import Person, PlacedObject, Verdict
 
 
 @dataclass(frozen=True)
@@ -180,24 +183,24 @@ class Decision:
     feet_visible: bool | None = None  # None: not looked at (rejected before segmentation)
     contact_px: tuple[float, float] | None = None  # the ground contact in the image (u, v)
     contact_source: str | None = None  # "landmarks", "mask" or "box"
-    # Per pair variant that edits this person: per judge (its name), its role ("detector",
-    # the one that found the people, or "judge"), whether it found a person and its score.
-    judged: dict = field(default_factory=dict)
-    # Per object pair variant that replaces this person: what was drawn there (category, real
-    # height and its height in pixels at the contact's distance, and the drawing's source).
-    objects: dict = field(default_factory=dict)
+    # Per pair that edits this person, each judge's verdict (`_codec.Verdict`: the variant, the
+    # judge's name, its role, whether it found a person and its score).
+    judged: list[Verdict] = field(default_factory=list)
+    # Per object pair that replaces this person, what was drawn there (`_codec.PlacedObject`).
+    objects: list[PlacedObject] = field(default_factory=list)
 
-    def to_json(self) -> dict:
+    def to_json(self) -> Person:
+        """The person as its `salsa_msgs/Person` record: a `_codec.Person` dict, JSON-ready."""
         r4 = lambda v: None if v is None else round(v, 4)  # noqa: E731
         both = self.lidar_distance is not None and self.camera_distance is not None
         return {"box": [round(v, 2) for v in self.box], "score": round(self.score, 4), "relevant": self.relevant, "reason": self.reason,
                 "ground": None if self.ground is None else [round(self.ground[0], 4), round(self.ground[1], 4)],
                 "path_distance": r4(self.path_distance), "ground_source": self.ground_source, "placement": self.placement, "lidar_distance": r4(self.lidar_distance),
-                "camera_distance": r4(self.camera_distance), "feet_visible": self.feet_visible,
+                "camera_distance": r4(self.camera_distance),
+                "disagreement": r4(abs(self.lidar_distance - self.camera_distance)) if both else None,  # type: ignore[operator]
+                "feet_visible": self.feet_visible,
                 "contact_px": None if self.contact_px is None else [round(self.contact_px[0], 2), round(self.contact_px[1], 2)],
-                "contact_source": self.contact_source, **({"judged": self.judged} if self.judged else {}),
-                **({"objects": self.objects} if self.objects else {}),
-                "disagreement": r4(abs(self.lidar_distance - self.camera_distance)) if both else None}  # type: ignore[operator]
+                "contact_source": self.contact_source, "judged": list(self.judged), "objects": list(self.objects)}
 
 
 def single_linkage(pts: np.ndarray, link_m: float) -> list[list[int]]:

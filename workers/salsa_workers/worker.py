@@ -115,7 +115,7 @@ class Worker:
 
     def _error(self, item_id: str, reason: str) -> bytes:
         return _codec.encode_work_result({"item_id": item_id, "worker_id": self.worker_id, "status": STATUS["error"], "reason": reason,
-                                          "people_json": "[]", "backends_json": "{}", "timings_json": "{}", "pairs": []})
+                                          "people": [], "backends_json": "{}", "timings_json": "{}", "pairs": []})
 
     def process(self, payload: bytes) -> bytes:
         """The encoded result of one encoded work item. Never raises."""
@@ -218,7 +218,7 @@ def result_dict(item_id: str, worker_id: str, r, backends: dict, original: np.nd
         })
     status = STATUS["pairs"] if r.reason is None else STATUS[r.reason]
     return {"item_id": item_id, "worker_id": worker_id, "status": status, "reason": r.reason or "",
-            "people_json": json.dumps([d.to_json() for d in r.people]), "backends_json": json.dumps(backends, sort_keys=True),
+            "people": [d.to_json() for d in r.people], "backends_json": json.dumps(backends, sort_keys=True),
             "timings_json": json.dumps({k: round(v, 4) for k, v in r.timings.items()}, sort_keys=True), "pairs": pairs}
 
 

@@ -3,7 +3,7 @@
 //! whose keys are the Rust field names; byte fields are `bytes`.
 
 use dataset_schema::patch::PatchRect;
-use dataset_schema::work::{Boxes, CameraModel, NearbyImage, Pair, WorkItem, WorkResult};
+use dataset_schema::work::{Boxes, CameraModel, NearbyImage, Pair, Person, PlacedObject, Verdict, WorkItem, WorkResult};
 use dataset_schema::{FrameRecord, Waypoint};
 use pyo3::exceptions::{PyKeyError, PyValueError};
 use pyo3::prelude::*;
@@ -116,6 +116,26 @@ impl<T: PyField, const N: usize> PyField for [T; N] {
     }
 }
 
+/// A value a record may lack is None to Python.
+impl<T: PyField> PyField for Option<T> {
+    fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        match self {
+            Some(v) => v.to_py(py),
+            None => Ok(py.None().into_bound(py)),
+        }
+    }
+    fn from_py(v: &Bound<'_, PyAny>, key: &str) -> PyResult<Self> {
+        if v.is_none() {
+            Ok(None)
+        } else {
+            T::from_py(v, key).map(Some)
+        }
+    }
+    fn py_type() -> String {
+        format!("{} | None", T::py_type())
+    }
+}
+
 /// A waypoint is `[x, y, yaw]` to Python, as trajectories are everywhere in the package.
 impl PyField for Waypoint {
     fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
@@ -174,7 +194,7 @@ macro_rules! py_records {
             impl PyField for $name {
                 fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
                     let d = PyDict::new(py);
-                    $(d.set_item(stringify!($field), PyField::to_py(&self.$field, py)?)?;)*
+                    $(d.set_item(dataset_schema::record::wire_name(stringify!($field)), PyField::to_py(&self.$field, py)?)?;)*
                     Ok(d.into_any())
                 }
                 fn from_py(v: &Bound<'_, PyAny>, key: &str) -> PyResult<Self> {
@@ -188,9 +208,9 @@ macro_rules! py_records {
                     }
                     let record = $name {
                         $($field: {
-                            let item = d.get_item(stringify!($field))?
-                                .ok_or_else(|| PyKeyError::new_err(format!("{}: missing key {:?}", stringify!($name), stringify!($field))))?;
-                            <$ty as PyField>::from_py(&item, stringify!($field))?
+                            let item = d.get_item(dataset_schema::record::wire_name(stringify!($field)))?
+                                .ok_or_else(|| PyKeyError::new_err(format!("{}: missing key {:?}", stringify!($name), dataset_schema::record::wire_name(stringify!($field)))))?;
+                            <$ty as PyField>::from_py(&item, dataset_schema::record::wire_name(stringify!($field)))?
                         },)*
                     };
                     dataset_schema::record::Invariants::check(&record).map_err(schema_err)?;
@@ -209,7 +229,7 @@ macro_rules! py_records {
                 s.push_str(concat!("class ", stringify!($name), "(TypedDict):\n"));
                 $(
                     let comment = dataset_schema::record::doc_text(&[$($field_doc),*]);
-                    let line = format!("    {}: {}", stringify!($field), <$ty as PyField>::py_type());
+                    let line = format!("    {}: {}", dataset_schema::record::wire_name(stringify!($field)), <$ty as PyField>::py_type());
                     s.push_str(&if comment.is_empty() { format!("{line}\n") } else { format!("{line}  # {comment}\n") });
                 )*
                 s.push('\n');
@@ -404,7 +424,7 @@ impl Dataset {
     fn frame_people<'py>(&self, py: Python<'py>, bag: &str, index: u32) -> PyResult<Option<Bound<'py, PyAny>>> {
         let f = self.ds.index().frames.get(&(bag.to_owned(), index)).ok_or_else(|| PyKeyError::new_err(format!("no frame {bag} #{index} in {}", self.path)))?;
         let Some(p) = self.ds.people(f).map_err(schema_err)? else { return Ok(None) };
-        Ok(Some(py.import("json")?.call_method1("loads", (p.people_json,))?))
+        Ok(Some(p.people.to_py(py)?))
     }
 
     /// Indices of the pairs that match every filter given.
@@ -561,7 +581,7 @@ fn decode_frame_bundle<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py,
         d.set_item("people", py.None())?;
     } else {
         let p = dataset_schema::pairs::FramePeople::decode(b.people).map_err(schema_err)?;
-        d.set_item("people", py.import("json")?.call_method1("loads", (p.people_json,))?)?;
+        d.set_item("people", p.people.to_py(py)?)?;
     }
     Ok(d)
 }
@@ -581,6 +601,7 @@ mod _codec {
         use pyo3::types::PyModuleMethods;
         m.add("WORK_ITEM_SCHEMA", dataset_schema::work::WorkItem::schema())?;
         m.add("WORK_RESULT_SCHEMA", dataset_schema::work::WorkResult::schema())?;
+        m.add("PERSON_KEYS", dataset_schema::work::Person::FIELDS.to_vec())?;
         Ok(())
     }
 
@@ -617,11 +638,15 @@ mod _codec {
     #[pymodule_export]
     const PLACEMENTS: [&str; dataset_schema::definitions::PLACEMENTS.len()] = dataset_schema::definitions::PLACEMENTS;
     #[pymodule_export]
+    const GROUND_SOURCES: [&str; 2] = dataset_schema::definitions::GROUND_SOURCES;
+    #[pymodule_export]
+    const CONTACT_SOURCES: [&str; 3] = dataset_schema::definitions::CONTACT_SOURCES;
+    #[pymodule_export]
+    const JUDGE_ROLES: [&str; 3] = dataset_schema::definitions::JUDGE_ROLES;
+    #[pymodule_export]
     const INTRINSICS_SOURCES: [&str; 4] = dataset_schema::definitions::INTRINSICS_SOURCES;
     #[pymodule_export]
     const MOUNT_SOURCES: [&str; 3] = dataset_schema::definitions::MOUNT_SOURCES;
-    #[pymodule_export]
-    const PERSON_KEYS: [&str; 16] = dataset_schema::people::PERSON_KEYS;
     #[pymodule_export]
     const IDENTITY_MISMATCH: &str = dataset_schema::definitions::IDENTITY_MISMATCH;
     #[pymodule_export]

@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 
 use dataset_schema::image::{IMAGE_SCHEMA, IMAGE_SCHEMA_NAME};
 use dataset_schema::pairs::*;
+use dataset_schema::people::{people_schema, PeopleLayout};
 use dataset_schema::work::{Funnel, STATUS_ERROR, STATUS_PAIRS};
 use dataset_schema::CompressedImage;
 
@@ -49,9 +50,8 @@ pub fn assemble(
     let (version, pair_schema_text, edited_topic) =
         if v1 { ("1.1", pair_schema_1x(), TOPIC_PAIR_EDITED) } else { (dataset_schema::FORMAT_VERSION, pair_schema(), TOPIC_PAIR_PATCH) };
     let pair_schema = w.add_schema(PAIR_SCHEMA_NAME, "ros1msg", pair_schema_text.as_bytes()).map_err(mc)?;
-    let people_schema = w
-        .add_schema(PEOPLE_SCHEMA_NAME, "ros1msg", <dataset_schema::pairs::FramePeople as dataset_schema::record::Message>::schema().as_bytes())
-        .map_err(mc)?;
+    let people_layout = PeopleLayout::of_version(Some(version));
+    let people_schema = w.add_schema(PEOPLE_SCHEMA_NAME, "ros1msg", people_schema(people_layout).as_bytes()).map_err(mc)?;
     let image_schema = w.add_schema(IMAGE_SCHEMA_NAME, "ros1msg", IMAGE_SCHEMA.as_bytes()).map_err(mc)?;
     let none = BTreeMap::new();
     let ch_pairs = w.add_channel(pair_schema, TOPIC_PAIRS, "ros1", &none).map_err(mc)?;
@@ -77,7 +77,7 @@ pub fn assemble(
         for p in &r.pairs {
             if !p.verified {
                 *c.dropped.entry(p.drop_reason.clone()).or_default() += 1;
-                dropped.push(serde_json::json!({"variant": p.variant, "reason": p.drop_reason, "pair_id": p.pair_id}));
+                dropped.push(DroppedPair { pair_id: p.pair_id.clone(), variant: p.variant.clone(), reason: p.drop_reason.clone() });
                 continue;
             }
             verified += 1;
@@ -105,15 +105,15 @@ pub fn assemble(
             stamp_ns: it.stamp_ns,
             status: r.status,
             reason: r.reason.clone(),
-            people_json: r.people_json.clone(),
+            people: r.people.clone(),
             pairs_made: r.pairs.len() as u32,
             pairs_verified: verified,
-            dropped_json: serde_json::Value::from(dropped).to_string(),
+            dropped,
             worker_id: r.worker_id.clone(),
             attempts: entry.attempts,
         };
         let header = mcap::records::MessageHeader { channel_id: ch_people, sequence: frame_seq as u32, log_time: t, publish_time: t };
-        w.write_to_known_channel(&header, &people.encode()).map_err(mc)?;
+        w.write_to_known_channel(&header, &people.encode_layout(people_layout)).map_err(mc)?;
     }
     let mut meta = build_meta.clone();
     meta.insert("format_version".into(), version.into());

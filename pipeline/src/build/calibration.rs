@@ -13,7 +13,7 @@ use super::items::Frames;
 use super::journal::Journal;
 use crate::calibrate::{fit, people_matches, FootMatch};
 use crate::config::Config;
-use crate::error::{SalsaError, SalsaResult};
+use crate::error::SalsaResult;
 
 /// The work options of the first pass: the build's, asking for the relevance decisions only
 /// and no pairs.
@@ -71,9 +71,7 @@ pub fn calibrate_bags(first: &Frames, journal: &Journal, config: &Config, build:
         let cam = it.camera();
         let (_, entry) = matches.entry(it.bag.clone()).or_insert_with(|| (cam, Vec::new()));
         let Some(e) = journal.get(&it.bag, it.index)? else { continue };
-        let people = dataset_schema::people::parse_people(&e.result.people_json, &format!("{} #{}", it.bag, it.index))
-            .map_err(|what| SalsaError::Dataset { path: journal.dir().to_owned(), what: what.to_string() })?;
-        let found = people_matches(&people, cam.width, cam.height);
+        let found = people_matches(&e.result.people, cam.width, cam.height);
         entry.extend(found);
     }
     let mut out = BTreeMap::new();

@@ -294,7 +294,6 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
                             item_id: it.item_id(),
                             status: STATUS_ERROR,
                             reason,
-                            people_json: "[]".into(),
                             backends_json: "{}".into(),
                             timings_json: "{}".into(),
                             ..Default::default()

@@ -91,11 +91,7 @@ pub fn run(a: InspectArgs) -> anyhow::Result<ExitCode> {
                     // Detections and their relevance decisions, once the dataset is built.
                     let p = ds.people(ds.frame(&f.bag, f.index).expect("a frame of the dataset"))?;
                     j["people"] = match p {
-                        // As the worker wrote them, once they read as people.
-                        Some(p) => {
-                            p.people()?;
-                            serde_json::from_str(&p.people_json)?
-                        }
+                        Some(p) => serde_json::to_value(&p.people)?,
                         None => serde_json::Value::Null,
                     };
                     writeln!(out, "{j}")?;

@@ -10,8 +10,8 @@ pub mod svg;
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use dataset_schema::people::Person;
 pub use dataset_schema::work::Funnel;
+use dataset_schema::work::Person;
 use dataset_schema::work::{STATUS_ERROR, STATUS_NO_PEOPLE, STATUS_NO_RELEVANT_PEOPLE, STATUS_PAIRS};
 use serde::Serialize;
 
@@ -229,17 +229,8 @@ struct Verdict {
 fn verdicts(people: &[Person]) -> Vec<Verdict> {
     let mut out = Vec::new();
     for (person_index, d) in people.iter().enumerate() {
-        for (variant, judges) in &d.judged {
-            for (judge, verdict) in judges {
-                out.push(Verdict {
-                    person_index,
-                    variant: variant.clone(),
-                    judge: judge.clone(),
-                    role: verdict.role.clone(),
-                    person: verdict.person,
-                    score: verdict.score,
-                });
-            }
+        for v in &d.judged {
+            out.push(Verdict { person_index, variant: v.variant.clone(), judge: v.judge.clone(), role: v.role.clone(), person: v.person, score: v.score });
         }
     }
     out
@@ -349,8 +340,8 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
                 STATUS_ERROR => *drops.entry("worker_error".into()).or_default() += 1,
                 _ => *drops.entry(format!("status_{}", p.status)).or_default() += 1,
             }
-            let people = p.people()?;
-            for person in &people {
+            let people = &p.people;
+            for person in people {
                 detections += 1;
                 if let Some(placement) = &person.placement {
                     *placements.entry(placement.clone()).or_default() += 1;
@@ -361,7 +352,7 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
                     *detections_rejected.entry(person.reason.clone().unwrap_or_else(|| "unknown".into())).or_default() += 1;
                 }
             }
-            let said = verdicts(&people);
+            let said = verdicts(people);
             for v in &said {
                 let rates = judges.entry(v.judge.clone()).or_insert_with(|| JudgeRates { role: v.role.clone(), ..Default::default() });
                 if v.variant.starts_with("object") {
@@ -381,11 +372,11 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
                 let detector = said.iter().find(|d| d.role == "detector" && d.variant == v.variant && d.person_index == v.person_index);
                 judge_disagreements += u64::from(detector.is_some_and(|d| d.person != v.person));
             }
-            for d in p.dropped()? {
+            for d in &p.dropped {
                 if d.variant.starts_with("object") && dataset_schema::definitions::PERSON_STILL_FOUND.contains(&d.reason.as_str()) {
                     object_still += 1;
                 }
-                *drops.entry(d.reason).or_default() += 1;
+                *drops.entry(d.reason.clone()).or_default() += 1;
             }
         }
         for (n, p) in ds.pairs().iter().enumerate() {

@@ -19,8 +19,10 @@ pub const BUILD_METADATA_NAME: &str = "salsa.build";
 /// The stored layout of `salsa_msgs/PairRecord`, declared once: per format version that
 /// added them, its fields in file order, each as its stored name, the value it stores and its
 /// schema comment (the type is the value's). A record of an older format ends where the first
-/// group it lacks would begin. The schema texts, the encoder and the decoder are generated
-/// from it: a field added to `Pair` is stored by one line here, in a group of its version.
+/// group it lacks would begin, and reads back with those fields unknown (`Stored::unknown`).
+/// The schema texts, the encoder, the decoder and the record's JSON (`salsa inspect pairs`,
+/// the Python reader's `meta`) are generated from it: a field added to `Pair` is stored, read
+/// and shown by one line here, in a group of its version.
 macro_rules! pair_record_layout {
     ($( since $since:literal { $( $name:ident = $($path:ident).+ $(, $doc:literal)? ; )* } )*) => {
         /// Each group's schema lines, in file order.
@@ -42,7 +44,7 @@ macro_rules! pair_record_layout {
         }
 
         /// A record and how many groups it has: the first always, each next one while bytes
-        /// remain.
+        /// remain; the fields of the groups it lacks are unknown.
         fn read_layout(r: &mut Ros1Reader<'_>) -> SchemaResult<(PairRecord, usize)> {
             let mut rec = PairRecord::default();
             let mut groups = 0;
@@ -50,9 +52,18 @@ macro_rules! pair_record_layout {
                 if groups == 0 || r.remaining() > 0 {
                     $( rec.$($path).+ = Ros1Field::read(r, stringify!($name))?; )*
                     groups += 1;
+                } else {
+                    $( rec.$($path).+ = Stored::unknown(); )*
                 }
             )*
             Ok((rec, groups))
+        }
+
+        /// Every stored field under its stored name, as JSON.
+        fn layout_json(rec: &PairRecord) -> serde_json::Map<String, serde_json::Value> {
+            let mut m = serde_json::Map::new();
+            $($( m.insert(stringify!($name).to_owned(), Stored::to_json(&rec.$($path).+)); )*)*
+            m
         }
     };
 }
@@ -92,15 +103,59 @@ pair_record_layout! {
     }
 }
 
-/// What a record of an older format says of the fields it lacks, where their default is
-/// not it: its seam measure and its share of real pixels are unknown, not zero. (Its patch,
-/// all zero, is the whole frame: `PatchRect::on_frame`.)
-fn absent_fields(rec: &mut PairRecord, groups: usize) {
-    if groups < 2 {
-        rec.pair.seam = f64::NAN;
+/// A stored field's value as a record of an older format reads it (the format did not have
+/// the field) and as JSON shows it.
+trait Stored {
+    /// What a record lacking the field says of it: NaN for a measure (unknown, not zero), the
+    /// default otherwise (a patch of zeros is the whole frame: `PatchRect::on_frame`).
+    fn unknown() -> Self;
+    fn to_json(&self) -> serde_json::Value;
+}
+
+macro_rules! stored_plainly {
+    ($($t:ty),*) => {$(
+        impl Stored for $t {
+            fn unknown() -> Self {
+                Self::default()
+            }
+            fn to_json(&self) -> serde_json::Value {
+                serde_json::json!(self)
+            }
+        }
+    )*};
+}
+
+stored_plainly!(u32, u64, i64, bool, String, Vec<String>);
+
+impl Stored for f64 {
+    fn unknown() -> Self {
+        f64::NAN
     }
-    if groups < 3 {
-        rec.pair.real_fill_share = f64::NAN;
+    /// An unknown measure is null (JSON has no NaN).
+    fn to_json(&self) -> serde_json::Value {
+        if self.is_finite() {
+            serde_json::json!(self)
+        } else {
+            serde_json::Value::Null
+        }
+    }
+}
+
+impl Stored for Vec<f64> {
+    fn unknown() -> Self {
+        Vec::new()
+    }
+    fn to_json(&self) -> serde_json::Value {
+        self.iter().map(Stored::to_json).collect()
+    }
+}
+
+impl Stored for crate::work::Boxes {
+    fn unknown() -> Self {
+        Self::default()
+    }
+    fn to_json(&self) -> serde_json::Value {
+        serde_json::json!(self.0)
     }
 }
 
@@ -185,45 +240,39 @@ impl PairRecord {
     /// `absent_fields` says.
     pub fn decode(data: &[u8]) -> SchemaResult<Self> {
         let mut r = Ros1Reader::new(data, PAIR_SCHEMA_NAME);
-        let (mut rec, groups) = read_layout(&mut r)?;
+        let (rec, _) = read_layout(&mut r)?;
         r.finish()?;
-        absent_fields(&mut rec, groups);
         Ok(rec)
     }
 
-    /// The `salsa inspect pairs --json` object.
+    /// The `salsa inspect pairs --json` object: every stored field under its stored name,
+    /// except for these shapes: `backends` (the parsed `backends_json`), `saliency` (person and
+    /// edited), `patch` (its rectangle, null for the whole frame) and null for an empty
+    /// category, contrast or prompt.
     pub fn to_json(&self) -> serde_json::Value {
-        let p = &self.pair;
-        let none_if_empty = |s: &str| if s.is_empty() { serde_json::Value::Null } else { serde_json::json!(s) };
-        let backends: serde_json::Value = serde_json::from_str(&self.backends_json).unwrap_or(serde_json::Value::Null);
-        serde_json::json!({
-            "pair_id": p.pair_id,
-            "kind": p.kind,
-            "bag": self.bag,
-            "frame_index": self.frame_index,
-            "stamp_ns": self.stamp_ns,
-            "variant": p.variant,
-            "category": none_if_empty(&p.category),
-            "attributes": p.attributes,
-            "contrast": none_if_empty(&p.contrast),
-            "boxes": p.boxes.0,
-            "path_distance": p.path_distance,
-            "saliency": {"person": p.saliency_person, "edited": p.saliency_edited},
-            "prompt_id": none_if_empty(&p.prompt_id),
-            "prompt_version": none_if_empty(&p.prompt_version),
-            "backends": backends,
-            "seed": p.seed,
-            "psnr_outside_mask": p.psnr_outside_mask,
-            "seam": if p.seam.is_finite() { serde_json::json!(p.seam) } else { serde_json::Value::Null },
-            "real_fill_share": if p.real_fill_share.is_finite() { serde_json::json!(p.real_fill_share) } else { serde_json::Value::Null },
-            "patch": if p.patch == PatchRect::default() {
-                serde_json::Value::Null
-            } else {
-                serde_json::json!({"x": p.patch.x, "y": p.patch.y, "width": p.patch.width, "height": p.patch.height})
-            },
-            "verified": p.verified,
-            "worker_id": self.worker_id,
-        })
+        use serde_json::Value;
+        let mut m = layout_json(self);
+        let mut take = |k: &str| m.remove(k).unwrap_or(Value::Null);
+        let backends = match take("backends_json") {
+            Value::String(s) => serde_json::from_str(&s).unwrap_or(Value::Null),
+            _ => Value::Null,
+        };
+        let saliency = serde_json::json!({"person": take("saliency_person"), "edited": take("saliency_edited")});
+        let rect: Vec<Value> = ["patch_x", "patch_y", "patch_width", "patch_height"].iter().map(|k| take(k)).collect();
+        let patch = if self.pair.patch == PatchRect::default() {
+            Value::Null
+        } else {
+            serde_json::json!({"x": rect[0], "y": rect[1], "width": rect[2], "height": rect[3]})
+        };
+        for k in ["category", "contrast", "prompt_id", "prompt_version"] {
+            if m.get(k).is_some_and(|v| v.as_str() == Some("")) {
+                m.insert(k.to_owned(), Value::Null);
+            }
+        }
+        m.insert("backends".into(), backends);
+        m.insert("saliency".into(), saliency);
+        m.insert("patch".into(), patch);
+        Value::Object(m)
     }
 }
 
@@ -320,6 +369,17 @@ mod tests {
         expected.pair.real_fill_share = v1.pair.real_fill_share;
         assert_eq!(format!("{v1:?}"), format!("{expected:?}"));
         assert_eq!(p.encode().len(), p.encode_1x().len() + 32);
+        // The JSON every reader shows: each stored field, the reshaped ones as SPEC.md says.
+        let want = serde_json::json!({
+            "pair_id": "x", "kind": "object", "bag": "a.bag", "frame_index": 4, "stamp_ns": 9, "variant": "",
+            "category": "trash_can", "attributes": [], "contrast": null, "boxes": [[1.0, 2.0, 3.0, 4.0]], "path_distance": [0.3],
+            "saliency": {"person": 0.0, "edited": 0.0}, "prompt_id": null, "prompt_version": null, "backends": {}, "seed": 7,
+            "psnr_outside_mask": 0.0, "seam": 1.25, "real_fill_share": 0.75, "patch": {"x": 3, "y": 4, "width": 5, "height": 6},
+            "verified": true, "worker_id": "w",
+        });
+        assert_eq!(p.to_json(), want);
+        let old = PairRecord::decode(&p.encode_1x()).unwrap().to_json();
+        assert_eq!((&old["seam"], &old["real_fill_share"], &old["patch"]), (&serde_json::Value::Null, &serde_json::Value::Null, &serde_json::Value::Null));
         let f = FramePeople {
             bag: "a.bag".into(),
             frame_index: 2,

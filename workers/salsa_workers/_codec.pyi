@@ -10,8 +10,9 @@ from typing import Any, TypedDict
 FORMAT_VERSION: str
 WORK_ITEM_SCHEMA: str
 WORK_RESULT_SCHEMA: str
-# the fields of salsa_msgs/Person, in order
+# the fields of salsa_msgs/Person and salsa_msgs/Pair, in order
 PERSON_KEYS: list[str]
+PAIR_KEYS: list[str]
 # dataset_schema/src/definitions.rs
 OBJECT_CATEGORIES: list[str]
 PAIR_KINDS: list[str]

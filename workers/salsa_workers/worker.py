@@ -24,6 +24,7 @@ import threading
 import time
 import traceback
 from collections.abc import Callable
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -196,6 +197,21 @@ def patch_rect(original: np.ndarray, edited: np.ndarray, mask: np.ndarray, boxes
     return x0, y0, max(1, x1 - x0), max(1, y1 - y0)
 
 
+def wire_pair(p, patch: tuple[int, int, int, int], patch_png: bytes, mask_png: bytes) -> _codec.Pair:
+    """A generator's pair as the declared `salsa_msgs/Pair`: every declared field
+    (`_codec.PAIR_KEYS`) from the pair's attribute of the same name, as a plain Python value;
+    these few from the shape they have here (none is the empty string, the saliency a dict,
+    the images as encoded)."""
+    shaped: dict[str, Any] = {
+        "category": p.category or "", "contrast": p.contrast or "", "prompt_id": p.prompt_id or "", "prompt_version": p.prompt_version or "",
+        "drop_reason": p.drop_reason or "", "attributes": list(p.attributes), "boxes": [[float(v) for v in b] for b in p.boxes],
+        "path_distance": [float(d) for d in p.path_distance], "saliency_person": float(p.saliency.get("person", 0.0)),
+        "saliency_edited": float(p.saliency.get("edited", 0.0)), "patch": patch, "patch_png": patch_png, "mask_png": mask_png,
+    }
+    plain = lambda v: v.item() if isinstance(v, np.generic) else v  # noqa: E731
+    return cast("_codec.Pair", {k: shaped[k] if k in shaped else plain(getattr(p, k)) for k in _codec.PAIR_KEYS})
+
+
 def result_dict(item_id: str, worker_id: str, r, backends: dict, original: np.ndarray, whole_frame: bool = False) -> _codec.WorkResult:
     """The work result of a generator's run on `original`: each verified pair's edit as its
     patch (the whole frame with `whole_frame`, for a 1.1 build)."""
@@ -207,15 +223,7 @@ def result_dict(item_id: str, worker_id: str, r, backends: dict, original: np.nd
             patch = (0, 0, width, height) if whole_frame else patch_rect(original, p.edited, p.mask, p.boxes)
             x, y, w, h = patch
             patch_png, mask_png = png(p.edited[y:y + h, x:x + w]), png(p.mask[y:y + h, x:x + w])
-        pairs.append({
-            "pair_id": p.pair_id, "variant": p.variant, "kind": p.kind, "category": p.category or "", "attributes": list(p.attributes),
-            "contrast": p.contrast or "", "boxes": [[float(v) for v in b] for b in p.boxes], "path_distance": [float(d) for d in p.path_distance],
-            "saliency_person": float(p.saliency.get("person", 0.0)), "saliency_edited": float(p.saliency.get("edited", 0.0)),
-            "prompt_id": p.prompt_id or "", "prompt_version": p.prompt_version or "", "seed": int(p.seed),
-            "psnr_outside_mask": float(p.psnr_outside_mask), "seam": float(p.seam),
-            "real_fill_share": float(p.real_fill_share), "verified": bool(p.verified), "drop_reason": p.drop_reason or "",
-            "patch": patch, "patch_png": patch_png, "mask_png": mask_png,
-        })
+        pairs.append(wire_pair(p, patch, patch_png, mask_png))
     status = STATUS["pairs"] if r.reason is None else STATUS[r.reason]
     return {"item_id": item_id, "worker_id": worker_id, "status": status, "reason": r.reason or "",
             "people": [d.to_json() for d in r.people], "backends_json": json.dumps(backends, sort_keys=True),

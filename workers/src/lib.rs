@@ -602,6 +602,7 @@ mod _codec {
         m.add("WORK_ITEM_SCHEMA", dataset_schema::work::WorkItem::schema())?;
         m.add("WORK_RESULT_SCHEMA", dataset_schema::work::WorkResult::schema())?;
         m.add("PERSON_KEYS", dataset_schema::work::Person::FIELDS.to_vec())?;
+        m.add("PAIR_KEYS", dataset_schema::work::Pair::FIELDS.to_vec())?;
         Ok(())
     }
 

@@ -141,8 +141,8 @@ def test_a_facade_over_the_windscreen_is_refused(pipeline):
     r = pipeline.run(img, PATH, CAMERAS["bus.jpg"], "bus.jpg", 0, 0, 7)
     beige = annotated("bus.jpg")["people"][0]
     his = [p for p in r.pairs + r.dropped if p.kind == "object" and iou(p.boxes[0], beige) >= 0.5]
-    assert his and all(p.drop_reason == "fill_off_surface" and p.off_surface > MAX_OFF_SURFACE_SHARE for p in his), \
-        [(p.variant, p.drop_reason, p.off_surface) for p in his]
+    assert his and all(p.drop_reason == "fill_off_surface" and p.off_surface_share > MAX_OFF_SURFACE_SHARE for p in his), \
+        [(p.variant, p.drop_reason, p.off_surface_share) for p in his]
     # The paving below the people, shifted 60 px to the right into a hole of a person's width.
     hole = np.zeros(img.shape[:2], np.uint8)
     hole[930:1050, 300:420] = 255

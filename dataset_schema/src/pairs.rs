@@ -101,6 +101,9 @@ pair_record_layout! {
     since "2.1" {
         real_fill_share = pair.real_fill_share, "share of the removal hole filled from nearby frames' pixels (2.1)";
     }
+    since "3.0" {
+        off_surface_share = pair.off_surface_share, "share of the image fill unlike the surfaces beside the hole (3.0)";
+    }
 }
 
 /// A stored field's value as a record of an older format reads it (the format did not have
@@ -349,6 +352,7 @@ mod tests {
                 patch: PatchRect { x: 3, y: 4, width: 5, height: 6 },
                 seam: 1.25,
                 real_fill_share: 0.75,
+                off_surface_share: 0.125,
                 ..Default::default()
             },
         };
@@ -356,9 +360,12 @@ mod tests {
         // The last group of the layout is of the current major version or an older one.
         let major = |v: &str| v.split('.').next().and_then(|m| m.parse::<u32>().ok());
         assert!(layout_lines().last().and_then(|(since, _)| major(since)) <= major(crate::FORMAT_VERSION));
-        // A 2.0 record ends at the seam: the share of real pixels reads back as unknown.
+        // A 2.1 record ends at the share of real pixels, a 2.0 record at the seam: the fields
+        // after read back as unknown.
         let bytes = p.encode();
-        let v2 = PairRecord::decode(&bytes[..bytes.len() - 8]).unwrap();
+        let v21 = PairRecord::decode(&bytes[..bytes.len() - 8]).unwrap();
+        assert!(v21.pair.off_surface_share.is_nan() && v21.pair.real_fill_share == 0.75);
+        let v2 = PairRecord::decode(&bytes[..bytes.len() - 16]).unwrap();
         assert!(v2.pair.real_fill_share.is_nan() && v2.pair.seam == 1.25 && v2.pair.patch == p.pair.patch);
         // A 1.x record has no patch: it reads back with none, the rest the same.
         let v1 = PairRecord::decode(&p.encode_1x()).unwrap();
@@ -367,14 +374,15 @@ mod tests {
         expected.pair.patch = PatchRect::default();
         expected.pair.seam = v1.pair.seam;
         expected.pair.real_fill_share = v1.pair.real_fill_share;
+        expected.pair.off_surface_share = v1.pair.off_surface_share;
         assert_eq!(format!("{v1:?}"), format!("{expected:?}"));
-        assert_eq!(p.encode().len(), p.encode_1x().len() + 32);
+        assert_eq!(p.encode().len(), p.encode_1x().len() + 40);
         // The JSON every reader shows: each stored field, the reshaped ones as SPEC.md says.
         let want = serde_json::json!({
             "pair_id": "x", "kind": "object", "bag": "a.bag", "frame_index": 4, "stamp_ns": 9, "variant": "",
             "category": "trash_can", "attributes": [], "contrast": null, "boxes": [[1.0, 2.0, 3.0, 4.0]], "path_distance": [0.3],
             "saliency": {"person": 0.0, "edited": 0.0}, "prompt_id": null, "prompt_version": null, "backends": {}, "seed": 7,
-            "psnr_outside_mask": 0.0, "seam": 1.25, "real_fill_share": 0.75, "patch": {"x": 3, "y": 4, "width": 5, "height": 6},
+            "psnr_outside_mask": 0.0, "seam": 1.25, "real_fill_share": 0.75, "off_surface_share": 0.125, "patch": {"x": 3, "y": 4, "width": 5, "height": 6},
             "verified": true, "worker_id": "w",
         });
         assert_eq!(p.to_json(), want);

@@ -144,6 +144,8 @@ macro_rules! work_records {
                 seam: f64,
                 /// share of the removal hole filled from nearby frames' pixels; 0: none, or no removal
                 real_fill_share: f64,
+                /// share of the removal's image fill unlike the surfaces beside the hole in its rows; 0: no image fill
+                off_surface_share: f64,
                 verified: bool,
                 drop_reason: String,
                 /// the rectangle of the frame holding every pixel the edit changed (SPEC.md, "Pairs")
@@ -317,13 +319,10 @@ impl Invariants for CameraModel {
 
 impl Invariants for Pair {
     fn check(&self) -> SchemaResult<()> {
-        if !(0.0..=1.0).contains(&self.real_fill_share) {
-            return Err(SchemaError::BadValue {
-                context: "salsa_msgs/Pair",
-                field: "real_fill_share",
-                value: self.real_fill_share.to_string(),
-                expected: "a share, 0 to 1",
-            });
+        for (field, share) in [("real_fill_share", self.real_fill_share), ("off_surface_share", self.off_surface_share)] {
+            if !(0.0..=1.0).contains(&share) {
+                return Err(SchemaError::BadValue { context: "salsa_msgs/Pair", field, value: share.to_string(), expected: "a share, 0 to 1" });
+            }
         }
         Ok(())
     }

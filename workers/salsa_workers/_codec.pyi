@@ -96,6 +96,7 @@ class Pair(TypedDict):
     psnr_outside_mask: float  # dB, 100 when identical
     seam: float  # gradient along the edit's border over its surroundings'; 0: no edit
     real_fill_share: float  # share of the removal hole filled from nearby frames' pixels; 0: none, or no removal
+    off_surface_share: float  # share of the removal's image fill unlike the surfaces beside the hole in its rows; 0: no image fill
     verified: bool
     drop_reason: str
     patch: tuple[int, int, int, int]  # the rectangle of the frame holding every pixel the edit changed (SPEC.md, "Pairs")

@@ -88,7 +88,7 @@ class Pair:
     # What the removal's image fill copies of the frame's own structure (None: no removal).
     clone: Clone | None = None
     # Of the removal's image fill, the share unlike the surfaces beside the hole (measures.py).
-    off_surface: float = 0.0
+    off_surface_share: float = 0.0
 
     def meta(self) -> dict:
         return {
@@ -99,7 +99,7 @@ class Pair:
             "saliency": {k: round(float(v), 3) for k, v in self.saliency.items()},
             "prompt_id": self.prompt_id, "prompt_version": self.prompt_version, "seed": self.seed,
             "psnr_outside_mask": round(self.psnr_outside_mask, 3), "seam": round(self.seam, 4),
-            "real_fill_share": round(self.real_fill_share, 4), "verified": self.verified,
+            "real_fill_share": round(self.real_fill_share, 4), "off_surface_share": round(self.off_surface_share, 4), "verified": self.verified,
             "drop_reason": self.drop_reason,
             "judged": self.judged,
         }
@@ -280,7 +280,7 @@ class PairGenerator:
                                   prompt_version=self.prompts.objects_version,
                                   saliency={"person": saliency(image, masks[people[0]]), "edited": saliency(edited, om)}))
             pairs[-1].removed, pairs[-1].hole, pairs[-1].real_fill_share, pairs[-1].clone = base, hole, share, clone
-            pairs[-1].off_surface = off_surface
+            pairs[-1].off_surface_share = off_surface
         timings["object"] = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -526,7 +526,7 @@ class PairGenerator:
             pr.drop_reason = "cloned_structure"
             return
         # Only an object pair shows its fill: the pose and identity variants stand a person in it.
-        if pr.kind == "object" and pr.off_surface > MAX_OFF_SURFACE_SHARE:
+        if pr.kind == "object" and pr.off_surface_share > MAX_OFF_SURFACE_SHARE:
             pr.drop_reason = "fill_off_surface"
             return
         if not scene.bystanders_kept(tuple(pr.people), pr.edited, changed):

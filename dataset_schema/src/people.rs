@@ -94,13 +94,22 @@ struct VerdictJson {
     score: f64,
 }
 
+/// What was drawn; builds of 2.0 recorded fewer of these, so a missing measure is unknown.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 struct ObjectJson {
     category: String,
+    #[serde(default = "unknown")]
     height_m: f64,
+    #[serde(default = "unknown")]
     height_px: f64,
+    #[serde(default = "unknown")]
     distance_m: f64,
+    #[serde(default)]
     source: String,
+}
+
+fn unknown() -> f64 {
+    f64::NAN
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -276,7 +285,8 @@ mod tests {
             "camera_distance": 4.4, "feet_visible": true, "contact_px": [20.0, 79.0], "contact_source": "landmarks",
             "judged": {"object/0": {"ssdlite": {"role": "detector", "person": false, "score": 0.1},
                                     "hog": {"role": "judge", "person": false, "score": 0.0}}},
-            "objects": {"object/0": {"category": "traffic_cone", "height_m": 0.7, "height_px": 55.1, "distance_m": 4.3, "source": "renderer"}},
+            "objects": {"object/0": {"category": "traffic_cone", "height_m": 0.7, "height_px": 55.1, "distance_m": 4.3, "source": "renderer"},
+                        "object/3": {"category": "fire_hydrant", "height_m": 0.6}},
             "disagreement": 0.19},
             {"box": [1, 2, 3, 4], "score": 0.5, "relevant": false, "reason": "area_small", "ground": null,
             "path_distance": null, "ground_source": null, "lidar_distance": null, "camera_distance": null,
@@ -298,12 +308,16 @@ mod tests {
             [("object/0", "hog", false), ("object/0", "ssdlite", false)]
         );
         assert_eq!((p.objects[0].variant.as_str(), p.objects[0].height_px), ("object/0", 55.1));
+        assert!(p.objects[1].distance_m.is_nan() && p.objects[1].source.is_empty());
         assert_eq!((f.people[1].relevant, f.people[1].reason.as_deref(), f.people[1].ground), (false, Some("area_small"), None));
         assert_eq!((f.dropped[0].variant.as_str(), f.dropped[0].reason.as_str()), ("object/1", "bystander_changed"));
-        // Written back in the old layout, it reads the same; the typed layout is another message.
-        let again = f.encode_layout(PeopleLayout::Json);
-        assert_eq!(FramePeople::decode_layout(&again, PeopleLayout::Json).unwrap(), f);
-        assert_eq!(FramePeople::decode(&f.encode()).unwrap(), f);
+        // Written back in the old layout it reads the same (compared without the object of
+        // unknown measures: NaN is not equal to itself); the typed layout is another message.
+        let mut known = f.clone();
+        known.people[0].objects.truncate(1);
+        let again = known.encode_layout(PeopleLayout::Json);
+        assert_eq!(FramePeople::decode_layout(&again, PeopleLayout::Json).unwrap(), known);
+        assert_eq!(FramePeople::decode(&known.encode()).unwrap(), known);
         assert!(FramePeople::decode(&again).is_err());
         let broken = FramePeopleJson { people_json: r#"[{"box": [1, 2]}]"#.into(), ..old };
         let err = FramePeople::decode_layout(&broken.encode(), PeopleLayout::Json).unwrap_err().to_string();

@@ -50,9 +50,9 @@ def pair_record(stored: bytes, pair_id: str, bag: str | None = None) -> bytes:
 
 
 def with_patch(stored: bytes, x: int, y: int, w: int, h: int) -> bytes:
-    """A stored PairRecord (2.1) with another patch rectangle: the 16 bytes before its last two
-    fields (the seam measure and the real fill share, float64 each)."""
-    return stored[:-32] + struct.pack("<4I", x, y, w, h) + stored[-16:]
+    """A stored PairRecord (3.0) with another patch rectangle: the 16 bytes before its last three
+    fields (the seam measure, the real fill share and the off-surface share, float64 each)."""
+    return stored[:-40] + struct.pack("<4I", x, y, w, h) + stored[-24:]
 
 
 def frame_record(stored: bytes, bag: str | None = None, index: int | None = None) -> bytes:
@@ -306,8 +306,8 @@ def test_export_limit_1_reads_only_its_own_frames_image(built_dataset, tmp_path)
 
 
 def test_a_dataset_of_an_unknown_major_version_is_refused_by_every_reader(built_dataset, tmp_path):
-    """frames.mcap with format_version 3.0 written into its metadata (same length, in place):
-    the verbs and the Python reader refuse it, naming the file and both versions."""
+    """frames.mcap with the next major format_version written into its metadata (same length,
+    in place): the verbs and the Python reader refuse it, naming the file and both versions."""
     from salsa_workers import _codec
     from salsa_workers.reader import open_dataset
 
@@ -317,9 +317,11 @@ def test_a_dataset_of_an_unknown_major_version_is_refused_by_every_reader(built_
     assert frames.count(old) == 1
     ds = tmp_path / "future"
     ds.mkdir()
-    (ds / "frames.mcap").write_bytes(frames.replace(old, old[:-len(value)] + b"3.0"))
+    future = f"{int(_codec.FORMAT_VERSION.split('.')[0]) + 1}.0"
+    assert len(future) == len(value)
+    (ds / "frames.mcap").write_bytes(frames.replace(old, old[:-len(value)] + future.encode()))
     for verb in (["inspect", "frames", ds], ["inspect", "meta", ds], ["report", ds, "--out", tmp_path / "r"]):
         r = run_salsa(*verb, check=False)
-        assert r.returncode != 0 and 'format version "3.0"' in r.stderr and _codec.FORMAT_VERSION in r.stderr and "frames.mcap" in r.stderr, (verb, r.stderr)
-    with pytest.raises(_codec.SchemaError, match=r'format version "3.0"'):
+        assert r.returncode != 0 and f'format version "{future}"' in r.stderr and _codec.FORMAT_VERSION in r.stderr and "frames.mcap" in r.stderr, (verb, r.stderr)
+    with pytest.raises(_codec.SchemaError, match=f'format version "{future}"'):
         open_dataset(ds)

@@ -66,7 +66,7 @@ impl std::ops::Deref for Mapped {
 
 /// Refuses a `format_version` whose major this reader does not know (SPEC.md, "Versioning").
 pub fn check_format_version(file: &Path, found: &str) -> SchemaResult<()> {
-    let major = |v: &str| v.split('.').next().and_then(|m| m.parse::<u32>().ok());
+    let major = crate::metadata::major_version;
     // 2.0 changed only how pairs are stored; every reader here still reads 1.x.
     if matches!((major(found), major(FORMAT_VERSION)), (Some(m), Some(known)) if (1..=known).contains(&m)) {
         Ok(())

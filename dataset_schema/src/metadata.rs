@@ -8,6 +8,11 @@ use std::collections::BTreeMap;
 /// a reader of the previous version would misread.
 pub const FORMAT_VERSION: &str = "3.0";
 
+/// The major of a `MAJOR.MINOR` format version; none when it is not one.
+pub fn major_version(version: &str) -> Option<u32> {
+    version.split('.').next().and_then(|m| m.parse().ok())
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BagRecord {
     pub name: String,

@@ -358,7 +358,7 @@ mod tests {
         };
         assert_eq!(PairRecord::decode(&p.encode()).unwrap(), p);
         // The last group of the layout is of the current major version or an older one.
-        let major = |v: &str| v.split('.').next().and_then(|m| m.parse::<u32>().ok());
+        let major = crate::metadata::major_version;
         assert!(layout_lines().last().and_then(|(since, _)| major(since)) <= major(crate::FORMAT_VERSION));
         // A 2.1 record ends at the share of real pixels, a 2.0 record at the seam: the fields
         // after read back as unknown.

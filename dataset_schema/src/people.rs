@@ -24,7 +24,7 @@ pub enum PeopleLayout {
 impl PeopleLayout {
     /// The layout of a file of format `version` (none: written by this version).
     pub fn of_version(version: Option<&str>) -> Self {
-        match version.and_then(|v| v.split('.').next()).and_then(|m| m.parse::<u32>().ok()) {
+        match version.and_then(crate::metadata::major_version) {
             Some(major) if major < 3 => PeopleLayout::Json,
             _ => PeopleLayout::Typed,
         }

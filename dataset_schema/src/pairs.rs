@@ -1,7 +1,7 @@
 //! `pairs.mcap`: the pairs a build made, and the people of every frame sent to the workers.
 
 use crate::patch::PatchRect;
-use crate::record::Ros1Field;
+use crate::record::{doc_text, FieldVisitor, FieldVisitorMut, Ros1Field, Stored};
 use crate::work::Pair;
 use crate::{Ros1Reader, Ros1Writer, SchemaResult};
 
@@ -18,20 +18,45 @@ pub const BUILD_METADATA_NAME: &str = "salsa.build";
 
 /// The stored layout of `salsa_msgs/PairRecord`, declared once: per format version that
 /// added them, its fields in file order, each as its stored name, the value it stores and its
-/// schema comment (the type is the value's). A record of an older format ends where the first
-/// group it lacks would begin, and reads back with those fields unknown (`Stored::unknown`).
+/// schema comment (the type is the value's); then, from the last version named, every other
+/// field of `Pair` in the order `Pair` declares them, with `Pair`'s comments, except the
+/// fields that are not stored here. A record of an older format ends where the first field it
+/// lacks would begin, and reads back with the fields after it unknown (`Stored::unknown`).
 /// The schema texts, the encoder, the decoder and the record's JSON (`salsa inspect pairs`,
-/// the Python reader's `meta`) are generated from it: a field added to `Pair` is stored, read
-/// and shown by one line here, in a group of its version.
+/// the Python reader's `meta`) are generated from it: a field added at the end of `Pair`'s
+/// declaration (`work.rs`) is stored, read and shown with no line here.
 macro_rules! pair_record_layout {
-    ($( since $since:literal { $( $name:ident = $($path:ident).+ $(, $doc:literal)? ; )* } )*) => {
-        /// Each group's schema lines, in file order.
-        fn layout_lines() -> Vec<(&'static str, Vec<String>)> {
-            let rec = PairRecord::default();
-            vec![$( ($since, vec![$( schema_line(ros_type_of(&rec.$($path).+), stringify!($name), concat!($($doc)?)), )*]), )*]
+    (
+        $( since $since:literal { $( $name:ident = $($path:ident).+ $(, $doc:literal)? ; )* } )*
+        then $rest_since:literal { every other field of pair except $($apart:ident),* $(,)? }
+    ) => {
+        /// The fields of `Pair` this record does not store.
+        const PAIR_FIELDS_APART: &[&str] = &[$(stringify!($apart)),*];
+
+        /// Where the named groups store a field of `Pair`: the `Pair` fields they name.
+        fn pair_fields_named() -> Vec<&'static str> {
+            let paths: &[&'static str] = &[$($(stringify!($($path).+),)*)*];
+            let mut names = Vec::new();
+            for path in paths {
+                let mut parts = path.split('.').map(str::trim);
+                if parts.next() == Some("pair") {
+                    names.extend(parts.next());
+                }
+            }
+            names
         }
 
-        /// The first `groups` groups of `rec`.
+        /// Each group's schema lines, in file order; the last is `Pair`'s other fields.
+        fn layout_lines() -> Vec<(&'static str, Vec<String>)> {
+            let rec = PairRecord::default();
+            let mut lines = vec![$( ($since, vec![$( schema_line(ros_type_of(&rec.$($path).+), stringify!($name), concat!($($doc)?)), )*]), )*];
+            let mut rest = RestLines(Vec::new());
+            rec.pair.visit_fields(&mut rest);
+            lines.push(($rest_since, rest.0));
+            lines
+        }
+
+        /// The first `groups` groups of `rec` (the other fields of `Pair` are the last).
         fn write_layout(rec: &PairRecord, w: &mut Ros1Writer, groups: usize) {
             let mut group = 0;
             $(
@@ -40,29 +65,34 @@ macro_rules! pair_record_layout {
                 }
                 group += 1;
             )*
-            let _ = group;
+            if group < groups {
+                rec.pair.visit_fields(&mut RestWriter(w));
+            }
         }
 
-        /// A record and how many groups it has: the first always, each next one while bytes
-        /// remain; the fields of the groups it lacks are unknown.
-        fn read_layout(r: &mut Ros1Reader<'_>) -> SchemaResult<(PairRecord, usize)> {
+        /// A record: the first group always, each next one while bytes remain, then each of
+        /// `Pair`'s other fields while bytes remain; the fields it lacks are unknown.
+        fn read_layout(r: &mut Ros1Reader<'_>) -> SchemaResult<PairRecord> {
             let mut rec = PairRecord::default();
-            let mut groups = 0;
+            let mut first = true;
             $(
-                if groups == 0 || r.remaining() > 0 {
+                if first || r.remaining() > 0 {
                     $( rec.$($path).+ = Ros1Field::read(r, stringify!($name))?; )*
-                    groups += 1;
                 } else {
                     $( rec.$($path).+ = Stored::unknown(); )*
                 }
+                first = false;
             )*
-            Ok((rec, groups))
+            let _ = first;
+            rec.pair.visit_fields_mut(&mut RestReader(r))?;
+            Ok(rec)
         }
 
         /// Every stored field under its stored name, as JSON.
         fn layout_json(rec: &PairRecord) -> serde_json::Map<String, serde_json::Value> {
             let mut m = serde_json::Map::new();
             $($( m.insert(stringify!($name).to_owned(), Stored::to_json(&rec.$($path).+)); )*)*
+            rec.pair.visit_fields(&mut RestJson(&mut m));
             m
         }
     };
@@ -101,64 +131,58 @@ pair_record_layout! {
     since "2.1" {
         real_fill_share = pair.real_fill_share, "share of the removal hole filled from nearby frames' pixels (2.1)";
     }
-    since "3.0" {
-        off_surface_share = pair.off_surface_share, "share of the image fill unlike the surfaces beside the hole (3.0)";
-    }
+    // 3.0 added off_surface_share. Only verified pairs are stored, so no drop reason; the
+    // images travel on their own channels.
+    then "3.0" { every other field of pair except drop_reason, patch_png, mask_png }
 }
 
-/// A stored field's value as a record of an older format reads it (the format did not have
-/// the field) and as JSON shows it.
-trait Stored {
-    /// What a record lacking the field says of it: NaN for a measure (unknown, not zero), the
-    /// default otherwise (a patch of zeros is the whole frame: `PatchRect::on_frame`).
-    fn unknown() -> Self;
-    fn to_json(&self) -> serde_json::Value;
+/// The fields of `Pair` after the named groups, in its declaration order (computed once).
+fn pair_fields_rest() -> &'static [&'static str] {
+    static REST: std::sync::OnceLock<Vec<&'static str>> = std::sync::OnceLock::new();
+    REST.get_or_init(|| {
+        let named = pair_fields_named();
+        Pair::FIELDS.iter().copied().filter(|f| !named.contains(f) && !PAIR_FIELDS_APART.contains(f)).collect()
+    })
 }
 
-macro_rules! stored_plainly {
-    ($($t:ty),*) => {$(
-        impl Stored for $t {
-            fn unknown() -> Self {
-                Self::default()
-            }
-            fn to_json(&self) -> serde_json::Value {
-                serde_json::json!(self)
-            }
-        }
-    )*};
-}
+struct RestLines(Vec<String>);
 
-stored_plainly!(u32, u64, i64, bool, String, Vec<String>);
-
-impl Stored for f64 {
-    fn unknown() -> Self {
-        f64::NAN
-    }
-    /// An unknown measure is null (JSON has no NaN).
-    fn to_json(&self) -> serde_json::Value {
-        if self.is_finite() {
-            serde_json::json!(self)
-        } else {
-            serde_json::Value::Null
+impl FieldVisitor for RestLines {
+    fn field<T: Stored>(&mut self, name: &'static str, doc: &'static [&'static str], _: &T) {
+        if pair_fields_rest().contains(&name) {
+            self.0.push(schema_line(T::ros_type(), name, &doc_text(doc)));
         }
     }
 }
 
-impl Stored for Vec<f64> {
-    fn unknown() -> Self {
-        Vec::new()
-    }
-    fn to_json(&self) -> serde_json::Value {
-        self.iter().map(Stored::to_json).collect()
+struct RestWriter<'w>(&'w mut Ros1Writer);
+
+impl FieldVisitor for RestWriter<'_> {
+    fn field<T: Stored>(&mut self, name: &'static str, _: &'static [&'static str], value: &T) {
+        if pair_fields_rest().contains(&name) {
+            value.write(self.0);
+        }
     }
 }
 
-impl Stored for crate::work::Boxes {
-    fn unknown() -> Self {
-        Self::default()
+struct RestReader<'r, 'a>(&'r mut Ros1Reader<'a>);
+
+impl FieldVisitorMut for RestReader<'_, '_> {
+    fn field<T: Stored>(&mut self, name: &'static str, value: &mut T) -> SchemaResult<()> {
+        if pair_fields_rest().contains(&name) {
+            *value = if self.0.remaining() > 0 { T::read(self.0, name)? } else { T::unknown() };
+        }
+        Ok(())
     }
-    fn to_json(&self) -> serde_json::Value {
-        serde_json::json!(self.0)
+}
+
+struct RestJson<'m>(&'m mut serde_json::Map<String, serde_json::Value>);
+
+impl FieldVisitor for RestJson<'_> {
+    fn field<T: Stored>(&mut self, name: &'static str, _: &'static [&'static str], value: &T) {
+        if pair_fields_rest().contains(&name) {
+            self.0.insert(name.to_owned(), value.to_json());
+        }
     }
 }
 
@@ -243,7 +267,7 @@ impl PairRecord {
     /// `absent_fields` says.
     pub fn decode(data: &[u8]) -> SchemaResult<Self> {
         let mut r = Ros1Reader::new(data, PAIR_SCHEMA_NAME);
-        let (rec, _) = read_layout(&mut r)?;
+        let rec = read_layout(&mut r)?;
         r.finish()?;
         Ok(rec)
     }
@@ -332,6 +356,29 @@ impl crate::record::Invariants for FramePeople {}
 mod tests {
     use super::*;
     use crate::work::Boxes;
+
+    /// The stored names of a schema's fields, in file order.
+    fn field_names(schema: &str) -> Vec<String> {
+        schema.lines().filter(|l| !l.starts_with('#') && !l.trim().is_empty()).filter_map(|l| l.split_whitespace().nth(1)).map(str::to_owned).collect()
+    }
+
+    #[test]
+    fn the_layout_only_grows_at_its_end_and_stores_every_pair_field_but_those_apart() {
+        // Format 3.0's fields, as its files hold them: every later format starts with them.
+        let v3_0 = "pair_id bag frame_index stamp_ns variant kind category attributes contrast boxes path_distance \
+                    saliency_person saliency_edited prompt_id prompt_version seed psnr_outside_mask verified backends_json \
+                    worker_id patch_x patch_y patch_width patch_height seam real_fill_share off_surface_share";
+        let v3_0: Vec<&str> = v3_0.split_whitespace().collect();
+        let now = field_names(&pair_schema());
+        assert_eq!(&now[..v3_0.len()], &v3_0[..], "a field of a released format moved: add new fields at the end of Pair");
+        assert_eq!(field_names(&pair_schema_1x()), &v3_0[..20]);
+        // Each field of Pair is stored (under its own name, or its parts' names) or kept apart.
+        for field in Pair::FIELDS {
+            let stored = now.iter().any(|n| n == field || n.starts_with(&format!("{field}_")));
+            assert!(stored != PAIR_FIELDS_APART.contains(field), "{field}: stored and apart, or neither");
+        }
+        assert!(PAIR_FIELDS_APART.iter().all(|f| Pair::FIELDS.contains(f)));
+    }
 
     #[test]
     fn records_round_trip() {

@@ -5,10 +5,12 @@
 //! `channels` a pixel, so that every reader (Rust, the Python extension) rebuilds them with
 //! the same code without this crate decoding images.
 
+use serde::Serialize;
+
 crate::ros1_records! {
     /// Where a patch lies in its frame, in pixels. A record of format 1.x has none (all
     /// zero): its stored image is the whole frame.
-    #[derive(Copy, Eq)]
+    #[derive(Copy, Eq, Serialize)]
     message PatchRect ("salsa_msgs/PatchRect", align 0) {
         x: u32,
         y: u32,
@@ -18,6 +20,7 @@ crate::ros1_records! {
 }
 
 impl crate::record::Invariants for PatchRect {}
+impl crate::record::Stored for PatchRect {}
 
 impl PatchRect {
     pub fn whole(width: u32, height: u32) -> Self {

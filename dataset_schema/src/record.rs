@@ -265,6 +265,66 @@ pub fn doc_text(lines: &[&str]) -> String {
     lines.iter().map(|l| l.trim()).collect::<Vec<_>>().join(" ")
 }
 
+/// A field of a record stored in versions (`pairs.mcap`'s `PairRecord`): what a record of an
+/// older format, which did not have the field, reads it as, and how JSON shows it.
+pub trait Stored: Ros1Field + Default + serde::Serialize {
+    /// The default; NaN for a measure (unknown, not zero: `f64` says so).
+    fn unknown() -> Self {
+        Self::default()
+    }
+    /// Its serde form; an unknown measure is null (JSON has no NaN).
+    fn to_json(&self) -> serde_json::Value {
+        serde_json::to_value(self).unwrap_or(serde_json::Value::Null)
+    }
+}
+
+impl Stored for u32 {}
+impl Stored for i64 {}
+impl Stored for u64 {}
+impl Stored for bool {}
+impl Stored for String {}
+impl Stored for Vec<String> {}
+impl Stored for Vec<f64> {}
+impl Stored for Vec<u8> {}
+impl Stored for f64 {
+    fn unknown() -> Self {
+        f64::NAN
+    }
+}
+
+/// Sees a record's fields in declaration order, each under its stored name with its doc
+/// comment's lines: what a record declared `visitable` offers (`visit_fields`), so that code
+/// storing it field by field follows the declaration without naming each field.
+pub trait FieldVisitor {
+    fn field<T: Stored>(&mut self, name: &'static str, doc: &'static [&'static str], value: &T);
+}
+
+/// The same, changing each field (`visit_fields_mut`); an error stops the visit.
+pub trait FieldVisitorMut {
+    fn field<T: Stored>(&mut self, name: &'static str, value: &mut T) -> SchemaResult<()>;
+}
+
+/// `visit_fields` and `visit_fields_mut` for a record declared `visitable`; nothing otherwise.
+#[doc(hidden)]
+#[macro_export]
+macro_rules! record_visitor {
+    ([] $($rest:tt)*) => {};
+    ([visitable] $name:ident { $([$($doc:literal),*] $field:ident)* }) => {
+        impl $name {
+            /// Each field in declaration order (`record::FieldVisitor`).
+            pub fn visit_fields(&self, v: &mut impl $crate::record::FieldVisitor) {
+                $(v.field($crate::record::wire_name(stringify!($field)), &[$($doc),*], &self.$field);)*
+            }
+
+            /// Each field in declaration order, changed by `v` (`record::FieldVisitorMut`).
+            pub fn visit_fields_mut(&mut self, v: &mut impl $crate::record::FieldVisitorMut) -> $crate::SchemaResult<()> {
+                $(v.field($crate::record::wire_name(stringify!($field)), &mut self.$field)?;)*
+                Ok(())
+            }
+        }
+    };
+}
+
 /// Full schema text: a header of comment lines, the definition, the nested types.
 pub fn schema_text(header: &[&str], definition: &str, nested: &[Nested]) -> String {
     let mut s: String = header.iter().map(|l| format!("#{}\n", l.trim_end())).collect();
@@ -283,7 +343,7 @@ pub fn schema_text(header: &[&str], definition: &str, nested: &[Nested]) -> Stri
 /// ```text
 /// /// Header comment of the schema.
 /// #[derive(Copy)]                 // optional, beyond those four
-/// message Name ("salsa_msgs/Name", align 34) {
+/// message Name ("salsa_msgs/Name", align 34) {   // `align 34, visitable`: with a field visitor
 ///     @const "uint8 STATUS_X=0" # "comment";
 ///     /// the field's comment
 ///     field: Type,
@@ -294,7 +354,7 @@ macro_rules! ros1_records {
     ($(
         $(#[doc = $doc:literal])*
         $(#[derive($($derive:ident),*)])?
-        message $name:ident ($ros_name:literal, align $align:literal) {
+        message $name:ident ($ros_name:literal, align $align:literal $(, $visitable:ident)?) {
             $(@const $const_line:literal $(# $const_comment:literal)?;)*
             $(
                 $(#[doc = $field_doc:literal])*
@@ -302,6 +362,8 @@ macro_rules! ros1_records {
             )*
         }
     )*) => {$(
+        $crate::record_visitor! { [$($visitable)?] $name { $([$($field_doc),*] $field)* } }
+
         $(#[doc = $doc])*
         #[derive(Debug, Clone, PartialEq, Default $($(, $derive)*)?)]
         pub struct $name {

@@ -116,7 +116,7 @@ macro_rules! work_records {
             }
 
             /// One counterfactual pair a worker made, verified or dropped.
-            message Pair ("salsa_msgs/Pair", align 34) {
+            message Pair ("salsa_msgs/Pair", align 34, visitable) {
                 pair_id: String,
                 variant: String,
                 /// object, appearance, contrast
@@ -252,8 +252,10 @@ use crate::ros1_records;
 
 /// People's boxes, one `[x0, y0, x1, y1]` each in pixels; on the wire a `float64[]` of four
 /// values a box.
-#[derive(Debug, Clone, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize)]
 pub struct Boxes(pub Vec<[f64; 4]>);
+
+impl crate::record::Stored for Boxes {}
 
 impl std::ops::Deref for Boxes {
     type Target = Vec<[f64; 4]>;

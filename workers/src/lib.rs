@@ -182,7 +182,7 @@ macro_rules! py_records {
     ($(
         $(#[doc = $doc:literal])*
         $(#[derive($($derive:ident),*)])?
-        message $name:ident ($ros_name:literal, align $align:literal) {
+        message $name:ident ($ros_name:literal, align $align:literal $(, $visitable:ident)?) {
             $(@const $const_line:literal $(# $const_comment:literal)?;)*
             $(
                 $(#[doc = $field_doc:literal])*

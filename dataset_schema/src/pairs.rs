@@ -131,8 +131,8 @@ pair_record_layout! {
     since "2.1" {
         real_fill_share = pair.real_fill_share, "share of the removal hole filled from nearby frames' pixels (2.1)";
     }
-    // 3.0 added off_surface_share. Only verified pairs are stored, so no drop reason; the
-    // images travel on their own channels.
+    // From 3.0 on (SPEC.md, "Versioning" says which version added which). Only verified pairs
+    // are stored, so no drop reason; the images travel on their own channels.
     then "3.0" { every other field of pair except drop_reason, patch_png, mask_png }
 }
 

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from salsa_testkit.people import default_video
+from salsa_workers import _codec
 from salsa_testkit.scandgen import generate
 
 # Identity variants take people from the test kit's vtest person bank, as in the tests.
@@ -44,7 +45,8 @@ os.environ.setdefault("SALSA_PERSON_BANK", str(default_video()))
 
 ROOT = Path(__file__).resolve().parents[1]
 SALSA = ROOT / "target" / "release" / "salsa"
-FORMATS = ("1.1", "3.0")
+CURRENT = _codec.FORMAT_VERSION
+FORMATS = ("1.1", CURRENT)
 PAIR_TOPICS = ("/salsa/pairs", "/salsa/pairs/patch", "/salsa/pairs/edited", "/salsa/pairs/mask")
 
 
@@ -157,7 +159,7 @@ def same_pixels(v1: Path, v2: Path) -> tuple[int, int]:
             ok = (np.array_equal(pa["edited"][y:y + h, x:x + w], pb["edited"][y:y + h, x:x + w]) and np.array_equal(pa["mask"], pb["mask"])
                   and np.array_equal(pa["original"], pb["original"]) and np.array_equal(pb["edited"][outside], pb["original"][outside]))
             if not ok:
-                sys.exit(f"pair {pb['pair_id']}: the rebuilt pixels differ between 1.1 and 3.0")
+                sys.exit(f"pair {pb['pair_id']}: the rebuilt pixels differ between 1.1 and {CURRENT}")
             pixels += w * h
     return len(b), pixels
 
@@ -189,13 +191,13 @@ def main():
         rows[fmt] = row
     from salsa_workers.reader import open_dataset
 
-    ids = open_dataset(work / "ds-3.0").pairs().ids()
+    ids = open_dataset(work / f"ds-{CURRENT}").pairs().ids()
     sample = [ids[(i * 7919) % len(ids)] for i in range(a.fetches)]
     for fmt in FORMATS:
         rows[fmt]["fetch_s"] = fetch_latency(work / f"ds-{fmt}", sample, work)
-    compared, pixels = same_pixels(work / "ds-1.1", work / "ds-3.0")
+    compared, pixels = same_pixels(work / "ds-1.1", work / f"ds-{CURRENT}")
 
-    old, new = rows["1.1"], rows["3.0"]
+    old, new = rows["1.1"], rows[CURRENT]
     print(f"bag {bag.name} ({a.scenario}{', every person relevant' if a.all_relevant else ''}): {a.seconds:g} s, 1280x720 at 10 Hz, {old['items']} frames; {new['pairs']} pairs in both formats")
     print(f"{'':28}{'format 1.1 (whole)':>20}{'format 2.1 (patch)':>20}{'2.1 / 1.1':>12}   target")
     table = [
@@ -211,7 +213,7 @@ def main():
         o, n = get(old), get(new)
         print(f"{label:28}{fmt_value(o):>20}{fmt_value(n):>20}{n / o:>12.3f}   {target}")
     print("bytes per pair by the tallest edited person (box height):")
-    for name, n, per, ratio in by_person_height(work / "ds-3.0", old["stored"], new["stored"]):
+    for name, n, per, ratio in by_person_height(work / f"ds-{CURRENT}", old["stored"], new["stored"]):
         print(f"  {name:18}{n:6d} pairs   2.1: {per / 1e3:8.1f} kB a pair   2.1 / 1.1: {ratio:.3f}")
     print("where a pair's bytes go (kB a pair):")
     for topic in PAIR_TOPICS:

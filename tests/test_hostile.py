@@ -49,10 +49,14 @@ def pair_record(stored: bytes, pair_id: str, bag: str | None = None) -> bytes:
     return enc(pair_id) + enc(bag if bag is not None else old_bag) + rest
 
 
-def with_patch(stored: bytes, x: int, y: int, w: int, h: int) -> bytes:
-    """A stored PairRecord (3.0) with another patch rectangle: the 16 bytes before its last three
-    fields (the seam measure, the real fill share and the off-surface share, float64 each)."""
-    return stored[:-40] + struct.pack("<4I", x, y, w, h) + stored[-24:]
+def with_patch(stored: bytes, schema: str, x: int, y: int, w: int, h: int) -> bytes:
+    """A stored PairRecord with another patch rectangle: its four uint32 fields, found from the
+    record's end by the fields its schema has after them (measures, float64 each)."""
+    fields = [line.split()[:2] for line in schema.splitlines() if line.strip() and not line.startswith("#")]
+    after = fields[[name for _, name in fields].index("patch_height") + 1:]
+    assert after and all(t == "float64" for t, _ in after), after
+    tail = 8 * len(after)
+    return stored[:-(16 + tail)] + struct.pack("<4I", x, y, w, h) + stored[len(stored) - tail:]
 
 
 def frame_record(stored: bytes, bag: str | None = None, index: int | None = None) -> bytes:
@@ -78,17 +82,20 @@ def forged_png(w: int, h: int) -> bytes:
 def real(built_dataset):
     """One stored pair of the built dataset, with its frame: the raw parts a bundle carries."""
     by_topic: dict[str, dict[int, bytes]] = {}
+    pair_schema = ""
     for name in ("pairs.mcap", "frames.mcap"):
         with open(built_dataset / name, "rb") as f:
-            for _, ch, m in make_reader(f).iter_messages():
+            for schema, ch, m in make_reader(f).iter_messages():
                 by_topic.setdefault(ch.topic, {})[m.sequence] = bytes(m.data)
+                if ch.topic == "/salsa/pairs" and schema is not None:
+                    pair_schema = schema.data.decode()
     seq = min(by_topic["/salsa/pairs"])
     rec = by_topic["/salsa/pairs"][seq]
     (pid, bag), rest = split_strings(rec, 2)
     (index,) = struct.unpack_from("<I", rest)
     frame_seq = next(s for s, fr in by_topic["/salsa/frames"].items() if split_strings(fr, 1)[0][0] == bag and struct.unpack_from("<I", fr, 4 + len(bag))[0] == index)
     return {
-        "pair_id": pid.decode(), "bag": bag.decode(), "index": index, "record": rec,
+        "pair_id": pid.decode(), "bag": bag.decode(), "index": index, "record": rec, "schema": pair_schema,
         "frame": by_topic["/salsa/frames"][frame_seq],
         "jpeg": image_data(by_topic["/salsa/camera/compressed"][frame_seq]),
         "patch": image_data(by_topic["/salsa/pairs/patch"][seq]),
@@ -169,8 +176,8 @@ def test_hostile_pair_replies_write_nothing_outside_or_of_themselves(real, tmp_p
             ("salsa/evil/pairs", pair_bundle(real, record=pair_record(real["record"], GOOD_ID, bag="../../../"), frame=frame_record(real["frame"], bag="../../../"))),
             ("salsa/evil/pairs", pair_bundle(real, patch=forged_png(100_000, 100_000))),
             # A patch that would be pasted outside the frame, or over a rectangle not its size.
-            ("salsa/evil/pairs", pair_bundle(real, record=with_patch(good, 2**32 - 8, 0, 16, 16), patch=np_png(16, 16), mask=np_png(16, 16))),
-            ("salsa/evil/pairs", pair_bundle(real, record=with_patch(good, 0, 0, 16, 16), patch=np_png(17, 16), mask=np_png(16, 16))),
+            ("salsa/evil/pairs", pair_bundle(real, record=with_patch(good, real["schema"], 2**32 - 8, 0, 16, 16), patch=np_png(16, 16), mask=np_png(16, 16))),
+            ("salsa/evil/pairs", pair_bundle(real, record=with_patch(good, real["schema"], 0, 0, 16, 16), patch=np_png(17, 16), mask=np_png(16, 16))),
             ("salsa/evil/pairs", pair_bundle(real, mask=real["mask"][: len(real["mask"]) // 2])),
             ("salsa/evil/pairs", pair_bundle(real, original=b"not a jpeg at all")),
             ("salsa/evil/pairs", pair_bundle(real, frame=frame_record(real["frame"], index=real["index"] + 1))),

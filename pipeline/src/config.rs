@@ -236,7 +236,7 @@ pub struct BuildConfig {
     pub calibrate_per_bag: bool,
     pub calibration_frames: usize,
     pub calibration_min_people: usize,
-    /// The format of `pairs.mcap`: "3.0", edits stored as patches, or "1.1", each edited
+    /// The format of `pairs.mcap`: the current (`FORMAT_VERSION`), edits stored as patches, or "1.1", each edited
     /// image whole (for readers of 1.x, and to compare the two).
     pub pair_format: String,
     /// Each work item carries up to `nearby_frames` other frames of its bag, at most

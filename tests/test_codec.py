@@ -34,7 +34,7 @@ def item():
 def result():
     pair = {"pair_id": "p1", "variant": "object/0", "kind": "object", "category": "trash_can", "attributes": [], "contrast": "",
             "boxes": [[1.0, 2.0, 3.0, 4.0]], "path_distance": [0.5], "saliency_person": 30.0, "saliency_edited": 12.5,
-            "prompt_id": "trash_can", "prompt_version": "1", "seed": 2**63 + 1, "psnr_outside_mask": 100.0, "seam": 1.5, "real_fill_share": 0.25, "off_surface_share": 0.5, "verified": True,
+            "prompt_id": "trash_can", "prompt_version": "1", "seed": 2**63 + 1, "psnr_outside_mask": 100.0, "seam": 1.5, "real_fill_share": 0.25, "off_surface_share": 0.5, "cloned_share": 0.125, "verified": True,
             "drop_reason": "", "patch": (4, 5, 60, 70), "patch_png": b"\x89PNG...", "mask_png": b"\x89PNG.."}
     return {"item_id": "a.bag/3", "worker_id": "w1", "status": 0, "reason": "", "people": [], "backends_json": "{}",
             "timings_json": "{}", "pairs": [pair]}
@@ -104,7 +104,7 @@ def test_stubs_match_the_module():
         assert set(stub_methods) == real, set(stub_methods) ^ real
         for name, args in stub_methods.items():
             assert list(inspect.signature(getattr(_codec.Dataset, name)).parameters)[1:] == args, name
-    assert _codec.FORMAT_VERSION == "3.0"
+    assert _codec.FORMAT_VERSION == "3.1"
     # Every TypedDict field is a key the codec really gives.
     fields = {c.name: {a.target.id for a in c.body if isinstance(a, ast.AnnAssign)} for c in tree.body if isinstance(c, ast.ClassDef) and c.name in typed_dicts}
     decoded = _codec.decode_work_item(_codec.encode_work_item(item()))

@@ -71,7 +71,7 @@ def test_stock_reader_decodes_every_channel(make_bag, tmp_path):
             assert d.tier == {"NORMAL": 0, "SLOW_AVOID": 1, "STOP": 2, None: -1}[j["tier"]]
 
     m = meta["salsa.dataset"]
-    assert m["format_version"] == "3.0" and m["status"] == "complete" and m["tool_version"].startswith("salsa ")
+    assert m["format_version"] == "3.1" and m["status"] == "complete" and m["tool_version"].startswith("salsa ")
     bags = json.loads(m["bags"])
     assert bags[0]["name"] == bag.name and bags[0]["size"] == bag.stat().st_size
     import blake3  # noqa: F401  (installed with the test extras)

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 
 /// Major.minor of the dataset format (SPEC.md, "Versioning"): bump the major on any change
 /// a reader of the previous version would misread.
-pub const FORMAT_VERSION: &str = "3.0";
+pub const FORMAT_VERSION: &str = "3.1";
 
 /// The major of a `MAJOR.MINOR` format version; none when it is not one.
 pub fn major_version(version: &str) -> Option<u32> {

@@ -400,6 +400,7 @@ mod tests {
                 seam: 1.25,
                 real_fill_share: 0.75,
                 off_surface_share: 0.125,
+                cloned_share: 0.0625,
                 ..Default::default()
             },
         };
@@ -407,12 +408,14 @@ mod tests {
         // The last group of the layout is of the current major version or an older one.
         let major = crate::metadata::major_version;
         assert!(layout_lines().last().and_then(|(since, _)| major(since)) <= major(crate::FORMAT_VERSION));
-        // A 2.1 record ends at the share of real pixels, a 2.0 record at the seam: the fields
-        // after read back as unknown.
+        // A 3.0 record ends at the off-surface share, a 2.1 record at the share of real pixels,
+        // a 2.0 record at the seam: the fields after read back as unknown.
         let bytes = p.encode();
-        let v21 = PairRecord::decode(&bytes[..bytes.len() - 8]).unwrap();
+        let v30 = PairRecord::decode(&bytes[..bytes.len() - 8]).unwrap();
+        assert!(v30.pair.cloned_share.is_nan() && v30.pair.off_surface_share == 0.125);
+        let v21 = PairRecord::decode(&bytes[..bytes.len() - 16]).unwrap();
         assert!(v21.pair.off_surface_share.is_nan() && v21.pair.real_fill_share == 0.75);
-        let v2 = PairRecord::decode(&bytes[..bytes.len() - 16]).unwrap();
+        let v2 = PairRecord::decode(&bytes[..bytes.len() - 24]).unwrap();
         assert!(v2.pair.real_fill_share.is_nan() && v2.pair.seam == 1.25 && v2.pair.patch == p.pair.patch);
         // A 1.x record has no patch: it reads back with none, the rest the same.
         let v1 = PairRecord::decode(&p.encode_1x()).unwrap();
@@ -422,14 +425,15 @@ mod tests {
         expected.pair.seam = v1.pair.seam;
         expected.pair.real_fill_share = v1.pair.real_fill_share;
         expected.pair.off_surface_share = v1.pair.off_surface_share;
+        expected.pair.cloned_share = v1.pair.cloned_share;
         assert_eq!(format!("{v1:?}"), format!("{expected:?}"));
-        assert_eq!(p.encode().len(), p.encode_1x().len() + 40);
+        assert_eq!(p.encode().len(), p.encode_1x().len() + 48);
         // The JSON every reader shows: each stored field, the reshaped ones as SPEC.md says.
         let want = serde_json::json!({
             "pair_id": "x", "kind": "object", "bag": "a.bag", "frame_index": 4, "stamp_ns": 9, "variant": "",
             "category": "trash_can", "attributes": [], "contrast": null, "boxes": [[1.0, 2.0, 3.0, 4.0]], "path_distance": [0.3],
             "saliency": {"person": 0.0, "edited": 0.0}, "prompt_id": null, "prompt_version": null, "backends": {}, "seed": 7,
-            "psnr_outside_mask": 0.0, "seam": 1.25, "real_fill_share": 0.75, "off_surface_share": 0.125, "patch": {"x": 3, "y": 4, "width": 5, "height": 6},
+            "psnr_outside_mask": 0.0, "seam": 1.25, "real_fill_share": 0.75, "off_surface_share": 0.125, "cloned_share": 0.0625, "patch": {"x": 3, "y": 4, "width": 5, "height": 6},
             "verified": true, "worker_id": "w",
         });
         assert_eq!(p.to_json(), want);

@@ -154,6 +154,8 @@ macro_rules! work_records {
                 patch_png: Vec<u8>,
                 /// edit mask over the patch, 255 inside; empty when dropped
                 mask_png: Vec<u8>,
+                /// share of the removal's image fill that copies one place of the frame (its largest copied set of textured tiles, measures.py); 0: no image fill
+                cloned_share: f64,
             }
 
             /// One judge's verdict on one person in the edited scene of one pair.

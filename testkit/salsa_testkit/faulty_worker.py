@@ -59,7 +59,7 @@ def faulty(worker, spec: str) -> Callable[[bytes], list[bytes]]:
                 # result of this worker lies.
                 r["pairs"] = [{"pair_id": "0" * 20, "variant": "object-0", "kind": "object", "category": "trash_can", "attributes": [], "contrast": "",
                                "boxes": [[0.0, 0.0, 1.0, 1.0]], "path_distance": [0.5], "saliency_person": 0.0, "saliency_edited": 0.0, "prompt_id": "",
-                               "prompt_version": "", "seed": 1, "psnr_outside_mask": 100.0, "seam": 0.0, "real_fill_share": 0.0, "off_surface_share": 0.0, "verified": False, "drop_reason": "person_still_detected",
+                               "prompt_version": "", "seed": 1, "psnr_outside_mask": 100.0, "seam": 0.0, "real_fill_share": 0.0, "off_surface_share": 0.0, "cloned_share": 0.0, "verified": False, "drop_reason": "person_still_detected",
                                "patch": (0, 0, 0, 0), "patch_png": b"", "mask_png": b""}]
             out = _codec.encode_work_result(r)
         done += 1

@@ -73,7 +73,7 @@ def instant(worker, pairs_every: int = 24, pairs: int = 11, delay_s: float = 0.0
                             "category": CATEGORIES[k % len(CATEGORIES)] if kind == "object" else "",
                             "attributes": [] if kind == "object" else ["clothing"], "contrast": "", "boxes": [box], "path_distance": [0.2],
                             "saliency_person": 0.4, "saliency_edited": 0.3, "prompt_id": "", "prompt_version": "",
-                            "seed": _codec.derive_seed(seed, bag, index, variant), "psnr_outside_mask": 48.0, "seam": 2.0, "real_fill_share": 0.0, "off_surface_share": 0.0, "verified": True,
+                            "seed": _codec.derive_seed(seed, bag, index, variant), "psnr_outside_mask": 48.0, "seam": 2.0, "real_fill_share": 0.0, "off_surface_share": 0.0, "cloned_share": 0.0, "verified": True,
                             "drop_reason": "", "patch": (x0, y0, PATCH_W, PATCH_H), "patch_png": patch_png, "mask_png": mask_png})
         status = "pairs" if lucky else "no_relevant_people"
         result: _codec.WorkResult = {"item_id": item["item_id"], "worker_id": worker.worker_id, "status": _codec.STATUS_NAMES.index(status),

@@ -102,6 +102,7 @@ class Pair(TypedDict):
     patch: tuple[int, int, int, int]  # the rectangle of the frame holding every pixel the edit changed (SPEC.md, "Pairs")
     patch_png: bytes  # the edited pixels of the patch, lossless; empty when dropped
     mask_png: bytes  # edit mask over the patch, 255 inside; empty when dropped
+    cloned_share: float  # share of the removal's image fill that copies one place of the frame (its largest copied set of textured tiles, measures.py); 0: no image fill
 
 class Verdict(TypedDict):
     variant: str  # the pair whose edited scene was judged

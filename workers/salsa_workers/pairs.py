@@ -90,6 +90,14 @@ class Pair:
     # Of the removal's image fill, the share unlike the surfaces beside the hole (measures.py).
     off_surface_share: float = 0.0
 
+    @property
+    def cloned_share(self) -> float:
+        """Of the removal's image fill's textured tiles, the share its largest set copied from
+        one place of the frame makes up (`cloned_structure`); 0 without an image fill."""
+        if self.clone is None or self.clone.tiles == 0:
+            return 0.0
+        return round(self.clone.copied / self.clone.tiles, 4)
+
     def meta(self) -> dict:
         return {
             "pair_id": self.pair_id, "variant": self.variant, "kind": self.kind, "category": self.category,
@@ -99,7 +107,8 @@ class Pair:
             "saliency": {k: round(float(v), 3) for k, v in self.saliency.items()},
             "prompt_id": self.prompt_id, "prompt_version": self.prompt_version, "seed": self.seed,
             "psnr_outside_mask": round(self.psnr_outside_mask, 3), "seam": round(self.seam, 4),
-            "real_fill_share": round(self.real_fill_share, 4), "off_surface_share": round(self.off_surface_share, 4), "verified": self.verified,
+            "real_fill_share": round(self.real_fill_share, 4), "off_surface_share": round(self.off_surface_share, 4),
+            "cloned_share": self.cloned_share, "verified": self.verified,
             "drop_reason": self.drop_reason,
             "judged": self.judged,
         }

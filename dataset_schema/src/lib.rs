@@ -78,15 +78,15 @@ pub fn schemas() -> [(&'static str, std::borrow::Cow<'static, str>); 11] {
     [
         (frame::FRAME_SCHEMA_NAME, Borrowed(frame::FRAME_SCHEMA)),
         (image::IMAGE_SCHEMA_NAME, Borrowed(image::IMAGE_SCHEMA)),
-        (obstacles::OBSTACLES_SCHEMA_NAME, Borrowed(obstacles::OBSTACLES_SCHEMA)),
+        (obstacles::OBSTACLES_SCHEMA_NAME, Owned(obstacles::Obstacles::schema())),
         (pairs::PAIR_SCHEMA_NAME, Owned(pairs::pair_schema())),
         ("salsa_msgs/PairRecord (1.x)", Owned(pairs::pair_schema_1x())),
         (pairs::PEOPLE_SCHEMA_NAME, Owned(pairs::FramePeople::schema())),
         ("salsa_msgs/FramePeople (1.x, 2.x)", Owned(people::people_schema(people::PeopleLayout::Json))),
         (work::WORK_ITEM_SCHEMA_NAME, Owned(work::WorkItem::schema())),
         (work::WORK_RESULT_SCHEMA_NAME, Owned(work::WorkResult::schema())),
-        (bundle::PAIR_BUNDLE_SCHEMA_NAME, Borrowed(bundle::PAIR_BUNDLE_SCHEMA)),
-        (bundle::FRAME_BUNDLE_SCHEMA_NAME, Borrowed(bundle::FRAME_BUNDLE_SCHEMA)),
+        (bundle::PAIR_BUNDLE_SCHEMA_NAME, Owned(bundle::PairBundle::schema())),
+        (bundle::FRAME_BUNDLE_SCHEMA_NAME, Owned(bundle::FrameBundle::schema())),
     ]
 }
 

@@ -6,7 +6,7 @@ use crate::work::Pair;
 use crate::{Ros1Reader, Ros1Writer, SchemaResult};
 
 pub const PAIR_SCHEMA_NAME: &str = "salsa_msgs/PairRecord";
-pub const PEOPLE_SCHEMA_NAME: &str = "salsa_msgs/FramePeople";
+pub const PEOPLE_SCHEMA_NAME: &str = <FramePeople as crate::record::Message>::NAME;
 
 pub const TOPIC_PAIRS: &str = "/salsa/pairs";
 pub const TOPIC_PAIR_PATCH: &str = "/salsa/pairs/patch";

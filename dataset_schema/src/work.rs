@@ -6,8 +6,8 @@ use crate::record::{Invariants, Ros1Field};
 use crate::{Ros1Reader, Ros1Writer, SchemaError, SchemaResult};
 use serde::Serialize;
 
-pub const WORK_ITEM_SCHEMA_NAME: &str = "salsa_msgs/WorkItem";
-pub const WORK_RESULT_SCHEMA_NAME: &str = "salsa_msgs/WorkResult";
+pub const WORK_ITEM_SCHEMA_NAME: &str = <WorkItem as crate::record::Message>::NAME;
+pub const WORK_RESULT_SCHEMA_NAME: &str = <WorkResult as crate::record::Message>::NAME;
 
 pub const STATUS_PAIRS: u8 = 0;
 pub const STATUS_NO_PEOPLE: u8 = 1;

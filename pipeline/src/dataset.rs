@@ -13,7 +13,8 @@ use std::path::{Path, PathBuf};
 
 use dataset_schema::frame::{FRAME_SCHEMA, FRAME_SCHEMA_NAME};
 use dataset_schema::image::{IMAGE_SCHEMA, IMAGE_SCHEMA_NAME};
-use dataset_schema::obstacles::{Obstacles, OBSTACLES_SCHEMA, OBSTACLES_SCHEMA_NAME};
+use dataset_schema::obstacles::{Obstacles, OBSTACLES_SCHEMA_NAME};
+use dataset_schema::record::Message;
 use dataset_schema::{CompressedImage, DatasetMetadata, FrameRecord, METADATA_NAME, TOPIC_CAMERA, TOPIC_FRAMES, TOPIC_OBSTACLES};
 
 use crate::error::{SalsaError, SalsaResult};
@@ -44,8 +45,8 @@ impl Spool {
                 stamp_ns: f.record.stamp_ns,
                 radius_m: self.obstacle_radius_m,
                 grid_m: self.obstacle_grid_m,
-                xs: p.xs.clone(),
-                ys: p.ys.clone(),
+                x: p.xs.clone(),
+                y: p.ys.clone(),
             }
             .encode(),
             None => Vec::new(),
@@ -96,7 +97,7 @@ impl DatasetWriter {
         let none = BTreeMap::new();
         let camera_channel = mcap.add_channel(image_schema, TOPIC_CAMERA, "ros1", &none).map_err(mc)?;
         let frames_channel = mcap.add_channel(frame_schema, TOPIC_FRAMES, "ros1", &none).map_err(mc)?;
-        let obstacles_schema = mcap.add_schema(OBSTACLES_SCHEMA_NAME, "ros1msg", OBSTACLES_SCHEMA.as_bytes()).map_err(mc)?;
+        let obstacles_schema = mcap.add_schema(OBSTACLES_SCHEMA_NAME, "ros1msg", Obstacles::schema().as_bytes()).map_err(mc)?;
         let obstacles_channel = mcap.add_channel(obstacles_schema, TOPIC_OBSTACLES, "ros1", &none).map_err(mc)?;
         Ok(Self { dir: dir.to_owned(), partial, mcap, camera_channel, frames_channel, obstacles_channel, sequence: 0, spools: 0 })
     }

@@ -224,7 +224,7 @@ pub fn evaluate(dataset: &Path, predictions: &Predictions) -> SalsaResult<Evalua
     let mut obstacles = BTreeMap::new();
     for f in ds.frames() {
         if let Some(o) = ds.obstacles(f)? {
-            obstacles.insert(f.key(), PlanePoints { xs: o.xs, ys: o.ys });
+            obstacles.insert(f.key(), PlanePoints { xs: o.x, ys: o.y });
         }
     }
     let by_key: BTreeMap<(String, u32), &FrameRecord> = frames.iter().map(|f| ((f.bag.clone(), f.index), *f)).collect();

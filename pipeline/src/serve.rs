@@ -65,8 +65,15 @@ impl Served {
         let f = self.ds.frame_of(p);
         let (fmt, original) = self.ds.image(f).map_err(|e| e.to_string())?;
         let (patch_png, mask_png) = self.ds.pair_images(p).map_err(|e| e.to_string())?;
-        Ok(PairBundle { pair: self.ds.pair_record_bytes(p), frame: self.ds.frame_record_bytes(f), original_format: fmt, original, patch_png, mask_png }
-            .encode())
+        Ok(PairBundle {
+            pair: self.ds.pair_record_bytes(p).to_vec(),
+            frame: self.ds.frame_record_bytes(f).to_vec(),
+            original_format: fmt.to_owned(),
+            original: original.to_vec(),
+            patch_png: patch_png.to_vec(),
+            mask_png: mask_png.to_vec(),
+        }
+        .encode())
     }
 
     fn frame_bundle(&self, key: &(String, u32)) -> Result<Vec<u8>, String> {
@@ -81,7 +88,14 @@ impl Served {
                 &current
             }
         };
-        Ok(FrameBundle { frame: self.ds.frame_record_bytes(f), image_format: fmt, image, obstacles: self.ds.obstacles_bytes(f), people }.encode())
+        Ok(FrameBundle {
+            frame: self.ds.frame_record_bytes(f).to_vec(),
+            image_format: fmt.to_owned(),
+            image: image.to_vec(),
+            obstacles: self.ds.obstacles_bytes(f).to_vec(),
+            people: people.to_vec(),
+        }
+        .encode())
     }
 
     /// The payload of one reply.

@@ -205,8 +205,8 @@ proptest! {
             nearby: vec![dataset_schema::work::NearbyImage { stamp_ns: 2, image_format: "jpeg".into(), image: img.clone() }],
         };
         let good = match which {
-            0 => PairBundle { pair: &pair, frame: &frame, original_format: "jpeg", original: &img, patch_png: &[], mask_png: &[] }.encode(),
-            1 => FrameBundle { frame: &frame, image_format: "jpeg", image: &img, obstacles: &[], people: &people }.encode(),
+            0 => PairBundle { pair: pair.clone(), frame: frame.clone(), original_format: "jpeg".into(), original: img.clone(), patch_png: Vec::new(), mask_png: Vec::new() }.encode(),
+            1 => FrameBundle { frame: frame.clone(), image_format: "jpeg".into(), image: img.clone(), obstacles: Vec::new(), people: people.clone() }.encode(),
             2 => result.encode(),
             _ => item.encode(),
         };
@@ -214,8 +214,8 @@ proptest! {
         let start = Instant::now();
         let largest = largest_allocation(|| {
             match which {
-                0 => if let Ok(b) = PairBundle::decode(&bytes) { let _ = (PairRecord::decode(b.pair), FrameRecord::decode(b.frame)); },
-                1 => if let Ok(b) = FrameBundle::decode(&bytes) { let _ = (FrameRecord::decode(b.frame), FramePeople::decode(b.people)); },
+                0 => if let Ok(b) = PairBundle::decode(&bytes) { let _ = (PairRecord::decode(&b.pair), FrameRecord::decode(&b.frame)); },
+                1 => if let Ok(b) = FrameBundle::decode(&bytes) { let _ = (FrameRecord::decode(&b.frame), FramePeople::decode(&b.people)); },
                 2 => { let _ = WorkResult::decode(&bytes); }
                 _ => { let _ = WorkItem::decode(&bytes); }
             }

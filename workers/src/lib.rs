@@ -556,15 +556,15 @@ fn pair_id(bag: &str, frame_index: u32, stamp_ns: i64, variant: &str, dataset_se
 #[pyfunction]
 fn decode_pair_bundle<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyDict>> {
     let b = dataset_schema::bundle::PairBundle::decode(data).map_err(schema_err)?;
-    let rec = dataset_schema::pairs::PairRecord::decode(b.pair).map_err(schema_err)?;
-    let frame = FrameRecord::decode(b.frame).map_err(schema_err)?;
+    let rec = dataset_schema::pairs::PairRecord::decode(&b.pair).map_err(schema_err)?;
+    let frame = FrameRecord::decode(&b.frame).map_err(schema_err)?;
     let d = PyDict::new(py);
     d.set_item("meta", json_to_py(py, &rec.to_json())?)?;
     d.set_item("frame", json_to_py(py, &frame.to_json())?)?;
     d.set_item("original_format", b.original_format)?;
-    d.set_item("original", PyBytes::new(py, b.original))?;
-    d.set_item("patch_png", PyBytes::new(py, b.patch_png))?;
-    d.set_item("mask_png", PyBytes::new(py, b.mask_png))?;
+    d.set_item("original", PyBytes::new(py, &b.original))?;
+    d.set_item("patch_png", PyBytes::new(py, &b.patch_png))?;
+    d.set_item("mask_png", PyBytes::new(py, &b.mask_png))?;
     Ok(d)
 }
 
@@ -572,15 +572,15 @@ fn decode_pair_bundle<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, 
 #[pyfunction]
 fn decode_frame_bundle<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyDict>> {
     let b = dataset_schema::bundle::FrameBundle::decode(data).map_err(schema_err)?;
-    let frame = FrameRecord::decode(b.frame).map_err(schema_err)?;
+    let frame = FrameRecord::decode(&b.frame).map_err(schema_err)?;
     let d = PyDict::new(py);
     d.set_item("frame", json_to_py(py, &frame.to_json())?)?;
     d.set_item("image_format", b.image_format)?;
-    d.set_item("image", PyBytes::new(py, b.image))?;
+    d.set_item("image", PyBytes::new(py, &b.image))?;
     if b.people.is_empty() {
         d.set_item("people", py.None())?;
     } else {
-        let p = dataset_schema::pairs::FramePeople::decode(b.people).map_err(schema_err)?;
+        let p = dataset_schema::pairs::FramePeople::decode(&b.people).map_err(schema_err)?;
         d.set_item("people", p.people.to_py(py)?)?;
     }
     Ok(d)

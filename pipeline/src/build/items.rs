@@ -198,7 +198,7 @@ impl Frames {
         let (format, image) = self.image_of(i)?;
         let f = self.dataset.frame(&it.bag, it.index).expect("items are the dataset's frames");
         let obstacles = self.dataset.obstacles(f)?.unwrap_or_default();
-        let (obstacles_x, obstacles_y) = in_view(&it.camera, &obstacles.xs, &obstacles.ys);
+        let (obstacles_x, obstacles_y) = in_view(&it.camera, &obstacles.x, &obstacles.y);
         let bag_stamps = self.stamps.get(&it.bag).map_or(&[][..], Vec::as_slice);
         let mut nearby = Vec::new();
         for (stamp_ns, index) in nearby_choice(bag_stamps, it.stamp_ns, self.nearby_frames, self.nearby_ns) {

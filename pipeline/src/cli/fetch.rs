@@ -64,25 +64,25 @@ fn take_reply(out: &Path, key: &str, bytes: &[u8]) -> Result<bool, String> {
     match parsed {
         ReplyKey::Pair(_) | ReplyKey::Pairs => {
             let b = PairBundle::decode(bytes).map_err(|e| e.to_string())?;
-            let rec = PairRecord::decode(b.pair).map_err(|e| e.to_string())?;
-            let frame = FrameRecord::decode(b.frame).map_err(|e| e.to_string())?;
+            let rec = PairRecord::decode(&b.pair).map_err(|e| e.to_string())?;
+            let frame = FrameRecord::decode(&b.frame).map_err(|e| e.to_string())?;
             if let ReplyKey::Pair(id) = parsed {
                 if rec.pair.pair_id != id {
                     return Err(format!("the key names pair {id}, the record inside is pair {:?}", rec.pair.pair_id));
                 }
             }
-            let original = Original::decode(b.original, "original image")?;
-            let checked = check_pair(rec, Some(&frame), &original, b.patch_png, b.mask_png)?;
+            let original = Original::decode(&b.original, "original image")?;
+            let checked = check_pair(rec, Some(&frame), &original, &b.patch_png, &b.mask_png)?;
             write_pair_dir(out, &original, &checked).map_err(|e| e.to_string())?;
             Ok(true)
         }
         ReplyKey::Frame(bag, index) => {
             let b = FrameBundle::decode(bytes).map_err(|e| e.to_string())?;
-            let rec = FrameRecord::decode(b.frame).map_err(|e| e.to_string())?;
+            let rec = FrameRecord::decode(&b.frame).map_err(|e| e.to_string())?;
             if (rec.bag.as_str(), rec.index) != (bag, index) {
                 return Err(format!("the key names frame {bag} #{index}, the record inside is frame {:?} #{}", rec.bag, rec.index));
             }
-            write_frame_dir(out, &rec, b.image)?;
+            write_frame_dir(out, &rec, &b.image)?;
             Ok(false)
         }
     }

@@ -7,38 +7,7 @@ use crate::{Ros1Reader, Ros1Writer, SchemaError, SchemaResult};
 /// Number of future waypoints in a trajectory.
 pub const WAYPOINTS: usize = 8;
 
-pub const FRAME_SCHEMA_NAME: &str = "salsa_msgs/Frame";
-
-/// The ros1msg definition stored as the channel's schema. Readers need nothing else.
-pub const FRAME_SCHEMA: &str = "\
-# One labelled frame of a source bag (see dataset_schema/SPEC.md).
-# Units: metres, radians, nanoseconds. Trajectories are in the robot frame at the frame's
-# time: x forward, y left, yaw relative to the robot's heading, wrapped to [-pi, pi).
-int8 TIER_UNKNOWN=-1
-int8 TIER_NORMAL=0
-int8 TIER_SLOW_AVOID=1
-int8 TIER_STOP=2
-string bag                        # source bag file name
-uint32 index                      # frame index within its bag, after dropping
-string camera_topic               # source topic of the image
-int64 stamp_ns                    # bag record time of the image message
-string scan_topic                 # source LiDAR topic, empty when no scan
-int64 scan_stamp_ns               # record time of the scan, -1 when no scan
-salsa_msgs/Waypoint pose          # odometry pose at stamp_ns, in the odometry frame
-salsa_msgs/Waypoint[8] waypoints  # recorded future poses at stamp + i/rate, i = 1..8
-float64 clearance                 # m; NaN when unknown
-float64 future_min_clearance      # m; NaN when unknown
-int8 tier                         # TIER_*
-int8 near_collision               # -1 unknown, 0 false, 1 true
-int8 oracle_index                 # 0..24, -1 unknown
-salsa_msgs/Waypoint[] target      # 8 waypoints, or empty when unknown
-float64 weight                    # NaN when unknown
-================================================================================
-MSG: salsa_msgs/Waypoint
-float64 x
-float64 y
-float64 yaw
-";
+pub const FRAME_SCHEMA_NAME: &str = <FrameRecord as crate::record::Message>::NAME;
 
 crate::ros1_records! {
     /// A pose in the plane: m, m, rad.
@@ -74,146 +43,138 @@ impl Tier {
             Tier::Stop => "STOP",
         }
     }
-    fn code(t: Option<Tier>) -> i8 {
-        match t {
-            None => -1,
-            Some(Tier::Normal) => 0,
-            Some(Tier::SlowAvoid) => 1,
-            Some(Tier::Stop) => 2,
+}
+
+crate::ros1_records! {
+    /// One labelled frame of a source bag (see dataset_schema/SPEC.md).
+    /// Units: metres, radians, nanoseconds. Trajectories are in the robot frame at the frame's
+    /// time: x forward, y left, yaw relative to the robot's heading, wrapped to [-pi, pi).
+    message FrameRecord ("salsa_msgs/Frame", align 34) {
+        @const "int8 TIER_UNKNOWN=-1";
+        @const "int8 TIER_NORMAL=0";
+        @const "int8 TIER_SLOW_AVOID=1";
+        @const "int8 TIER_STOP=2";
+        /// source bag file name
+        bag: String,
+        /// frame index within its bag, after dropping
+        index: u32,
+        /// source topic of the image
+        camera_topic: String,
+        /// bag record time of the image message
+        stamp_ns: i64,
+        /// source LiDAR topic, empty when no scan
+        scan_topic: Option<String> as EmptyIsNone,
+        /// record time of the scan, -1 when no scan
+        scan_stamp_ns: Option<i64> as NegativeIsNone,
+        /// odometry pose at stamp_ns, in the odometry frame
+        pose: Waypoint,
+        /// recorded future poses at stamp + i/rate, i = 1..8
+        waypoints: [Waypoint; WAYPOINTS],
+        /// m; NaN when unknown
+        clearance: Option<f64> as NanIsNone,
+        /// m; NaN when unknown
+        future_min_clearance: Option<f64> as NanIsNone,
+        /// TIER_*
+        tier: Option<Tier> as TierCode,
+        /// -1 unknown, 0 false, 1 true
+        near_collision: Option<bool> as TriState,
+        /// 0..24, -1 unknown
+        oracle_index: Option<u8> as NegativeIsNone,
+        /// 8 waypoints, or empty when unknown
+        target: Option<[Waypoint; WAYPOINTS]>,
+        /// NaN when unknown
+        weight: Option<f64> as NanIsNone,
+    }
+}
+
+impl crate::record::Invariants for FrameRecord {}
+
+/// frames.mcap's unknowns are sentinels, fixed since 1.0: these are their codecs
+/// (`record::Codec`), `None` on one side and NaN, -1 or an empty string on the other.
+macro_rules! sentinel_codec {
+    ($codec:ident, $t:ty, $ros:literal, $size:literal, |$w:ident, $v:ident| $write:expr, |$r:ident, $field:ident| $read:expr) => {
+        impl crate::record::Codec<Option<$t>> for $codec {
+            fn ros_type() -> String {
+                $ros.to_owned()
+            }
+            fn min_size() -> usize {
+                $size
+            }
+            fn write($v: &Option<$t>, $w: &mut Ros1Writer) {
+                $write
+            }
+            fn read($r: &mut Ros1Reader<'_>, $field: &'static str) -> SchemaResult<Option<$t>> {
+                $read
+            }
         }
-    }
-    fn from_code(c: i8) -> SchemaResult<Option<Tier>> {
-        Ok(match c {
-            -1 => None,
-            0 => Some(Tier::Normal),
-            1 => Some(Tier::SlowAvoid),
-            2 => Some(Tier::Stop),
-            v => return Err(SchemaError::BadValue { context: FRAME_SCHEMA_NAME, field: "tier", value: v.to_string(), expected: "-1, 0, 1 or 2" }),
-        })
-    }
+    };
 }
 
-/// One labelled frame. `None` is "unknown" (JSON null; NaN or -1 on the wire).
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct FrameRecord {
-    pub bag: String,
-    pub index: u32,
-    pub camera_topic: String,
-    pub stamp_ns: i64,
-    pub scan_topic: Option<String>,
-    pub scan_stamp_ns: Option<i64>,
-    pub pose: Waypoint,
-    pub waypoints: [Waypoint; WAYPOINTS],
-    pub clearance: Option<f64>,
-    pub future_min_clearance: Option<f64>,
-    pub tier: Option<Tier>,
-    pub near_collision: Option<bool>,
-    pub oracle_index: Option<u8>,
-    pub target: Option<[Waypoint; WAYPOINTS]>,
-    pub weight: Option<f64>,
-}
+/// NaN is unknown.
+pub struct NanIsNone;
+/// An empty string is none.
+pub struct EmptyIsNone;
+/// A negative value (written -1) is unknown.
+pub struct NegativeIsNone;
+/// `int8` -1 unknown, 0 false, 1 true.
+pub struct TriState;
+/// `int8` `TIER_*`.
+pub struct TierCode;
 
-fn opt_f64(v: f64) -> Option<f64> {
-    if v.is_nan() {
-        None
-    } else {
-        Some(v)
+sentinel_codec!(NanIsNone, f64, "float64", 8, |w, v| w.f64(v.unwrap_or(f64::NAN)), |r, field| {
+    let v = r.f64(field)?;
+    Ok((!v.is_nan()).then_some(v))
+});
+sentinel_codec!(EmptyIsNone, String, "string", 4, |w, v| w.string(v.as_deref().unwrap_or("")), |r, field| {
+    let v = r.string(field)?;
+    Ok((!v.is_empty()).then(|| v.to_owned()))
+});
+sentinel_codec!(NegativeIsNone, i64, "int64", 8, |w, v| w.i64(v.unwrap_or(-1)), |r, field| {
+    let v = r.i64(field)?;
+    Ok((v >= 0).then_some(v))
+});
+sentinel_codec!(NegativeIsNone, u8, "int8", 1, |w, v| w.i8(v.map(|i| i as i8).unwrap_or(-1)), |r, field| {
+    let v = r.i8(field)?;
+    Ok((v >= 0).then_some(v as u8))
+});
+sentinel_codec!(
+    TriState,
+    bool,
+    "int8",
+    1,
+    |w, v| w.i8(match v {
+        None => -1,
+        Some(false) => 0,
+        Some(true) => 1,
+    }),
+    |r, field| match r.i8(field)? {
+        -1 => Ok(None),
+        0 => Ok(Some(false)),
+        1 => Ok(Some(true)),
+        v => Err(SchemaError::BadValue { context: r.context(), field, value: v.to_string(), expected: "-1, 0 or 1" }),
     }
-}
+);
+sentinel_codec!(
+    TierCode,
+    Tier,
+    "int8",
+    1,
+    |w, v| w.i8(match v {
+        None => -1,
+        Some(Tier::Normal) => 0,
+        Some(Tier::SlowAvoid) => 1,
+        Some(Tier::Stop) => 2,
+    }),
+    |r, field| match r.i8(field)? {
+        -1 => Ok(None),
+        0 => Ok(Some(Tier::Normal)),
+        1 => Ok(Some(Tier::SlowAvoid)),
+        2 => Ok(Some(Tier::Stop)),
+        v => Err(SchemaError::BadValue { context: r.context(), field, value: v.to_string(), expected: "-1, 0, 1 or 2" }),
+    }
+);
 
 impl FrameRecord {
-    pub fn encode(&self) -> Vec<u8> {
-        let mut w = Ros1Writer::with_capacity(512);
-        w.string(&self.bag);
-        w.u32(self.index);
-        w.string(&self.camera_topic);
-        w.i64(self.stamp_ns);
-        w.string(self.scan_topic.as_deref().unwrap_or(""));
-        w.i64(self.scan_stamp_ns.unwrap_or(-1));
-        crate::record::Ros1Field::write(&self.pose, &mut w);
-        for p in &self.waypoints {
-            crate::record::Ros1Field::write(p, &mut w);
-        }
-        w.f64(self.clearance.unwrap_or(f64::NAN));
-        w.f64(self.future_min_clearance.unwrap_or(f64::NAN));
-        w.i8(Tier::code(self.tier));
-        w.i8(match self.near_collision {
-            None => -1,
-            Some(false) => 0,
-            Some(true) => 1,
-        });
-        w.i8(self.oracle_index.map(|i| i as i8).unwrap_or(-1));
-        match &self.target {
-            None => w.u32(0),
-            Some(t) => {
-                w.u32(WAYPOINTS as u32);
-                for p in t {
-                    crate::record::Ros1Field::write(p, &mut w);
-                }
-            }
-        }
-        w.f64(self.weight.unwrap_or(f64::NAN));
-        w.into_inner()
-    }
-
-    pub fn decode(data: &[u8]) -> SchemaResult<Self> {
-        let mut r = Ros1Reader::new(data, FRAME_SCHEMA_NAME);
-        let bag = r.string("bag")?.to_owned();
-        let index = r.u32("index")?;
-        let camera_topic = r.string("camera_topic")?.to_owned();
-        let stamp_ns = r.i64("stamp_ns")?;
-        let scan_topic = r.string("scan_topic")?;
-        let scan_topic = (!scan_topic.is_empty()).then(|| scan_topic.to_owned());
-        let scan_stamp_ns = r.i64("scan_stamp_ns")?;
-        let pose = <Waypoint as crate::record::Ros1Field>::read(&mut r, "waypoint")?;
-        let mut waypoints = [Waypoint::default(); WAYPOINTS];
-        for p in waypoints.iter_mut() {
-            *p = <Waypoint as crate::record::Ros1Field>::read(&mut r, "waypoint")?;
-        }
-        let clearance = opt_f64(r.f64("clearance")?);
-        let future_min_clearance = opt_f64(r.f64("future_min_clearance")?);
-        let tier = Tier::from_code(r.i8("tier")?)?;
-        let near_collision = match r.i8("near_collision")? {
-            -1 => None,
-            0 => Some(false),
-            1 => Some(true),
-            v => return Err(SchemaError::BadValue { context: FRAME_SCHEMA_NAME, field: "near_collision", value: v.to_string(), expected: "-1, 0 or 1" }),
-        };
-        let oracle = r.i8("oracle_index")?;
-        let oracle_index = (oracle >= 0).then_some(oracle as u8);
-        let n = r.array_len("target", 24)?;
-        let target = match n {
-            0 => None,
-            WAYPOINTS => {
-                let mut t = [Waypoint::default(); WAYPOINTS];
-                for p in t.iter_mut() {
-                    *p = <Waypoint as crate::record::Ros1Field>::read(&mut r, "waypoint")?;
-                }
-                Some(t)
-            }
-            found => return Err(SchemaError::BadLength { context: FRAME_SCHEMA_NAME, field: "target", expected: WAYPOINTS, found }),
-        };
-        let weight = opt_f64(r.f64("weight")?);
-        r.finish()?;
-        Ok(Self {
-            bag,
-            index,
-            camera_topic,
-            stamp_ns,
-            scan_topic,
-            scan_stamp_ns: (scan_stamp_ns >= 0).then_some(scan_stamp_ns),
-            pose,
-            waypoints,
-            clearance,
-            future_min_clearance,
-            tier,
-            near_collision,
-            oracle_index,
-            target,
-            weight,
-        })
-    }
-
     /// The `salsa inspect frames --json` object (field set fixed by the spec).
     pub fn to_json(&self) -> serde_json::Value {
         let traj = |t: &[Waypoint; WAYPOINTS]| -> serde_json::Value { t.iter().map(|p| serde_json::json!([p.x, p.y, p.yaw])).collect() };
@@ -266,6 +227,38 @@ mod tests {
         }
     }
 
+    /// The bytes of a labelled and an unlabelled frame as format 1.0's hand-written encoder
+    /// wrote them: the declared record stores the same.
+    #[test]
+    fn the_declaration_stores_the_bytes_of_1_0() {
+        let golden = |parts: &[&str]| parts.concat();
+        let labelled = golden(&[
+            "05000000612e62616703000000070000002f63616d6572617b806e8774010000100000002f76656c6f64796e655f706f",
+            "696e747364806e8774010000000000000000f03f0000000000000040000000000000e03f9a9999999999d93f7b14ae47",
+            "e17a843f7b14ae47e17a94bf9a9999999999e93f7b14ae47e17a843f7b14ae47e17a94bf343333333333f33f7b14ae47",
+            "e17a843f7b14ae47e17a94bf9a9999999999f93f7b14ae47e17a843f7b14ae47e17a94bf00000000000000407b14ae47",
+            "e17a843f7b14ae47e17a94bf34333333333303407b14ae47e17a843f7b14ae47e17a94bf67666666666606407b14ae47",
+            "e17a843f7b14ae47e17a94bf9a999999999909407b14ae47e17a843f7b14ae47e17a94bfe17a14ae47e1da3f9a999999",
+            "9999c93f010118080000009a9999999999d93f7b14ae47e17a843f7b14ae47e17a94bf9a9999999999e93f7b14ae47e1",
+            "7a843f7b14ae47e17a94bf343333333333f33f7b14ae47e17a843f7b14ae47e17a94bf9a9999999999f93f7b14ae47e1",
+            "7a843f7b14ae47e17a94bf00000000000000407b14ae47e17a843f7b14ae47e17a94bf34333333333303407b14ae47e1",
+            "7a843f7b14ae47e17a94bf67666666666606407b14ae47e17a843f7b14ae47e17a94bf9a999999999909407b14ae47e1",
+            "7a843f7b14ae47e17a94bf0000000000001440",
+        ]);
+        let unknown = golden(&[
+            "05000000612e62616703000000070000002f63616d6572617b806e877401000000000000ffffffffffffffff00000000",
+            "0000f03f0000000000000040000000000000e03f9a9999999999d93f7b14ae47e17a843f7b14ae47e17a94bf9a999999",
+            "9999e93f7b14ae47e17a843f7b14ae47e17a94bf343333333333f33f7b14ae47e17a843f7b14ae47e17a94bf9a999999",
+            "9999f93f7b14ae47e17a843f7b14ae47e17a94bf00000000000000407b14ae47e17a843f7b14ae47e17a94bf34333333",
+            "333303407b14ae47e17a843f7b14ae47e17a94bf67666666666606407b14ae47e17a843f7b14ae47e17a94bf9a999999",
+            "999909407b14ae47e17a843f7b14ae47e17a94bf000000000000f87f000000000000f87fffffff000000000000000000",
+            "00f87f",
+        ]);
+        let hex = |b: Vec<u8>| b.iter().map(|x| format!("{x:02x}")).collect::<String>();
+        assert_eq!(hex(sample(true).encode()), labelled);
+        assert_eq!(hex(sample(false).encode()), unknown);
+    }
+
     #[test]
     fn unknown_values_are_json_null() {
         let j = sample(false).to_json();
@@ -273,6 +266,19 @@ mod tests {
             assert!(j[k].is_null(), "{k} should be null: {j}");
         }
         assert_eq!(j["waypoints"].as_array().unwrap().len(), 8);
+    }
+
+    #[test]
+    fn a_sentinel_out_of_range_is_refused_naming_the_field() {
+        let buf = sample(true).encode();
+        // From the end: weight (8), target (4 + 8 waypoints of 24), oracle index, near collision, tier.
+        let tier = buf.len() - 8 - (4 + 8 * 24) - 3;
+        for (at, field) in [(tier, "tier"), (tier + 1, "near_collision")] {
+            let mut bad = buf.clone();
+            bad[at] = 7;
+            let err = FrameRecord::decode(&bad).unwrap_err().to_string();
+            assert!(err.contains(field) && err.contains("salsa_msgs/Frame") && err.contains('7'), "{err}");
+        }
     }
 
     #[test]

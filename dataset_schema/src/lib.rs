@@ -76,7 +76,7 @@ pub fn schemas() -> [(&'static str, std::borrow::Cow<'static, str>); 11] {
     use record::Message;
     use std::borrow::Cow::{Borrowed, Owned};
     [
-        (frame::FRAME_SCHEMA_NAME, Borrowed(frame::FRAME_SCHEMA)),
+        (frame::FRAME_SCHEMA_NAME, Owned(frame::FrameRecord::schema())),
         (image::IMAGE_SCHEMA_NAME, Borrowed(image::IMAGE_SCHEMA)),
         (obstacles::OBSTACLES_SCHEMA_NAME, Owned(obstacles::Obstacles::schema())),
         (pairs::PAIR_SCHEMA_NAME, Owned(pairs::pair_schema())),

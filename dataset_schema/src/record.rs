@@ -337,6 +337,50 @@ pub fn schema_text(header: &[&str], definition: &str, nested: &[Nested]) -> Stri
     s
 }
 
+/// How a field is stored where its type's own encoding is not the one the format fixed: a
+/// declaration's `field: Type as Codec` (frames.mcap's unknowns are sentinels such as NaN or
+/// -1, fixed since 1.0). A field without one is stored as its type says ([`Direct`]).
+pub trait Codec<T> {
+    fn ros_type() -> String;
+    fn min_size() -> usize;
+    fn write(value: &T, w: &mut Ros1Writer);
+    fn read(r: &mut Ros1Reader<'_>, field: &'static str) -> SchemaResult<T>;
+    fn nested(_out: &mut Vec<Nested>) {}
+}
+
+/// A field stored as its type's [`Ros1Field`] encoding.
+pub struct Direct;
+
+impl<T: Ros1Field> Codec<T> for Direct {
+    fn ros_type() -> String {
+        T::ros_type()
+    }
+    fn min_size() -> usize {
+        T::min_size()
+    }
+    fn write(value: &T, w: &mut Ros1Writer) {
+        value.write(w)
+    }
+    fn read(r: &mut Ros1Reader<'_>, field: &'static str) -> SchemaResult<T> {
+        T::read(r, field)
+    }
+    fn nested(out: &mut Vec<Nested>) {
+        T::nested(out)
+    }
+}
+
+/// A declared field's codec: the one it names, or [`Direct`].
+#[doc(hidden)]
+#[macro_export]
+macro_rules! codec_of {
+    ($ty:ty) => {
+        $crate::record::Direct
+    };
+    ($ty:ty, $codec:ty) => {
+        $codec
+    };
+}
+
 /// Declares records: each is a struct (Debug, Clone, PartialEq, Default) whose fields are
 /// ros1msg fields in order, a [`Message`] with its schema, and `encode`/`decode`. The form:
 ///
@@ -347,6 +391,7 @@ pub fn schema_text(header: &[&str], definition: &str, nested: &[Nested]) -> Stri
 ///     @const "uint8 STATUS_X=0" # "comment";
 ///     /// the field's comment
 ///     field: Type,
+///     other: Option<f64> as NanIsNone,   // stored by a `Codec` other than its type's own
 /// }
 /// ```
 #[macro_export]
@@ -358,7 +403,7 @@ macro_rules! ros1_records {
             $(@const $const_line:literal $(# $const_comment:literal)?;)*
             $(
                 $(#[doc = $field_doc:literal])*
-                $field:ident : $ty:ty,
+                $field:ident : $ty:ty $(as $codec:ty)?,
             )*
         }
     )*) => {$(
@@ -397,19 +442,19 @@ macro_rules! ros1_records {
                 $ros_name.to_owned()
             }
             fn min_size() -> usize {
-                0 $(+ <$ty as $crate::record::Ros1Field>::min_size())*
+                0 $(+ <$crate::codec_of!($ty $(, $codec)?) as $crate::record::Codec<$ty>>::min_size())*
             }
             fn write(&self, _w: &mut $crate::Ros1Writer) {
-                $($crate::record::Ros1Field::write(&self.$field, _w);)*
+                $(<$crate::codec_of!($ty $(, $codec)?) as $crate::record::Codec<$ty>>::write(&self.$field, _w);)*
             }
             fn read(_r: &mut $crate::Ros1Reader<'_>, _field: &'static str) -> $crate::SchemaResult<Self> {
-                let v = Self { $($field: <$ty as $crate::record::Ros1Field>::read(_r, $crate::record::wire_name(stringify!($field)))?,)* };
+                let v = Self { $($field: <$crate::codec_of!($ty $(, $codec)?) as $crate::record::Codec<$ty>>::read(_r, $crate::record::wire_name(stringify!($field)))?,)* };
                 $crate::record::Invariants::check(&v)?;
                 Ok(v)
             }
             fn nested(out: &mut Vec<$crate::record::Nested>) {
                 $crate::record::push_nested(out, $crate::record::Nested { name: $ros_name, definition: <Self as $crate::record::Message>::definition });
-                $(<$ty as $crate::record::Ros1Field>::nested(out);)*
+                $(<$crate::codec_of!($ty $(, $codec)?) as $crate::record::Codec<$ty>>::nested(out);)*
             }
         }
 
@@ -419,14 +464,14 @@ macro_rules! ros1_records {
                 let mut s = String::new();
                 $(s.push_str(&$crate::record::schema_line($const_line, concat!("", $($const_comment)?), $align));)*
                 $(
-                    let declaration = format!("{} {}", <$ty as $crate::record::Ros1Field>::ros_type(), $crate::record::wire_name(stringify!($field)));
+                    let declaration = format!("{} {}", <$crate::codec_of!($ty $(, $codec)?) as $crate::record::Codec<$ty>>::ros_type(), $crate::record::wire_name(stringify!($field)));
                     s.push_str(&$crate::record::schema_line(&declaration, &$crate::record::doc_text(&[$($field_doc),*]), $align));
                 )*
                 s
             }
             fn schema() -> String {
                 let mut nested = Vec::new();
-                $(<$ty as $crate::record::Ros1Field>::nested(&mut nested);)*
+                $(<$crate::codec_of!($ty $(, $codec)?) as $crate::record::Codec<$ty>>::nested(&mut nested);)*
                 $crate::record::schema_text(&[$($doc),*], &<Self as $crate::record::Message>::definition(), &nested)
             }
         }

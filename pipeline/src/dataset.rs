@@ -11,7 +11,7 @@ use std::fs::File;
 use std::io::{BufReader, BufWriter, Read, Seek, Write};
 use std::path::{Path, PathBuf};
 
-use dataset_schema::frame::{FRAME_SCHEMA, FRAME_SCHEMA_NAME};
+use dataset_schema::frame::FRAME_SCHEMA_NAME;
 use dataset_schema::image::{IMAGE_SCHEMA, IMAGE_SCHEMA_NAME};
 use dataset_schema::obstacles::{Obstacles, OBSTACLES_SCHEMA_NAME};
 use dataset_schema::record::Message;
@@ -93,7 +93,7 @@ impl DatasetWriter {
             .create(BufWriter::with_capacity(1 << 20, file))
             .map_err(mc)?;
         let image_schema = mcap.add_schema(IMAGE_SCHEMA_NAME, "ros1msg", IMAGE_SCHEMA.as_bytes()).map_err(mc)?;
-        let frame_schema = mcap.add_schema(FRAME_SCHEMA_NAME, "ros1msg", FRAME_SCHEMA.as_bytes()).map_err(mc)?;
+        let frame_schema = mcap.add_schema(FRAME_SCHEMA_NAME, "ros1msg", FrameRecord::schema().as_bytes()).map_err(mc)?;
         let none = BTreeMap::new();
         let camera_channel = mcap.add_channel(image_schema, TOPIC_CAMERA, "ros1", &none).map_err(mc)?;
         let frames_channel = mcap.add_channel(frame_schema, TOPIC_FRAMES, "ros1", &none).map_err(mc)?;

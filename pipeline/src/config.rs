@@ -94,11 +94,13 @@ impl Mount {
     }
 }
 
-/// A pinhole camera: intrinsics in pixels, mount of the camera body (x forward, y left, z up;
-/// the optical axis along x) in base_link.
+/// A robot profile's camera as `robots.toml` writes it: intrinsics in pixels, mount of the
+/// camera body (x forward, y left, z up; the optical axis along x) in base_link. Work items
+/// carry it as the declared `salsa_msgs/CameraModel` (`RobotProfile::camera_model`, the one
+/// conversion), with the robot's base height and where each part came from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct CameraModel {
+pub struct CameraProfile {
     pub width: u32,
     pub height: u32,
     pub fx: f64,
@@ -138,7 +140,7 @@ pub struct RobotProfile {
     /// Height of base_link above the ground plane (m).
     pub base_height_m: f64,
     pub footprint: Footprint,
-    pub camera: CameraModel,
+    pub camera: CameraProfile,
 }
 
 impl RobotProfile {

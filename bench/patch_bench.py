@@ -37,8 +37,8 @@ from pathlib import Path
 import numpy as np
 
 from salsa_testkit.people import default_video
-from salsa_workers import _codec
 from salsa_testkit.scandgen import generate
+from salsa_workers import _codec
 
 # Identity variants take people from the test kit's vtest person bank, as in the tests.
 os.environ.setdefault("SALSA_PERSON_BANK", str(default_video()))

@@ -4,9 +4,7 @@
 //! this module reads the older form into those messages, so every verb reads one type
 //! whatever the dataset's version, and writes it for `[build] pair_format = "1.1"`.
 
-use std::collections::BTreeMap;
-
-use serde::{Deserialize, Serialize};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::pairs::{DroppedPair, FramePeople};
 use crate::work::{PlacedObject, Verdict};
@@ -80,11 +78,54 @@ struct PersonJson {
     #[serde(default)]
     contact_source: Option<String>,
     /// Per variant, per judge.
-    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
-    judged: BTreeMap<String, BTreeMap<String, VerdictJson>>,
+    #[serde(default, skip_serializing_if = "Ordered::is_empty")]
+    judged: Ordered<Ordered<VerdictJson>>,
     /// Per variant.
-    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
-    objects: BTreeMap<String, ObjectJson>,
+    #[serde(default, skip_serializing_if = "Ordered::is_empty")]
+    objects: Ordered<ObjectJson>,
+}
+
+/// A JSON object's entries in the order its text has them: the workers wrote each person's
+/// maps in the order they made the pairs and asked the judges, the order 3.0's lists keep.
+#[derive(Debug, Clone, PartialEq)]
+struct Ordered<V>(Vec<(String, V)>);
+
+impl<V> Default for Ordered<V> {
+    fn default() -> Self {
+        Ordered(Vec::new())
+    }
+}
+
+impl<V> Ordered<V> {
+    fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+}
+
+impl<'de, V: Deserialize<'de>> Deserialize<'de> for Ordered<V> {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Entries<V>(std::marker::PhantomData<V>);
+        impl<'de, V: Deserialize<'de>> serde::de::Visitor<'de> for Entries<V> {
+            type Value = Ordered<V>;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a JSON object")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<Self::Value, A::Error> {
+                let mut entries = Vec::new();
+                while let Some(entry) = map.next_entry()? {
+                    entries.push(entry);
+                }
+                Ok(Ordered(entries))
+            }
+        }
+        d.deserialize_map(Entries(std::marker::PhantomData))
+    }
+}
+
+impl<V: Serialize> Serialize for Ordered<V> {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_map(self.0.iter().map(|(k, v)| (k, v)))
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -124,13 +165,15 @@ impl From<PersonJson> for crate::work::Person {
     fn from(p: PersonJson) -> Self {
         let judged = p
             .judged
+            .0
             .into_iter()
             .flat_map(|(variant, judges)| {
-                judges.into_iter().map(move |(judge, v)| Verdict { variant: variant.clone(), judge, role: v.role, person: v.person, score: v.score })
+                judges.0.into_iter().map(move |(judge, v)| Verdict { variant: variant.clone(), judge, role: v.role, person: v.person, score: v.score })
             })
             .collect();
         let objects = p
             .objects
+            .0
             .into_iter()
             .map(|(variant, o)| PlacedObject {
                 variant,
@@ -164,9 +207,13 @@ impl From<PersonJson> for crate::work::Person {
 
 impl From<&crate::work::Person> for PersonJson {
     fn from(p: &crate::work::Person) -> Self {
-        let mut judged: BTreeMap<String, BTreeMap<String, VerdictJson>> = BTreeMap::new();
+        let mut judged: Ordered<Ordered<VerdictJson>> = Ordered::default();
         for v in &p.judged {
-            judged.entry(v.variant.clone()).or_default().insert(v.judge.clone(), VerdictJson { role: v.role.clone(), person: v.person, score: v.score });
+            let verdict = (v.judge.clone(), VerdictJson { role: v.role.clone(), person: v.person, score: v.score });
+            match judged.0.iter_mut().find(|(variant, _)| *variant == v.variant) {
+                Some((_, judges)) => judges.0.push(verdict),
+                None => judged.0.push((v.variant.clone(), Ordered(vec![verdict]))),
+            }
         }
         let objects = p
             .objects
@@ -181,7 +228,7 @@ impl From<&crate::work::Person> for PersonJson {
                 };
                 (o.variant.clone(), json)
             })
-            .collect();
+            .collect::<Vec<_>>();
         PersonJson {
             bbox: p.r#box,
             score: p.score,
@@ -198,7 +245,7 @@ impl From<&crate::work::Person> for PersonJson {
             contact_px: p.contact_px,
             contact_source: p.contact_source.clone(),
             judged,
-            objects,
+            objects: Ordered(objects),
         }
     }
 }
@@ -302,10 +349,10 @@ mod tests {
         assert_eq!(f.people.len(), 2);
         let p = &f.people[0];
         assert_eq!((p.r#box, p.ground, p.ground_source.as_deref()), ([10.0, 20.0, 30.5, 80.0], Some([4.2, -0.3]), Some("lidar")));
-        // The maps become lists in variant, then judge, order.
+        // The maps become lists in the order of the text (the order the workers gave them).
         assert_eq!(
             p.judged.iter().map(|v| (v.variant.as_str(), v.judge.as_str(), v.person)).collect::<Vec<_>>(),
-            [("object/0", "hog", false), ("object/0", "ssdlite", false)]
+            [("object/0", "ssdlite", false), ("object/0", "hog", false)]
         );
         assert_eq!((p.objects[0].variant.as_str(), p.objects[0].height_px), ("object/0", 55.1));
         assert!(p.objects[1].distance_m.is_nan() && p.objects[1].source.is_empty());

@@ -11,6 +11,8 @@ import cv2
 import numpy as np
 import pytest
 
+from salsa_workers.masks import grow as grow_mask
+
 ROOT = Path(__file__).resolve().parents[1]
 WAYPOINTS = [[2.0 * i, 0.0, 0.0] for i in range(1, 9)]
 
@@ -81,7 +83,7 @@ def test_pair_counts_follow_the_people_rule(results):
 def test_outside_the_mask_nothing_changes(results, frames, generator):
     for k, r in results.items():
         for p in r.pairs:
-            grown = generator._dilate(p.mask, 3) if p.mask.any() else p.mask
+            grown = grow_mask(p.mask, 3) if p.mask.any() else p.mask
             assert np.array_equal(frames[k][grown == 0], p.edited[grown == 0]), (k, p.variant)
             assert p.psnr_outside_mask >= 60
             if p.kind != "contrast" or p.contrast != "original":
@@ -147,7 +149,7 @@ def test_removal_covers_the_whole_person_and_their_shadow(generator):
     cv2.line(mask, (310, 300), (280, 400), 255, 12)  # legs apart
     cv2.line(mask, (330, 300), (360, 400), 255, 12)
     d = Decision((274.0, 100.0, 366.0, 406.0), 0.9, True, None, contact_px=(320.0, 406.0))
-    hole = generator._removal_hole(mask, d)
+    hole = generator.removal_hole(mask, d)
     assert (hole[mask > 0] == 255).all()
     assert hole[390, 320] == 255 and mask[390, 320] == 0  # between the feet: the hull
     grow = round(0.05 * 306)
@@ -156,8 +158,8 @@ def test_removal_covers_the_whole_person_and_their_shadow(generator):
     assert hole[105, 351 + grow] == 255 and hole[105, 351 + grow + 2] == 0
     assert hole[105, 288 - grow] == 255 and hole[105, 288 - grow - 2] == 0
     assert hole[406 + 10, 320 - 50] == 255  # the contact shadow, below and beside the feet
-    plain = PairGenerator_with(generator, removal_grow=0.0)._removal_hole(mask, d)
-    assert (plain == generator._dilate(mask)).all()
+    plain = PairGenerator_with(generator, removal_grow=0.0).removal_hole(mask, d)
+    assert (plain == grow_mask(mask, generator.dilate_px)).all()
 
 
 def PairGenerator_with(g, **kw):

@@ -15,6 +15,8 @@ import numpy as np
 import pytest
 
 from salsa_workers import _codec
+from salsa_workers.contrast import contrast_pairs
+from salsa_workers.masks import grow as grow_mask
 from salsa_workers.relevance import CameraModel
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -73,7 +75,7 @@ def test_clothing_and_contrast_change_only_the_person(runs, pipeline):
         for p in r.pairs + r.dropped:
             if p.variant not in ("appearance/clothing", "contrast/low", "contrast/high") or p.drop_reason == "no_person_mask":
                 continue
-            grown = pipeline._dilate(p.person_mask, PERSON_EDGE_PX) > 0
+            grown = grow_mask(p.person_mask, PERSON_EDGE_PX) > 0
             changed = _changed(img, p.edited)
             assert not (changed & ~grown).any(), (name, p.variant, int((changed & ~grown).sum()))
             share = changed[p.person_mask > 0].mean()
@@ -102,7 +104,7 @@ def test_a_person_with_only_a_box_gets_no_person_only_edit(pipeline):
     def new_pair(variant, kind, people, edited, mask, **kw):
         return Pair("id", variant, kind, None, [], kw.get("contrast"), people, [box], [0.0], {}, None, None, 0, edited, mask)
 
-    contrast = pipeline._contrast(img, 0, person, new_pair)
+    contrast = contrast_pairs(img, 0, person, new_pair)
     assert [p.drop_reason for p in contrast] == ["no_person_mask", None, "no_person_mask"]
 
 
@@ -120,7 +122,7 @@ def test_the_hole_keeps_off_the_neighbours(runs, pipeline):
     assert len(others) == 2
     masks = {i: pipeline.segmenter.segment(img, r.people[i].box).mask for i in others}
     own = pipeline.segmenter.segment(img, r.people[light].box).mask
-    old_hole = pipeline._removal_hole(own, r.people[light])
+    old_hole = pipeline.removal_hole(own, r.people[light])
     # The control: the hole as it was reaches into both neighbours' masks.
     for i in others:
         assert int(((old_hole > 0) & (masks[i] > 0) & (own == 0)).sum()) > 200, i
@@ -145,7 +147,7 @@ def test_a_leftover_limb_is_found_by_the_second_segmenter(pipeline):
         scene = Scene(img, r.people, {}, pipeline.segmenter, pipeline.detector)
         mask = pipeline.segmenter.segment(img, d.box).mask
         scene.masks[i] = mask
-        hole = pipeline._removal_hole(mask, d)
+        hole = pipeline.removal_hole(mask, d)
         others = scene.others((i,), hole)
         hole &= ~others
         whole = pipeline.remains.remains(pipeline.editor.remove(img, hole, 1), hole, others)
@@ -158,9 +160,9 @@ def test_a_leftover_limb_is_found_by_the_second_segmenter(pipeline):
 
 
 def test_every_drop_reason_is_declared_once():
-    """The reasons pairs.py gives are the declared ones (dataset_schema definitions), and
+    """The reasons the pair stages give are the declared ones (dataset_schema definitions), and
     SPEC.md names each."""
-    source = (ROOT / "workers" / "salsa_workers" / "pairs.py").read_text()
+    source = "".join(p.read_text() for p in sorted((ROOT / "workers" / "salsa_workers").glob("*.py")))
     given = set(re.findall(r'drop_reason = "(\w+)"', source))
     given |= set(re.findall(r'"(no_\w+_person\w*|no_bank_person)"', source))
     assert given and given <= set(_codec.DROP_REASONS), given - set(_codec.DROP_REASONS)

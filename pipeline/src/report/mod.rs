@@ -3,6 +3,7 @@
 
 pub mod classifier;
 pub mod detectability;
+pub mod figures;
 pub mod html;
 pub mod run;
 pub mod svg;
@@ -11,9 +12,9 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 pub use dataset_schema::work::Funnel;
-use dataset_schema::work::Person;
-use dataset_schema::work::{STATUS_ERROR, STATUS_NO_PEOPLE, STATUS_NO_RELEVANT_PEOPLE, STATUS_PAIRS};
 use serde::Serialize;
+
+use figures::{LabelFigures, PairFigures, PairRow, PeopleFigures};
 
 use crate::dataset::Dataset;
 use crate::error::{SalsaError, SalsaResult};
@@ -215,27 +216,6 @@ pub struct JudgeRates {
     pub appearance_person_present: u64,
 }
 
-/// One judge's verdict on one person of one pair, from a person's `judged`.
-struct Verdict {
-    /// The person's position in the frame's records.
-    person_index: usize,
-    variant: String,
-    judge: String,
-    role: String,
-    person: bool,
-    score: f64,
-}
-
-fn verdicts(people: &[Person]) -> Vec<Verdict> {
-    let mut out = Vec::new();
-    for (person_index, d) in people.iter().enumerate() {
-        for v in &d.judged {
-            out.push(Verdict { person_index, variant: v.variant.clone(), judge: v.judge.clone(), role: v.role.clone(), person: v.person, score: v.score });
-        }
-    }
-    out
-}
-
 /// The share of the frame's pixels that the mask (over the patch, or the whole frame in 1.x)
 /// sets.
 fn mask_share(png: &[u8], frame: (u32, u32)) -> Option<f64> {
@@ -251,71 +231,14 @@ pub const WORST_PER_CHECK: usize = 4;
 pub fn figures(dataset: &Path) -> SalsaResult<Report> {
     let ds = Dataset::open(dataset)?;
     let meta = ds.metadata();
-    let frames = ds.frames_in_time_order();
-
-    let mut tiers: BTreeMap<String, u64> = ["NORMAL", "SLOW_AVOID", "STOP", "unknown"].iter().map(|t| (t.to_string(), 0)).collect();
-    let mut bags: BTreeMap<String, BagRow> = BTreeMap::new();
-    let mut near = 0u64;
-    let mut known_clearance = 0u64;
-    let mut oracle_hist = vec![0u64; 25];
-    let (mut clear, mut future) = (Vec::new(), Vec::new());
-    for f in &frames {
-        let tier = f.tier.map_or("unknown", |t| t.as_str()).to_owned();
-        *tiers.entry(tier.clone()).or_default() += 1;
-        let row = bags.entry(f.bag.clone()).or_insert_with(|| BagRow { bag: f.bag.clone(), ..Default::default() });
-        row.funnel.frames += 1;
-        *row.tiers.entry(tier).or_default() += 1;
-        if let Some(c) = f.clearance {
-            known_clearance += 1;
-            clear.push(c);
-        }
-        if f.near_collision == Some(true) {
-            near += 1;
-            row.near_collisions += 1;
-        }
-        if let Some(c) = f.future_min_clearance {
-            future.push(c);
-        }
-        if let Some(o) = f.oracle_index {
-            let o = o as usize;
-            if o >= oracle_hist.len() {
-                oracle_hist.resize(o + 1, 0);
-            }
-            oracle_hist[o] += 1;
-        }
+    let mut labels = LabelFigures::new();
+    for f in ds.frames_in_time_order() {
+        labels.add(f);
     }
-
-    let mut funnel = Funnel { frames: frames.len() as u64, ..Default::default() };
-    let mut drops: BTreeMap<String, u64> = BTreeMap::new();
-    let mut detections = 0u64;
-    let mut detections_relevant = 0u64;
-    let mut detections_rejected: BTreeMap<String, u64> = BTreeMap::new();
-    let mut placements: BTreeMap<String, u64> = BTreeMap::new();
-    let mut kinds: BTreeMap<String, u64> = BTreeMap::new();
-    let mut categories: BTreeMap<String, u64> = CATEGORIES.iter().map(|c| (c.to_string(), 0)).collect();
-    let mut attributes: BTreeMap<String, u64> = BTreeMap::new();
-    let mut contrasts: BTreeMap<String, u64> = BTreeMap::new();
-    let (mut sal_person, mut sal_object, mut masks, mut psnr) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let mut leaking = 0u64;
-    let mut object_gone = 0u64;
-    let mut object_still = 0u64;
-    let mut samples: BTreeMap<String, Vec<PairRef>> = BTreeMap::new();
-    let mut by_psnr: Vec<PairRef> = Vec::new();
-    let mut by_seam: Vec<PairRef> = Vec::new();
-    let (mut seam_kind, mut seam_category): (BTreeMap<String, Vec<f64>>, BTreeMap<String, Vec<f64>>) = (BTreeMap::new(), BTreeMap::new());
-    let mut by_mask: Vec<PairRef> = Vec::new();
-    let mut detectability: BTreeMap<String, (Vec<f64>, Vec<f64>)> = BTreeMap::new();
-    // The last frame decoded, for its other object pairs (a frame's pairs come together).
-    let mut decoded: Option<((String, u32), image::RgbImage)> = None;
-    let mut by_saliency: Vec<PairRef> = Vec::new();
+    let mut workers = PeopleFigures::default();
+    let mut stored = PairFigures::new(&CATEGORIES);
     let mut build_status = None;
     let mut scheduling = None;
-    let mut judges: BTreeMap<String, JudgeRates> = BTreeMap::new();
-    let mut judge_disagreements = 0u64;
-    // (bag, frame, variant) -> the independent judges' highest person score on an object pair.
-    let mut judge_scores: BTreeMap<(String, u32, String), f64> = BTreeMap::new();
-    let mut by_judge: Vec<PairRef> = Vec::new();
-
     if ds.is_built() {
         build_status = ds.build_metadata().and_then(|m| m.get("status").cloned());
         if let Some(text) = ds.build_metadata().and_then(|m| m.get("scheduling")) {
@@ -328,130 +251,51 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
         for (n, f) in ds.frames().enumerate() {
             // Reading each frame's people record maps the pages around it: let them go.
             ds.release_resident_after(n as u64);
-            let Some(p) = ds.people(f)? else { continue };
-            let p = &p;
-            let row = bags.entry(p.bag.clone()).or_insert_with(|| BagRow { bag: p.bag.clone(), ..Default::default() });
-            funnel.add_result(p.status, u64::from(p.pairs_made), u64::from(p.pairs_verified));
-            row.funnel.add_result(p.status, u64::from(p.pairs_made), u64::from(p.pairs_verified));
-            match p.status {
-                STATUS_PAIRS => {}
-                STATUS_NO_RELEVANT_PEOPLE => *drops.entry("no_relevant_people".into()).or_default() += 1,
-                STATUS_NO_PEOPLE => *drops.entry("no_people".into()).or_default() += 1,
-                STATUS_ERROR => *drops.entry("worker_error".into()).or_default() += 1,
-                _ => *drops.entry(format!("status_{}", p.status)).or_default() += 1,
-            }
-            let people = &p.people;
-            for person in people {
-                detections += 1;
-                if let Some(placement) = &person.placement {
-                    *placements.entry(placement.clone()).or_default() += 1;
-                }
-                if person.relevant {
-                    detections_relevant += 1;
-                } else {
-                    *detections_rejected.entry(person.reason.clone().unwrap_or_else(|| "unknown".into())).or_default() += 1;
-                }
-            }
-            let said = verdicts(people);
-            for v in &said {
-                let rates = judges.entry(v.judge.clone()).or_insert_with(|| JudgeRates { role: v.role.clone(), ..Default::default() });
-                if v.variant.starts_with("object") {
-                    rates.object_checked += 1;
-                    rates.object_person_gone += u64::from(!v.person);
-                    if v.role == "judge" {
-                        let best = judge_scores.entry((p.bag.clone(), p.frame_index, v.variant.clone())).or_insert(f64::NEG_INFINITY);
-                        *best = best.max(v.score);
-                    }
-                } else if v.variant.starts_with("appearance") {
-                    rates.appearance_checked += 1;
-                    rates.appearance_person_present += u64::from(v.person);
-                }
-            }
-            // An independent judge against the detector, on the same person of the same pair.
-            for v in said.iter().filter(|v| v.role == "judge") {
-                let detector = said.iter().find(|d| d.role == "detector" && d.variant == v.variant && d.person_index == v.person_index);
-                judge_disagreements += u64::from(detector.is_some_and(|d| d.person != v.person));
-            }
-            for d in &p.dropped {
-                if d.variant.starts_with("object") && dataset_schema::definitions::PERSON_STILL_FOUND.contains(&d.reason.as_str()) {
-                    object_still += 1;
-                }
-                *drops.entry(d.reason.clone()).or_default() += 1;
+            if let Some(p) = ds.people(f)? {
+                workers.add(&p);
             }
         }
+        let mut rows = PairRows { ds: &ds, dataset, decoded: None };
         for (n, p) in ds.pairs().iter().enumerate() {
             // Each pair's images are read once: keep the pages read from staying resident.
             ds.release_resident_after(n as u64);
-            let rec = &p.record;
-            let pair = &rec.pair;
-            *kinds.entry(pair.kind.clone()).or_default() += 1;
-            let r = |label: String, value: f64| PairRef {
-                pair_id: pair.pair_id.clone(),
-                bag: rec.bag.clone(),
-                frame_index: rec.frame_index,
-                kind: pair.kind.clone(),
-                label,
-                value,
-            };
-            match pair.kind.as_str() {
-                "object" => {
-                    *categories.entry(pair.category.clone()).or_default() += 1;
-                    sal_person.push(pair.saliency_person);
-                    sal_object.push(pair.saliency_edited);
-                    object_gone += 1;
-                    let s = samples.entry(pair.category.clone()).or_default();
-                    if s.len() < SAMPLES_PER_CATEGORY {
-                        s.push(r(pair.category.clone(), pair.saliency_edited));
-                    }
-                    by_saliency.push(r(format!("{}: object saliency", pair.category), pair.saliency_edited));
-                    if let Some(score) = judge_scores.get(&(rec.bag.clone(), rec.frame_index, pair.variant.clone())) {
-                        by_judge.push(r(format!("{}: independent judge's person score", pair.category), *score));
-                    }
-                    let key = (rec.bag.clone(), rec.frame_index);
-                    if decoded.as_ref().is_none_or(|(k, _)| *k != key) {
-                        let what = format!("frame {} #{}", rec.bag, rec.frame_index);
-                        let image = crate::export::decode_image(ds.image(ds.frame_of(p))?.1, &what)
-                            .map_err(|what| SalsaError::Dataset { path: dataset.to_owned(), what })?;
-                        decoded = Some((key, image.0.into_rgb8()));
-                    }
-                    let original = &decoded.as_ref().expect("decoded just above").1;
-                    let (patch, mask) = ds.pair_images(p)?;
-                    let pixels = crate::export::rebuild_pair(original, pair.patch, patch, mask, &format!("pair {}", pair.pair_id))
-                        .map_err(|what| SalsaError::Dataset { path: dataset.to_owned(), what })?;
-                    if let Some(d) = detectability::measure(&pixels.edited, &pixels.mask) {
-                        let (noise, sharpness) = detectability.entry(pair.category.clone()).or_default();
-                        noise.extend(d.noise_ratio);
-                        sharpness.extend(d.sharpness_ratio);
-                    }
-                }
-                "appearance" => {
-                    for a in &pair.attributes {
-                        *attributes.entry(a.clone()).or_default() += 1;
-                    }
-                }
-                "contrast" => *contrasts.entry(pair.contrast.clone()).or_default() += 1,
-                _ => {}
-            }
-            psnr.push(pair.psnr_outside_mask);
-            if pair.psnr_outside_mask < LEAK_PSNR_DB {
-                leaking += 1;
-            }
-            by_psnr.push(r(format!("{}: outside-mask PSNR", pair.variant), pair.psnr_outside_mask));
-            if pair.seam.is_finite() && pair.seam > 0.0 {
-                seam_kind.entry(pair.kind.clone()).or_default().push(pair.seam);
-                if pair.kind == "object" {
-                    seam_category.entry(pair.category.clone()).or_default().push(pair.seam);
-                }
-                by_seam.push(r(format!("{}: seam", pair.variant), pair.seam));
-            }
-            let frame = crate::export::image_size(ds.image(ds.frame_of(p))?.1, "the frame's image").ok();
-            let mask = ds.pair_images(p)?.1;
-            if let Some(m) = frame.and_then(|size| mask_share(mask, size)) {
-                masks.push(m);
-                by_mask.push(r(format!("{}: mask area", pair.variant), m));
-            }
+            stored.add(&rows.row(p, &workers.judge_scores)?);
         }
     }
+    let mut funnel = Funnel { frames: labels.frames, ..Default::default() };
+    funnel.add(&workers.funnel);
+    let mut bags = std::mem::take(&mut labels.per_bag);
+    for (bag, f) in &workers.funnel_by_bag {
+        bags.entry(bag.clone()).or_insert_with(|| BagRow { bag: bag.clone(), ..Default::default() }).funnel.add(f);
+    }
+    let tiers = labels.tiers;
+    let near = labels.near_collisions;
+    let known_clearance = labels.known_clearance;
+    let oracle_hist = labels.oracle_hist;
+    let (clear, future) = (labels.clearance, labels.future_clearance);
+    let PeopleFigures { drops, detections, detections_relevant, detections_rejected, placements, judges, judge_disagreements, .. } = workers;
+    let object_still = workers.object_pairs_person_found;
+    let PairFigures {
+        kinds,
+        categories,
+        attributes,
+        contrasts,
+        saliency_person: sal_person,
+        saliency_object: sal_object,
+        mask_area: masks,
+        psnr,
+        leaking,
+        object_pairs: object_gone,
+        seam_by_kind: seam_kind,
+        seam_by_category: seam_category,
+        detectability,
+        samples,
+        by_psnr,
+        by_seam,
+        by_mask,
+        by_saliency,
+        by_judge,
+    } = stored;
 
     let object_checked = object_gone + object_still;
     let person_gone_rate = (object_checked > 0).then(|| round6(object_gone as f64 / object_checked as f64));
@@ -566,6 +410,59 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
         classifier: None,
         run: None,
     })
+}
+
+/// Reads each stored pair as a `PairRow`: its record, its mask's share of the frame, and for an
+/// object pair its edit's detectability, from its frame's image (decoded once for the frame's
+/// pairs, which come together) with the patch pasted.
+struct PairRows<'a> {
+    ds: &'a Dataset,
+    dataset: &'a Path,
+    /// The last frame decoded, for its other object pairs.
+    decoded: Option<((String, u32), image::RgbImage)>,
+}
+
+impl PairRows<'_> {
+    fn row(&mut self, p: &dataset_schema::reader::PairEntry, judge_scores: &BTreeMap<(String, u32, String), f64>) -> SalsaResult<PairRow> {
+        let (ds, dataset) = (self.ds, self.dataset);
+        let rec = &p.record;
+        let pair = &rec.pair;
+        let mut detectability = None;
+        if pair.kind == "object" {
+            let key = (rec.bag.clone(), rec.frame_index);
+            if self.decoded.as_ref().is_none_or(|(k, _)| *k != key) {
+                let what = format!("frame {} #{}", rec.bag, rec.frame_index);
+                let image =
+                    crate::export::decode_image(ds.image(ds.frame_of(p))?.1, &what).map_err(|what| SalsaError::Dataset { path: dataset.to_owned(), what })?;
+                self.decoded = Some((key, image.0.into_rgb8()));
+            }
+            let original = &self.decoded.as_ref().expect("decoded just above").1;
+            let (patch, mask) = ds.pair_images(p)?;
+            let pixels = crate::export::rebuild_pair(original, pair.patch, patch, mask, &format!("pair {}", pair.pair_id))
+                .map_err(|what| SalsaError::Dataset { path: dataset.to_owned(), what })?;
+            detectability = detectability::measure(&pixels.edited, &pixels.mask);
+        }
+        let frame = crate::export::image_size(ds.image(ds.frame_of(p))?.1, "the frame's image").ok();
+        let mask = ds.pair_images(p)?.1;
+        let mask_share = frame.and_then(|size| mask_share(mask, size));
+        Ok(PairRow {
+            pair_id: pair.pair_id.clone(),
+            bag: rec.bag.clone(),
+            frame_index: rec.frame_index,
+            variant: pair.variant.clone(),
+            kind: pair.kind.clone(),
+            category: pair.category.clone(),
+            attributes: pair.attributes.clone(),
+            contrast: pair.contrast.clone(),
+            saliency_person: pair.saliency_person,
+            saliency_edited: pair.saliency_edited,
+            psnr_outside_mask: pair.psnr_outside_mask,
+            seam: pair.seam,
+            mask_share,
+            judge_score: (pair.kind == "object").then(|| judge_scores.get(&(rec.bag.clone(), rec.frame_index, pair.variant.clone())).copied()).flatten(),
+            detectability,
+        })
+    }
 }
 
 fn mount_plots(ds: &Dataset) -> SalsaResult<Vec<MountPlot>> {

@@ -323,7 +323,7 @@ impl Invariants for CameraModel {
 
 impl Invariants for Pair {
     fn check(&self) -> SchemaResult<()> {
-        for (field, share) in [("real_fill_share", self.real_fill_share), ("off_surface_share", self.off_surface_share)] {
+        for (field, share) in [("real_fill_share", self.real_fill_share), ("off_surface_share", self.off_surface_share), ("cloned_share", self.cloned_share)] {
             if !(0.0..=1.0).contains(&share) {
                 return Err(SchemaError::BadValue { context: "salsa_msgs/Pair", field, value: share.to_string(), expected: "a share, 0 to 1" });
             }
@@ -439,10 +439,16 @@ mod tests {
     }
 
     #[test]
-    fn a_pair_whose_real_fill_share_is_not_a_share_is_refused() {
-        let r = WorkResult { pairs: vec![Pair { real_fill_share: 1.5, ..Default::default() }], ..Default::default() };
-        let e = WorkResult::decode(&r.encode()).unwrap_err().to_string();
-        assert!(e.contains("real_fill_share") && e.contains("1.5"), "{e}");
+    fn a_pair_whose_share_is_not_a_share_is_refused() {
+        for (pair, field) in [
+            (Pair { real_fill_share: 1.5, ..Default::default() }, "real_fill_share"),
+            (Pair { off_surface_share: 1.5, ..Default::default() }, "off_surface_share"),
+            (Pair { cloned_share: 1.5, ..Default::default() }, "cloned_share"),
+        ] {
+            let r = WorkResult { pairs: vec![pair], ..Default::default() };
+            let e = WorkResult::decode(&r.encode()).unwrap_err().to_string();
+            assert!(e.contains(field) && e.contains("1.5"), "{e}");
+        }
     }
 
     #[test]

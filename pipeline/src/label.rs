@@ -826,3 +826,76 @@ mod ground_tests {
         assert_eq!(ground_plane(&steep, base_h), [0.0, 0.0, -base_h]);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(time_ns: i64) -> IndexEntry {
+        IndexEntry { time_ns, chunk: 0, offset: 0, conn: 0 }
+    }
+
+    const MS: i64 = 1_000_000;
+
+    #[test]
+    fn frames_are_one_per_period_within_odometry_with_the_nearest_scan() {
+        let cfg = LabelConfig::default(); // 3 Hz: a frame every 333 ms, 8 waypoints over 2.67 s; scans within 100 ms
+        let camera: Vec<IndexEntry> = (0..40).map(|k| at(100 * MS * k)).collect(); // 10 Hz, 0 to 3.9 s
+                                                                                   // Scans at 0.05 s, then every 0.3 s from 0.95 s; none within 100 ms of 0.4 s.
+        let lidar: Vec<IndexEntry> = [50].into_iter().chain((0..10).map(|k| 950 + 300 * k)).map(|ms| at(ms * MS)).collect();
+        let mut skipped = BTreeMap::new();
+        let frames = plan_frames(&camera, &lidar, 100 * MS, 3_800 * MS, &cfg, &mut skipped);
+        // The image at 0 s precedes odometry; then one image a period: 0.1, 0.5, 0.9, 1.3 s
+        // (each first at least 333 ms after the last kept), and none whose 8th waypoint
+        // (2.67 s on) falls after the last odometry at 3.8 s.
+        let times: Vec<i64> = frames.iter().map(|f| f.camera.time_ns / MS).collect();
+        assert_eq!(times, [100, 500, 900]);
+        assert_eq!(skipped["image_before_first_odometry"], 1);
+        assert_eq!(skipped["frame_horizon_past_last_odometry"], 7);
+        assert_eq!(skipped["image_between_frames"], 39 - 10);
+        // 0.1 s: the scan at 0.05 s is 50 ms away but before the first odometry (0.1 s);
+        // 0.5 s: nothing within 100 ms; 0.9 s: the scan at 0.95 s.
+        let scans: Vec<Option<i64>> = frames.iter().map(|f| f.scan.map(|s| s.time_ns / MS)).collect();
+        assert_eq!(scans, [None, None, Some(950)]);
+        assert_eq!(skipped["scan_before_first_odometry"], 1);
+    }
+
+    #[test]
+    fn a_tie_between_two_scans_goes_to_the_earlier() {
+        let cfg = LabelConfig::default();
+        let mut skipped = BTreeMap::new();
+        let frames = plan_frames(&[at(1_000 * MS)], &[at(950 * MS), at(1_050 * MS)], 0, 10_000 * MS, &cfg, &mut skipped);
+        assert_eq!(frames[0].scan.map(|s| s.time_ns / MS), Some(950));
+    }
+
+    #[test]
+    fn poses_interpolate_between_the_bracketing_ones_and_prune_keeps_one_behind() {
+        let mut track = PoseTrack::default();
+        track.poses.push_back((0, Pose2 { x: 0.0, y: 0.0, yaw: 3.0 }));
+        track.poses.push_back((10, Pose2 { x: 1.0, y: 2.0, yaw: -3.0 }));
+        track.poses.push_back((20, Pose2 { x: 2.0, y: 2.0, yaw: -3.0 }));
+        let p = track.at(5).unwrap();
+        assert!((p.x - 0.5).abs() < 1e-12 && (p.y - 1.0).abs() < 1e-12);
+        // Across +-pi the yaw turns the short way (0.28 rad), not through zero.
+        assert!((p.yaw.abs() - std::f64::consts::PI).abs() < 0.01, "{}", p.yaw);
+        assert_eq!(track.at(10).map(|p| p.x), Some(1.0));
+        assert!(track.at(-1).is_none() && track.at(21).is_none());
+        track.prune_before(15);
+        assert_eq!(track.poses.front().map(|p| p.0), Some(10));
+        assert!(track.at(15).is_some());
+    }
+
+    #[test]
+    fn tf_chains_parents_to_the_base_and_gives_none_when_unconnected() {
+        let shift = |x: f64| Rigid3 { rotation: crate::geometry::Quat::IDENTITY, translation: [x, 0.0, 0.0] };
+        let mut tf = TfTree::default();
+        tf.parents.insert("velodyne".into(), ("mount".into(), shift(0.1)));
+        tf.parents.insert("mount".into(), ("base_link".into(), shift(0.2)));
+        tf.parents.insert("loop_a".into(), ("loop_b".into(), shift(1.0)));
+        tf.parents.insert("loop_b".into(), ("loop_a".into(), shift(1.0)));
+        let t = tf.lookup("base_link", "velodyne").unwrap();
+        assert!((t.translation[0] - 0.3).abs() < 1e-12);
+        assert!(tf.lookup("base_link", "base_link").is_some());
+        assert!(tf.lookup("base_link", "camera").is_none() && tf.lookup("base_link", "loop_a").is_none());
+    }
+}

@@ -2,7 +2,7 @@
 assembly, report and reader at 1k, 10k and 100k work items, with workers that answer at once
 (salsa_testkit.instant_worker: real zenoh loop, identity and codec; results of real size).
 
-    python bench/scale_bench.py [--sizes 1000,10000,100000] [--workers 2] [--keep DIR]
+    python bench/scale_bench.py [--sizes 1000,10000,100000] [--workers 2] [--max-in-flight N] [--keep DIR]
 
 Input: one generated SCAND-format Jackal bag of 240 s (3 Hz camera, 10 Hz VLP-16 clouds,
 lz4), about SCAND's mean bag length, linked under as many names as the size needs (SCAND has
@@ -11,6 +11,8 @@ lz4), about SCAND's mean bag length, linked under as many names as the size need
 For each size, printed beside the targets:
   items/s           items journaled over the time from the first item sent to the last result
   cpu ms            the orchestrator's CPU time per item over that time (user + system)
+  wrk ms            the workers' CPU time per item, all of them over their whole lives (start-up
+                    included): with the orchestrator's, what the machine's cores share
   orch. RSS         peak resident memory of `salsa build` while it orchestrates (sampled)
   journal           bytes of DATASET/.build when the last result is in
   resume            a second build interrupted (SIGINT) at half its items, then run again:
@@ -89,11 +91,12 @@ class Build:
     """One `salsa build` with instant workers: its events as they come, with the wall time
     of each, and its resident memory sampled by phase."""
 
-    def __init__(self, bags: list[Path], out: Path, workers: int, job: str, stop_after: int | None = None):
+    def __init__(self, bags: list[Path], out: Path, workers: int, job: str, stop_after: int | None = None, max_in_flight: int | None = None):
         port = free_port()
         endpoint = f"tcp/127.0.0.1:{port}"
         cfg = out.parent / f"{job}.toml"
-        cfg.write_text(f'[build]\njob = "{job}"\nlisten = ["{endpoint}"]\n')
+        flight = f"max_in_flight = {max_in_flight}\n" if max_in_flight else ""
+        cfg.write_text(f'[build]\njob = "{job}"\nlisten = ["{endpoint}"]\n{flight}')
         self.t0 = time.perf_counter()
         self.proc = subprocess.Popen([str(SALSA), "build", *map(str, bags), "--out", str(out), "--workers", "0", "-v", "--config", str(cfg)],
                                      stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=dict(ENV, SALSA_PYTHON=PY))
@@ -132,6 +135,7 @@ class Build:
                 self.total = e["to_do"]
         self.code = self.proc.wait()
         self.wall = time.perf_counter() - self.t0
+        self.workers_cpu = sum(cpu_seconds(w.pid) for w in self.workers)
         for w in self.workers:
             w.terminate()
         for w in self.workers:
@@ -190,6 +194,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", default="1000,10000,100000")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--max-in-flight", type=int, help="[build] max_in_flight (default: the config's)")
     ap.add_argument("--salsa", default=str(SALSA), help="the salsa binary (default: this checkout's release build)")
     ap.add_argument("--keep", help="keep the datasets in this folder (default: a folder under bench/out, removed)")
     a = ap.parse_args()
@@ -216,14 +221,14 @@ def main():
             b = bag_dir / f"scale_{k:03d}.bag"
             os.link(template, b)
             bags.append(b)
-        full = Build(bags, work / f"ds-{size}", a.workers, f"scale{size}")
+        full = Build(bags, work / f"ds-{size}", a.workers, f"scale{size}", max_in_flight=a.max_in_flight)
         full.check()
         items = full.results
         window = full.last("result") - full.first("send")
         ds = work / f"ds-{size}"
 
-        half = Build(bags, work / f"half-{size}", a.workers, f"half{size}", stop_after=items // 2)
-        resumed = Build(bags, work / f"half-{size}", a.workers, f"half{size}")
+        half = Build(bags, work / f"half-{size}", a.workers, f"half{size}", stop_after=items // 2, max_in_flight=a.max_in_flight)
+        resumed = Build(bags, work / f"half-{size}", a.workers, f"half{size}", max_in_flight=a.max_in_flight)
         resumed.check()
         resume_s = resumed.first("send")
 
@@ -231,7 +236,8 @@ def main():
         reader = json.loads(timed([PY, "-c", READER, str(ds)], env=ENV)[2])
         rows.append({
             "size": size, "items": items, "bags": n_bags, "items_per_s": items / window, "orch_rss": full.peak["orchestrate"],
-            "orch_anon": full.peak_anon["orchestrate"], "orch_cpu_ms": 1e3 * full.orchestration_cpu / items, "label_anon": full.peak_anon["label"],
+            "orch_anon": full.peak_anon["orchestrate"], "orch_cpu_ms": 1e3 * full.orchestration_cpu / items,
+            "workers_cpu_ms": 1e3 * full.workers_cpu / items, "label_anon": full.peak_anon["label"],
             "journal": full.journal_at_end, "resume_s": resume_s, "resumed_items": resumed.results, "half_code": half.code,
             "assemble_s": full.wall - full.last("result"), "assemble_rss": full.peak["assemble"], "label_s": full.first("send"),
             "label_rss": full.peak["label"], "report_s": report_s, "report_rss": report_rss, "pairs_mcap": (ds / "pairs.mcap").stat().st_size,
@@ -247,10 +253,10 @@ def main():
     (OUT / "scale_bench.json").write_text(json.dumps(rows, indent=1))  # for bench/paper_scale.py
     mb = 1e6
     print()
-    print(f"{'items':>8}{'items/s':>9}{'cpu ms':>7}{'orch MB':>9}{'anon MB':>9}{'journal MB':>11}{'resume s':>9}{'assem s':>9}{'assem MB':>9}"
+    print(f"{'items':>8}{'items/s':>9}{'cpu ms':>7}{'wrk ms':>7}{'orch MB':>9}{'anon MB':>9}{'journal MB':>11}{'resume s':>9}{'assem s':>9}{'assem MB':>9}"
           f"{'label s':>9}{'label MB':>9}{'report s':>9}{'report MB':>10}{'open s':>8}{'fetch ms':>9}{'pairs MB':>9}")
     for r in rows:
-        print(f"{r['items']:8d}{r['items_per_s']:9.0f}{r['orch_cpu_ms']:7.2f}{r['orch_rss'] / mb:9.0f}{r['orch_anon'] / mb:9.0f}{r['journal'] / mb:11.1f}{r['resume_s']:9.2f}{r['assemble_s']:9.2f}"
+        print(f"{r['items']:8d}{r['items_per_s']:9.0f}{r['orch_cpu_ms']:7.2f}{r['workers_cpu_ms']:7.2f}{r['orch_rss'] / mb:9.0f}{r['orch_anon'] / mb:9.0f}{r['journal'] / mb:11.1f}{r['resume_s']:9.2f}{r['assemble_s']:9.2f}"
               f"{r['assemble_rss'] / mb:9.0f}{r['label_s']:9.1f}{r['label_rss'] / mb:9.0f}{r['report_s']:9.2f}{r['report_rss'] / mb:10.0f}"
               f"{r['open_s']:8.2f}{r['fetch_ms']:9.2f}{r['pairs_mcap'] / mb:9.0f}")
     print("targets: orchestrator < 300 MB at 100k and flat in items; >= 2,000 items/s; resume < 10 s at 100k; every stage linear or better")

@@ -230,7 +230,7 @@ def result_dict(item_id: str, worker_id: str, r, backends: dict, original: np.nd
             "timings_json": json.dumps({k: round(v, 4) for k, v in r.timings.items()}, sort_keys=True), "pairs": pairs}
 
 
-def serve(worker: Worker, *, job: str, connect=(), listen=(), mode: str = "peer", poll_s: float = 0.002, max_items: int | None = None,
+def serve(worker: Worker, *, job: str, connect=(), listen=(), mode: str = "peer", max_items: int | None = None,
           exit_with_parent: bool = False, zenoh_config_file: str | None = None, connect_timeout_s: float = 60.0,
           respond: Callable[[bytes], list[bytes]] | None = None):
     """Answers work items until interrupted (or `max_items`). `respond` turns a query's
@@ -246,10 +246,9 @@ def serve(worker: Worker, *, job: str, connect=(), listen=(), mode: str = "peer"
     done = 0
     try:
         while max_items is None or done < max_items:
-            q = queryable.try_recv()
-            if q is None:
-                time.sleep(poll_s)
-                continue
+            # Blocking (Ctrl-C still interrupts it): a poll's sleep between items would idle
+            # the worker whenever its queue runs dry, a bubble per item at a thousand a second.
+            q = queryable.recv()
             payload = q.payload.to_bytes() if q.payload is not None else b""
             for out in respond(payload):
                 q.reply(q.key_expr, out)

@@ -4,6 +4,7 @@
 //! each figure's rule can be tested on rows made by hand, and the report holds one row at a
 //! time whatever the dataset's size.
 
+use std::cmp::Ordering;
 use std::collections::BTreeMap;
 
 use dataset_schema::pairs::FramePeople;
@@ -11,7 +12,7 @@ use dataset_schema::work::{Funnel, STATUS_ERROR, STATUS_NO_PEOPLE, STATUS_NO_REL
 use dataset_schema::FrameRecord;
 
 use super::detectability::Detectability;
-use super::{BagRow, JudgeRates, PairRef, LEAK_PSNR_DB, SAMPLES_PER_CATEGORY};
+use super::{BagRow, JudgeRates, PairRef, LEAK_PSNR_DB, SAMPLES_PER_CATEGORY, WORST_PER_CHECK};
 
 /// The labels' figures: tiers, near-collisions, clearances and oracle choices, per bag too.
 #[derive(Debug, Default)]
@@ -174,16 +175,65 @@ pub struct PairFigures {
     pub seam_by_category: BTreeMap<String, Vec<f64>>,
     pub detectability: BTreeMap<String, (Vec<f64>, Vec<f64>)>,
     pub samples: BTreeMap<String, Vec<PairRef>>,
-    pub by_psnr: Vec<PairRef>,
-    pub by_seam: Vec<PairRef>,
-    pub by_mask: Vec<PairRef>,
-    pub by_saliency: Vec<PairRef>,
-    pub by_judge: Vec<PairRef>,
+    pub by_psnr: Worst,
+    pub by_seam: Worst,
+    pub by_mask: Worst,
+    pub by_saliency: Worst,
+    pub by_judge: Worst,
+}
+
+/// A worst list of the report: the WORST_PER_CHECK pairs first by value (lowest or highest
+/// first), equal values by pair id, kept as the pairs come so that the lists hold a few pairs
+/// whatever the dataset's size.
+#[derive(Debug, Default)]
+pub struct Worst {
+    highest_first: bool,
+    kept: Vec<PairRef>,
+}
+
+impl Worst {
+    pub fn lowest_first() -> Self {
+        Self::default()
+    }
+
+    pub fn highest_first() -> Self {
+        Self { highest_first: true, kept: Vec::new() }
+    }
+
+    fn order(&self, a: &PairRef, b: &PairRef) -> Ordering {
+        let by_value = a.value.total_cmp(&b.value);
+        if self.highest_first { by_value.reverse() } else { by_value }.then_with(|| a.pair_id.cmp(&b.pair_id))
+    }
+
+    pub fn offer(&mut self, r: PairRef) {
+        if self.kept.len() == WORST_PER_CHECK && self.kept.last().is_some_and(|last| self.order(&r, last) != Ordering::Less) {
+            return;
+        }
+        let at = self.kept.partition_point(|k| self.order(k, &r) == Ordering::Less);
+        self.kept.insert(at, r);
+        self.kept.truncate(WORST_PER_CHECK);
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.kept.is_empty()
+    }
+
+    pub fn into_pairs(self) -> Vec<PairRef> {
+        self.kept
+    }
 }
 
 impl PairFigures {
     pub fn new(categories: &[&str]) -> Self {
-        Self { categories: categories.iter().map(|c| (c.to_string(), 0)).collect(), ..Default::default() }
+        Self {
+            categories: categories.iter().map(|c| (c.to_string(), 0)).collect(),
+            by_psnr: Worst::lowest_first(),
+            by_seam: Worst::highest_first(),
+            by_mask: Worst::highest_first(),
+            by_saliency: Worst::lowest_first(),
+            by_judge: Worst::highest_first(),
+            ..Default::default()
+        }
     }
 
     pub fn add(&mut self, p: &PairRow) {
@@ -206,9 +256,9 @@ impl PairFigures {
                 if s.len() < SAMPLES_PER_CATEGORY {
                     s.push(r(p.category.clone(), p.saliency_edited));
                 }
-                self.by_saliency.push(r(format!("{}: object saliency", p.category), p.saliency_edited));
+                self.by_saliency.offer(r(format!("{}: object saliency", p.category), p.saliency_edited));
                 if let Some(score) = p.judge_score {
-                    self.by_judge.push(r(format!("{}: independent judge's person score", p.category), score));
+                    self.by_judge.offer(r(format!("{}: independent judge's person score", p.category), score));
                 }
                 if let Some(d) = &p.detectability {
                     let (noise, sharpness) = self.detectability.entry(p.category.clone()).or_default();
@@ -228,17 +278,17 @@ impl PairFigures {
         if p.psnr_outside_mask < LEAK_PSNR_DB {
             self.leaking += 1;
         }
-        self.by_psnr.push(r(format!("{}: outside-mask PSNR", p.variant), p.psnr_outside_mask));
+        self.by_psnr.offer(r(format!("{}: outside-mask PSNR", p.variant), p.psnr_outside_mask));
         if p.seam.is_finite() && p.seam > 0.0 {
             self.seam_by_kind.entry(p.kind.clone()).or_default().push(p.seam);
             if p.kind == "object" {
                 self.seam_by_category.entry(p.category.clone()).or_default().push(p.seam);
             }
-            self.by_seam.push(r(format!("{}: seam", p.variant), p.seam));
+            self.by_seam.offer(r(format!("{}: seam", p.variant), p.seam));
         }
         if let Some(m) = p.mask_share {
             self.mask_area.push(m);
-            self.by_mask.push(r(format!("{}: mask area", p.variant), m));
+            self.by_mask.offer(r(format!("{}: mask area", p.variant), m));
         }
     }
 }
@@ -324,9 +374,33 @@ mod tests {
         f.add(&contrast);
         assert_eq!((f.kinds["object"], f.kinds["contrast"], f.categories["traffic_cone"], f.categories["fire_hydrant"], f.contrasts["low"]), (5, 1, 5, 0, 1));
         // Below LEAK_PSNR_DB, one pair leaks; the contrast pair has no seam and no mask share.
-        assert_eq!((f.leaking, f.object_pairs, f.psnr.len(), f.by_seam.len(), f.by_mask.len(), f.by_judge.len()), (1, 5, 6, 5, 5, 5));
+        assert_eq!((f.leaking, f.object_pairs, f.psnr.len(), f.seam_by_kind["object"].len(), f.mask_area.len()), (1, 5, 6, 5, 5));
+        // The lowest PSNRs first, the contrast pair's 100 dB past the list's end.
+        let psnr: Vec<(String, f64)> = f.by_psnr.into_pairs().into_iter().map(|r| (r.pair_id, r.value)).collect();
+        assert_eq!(psnr, [("o0".to_owned(), 10.0), ("o1".into(), 60.0), ("o2".into(), 70.0), ("o3".into(), 80.0)]);
         assert_eq!(f.samples["traffic_cone"].len(), SAMPLES_PER_CATEGORY);
         assert_eq!(f.seam_by_kind.keys().collect::<Vec<_>>(), ["object"]);
+    }
+
+    #[test]
+    fn a_worst_list_keeps_what_sorting_every_pair_would_show() {
+        let values = [3.0, f64::NAN, 1.0, 7.0, 1.0, -2.0, 7.0, 0.5, f64::INFINITY, 4.0, 1.0];
+        let refs: Vec<PairRef> = values
+            .iter()
+            .enumerate()
+            .map(|(k, v)| PairRef { pair_id: format!("p{}", k % 7), bag: String::new(), frame_index: 0, kind: String::new(), label: String::new(), value: *v })
+            .collect();
+        for highest_first in [false, true] {
+            let mut worst = if highest_first { Worst::highest_first() } else { Worst::lowest_first() };
+            for r in &refs {
+                worst.offer(r.clone());
+            }
+            let mut all = refs.clone();
+            all.sort_by(|a, b| worst.order(a, b));
+            all.truncate(WORST_PER_CHECK);
+            let key = |v: Vec<PairRef>| v.into_iter().map(|r| (r.pair_id, r.value.to_bits())).collect::<Vec<_>>();
+            assert_eq!(key(worst.into_pairs()), key(all), "highest first: {highest_first}");
+        }
     }
 
     #[test]

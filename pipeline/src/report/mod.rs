@@ -299,23 +299,15 @@ pub fn figures(dataset: &Path) -> SalsaResult<Report> {
 
     let object_checked = object_gone + object_still;
     let person_gone_rate = (object_checked > 0).then(|| round6(object_gone as f64 / object_checked as f64));
-    let sort_take = |mut v: Vec<PairRef>, ascending: bool| {
-        v.sort_by(|a, b| {
-            let o = a.value.total_cmp(&b.value);
-            (if ascending { o } else { o.reverse() }).then_with(|| a.pair_id.cmp(&b.pair_id))
-        });
-        v.truncate(WORST_PER_CHECK);
-        v
-    };
     let mut worst = BTreeMap::new();
-    worst.insert("lowest outside-mask PSNR".to_owned(), sort_take(by_psnr, true));
-    worst.insert("largest edit masks".to_owned(), sort_take(by_mask, false));
+    worst.insert("lowest outside-mask PSNR".to_owned(), by_psnr.into_pairs());
+    worst.insert("largest edit masks".to_owned(), by_mask.into_pairs());
     if !by_seam.is_empty() {
-        worst.insert("most visible seams".to_owned(), sort_take(by_seam, false));
+        worst.insert("most visible seams".to_owned(), by_seam.into_pairs());
     }
-    worst.insert("least salient objects".to_owned(), sort_take(by_saliency, true));
+    worst.insert("least salient objects".to_owned(), by_saliency.into_pairs());
     if !by_judge.is_empty() {
-        worst.insert("most person-like to the independent judge".to_owned(), sort_take(by_judge, false));
+        worst.insert("most person-like to the independent judge".to_owned(), by_judge.into_pairs());
     }
 
     let built = ds.is_built();

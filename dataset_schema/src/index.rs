@@ -213,8 +213,8 @@ pub fn metadata_record(map: &[u8], summary: &Summary, name: &str, file: &Path) -
 }
 
 /// The messages of each topic, in log-time order (then file order). The error says what is
-/// wrong and at which byte. `done_with` is told each chunk's byte range once its checksum and
-/// its messages have been read (a caller reading a map may let those pages go: see
+/// wrong and at which byte. `done_with` is told each chunk's byte range (with its message
+/// indexes) once its checksum and its messages have been read (a caller reading a map may let those pages go: see
 /// `Dataset::release_resident`).
 pub fn message_ranges(map: &[u8], summary: &Summary, file: &Path, done_with: &dyn Fn(usize, usize)) -> SchemaResult<BTreeMap<String, Vec<MessageAt>>> {
     let mut out: BTreeMap<String, Vec<MessageAt>> = BTreeMap::new();
@@ -239,10 +239,13 @@ pub fn message_ranges(map: &[u8], summary: &Summary, file: &Path, done_with: &dy
                 return Err(SchemaError::BadChecksum { file: file.to_owned(), offset: chunk, what: "chunk", expected, found });
             }
         }
+        // The message indexes follow their chunk: their pages are let go with it.
+        let mut read_to = records_end;
         for &(channel, index_at) in &ci.message_index_offsets {
             let index_at = usize::try_from(index_at).unwrap_or(usize::MAX);
             let bad_index = || index_err(file, index_at, "no message index where the chunk index says");
-            let (op, body, _) = record(map, index_at).ok_or_else(bad_index)?;
+            let (op, body, index_end) = record(map, index_at).ok_or_else(bad_index)?;
+            read_to = read_to.max(index_end);
             let mut b = Body { bytes: body, pos: 0 };
             if op != OP_MESSAGE_INDEX || b.u16() != Some(channel) {
                 return Err(bad_index());
@@ -270,7 +273,7 @@ pub fn message_ranges(map: &[u8], summary: &Summary, file: &Path, done_with: &dy
                 list.push(MessageAt { sequence, log_time, data: (at + RECORD_PREFIX_LEN + MESSAGE_HEADER_LEN, body.len() - MESSAGE_HEADER_LEN) });
             }
         }
-        done_with(chunk, records_end - chunk);
+        done_with(chunk, read_to - chunk);
     }
     for list in out.values_mut() {
         list.sort_by_key(|m| (m.log_time, m.data.0));

@@ -13,7 +13,7 @@ use crate::{CompressedImage, FrameRecord, SchemaError, SchemaResult, TOPIC_CAMER
 /// Records a long pass over a dataset reads between two releases of the pages it made
 /// resident (the index's own pass, the orchestrator's sends, the report's): often enough that
 /// its memory stays flat, rarely enough that the pages it reads next are still mapped.
-pub const RELEASE_EVERY_READS: u64 = 256;
+pub const RELEASE_EVERY_READS: u64 = 32;
 
 /// Whether a pass that has read `reads_done` records lets its pages go now.
 pub fn release_due(reads_done: u64) -> bool {
@@ -119,7 +119,10 @@ impl DatasetIndex {
             let patches = at.get(TOPIC_PAIR_PATCH);
             let edited = by_sequence(patches.or(at.get(TOPIC_PAIR_EDITED)));
             let masks = by_sequence(at.get(TOPIC_PAIR_MASK));
-            for m in at.get(TOPIC_PEOPLE).into_iter().flatten() {
+            for (n, m) in at.get(TOPIC_PEOPLE).into_iter().flatten().enumerate() {
+                if release_due(n as u64) {
+                    done(0, map.len());
+                }
                 let p = FramePeople::decode_layout(slice(map, m.data), people_layout).map_err(|e| in_file(path, e))?;
                 if let Some(f) = index.get_mut(&(p.bag, p.frame_index)) {
                     f.people_at = Some(m.data);

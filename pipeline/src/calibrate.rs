@@ -287,7 +287,9 @@ pub fn people_matches(people: &[Person], width: u32, height: u32) -> Vec<FootMat
 pub fn lidar_matches(ds: &Dataset, config: &Config) -> SalsaResult<BTreeMap<String, Vec<FootMatch>>> {
     let robots: BTreeMap<&str, &str> = ds.metadata().bags.iter().map(|b| (b.name.as_str(), b.robot.as_str())).collect();
     let mut matches: BTreeMap<String, Vec<FootMatch>> = BTreeMap::new();
-    for f in ds.frames() {
+    for (n, f) in ds.frames().enumerate() {
+        // Reading each frame's people record maps the pages around it: let them go.
+        ds.release_resident_after(n as u64);
         let Some(people) = ds.people(f)? else { continue };
         let robot = robots.get(f.record.bag.as_str()).copied().unwrap_or("");
         let Some(p) = config.profile(robot) else { continue };

@@ -214,8 +214,8 @@ pub fn metadata_record(map: &[u8], summary: &Summary, name: &str, file: &Path) -
 
 /// The messages of each topic, in log-time order (then file order). The error says what is
 /// wrong and at which byte. `done_with` is told each chunk's byte range (with its message
-/// indexes) once its checksum and its messages have been read (a caller reading a map may let those pages go: see
-/// `Dataset::release_resident`).
+/// indexes) once its checksum and its messages have been read (a caller reading a map may
+/// let those pages go: see `Dataset::release_resident`).
 pub fn message_ranges(map: &[u8], summary: &Summary, file: &Path, done_with: &dyn Fn(usize, usize)) -> SchemaResult<BTreeMap<String, Vec<MessageAt>>> {
     let mut out: BTreeMap<String, Vec<MessageAt>> = BTreeMap::new();
     for ci in &summary.chunk_indexes {

@@ -92,8 +92,27 @@ impl Rigid3 {
     }
 
     pub fn apply(&self, p: [f64; 3]) -> [f64; 3] {
-        let m = self.rotation.matrix();
-        let t = self.translation;
+        self.affine().apply(p)
+    }
+
+    /// The transform as a matrix and a translation, for applying it to many points.
+    pub fn affine(&self) -> Affine3 {
+        Affine3 { m: self.rotation.matrix(), t: self.translation }
+    }
+}
+
+/// A `Rigid3` with its rotation as a matrix: `Rigid3::apply`'s arithmetic without the
+/// quaternion's conversion at every point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Affine3 {
+    m: [[f64; 3]; 3],
+    t: [f64; 3],
+}
+
+impl Affine3 {
+    #[inline]
+    pub fn apply(&self, p: [f64; 3]) -> [f64; 3] {
+        let (m, t) = (self.m, self.t);
         [
             m[0][0] * p[0] + m[0][1] * p[1] + m[0][2] * p[2] + t[0],
             m[1][0] * p[0] + m[1][1] * p[1] + m[1][2] * p[2] + t[1],
@@ -155,28 +174,7 @@ impl PlanePoints {
     /// The points within `radius` of the origin, one per `grid` cell (the first in order;
     /// grid 0 keeps them all), kept in their original order.
     pub fn thinned(&self, radius: f32, grid: f32) -> PlanePoints {
-        let mut out = PlanePoints { xs: Vec::new(), ys: Vec::new() };
-        // One bit per grid cell of the square around the disc: the first point of a cell is
-        // kept, in the points' order.
-        let half = if grid > 0.0 { (radius / grid).ceil() as i64 + 1 } else { 0 };
-        let side = (2 * half + 1) as usize;
-        let mut seen = vec![0u64; if grid > 0.0 { (side * side).div_ceil(64) } else { 0 }];
-        for (&x, &y) in self.xs.iter().zip(&self.ys) {
-            if x * x + y * y > radius * radius {
-                continue;
-            }
-            if grid > 0.0 {
-                let cx = (floor_i32(x / grid) as i64 + half).clamp(0, 2 * half) as usize;
-                let cy = (floor_i32(y / grid) as i64 + half).clamp(0, 2 * half) as usize;
-                let bit = cy * side + cx;
-                if seen[bit / 64] & (1 << (bit % 64)) != 0 {
-                    continue;
-                }
-                seen[bit / 64] |= 1 << (bit % 64);
-            }
-            out.push(x, y);
-        }
-        out
+        Thinning::new(radius, grid).thin(self)
     }
 
     pub fn len(&self) -> usize {
@@ -188,6 +186,57 @@ impl PlanePoints {
     pub fn push(&mut self, x: f32, y: f32) {
         self.xs.push(x);
         self.ys.push(y);
+    }
+}
+
+/// `PlanePoints::thinned` for one radius and grid, its cell bitmap kept from call to call:
+/// a frame's bitmap is half a megabyte (20 m in 2 cm cells), and a fresh one a frame is
+/// page faults; only the words a call set are cleared after it.
+pub struct Thinning {
+    radius: f32,
+    grid: f32,
+    /// Cells from the disc's centre to the square's edge, beyond the centre cell.
+    half: i64,
+    /// One bit per grid cell of the square around the disc.
+    seen: Vec<u64>,
+    touched: Vec<usize>,
+}
+
+impl Thinning {
+    pub fn new(radius: f32, grid: f32) -> Thinning {
+        let half = if grid > 0.0 { (radius / grid).ceil() as i64 + 1 } else { 0 };
+        let side = (2 * half + 1) as usize;
+        let seen = vec![0u64; if grid > 0.0 { (side * side).div_ceil(64) } else { 0 }];
+        Thinning { radius, grid, half, seen, touched: Vec::new() }
+    }
+
+    pub fn thin(&mut self, pts: &PlanePoints) -> PlanePoints {
+        let (radius, grid, half) = (self.radius, self.grid, self.half);
+        let side = (2 * half + 1) as usize;
+        let mut out = PlanePoints { xs: Vec::new(), ys: Vec::new() };
+        for (&x, &y) in pts.xs.iter().zip(&pts.ys) {
+            if x * x + y * y > radius * radius {
+                continue;
+            }
+            if grid > 0.0 {
+                let cx = (floor_i32(x / grid) as i64 + half).clamp(0, 2 * half) as usize;
+                let cy = (floor_i32(y / grid) as i64 + half).clamp(0, 2 * half) as usize;
+                let bit = cy * side + cx;
+                let word = &mut self.seen[bit / 64];
+                if *word & (1 << (bit % 64)) != 0 {
+                    continue;
+                }
+                if *word == 0 {
+                    self.touched.push(bit / 64);
+                }
+                *word |= 1 << (bit % 64);
+            }
+            out.push(x, y);
+        }
+        for w in self.touched.drain(..) {
+            self.seen[w] = 0;
+        }
+        out
     }
 }
 
@@ -311,7 +360,13 @@ impl PointGrid {
     /// point computes it. Cells are visited in rings of growing Chebyshev distance; after
     /// ring r every point not visited is at least r cells' width away.
     pub fn min_sq_distance(&self, x: f32, y: f32) -> f32 {
-        let mut best = f32::INFINITY;
+        self.min_sq_distance_below(x, y, f32::INFINITY)
+    }
+
+    /// `min_sq_distance(x, y).min(bound)`: cells no nearer than `bound` are not visited, so a
+    /// bound from the waypoints already asked prunes the search.
+    pub fn min_sq_distance_below(&self, x: f32, y: f32, bound: f32) -> f32 {
+        let mut best = bound;
         if self.xs.is_empty() {
             return best;
         }
@@ -349,7 +404,24 @@ impl PointGrid {
         if self.xs.is_empty() {
             return None;
         }
-        let best = traj.iter().fold(f32::INFINITY, |m, w| m.min(self.min_sq_distance(w.x as f32, w.y as f32)));
+        let best = traj.iter().fold(f32::INFINITY, |m, w| self.min_sq_distance_below(w.x as f32, w.y as f32, m));
+        Some((best as f64).sqrt())
+    }
+
+    /// `clearance(traj)` where it is above `floor`, else `None`: the oracle keeps only a
+    /// candidate clearer than the best so far, so a candidate is given up at the first
+    /// waypoint that comes within `floor` of a point (the clearance only falls from there).
+    pub fn clearance_above(&self, traj: &[Waypoint; WAYPOINTS], floor: f64) -> Option<f64> {
+        if self.xs.is_empty() {
+            return None;
+        }
+        let mut best = f32::INFINITY;
+        for w in traj {
+            best = self.min_sq_distance_below(w.x as f32, w.y as f32, best);
+            if (best as f64).sqrt() <= floor {
+                return None;
+            }
+        }
         Some((best as f64).sqrt())
     }
 }
@@ -389,7 +461,22 @@ mod tests {
             let grid = PointGrid::new(&pts, cell);
             for _ in 0..400 {
                 let (x, y) = (next() * 80.0 - 40.0, next() * 80.0 - 40.0);
-                assert_eq!(grid.min_sq_distance(x, y).to_bits(), min_sq_distance(&pts.xs, &pts.ys, x, y).to_bits(), "({x}, {y}) cell {cell}");
+                let scan = min_sq_distance(&pts.xs, &pts.ys, x, y);
+                assert_eq!(grid.min_sq_distance(x, y).to_bits(), scan.to_bits(), "({x}, {y}) cell {cell}");
+                // A bound prunes the search and never changes what is found below it.
+                for bound in [scan * 0.5, scan, scan * 1.01 + 0.01, 4.0] {
+                    assert_eq!(grid.min_sq_distance_below(x, y, bound).to_bits(), scan.min(bound).to_bits(), "({x}, {y}) below {bound}");
+                }
+            }
+            // Trajectories: a candidate's clearance is given only where it beats the floor.
+            for _ in 0..100 {
+                let (x0, y0, dx, dy) = (next() * 20.0 - 10.0, next() * 20.0 - 10.0, next() - 0.5, next() - 0.5);
+                let traj: [Waypoint; WAYPOINTS] = std::array::from_fn(|i| Waypoint::new((x0 + dx * i as f32) as f64, (y0 + dy * i as f32) as f64, 0.0));
+                let c = clearance(&traj, &pts).expect("points");
+                assert_eq!(grid.clearance(&traj), Some(c));
+                for floor in [0.0, c * 0.9, c, c * 1.1] {
+                    assert_eq!(grid.clearance_above(&traj, floor), (c > floor).then_some(c), "floor {floor} clearance {c}");
+                }
             }
         }
         let one = PlanePoints { xs: vec![25.0], ys: vec![-3.0] };
@@ -412,6 +499,10 @@ mod tests {
             pts.push(x, y);
         }
         let t = pts.thinned(10.0, 0.02);
+        // Reused, a thinning forgets the cells of the call before.
+        let mut reused = Thinning::new(10.0, 0.02);
+        assert_eq!(reused.thin(&pts).xs, t.xs);
+        assert_eq!(reused.thin(&pts).xs, t.xs);
         assert_eq!(t.xs, vec![0.01, -0.01, 9.99, 0.03]);
         assert_eq!(pts.thinned(10.0, 0.0).len(), 6);
     }

@@ -10,7 +10,7 @@ use serde::Serialize;
 use crate::bag::{Bag, IndexEntry};
 use crate::config::{Config, LabelConfig, RobotProfile};
 use crate::error::{SalsaError, SalsaResult};
-use crate::geometry::{oracle_candidate, PlanePoints, PointGrid, Pose2, Rigid3};
+use crate::geometry::{oracle_candidate, PlanePoints, PointGrid, Pose2, Rigid3, Thinning};
 use crate::msgs;
 
 /// A frame ready for the dataset: its record and the camera bytes as the bag holds them.
@@ -386,6 +386,11 @@ impl<'a> Labeller<'a> {
             lidar_topic: lidar.as_ref().map(|l| l.topic.clone()),
             camera_topic: camera.topic.clone(),
             odom_topic: odom.topic.clone(),
+            scratch: ScanScratch {
+                based: Vec::new(),
+                in_range: Vec::new(),
+                thinning: Thinning::new(self.cfg.obstacle_radius_m as f32, self.cfg.obstacle_grid_m as f32),
+            },
         };
         let mut i = 0usize;
         let blake3 = bag.read_messages_and_hash(&entries, |conn, e, data| {
@@ -425,6 +430,17 @@ struct StreamState<'a, 'b> {
     lidar_topic: Option<String>,
     camera_topic: String,
     odom_topic: String,
+    scratch: ScanScratch,
+}
+
+/// Buffers a scan's points pass through, kept for the next scan.
+struct ScanScratch {
+    /// The finite points in base_link.
+    based: Vec<[f64; 3]>,
+    /// Those of them that can support the ground fit.
+    in_range: Vec<[f64; 3]>,
+    /// A frame's obstacles, thinned.
+    thinning: Thinning,
 }
 
 fn scan_key(e: &IndexEntry) -> (i64, u32, u32) {
@@ -500,7 +516,9 @@ impl StreamState<'_, '_> {
         let mut out = PlanePoints::default();
         let (mut nonfinite, mut height, mut footprint, mut range) = (0u64, 0u64, 0u64, 0u64);
         let max_r2 = cfg.max_range_m * cfg.max_range_m;
-        let mut based = Vec::with_capacity(cloud.points.len());
+        let mount = mount.affine();
+        let (based, in_range) = (&mut self.scratch.based, &mut self.scratch.in_range);
+        based.clear();
         for q in &cloud.points {
             if !(q[0].is_finite() && q[1].is_finite() && q[2].is_finite()) {
                 nonfinite += 1;
@@ -508,8 +526,8 @@ impl StreamState<'_, '_> {
             }
             based.push(mount.apply([q[0] as f64, q[1] as f64, q[2] as f64]));
         }
-        let [ga, gb, gc] = ground_plane(&based, p.base_height_m);
-        for b in based {
+        let [ga, gb, gc] = ground_plane_reusing(based, p.base_height_m, in_range);
+        for &b in based.iter() {
             let h = b[2] - (ga * b[0] + gb * b[1] + gc);
             if h < cfg.min_height_m || h > cfg.max_height_m {
                 height += 1;
@@ -631,12 +649,12 @@ impl StreamState<'_, '_> {
                     pts.push(c * x - sn * y + tx, sn * x + c * y + ty);
                 }
                 let grid = PointGrid::new(&pts, PointGrid::DEFAULT_CELL_M);
-                let clear = |traj: &[Waypoint; WAYPOINTS]| grid.clearance(traj).unwrap_or(cfg.max_range_m);
-                let c0 = clear(&waypoints);
+                let c0 = grid.clearance(&waypoints).unwrap_or(cfg.max_range_m);
+                // The first candidate clearest; with no points every one is as clear as the
+                // trajectory, which stays.
                 let mut best = (0usize, c0);
                 for k in 1..=cfg.oracle_candidates {
-                    let ck = clear(&oracle_candidate(&waypoints, k, cfg.oracle_candidates));
-                    if ck > best.1 {
+                    if let Some(ck) = grid.clearance_above(&oracle_candidate(&waypoints, k, cfg.oracle_candidates), best.1) {
                         best = (k, ck);
                     }
                 }
@@ -646,7 +664,7 @@ impl StreamState<'_, '_> {
                 record.near_collision = Some(c0 < cfg.near_collision_m);
                 record.oracle_index = Some(best.0 as u8);
                 oracle = Some(oracle_candidate(&waypoints, best.0, cfg.oracle_candidates));
-                obstacles = Some(pts.thinned(cfg.obstacle_radius_m as f32, cfg.obstacle_grid_m as f32));
+                obstacles = Some(self.scratch.thinning.thin(&pts));
             }
         }
         Ok(Computed { frame: LabelledFrame { record, image_format, image, obstacles }, oracle })
@@ -725,27 +743,40 @@ const GROUND_FIT_MAX_TILT_DEG: f64 = 10.0;
 /// body's pitch (Spot's as it walks) moves the ground by decimetres at 10 m, which a fixed
 /// height threshold would keep as obstacles.
 pub fn ground_plane(points: &[[f64; 3]], base_height_m: f64) -> [f64; 3] {
+    ground_plane_reusing(points, base_height_m, &mut Vec::new())
+}
+
+/// `ground_plane`, with the points in the fit's range band gathered into `in_range`, a
+/// buffer kept from scan to scan (a fresh one a scan is page faults, not arithmetic).
+fn ground_plane_reusing(points: &[[f64; 3]], base_height_m: f64, in_range: &mut Vec<[f64; 3]>) -> [f64; 3] {
     let profile = [0.0, 0.0, -base_height_m];
     let (r0, r1) = (GROUND_FIT_RANGE_M.0 * GROUND_FIT_RANGE_M.0, GROUND_FIT_RANGE_M.1 * GROUND_FIT_RANGE_M.1);
+    // The range band does not move between passes (the points are finite: no NaN range).
+    in_range.clear();
+    in_range.extend(points.iter().filter(|q| (r0..=r1).contains(&(q[0] * q[0] + q[1] * q[1]))));
     let mut plane = profile;
     for band in GROUND_FIT_BANDS_M {
-        // Normal equations of [x y 1] [a b c]^T = z over the points in the band.
-        let mut m = [[0.0f64; 4]; 3];
+        // Normal equations of [x y 1] [a b c]^T = z over the points in the band: the six
+        // distinct sums of the symmetric matrix and the three of the right-hand side.
+        let [mut sxx, mut sxy, mut sx, mut syy, mut sy, mut s1, mut sxz, mut syz, mut sz] = [0.0f64; 9];
         let mut n = 0usize;
-        for q in points {
-            let r2 = q[0] * q[0] + q[1] * q[1];
-            if r2 < r0 || r2 > r1 || (q[2] - (plane[0] * q[0] + plane[1] * q[1] + plane[2])).abs() > band {
+        for q in in_range.iter() {
+            if (q[2] - (plane[0] * q[0] + plane[1] * q[1] + plane[2])).abs() > band {
                 continue;
             }
-            let row = [q[0], q[1], 1.0];
-            for i in 0..3 {
-                for k in 0..3 {
-                    m[i][k] += row[i] * row[k];
-                }
-                m[i][3] += row[i] * q[2];
-            }
+            let [x, y, z] = *q;
+            sxx += x * x;
+            sxy += x * y;
+            sx += x;
+            syy += y * y;
+            sy += y;
+            s1 += 1.0;
+            sxz += x * z;
+            syz += y * z;
+            sz += z;
             n += 1;
         }
+        let m = [[sxx, sxy, sx, sxz], [sxy, syy, sy, syz], [sx, sy, s1, sz]];
         if n < GROUND_FIT_MIN_POINTS {
             return profile;
         }

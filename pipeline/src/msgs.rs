@@ -227,6 +227,26 @@ pub fn decode_pointcloud2(data: &[u8]) -> SchemaResult<Cloud> {
         }
     };
     let mut points = Vec::with_capacity(height * width);
+    if !big_endian && fields.iter().all(|&(_, t)| t == PF_FLOAT32) {
+        // Every SCAND cloud and every driver we know of: the general reader's per-field
+        // dispatch is most of a cloud's decoding time.
+        let [ox, oy, oz] = fields.map(|(o, _)| o);
+        let f32_at = |b: &[u8], o: usize| f32::from_le_bytes(b[o..o + 4].try_into().expect("4 bytes"));
+        let packed = oy == ox + 4 && oz == ox + 8;
+        for row in 0..height {
+            let row_bytes = &payload[row * row_step..row * row_step + width * point_step];
+            if packed {
+                // x, y and z side by side (every driver's layout): one bounds check a point.
+                points.extend(row_bytes.chunks_exact(point_step).map(|p| {
+                    let b: &[u8; 12] = p[ox..ox + 12].try_into().expect("12 bytes");
+                    [f32_at(b, 0), f32_at(b, 4), f32_at(b, 8)]
+                }));
+            } else {
+                points.extend(row_bytes.chunks_exact(point_step).map(|p| [f32_at(p, ox), f32_at(p, oy), f32_at(p, oz)]));
+            }
+        }
+        return Ok(Cloud { frame_id: frame_name(h.frame_id).to_owned(), points });
+    }
     for row in 0..height {
         let row_bytes = &payload[row * row_step..row * row_step + width * point_step];
         for p in row_bytes.chunks_exact(point_step) {
@@ -444,6 +464,55 @@ mod tests {
         }
         w.u8(0);
         w.into_inner()
+    }
+
+    /// A `sensor_msgs/PointCloud2` of one row: `fields` as (name, offset, datatype), each
+    /// point's bytes from `point`.
+    fn cloud(fields: &[(&str, u32, u8)], point_step: u32, big_endian: bool, points: &[[f32; 3]], point: impl Fn(&[f32; 3]) -> Vec<u8>) -> Vec<u8> {
+        let mut w = Ros1Writer::new();
+        w.u32(1);
+        w.time(1_000_000_000);
+        w.string("velodyne");
+        w.u32(1);
+        w.u32(points.len() as u32);
+        w.u32(fields.len() as u32);
+        for (name, offset, datatype) in fields {
+            w.string(name);
+            w.u32(*offset);
+            w.u8(*datatype);
+            w.u32(1);
+        }
+        w.u8(big_endian as u8);
+        w.u32(point_step);
+        w.u32(point_step * points.len() as u32);
+        let data: Vec<u8> = points.iter().flat_map(&point).collect();
+        w.bytes(&data);
+        w.u8(1);
+        w.into_inner()
+    }
+
+    #[test]
+    fn every_field_layout_decodes_to_the_same_points() {
+        let pts = [[1.5f32, -2.25, 0.125], [f32::NAN, 3.0, -0.5], [-7.75, 0.0, 1e-3]];
+        // x, y, z side by side then intensity: the layout of every driver (the fast path).
+        let packed = cloud(&[("x", 0, PF_FLOAT32), ("y", 4, PF_FLOAT32), ("z", 8, PF_FLOAT32), ("intensity", 12, PF_FLOAT32)], 16, false, &pts, |p| {
+            [p[0], p[1], p[2], 9.0].iter().flat_map(|v| v.to_le_bytes()).collect()
+        });
+        // z first, an intensity between y and x.
+        let shuffled = cloud(&[("z", 0, PF_FLOAT32), ("y", 4, PF_FLOAT32), ("x", 12, PF_FLOAT32)], 16, false, &pts, |p| {
+            [p[2], p[1], 9.0, p[0]].iter().flat_map(|v| v.to_le_bytes()).collect()
+        });
+        // Big-endian doubles.
+        let doubles = cloud(&[("x", 0, PF_FLOAT64), ("y", 8, PF_FLOAT64), ("z", 16, PF_FLOAT64)], 24, true, &pts, |p| {
+            p.iter().flat_map(|v| (*v as f64).to_be_bytes()).collect()
+        });
+        let bits = |c: Cloud| c.points.iter().map(|p| p.map(f32::to_bits)).collect::<Vec<_>>();
+        let want: Vec<[u32; 3]> = pts.iter().map(|p| p.map(f32::to_bits)).collect();
+        for (name, data) in [("packed", packed), ("shuffled", shuffled), ("doubles", doubles)] {
+            let c = decode_pointcloud2(&data).unwrap();
+            assert_eq!(c.frame_id, "velodyne");
+            assert_eq!(bits(c), want, "{name}");
+        }
     }
 
     #[test]

@@ -170,3 +170,28 @@ def test_a_build_cuts_its_bank_from_its_own_people_first(make_bag, tmp_path):
     drops = json.loads((report / "report.json").read_text())["drops"]
     assert "no_bank_person" not in drops
     assert made + drops.get("no_other_bank_person", 0) + drops.get("no_bank_person_at_scale", 0) > 0, drops
+
+
+def test_video_cutouts_leave_the_floor_behind():
+    """The video bank's people (vtest.avi) without the patch of floor their shadow put in the
+    difference mask, judged by mediapipe's selfie segmenter, which the bank does not use: of each
+    cutout's lowest quarter, the share it does not call person was 0.13-0.62 (0.37 on average)
+    before the shadow rule and is 0.02-0.36 (0.14) now, while each cutout still holds at least
+    0.80 of what it calls the person (as before, within 0.02)."""
+    from salsa_testkit.people import default_video
+    from salsa_workers.models.judge import SelfieRemainsJudge
+
+    selfie = SelfieRemainsJudge()
+    floor, body = [], []
+    for crop, mask in bank.person_bank(default_video(), 12):
+        h, w = crop.shape[:2]
+        # The segmenter sees the person with some of the scene around them, as in a photo.
+        padded = cv2.copyMakeBorder(crop, h // 4, h // 4, w, w, cv2.BORDER_REPLICATE)
+        person = selfie.person_pixels(padded, (0, 0, padded.shape[1], padded.shape[0]))[h // 4:h // 4 + h, w:2 * w]
+        feet = np.zeros((h, w), bool)
+        feet[int(0.75 * h):] = True
+        kept = mask > 0
+        floor.append(float((kept & feet & ~person).sum() / max(1, (kept & feet).sum())))
+        body.append(float((kept & person).sum() / max(1, person.sum())))
+    assert np.mean(floor) <= 0.2 and max(floor) <= 0.45, floor
+    assert min(body) >= 0.75, body

@@ -3,8 +3,8 @@ sources, configured in `[bank]`: `folder`, RGBA cutouts with a manifest of their
 licences (`python -m salsa_workers.bank DATASET --out DIR` writes one from the dataset's own
 people, by the bank rule, before a build); `video`, people cut from a fixed camera's video (a
 median background over the video, foreground masks by difference from it, person-shaped
-blobs; `path`, or $SALSA_PERSON_BANK; the tests' vtest.avi); `none`. Nothing here knows where
-a test's video lies.
+blobs, their shadows on the floor left out; `path`, or $SALSA_PERSON_BANK; the tests'
+vtest.avi); `none`. Nothing here knows where a test's video lies.
 
 Which of a dataset's people may join a bank is the bank rule (`rule.py`); `python -m
 salsa_workers.bank` is the command line (`__main__.py`)."""
@@ -49,12 +49,47 @@ def _read_frames(path: Path, step: int) -> list[np.ndarray]:
     return frames
 
 
+# A person's shadow on the ground differs from the background as much as the person does, so a
+# difference mask holds a patch of floor around the feet, which a cutout pasted elsewhere
+# carries with it. In the lowest SHADOW_BAND of a blob, a pixel is shadow, not person, when it is
+# the background darkened (its brightness SHADOW_RATIO of the background's) with the
+# background's colour (each channel's share of the brightness within SHADOW_MAX_CHROMA of it),
+# and the pose segmenter does not count it as the person: grey shoes on a grey floor are the
+# floor darkened too, and the pose mask keeps them.
+SHADOW_BAND = 0.25
+SHADOW_RATIO = (0.5, 0.95)
+SHADOW_MAX_CHROMA = 0.03
+
+
+def shadow_of(frame: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """Where `frame` (BGR uint8) is `background` in shadow (bool)."""
+    f, b = frame.astype(np.float32) + 1.0, background.astype(np.float32) + 1.0
+    ratio = f.sum(axis=2) / b.sum(axis=2)
+    chroma = np.abs(f / f.sum(axis=2, keepdims=True) - b / b.sum(axis=2, keepdims=True)).max(axis=2)
+    return (ratio > SHADOW_RATIO[0]) & (ratio < SHADOW_RATIO[1]) & (chroma < SHADOW_MAX_CHROMA)
+
+
+def without_shadow(mask: np.ndarray, crop: np.ndarray, background: np.ndarray, person: np.ndarray) -> np.ndarray:
+    """`mask` (uint8 0/255, of `crop`) less its shadow on the floor (see SHADOW_BAND); `person`:
+    the pose segmenter's mask of the crop (bool)."""
+    h = mask.shape[0]
+    shadow = shadow_of(crop, background)
+    shadow[: int(round((1.0 - SHADOW_BAND) * h))] = False
+    keep = cv2.dilate(person.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    out = mask.copy()
+    out[shadow & ~keep] = 0
+    return cv2.morphologyEx(out, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+
+
 @functools.lru_cache(maxsize=4)
 def person_bank(video: Path, count: int = 12) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
     """``count`` distinct people as (crop BGR uint8, mask uint8 0/255), tallest first within
-    each frame, spread over the video. Deterministic for a given video."""
+    each frame, spread over the video, their shadows left out. Deterministic for a given video."""
+    from ..models.segment import PoseSegmenter
+
     frames = _read_frames(video, step=3)
     bg = np.median(np.stack(frames[::4]), axis=0).astype(np.uint8)
+    segmenter = PoseSegmenter()
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
     found: list[tuple[np.ndarray, np.ndarray]] = []
     used_frames = set()
@@ -85,6 +120,8 @@ def person_bank(video: Path, count: int = 12) -> tuple[tuple[np.ndarray, np.ndar
             used_frames.add(fi)
             crop = f[y : y + h, x : x + w].copy()
             mask = (labels[y : y + h, x : x + w] == lab).astype(np.uint8) * 255
+            person = segmenter.segment(f, (x, y, x + w, y + h)).mask[y : y + h, x : x + w] > 0
+            mask = without_shadow(mask, crop, bg[y : y + h, x : x + w], person)
             mask = cv2.erode(mask, np.ones((2, 2), np.uint8))
             found.append((crop, mask))
     if len(found) < count:

@@ -439,7 +439,7 @@ struct ScanScratch {
     based: Vec<[f64; 3]>,
     /// Those of them that can support the ground fit.
     in_range: Vec<[f64; 3]>,
-    /// A frame's obstacles, thinned.
+    /// The bitmap that thins a frame's obstacles.
     thinning: Thinning,
 }
 
@@ -650,8 +650,8 @@ impl StreamState<'_, '_> {
                 }
                 let grid = PointGrid::new(&pts, PointGrid::DEFAULT_CELL_M);
                 let c0 = grid.clearance(&waypoints).unwrap_or(cfg.max_range_m);
-                // The first candidate clearest; with no points every one is as clear as the
-                // trajectory, which stays.
+                // The clearest candidate, the earliest of a tie; with no points every candidate
+                // is as clear as the trajectory, which stays.
                 let mut best = (0usize, c0);
                 for k in 1..=cfg.oracle_candidates {
                     if let Some(ck) = grid.clearance_above(&oracle_candidate(&waypoints, k, cfg.oracle_candidates), best.1) {

@@ -45,17 +45,42 @@ pub fn in_view(camera: &CameraModel, xs: &[f32], ys: &[f32]) -> (Vec<f32>, Vec<f
     let left = (camera.cx / camera.fx).atan() + margin;
     let right = -((camera.width as f64 - camera.cx) / camera.fx).atan() - margin;
     let yaw = camera.mount_rpy[2];
+    let bearing_in_view = |dx: f64, dy: f64| (right..=left).contains(&crate::geometry::wrap_angle(dy.atan2(dx) - yaw));
+    // Most points are far from the view's two edges, where which side they lie on is the
+    // sign of a cross product, with no atan2: the bearing itself decides only the points
+    // within a hair of an edge, so the points kept are the bearing's, to the last one. A
+    // view of half a turn or more is not a wedge, and every point takes its bearing.
+    let wedge = left - right < std::f64::consts::PI;
+    let (l, r) = ((left + yaw).sin_cos(), (right + yaw).sin_cos());
     let (mut out_x, mut out_y) = (Vec::new(), Vec::new());
     for (&x, &y) in xs.iter().zip(ys) {
         let (dx, dy) = (x as f64 - camera.mount_xyz[0], y as f64 - camera.mount_xyz[1]);
-        let bearing = crate::geometry::wrap_angle(dy.atan2(dx) - yaw);
-        if (right..=left).contains(&bearing) {
+        let keep = if wedge {
+            // Left of the right edge, right of the left edge: sines of the angles to them.
+            let (past_right, before_left) = (r.1 * dy - r.0 * dx, dx * l.0 - dy * l.1);
+            let clear = EDGE_SINE * (dx.abs() + dy.abs());
+            if past_right > clear && before_left > clear {
+                true
+            } else if past_right < -clear || before_left < -clear {
+                false
+            } else {
+                bearing_in_view(dx, dy)
+            }
+        } else {
+            bearing_in_view(dx, dy)
+        };
+        if keep {
             out_x.push(x);
             out_y.push(y);
         }
     }
     (out_x, out_y)
 }
+
+/// How far (the sine of the angle) a point must lie from an edge of the view for the sign of
+/// a cross product to decide its side: far above the rounding of atan2 and of the edges'
+/// own sines and cosines (about 1e-16).
+const EDGE_SINE: f64 = 1e-9;
 
 /// The camera model for images of `size`: the model itself at its own size, scaled where
 /// only the resolution differs (the same aspect ratio within 1%), and an error otherwise,
@@ -337,6 +362,40 @@ mod tests {
         let left = CameraModel { mount_rpy: [0.0, 0.0, 90f64.to_radians()], ..camera() };
         let (kx, _) = in_view(&left, &[0.2, 0.2, 5.0], &[5.0, -5.0, 0.0]);
         assert_eq!(kx, vec![0.2]);
+    }
+
+    #[test]
+    fn points_in_view_are_the_bearing_s_to_the_last_one() {
+        // The wedge test against the bearings themselves, on points all round and on the
+        // edges, for cameras looking every way, narrow to wider than half a turn.
+        let mut seed = 7u64;
+        let mut next = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for (fx, yaw_deg) in [(640.0, 0.0), (640.0, 90.0), (300.0, -170.0), (1000.0, 179.9), (200.0, 45.0), (50.0, 0.0)] {
+            let cam = CameraModel { fx, mount_xyz: [0.3, -0.1, 0.5], mount_rpy: [0.0, 0.0, f64::to_radians(yaw_deg)], ..camera() };
+            let margin = VIEW_MARGIN_DEG.to_radians();
+            let edges = [(cam.cx / cam.fx).atan() + margin, -((cam.width as f64 - cam.cx) / cam.fx).atan() - margin];
+            let (mut xs, mut ys) = (Vec::new(), Vec::new());
+            for k in 0..4000 {
+                let bearing = if k % 4 == 0 { edges[k / 4 % 2] + (next() - 0.5) * 1e-12 } else { (next() - 0.5) * 2.0 * std::f64::consts::PI };
+                let (range, a) = (0.1 + 30.0 * next(), bearing + cam.mount_rpy[2]);
+                xs.push((cam.mount_xyz[0] + range * a.cos()) as f32);
+                ys.push((cam.mount_xyz[1] + range * a.sin()) as f32);
+            }
+            let (kx, ky) = in_view(&cam, &xs, &ys);
+            let (mut wx, mut wy) = (Vec::new(), Vec::new());
+            for (&x, &y) in xs.iter().zip(&ys) {
+                let b = crate::geometry::wrap_angle((y as f64 - cam.mount_xyz[1]).atan2(x as f64 - cam.mount_xyz[0]) - cam.mount_rpy[2]);
+                if (edges[1]..=edges[0]).contains(&b) {
+                    wx.push(x);
+                    wy.push(y);
+                }
+            }
+            assert!(!wx.is_empty() && wx.len() < xs.len(), "fx {fx}: {} of {}", wx.len(), xs.len());
+            assert_eq!((kx, ky), (wx, wy), "fx {fx}, yaw {yaw_deg}");
+        }
     }
 
     #[test]

@@ -199,10 +199,14 @@ def test_a_walker_keeping_pace_is_not_copied_into_their_own_hole(video):
     plate = CleanPlates(img, nearby_with(upper), gen.detector, 0).plate(hole, person, None)
     covered = plate.covered > 0
     same = np.abs(plate.pixels.astype(np.int16) - img.astype(np.int16)).max(axis=2) <= AGREE_LEVELS
-    print(f"covered {int(covered.sum())} px of the hole, {int((covered & (upper > 0)).sum())} on the upper body")
-    assert not (covered & (person > 0) & same).any()
     lower = (person > 0) & (upper == 0)
-    assert (covered & lower).sum() > 0.2 * lower.sum()
+    print(f"covered {int(covered.sum())} px of the hole, {int((covered & (upper > 0)).sum())} on the upper body, "
+          f"{int((covered & lower).sum())} of the lower half's {int(lower.sum())}")
+    assert not (covered & (person > 0) & same).any()
+    # Measured: 14% of the lower half (150 of 1,051 px) since the hole keeps to the person's
+    # mask (its core, the hole eroded by 12 px, is then mostly the legs themselves); 20% or
+    # more with the convex hull's hole before.
+    assert (covered & lower).sum() > 0.1 * lower.sum()
 
 
 def test_a_plate_of_the_margin_alone_is_not_used(video):

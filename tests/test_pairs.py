@@ -139,27 +139,42 @@ def test_verification_asks_the_detector_and_an_independent_judge(results, genera
 
 
 def test_removal_covers_the_whole_person_and_their_shadow(generator):
-    """The hole removal fills: the mask's convex hull (the gap between striding legs, an arm
-    held out) and the middle 70% of the box, grown by 5% of the person's height, and an
-    ellipse under the contact pixel."""
+    """The hole removal fills: the mask with its narrow gaps closed (an arm held close), grown
+    by 5% of the person's height, and an ellipse under the contact pixel; not the ground
+    between striding legs, nor the box around a mask that is the person's; the box prior where
+    the mask outlines someone else; and the shadow cast beside the feet, not a yellow post."""
     from salsa_workers.relevance import Decision
 
     mask = np.zeros((480, 640), np.uint8)
     cv2.rectangle(mask, (300, 100), (340, 300), 255, -1)  # body, 200 px tall
     cv2.line(mask, (310, 300), (280, 400), 255, 12)  # legs apart
     cv2.line(mask, (330, 300), (360, 400), 255, 12)
-    d = Decision((274.0, 100.0, 366.0, 406.0), 0.9, True, None, contact_px=(320.0, 406.0))
+    cv2.rectangle(mask, (375, 140), (381, 240), 255, -1)  # an arm held out, 34 px from the body
+    d = Decision((264.0, 100.0, 392.0, 406.0), 0.9, True, None, contact_px=(320.0, 406.0))
     hole = generator.removal_hole(mask, d)
-    assert (hole[mask > 0] == 255).all()
-    assert hole[390, 320] == 255 and mask[390, 320] == 0  # between the feet: the hull
     grow = round(0.05 * 306)
-    # Near the head the hull is the body's edge (x 340); the box prior reaches further, to
-    # x 351 (the box's 366 less 15% of its 92 px width).
-    assert hole[105, 351 + grow] == 255 and hole[105, 351 + grow + 2] == 0
-    assert hole[105, 288 - grow] == 255 and hole[105, 288 - grow - 2] == 0
-    assert hole[406 + 10, 320 - 50] == 255  # the contact shadow, below and beside the feet
+    assert (hole[mask > 0] == 255).all()
+    assert hole[190, 357] == 255  # between body and arm, beyond the growth of either: closed
+    assert hole[385, 320] == 0  # the ground between the legs stays
+    # No box prior for a mask that is the person: beside the head, the body grown and no more.
+    assert hole[105, 340 + grow] == 255 and hole[105, 340 + grow + 2] == 0
+    assert hole[406 + 10, 320 - 50] == 255  # the contact ellipse, below and beside the feet
+    # A mask mostly outside the box (the segmenter outlined a neighbour): the box prior, the
+    # middle 70% of the box (x 283-372) top to bottom, grown.
+    other = np.zeros_like(mask)
+    cv2.rectangle(other, (430, 100), (470, 400), 255, -1)
+    prior = generator.removal_hole(other, d)
+    assert prior[105, 372 + grow] == 255 and prior[105, 283 - grow] == 255 and prior[105, 372 + grow + 2] == 0
     plain = PairGenerator_with(generator, removal_grow=0.0).removal_hole(mask, d)
     assert (plain == grow_mask(mask, generator.dilate_px)).all()
+    # Lit grey ground with a shadow beside the feet and a yellow post in the same band.
+    image = np.full((480, 640, 3), (150, 155, 160), np.uint8)
+    image[mask > 0] = (40, 30, 30)
+    cv2.ellipse(image, (250, 398), (40, 8), 0, 0, 360, (70, 74, 78), -1)  # shadow touching the left foot
+    cv2.rectangle(image, (400, 340), (408, 400), (0, 220, 230), -1)  # a yellow post, right of the feet
+    shaded = generator.removal_hole(mask, d, image)
+    assert shaded[398, 215] == 255 and hole[398, 215] == 0  # the shadow's far end
+    assert shaded[370, 404] == 0  # the post stays
 
 
 def PairGenerator_with(g, **kw):

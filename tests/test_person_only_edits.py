@@ -122,8 +122,14 @@ def test_the_hole_keeps_off_the_neighbours(runs, pipeline):
     assert len(others) == 2
     masks = {i: pipeline.segmenter.segment(img, r.people[i].box).mask for i in others}
     own = pipeline.segmenter.segment(img, r.people[light].box).mask
-    old_hole = pipeline.removal_hole(own, r.people[light])
-    # The control: the hole as it was reaches into both neighbours' masks.
+    # The control: the hole as it was before issue 23 (his mask's convex hull and the middle
+    # 70% of his box, grown by 5% of his height) reaches into both neighbours' masks.
+    x0, y0, x1, y1 = r.people[light].box
+    ys, xs = np.nonzero(own)
+    old_hole = np.zeros_like(own)
+    cv2.fillConvexPoly(old_hole, cv2.convexHull(np.stack([xs, ys], axis=1).astype(np.int32)), 255)
+    cv2.rectangle(old_hole, (int(round(x0 + 0.15 * (x1 - x0))), int(round(y0))), (int(round(x1 - 0.15 * (x1 - x0))), int(round(y1))), 255, -1)
+    old_hole = grow_mask(old_hole | own, round(0.05 * (y1 - y0)))
     for i in others:
         assert int(((old_hole > 0) & (masks[i] > 0) & (own == 0)).sum()) > 200, i
     for p in pairs:
@@ -131,6 +137,30 @@ def test_the_hole_keeps_off_the_neighbours(runs, pipeline):
         for i in others:
             theirs = (cv2.erode(masks[i], np.ones((3, 3), np.uint8)) > 0) & (own == 0)
             assert int((changed & theirs).sum()) == 0, (p.variant, i)
+
+
+def test_a_walker_s_shadow_goes_with_him(pipeline):
+    """KITTI: the walker's legs cast a shadow on the sunlit paving between his feet. Read off the
+    photo by eye (6x, a 10 px grid): (745, 287), (755, 290) and (765, 294) are that shadow;
+    (812, 280), (700, 290) and (760, 315) lit paving beside it. contact_shadow takes the first
+    three, none of the others; in the scene his removal leaves, the three are lit paving (their
+    mean CIELAB lightness at least 80% of the paving's median; measured 123, 196 and 185 against
+    186), where the closed mask alone left them a shadow without a walker (40, 73 and 64)."""
+    from salsa_workers.removal import contact_shadow
+
+    img, cam = _kitti()
+    r = pipeline.run(img, PATH, cam, "kitti", 0, 0, 7)
+    i = max(range(len(r.people)), key=lambda k: r.people[k].box[3] - r.people[k].box[1])
+    d = r.people[i]
+    mask = pipeline.segmenter.segment(img, d.box).mask
+    shadow = contact_shadow(img, mask, d.box)
+    dark, lit = [(745, 287), (755, 290), (765, 294)], [(812, 280), (700, 290), (760, 315)]
+    assert all(shadow[y, x] for x, y in dark) and not any(shadow[y, x] for x, y in lit)
+    removal = next(p for p in r.pairs + r.dropped if p.kind == "object" and p.people == [i] and p.removed is not None)
+    lightness = cv2.cvtColor(removal.removed, cv2.COLOR_BGR2LAB)[..., 0]
+    paving = float(np.median(cv2.cvtColor(img, cv2.COLOR_BGR2LAB)[..., 0][[y for _, y in lit], [x for x, _ in lit]]))
+    after = [int(lightness[y, x]) for x, y in dark]
+    assert np.mean(after) >= 0.8 * paving, (after, paving)
 
 
 def test_a_leftover_limb_is_found_by_the_second_segmenter(pipeline):
@@ -152,10 +182,10 @@ def test_a_leftover_limb_is_found_by_the_second_segmenter(pipeline):
         hole &= ~others
         whole = pipeline.remains.remains(pipeline.editor.remove(img, hole, 1), hole, others)
         legless = hole.copy()
-        legless[int(d.box[1] + 0.6 * (d.box[3] - d.box[1])):] = 0
+        legless[int(d.box[1] + 0.7 * (d.box[3] - d.box[1])):] = 0
         half = pipeline.remains.remains(pipeline.editor.remove(img, legless, 1), legless, others)
-        # Legs alone are not much of a person to a selfie model (KITTI: 4.7% of the hole), but
-        # enough to pass min_share; the whole removal leaves nothing it counts.
+        # Lower legs alone are not much of a person to a selfie model (KITTI: 9% of the hole,
+        # bus.jpg 44%), but enough to pass min_share; the whole removal leaves less (0 and 3%).
         assert not whole.person and half.person and half.score > whole.score, (whole, half)
 
 

@@ -83,17 +83,18 @@ def test_their_object_pairs_pass_the_independent_judge(pipeline):
     """bus.jpg's two pedestrians replaced: BlazePose, which finds each of them in the photo,
     finds nobody where they stood in the removals of the object pairs, and still finds them in
     the appearance variants. No object pair of bus.jpg verifies: each removal is a fill a
-    person points to at once (test_a_fill_that_copies_the_bus_is_refused,
+    person points to at once, or leaves some of the person (test_a_fill_that_copies_the_bus_is_refused,
     test_a_facade_over_the_windscreen_is_refused)."""
     img = photo("bus.jpg")
     for person in annotated("bus.jpg")["people"]:
         assert pipeline.judge.judge(img, person).person
     r = pipeline.run(img, PATH, CAMERAS["bus.jpg"], "bus.jpg", 0, 0, 7)
-    # The man in the black coat is filled with a second bus logo; the man in the beige coat
-    # beside him with the facade behind the bus, pasted over its windscreen.
+    # The man in the black coat is filled with the bus's side copied from further along; the
+    # man in the beige coat beside him with the facade behind the bus, pasted over its windscreen.
     objects = [p for p in r.pairs + r.dropped if p.kind == "object"]
     assert len(objects) == 7 and not [p for p in r.pairs if p.kind == "object"], [(p.variant, p.drop_reason) for p in objects]
-    assert {p.drop_reason for p in objects} == {"cloned_structure", "fill_off_surface"}, [(p.variant, p.drop_reason) for p in objects]
+    assert {p.drop_reason for p in objects} <= {"cloned_structure", "fill_off_surface", "person_remains"}, \
+        [(p.variant, p.drop_reason) for p in objects]
     for p in objects:
         assert not pipeline.judge.judge(p.removed, p.boxes[0]).person, p.variant
     for p in (p for p in r.pairs if p.kind == "appearance"):
@@ -105,8 +106,10 @@ def test_a_fill_that_copies_the_bus_is_refused(pipeline):
     on the bus's side holding the photo's own pixels copies nothing; holding the bus's side
     180 px further on (its lettering and windows), it is refused; a copy of the tree's foliage
     is a copy too, but without a direction, and passes. And the pipeline's removal of the man in
-    the black coat, which verified before the rule, is refused: PatchMatch fills him with a
-    second bus logo."""
+    the black coat, which verified before the rule, is refused: PatchMatch fills him with pieces
+    of the bus's side copied whole (a second bus logo, with the hole of issue 23's first
+    version; a dark slab of grille and a piece of logo with the hole that keeps to his mask,
+    refused as fill_off_surface, its copies less distinct than the logo's)."""
     from salsa_workers.measures import cloned_structure
 
     img = photo("bus.jpg")
@@ -127,21 +130,24 @@ def test_a_fill_that_copies_the_bus_is_refused(pipeline):
     r = pipeline.run(img, PATH, CAMERAS["bus.jpg"], "bus.jpg", 0, 0, 7)
     man = annotated("bus.jpg")["people"][1]
     his = [p for p in r.pairs + r.dropped if p.kind == "object" and iou(p.boxes[0], man) >= 0.5]
-    assert his and all(p.drop_reason == "cloned_structure" and p.clone.refused for p in his), [(p.variant, p.drop_reason) for p in his]
+    assert his and all(p.drop_reason in ("cloned_structure", "fill_off_surface") and p.clone.copied >= 4 * max(1, p.clone.chance)
+                       for p in his), [(p.variant, p.drop_reason, p.clone) for p in his]
 
 
 def test_a_facade_over_the_windscreen_is_refused(pipeline):
     """fill_off_surface, judged on bus.jpg: the man in the beige coat stands in front of the
     bus's windscreen and PatchMatch fills him with the facade seen above the bus, a slab a person points to
     at once (it verified before the rule). Beside the hole, row by row, is the bus: most of the
-    fill is unlike it. A hole on the paving filled with the paving beside it is not refused."""
+    fill is unlike it (the hole that keeps to his mask leaves some of his coat's edge too, so his
+    pairs are dropped as person_remains, a rule checked first). A hole on the paving filled with
+    the paving beside it is not refused."""
     from salsa_workers.measures import MAX_OFF_SURFACE_SHARE, off_surface_share
 
     img = photo("bus.jpg")
     r = pipeline.run(img, PATH, CAMERAS["bus.jpg"], "bus.jpg", 0, 0, 7)
     beige = annotated("bus.jpg")["people"][0]
     his = [p for p in r.pairs + r.dropped if p.kind == "object" and iou(p.boxes[0], beige) >= 0.5]
-    assert his and all(p.drop_reason == "fill_off_surface" and p.off_surface_share > MAX_OFF_SURFACE_SHARE for p in his), \
+    assert his and all(p.drop_reason in ("fill_off_surface", "person_remains") and p.off_surface_share > MAX_OFF_SURFACE_SHARE for p in his), \
         [(p.variant, p.drop_reason, p.off_surface_share) for p in his]
     # The paving below the people, shifted 60 px to the right into a hole of a person's width.
     hole = np.zeros(img.shape[:2], np.uint8)

@@ -148,9 +148,9 @@ class PairGenerator:
             out["identity"] = {"name": "worker", "version": self.identity, "weights": None}
         return out
 
-    def removal_hole(self, mask: np.ndarray, decision: Decision) -> np.ndarray:
+    def removal_hole(self, mask: np.ndarray, decision: Decision, image: np.ndarray | None = None) -> np.ndarray:
         """One person's removal hole with this generator's growth (removal.py)."""
-        return removal_hole(mask, decision, self.dilate_px, self.removal_grow, self.removal_min_px)
+        return removal_hole(mask, decision, self.dilate_px, self.removal_grow, self.removal_min_px, image)
 
     def people(self, image: np.ndarray, waypoints, camera: CameraModel, points: np.ndarray | None = None):
         """The relevance decision of every detection, the masks (PersonMask) of those

@@ -28,9 +28,9 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     # square this many times each person's box, 0 for the whole frame).
     "segmenter": {"name": "mediapipe-pose", "checkpoint": None, "model_cfg": "configs/sam2.1/sam2.1_hiera_t.yaml", "device": "cpu",
                   "crop_context": 1.5},
-    # removal_grow: a removed person's hole is their mask and its convex hull grown by this
-    # share of their height, and by removal_min_px at least, with the contact shadow under the
-    # feet (removal_grow 0: the mask grown 6 px).
+    # removal_grow: a removed person's hole is their mask, its narrow gaps closed, grown by
+    # this share of their height and by removal_min_px at least, with the shadow they cast and
+    # an ellipse under the feet (removal.py; removal_grow 0: the mask grown 6 px).
     # "exemplar": objects from the RGBA cutouts of real objects in the folder `exemplars`
     # (`<category>/<name>.png` and a manifest.toml of their sources and licences; unset: the
     # object bank shipped in the package), the renderer for categories without any;

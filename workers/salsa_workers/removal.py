@@ -34,9 +34,11 @@ class Removed(NamedTuple):
 # arm held out, a hand on a hip) but not the ground between striding legs, where what stands
 # behind them (a walker, a bollard) is the recording's own and stays.
 CLOSE_SHARE = 0.08
-# The box prior is the person only where the mask seems to outline someone else: less than
-# this share of it inside the prior, or covering less than this share of the prior.
-PRIOR_INSIDE, PRIOR_COVERS = 0.6, 0.3
+# The box prior is the person only where the mask seems to outline someone or something else:
+# less than PRIOR_INSIDE of it inside the prior, covering less than PRIOR_COVERS of the prior,
+# or spanning less than PRIOR_SPAN of the box's height (vtest frame 80: the pose model given a
+# man behind a sign outlined the sign, and his head and legs stayed after his removal).
+PRIOR_INSIDE, PRIOR_COVERS, PRIOR_SPAN = 0.6, 0.3, 0.85
 # How far a contact shadow's pixels are grown into the hole: its edge is the ground's, not a
 # blurred outline.
 SHADOW_GROW_PX = 3
@@ -45,7 +47,7 @@ SHADOW_GROW_PX = 3
 def removal_hole(mask: np.ndarray, decision: Decision, dilate_px: int, grow_share: float, min_px: int, image: np.ndarray | None = None) -> np.ndarray:
     """What removal fills for one person: the mask closed by a disc of CLOSE_SHARE of their
     height, and a box prior (the middle 70% of the box, top to bottom) where the mask seems to
-    be someone else's, grown by `grow_share` of the height (at least `dilate_px` and `min_px`);
+    outline someone or something else, grown by `grow_share` of the height (at least `dilate_px` and `min_px`);
     the shadow they cast beside their feet in `image` (contact_shadow), grown by
     SHADOW_GROW_PX; and an ellipse under the contact pixel. `grow_share` 0: the mask grown by
     `dilate_px` only."""
@@ -58,7 +60,8 @@ def removal_hole(mask: np.ndarray, decision: Decision, dilate_px: int, grow_shar
     prior = np.zeros_like(mask)
     cv2.rectangle(prior, (int(round(x0 + 0.15 * w)), int(round(y0))), (int(round(x1 - 0.15 * w)) - 1, int(round(y1)) - 1), 255, -1)
     both = cv2.countNonZero(cv2.bitwise_and(mask, prior))
-    if both < PRIOR_INSIDE * cv2.countNonZero(mask) or both < PRIOR_COVERS * cv2.countNonZero(prior):
+    mh = cv2.boundingRect(mask)[3]
+    if both < PRIOR_INSIDE * cv2.countNonZero(mask) or both < PRIOR_COVERS * cv2.countNonZero(prior) or mh < PRIOR_SPAN * h:
         body = cv2.bitwise_or(body, prior)
     hole = grow(mask | body, max(dilate_px, min_px, int(round(grow_share * h))))
     shadow = contact_shadow(image, mask, decision.box)

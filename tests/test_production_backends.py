@@ -197,7 +197,9 @@ def test_the_generative_fill_starts_from_the_clean_plate(flux):
     camera = CameraModel(w, h, 0.94 * w, 0.94 * w, w / 2, h / 2, (0.0, 0.0, 7.0), (0.0, 0.5, 0.0), 0.0)
     nearby = [((k - 300) * 100_000_000, frames[k]) for k in sorted(wanted - {300})]
     r = gen.run(img, [[1.0 * i, 0.2 * i, 0.0] for i in range(1, 9)], camera, "vtest.avi", 300, 0, 7, nearby=nearby)
-    plated = [p for p in r.pairs + r.dropped if p.kind == "object" and p.real_fill_share >= 0.5]
+    # Pairs whose hole a plate mostly fills (0.49 of it for the walker here since the hole keeps
+    # to the mask; 0.5 or more with the convex hull's hole before).
+    plated = [p for p in r.pairs + r.dropped if p.kind == "object" and p.real_fill_share >= 0.4]
     assert plated, [(p.variant, p.real_fill_share) for p in r.pairs + r.dropped if p.kind == "object"]
     for p in plated:
         hole = p.hole > 0

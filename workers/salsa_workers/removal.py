@@ -126,7 +126,7 @@ def contact_shadow(image: np.ndarray | None, mask: np.ndarray, box) -> np.ndarra
 
 class Removal:
     """The removals of one frame, each made once: `removal(people)` for a tuple of detection
-    indices. `hole_of(mask, decision)` is one person's hole; `detector_judge` (the pipeline's
+    indices. `hole_of(mask, decision, image)` is one person's hole; `detector_judge` (the pipeline's
     detector as a judge, `models.judge.DetectorJudge`) says whether a plate from nearby frames
     shows the person again; `seed(name)` is the frame's seed of a name."""
 

@@ -37,9 +37,7 @@ impl Ros1Writer {
     /// A `float32[]`: its length, then the values.
     pub fn f32_array(&mut self, v: &[f32]) {
         self.u32(v.len() as u32);
-        for x in v {
-            self.f32(*x);
-        }
+        <f32 as crate::record::Ros1Field>::write_all(v, self);
     }
 
     pub fn f32(&mut self, v: f32) {
@@ -127,7 +125,7 @@ impl<'a> Ros1Reader<'a> {
     /// A `float32[]`, its length checked against the bytes left.
     pub fn f32_array(&mut self, field: &'static str) -> SchemaResult<Vec<f32>> {
         let n = self.array_len(field, 4)?;
-        (0..n).map(|_| self.f32(field)).collect()
+        <f32 as crate::record::Ros1Field>::read_n(self, n, field)
     }
 
     pub fn f32(&mut self, field: &'static str) -> SchemaResult<f32> {

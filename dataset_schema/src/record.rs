@@ -72,6 +72,18 @@ macro_rules! primitive {
             fn read(r: &mut Ros1Reader<'_>, field: &'static str) -> SchemaResult<Self> {
                 r.$read(field)
             }
+            // At once, not a bounds check a value: a frame's obstacles are thousands of
+            // float32s, and the orchestrator decodes them for every work item.
+            fn read_n(r: &mut Ros1Reader<'_>, n: usize, field: &'static str) -> SchemaResult<Vec<Self>> {
+                let bytes = r.take(n * $size, field)?;
+                Ok(bytes.chunks_exact($size).map(|b| <$t>::from_le_bytes(b.try_into().expect("chunks of the type's size"))).collect())
+            }
+            fn write_all(values: &[Self], w: &mut Ros1Writer) {
+                w.buf.reserve(values.len() * $size);
+                for v in values {
+                    w.buf.extend_from_slice(&v.to_le_bytes());
+                }
+            }
         }
     )*};
 }

@@ -87,6 +87,10 @@ def dir_bytes(p: Path) -> int:
     return sum(f.stat().st_size for f in p.rglob("*") if f.is_file()) if p.exists() else 0
 
 
+# How `salsa build -v` names an event on its JSON line (keys sorted, no spaces).
+EVENT_KEY = '"event":"'
+
+
 class Build:
     """One `salsa build` with instant workers: its events as they come, with the wall time
     of each, and its resident memory sampled by phase."""
@@ -102,7 +106,10 @@ class Build:
                                      stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=dict(ENV, SALSA_PYTHON=PY))
         self.workers = [subprocess.Popen([PY, "-m", "salsa_testkit.instant_worker", "--connect", endpoint, "--job", job, "--threads", "1"],
                                          env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for _ in range(workers)]
-        self.events: list[tuple[float, dict]] = []
+        # Each event's first and last wall time: the bench shares the cores with what it
+        # measures, so it reads an event's name off its line and parses only `start` whole.
+        self.first_at: dict[str, float] = {}
+        self.last_at: dict[str, float] = {}
         self.phase = "label"
         self.peak = {"label": 0, "orchestrate": 0, "assemble": 0}
         self.peak_anon = dict(self.peak)
@@ -118,12 +125,14 @@ class Build:
             if not line.startswith("{"):
                 self.tail = (self.tail + [line])[-20:]
                 continue
-            e = json.loads(line)
-            self.events.append((now, e))
-            if e["event"] == "send" and self.phase == "label":
+            at = line.find(EVENT_KEY)
+            event = line[at + len(EVENT_KEY):line.find('"', at + len(EVENT_KEY))] if at >= 0 else ""
+            self.first_at.setdefault(event, now)
+            self.last_at[event] = now
+            if event == "send" and self.phase == "label":
                 self.phase = "orchestrate"
                 self.cpu_at_first_send = cpu_seconds(self.proc.pid)
-            if e["event"] == "result":
+            if event == "result":
                 self.results += 1
                 if self.results == self.total:
                     self.orchestration_cpu = cpu_seconds(self.proc.pid) - self.cpu_at_first_send
@@ -131,8 +140,8 @@ class Build:
                     self.phase = "assemble"
                 if self.stop_after is not None and self.results == self.stop_after:
                     self.proc.send_signal(signal.SIGINT)
-            if e["event"] == "start":
-                self.total = e["to_do"]
+            if event == "start":
+                self.total = json.loads(line)["to_do"]
         self.code = self.proc.wait()
         self.wall = time.perf_counter() - self.t0
         self.workers_cpu = sum(cpu_seconds(w.pid) for w in self.workers)
@@ -152,10 +161,10 @@ class Build:
             time.sleep(0.05)
 
     def first(self, name: str) -> float:
-        return min(t for t, e in self.events if e["event"] == name)
+        return self.first_at[name]
 
     def last(self, name: str) -> float:
-        return max(t for t, e in self.events if e["event"] == name)
+        return self.last_at[name]
 
     def check(self):
         if self.code != 0:

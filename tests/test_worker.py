@@ -170,6 +170,41 @@ def test_worker_makes_pairs_survives_bad_items_and_its_token_dies_with_it(hub, w
         assert again["status"] == 0 and [p["pair_id"] for p in again["pairs"]] == [p["pair_id"] for p in r["pairs"]]
         # Same item, same pixels.
         assert [(p["patch"], p["patch_png"]) for p in again["pairs"]] == [(p["patch"], p["patch_png"]) for p in r["pairs"]]
+        # The nearby frames' bytes left out, as the orchestrator sends them (SPEC.md, "Work
+        # protocol"): the worker asks for each on `salsa/J/nearby` as it removes someone, and
+        # makes the same pixels (that the frames then fill holes, test_clean_plate.py's build
+        # shows); an answer refused is an error result that names the frame.
+        item = work_items[4 + results.index(r)]
+        asked: list[str] = []
+        refuse = []
+
+        def serve_nearby(q):
+            request = q.payload.to_bytes().decode()
+            asked.append(request)
+            item_id, k = request.rsplit("/", 1)
+            if refuse:
+                q.reply_err(f"no frame for {request}")
+                return
+            q.reply(q.key_expr, next(i for i in work_items if i["item_id"] == item_id)["nearby"][int(k)]["image"])
+
+        nearby_queryable = session.declare_queryable(f"salsa/{JOB}/nearby", serve_nearby)
+        try:
+            bare = {**item, "nearby": [{**n, "image": b""} for n in item["nearby"]]}
+            fetched = ask(session, "w1", _codec.encode_work_item(bare))
+            assert sorted(asked) == [f"{item['item_id']}/{k}" for k in range(len(item["nearby"]))] and len(item["nearby"]) == 4
+            assert [(p["pair_id"], p["patch_png"], p["real_fill_share"]) for p in fetched["pairs"]] == \
+                [(p["pair_id"], p["patch_png"], p["real_fill_share"]) for p in r["pairs"]]
+            refuse.append(True)
+            refused_nearby = ask(session, "w1", _codec.encode_work_item(bare))
+            assert refused_nearby["status"] == 3 and f"nearby frame {item['item_id']}/0: the orchestrator says: no frame" in refused_nearby["reason"], \
+                refused_nearby["reason"]
+            # An item nobody is removed from (a calibration pass's: decisions only) asks for nothing.
+            asked.clear()
+            refuse.clear()
+            quiet = ask(session, "w1", _codec.encode_work_item({**bare, "options_json": json.dumps({"people_only": True})}))
+            assert quiet["status"] == 0 and quiet["pairs"] == [] and asked == [], (quiet["status"], asked)
+        finally:
+            nearby_queryable.undeclare()
         # The same thresholds as work options (SPEC.md, "Work protocol": `relevance`): the same
         # result, the leftover-limbs check and every other setting of the worker kept.
         defaults = json.loads(json.dumps(asdict(RelevanceConfig())))

@@ -87,7 +87,7 @@ macro_rules! work_records {
                 stamp_ns: i64,
                 /// as the source bag says (jpeg)
                 image_format: String,
-                /// the camera bytes, untouched
+                /// the camera bytes, untouched; empty: ask the orchestrator (salsa/J/nearby)
                 image: Vec<u8>,
             }
 

@@ -9,7 +9,8 @@ Results are deterministic in the item. As in the paper's dataset (3,809 frames w
 among some 90,000 labelled ones, about 7 object and 4 appearance pairs each), one frame in K
 (default 24) gets N pairs (default 11); the others find no relevant people. Each pair's patch
 is a 1280x720 frame's person at 8-14 m: a 64 x 128 px rectangle (its PNG is noise, which
-compresses as badly as a real photo's pixels), and its mask; each frame names two people.
+compresses as badly as a real photo's pixels), and its mask; each frame names two people. A
+frame with pairs asks the orchestrator for its nearby frames' bytes, as a removal does.
 `--delay` waits that many seconds over each item (a test that stops a build halfway)."""
 
 from __future__ import annotations
@@ -66,6 +67,10 @@ def instant(worker, pairs_every: int = 24, pairs: int = 11, delay_s: float = 0.0
              "disagreement": None, "feet_visible": True, "contact_px": [25.0, 380.0], "contact_source": "box", "judged": [], "objects": []}]
         out: list[_codec.Pair] = []
         if lucky:
+            # A real worker asks for the nearby frames of a frame it removes someone from.
+            for k, n in enumerate(item["nearby"]):
+                if not n["image"] and worker.fetch_nearby is not None:
+                    worker.fetch_nearby(f"{item['item_id']}/{k}")
             for k in range(pairs):
                 kind = KINDS[k % len(KINDS)]
                 variant = f"{kind}-{k}"

@@ -62,7 +62,7 @@ class CameraModel(TypedDict):
 class NearbyImage(TypedDict):
     stamp_ns: int
     image_format: str  # as the source bag says (jpeg)
-    image: bytes  # the camera bytes, untouched
+    image: bytes  # the camera bytes, untouched; empty: ask the orchestrator (salsa/J/nearby)
 
 class WorkItem(TypedDict):
     item_id: str  # stable: <bag>/<frame index>

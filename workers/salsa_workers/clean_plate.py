@@ -16,6 +16,7 @@ detector still finds the person (pairs.py).
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import cv2
@@ -88,7 +89,7 @@ class CleanPlates:
     """The nearby frames of one work item, decoded and looked at once, for every removal hole
     of the frame."""
 
-    def __init__(self, image: np.ndarray, nearby: list[tuple[int, np.ndarray]], detector, stamp_ns: int = 0):
+    def __init__(self, image: np.ndarray, nearby: Iterable[tuple[int, np.ndarray | None]], detector, stamp_ns: int = 0):
         """`nearby`: (stamp, BGR image) of the frame's nearby frames (other sizes are skipped),
         nearest to `stamp_ns`, the frame's, first."""
         self.image = image

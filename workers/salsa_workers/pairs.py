@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -177,7 +178,7 @@ class PairGenerator:
 
     def run(self, image: np.ndarray, waypoints, camera: CameraModel, bag: str, frame_index: int, stamp_ns: int, dataset_seed: int,
             points: np.ndarray | None = None, people_only: bool = False, jpeg_quality: int | None = None,
-            nearby: list | None = None) -> FrameResult:
+            nearby: Sequence[tuple[int, np.ndarray | None]] | None = None) -> FrameResult:
         """`points`: the frame's kept LiDAR points (N x 2, base_link), for ground contacts.
         `nearby`: (stamp, BGR image) of the work item's nearby frames, whose pixels removal
         uses where they see what a person hides (clean_plate.py).

@@ -6,7 +6,7 @@ pair that removes the same people reuses it."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import cv2
@@ -130,7 +130,7 @@ class Removal:
     detector as a judge, `models.judge.DetectorJudge`) says whether a plate from nearby frames
     shows the person again; `seed(name)` is the frame's seed of a name."""
 
-    def __init__(self, image: np.ndarray, decisions: list[Decision], scene: Scene, editor, detector_judge, nearby: list | None,
+    def __init__(self, image: np.ndarray, decisions: list[Decision], scene: Scene, editor, detector_judge, nearby: Sequence[tuple[int, np.ndarray | None]] | None,
                  stamp_ns: int, seed: Callable[[str], int], hole_of: Callable[[np.ndarray, Decision, np.ndarray], np.ndarray]):
         self.image, self.decisions, self.scene, self.editor, self.detector_judge = image, decisions, scene, editor, detector_judge
         self.nearby, self.stamp_ns, self.seed, self.hole_of = nearby, stamp_ns, seed, hole_of

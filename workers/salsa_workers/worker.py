@@ -8,6 +8,8 @@ Key expressions (dataset_schema/SPEC.md, "Work protocol"), for a job name J and 
 - `salsa/J/progress/W`: heartbeats, every `HEARTBEAT_SECS` while the worker lives and at the
   start of each item; the payload is the id of the item in progress (empty between items).
   The orchestrator keeps an item's lease while they come, so a slow frame is not a lost one.
+- `salsa/J/nearby`: the orchestrator's queryable of the items' nearby frames, whose bytes a
+  work item leaves out: a worker asks (`<item id>/<k>`) only when it removes someone.
 
 A bad item (bytes that do not decode, an image that does not decode, a failure in a model)
 gets a `WorkResult` with status ERROR and the reason; the worker goes on.
@@ -23,7 +25,7 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, cast
 
 import cv2
@@ -34,6 +36,56 @@ from .models import scene
 from .relevance import CameraModel, RelevanceConfig
 
 STATUS = {name: code for code, name in enumerate(_codec.STATUS_NAMES)}
+# How long a worker waits for the orchestrator to send a nearby frame's bytes.
+NEARBY_TIMEOUT_S = 30.0
+
+
+class NearbyFrames(Sequence):
+    """A work item's nearby frames as (stamp, BGR image), in its order. Their bytes come with
+    the item or, where the item leaves them out (SPEC.md, "Work protocol"), from `fetch`
+    (`<item id>/<k>` -> bytes) on first use: most frames remove nobody and never need them. A
+    frame that cannot be had is an error of the item, never a removal made without it."""
+
+    def __init__(self, item: _codec.WorkItem, fetch: Callable[[str], bytes] | None):
+        self._item_id, self._entries, self._fetch = item["item_id"], item["nearby"], fetch
+        self._frames: list[tuple[int, np.ndarray | None]] | None = None
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def __getitem__(self, k):
+        return self.frames()[k]
+
+    def __iter__(self):
+        return iter(self.frames())
+
+    def frames(self) -> list[tuple[int, np.ndarray | None]]:
+        if self._frames is None:
+            out = []
+            for k, n in enumerate(self._entries):
+                data = n["image"]
+                if not data:
+                    if self._fetch is None:
+                        raise RuntimeError(f"{self._item_id}: nearby frame {k} (stamp {n['stamp_ns']}) came without its bytes, and this worker has no orchestrator to ask")
+                    data = self._fetch(f"{self._item_id}/{k}")
+                out.append((n["stamp_ns"], cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)))
+            self._frames = out
+        return self._frames
+
+
+def nearby_fetcher(session, job: str, timeout_s: float = NEARBY_TIMEOUT_S) -> Callable[[str], bytes]:
+    """Asks the orchestrator of `job` for a nearby frame's bytes (`<item id>/<k>`)."""
+    key = f"salsa/{job}/nearby"
+
+    def fetch(request: str) -> bytes:
+        for reply in session.get(key, payload=request.encode(), timeout=timeout_s):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+            why = reply.err.payload.to_bytes().decode(errors="replace") if reply.err is not None else "an empty reply"
+            raise RuntimeError(f"nearby frame {request}: the orchestrator says: {why}")
+        raise RuntimeError(f"nearby frame {request}: no answer on {key} within {timeout_s:g} s")
+
+    return fetch
 
 
 def zenoh_config(connect=(), listen=(), mode: str = "peer", file: str | None = None):
@@ -113,6 +165,8 @@ class Worker:
         self.identity = identity
         self.identity_digest = ident.digest(identity) if identity is not None else None
         generator.identity = self.identity_digest
+        # Where the nearby frames a work item leaves out come from (set by `serve`).
+        self.fetch_nearby: Callable[[str], bytes] | None = None
 
     def _error(self, item_id: str, reason: str) -> bytes:
         return _codec.encode_work_result({"item_id": item_id, "worker_id": self.worker_id, "status": STATUS["error"], "reason": reason,
@@ -146,7 +200,7 @@ class Worker:
             if options.get("relevance"):
                 gen = _with_relevance(gen, RelevanceConfig(**options["relevance"]))
             points = np.stack([np.asarray(item["obstacles_x"], np.float64), np.asarray(item["obstacles_y"], np.float64)], axis=1)
-            nearby = [(n["stamp_ns"], cv2.imdecode(np.frombuffer(n["image"], np.uint8), cv2.IMREAD_COLOR)) for n in item["nearby"]]
+            nearby = NearbyFrames(item, self.fetch_nearby)
             r = gen.run(img, item["waypoints"], camera, item["bag"], item["frame_index"], item["stamp_ns"], item["dataset_seed"], points,
                         people_only=bool(options.get("people_only")), jpeg_quality=scene.jpeg_quality(item["image"]), nearby=nearby)
             result = result_dict(item_id, self.worker_id, r, gen.backends(), img, whole_frame=bool(options.get("whole_frame_patches")))
@@ -239,6 +293,7 @@ def serve(worker: Worker, *, job: str, connect=(), listen=(), mode: str = "peer"
     if exit_with_parent:
         watch_parent(worker.worker_id)
     session = open_session(lambda: zenoh_config(connect, listen, mode, zenoh_config_file), connect, connect_timeout_s)
+    worker.fetch_nearby = nearby_fetcher(session, job)
     queryable = session.declare_queryable(f"salsa/{job}/worker/{worker.worker_id}/work")
     token = session.liveliness().declare_token(f"salsa/{job}/alive/{worker.worker_id}")
     worker.heartbeat.start(session, f"salsa/{job}/progress/{worker.worker_id}")

@@ -224,12 +224,13 @@ impl Frames {
         let f = self.dataset.frame(&it.bag, it.index).expect("items are the dataset's frames");
         let obstacles = self.dataset.obstacles(f)?.unwrap_or_default();
         let (obstacles_x, obstacles_y) = in_view(&it.camera, &obstacles.x, &obstacles.y);
-        let bag_stamps = self.stamps.get(&it.bag).map_or(&[][..], Vec::as_slice);
+        // The nearby frames' stamps and formats only: a worker asks for their bytes
+        // (`nearby_image`) when it removes someone, which most frames never need.
         let mut nearby = Vec::new();
-        for (stamp_ns, index) in nearby_choice(bag_stamps, it.stamp_ns, self.nearby_frames, self.nearby_ns) {
+        for (stamp_ns, index) in self.nearby_of(&it.bag, it.stamp_ns) {
             let n = self.dataset.frame(&it.bag, index).expect("the stamps are the dataset's frames");
-            let (format, image) = self.dataset.image(n)?;
-            nearby.push(NearbyImage { stamp_ns, image_format: format.to_owned(), image: image.to_vec() });
+            let (format, _) = self.dataset.image(n)?;
+            nearby.push(NearbyImage { stamp_ns, image_format: format.to_owned(), image: Vec::new() });
         }
         Ok(WorkItem {
             item_id: it.item_id(),
@@ -247,6 +248,31 @@ impl Frames {
             nearby,
         }
         .encode())
+    }
+
+    /// The nearby frames (stamp, index) of a frame of `bag` at `stamp_ns`, in time order.
+    fn nearby_of(&self, bag: &str, stamp_ns: i64) -> Vec<(i64, u32)> {
+        let bag_stamps = self.stamps.get(bag).map_or(&[][..], Vec::as_slice);
+        nearby_choice(bag_stamps, stamp_ns, self.nearby_frames, self.nearby_ns)
+    }
+
+    /// The `k`-th nearby frame of the work item `<bag>/<frame index>` (`request`, SPEC.md,
+    /// "Work protocol"): its bytes as stored. An error names what is not there.
+    pub fn nearby_image(&self, request: &str) -> Result<&[u8], String> {
+        let mut parts = request.rsplitn(3, '/');
+        let (k, index, bag) = (parts.next(), parts.next(), parts.next());
+        let (Some(k), Some(index), Some(bag)) = (k, index, bag) else {
+            return Err(format!("nearby frame request {request:?}: not <bag>/<frame index>/<k>"));
+        };
+        let parsed = (dataset_schema::names::parse_frame_index(index), k.parse::<usize>());
+        let (Ok(index), Ok(k)) = parsed else {
+            return Err(format!("nearby frame request {request:?}: not <bag>/<frame index>/<k>"));
+        };
+        let frame = self.dataset.frame(bag, index).ok_or_else(|| format!("nearby frame request {request:?}: no frame {index} of bag {bag} in this build"))?;
+        let nearby = self.nearby_of(bag, frame.record.stamp_ns);
+        let &(_, at) = nearby.get(k).ok_or_else(|| format!("nearby frame request {request:?}: the item has {} nearby frames", nearby.len()))?;
+        let n = self.dataset.frame(bag, at).expect("the stamps are the dataset's frames");
+        Ok(self.dataset.image(n).map_err(|e| format!("nearby frame request {request:?}: {e}"))?.1)
     }
 
     /// Checks a worker's result against what the orchestrator knows of the frame: each pair's

@@ -202,6 +202,8 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
         session.liveliness().declare_subscriber(&alive_key).history(true).await.map_err(|e| anyhow::anyhow!("liveliness subscriber on {alive_key}: {e}"))?;
     let progress_key = format!("salsa/{}/progress/*", opts.job);
     let heartbeats = session.declare_subscriber(&progress_key).await.map_err(|e| anyhow::anyhow!("heartbeat subscriber on {progress_key}: {e}"))?;
+    let nearby_key = format!("salsa/{}/nearby", opts.job);
+    let nearby_queries = session.declare_queryable(&nearby_key).await.map_err(|e| anyhow::anyhow!("nearby frames queryable on {nearby_key}: {e}"))?;
     let item_index: std::collections::HashMap<String, usize> = frames.items.iter().enumerate().map(|(i, it)| (it.item_id(), i)).collect();
     let mut local = LocalWorkers { children: Vec::new(), logs: Vec::new() };
     for slot in 0..opts.workers {
@@ -369,6 +371,20 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
                 let named = String::from_utf8_lossy(&sample.payload().to_bytes()).into_owned();
                 next.push(Happened::Event(Event::Heartbeat { worker, item: item_index.get(&named).copied() }));
             }
+            Ok(query) = nearby_queries.recv_async() => {
+                // A worker removing someone asks for the item's nearby frames one by one.
+                let request = query.payload().map(|p| String::from_utf8_lossy(&p.to_bytes()).into_owned()).unwrap_or_default();
+                let replied = match frames.nearby_image(&request) {
+                    Ok(image) => query.reply(query.key_expr().clone(), image.to_vec()).await,
+                    Err(why) => {
+                        log(opts, started, serde_json::json!({"event": "nearby_refused", "request": request, "reason": why}));
+                        query.reply_err(why).await
+                    }
+                };
+                if let Err(e) = replied {
+                    log(opts, started, serde_json::json!({"event": "nearby_reply_failed", "request": request, "reason": e.to_string()}));
+                }
+            }
             _ = interrupts.recv() => next.push(Happened::Event(Event::Interrupt)),
             _ = ticker.tick() => {
                 for (slot, last_error) in local.exited() {
@@ -381,6 +397,7 @@ pub async fn run(frames: &Frames, journal: &Journal, opts: &BuildOptions, progre
     };
     drop(liveliness);
     drop(heartbeats);
+    drop(nearby_queries);
     if let Err(e) = session.close().await {
         log(opts, started, serde_json::json!({"event": "session_close_failed", "reason": e.to_string()}));
     }

@@ -553,3 +553,56 @@ def test_instant_workers_build_and_a_build_stopped_at_half_resumes_to_the_same_p
     assert 0 < kept < frames, (kept, frames)
     build(halves, "instanthalf")
     assert pair_content(halves) == content
+
+
+def test_the_orchestrator_answers_for_nearby_frames_and_names_what_is_not_there(short_bag, tmp_path):
+    """SPEC.md, "Work protocol": work items leave their nearby frames' bytes out, and the
+    orchestrator answers `salsa/J/nearby` (`<item id>/<k>`) with the k-th one's stored bytes;
+    a request for what is not there gets an error reply that says what. Asked of a real build
+    waiting for workers, over a real zenoh session."""
+    import zenoh
+
+    from salsa_workers.worker import zenoh_config
+
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    out = tmp_path / "ds"
+    proc = start_build(short_bag, out, "--workers", "0", "--listen", endpoint, "-v", "--config", config(tmp_path, job="lend"))
+    session = zenoh.open(zenoh_config(connect=[endpoint]))
+
+    def ask(request: str, timeout=5.0) -> list:
+        return list(session.get("salsa/lend/nearby", payload=request.encode(), timeout=timeout))
+
+    try:
+        item = f"{short_bag.name}/0"
+        deadline = time.time() + 300
+        replies = ask(f"{item}/0")
+        while not replies and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.5)
+            replies = ask(f"{item}/0")
+        got = [replies]
+        while len(got) < 8 and all(x.ok is not None for x in got[-1]):
+            got.append(ask(f"{item}/{len(got)}"))
+        # A bag's first frame has its nearby frames after it only: asked one past the last,
+        # the orchestrator says how many there are.
+        *found, past = got
+        assert len(found) >= 2 and all(len(r) == 1 and r[0].ok is not None for r in found), got
+        assert len(past) == 1 and past[0].err is not None, past
+        assert f"the item has {len(found)} nearby frames" in past[0].err.payload.to_bytes().decode()
+        images = [r[0].ok.payload.to_bytes() for r in found]
+        # Each is the stored JPEG of another frame of the bag, none twice, none the item's own.
+        stored = {}
+        with open(out / "frames.mcap", "rb") as f:
+            for _, ch, m in make_reader(f).iter_messages():
+                if ch.topic == "/salsa/camera/compressed":
+                    stored[m.sequence] = m.data[m.data.index(b"\xff\xd8"):]
+        frames = [next(seq for seq, jpeg in stored.items() if jpeg == image) for image in images]
+        assert len(set(frames)) == len(found) and 0 not in frames, frames
+        for request, says in [(f"{short_bag.name}/99999/0", "no frame 99999"), ("nonsense", "not <bag>/<frame index>/<k>")]:
+            r = ask(request)
+            assert len(r) == 1 and r[0].err is not None and says in r[0].err.payload.to_bytes().decode(), (request, r)
+    finally:
+        session.close()
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+    assert sum(e["event"] == "nearby_refused" for e in events_of(stderr)) == 3

@@ -259,15 +259,12 @@ impl Frames {
     /// The `k`-th nearby frame of the work item `<bag>/<frame index>` (`request`, SPEC.md,
     /// "Work protocol"): its bytes as stored. An error names what is not there.
     pub fn nearby_image(&self, request: &str) -> Result<&[u8], String> {
-        let mut parts = request.rsplitn(3, '/');
-        let (k, index, bag) = (parts.next(), parts.next(), parts.next());
-        let (Some(k), Some(index), Some(bag)) = (k, index, bag) else {
-            return Err(format!("nearby frame request {request:?}: not <bag>/<frame index>/<k>"));
+        let parse = || {
+            let mut parts = request.rsplitn(3, '/');
+            let (k, index, bag) = (parts.next()?, parts.next()?, parts.next()?);
+            Some((bag, dataset_schema::names::parse_frame_index(index).ok()?, k.parse::<usize>().ok()?))
         };
-        let parsed = (dataset_schema::names::parse_frame_index(index), k.parse::<usize>());
-        let (Ok(index), Ok(k)) = parsed else {
-            return Err(format!("nearby frame request {request:?}: not <bag>/<frame index>/<k>"));
-        };
+        let (bag, index, k) = parse().ok_or_else(|| format!("nearby frame request {request:?}: not <bag>/<frame index>/<k>"))?;
         let frame = self.dataset.frame(bag, index).ok_or_else(|| format!("nearby frame request {request:?}: no frame {index} of bag {bag} in this build"))?;
         let nearby = self.nearby_of(bag, frame.record.stamp_ns);
         let &(_, at) = nearby.get(k).ok_or_else(|| format!("nearby frame request {request:?}: the item has {} nearby frames", nearby.len()))?;

@@ -27,13 +27,15 @@ import statistics
 import sys
 from pathlib import Path
 
-from salsa_testkit.people import default_video, video_frames
+# This checkout's workers, before any import of them (the test kit imports salsa_workers): run
+# from another checkout, the bench measures that checkout's code, not the installed one's.
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "workers"))
+
+from salsa_testkit.people import default_video, video_frames  # noqa: E402
 
 # Identity variants take people from the test kit's vtest person bank, as in the tests.
 os.environ.setdefault("SALSA_PERSON_BANK", str(default_video()))
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "workers"))
 
 
 def main():
@@ -50,7 +52,7 @@ def main():
     from salsa_workers.pipeline import build
     from salsa_workers.relevance import CameraModel
 
-    cap = cv2.VideoCapture(str(ROOT.parent / "shared" / "data" / "vtest.avi"))
+    cap = cv2.VideoCapture(str(default_video()))
     ok, frame = cap.read()
     assert ok
     frame = cv2.resize(frame, (1280, 720))

@@ -297,3 +297,29 @@ def test_a_walker_keeping_pace_a_few_pixels_off_is_seen(video):
     body = np.roll(np.roll(pixels, dy, axis=0), dx, axis=1)
     shown = (plate.covered > 0) & body & (np.abs(plate.pixels.astype(np.int16) - moved.astype(np.int16)).max(axis=2) <= 16)
     assert shown.sum() <= 0.02 * body.sum(), (int(shown.sum()), int(body.sum()))
+
+
+def test_a_wide_correction_is_the_full_size_gaussian_within_a_level(video):
+    """meet_the_frame's correction for a large hole (a group's: sigma 15% of 600 px), spread at
+    reduced size, against OpenCV's Gaussian at full size: the same plate, give or take a grey
+    level, on vtest frame 80 with frame 100 as the plate (light and walkers differ)."""
+    import cv2
+
+    from salsa_workers import clean_plate
+
+    img, plate = video[GROUP], video[GROUP + 20]
+    hole = np.zeros(img.shape[:2], np.uint8)
+    cv2.ellipse(hole, (640, 400), (300, 150), 0, 0, 360, 255, -1)
+    usable = np.ones(img.shape[:2], bool)
+    fast = clean_plate.meet_the_frame(plate, img, hole, usable)
+    original = clean_plate.smooth
+    try:
+        clean_plate.smooth = lambda a, sigma: cv2.GaussianBlur(a, (0, 0), sigma)
+        exact = clean_plate.meet_the_frame(plate, img, hole, usable)
+    finally:
+        clean_plate.smooth = original
+    d = np.abs(fast.astype(np.int16) - exact.astype(np.int16))[hole > 0]
+    moved = np.abs(exact.astype(np.int16) - plate.astype(np.int16))[hole > 0]
+    print(f"correction mean {moved.mean():.1f} levels; reduced vs full size: max {d.max()}, mean {d.mean():.3f}")
+    assert moved.mean() > 2, "the plate is moved at all"
+    assert d.max() <= 2 and d.mean() < 0.2

@@ -220,13 +220,31 @@ def meet_the_frame(plate: np.ndarray, image: np.ndarray, hole: np.ndarray, usabl
     w = ring.astype(np.float32)
     _, _, bw, bh = cv2.boundingRect(hole)
     sigma = max(3.0, 0.15 * max(bw, bh))
-    num = cv2.GaussianBlur(diff, (0, 0), sigma)
-    den = cv2.GaussianBlur(w, (0, 0), sigma)
+    num, den = smooth(diff, sigma), smooth(w, sigma)
     # Far from every ring pixel the correction tends to the ring's mean difference.
     eps = 1e-3
     mean = diff[ring].mean(axis=0)
     corr = (num + eps * mean) / (den + eps)[..., None]
     return np.clip(out + corr, 0, 255).round().astype(np.uint8)
+
+
+# The correction is as smooth as its Gaussian: wide ones are taken on an image this many times
+# smaller than sigma, a blur of SMOOTH_LOW_SIGMA_PX there, and brought back bilinearly. The box
+# of the reduction and the bilinear return widen it by under 2% (their variances add f^2/4 to
+# sigma^2, f = sigma / SMOOTH_LOW_SIGMA_PX), and a wide blur at full size cost the most of a
+# removal from nearby frames (a 300 px hole: sigma 45, some 0.3 s a blur on one core).
+SMOOTH_LOW_SIGMA_PX = 4.0
+
+
+def smooth(a: np.ndarray, sigma: float) -> np.ndarray:
+    """`a` (float32, h x w or h x w x c) blurred by a Gaussian of `sigma` px, a wide one at
+    reduced size (SMOOTH_LOW_SIGMA_PX)."""
+    f = int(sigma // SMOOTH_LOW_SIGMA_PX)
+    h, w = a.shape[:2]
+    if f < 2 or min(h, w) < 4 * f:
+        return cv2.GaussianBlur(a, (0, 0), sigma)
+    small = cv2.resize(a, (-(-w // f), -(-h // f)), interpolation=cv2.INTER_AREA)
+    return cv2.resize(cv2.GaussianBlur(small, (0, 0), sigma / f), (w, h), interpolation=cv2.INTER_LINEAR)
 
 
 def border_ring(hole: np.ndarray) -> np.ndarray:

@@ -302,12 +302,13 @@ def test_a_walker_keeping_pace_a_few_pixels_off_is_seen(video):
 def test_a_wide_correction_is_the_full_size_gaussian_within_a_level(video):
     """meet_the_frame's correction for a large hole (a group's: sigma 15% of 600 px), spread at
     reduced size, against OpenCV's Gaussian at full size: the same plate, give or take a grey
-    level, on vtest frame 80 with frame 100 as the plate (light and walkers differ)."""
+    level, on vtest frame 80 with frame 100, 6 levels brighter, as the plate (light and walkers
+    differ)."""
     import cv2
 
     from salsa_workers import clean_plate
 
-    img, plate = video[GROUP], video[GROUP + 20]
+    img, plate = video[GROUP], np.clip(video[GROUP + 20].astype(np.int16) + 6, 0, 255).astype(np.uint8)
     hole = np.zeros(img.shape[:2], np.uint8)
     cv2.ellipse(hole, (640, 400), (300, 150), 0, 0, 360, 255, -1)
     usable = np.ones(img.shape[:2], bool)
@@ -323,3 +324,31 @@ def test_a_wide_correction_is_the_full_size_gaussian_within_a_level(video):
     print(f"correction mean {moved.mean():.1f} levels; reduced vs full size: max {d.max()}, mean {d.mean():.3f}")
     assert moved.mean() > 2, "the plate is moved at all"
     assert d.max() <= 2 and d.mean() < 0.2
+
+
+def test_each_part_of_a_group_hole_meets_the_frame_on_its_own(video):
+    """A crowd's hole of five parts 120 px apart, the plate 12 levels brighter than the frame
+    around every other part and 12 darker around the rest (frames seen in other light): each
+    part's plate is moved to the frame's level from its own border (Poisson's answer for five
+    holes), not by one correction at the crowd's size, which mixes the parts' borders."""
+    import cv2
+
+    from salsa_workers.clean_plate import meet_the_frame
+
+    img = video[WALKERS[0]]
+    h, w = img.shape[:2]
+    centres = [w // 2 + 120 * k for k in range(-2, 3)]
+    stripe = np.clip((np.arange(w) - centres[0] + 60) // 120, 0, 4)
+    offset = np.where(stripe % 2 == 0, 12, -12).astype(np.int16)[None, :, None]
+    plate = np.clip(img.astype(np.int16) + offset, 0, 255).astype(np.uint8)
+    hole = np.zeros((h, w), np.uint8)
+    for cx in centres:
+        cv2.ellipse(hole, (cx, h // 2), (40, 90), 0, 0, 360, 255, -1)
+    met = meet_the_frame(plate, img, hole, np.ones((h, w), bool))
+    for k, cx in enumerate(centres):
+        part = np.zeros((h, w), bool)
+        part[:, cx - 50:cx + 50] = True
+        part &= hole > 0
+        off = float((met.astype(np.int16) - img.astype(np.int16))[part].mean())
+        print(f"part at x {cx}: the plate was {12 if k % 2 == 0 else -12:+d} levels, now {off:+.2f}")
+        assert abs(off) < 1.5, off

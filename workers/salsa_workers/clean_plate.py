@@ -211,21 +211,65 @@ def meet_the_frame(plate: np.ndarray, image: np.ndarray, hole: np.ndarray, usabl
     gradient domain's answer, Poisson's with the membrane approximated): the difference
     frame - plate on the hole's border ring (border_ring), where the plate is `usable` (an
     aligned frame sees it, no other person), spread into the hole by normalised Gaussian
-    convolution and added. `border`: border_ring(hole), when the caller has it already."""
+    convolution and added. A hole of several parts (a group's, each person apart) is met part
+    by part, as Poisson's equation solves them: each part from its own ring, at a sigma of its
+    own size, the correction added within BORDER_OUT_PX of it; one correction of the whole, at
+    the group's size, averaged every part's ring together and left each part a step at its
+    edge (vtest frame 300: 10-13 grey levels). `border`: border_ring(hole), when the caller
+    has it already."""
     ring = (border_ring(hole) if border is None else border) & usable
+    count, labels, stats, _ = cv2.connectedComponentsWithStats((hole > 0).astype(np.uint8))
+    if count <= 2:
+        if int(ring.sum()) < 8:
+            return plate
+        return np.clip(plate.astype(np.float32) + _correction(plate, image, ring, hole), 0, 255).round().astype(np.uint8)
     out = plate.astype(np.float32)
-    if int(ring.sum()) < 8:
-        return plate
-    diff = np.where(ring[..., None], image.astype(np.float32) - out, 0.0).astype(np.float32)
-    w = ring.astype(np.float32)
+    H, W = hole.shape[:2]
+    reach = np.ones((2 * BORDER_OUT_PX + 1,) * 2, np.uint8)
+    for k in range(1, count):
+        x, y, bw, bh = (int(v) for v in stats[k, :4])
+        pad = BORDER_OUT_PX + 2 * int(np.ceil(_sigma(bw, bh)))
+        x0, y0, x1, y1 = max(0, x - pad), max(0, y - pad), min(W, x + bw + pad), min(H, y + bh + pad)
+        part = (labels[y0:y1, x0:x1] == k).astype(np.uint8)
+        near = cv2.dilate(part, reach) > 0
+        part_ring = ring[y0:y1, x0:x1] & near
+        if int(part_ring.sum()) < 8:
+            continue
+        corr = _correction(plate[y0:y1, x0:x1], image[y0:y1, x0:x1], part_ring, part)
+        out[y0:y1, x0:x1][near] = plate[y0:y1, x0:x1][near].astype(np.float32) + corr[near]
+    return np.clip(out, 0, 255).round().astype(np.uint8)
+
+
+# A ring pixel whose difference frame - plate (grey) lies more than this many robust standard
+# deviations (1.4826 median absolute deviations) from the ring's median, and RING_OUTLIER_MIN
+# levels at least, is not the light that changed but something on the ring in one image only
+# (a walker the quick look missed, the edge of another person's box): a mean with it pulls the
+# whole correction (vtest 300: a group's plates were left 4-13 levels off their frame).
+RING_OUTLIER_SIGMAS, RING_OUTLIER_MIN = 3.0, 8.0
+
+
+def _sigma(width: int, height: int) -> float:
+    return max(3.0, 0.15 * max(width, height))
+
+
+def _correction(plate: np.ndarray, image: np.ndarray, ring: np.ndarray, hole: np.ndarray) -> np.ndarray:
+    """frame - plate on `ring` (its outliers left out: RING_OUTLIER_SIGMAS), spread by
+    normalised Gaussian convolution at the sigma of `hole`'s size (float32, the plate's
+    shape)."""
+    raw = image.astype(np.float32) - plate.astype(np.float32)
+    grey = raw.mean(axis=2)
+    d = grey[ring]
+    med = float(np.median(d))
+    mad = float(np.median(np.abs(d - med)))
+    ring = ring & (np.abs(grey - med) <= max(RING_OUTLIER_MIN, RING_OUTLIER_SIGMAS * 1.4826 * mad))
+    diff = np.where(ring[..., None], raw, 0.0).astype(np.float32)
     _, _, bw, bh = cv2.boundingRect(hole)
-    sigma = max(3.0, 0.15 * max(bw, bh))
-    num, den = smooth(diff, sigma), smooth(w, sigma)
+    sigma = _sigma(bw, bh)
+    num, den = smooth(diff, sigma), smooth(ring.astype(np.float32), sigma)
     # Far from every ring pixel the correction tends to the ring's mean difference.
     eps = 1e-3
     mean = diff[ring].mean(axis=0)
-    corr = (num + eps * mean) / (den + eps)[..., None]
-    return np.clip(out + corr, 0, 255).round().astype(np.uint8)
+    return (num + eps * mean) / (den + eps)[..., None]
 
 
 # The correction is as smooth as its Gaussian: wide ones are taken on an image this many times
@@ -247,10 +291,15 @@ def smooth(a: np.ndarray, sigma: float) -> np.ndarray:
     return cv2.resize(cv2.GaussianBlur(small, (0, 0), sigma / f), (w, h), interpolation=cv2.INTER_LINEAR)
 
 
+# The border ring: from BORDER_IN_PX + 1 to BORDER_OUT_PX px outside the hole.
+BORDER_IN_PX, BORDER_OUT_PX = 4, 8
+
+
 def border_ring(hole: np.ndarray) -> np.ndarray:
     """The pixels 5 to 8 px outside the hole (bool): beyond the removed person's blurred edge,
     which no nearby frame shows."""
-    return (cv2.dilate(hole, np.ones((17, 17), np.uint8)) > 0) & (cv2.dilate(hole, np.ones((9, 9), np.uint8)) == 0)
+    outer, inner = (np.ones((2 * r + 1,) * 2, np.uint8) for r in (BORDER_OUT_PX, BORDER_IN_PX))
+    return (cv2.dilate(hole, outer) > 0) & (cv2.dilate(hole, inner) == 0)
 
 
 def sees_person(warped_gray: np.ndarray, gray: np.ndarray, person: np.ndarray) -> bool:

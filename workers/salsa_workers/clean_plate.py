@@ -215,8 +215,8 @@ def meet_the_frame(plate: np.ndarray, image: np.ndarray, hole: np.ndarray, usabl
     by part, as Poisson's equation solves them: each part from its own ring, at a sigma of its
     own size, the correction added within BORDER_OUT_PX of it; one correction of the whole, at
     the group's size, averaged every part's ring together and left each part a step at its
-    edge (vtest frame 300: 10-13 grey levels). `border`: border_ring(hole), when the caller
-    has it already."""
+    edge (vtest frame 300: 4-13 grey levels). A part, or a hole, with fewer than 8 usable
+    ring pixels is left as it is. `border`: border_ring(hole), when the caller has it already."""
     ring = (border_ring(hole) if border is None else border) & usable
     count, labels, stats, _ = cv2.connectedComponentsWithStats((hole > 0).astype(np.uint8))
     if count <= 2:
@@ -244,7 +244,8 @@ def meet_the_frame(plate: np.ndarray, image: np.ndarray, hole: np.ndarray, usabl
 # deviations (1.4826 median absolute deviations) from the ring's median, and RING_OUTLIER_MIN
 # levels at least, is not the light that changed but something on the ring in one image only
 # (a walker the quick look missed, the edge of another person's box): a mean with it pulls the
-# whole correction (vtest 300: a group's plates were left 4-13 levels off their frame).
+# whole correction, and frames that each pull their own way agree on less of the hole (vtest
+# 300, its group met part by part: 0.45 of the hole agreed on with them, 0.54 without).
 RING_OUTLIER_SIGMAS, RING_OUTLIER_MIN = 3.0, 8.0
 
 
@@ -257,11 +258,11 @@ def _correction(plate: np.ndarray, image: np.ndarray, ring: np.ndarray, hole: np
     normalised Gaussian convolution at the sigma of `hole`'s size (float32, the plate's
     shape)."""
     raw = image.astype(np.float32) - plate.astype(np.float32)
-    grey = raw.mean(axis=2)
-    d = grey[ring]
+    d = raw[ring].mean(axis=1)  # the grey difference, on the ring only
     med = float(np.median(d))
     mad = float(np.median(np.abs(d - med)))
-    ring = ring & (np.abs(grey - med) <= max(RING_OUTLIER_MIN, RING_OUTLIER_SIGMAS * 1.4826 * mad))
+    ring = ring.copy()
+    ring[ring] = np.abs(d - med) <= max(RING_OUTLIER_MIN, RING_OUTLIER_SIGMAS * 1.4826 * mad)
     diff = np.where(ring[..., None], raw, 0.0).astype(np.float32)
     _, _, bw, bh = cv2.boundingRect(hole)
     sigma = _sigma(bw, bh)

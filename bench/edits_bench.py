@@ -117,7 +117,7 @@ def main():
         made = r.pairs + r.dropped
         for p in r.pairs:
             if p.mask.any() and p.contrast != "original":
-                samples.append(Sample(p.pair_id, p.kind, p.variant, p.category, (name, 0), p.edited, img, p.mask))
+                samples.append(Sample(p.pair_id, p.kind, p.variant, p.category, (name, 0), p.edited, img, p.mask, tuple(map(tuple, p.boxes))))
         drops = collections.Counter(p.drop_reason for p in r.dropped)
         own = {}
         bystander = []

@@ -83,3 +83,54 @@ def test_roc_auc_is_the_share_of_ordered_pairs():
     direct = np.mean([1.0 if p > n else 0.5 if p == n else 0.0 for p in pos for n in neg])
     assert roc_auc(pos, neg) == pytest.approx(direct)
     assert roc_auc(np.array([]), neg) is None
+
+
+def _objects_on_a_true_fill(frames, per_frame: int = 4):
+    """Object pairs whose shared removal is exact (the hole holds the recording's own pixels,
+    as a fill that is the background would) and whose objects, one flat colour each, stand
+    wider than the hole: whatever tells them from the recording is the object."""
+    rng = np.random.default_rng(5)
+    out = []
+    for k in range(len(frames) - 3):
+        f = frames[k]
+        cx, cy = int(rng.integers(100, 540)), int(rng.integers(140, 380))
+        hole = np.zeros(f.shape[:2], np.uint8)
+        cv2.ellipse(hole, (cx, cy), (18, 45), 0, 0, 360, 255, -1)
+        box = (cx - 14, cy - 40, cx + 14, cy + 40)
+        for j in range(per_frame):
+            edited = f.copy()
+            obj = np.zeros_like(hole)
+            cv2.rectangle(obj, (cx - 26 - 3 * j, cy + 5), (cx + 26 + 3 * j, cy + 50), 255, -1)
+            edited[obj > 0] = (40 + 50 * j, 200 - 40 * j, 90)
+            out.append(Sample(f"p{k}-{j}", "object", f"object/{j}", "trash_can", ("vtest", k), edited, f, hole | obj, (box,)))
+    return out
+
+
+def test_an_object_pair_is_judged_on_its_fill_not_its_object(frames):
+    """The ring is the fill and the seam, not the object (issue 23, item 5): object pairs that
+    share a removal leave out of their ring where they differ from each other, so an exact fill
+    under objects that reach past the hole scores 0.5 however unlike the recording the objects
+    are; without the removal shared (no people named), the objects' outlines are in the ring and
+    the classifier tells them."""
+    shared = detectability(_objects_on_a_true_fill(frames))
+    assert shared["objects_left_out"] == shared["pairs"] == 4 * (len(frames) - 3)
+    assert shared["auc"]["object"] == 0.5, shared["auc"]
+    alone = detectability([Sample(*(getattr(s, f) for f in ("pair_id", "kind", "variant", "category", "frame", "edited", "unedited", "mask")))
+                           for s in _objects_on_a_true_fill(frames)])
+    assert alone["objects_left_out"] == 0 and alone["auc"]["object"] >= 0.9, alone["auc"]
+
+
+def test_pixels_outside_the_edit_mask_are_the_recordings(frames):
+    """A pair's patch holds the worker's decoding of the frame, which another JPEG decoder may
+    give a level or two apart: the classifier takes the pixels outside the mask from the
+    recording, so an edit that changes nothing inside its mask scores 0.5 whatever its scene
+    holds outside it."""
+    rng = np.random.default_rng(9)
+
+    def decoded_apart(img, mask):
+        out = img.astype(np.int16) + rng.integers(-2, 3, img.shape)
+        out[mask > 0] = img[mask > 0]
+        return np.clip(out, 0, 255).astype(np.uint8)
+
+    result = detectability(_samples(frames, decoded_apart))
+    assert result["auc"]["object"] == 0.5, result["auc"]

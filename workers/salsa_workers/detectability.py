@@ -7,8 +7,13 @@ boundary, from RING_OUT px outside it to a few px inside: the fill and its seam,
 or person at the middle, which is meant to differ. Inside, the band is as deep as the
 recording has background there: RING_IN px for removals (the hole is the person grown by at
 least 8 px, SPEC.md "Pairs"), PERSON_EDGE_PX for person-only edits (their mask is the person's
-grown by that: the halo where a seam would show). Outside the mask the two crops are the same
-pixels by construction, so whatever tells them apart lies in the band inside. A logistic
+grown by that: the halo where a seam would show). Outside the mask the edited crop takes the
+recording's pixels (a pair's patch holds the worker's decoding of the frame's JPEG, which may
+differ from the reader's by a level or two), so the two crops are the same pixels there and
+whatever tells them apart lies in the band inside. An object pair's object is left out of its
+ring: the object pairs of one frame that remove the same people share one removal, so the ring
+runs along the hole they all fill, and the pixels where a pair differs from any of the others
+(its object, its shadow), grown by OBJECT_MARGIN_PX, are not in it. A logistic
 regression on texture and colour statistics of the band (gradient, Laplacian, noise, colour,
 inside against outside the boundary) is cross-validated by frame: the frames fall into FOLDS
 folds by a hash of the frame, and each fold's pairs are scored by the classifier fitted on the
@@ -20,7 +25,11 @@ edits from the recording, 1.0 that they always do. The pairs it scores as most s
 are written as a grid (unedited crop, edited crop) for a person to look at.
 
 The classifier is small on purpose: it is a floor, not a ceiling. An AUC near 0.5 says only
-that these statistics cannot tell; an AUC well above it says that something can.
+that these statistics cannot tell; an AUC well above it says that something can. For a removal
+it also has a bias, measured against the true background of generated bags
+(`bench/oracle_bench.py`): the recording's band lies a few pixels from the removed person, whose
+blur and JPEG ringing reach into it, so even a fill that is exactly the background is told from
+it (0.76 to 0.92 on generated bags; README, "Whether anything can tell").
 """
 
 from __future__ import annotations
@@ -39,6 +48,11 @@ from . import _codec
 
 RING_OUT = 6  # px outside the edit mask's boundary
 RING_IN = 6  # px inside it, for removals
+# An object's pixels grown by this much are left out of its pair's ring: the statistics' widest
+# kernel (Sobel, 3x3) then sees none of them.
+OBJECT_MARGIN_PX = 2
+# A ring with fewer pixels than this on either side of the boundary is not scored.
+MIN_RING_PX = 50
 PERSON_ONLY = ("appearance/clothing", "contrast/low", "contrast/high")
 FOLDS = 5  # the cross-validation's folds of frames
 RESAMPLES = 200  # of the frames, for the AUC's interval
@@ -54,6 +68,9 @@ class Sample:
     edited: np.ndarray  # BGR, the whole scene
     unedited: np.ndarray  # BGR, the recording at the same place
     mask: np.ndarray  # 0/255, the edit mask
+    # The boxes of the people the edit removes or changes: object pairs of one frame with the
+    # same people share one removal.
+    people: tuple = ()
 
     @property
     def depth(self) -> int:
@@ -67,11 +84,60 @@ def ring_masks(mask: np.ndarray, depth: int = RING_IN) -> tuple[np.ndarray, np.n
     bx, by, bw, bh = cv2.boundingRect(mask)
     if bw == 0:
         return None
-    disc = lambda r: cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))  # noqa: E731
     m = (mask > 0).astype(np.uint8)
-    inner = (m > 0) & ~(cv2.erode(m, disc(depth), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0)
-    outer = (cv2.dilate(m, disc(RING_OUT)) > 0) & (m == 0)
+    inner = (m > 0) & ~(cv2.erode(m, _disc(depth), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0)
+    outer = (cv2.dilate(m, _disc(RING_OUT)) > 0) & (m == 0)
     return inner, outer
+
+
+def shared_removals(samples: list[Sample]) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """For each object pair (by position in `samples`) whose removal other object pairs of its
+    frame share: the hole they all fill (the pixels every one of their masks holds) and where
+    its object is (the pixels where its edited scene differs from any of the others', and its
+    mask beyond the hole), both bool arrays of the frame's shape."""
+    groups: dict[tuple, list[int]] = {}
+    for k, s in enumerate(samples):
+        if s.kind == "object" and s.people:
+            groups.setdefault((s.frame, s.people), []).append(k)
+    out = {}
+    for ks in groups.values():
+        if len(ks) < 2:
+            continue
+        masks = [samples[k].mask > 0 for k in ks]
+        hole = np.logical_and.reduce(masks)
+        for k, mask in zip(ks, masks):
+            edited = samples[k].edited.astype(np.int16)
+            objects = mask & ~hole
+            for j in ks:
+                if j != k:
+                    objects |= np.abs(edited - samples[j].edited.astype(np.int16)).max(axis=2) > 0
+            out[k] = (hole, objects & mask)
+    return out
+
+
+def ring_of(s: Sample, shared: tuple[np.ndarray, np.ndarray] | None) -> tuple[tuple[int, int, int, int], np.ndarray, np.ndarray] | None:
+    """The crop's rectangle and the ring's inner and outer parts in it: along the mask's
+    boundary, or for an object pair of a shared removal (`shared_removals`) along its hole's,
+    its object's pixels grown by OBJECT_MARGIN_PX left out. None without MIN_RING_PX on either
+    side."""
+    rect = _rect(s.mask)
+    y0, y1, x0, x1 = rect
+    mask = np.ascontiguousarray(s.mask[y0:y1, x0:x1])
+    if shared is None:
+        rings = ring_masks(mask, s.depth)
+    else:
+        hole, objects = (np.ascontiguousarray(a[y0:y1, x0:x1]) for a in shared)
+        rings = ring_masks(hole.astype(np.uint8) * 255, s.depth)
+        if rings is not None:
+            near = cv2.dilate(objects.astype(np.uint8), _disc(OBJECT_MARGIN_PX)) > 0
+            rings = (rings[0] & ~near, rings[1] & ~near & (mask == 0))
+    if rings is None or rings[0].sum() < MIN_RING_PX or rings[1].sum() < MIN_RING_PX:
+        return None
+    return rect, rings[0], rings[1]
+
+
+def _disc(r: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 
 
 def _rect(mask: np.ndarray) -> tuple[int, int, int, int]:
@@ -107,16 +173,10 @@ def _stats(bgr: np.ndarray, where: np.ndarray) -> np.ndarray:
                            l_ab.std(axis=0), hist])
 
 
-def features(image: np.ndarray, mask: np.ndarray, depth: int = RING_IN) -> np.ndarray | None:
+def features(crop: np.ndarray, inner: np.ndarray, outer: np.ndarray) -> np.ndarray:
     """The ring's statistics inside the boundary, outside it, and their log ratios and
     differences: what a fill or a seam would change."""
-    y0, y1, x0, x1 = _rect(mask)
-    m = np.ascontiguousarray(mask[y0:y1, x0:x1])
-    rings = ring_masks(m, depth)
-    if rings is None:
-        return None
-    crop = np.ascontiguousarray(image[y0:y1, x0:x1])
-    inner, outer = rings
+    crop = np.ascontiguousarray(crop)
     a, b = _stats(crop, inner), _stats(crop, outer)
     ratio = np.log((a[:4] + 1.0) / (b[:4] + 1.0))
     return np.concatenate([a, b, ratio, np.abs(a[4:10] - b[4:10])])
@@ -165,16 +225,22 @@ def detectability(samples: list[Sample]) -> dict:
     """The held-out ROC AUC per pair kind and object category with its interval over the
     frames, and the edits the classifier scores as most surely edited."""
     rows, feats, labels = [], [], []
-    for s in samples:
-        fe, fu = features(s.edited, s.mask, s.depth), features(s.unedited, s.mask, s.depth)
-        if fe is None or fu is None:
+    shared = shared_removals(samples)
+    objects_left_out = 0
+    for k, s in enumerate(samples):
+        ring = ring_of(s, shared.get(k))
+        if ring is None:
             continue
-        for f, label in ((fe, 1.0), (fu, 0.0)):
+        objects_left_out += k in shared
+        (y0, y1, x0, x1), inner, outer = ring
+        unedited = s.unedited[y0:y1, x0:x1]
+        edited = np.where(s.mask[y0:y1, x0:x1, None] > 0, s.edited[y0:y1, x0:x1], unedited)
+        for f, label in ((features(edited, inner, outer), 1.0), (features(unedited, inner, outer), 0.0)):
             rows.append(s)
             feats.append(f)
             labels.append(label)
     if not rows:
-        return {"pairs": 0, "held_out_pairs": 0, "folds": FOLDS, "auc": {}, "auc_interval": {}, "easiest": []}
+        return {"pairs": 0, "held_out_pairs": 0, "folds": FOLDS, "objects_left_out": 0, "auc": {}, "auc_interval": {}, "easiest": []}
     x, y = np.array(feats), np.array(labels)
     fold = np.array([fold_of(s.frame) for s in rows])
     if len(set(fold.tolist())) < 2:  # every frame in one fold: folds of every other pair
@@ -213,7 +279,8 @@ def detectability(samples: list[Sample]) -> dict:
                 resampled.append(v)
         interval[name] = None if value is None or not resampled else [round(float(q), 4) for q in np.percentile(resampled, [5, 95])]
     positives = sorted((k for k in range(len(rows)) if y[k] == 1), key=lambda k: (-score[k], rows[k].pair_id))
-    return {"pairs": len(rows) // 2, "held_out_pairs": len(rows) // 2, "folds": FOLDS, "auc": auc, "auc_interval": interval,
+    return {"pairs": len(rows) // 2, "held_out_pairs": len(rows) // 2, "folds": FOLDS, "objects_left_out": objects_left_out, "auc": auc,
+            "auc_interval": interval,
             "easiest": [{"pair_id": rows[k].pair_id, "kind": rows[k].kind, "category": rows[k].category, "score": round(float(score[k]), 4)}
                         for k in positives[:16]],
             "_rows": rows, "_positives": positives}
@@ -249,7 +316,8 @@ def samples_of(path: Path, limit: int | None = None) -> list[Sample]:
             if not p["mask"].any() or p["meta"].get("contrast") == "original":
                 continue
             out.append(Sample(p["pair_id"], p["kind"], p["meta"]["variant"], p["meta"].get("category") or None, (p["bag"], p["frame_index"]),
-                              cv2.cvtColor(p["edited"], cv2.COLOR_RGB2BGR), cv2.cvtColor(p["original"], cv2.COLOR_RGB2BGR), p["mask"]))
+                              cv2.cvtColor(p["edited"], cv2.COLOR_RGB2BGR), cv2.cvtColor(p["original"], cv2.COLOR_RGB2BGR), p["mask"],
+                              tuple(tuple(b) for b in p["meta"]["boxes"])))
     return out
 
 

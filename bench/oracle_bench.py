@@ -24,7 +24,6 @@ levels, between each re-rendered frame (its people included) and the recorded on
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import os
 import shutil
@@ -55,7 +54,6 @@ def rendered(truth: dict, people: bool):
     (decoded from JPEG at the bag's quality), with or without the world's pedestrians."""
     world = World.from_json(truth["world"])
     if not people:
-        world = copy.copy(world)
         world.pedestrians = []
     camera = Camera(truth["profile"], world, truth["seconds"], person_bank(None), SEED, mount=truth["camera_mount"])
 

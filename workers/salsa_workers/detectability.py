@@ -105,12 +105,17 @@ def shared_removals(samples: list[Sample]) -> dict[int, tuple[np.ndarray, np.nda
             continue
         masks = [samples[k].mask > 0 for k in ks]
         hole = np.logical_and.reduce(masks)
-        for k, mask in zip(ks, masks):
-            edited = samples[k].edited.astype(np.int16)
+        # Only pixels inside a pair's mask can be its object: the group's scenes are compared
+        # on the rectangle around their masks, each taken once.
+        y0, y1, x0, x1 = _rect(np.logical_or.reduce(masks).astype(np.uint8))
+        crops = [samples[k].edited[y0:y1, x0:x1].astype(np.int16) for k in ks]
+        for i, (k, mask) in enumerate(zip(ks, masks)):
+            differs = np.zeros(crops[i].shape[:2], bool)
+            for j, other in enumerate(crops):
+                if j != i:
+                    differs |= np.abs(crops[i] - other).max(axis=2) > 0
             objects = mask & ~hole
-            for j in ks:
-                if j != k:
-                    objects |= np.abs(edited - samples[j].edited.astype(np.int16)).max(axis=2) > 0
+            objects[y0:y1, x0:x1] |= differs
             out[k] = (hole, objects & mask)
     return out
 

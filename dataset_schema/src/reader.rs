@@ -100,7 +100,7 @@ impl DatasetIndex {
         let at = message_ranges(frames_mcap, frames_summary, frames_path, frames_done)?;
         let images = by_sequence(at.get(TOPIC_CAMERA));
         let obstacles = by_sequence(at.get(TOPIC_OBSTACLES));
-        let mut index = BTreeMap::new();
+        let mut entries = Vec::with_capacity(at.get(TOPIC_FRAMES).map_or(0, Vec::len));
         for (n, m) in at.get(TOPIC_FRAMES).into_iter().flatten().enumerate() {
             // Each record read maps the file's pages around it (the kernel faults in tens of
             // KiB at once), so the pass lets them go as it goes.
@@ -110,8 +110,12 @@ impl DatasetIndex {
             let record = FrameRecord::decode(slice(frames_mcap, m.data)).map_err(|e| in_file(frames_path, e))?;
             let image_at = *images.get(&m.sequence).ok_or_else(|| inconsistent(frames_path, format!("frame {} #{} has no image", record.bag, record.index)))?;
             let key = (record.bag.clone(), record.index);
-            index.insert(key, FrameEntry { record, record_at: m.data, image_at, obstacles_at: obstacles.get(&m.sequence).copied(), people_at: None });
+            entries.push((key, FrameEntry { record, record_at: m.data, image_at, obstacles_at: obstacles.get(&m.sequence).copied(), people_at: None }));
         }
+        // Built at once, not inserted one by one: inserting keys in order leaves every node of
+        // the tree about half full, and the index held twice the memory of its entries. As
+        // with insert, of frames with one key the last is kept.
+        let mut index: BTreeMap<(String, u32), FrameEntry> = entries.into_iter().collect();
         let mut pairs = Vec::new();
         if let Some(IndexedFile { bytes: map, summary, path, done }) = pairs_file {
             let at = message_ranges(map, summary, path, done)?;
